@@ -1,0 +1,35 @@
+# spiced: the two set-up commands on a fresh machine are `make demo` and `make test`.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+DEMO_DIR ?= runs/demo
+
+.PHONY: install test demo bench clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/pytest -q
+
+demo: $(STAMP)
+	rm -rf $(DEMO_DIR)
+	mkdir -p $(DEMO_DIR)
+	$(BIN)/spiced data generate $(DEMO_DIR)/scenarios --n 64 --seed 0
+	$(BIN)/spiced data info $(DEMO_DIR)/scenarios
+	$(BIN)/spiced data render $(DEMO_DIR)/scenarios --index 0 --out $(DEMO_DIR)/scenario.png
+	@echo "demo done: picture at $(DEMO_DIR)/scenario.png"
+
+bench: $(STAMP)
+	$(BIN)/spiced bench generate --n 200 --json
+
+clean:
+	rm -rf $(VENV) runs

@@ -1,0 +1,1 @@
+"""Learning: policies, losses, trainers, evaluation, tracking (torch; the only users of mlflow)."""

@@ -1,0 +1,1 @@
+"""Driving simulator and scenario data: numpy + numba only (never torch, ray or mlflow)."""

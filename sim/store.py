@@ -1,0 +1,473 @@
+"""The scenario store: a directory holding a Parquet dataset of scenarios and a JSON manifest.
+
+Layout of a store directory:
+    manifest.json            format version, sources, counts, split fractions, per-split index
+    <split>-<k>.parquet      one row per scenario, list columns, zstd; row groups of
+                             `ROW_GROUP_SCENARIOS` scenarios, so a partial read touches only the
+                             row groups it needs
+
+Each scenario goes to a split by a stable hash of its id (`split_of`), so the same scene lands in
+the same split in every store, whatever else the store holds. The manifest lists, per split, the
+scenario ids in file order; reading the first N of a split opens only the first row groups.
+
+Writes are atomic: everything is written into a hidden temporary directory beside the target,
+which is renamed into place only when complete. A killed write leaves no store (only a hidden
+`.<name>.tmp-*` directory that the next write cleans up).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+import uuid
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from sim.errors import ScenarioError, StoreError
+from sim.scenario import AgentType, RoadType, Scenario
+
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+SPLITS = ("train", "val", "test")
+DEFAULT_FRACTIONS = (0.8, 0.1, 0.1)
+ROW_GROUP_SCENARIOS = 16
+FILE_SCENARIOS = 4096
+
+# Per-agent-step arrays stored flattened row-major [A * T].
+_TRACK_FIELDS = {
+    "x": np.float32, "y": np.float32, "z": np.float32, "heading": np.float32,
+    "vx": np.float32, "vy": np.float32, "valid": np.bool_,
+}
+# Other arrays, stored flattened; their trailing shape is rebuilt on read.
+_ARRAY_FIELDS = {
+    "length": np.float32, "width": np.float32, "height": np.float32,
+    "agent_type": np.int8, "agent_id": np.int64, "goal": np.float32,
+    "tracks_to_predict": np.int32, "objects_of_interest": np.int32,
+    "road_points": np.float32, "road_offsets": np.int32, "road_type": np.int8,
+    "road_subtype": np.int8, "road_id": np.int64,
+    "tl_lane_id": np.int64, "tl_state": np.int8, "tl_stop_point": np.float32,
+}
+_SCALAR_FIELDS = {
+    "scenario_id": pa.string(), "source": pa.string(), "num_agents": pa.int32(),
+    "num_steps": pa.int32(), "sdc_index": pa.int32(), "current_time_index": pa.int32(),
+    "dt_s": pa.float64(),
+}
+
+
+def _arrow_type(dtype: type) -> pa.DataType:
+    return pa.from_numpy_dtype(np.dtype(dtype))
+
+
+SCHEMA = pa.schema(
+    [pa.field(k, v) for k, v in _SCALAR_FIELDS.items()]
+    + [pa.field(k, pa.list_(_arrow_type(v))) for k, v in {**_TRACK_FIELDS, **_ARRAY_FIELDS}.items()]
+)
+
+
+def split_of(scenario_id: str, fractions: Sequence[float] = DEFAULT_FRACTIONS) -> str:
+    """The split of a scenario id: a stable hash mapped to [0, 1) against cumulative fractions."""
+    digest = hashlib.blake2b(scenario_id.encode(), digest_size=8).digest()
+    u = int.from_bytes(digest, "little") / 2**64
+    cumulative = np.cumsum(fractions)
+    for name, edge in zip(SPLITS, cumulative, strict=True):
+        if u < edge:
+            return name
+    return SPLITS[-1]
+
+
+def _check_fractions(fractions: Sequence[float]) -> tuple[float, float, float]:
+    if len(fractions) != 3 or any(f < 0 for f in fractions) or abs(sum(fractions) - 1) > 1e-9:
+        raise StoreError(f"split fractions must be three non-negative numbers summing to 1, "
+                         f"got {list(fractions)}")
+    return tuple(float(f) for f in fractions)
+
+
+# ----------------------------------------------------------------------------- counts
+
+
+def scenario_counts(s: Scenario) -> dict[str, int]:
+    """The per-scenario counts the manifest sums (the keys of `spiced data info`)."""
+    return {
+        "scenarios": 1,
+        "scenario_steps": s.num_steps,
+        "agents": s.num_agents,
+        "vehicles": s.count_agents(AgentType.VEHICLE),
+        "pedestrians": s.count_agents(AgentType.PEDESTRIAN),
+        "cyclists": s.count_agents(AgentType.CYCLIST),
+        "lanes": s.count_roads(RoadType.LANE),
+        "road_lines": s.count_roads(RoadType.ROAD_LINE),
+        "road_edges": s.count_roads(RoadType.ROAD_EDGE),
+        "crosswalks": s.count_roads(RoadType.CROSSWALK),
+        "stop_signs": s.count_roads(RoadType.STOP_SIGN),
+        "speed_bumps": s.count_roads(RoadType.SPEED_BUMP),
+        "driveways": s.count_roads(RoadType.DRIVEWAY),
+        "traffic_light_lanes": int(s.tl_lane_id.shape[0]),
+        "scenarios_with_sdc": int(s.sdc_index >= 0),
+        "scenarios_with_traffic_lights": int(s.tl_lane_id.shape[0] > 0),
+    }
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def _table(scenarios: list[Scenario]) -> pa.Table:
+    scalars = {
+        "scenario_id": [s.scenario_id for s in scenarios],
+        "source": [s.source for s in scenarios],
+        "num_agents": [s.num_agents for s in scenarios],
+        "num_steps": [s.num_steps for s in scenarios],
+        "sdc_index": [int(s.sdc_index) for s in scenarios],
+        "current_time_index": [int(s.current_time_index) for s in scenarios],
+        "dt_s": [float(s.dt_s) for s in scenarios],
+    }
+    columns = {k: pa.array(v, type=_SCALAR_FIELDS[k]) for k, v in scalars.items()}
+    for name, dtype in {**_TRACK_FIELDS, **_ARRAY_FIELDS}.items():
+        flats = [getattr(s, name).reshape(-1) for s in scenarios]
+        offsets = np.zeros(len(flats) + 1, np.int32)
+        offsets[1:] = np.cumsum([f.size for f in flats])
+        values = np.concatenate(flats).astype(dtype, copy=False) if flats else np.zeros(0, dtype)
+        columns[name] = pa.ListArray.from_arrays(pa.array(offsets), pa.array(values))
+    return pa.table(columns, schema=SCHEMA)
+
+
+@dataclass
+class _SplitWriter:
+    """Buffers scenarios of one split and writes them in row groups, rolling files."""
+
+    directory: Path
+    split: str
+    ids: list[str] = field(default_factory=list)
+    files: list[dict] = field(default_factory=list)
+    _buffer: list[Scenario] = field(default_factory=list)
+    _writer: pq.ParquetWriter | None = None
+    _in_file: int = 0
+
+    def add(self, s: Scenario) -> None:
+        self._buffer.append(s)
+        self.ids.append(s.scenario_id)
+        if len(self._buffer) == ROW_GROUP_SCENARIOS:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._buffer:
+            return
+        if self._writer is None:
+            name = f"{self.split}-{len(self.files):05d}.parquet"
+            self._writer = pq.ParquetWriter(self.directory / name, SCHEMA, compression="zstd")
+            self.files.append({"file": name, "scenarios": 0})
+        self._writer.write_table(_table(self._buffer), row_group_size=len(self._buffer))
+        self.files[-1]["scenarios"] += len(self._buffer)
+        self._in_file += len(self._buffer)
+        self._buffer = []
+        if self._in_file >= FILE_SCENARIOS:
+            self._close_file()
+
+    def _close_file(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+        self._writer, self._in_file = None, 0
+
+    def close(self) -> None:
+        self._flush()
+        self._close_file()
+
+
+def write_store(
+    scenarios: Iterable[Scenario],
+    path: str | Path,
+    *,
+    fractions: Sequence[float] = DEFAULT_FRACTIONS,
+    overwrite: bool = False,
+    metadata: dict | None = None,
+) -> dict:
+    """Write scenarios (validated, unique ids) to a new store at `path`; return its manifest.
+
+    Streams: scenarios are consumed one by one and written in row groups, so an import of many
+    files never holds them all in memory. Atomic: the store appears only when complete. Refuses an
+    existing path unless `overwrite`, in which case the old store is replaced only after the new
+    one is complete.
+    """
+    path = Path(path)
+    fractions = _check_fractions(fractions)
+    if path.exists() and not overwrite:
+        raise StoreError(f"{path} already exists (use --overwrite to replace it)")
+    if not path.parent.exists():
+        raise StoreError(f"parent directory {path.parent} does not exist")
+    _remove_stale_temporaries(path)
+    tmp = path.parent / f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        manifest = _write_into(scenarios, tmp, fractions, metadata or {})
+        _replace(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return manifest
+
+
+def _write_into(scenarios: Iterable[Scenario], tmp: Path, fractions, metadata: dict) -> dict:
+    writers = {name: _SplitWriter(tmp, name) for name in SPLITS}
+    seen: set[str] = set()
+    totals: dict[str, int] = {}
+    sources: dict[str, dict[str, int]] = {}
+    steps: set[int] = set()
+    for s in scenarios:
+        s.validate()
+        if s.scenario_id in seen:
+            raise ScenarioError(f"duplicate scenario id {s.scenario_id!r}")
+        seen.add(s.scenario_id)
+        writers[split_of(s.scenario_id, fractions)].add(s)
+        counts = scenario_counts(s)
+        steps.add(s.num_steps)
+        _accumulate(totals, counts)
+        _accumulate(sources.setdefault(s.source, {}), counts)
+    for w in writers.values():
+        w.close()
+    manifest = {
+        "format": "spiced-scenario-store",
+        "format_version": FORMAT_VERSION,
+        "created_unix_s": time.time(),
+        "split_fractions": dict(zip(SPLITS, fractions, strict=True)),
+        "counts": totals or scenario_counts_empty(),
+        "steps_per_scenario": {"min": min(steps, default=0), "max": max(steps, default=0)},
+        "sources": sources,
+        "splits": {name: {"ids": w.ids, "files": w.files} for name, w in writers.items()},
+        "metadata": metadata,
+    }
+    (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1))
+    return manifest
+
+
+def scenario_counts_empty() -> dict[str, int]:
+    return {k: 0 for k in _COUNT_KEYS}
+
+
+def _accumulate(into: dict[str, int], counts: dict[str, int]) -> None:
+    for k, v in counts.items():
+        into[k] = into.get(k, 0) + v
+
+
+def _replace(tmp: Path, path: Path) -> None:
+    if not path.exists():
+        os.rename(tmp, path)
+        return
+    old = path.parent / f".{path.name}.old-{uuid.uuid4().hex[:8]}"
+    os.rename(path, old)
+    os.rename(tmp, path)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _remove_stale_temporaries(path: Path) -> None:
+    """Clean hidden temporaries of writes that were killed (their process no longer exists)."""
+    for p in path.parent.glob(f".{path.name}.tmp-*"):
+        pid = p.name.split(".tmp-")[-1].split("-")[0]
+        if pid.isdigit() and not _process_alive(int(pid)):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+class ScenarioStore:
+    """A read-only handle on a store directory; opening reads only the manifest."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.manifest = _read_manifest(self.path)
+        self._locations: dict[str, tuple[str, int, int]] | None = None
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return dict(self.manifest["counts"])
+
+    def ids(self, split: str | None = None) -> list[str]:
+        """Scenario ids of a split (or of all splits, train first) in file order."""
+        if split is None:
+            return [i for name in SPLITS for i in self.ids(name)]
+        self._check_split(split)
+        return list(self.manifest["splits"][split]["ids"])
+
+    def __len__(self) -> int:
+        return len(self.ids())
+
+    def read_split(self, split: str, n: int | None = None) -> list[Scenario]:
+        """The first `n` scenarios (all if None) of a split; reads only the row groups needed."""
+        ids = self.ids(split)
+        return self.read(ids if n is None else ids[: max(0, n)])
+
+    def read(self, ids: Sequence[str]) -> list[Scenario]:
+        """Scenarios by id, in the order given; reads only the row groups that hold them."""
+        locations = self._locate()
+        missing = [i for i in ids if i not in locations]
+        if missing:
+            raise StoreError(f"scenario {missing[0]!r} is not in store {self.path}")
+        wanted: dict[tuple[str, int], list[int]] = {}
+        for i in ids:
+            file, group, row = locations[i]
+            wanted.setdefault((file, group), []).append(row)
+        by_id: dict[str, Scenario] = {}
+        for file, groups in _group_by_file(wanted):
+            table = self._read_row_groups(file, groups)
+            for s in _scenarios_from_table(table):
+                by_id[s.scenario_id] = s
+        return [by_id[i] for i in ids]
+
+    def iter_split(self, split: str, batch: int = 64) -> Iterator[Scenario]:
+        """Every scenario of a split, `batch` at a time, without holding the rest in memory."""
+        ids = self.ids(split)
+        for start in range(0, len(ids), batch):
+            yield from self.read(ids[start : start + batch])
+
+    def _check_split(self, split: str) -> None:
+        if split not in SPLITS:
+            raise StoreError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
+
+    def _locate(self) -> dict[str, tuple[str, int, int]]:
+        if self._locations is None:
+            loc = {}
+            for name in SPLITS:
+                ids = iter(self.manifest["splits"][name]["ids"])
+                for entry in self.manifest["splits"][name]["files"]:
+                    for k in range(entry["scenarios"]):
+                        loc[next(ids)] = (entry["file"], k // ROW_GROUP_SCENARIOS,
+                                          k % ROW_GROUP_SCENARIOS)
+            self._locations = loc
+        return self._locations
+
+    def _read_row_groups(self, file: str, groups: list[int]) -> pa.Table:
+        target = self.path / file
+        try:
+            return pq.ParquetFile(target).read_row_groups(groups)
+        except (OSError, pa.ArrowException) as exc:
+            raise StoreError(f"cannot read {target}: {_one_line(exc)}") from exc
+
+
+def _group_by_file(wanted: dict[tuple[str, int], list[int]]) -> Iterator[tuple[str, list[int]]]:
+    files: dict[str, list[int]] = {}
+    for file, group in wanted:
+        files.setdefault(file, []).append(group)
+    yield from ((f, sorted(g)) for f, g in files.items())
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _read_manifest(path: Path) -> dict:
+    if not path.exists():
+        raise StoreError(f"{path} does not exist")
+    if not path.is_dir():
+        raise StoreError(f"{path} is not a scenario store (not a directory)")
+    mpath = path / MANIFEST
+    if not mpath.exists():
+        raise StoreError(f"{path} is not a scenario store (no {MANIFEST})")
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise StoreError(f"corrupted manifest {mpath}: {_one_line(exc)}") from exc
+    _check_manifest(manifest, mpath)
+    return manifest
+
+
+def _check_manifest(manifest, mpath: Path) -> None:
+    if not isinstance(manifest, dict) or manifest.get("format") != "spiced-scenario-store":
+        raise StoreError(f"corrupted manifest {mpath}: not a spiced scenario store manifest")
+    version = manifest.get("format_version")
+    if version != FORMAT_VERSION:
+        raise StoreError(f"{mpath}: store format version {version!r} is not supported "
+                         f"(this spiced reads version {FORMAT_VERSION})")
+    try:
+        for name in SPLITS:
+            split = manifest["splits"][name]
+            listed = sum(int(f["scenarios"]) for f in split["files"])
+            if listed != len(split["ids"]) or not all(isinstance(i, str) for i in split["ids"]):
+                raise ValueError(f"split {name} lists {len(split['ids'])} ids but files hold "
+                                 f"{listed}")
+        dict(manifest["counts"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise StoreError(f"corrupted manifest {mpath}: {_one_line(exc)}") from exc
+
+
+def _scenarios_from_table(table: pa.Table) -> list[Scenario]:
+    n = table.num_rows
+    scalars = {k: table.column(k).to_pylist() for k in _SCALAR_FIELDS}
+    flat: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for name, dtype in {**_TRACK_FIELDS, **_ARRAY_FIELDS}.items():
+        col = table.column(name).combine_chunks()
+        values = col.values.to_numpy(zero_copy_only=False).astype(dtype, copy=False)
+        flat[name] = (col.offsets.to_numpy(), values)
+    out = []
+    for i in range(n):
+        a, t = scalars["num_agents"][i], scalars["num_steps"][i]
+
+        def get(name: str, flat=flat, i=i) -> np.ndarray:
+            off, values = flat[name]
+            return values[off[i] : off[i + 1]].copy()
+
+        kwargs = {name: get(name).reshape(a, t) for name in _TRACK_FIELDS}
+        kwargs.update({name: get(name) for name in _ARRAY_FIELDS})
+        kwargs["goal"] = kwargs["goal"].reshape(a, 2)
+        kwargs["road_points"] = kwargs["road_points"].reshape(-1, 3)
+        kwargs["tl_stop_point"] = kwargs["tl_stop_point"].reshape(-1, 3)
+        kwargs["tl_state"] = kwargs["tl_state"].reshape(kwargs["tl_lane_id"].shape[0], t)
+        out.append(Scenario(
+            scenario_id=scalars["scenario_id"][i], source=scalars["source"][i],
+            sdc_index=scalars["sdc_index"][i],
+            current_time_index=scalars["current_time_index"][i], dt_s=scalars["dt_s"][i],
+            **kwargs,
+        ))
+    return out
+
+
+_COUNT_KEYS = [
+    "scenarios", "scenario_steps", "agents", "vehicles", "pedestrians", "cyclists", "lanes", "road_lines",
+    "road_edges", "crosswalks", "stop_signs", "speed_bumps", "driveways", "traffic_light_lanes",
+    "scenarios_with_sdc", "scenarios_with_traffic_lights",
+]
+
+
+def store_info(store: ScenarioStore) -> dict:
+    """Summary of a store from its manifest alone (no Parquet read): the `data info` payload."""
+    counts = store.counts
+    steps = store.manifest["steps_per_scenario"]
+    info = {"path": str(store.path.resolve()), "format_version": store.manifest["format_version"]}
+    info.update({"scenarios": counts["scenarios"], "steps": steps["max"],
+                 "steps_min": steps["min"]})
+    info.update({k: v for k, v in counts.items() if k not in ("scenarios", "scenario_steps")})
+    info["splits"] = {name: len(store.manifest["splits"][name]["ids"]) for name in SPLITS}
+    info["sources"] = {name: {"scenarios": c["scenarios"], "agents": c["agents"]}
+                       for name, c in store.manifest["sources"].items()}
+    info["metadata"] = store.manifest.get("metadata", {})
+    return info
+
+
+def select_one(store: ScenarioStore, scenario_id: str | None = None,
+               index: int | None = None) -> Scenario:
+    """One scenario by id or by position in `store.ids()`; the first one when neither is given."""
+    if scenario_id is not None and index is not None:
+        raise StoreError("give either a scenario id or an index, not both")
+    if scenario_id is None:
+        ids = store.ids()
+        position = 0 if index is None else index
+        if not 0 <= position < len(ids):
+            raise StoreError(f"index {position} outside the {len(ids)} scenarios of {store.path}")
+        scenario_id = ids[position]
+    return store.read([scenario_id])[0]

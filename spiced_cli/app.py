@@ -1,0 +1,49 @@
+"""The `spiced` Typer application: command groups, shared error handling, entry point.
+
+Command modules register themselves on the groups below. Heavy imports (numba kernels, torch,
+pyarrow, matplotlib) happen inside the commands so `spiced --help` stays fast.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from sim.errors import SpicedError
+
+app = typer.Typer(
+    name="spiced",
+    help="Spiced self-play: scenario data, simulator, BC anchors, self-play PPO, evaluation.",
+    rich_markup_mode="rich",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+data_app = typer.Typer(help="Scenario stores: generate, import, inspect, render.",
+                       no_args_is_help=True)
+bench_app = typer.Typer(help="Benchmarks (JSON output with --json).", no_args_is_help=True)
+app.add_typer(data_app, name="data")
+app.add_typer(bench_app, name="bench")
+
+
+def _register_commands() -> None:
+    # Imported for their side effect of adding commands to the groups above.
+    from spiced_cli import bench, data  # noqa: F401
+
+
+def main() -> None:
+    """Console entry point: domain errors become one line on stderr and exit code 1."""
+    _register_commands()
+    try:
+        app()
+    except SpicedError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

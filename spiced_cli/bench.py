@@ -1,0 +1,27 @@
+"""`spiced bench ...`: throughput benchmarks with JSON output (medians of several repeats)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from spiced_cli.app import bench_app
+from spiced_cli.options import JsonFlag, print_json
+
+
+@bench_app.command("generate")
+def bench_generate(
+    n: Annotated[int, typer.Option("--n", min=1, help="Scenarios per repeat.")] = 200,
+    repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed repeats.")] = 5,
+    json_output: JsonFlag = False,
+) -> None:
+    """Procedural generator throughput (scenarios/s on one core), median over repeats."""
+    from sim.bench import bench_generator
+
+    result = bench_generator(n=n, repeats=repeats)
+    if json_output:
+        print_json(result)
+    else:
+        print(f"generator: {result['scenarios_per_s_median']:.1f} scenarios/s "
+              f"(median of {repeats} x {n})")

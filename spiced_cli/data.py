@@ -1,0 +1,77 @@
+"""`spiced data ...`: generate, inspect and render scenario stores."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from spiced_cli.app import data_app
+from spiced_cli.options import JsonFlag, Overwrite, Seed, StorePath, print_json
+
+
+@data_app.command("generate")
+def generate(
+    out: Annotated[Path, typer.Argument(help="Output store directory (must not exist).")],
+    n: Annotated[int, typer.Option("--n", min=1, help="Number of scenarios.")] = 100,
+    seed: Seed = 0,
+    family: Annotated[list[str] | None, typer.Option(
+        "--family", help="Scene family (repeatable); default: all families.")] = None,
+    traffic_side: Annotated[str, typer.Option(
+        "--traffic-side", help="Driving convention of the generated traffic: right or left.")]
+    = "right",
+    overwrite: Overwrite = False,
+) -> None:
+    """Generate procedural scenarios (with rule-based human-like drivers) into a new store."""
+    from sim.generator import generate_store
+
+    manifest = generate_store(out, n=n, seed=seed, families=family, traffic_side=traffic_side,
+                              overwrite=overwrite)
+    c = manifest["counts"]
+    print(f"wrote {c['scenarios']} scenarios ({c['agents']} agents) to {out}")
+
+
+@data_app.command("info")
+def info(store: StorePath, json_output: JsonFlag = False) -> None:
+    """Counts of a store: scenarios, agents by type, road features, splits, sources."""
+    from sim.store import ScenarioStore, store_info
+
+    payload = store_info(ScenarioStore(store))
+    if json_output:
+        print_json(payload)
+        return
+    _print_info(payload)
+
+
+def _print_info(payload: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"scenario store {payload['path']}", show_header=False)
+    for key, value in payload.items():
+        if key in ("path", "metadata"):
+            continue
+        if isinstance(value, dict):
+            value = ", ".join(f"{k}: {v}" for k, v in value.items())
+        table.add_row(key, str(value))
+    Console().print(table)
+
+
+@data_app.command("render")
+def render(
+    store: StorePath,
+    out: Annotated[Path, typer.Option("--out", help="Output picture (.png).")],
+    scenario: Annotated[str | None, typer.Option("--scenario", help="Scenario id.")] = None,
+    index: Annotated[int | None, typer.Option(
+        "--index", help="Scenario position in the store (train, val, test order).")] = None,
+    step: Annotated[int | None, typer.Option(
+        "--step", help="Step whose boxes are drawn (default: the current time index).")] = None,
+) -> None:
+    """Top-down picture of one scenario: roads, every agent's box and logged path, the SDC."""
+    from sim.render import render_scenario
+    from sim.store import ScenarioStore, select_one
+
+    s = select_one(ScenarioStore(store), scenario_id=scenario, index=index)
+    render_scenario(s, out, step=step)
+    print(f"wrote {out}")

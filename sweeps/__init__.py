@@ -1,0 +1,1 @@
+"""Experiment grids and their scheduling (the only user of ray)."""

@@ -152,6 +152,11 @@ class Scenario:
     tl_state: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.int8))
     tl_stop_point: np.ndarray = field(default_factory=lambda: _f32((0, 3)))
 
+    def __post_init__(self) -> None:
+        # The empty default cannot know T; give it the track's step count.
+        if self.tl_state.size == 0 and self.tl_lane_id.size == 0 and self.x.ndim == 2:
+            self.tl_state = np.zeros((0, self.x.shape[1]), np.int8)
+
     @property
     def num_agents(self) -> int:
         return int(self.x.shape[0])
@@ -262,7 +267,9 @@ def _check_array(s: Scenario, name: str, dtype: type, shape: tuple) -> None:
         _fail(s, f"{name} has shape {value.shape}, expected {shape}")
     dims = _dims(s)
     # Symbols missing from `dims` (K, J) are free lengths.
-    expected = tuple(d if isinstance(d, int) else dims.get(d, n) for d, n in zip(shape, value.shape))
+    expected = tuple(
+        d if isinstance(d, int) else dims.get(d, n) for d, n in zip(shape, value.shape, strict=True)
+    )
     if value.shape != expected:
         _fail(s, f"{name} has shape {value.shape}, expected {shape} = {expected}")
 

@@ -231,12 +231,14 @@ def _write_into(scenarios: Iterable[Scenario], tmp: Path, fractions, metadata: d
         _accumulate(sources.setdefault(s.source, {}), counts)
     for w in writers.values():
         w.close()
+    if not seen:
+        raise StoreError("no scenarios to write")
     manifest = {
         "format": "spiced-scenario-store",
         "format_version": FORMAT_VERSION,
         "created_unix_s": time.time(),
         "split_fractions": dict(zip(SPLITS, fractions, strict=True)),
-        "counts": totals or scenario_counts_empty(),
+        "counts": totals,
         "steps_per_scenario": {"min": min(steps, default=0), "max": max(steps, default=0)},
         "sources": sources,
         "splits": {name: {"ids": w.ids, "files": w.files} for name, w in writers.items()},
@@ -244,10 +246,6 @@ def _write_into(scenarios: Iterable[Scenario], tmp: Path, fractions, metadata: d
     }
     (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1))
     return manifest
-
-
-def scenario_counts_empty() -> dict[str, int]:
-    return {k: 0 for k in _COUNT_KEYS}
 
 
 def _accumulate(into: dict[str, int], counts: dict[str, int]) -> None:
@@ -437,11 +435,6 @@ def _scenarios_from_table(table: pa.Table) -> list[Scenario]:
     return out
 
 
-_COUNT_KEYS = [
-    "scenarios", "scenario_steps", "agents", "vehicles", "pedestrians", "cyclists", "lanes", "road_lines",
-    "road_edges", "crosswalks", "stop_signs", "speed_bumps", "driveways", "traffic_light_lanes",
-    "scenarios_with_sdc", "scenarios_with_traffic_lights",
-]
 
 
 def store_info(store: ScenarioStore) -> dict:

@@ -14,3 +14,7 @@ class ScenarioError(SpicedError):
 
 class StoreError(SpicedError):
     """A scenario store is missing, malformed, corrupted, or asked for something it lacks."""
+
+
+class SourceError(SpicedError):
+    """An input data file (TFRecord, WOMD protobuf, JSON) is unreadable, corrupted or malformed."""

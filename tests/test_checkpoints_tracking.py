@@ -1,0 +1,90 @@
+"""Checkpoints (atomic, layout/grid checks) and the MLflow logger on a SQLite backend."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from experiments.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
+from experiments.tracking import MLflowLogger, NoOpLogger, flatten_params, resolve_tracking_uri
+
+LAYOUT = {"version": 1, "ego": [0, 11], "partners": [11, 228], "roads": [228, 1124]}
+GRID = {"bins": [51, 51, 127], "low": [-3.5, -0.1, -0.5236], "high": [3.5, 0.1, 0.5236]}
+
+
+def _save(path, **overrides):
+    kwargs = dict(kind="bc", state_dict={"w": torch.arange(6.0)}, spec={"lr": 1e-4},
+                  obs_layout=LAYOUT, action_grid=GRID)
+    kwargs.update(overrides)
+    return save_checkpoint(path, **kwargs)
+
+
+def test_checkpoint_round_trip(tmp_path):
+    path = _save(tmp_path / "a" / "ckpt.pt", extra={"epoch": 3})
+    ckpt = load_checkpoint(path, kind="bc", obs_layout=LAYOUT, action_grid=GRID)
+    torch.testing.assert_close(ckpt.state_dict["w"], torch.arange(6.0))
+    assert ckpt.spec == {"lr": 1e-4} and ckpt.extra == {"epoch": 3}
+    assert "torch" in ckpt.versions and "git_revision" in ckpt.versions
+    assert [p.name for p in path.parent.iterdir()] == ["ckpt.pt"]
+
+
+def test_checkpoint_mismatches_are_clear(tmp_path):
+    path = _save(tmp_path / "c.pt")
+    with pytest.raises(CheckpointError, match="observation layout differs.*roads"):
+        load_checkpoint(path, obs_layout={**LAYOUT, "roads": [228, 900]})
+    with pytest.raises(CheckpointError, match="action grid differs.*bins"):
+        load_checkpoint(path, action_grid={**GRID, "bins": [21, 21, 31]})
+    with pytest.raises(CheckpointError, match="'bc' checkpoint, expected 'ppo'"):
+        load_checkpoint(path, kind="ppo")
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="cannot read checkpoint"):
+        load_checkpoint(tmp_path / "junk.pt")
+
+
+def test_failed_save_keeps_the_old_checkpoint(tmp_path):
+    path = _save(tmp_path / "c.pt")
+    before = path.read_bytes()
+    with pytest.raises(TypeError):
+        _save(path, state_dict=None)
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["c.pt"]
+
+
+def test_tracking_uri_resolution(tmp_path):
+    assert resolve_tracking_uri(str(tmp_path / "t.db")) == f"sqlite:///{tmp_path / 't.db'}"
+    assert resolve_tracking_uri("http://host:5000") == "http://host:5000"
+    assert flatten_params({"a": {"b": 1, "c": {"d": "x"}}, "e": 2.5}) == {
+        "a.b": "1", "a.c.d": "x", "e": "2.5"}
+
+
+def test_mlflow_logger_on_sqlite(tmp_path):
+    import mlflow
+
+    db = tmp_path / "mlflow.db"
+    logger = MLflowLogger(str(db), experiment="unit", run_name="r1", tags={"cell": "a"})
+    logger.log_params({"ppo": {"lr": 0.001, "clip": 0.2}})
+    for step in range(3):
+        logger.log_metrics({"score": step / 10, "nan_is_dropped": float("nan")}, step=step)
+    artifact = tmp_path / "table.md"
+    artifact.write_text("| a |\n")
+    logger.log_artifact(artifact)
+    logger.close()
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{db}")
+    run = client.get_run(logger.run_id)
+    assert run.info.status == "FINISHED"
+    assert run.data.params["ppo.lr"] == "0.001" and run.data.tags["cell"] == "a"
+    history = client.get_metric_history(logger.run_id, "score")
+    assert [(m.step, m.value) for m in history] == [(0, 0.0), (1, 0.1), (2, 0.2)]
+    assert "nan_is_dropped" not in run.data.metrics
+    assert [a.path for a in client.list_artifacts(logger.run_id)] == ["table.md"]
+
+
+def test_noop_logger_accepts_everything(tmp_path):
+    logger = NoOpLogger()
+    logger.log_params({"a": 1})
+    logger.log_metrics({"b": 2.0}, step=0)
+    logger.set_tags({"c": "d"})
+    logger.log_artifact(tmp_path)
+    logger.close()

@@ -1,0 +1,306 @@
+"""WOMD importer: `Scenario` protobufs from TFRecord shards into `sim.scenario.Scenario`.
+
+The schema is the subset of the public waymo-open-dataset `scenario.proto` / `map.proto` carried in
+`sim/protos` (real field numbers; no TensorFlow, no waymo wheel).
+
+Public API (reused by the realism metric):
+    parse_scenario(data, where="")             -> scenario_pb2.Scenario
+    scenario_from_proto(proto, source_file)    -> Scenario
+    read_womd_protos(path)                     -> Iterator[scenario_pb2.Scenario]
+    read_womd_file(path, on_error=None)        -> Iterator[Scenario]
+
+Track-index mapping. Only vehicle, pedestrian and cyclist tracks are kept (`TYPE_UNSET` and
+`TYPE_OTHER` are dropped), so kept agent a is source track `kept[a]` and source indices shift.
+`sdc_index` and `tracks_to_predict` (source track indices) are remapped to agent indices; a
+reference to a dropped track is removed (`sdc_index` becomes -1). `objects_of_interest` holds
+track *ids* in the source and is mapped id -> agent index. `agent_id` keeps the source track id.
+
+Per-agent sizes: WOMD gives a box per step; `length`, `width`, `height` are the medians over the
+agent's valid steps (robust to single-frame perception flicker). Goals: last valid position.
+
+Map features: lanes, road lines and road edges keep their polylines and WOMD sub-types;
+crosswalks, speed bumps and driveways are polygons stored as closed polylines (first point
+repeated at the end); a stop sign is a one-point polyline at its position. Features without
+points (or of an unknown kind) are dropped, since a road polyline needs at least one point.
+
+Traffic lights: every lane reported in `dynamic_map_states` becomes one row, in order of first
+report; `tl_state[l, t]` is its state at step t (UNKNOWN where not reported) and
+`tl_stop_point[l]` the first stop point reported for it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+from google.protobuf.message import DecodeError
+
+from sim.errors import ScenarioError, SourceError, SpicedError
+from sim.protos import scenario_pb2
+from sim.scenario import (
+    CURRENT_TIME_INDEX,
+    DT_S,
+    AgentType,
+    RoadType,
+    Scenario,
+    last_valid_positions,
+)
+from sim.tfrecord import read_records
+
+SOURCE = "womd"
+_KEPT_TYPES = tuple(t.value for t in AgentType)
+# Oneof field name -> (road type, whether the geometry is a closed polygon).
+_FEATURE_KINDS = {
+    "lane": RoadType.LANE,
+    "road_line": RoadType.ROAD_LINE,
+    "road_edge": RoadType.ROAD_EDGE,
+    "stop_sign": RoadType.STOP_SIGN,
+    "crosswalk": RoadType.CROSSWALK,
+    "speed_bump": RoadType.SPEED_BUMP,
+    "driveway": RoadType.DRIVEWAY,
+}
+_POLYGON_KINDS = ("crosswalk", "speed_bump", "driveway")
+
+
+def parse_scenario(data: bytes, where: str = "") -> scenario_pb2.Scenario:
+    """Deserialize one WOMD `Scenario` message; `SourceError` (prefixed by `where`) if it fails."""
+    try:
+        return scenario_pb2.Scenario.FromString(data)
+    except DecodeError as exc:
+        prefix = f"{where}: " if where else ""
+        raise SourceError(f"{prefix}not a WOMD Scenario message ({exc})") from exc
+
+
+def read_womd_protos(path: str | Path) -> Iterator[scenario_pb2.Scenario]:
+    """Every `Scenario` message of one TFRecord file, in order (framing and CRCs checked)."""
+    for index, record in enumerate(read_records(path)):
+        yield parse_scenario(record, f"{path}: record {index}")
+
+
+def read_womd_file(
+    path: str | Path, on_error: Callable[[SpicedError], None] | None = None
+) -> Iterator[Scenario]:
+    """Validated scenarios of one TFRecord file.
+
+    Without `on_error` the first problem raises. With it, a record that does not parse or a
+    scenario that fails validation is passed to `on_error` and skipped; a framing error (truncated
+    file, bad CRC) is passed to `on_error` and ends the file, since later records cannot be
+    located reliably.
+    """
+    records = read_records(path)
+    index = 0
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            return
+        except SpicedError as exc:
+            if on_error is None:
+                raise
+            on_error(exc)
+            return
+        try:
+            yield convert_record(record, str(path), index)
+        except SpicedError as exc:
+            if on_error is None:
+                raise
+            on_error(exc)
+        index += 1
+
+
+def convert_record(record: bytes, source_file: str, index: int) -> Scenario:
+    """Parse, convert and validate one record; errors name the file and record (and scenario)."""
+    where = f"{source_file}: record {index}"
+    proto = parse_scenario(record, where)
+    scenario = scenario_from_proto(proto, where)
+    try:
+        return scenario.validate()
+    except ScenarioError as exc:
+        raise ScenarioError(f"{where}: {exc}") from exc
+
+
+def scenario_from_proto(proto: scenario_pb2.Scenario, source_file: str = "") -> Scenario:
+    """Convert one parsed message (not yet validated: call `Scenario.validate()`).
+
+    `source_file` only prefixes error messages.
+    """
+    where = f"{source_file}: scenario {proto.scenario_id!r}"
+    tracks = _tracks(proto, where)
+    roads = _roads(proto.map_features)
+    lights = _traffic_lights(proto, tracks["x"].shape[1], where)
+    return Scenario(
+        scenario_id=proto.scenario_id,
+        source=SOURCE,
+        **tracks,
+        current_time_index=(
+            proto.current_time_index if proto.HasField("current_time_index")
+            else CURRENT_TIME_INDEX
+        ),
+        dt_s=_dt_s(proto.timestamps_seconds),
+        **roads,
+        **lights,
+    )
+
+
+# ----------------------------------------------------------------------------- tracks
+
+# ObjectState fields in the order of the state matrix columns.
+_STATE_COLUMNS = ("center_x", "center_y", "center_z", "heading", "velocity_x", "velocity_y",
+                  "length", "width", "height", "valid")
+
+
+def _num_steps(proto: scenario_pb2.Scenario, where: str) -> int:
+    steps = len(proto.timestamps_seconds)
+    lengths = {len(t.states) for t in proto.tracks}
+    if not steps:
+        steps = max(lengths, default=0)
+    if lengths - {steps}:
+        raise SourceError(f"{where}: tracks have {sorted(lengths)} states, expected {steps} "
+                          f"(one per timestamp)")
+    return steps
+
+
+def _tracks(proto: scenario_pb2.Scenario, where: str) -> dict[str, object]:
+    steps = _num_steps(proto, where)
+    kept = [i for i, t in enumerate(proto.tracks) if t.object_type in _KEPT_TYPES]
+    states = _state_matrix([proto.tracks[i] for i in kept], steps)
+    valid = states[..., 9] != 0
+    x, y = states[..., 0].astype(np.float32), states[..., 1].astype(np.float32)
+    remap = np.full(len(proto.tracks), -1, np.int64)
+    remap[kept] = np.arange(len(kept))
+    ids = np.array([proto.tracks[i].id for i in kept], np.int64)
+    return {
+        "x": x, "y": y, "z": states[..., 2].astype(np.float32),
+        "heading": states[..., 3].astype(np.float32),
+        "vx": states[..., 4].astype(np.float32), "vy": states[..., 5].astype(np.float32),
+        "valid": valid,
+        **_sizes(states[..., 6:9], valid),
+        "agent_type": np.array([proto.tracks[i].object_type for i in kept], np.int8),
+        "agent_id": ids,
+        "goal": last_valid_positions(x, y, valid),
+        "sdc_index": _remap_sdc(proto, remap),
+        "tracks_to_predict": _remap_indices([p.track_index for p in proto.tracks_to_predict],
+                                            remap),
+        "objects_of_interest": _ids_to_indices(proto.objects_of_interest, ids),
+    }
+
+
+def _state_matrix(tracks: list, steps: int) -> np.ndarray:
+    """float64 [A, T, 10] of the `_STATE_COLUMNS` of every state (doubles keep x, y exact)."""
+    flat = [
+        (s.center_x, s.center_y, s.center_z, s.heading, s.velocity_x, s.velocity_y,
+         s.length, s.width, s.height, s.valid)
+        for t in tracks for s in t.states
+    ]
+    return np.array(flat, np.float64).reshape(len(tracks), steps, len(_STATE_COLUMNS))
+
+
+def _sizes(boxes: np.ndarray, valid: np.ndarray) -> dict[str, np.ndarray]:
+    """Median box size over valid steps, [A] each (0 for a never-valid agent)."""
+    masked = np.where(valid[..., None], boxes, np.nan)
+    with np.errstate(all="ignore"):
+        median = np.nanmedian(masked, axis=1) if masked.size else np.zeros((0, 3))
+    median = np.nan_to_num(median, nan=0.0).astype(np.float32).reshape(-1, 3)
+    return {"length": median[:, 0].copy(), "width": median[:, 1].copy(),
+            "height": median[:, 2].copy()}
+
+
+def _remap_sdc(proto: scenario_pb2.Scenario, remap: np.ndarray) -> int:
+    if not proto.HasField("sdc_track_index"):
+        return -1
+    index = proto.sdc_track_index
+    return int(remap[index]) if 0 <= index < remap.size else -1
+
+
+def _remap_indices(indices: list[int], remap: np.ndarray) -> np.ndarray:
+    idx = np.array([i for i in indices if 0 <= i < remap.size], np.int64)
+    mapped = remap[idx] if idx.size else idx
+    return mapped[mapped >= 0].astype(np.int32)
+
+
+def _ids_to_indices(track_ids, agent_ids: np.ndarray) -> np.ndarray:
+    position = {int(a): i for i, a in enumerate(agent_ids)}
+    return np.array([position[t] for t in track_ids if t in position], np.int32)
+
+
+def _dt_s(timestamps) -> float:
+    if len(timestamps) < 2:
+        return DT_S
+    # Logged timestamps jitter by ~0.2 ms around the 10 Hz period; two decimals recover it.
+    return float(np.round(np.median(np.diff(np.asarray(timestamps))), 2))
+
+
+# ----------------------------------------------------------------------------- map
+
+
+def _feature_points(feature, kind: str) -> list[tuple[float, float, float]]:
+    data = getattr(feature, kind)
+    if kind == "stop_sign":
+        p = data.position
+        return [(p.x, p.y, p.z)] if data.HasField("position") else []
+    points = data.polygon if kind in _POLYGON_KINDS else data.polyline
+    xyz = [(p.x, p.y, p.z) for p in points]
+    if kind in _POLYGON_KINDS and len(xyz) > 1 and xyz[0] != xyz[-1]:
+        xyz.append(xyz[0])
+    return xyz
+
+
+def _roads(features) -> dict[str, np.ndarray]:
+    points: list[tuple[float, float, float]] = []
+    offsets, types, subtypes, ids = [0], [], [], []
+    for feature in features:
+        kind = feature.WhichOneof("feature_data")
+        if kind not in _FEATURE_KINDS:
+            continue
+        xyz = _feature_points(feature, kind)
+        if not xyz:
+            continue
+        points.extend(xyz)
+        offsets.append(len(points))
+        types.append(_FEATURE_KINDS[kind])
+        subtypes.append(getattr(feature, kind).type if kind in _SUBTYPED else 0)
+        ids.append(feature.id)
+    return {
+        "road_points": np.array(points, np.float32).reshape(-1, 3),
+        "road_offsets": np.array(offsets, np.int32),
+        "road_type": np.array(types, np.int8),
+        "road_subtype": np.array(subtypes, np.int8),
+        "road_id": np.array(ids, np.int64),
+    }
+
+
+_SUBTYPED = ("lane", "road_line", "road_edge")
+
+
+# ----------------------------------------------------------------------------- traffic lights
+
+
+def _traffic_lights(proto: scenario_pb2.Scenario, steps: int, where: str) -> dict:
+    dynamic = proto.dynamic_map_states
+    if len(dynamic) not in (0, steps):
+        raise SourceError(f"{where}: dynamic_map_states has {len(dynamic)} steps, "
+                          f"expected {steps}")
+    row: dict[int, int] = {}
+    stop_points: list[tuple[float, float, float]] = []
+    reports: list[tuple[int, int, int]] = []
+    for t, state in enumerate(dynamic):
+        for lane_state in state.lane_states:
+            lane = lane_state.lane
+            if lane not in row:
+                row[lane] = len(row)
+                stop_points.append(None)
+            if stop_points[row[lane]] is None and lane_state.HasField("stop_point"):
+                p = lane_state.stop_point
+                stop_points[row[lane]] = (p.x, p.y, p.z)
+            reports.append((row[lane], t, lane_state.state))
+    tl_state = np.zeros((len(row), steps), np.int8)
+    if reports:
+        r, t, s = np.array(reports, np.int64).T
+        tl_state[r, t] = s
+    return {
+        "tl_lane_id": np.array(list(row), np.int64),
+        "tl_state": tl_state,
+        "tl_stop_point": np.array([p or (0.0, 0.0, 0.0) for p in stop_points],
+                                  np.float32).reshape(-1, 3),
+    }

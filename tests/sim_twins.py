@@ -1,0 +1,143 @@
+"""Slow, obvious numpy twins of the simulator's numba kernels, for equivalence tests.
+
+Each twin computes the same thing as its kernel by a different, plainer route (corner
+projections instead of half-extents, dicts of lists instead of CSR, per-row Python loops).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+# ----------------------------------------------------------------------------- geometry
+
+
+def corners_np(x, y, heading, length, width) -> np.ndarray:
+    """Corners [4, 2] counter-clockwise from front-left."""
+    local = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]) * [length, width]
+    rot = np.array([[np.cos(heading), -np.sin(heading)], [np.sin(heading), np.cos(heading)]])
+    return local @ rot.T + [x, y]
+
+
+def boxes_overlap_np(b1, b2) -> bool:
+    """SAT by projecting all 8 corners on the 4 edge normals."""
+    c1, c2 = corners_np(*b1), corners_np(*b2)
+    for corners in (c1, c2):
+        for k in range(2):
+            edge = corners[(k + 1) % 4] - corners[k]
+            axis = np.array([-edge[1], edge[0]])
+            p1, p2 = c1 @ axis, c2 @ axis
+            if p1.max() < p2.min() or p2.max() < p1.min():
+                return False
+    return True
+
+
+def segments_intersect_np(p, q) -> bool:
+    """Segment intersection by solving p0 + t (p1 - p0) = q0 + u (q1 - q0), collinear by overlap."""
+    p0, p1, q0, q1 = np.array(p[:2]), np.array(p[2:]), np.array(q[:2]), np.array(q[2:])
+    r, s = p1 - p0, q1 - q0
+    denom = r[0] * s[1] - r[1] * s[0]
+    qp = q0 - p0
+    if denom == 0:
+        if qp[0] * r[1] - qp[1] * r[0] != 0:
+            return False
+        rr = r @ r
+        if rr == 0:
+            return bool(np.allclose(p0, q0)) if (s @ s) == 0 else segments_intersect_np(q, p)
+        t0, t1 = sorted([(qp @ r) / rr, ((q1 - p0) @ r) / rr])
+        return t1 >= 0 and t0 <= 1
+    t = (qp[0] * s[1] - qp[1] * s[0]) / denom
+    u = (qp[0] * r[1] - qp[1] * r[0]) / denom
+    return 0 <= t <= 1 and 0 <= u <= 1
+
+
+def box_edge_crosses_segment_np(box, seg) -> bool:
+    c = corners_np(*box)
+    return any(segments_intersect_np([*c[k], *c[(k + 1) % 4]], seg) for k in range(4))
+
+
+def grid_np(seg, origin_x, origin_y, cell_m, nx, ny, by_midpoint) -> dict[int, list[int]]:
+    """cell -> segment indices, by testing every cell against every segment's cell range."""
+    out: dict[int, list[int]] = {c: [] for c in range(nx * ny)}
+
+    def cell(x, y):
+        ix = int(np.clip(np.floor((x - origin_x) / cell_m), 0, nx - 1))
+        iy = int(np.clip(np.floor((y - origin_y) / cell_m), 0, ny - 1))
+        return ix, iy
+
+    for k, (x0, y0, x1, y1) in enumerate(seg):
+        if by_midpoint:
+            lo = hi = cell((x0 + x1) / 2, (y0 + y1) / 2)
+        else:
+            lo, hi = cell(min(x0, x1), min(y0, y1)), cell(max(x0, x1), max(y0, y1))
+        for iy in range(ny):
+            for ix in range(nx):
+                if lo[0] <= ix <= hi[0] and lo[1] <= iy <= hi[1]:
+                    out[iy * nx + ix].append(k)
+    return out
+
+
+def decimate_np(px, py, tolerance_m, max_length_m) -> np.ndarray:
+    """Greedy chord simplification, written with vectorised distance checks."""
+    n = len(px)
+    keep = np.zeros(n, bool)
+    keep[[0, n - 1]] = True
+    pts = np.stack([px, py], 1).astype(np.float64)
+    anchor = 0
+    while anchor < n - 1:
+        best = anchor + 1
+        for j in range(anchor + 2, n):
+            chord = pts[j] - pts[anchor]
+            length = np.hypot(*chord)
+            if length > max_length_m:
+                break
+            mid = pts[anchor + 1:j] - pts[anchor]
+            if length == 0:
+                dist = np.hypot(mid[:, 0], mid[:, 1])
+            else:
+                dist = np.abs(chord[0] * mid[:, 1] - chord[1] * mid[:, 0]) / length
+            if (dist > tolerance_m).any():
+                break
+            best = j
+        keep[best] = True
+        anchor = best
+    return keep
+
+
+# ----------------------------------------------------------------------------- dynamics
+
+
+def delta_local_forward_np(x, y, psi, action, prev_dx, dt_s=0.1, max_accel_mps2=8.0,
+                           max_slip_rad=0.7):
+    """Vectorised delta-local step; returns (x, y, psi, vx, vy, dx_exec, dy_exec)."""
+    dx, dy, dpsi = (np.asarray(action)[..., k] for k in range(3))
+    dv = max_accel_mps2 * dt_s  # the speed change allowed in one step
+    speed = np.clip(dx / dt_s, prev_dx / dt_s - dv, prev_dx / dt_s + dv)
+    dx = speed * dt_s
+    dy = np.clip(dy, -np.abs(dx) * np.tan(max_slip_rad), np.abs(dx) * np.tan(max_slip_rad))
+    rot = np.array([[np.cos(psi), -np.sin(psi)], [np.sin(psi), np.cos(psi)]])
+    world = np.einsum("ij...,j...->i...", rot, np.array([dx, dy]))
+    return (x + world[0], y + world[1], wrap(psi + dpsi), world[0] / dt_s, world[1] / dt_s,
+            dx, dy)
+
+
+def delta_local_inverse_np(x0, y0, psi0, x1, y1, psi1):
+    rot_t = np.array([[np.cos(psi0), np.sin(psi0)], [-np.sin(psi0), np.cos(psi0)]])
+    local = np.einsum("ij...,j...->i...", rot_t, np.array([x1 - x0, y1 - y0]))
+    return local[0], local[1], wrap(psi1 - psi0)
+
+
+def bicycle_forward_np(x, y, psi, speed, accel, curvature, dt_s=0.1, max_speed_mps=40.0):
+    new_speed = np.clip(speed + accel * dt_s, -max_speed_mps, max_speed_mps)
+    distance = (speed + new_speed) / 2 * dt_s  # constant acceleration: mean speed times time
+    nx, ny = x + np.cos(psi) * distance, y + np.sin(psi) * distance
+    return nx, ny, wrap(psi + curvature * distance), (nx - x) / dt_s, (ny - y) / dt_s, new_speed
+
+
+def snap_np(v, low, high, n):
+    centres = np.linspace(low, high, n)
+    return int(np.argmin(np.abs(centres - np.clip(v, low, high))))

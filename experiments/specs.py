@@ -1,0 +1,169 @@
+"""Experiment specs: frozen pydantic models, every field described, loadable from TOML or YAML.
+
+A run stores its resolved spec (`model_dump()`), so a spec plus a seed names what was run;
+`spec_hash` gives a stable digest used to recognise finished sweep cells.
+
+Presets:
+- network presets for the RL policy: `paper` (DESIGN section 6, ~650k parameters) and `cpu`
+  (narrower shared trunk and LSTM, for this 2-core CPU);
+- PPO presets: `paper` (the paper's GPU hyperparameters: 20B steps, batch 524,288) and `cpu`
+  (the same algorithm scaled down: batch 16,384, minibatch 4,096, named so in every run).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+from typing import Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from sim.errors import SpicedError
+
+Device = Literal["auto", "cpu", "cuda"]
+NetworkPreset = Literal["cpu", "paper"]
+CoPlayers = Literal["self-play", "human-replay"]
+
+
+class SpecError(SpicedError):
+    """A spec file is missing, unreadable, or has invalid or unknown fields."""
+
+
+class FrozenSpec(BaseModel):
+    """Base of every spec: immutable, unknown fields rejected."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class BCSpec(FrozenSpec):
+    """Behavioural cloning of SDC demonstrations (DESIGN section 5)."""
+
+    seed: int = Field(0, description="Seed of initialisation, the validation split and batching.")
+    width: int = Field(128, ge=8, description="Hidden width of each per-stream encoder MLP.")
+    hidden: int = Field(512, ge=8, description="Width of the two shared layers after pooling.")
+    learning_rate: float = Field(1e-4, gt=0, description="Adam learning rate.")
+    batch_size: int = Field(2048, ge=1, description="Samples per gradient step.")
+    max_epochs: int = Field(200, ge=1, description="Upper bound on passes over the training part.")
+    patience: int = Field(10, ge=1, description="Epochs without validation improvement to stop.")
+    val_fraction: float = Field(0.1, gt=0, lt=1,
+                                description="Share of demonstration scenarios held out for "
+                                            "validation (split by scenario, not by step).")
+    device: Device = Field("auto", description="auto = CUDA when present, else CPU.")
+
+
+class PPOSpec(FrozenSpec):
+    """Self-play PPO with a KL penalty toward a frozen BC anchor (DESIGN section 6)."""
+
+    network: NetworkPreset = Field("cpu", description="RL network preset (see policy.py).")
+    total_steps: int = Field(2_000_000, ge=1,
+                             description="Agent transitions to train on (every controlled agent "
+                                         "counts once per environment step).")
+    num_agents: int = Field(512, ge=1,
+                            description="Target number of controlled agents across worlds.")
+    horizon: int = Field(32, ge=1, description="Rollout steps per update (BPTT length).")
+    minibatch_size: int = Field(4096, ge=1, description="Transitions per minibatch.")
+    update_epochs: int = Field(1, ge=1, description="Passes over each rollout batch.")
+    learning_rate: float = Field(4.26e-3, gt=0, description="Adam learning rate at the start.")
+    anneal_lr: bool = Field(True, description="Anneal the learning rate linearly to zero.")
+    adam_betas: tuple[float, float] = Field((0.9, 0.999), description="Adam betas.")
+    adam_eps: float = Field(1e-8, gt=0, description="Adam epsilon.")
+    clip_coef: float = Field(0.2, gt=0, description="PPO ratio clip epsilon.")
+    value_clip: float = Field(0.2, gt=0, description="Value-function clip around old values.")
+    entropy_coef: float = Field(0.001, ge=0, description="Entropy bonus weight c_H.")
+    value_coef: float = Field(2.0, ge=0, description="Value loss weight c_v.")
+    kl_coef: float = Field(0.0, ge=0,
+                           description="lambda, weight of KL(anchor || policy); 0.075 in the "
+                                       "paper, 0 = unregularised self-play.")
+    gamma: float = Field(0.99, gt=0, le=1, description="Discount factor.")
+    gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda.")
+    max_grad_norm: float = Field(1.0, gt=0, description="Global gradient-norm clip.")
+    episode_steps: int = Field(91, ge=2, description="Self-play episode length in steps.")
+    co_players: CoPlayers = Field("self-play",
+                                  description="self-play: the policy drives every controllable "
+                                              "agent; human-replay: the SDC only, others logged.")
+    train_scenarios: int | None = Field(None, ge=1,
+                                        description="Use only the first N training scenarios "
+                                                    "(map-scaling); None = all.")
+    checkpoint_every: int = Field(50, ge=1, description="Updates between checkpoints.")
+    seed: int = Field(0, description="Seed of initialisation, scenario sampling and actions.")
+    device: Device = Field("auto", description="auto = CUDA when present, else CPU.")
+
+    @property
+    def batch_size(self) -> int:
+        """Transitions per update: agents x horizon."""
+        return self.num_agents * self.horizon
+
+
+PPO_PRESETS: dict[str, dict] = {
+    "cpu": {"network": "cpu", "num_agents": 512, "horizon": 32, "minibatch_size": 4096},
+    # The paper's batch of 524,288 transitions at horizon 32 means 16,384 agents per update.
+    "paper": {"network": "paper", "total_steps": 20_000_000_000, "num_agents": 16384,
+              "horizon": 32, "minibatch_size": 32768, "episode_steps": 91},
+}
+
+
+def ppo_preset(name: str, **overrides) -> PPOSpec:
+    """A PPO spec from a named preset with field overrides (validated)."""
+    if name not in PPO_PRESETS:
+        raise SpecError(f"unknown PPO preset {name!r}; choose one of {', '.join(PPO_PRESETS)}")
+    return build_spec(PPOSpec, {**PPO_PRESETS[name], **overrides})
+
+
+SpecT = TypeVar("SpecT", bound=FrozenSpec)
+
+
+def build_spec(cls: type[SpecT], values: dict) -> SpecT:
+    """Validate a dict into a spec; pydantic errors become one clear line."""
+    try:
+        return cls(**values)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or cls.__name__
+        raise SpecError(f"{cls.__name__}: {where}: {first['msg']}") from exc
+
+
+def load_spec(path: str | Path, cls: type[SpecT]) -> SpecT:
+    """Read a spec from a .toml, .yaml/.yml or .json file."""
+    path = Path(path)
+    if not path.is_file():
+        raise SpecError(f"spec file {path} does not exist")
+    try:
+        text = path.read_text()
+        if path.suffix == ".toml":
+            values = tomllib.loads(text)
+        elif path.suffix in (".yaml", ".yml"):
+            import yaml
+
+            values = yaml.safe_load(text) or {}
+        elif path.suffix == ".json":
+            values = json.loads(text)
+        else:
+            raise SpecError(f"{path}: spec files are .toml, .yaml, .yml or .json")
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise SpecError(f"cannot parse spec {path}: {exc}") from exc
+    except Exception as exc:  # yaml's errors do not share a base with ValueError
+        if type(exc).__module__.startswith("yaml"):
+            raise SpecError(f"cannot parse spec {path}: {' '.join(str(exc).split())}") from exc
+        raise
+    if not isinstance(values, dict):
+        raise SpecError(f"{path}: a spec file holds a table of fields")
+    return build_spec(cls, values)
+
+
+def spec_hash(spec: FrozenSpec) -> str:
+    """Stable 16-hex digest of a spec's resolved fields (key order does not matter)."""
+    payload = json.dumps(spec.model_dump(mode="json"), sort_keys=True)
+    return hashlib.sha256(f"{type(spec).__name__}:{payload}".encode()).hexdigest()[:16]
+
+
+def resolve_device(device: Device) -> str:
+    """'auto' -> 'cuda' when available, else 'cpu'; asking for CUDA without one is an error."""
+    import torch
+
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise SpecError("device 'cuda' requested but CUDA is not available")
+    return device

@@ -1,0 +1,181 @@
+"""Policy networks: per-stream encoders, the BC anchor network and the recurrent actor-critic.
+
+Observations are flat vectors [B, D] whose slices come from the simulator's observation layout
+(`ObsSlices`): an ego block, `num_partners` partner rows of `partner_dim` features and
+`num_roads` road rows of `road_dim` features, the road row's last feature being its class
+(0 lane, 1 road line, 2 road edge), one-hot encoded over `ROAD_CLASSES` here. Zero-padded rows
+(absent partners or roads) are masked out of the max-pool.
+
+Actions are factorised: one categorical head per action axis (e.g. 51 x 51 x 127 bins).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+ROAD_CLASSES = 7
+
+
+@dataclass(frozen=True)
+class ObsSlices:
+    """Where each stream lives in the flat observation."""
+
+    ego_dim: int
+    num_partners: int
+    partner_dim: int
+    num_roads: int
+    road_dim: int
+
+    @property
+    def partners_start(self) -> int:
+        return self.ego_dim
+
+    @property
+    def roads_start(self) -> int:
+        return self.ego_dim + self.num_partners * self.partner_dim
+
+    @property
+    def obs_dim(self) -> int:
+        return self.roads_start + self.num_roads * self.road_dim
+
+    @classmethod
+    def from_layout(cls, layout: Mapping) -> ObsSlices:
+        """From the simulator's layout dict (keys ego_dim, num_partners, partner_dim, ...)."""
+        return cls(**{k: int(layout[k]) for k in
+                      ("ego_dim", "num_partners", "partner_dim", "num_roads", "road_dim")})
+
+    def split(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """[B, D] -> ego [B, E], partners [B, N_p, F_p], roads [B, N_r, F_r]."""
+        ego = obs[:, : self.ego_dim]
+        partners = obs[:, self.partners_start : self.roads_start]
+        roads = obs[:, self.roads_start : self.obs_dim]
+        return (ego, partners.reshape(-1, self.num_partners, self.partner_dim),
+                roads.reshape(-1, self.num_roads, self.road_dim))
+
+
+def stream_mlp(in_dim: int, width: int) -> nn.Sequential:
+    """Linear - LayerNorm - ReLU - Linear, the per-stream encoder of DESIGN section 5."""
+    return nn.Sequential(nn.Linear(in_dim, width), nn.LayerNorm(width), nn.ReLU(),
+                         nn.Linear(width, width))
+
+
+def masked_max(features: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+    """Max over rows [B, N, W] where `present` [B, N]; zeros when no row is present."""
+    filled = features.masked_fill(~present[..., None], float("-inf"))
+    pooled = filled.max(dim=1).values
+    return torch.where(torch.isfinite(pooled), pooled, torch.zeros_like(pooled))
+
+
+class Encoders(nn.Module):
+    """Ego, partner and road encoders; partners and roads max-pooled; output [B, 3 * width]."""
+
+    def __init__(self, slices: ObsSlices, width: int):
+        super().__init__()
+        self.slices = slices
+        self.ego = stream_mlp(slices.ego_dim, width)
+        self.partner = stream_mlp(slices.partner_dim, width)
+        self.road = stream_mlp(slices.road_dim - 1 + ROAD_CLASSES, width)
+        self.out_dim = 3 * width
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        ego, partners, roads = self.slices.split(obs)
+        partner_present = partners.abs().sum(dim=-1) > 0
+        road_present = roads.abs().sum(dim=-1) > 0
+        road_class = roads[..., -1].round().long().clamp(0, ROAD_CLASSES - 1)
+        road_in = torch.cat([roads[..., :-1],
+                             nn.functional.one_hot(road_class, ROAD_CLASSES).to(roads.dtype)], -1)
+        return torch.cat([
+            self.ego(ego),
+            masked_max(self.partner(partners), partner_present),
+            masked_max(self.road(road_in), road_present),
+        ], dim=-1)
+
+
+class BCNetwork(nn.Module):
+    """The anchor: encoders (width 128) -> 512 -> 512 -> one linear head per action axis."""
+
+    def __init__(self, slices: ObsSlices, action_bins: Sequence[int], width: int = 128,
+                 hidden: int = 512):
+        super().__init__()
+        self.encoders = Encoders(slices, width)
+        self.trunk = nn.Sequential(nn.Linear(self.encoders.out_dim, hidden), nn.ReLU(),
+                                   nn.Linear(hidden, hidden), nn.ReLU())
+        self.heads = nn.ModuleList(nn.Linear(hidden, n) for n in action_bins)
+
+    def forward(self, obs: torch.Tensor) -> list[torch.Tensor]:
+        """obs [B, D] -> logits per head [B, K_h]."""
+        z = self.trunk(self.encoders(obs))
+        return [head(z) for head in self.heads]
+
+
+@dataclass(frozen=True)
+class RLNetworkPreset:
+    """Sizes of the recurrent actor-critic."""
+
+    encoder_width: int
+    shared: int
+    lstm: int
+
+
+RL_PRESETS = {
+    # DESIGN section 6: encoders 64, shared 3x64 -> 256 -> 256, LSTM 256.
+    "paper": RLNetworkPreset(encoder_width=64, shared=256, lstm=256),
+    # CPU preset: same encoders, shared trunk and LSTM shrunk to 128 (about 4x fewer LSTM FLOPs).
+    "cpu": RLNetworkPreset(encoder_width=64, shared=128, lstm=128),
+}
+
+
+class RecurrentActorCritic(nn.Module):
+    """Encoders -> shared MLP -> LSTM -> factorised actor heads and a value head.
+
+    Recurrent state is a pair (h, c) of [N, lstm]; `episode_start` [N] (1.0 at the first step of
+    an agent's episode) zeroes the state of those agents before the step, so memory never leaks
+    across episode boundaries.
+    """
+
+    def __init__(self, slices: ObsSlices, action_bins: Sequence[int], preset: str = "cpu"):
+        super().__init__()
+        sizes = RL_PRESETS[preset]
+        self.encoders = Encoders(slices, sizes.encoder_width)
+        self.shared = nn.Sequential(nn.Linear(self.encoders.out_dim, sizes.shared), nn.ReLU(),
+                                    nn.Linear(sizes.shared, sizes.shared), nn.ReLU())
+        self.lstm = nn.LSTMCell(sizes.shared, sizes.lstm)
+        self.actor = nn.ModuleList(nn.Linear(sizes.lstm, n) for n in action_bins)
+        self.critic = nn.Linear(sizes.lstm, 1)
+        self.lstm_size = sizes.lstm
+
+    def initial_state(self, n: int, device: torch.device | str = "cpu"):
+        zeros = torch.zeros(n, self.lstm_size, device=device)
+        return zeros, zeros.clone()
+
+    def step(self, obs: torch.Tensor, state, episode_start: torch.Tensor):
+        """One step for N agents: obs [N, D] -> (logits per head [N, K_h], value [N], state)."""
+        keep = (1.0 - episode_start)[:, None]
+        h, c = self.lstm(self.shared(self.encoders(obs)), (state[0] * keep, state[1] * keep))
+        return [head(h) for head in self.actor], self.critic(h).squeeze(-1), (h, c)
+
+    def unroll(self, obs: torch.Tensor, state, episode_starts: torch.Tensor):
+        """A sequence: obs [T, N, D], starts [T, N] -> logits [T, N, K_h] per head, values [T, N].
+
+        The encoders and shared trunk run once over all T x N observations; only the LSTM cell
+        loops over time.
+        """
+        steps, n = obs.shape[:2]
+        x = self.shared(self.encoders(obs.reshape(steps * n, -1))).reshape(steps, n, -1)
+        h, c = state
+        outputs = []
+        for t in range(steps):
+            keep = (1.0 - episode_starts[t])[:, None]
+            h, c = self.lstm(x[t], (h * keep, c * keep))
+            outputs.append(h)
+        hs = torch.stack(outputs).reshape(steps * n, -1)
+        logits = [head(hs).reshape(steps, n, -1) for head in self.actor]
+        return logits, self.critic(hs).reshape(steps, n), (h, c)
+
+
+def parameter_count(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())

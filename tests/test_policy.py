@@ -1,0 +1,78 @@
+"""Networks: pooling ignores padding and order, LSTM state resets at episode starts."""
+
+from __future__ import annotations
+
+import torch
+
+from experiments.policy import (
+    BCNetwork,
+    ObsSlices,
+    RecurrentActorCritic,
+    masked_max,
+    parameter_count,
+)
+
+SLICES = ObsSlices(ego_dim=11, num_partners=5, partner_dim=7, num_roads=6, road_dim=7)
+BINS = (5, 5, 9)
+
+
+def _obs(n: int, partners: int = 3, roads: int = 4) -> torch.Tensor:
+    torch.manual_seed(0)
+    obs = torch.zeros(n, SLICES.obs_dim)
+    obs[:, :11] = torch.randn(n, 11)
+    p = obs[:, SLICES.partners_start : SLICES.roads_start].view(n, 5, 7)
+    p[:, :partners] = torch.randn(n, partners, 7)
+    r = obs[:, SLICES.roads_start :].view(n, 6, 7)
+    r[:, :roads, :6] = torch.randn(n, roads, 6)
+    r[:, :roads, 6] = torch.randint(0, 3, (n, roads)).float()
+    return obs
+
+
+def test_masked_max():
+    x = torch.tensor([[[1.0, -5.0], [3.0, -1.0], [100.0, 100.0]]])
+    present = torch.tensor([[True, True, False]])
+    torch.testing.assert_close(masked_max(x, present), torch.tensor([[3.0, -1.0]]))
+    torch.testing.assert_close(masked_max(x, torch.zeros_like(present)), torch.zeros(1, 2))
+
+
+def test_bc_output_ignores_partner_order_and_padding():
+    net = BCNetwork(SLICES, BINS, width=16, hidden=32).eval()
+    obs = _obs(4)
+    shuffled = obs.clone()
+    p = shuffled[:, SLICES.partners_start : SLICES.roads_start].view(4, 5, 7)
+    p[:, [0, 1, 2]] = p[:, [2, 0, 1]].clone()
+    for a, b in zip(net(obs), net(shuffled), strict=True):
+        torch.testing.assert_close(a, b)
+    assert [t.shape for t in net(obs)] == [(4, 5), (4, 5), (4, 9)]
+
+
+def test_paper_sizes():
+    full = ObsSlices(11, 31, 7, 128, 7)
+    assert full.obs_dim == 1124
+    assert 600_000 < parameter_count(BCNetwork(full, (51, 51, 127))) < 800_000
+    assert 600_000 < parameter_count(RecurrentActorCritic(full, (51, 51, 127), "paper")) < 750_000
+    assert parameter_count(RecurrentActorCritic(full, (51, 51, 127), "cpu")) < 250_000
+
+
+def test_unroll_equals_stepping_and_resets_at_episode_start():
+    torch.manual_seed(1)
+    net = RecurrentActorCritic(SLICES, BINS, "cpu")
+    steps, n = 5, 3
+    obs = torch.stack([_obs(n) + 0.1 * t for t in range(steps)])
+    starts = torch.zeros(steps, n)
+    starts[3, 1] = 1.0
+    state = (torch.randn(n, net.lstm_size), torch.randn(n, net.lstm_size))
+    logits, values, final = net.unroll(obs, state, starts)
+    s = state
+    for t in range(steps):
+        step_logits, step_value, s = net.step(obs[t], s, starts[t])
+        torch.testing.assert_close(step_value, values[t])
+        for a, b in zip(step_logits, logits, strict=True):
+            torch.testing.assert_close(a, b[t])
+    torch.testing.assert_close(s[0], final[0])
+    # After the reset at t=3, agent 1's outputs do not depend on its state before the reset.
+    other = (state[0].clone(), state[1].clone())
+    other[0][1] += 5.0
+    _, values_other, _ = net.unroll(obs, other, starts)
+    assert not torch.allclose(values_other[:3, 1], values[:3, 1])
+    torch.testing.assert_close(values_other[3:, 1], values[3:, 1])

@@ -199,9 +199,10 @@ def _state_matrix(tracks: list, steps: int) -> np.ndarray:
 def _sizes(boxes: np.ndarray, valid: np.ndarray) -> dict[str, np.ndarray]:
     """Median box size over valid steps, [A] each (0 for a never-valid agent)."""
     masked = np.where(valid[..., None], boxes, np.nan)
-    with np.errstate(all="ignore"):
-        median = np.nanmedian(masked, axis=1) if masked.size else np.zeros((0, 3))
-    median = np.nan_to_num(median, nan=0.0).astype(np.float32).reshape(-1, 3)
+    # A never-valid agent gets zeros (not an all-NaN median).
+    masked[~valid.any(axis=1)] = 0.0
+    median = np.nanmedian(masked, axis=1) if masked.size else np.zeros((0, 3))
+    median = median.astype(np.float32).reshape(-1, 3)
     return {"length": median[:, 0].copy(), "width": median[:, 1].copy(),
             "height": median[:, 2].copy()}
 

@@ -1,0 +1,240 @@
+"""WOMD importer on the two real Scenario shards in ../shared/data/womd (skipped without them).
+
+Expected numbers are the ones published in ../shared/data/README.md; every value compared with
+them is computed from the files.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim.errors import ScenarioError, SourceError
+from sim.protos import scenario_pb2
+from sim.scenario import AgentType, RoadType
+from sim.store import ScenarioStore, write_store
+from sim.tfrecord import TFRecordError, read_records, write_records
+from sim.womd import convert_record, parse_scenario, read_womd_file, scenario_from_proto
+
+WOMD = Path(__file__).resolve().parents[2] / "shared" / "data" / "womd"
+ONE = WOMD / "motion_data_one_scenario.tfrecord"
+INPUT = WOMD / "womd_scenario_input.tfrecord"
+
+pytestmark = [pytest.mark.shared_data,
+              pytest.mark.skipif(not WOMD.is_dir(), reason="../shared/data/womd is absent")]
+
+# From ../shared/data/README.md.
+PUBLISHED = {
+    ONE.name: dict(scenario_id="637f20cafde22ff8", steps=91, tracks=83, vehicles=70,
+                   pedestrians=10, cyclists=3, sdc=82, map_features=301, signals=True),
+    INPUT.name: dict(scenario_id="ee519cf571686d19", steps=91, tracks=257, vehicles=189,
+                     pedestrians=68, cyclists=0, sdc=256, map_features=None, signals=False),
+}
+_KINDS = {"lane": RoadType.LANE, "road_line": RoadType.ROAD_LINE,
+          "road_edge": RoadType.ROAD_EDGE, "stop_sign": RoadType.STOP_SIGN,
+          "crosswalk": RoadType.CROSSWALK, "speed_bump": RoadType.SPEED_BUMP,
+          "driveway": RoadType.DRIVEWAY}
+
+
+def _proto(path: Path) -> scenario_pb2.Scenario:
+    return parse_scenario(next(read_records(path)))
+
+
+@pytest.fixture(scope="module")
+def imported():
+    return {p.name: list(read_womd_file(p)) for p in (ONE, INPUT)}
+
+
+@pytest.mark.parametrize("name", [ONE.name, INPUT.name])
+def test_tracks_match_the_published_numbers(imported, name):
+    (s,) = imported[name]
+    want = PUBLISHED[name]
+    assert s.scenario_id == want["scenario_id"] and s.source == "womd"
+    assert (s.num_steps, s.num_agents, s.sdc_index) == (want["steps"], want["tracks"], want["sdc"])
+    assert s.count_agents(AgentType.VEHICLE) == want["vehicles"]
+    assert s.count_agents(AgentType.PEDESTRIAN) == want["pedestrians"]
+    assert s.count_agents(AgentType.CYCLIST) == want["cyclists"]
+    assert s.current_time_index == 10 and s.dt_s == pytest.approx(0.1)
+    # The SDC is logged at every step.
+    assert s.valid[s.sdc_index].all() and s.agent_type[s.sdc_index] == AgentType.VEHICLE
+
+
+@pytest.mark.parametrize("name", [ONE.name, INPUT.name])
+def test_map_features_and_signals_match_the_file(imported, name):
+    (s,) = imported[name]
+    proto = _proto(WOMD / name)
+    by_kind = Counter(_KINDS[f.WhichOneof("feature_data")] for f in proto.map_features)
+    assert {t: s.count_roads(t) for t in RoadType} == {t: by_kind.get(t, 0) for t in RoadType}
+    if PUBLISHED[name]["map_features"] is not None:
+        assert s.num_roads == PUBLISHED[name]["map_features"]
+    lanes = {ls.lane for d in proto.dynamic_map_states for ls in d.lane_states}
+    assert set(s.tl_lane_id.tolist()) == lanes
+    assert bool(lanes) == PUBLISHED[name]["signals"]
+    assert s.tl_state.shape == (len(lanes), s.num_steps)
+    # Every lane a signal controls exists as a lane polyline.
+    assert set(s.tl_lane_id.tolist()) <= set(s.road_id[s.road_type == RoadType.LANE].tolist())
+
+
+def test_signal_states_per_step_match_the_messages(imported):
+    (s,) = imported[ONE.name]
+    proto = _proto(ONE)
+    row = {lane: i for i, lane in enumerate(s.tl_lane_id.tolist())}
+    reports = 0
+    for t, dynamic in enumerate(proto.dynamic_map_states):
+        for ls in dynamic.lane_states:
+            assert s.tl_state[row[ls.lane], t] == ls.state
+            reports += 1
+    assert reports == 12 * 91
+    assert set(np.unique(s.tl_state).tolist()) > {0}
+
+
+def test_track_states_subtypes_and_geometry(imported):
+    (s,) = imported[ONE.name]
+    proto = _proto(ONE)
+    track = proto.tracks[s.sdc_index]
+    state = track.states[40]
+    assert s.agent_id[s.sdc_index] == track.id
+    assert s.x[s.sdc_index, 40] == np.float32(state.center_x)
+    assert s.heading[s.sdc_index, 40] == np.float32(state.heading)
+    assert s.vy[s.sdc_index, 40] == np.float32(state.velocity_y)
+    for r, feature in enumerate(proto.map_features):
+        kind = feature.WhichOneof("feature_data")
+        assert s.road_id[r] == feature.id
+        points = s.polyline(r)
+        if kind in ("lane", "road_line", "road_edge"):
+            assert s.road_subtype[r] == getattr(feature, kind).type
+            assert len(points) == len(getattr(feature, kind).polyline)
+        elif kind == "stop_sign":
+            p = feature.stop_sign.position
+            assert points.tolist() == [np.float32([p.x, p.y, p.z]).tolist()]
+        else:
+            polygon = getattr(feature, kind).polygon
+            assert len(points) == len(polygon) + 1 and (points[0] == points[-1]).all()
+
+
+def test_indices_and_goals(imported):
+    (s,) = imported[INPUT.name]
+    proto = _proto(INPUT)
+    assert s.tracks_to_predict.tolist() == [p.track_index for p in proto.tracks_to_predict]
+    ids = [t.id for t in proto.tracks]
+    assert s.objects_of_interest.tolist() == [ids.index(i) for i in proto.objects_of_interest]
+    last = s.num_steps - 1 - np.argmax(s.valid[:, ::-1], axis=1)
+    a = s.sdc_index
+    assert s.goal[a].tolist() == [s.x[a, last[a]], s.y[a, last[a]]]
+
+
+def test_dropped_tracks_shift_indices_and_keep_ids(imported):
+    (original,) = imported[ONE.name]
+    proto = _proto(ONE)
+    shifted = scenario_pb2.Scenario()
+    shifted.CopyFrom(proto)
+    del shifted.tracks[:]
+    other = scenario_pb2.Track(id=9999, object_type=scenario_pb2.Track.TYPE_OTHER)
+    other.states.extend(proto.tracks[0].states)
+    shifted.tracks.extend([other, *proto.tracks])
+    shifted.sdc_track_index = proto.sdc_track_index + 1
+    for p in shifted.tracks_to_predict:
+        p.track_index += 1
+    s = scenario_from_proto(shifted).validate()
+    assert s.num_agents == original.num_agents and 9999 not in s.agent_id
+    assert s.sdc_index == original.sdc_index
+    assert s.tracks_to_predict.tolist() == original.tracks_to_predict.tolist()
+    assert (s.x == original.x).all() and (s.agent_id == original.agent_id).all()
+    # Dropping the SDC's own track leaves no SDC rather than pointing at another agent.
+    shifted.tracks[shifted.sdc_track_index].object_type = scenario_pb2.Track.TYPE_OTHER
+    assert scenario_from_proto(shifted).sdc_index == -1
+
+
+def test_store_round_trip_is_exact(imported, tmp_path):
+    scenarios = imported[ONE.name] + imported[INPUT.name]
+    write_store(scenarios, tmp_path / "store")
+    store = ScenarioStore(tmp_path / "store")
+    back = {s.scenario_id: s for s in store.read([s.scenario_id for s in scenarios])}
+    for s in scenarios:
+        assert back[s.scenario_id].equals(s)
+
+
+# ----------------------------------------------------------------------------- bad input
+
+
+def _rewrite(tmp_path: Path, edit, name: str = "bad.tfrecord") -> Path:
+    proto = _proto(ONE)
+    edit(proto)
+    path = tmp_path / name
+    write_records(path, [proto.SerializeToString()])
+    return path
+
+
+def test_truncated_and_corrupted_copies_fail_with_file_and_reason(tmp_path):
+    data = ONE.read_bytes()
+    truncated = tmp_path / "truncated.tfrecord"
+    truncated.write_bytes(data[: len(data) // 2])
+    corrupted = tmp_path / "corrupted.tfrecord"
+    flipped = bytearray(data)
+    flipped[len(data) // 2] ^= 0x01
+    corrupted.write_bytes(bytes(flipped))
+    for path, fragment in ((truncated, "truncated payload"), (corrupted, "CRC32C mismatch")):
+        with pytest.raises(TFRecordError) as info:
+            list(read_womd_file(path))
+        assert fragment in str(info.value) and str(path) in str(info.value)
+
+
+def test_a_record_that_is_not_a_scenario_message(tmp_path):
+    path = tmp_path / "garbage.tfrecord"
+    record = next(read_records(ONE))
+    write_records(path, [record[: len(record) // 3]])
+    with pytest.raises(SourceError, match="not a WOMD Scenario message") as info:
+        list(read_womd_file(path))
+    assert str(path) in str(info.value) and "record 0" in str(info.value)
+
+
+def _set_state(proto, field: str, value) -> None:
+    setattr(proto.tracks[3].states[20], field, value)
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf])
+def test_non_finite_valid_state_names_file_and_scenario(tmp_path, value):
+    path = _rewrite(tmp_path, lambda p: _set_state(p, "center_x", value))
+    with pytest.raises(ScenarioError) as info:
+        list(read_womd_file(path))
+    message = str(info.value)
+    assert str(path) in message and "637f20cafde22ff8" in message and "non-finite x" in message
+
+
+def test_non_finite_invalid_state_is_kept(tmp_path):
+    def edit(p):
+        _set_state(p, "center_x", math.nan)
+        _set_state(p, "valid", False)
+    (s,) = read_womd_file(_rewrite(tmp_path, edit))
+    assert np.isnan(s.x[3, 20]) and not s.valid[3, 20]
+
+
+def test_no_valid_agent(tmp_path):
+    def edit(p):
+        for track in p.tracks:
+            for state in track.states:
+                state.valid = False
+    with pytest.raises(ScenarioError, match="no valid agent"):
+        list(read_womd_file(_rewrite(tmp_path, edit)))
+
+
+def test_tracks_of_unequal_length_are_refused(tmp_path):
+    path = _rewrite(tmp_path, lambda p: p.tracks[5].states.pop())
+    with pytest.raises(SourceError, match="states, expected 91"):
+        list(read_womd_file(path))
+
+
+def test_on_error_skips_bad_records_and_keeps_good_ones(tmp_path):
+    good = next(read_records(ONE))
+    other = next(read_records(INPUT))
+    path = tmp_path / "mixed.tfrecord"
+    write_records(path, [good, b"\x0a\xff", other])
+    errors = []
+    ids = [s.scenario_id for s in read_womd_file(path, on_error=errors.append)]
+    assert ids == ["637f20cafde22ff8", "ee519cf571686d19"]
+    assert len(errors) == 1 and "record 1" in str(errors[0])
+    assert convert_record(other, str(path), 2).scenario_id == "ee519cf571686d19"

@@ -1,0 +1,151 @@
+"""Behavioural cloning of human demonstrations: the anchor of spiced self-play.
+
+The anchor is a factorised categorical policy (one head per action axis) trained by negative
+log-likelihood with Adam, early-stopped on a validation part held out by scenario (so the
+validation score measures generalisation to unseen scenes, not to neighbouring steps).
+Metrics per head and averaged: top-1 accuracy, within-5-bins accuracy, NLL.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from experiments.policy import BCNetwork, ObsSlices
+from experiments.specs import BCSpec, resolve_device
+from experiments.tracking import Logger, NoOpLogger
+from sim.demos_io import Demonstrations, DemosError
+
+WITHIN_BINS = 5
+EVAL_BATCH = 8192
+
+
+@dataclass
+class BCResult:
+    """A trained anchor and how it was obtained."""
+
+    model: BCNetwork
+    best_epoch: int
+    epochs_run: int
+    train_metrics: dict[str, float]
+    val_metrics: dict[str, float]
+    history: list[dict[str, float]] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def split_by_scenario(scenario_ids: np.ndarray, val_fraction: float,
+                      seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row indices (train, val): whole scenarios go to validation, at least one each side."""
+    unique = np.unique(scenario_ids)
+    if unique.size < 2:
+        raise DemosError("BC needs demonstrations from at least 2 scenarios (train + validation)")
+    rng = np.random.default_rng(seed)
+    n_val = min(max(1, round(val_fraction * unique.size)), unique.size - 1)
+    val_ids = set(rng.permutation(unique)[:n_val])
+    is_val = np.array([sid in val_ids for sid in scenario_ids])
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val)
+
+
+def head_metrics(logits: Sequence[torch.Tensor], actions: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Summed (not averaged) NLL, top-1 hits and within-5-bin hits per head over a batch."""
+    out: dict[str, torch.Tensor] = {}
+    for h, head in enumerate(logits):
+        target = actions[:, h]
+        logp = torch.log_softmax(head, dim=-1)
+        out[f"nll_{h}"] = -logp.gather(1, target[:, None]).sum()
+        pred = head.argmax(dim=-1)
+        out[f"top1_{h}"] = (pred == target).sum()
+        out[f"within5_{h}"] = ((pred - target).abs() <= WITHIN_BINS).sum()
+    return out
+
+
+@torch.no_grad()
+def evaluate_bc(model: BCNetwork, obs: torch.Tensor, actions: torch.Tensor) -> dict[str, float]:
+    """Open-loop metrics on (obs, actions): per head and averaged over heads; NLL summed."""
+    model.eval()
+    totals: dict[str, float] = {}
+    for start in range(0, obs.shape[0], EVAL_BATCH):
+        batch = head_metrics(model(obs[start : start + EVAL_BATCH]),
+                             actions[start : start + EVAL_BATCH])
+        for k, v in batch.items():
+            totals[k] = totals.get(k, 0.0) + float(v)
+    n = max(1, obs.shape[0])
+    heads = len(model.heads)
+    metrics = {k: v / n for k, v in totals.items()}
+    metrics["nll"] = sum(metrics[f"nll_{h}"] for h in range(heads))
+    metrics["top1"] = float(np.mean([metrics[f"top1_{h}"] for h in range(heads)]))
+    metrics["within5"] = float(np.mean([metrics[f"within5_{h}"] for h in range(heads)]))
+    return metrics
+
+
+def _seed_everything(seed: int) -> torch.Generator:
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    return torch.Generator().manual_seed(seed)
+
+
+def train_bc(demos: Demonstrations, spec: BCSpec, slices: ObsSlices,
+             action_bins: Sequence[int], logger: Logger | None = None,
+             on_epoch: Callable[[dict[str, float]], None] | None = None) -> BCResult:
+    """Fit the anchor; early-stop on validation NLL; return the best model and its metrics."""
+    logger = logger or NoOpLogger()
+    if len(demos) == 0:
+        raise DemosError("the demonstration set is empty")
+    if demos.obs.shape[1] != slices.obs_dim:
+        raise DemosError(f"demonstrations have observations of {demos.obs.shape[1]} values, "
+                         f"the layout expects {slices.obs_dim}")
+    device = torch.device(resolve_device(spec.device))
+    generator = _seed_everything(spec.seed)
+    train_rows, val_rows = split_by_scenario(demos.scenario_id, spec.val_fraction, spec.seed)
+    obs = torch.from_numpy(demos.obs).to(device)
+    actions = torch.from_numpy(demos.action.astype(np.int64)).to(device)
+    model = BCNetwork(slices, action_bins, spec.width, spec.hidden).to(device)
+    optimiser = torch.optim.Adam(model.parameters(), lr=spec.learning_rate)
+    best = (float("inf"), 0, copy.deepcopy(model.state_dict()))
+    history: list[dict[str, float]] = []
+    start_time = time.perf_counter()
+    epoch = 0
+    for epoch in range(1, spec.max_epochs + 1):
+        train_loss = _train_epoch(model, optimiser, obs[train_rows], actions[train_rows],
+                                  spec.batch_size, generator)
+        val = evaluate_bc(model, obs[val_rows], actions[val_rows])
+        row = {"epoch": epoch, "train_nll": train_loss, "val_nll": val["nll"],
+               "val_top1": val["top1"], "val_within5": val["within5"]}
+        history.append(row)
+        logger.log_metrics(row, step=epoch)
+        if on_epoch:
+            on_epoch(row)
+        if val["nll"] < best[0]:
+            best = (val["nll"], epoch, copy.deepcopy(model.state_dict()))
+        elif epoch - best[1] >= spec.patience:
+            break
+    model.load_state_dict(best[2])
+    return BCResult(
+        model=model.cpu(), best_epoch=best[1], epochs_run=epoch,
+        train_metrics=evaluate_bc(model.cpu(), obs[train_rows].cpu(), actions[train_rows].cpu()),
+        val_metrics=evaluate_bc(model, obs[val_rows].cpu(), actions[val_rows].cpu()),
+        history=history, seconds=time.perf_counter() - start_time,
+    )
+
+
+def _train_epoch(model: BCNetwork, optimiser: torch.optim.Optimizer, obs: torch.Tensor,
+                 actions: torch.Tensor, batch_size: int, generator: torch.Generator) -> float:
+    model.train()
+    order = torch.randperm(obs.shape[0], generator=generator).to(obs.device)
+    total, count = 0.0, 0
+    for start in range(0, obs.shape[0], batch_size):
+        rows = order[start : start + batch_size]
+        logits = model(obs[rows])
+        loss = sum(torch.nn.functional.cross_entropy(head, actions[rows, h])
+                   for h, head in enumerate(logits))
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+        total += float(loss.detach()) * rows.shape[0]
+        count += rows.shape[0]
+    return total / max(1, count)

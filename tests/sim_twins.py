@@ -141,3 +141,43 @@ def bicycle_forward_np(x, y, psi, speed, accel, curvature, dt_s=0.1, max_speed_m
 def snap_np(v, low, high, n):
     centres = np.linspace(low, high, n)
     return int(np.argmin(np.abs(centres - np.clip(v, low, high))))
+
+
+# ----------------------------------------------------------------------------- events
+
+
+def events_np(w, tracked, goal_radius_m, offroad_check, restitution=0.1) -> dict:
+    """Events by brute force: every pair of boxes, every road-edge segment of the world."""
+    n = w.num_agents
+    out = {"collided": np.zeros(n, bool), "offroad": np.zeros(n, bool),
+           "goal_reached": np.zeros(n, bool), "at_fault": np.zeros(n, bool),
+           "delta_v_mps": np.zeros(n), "at_fault_delta_v_mps": np.zeros(n),
+           "partner": np.full(n, -1)}
+    for i in tracked:
+        if not w.present[i]:
+            continue
+        k = w.world_of[i]
+        box_i = (w.x[i], w.y[i], w.heading[i], w.box_length[i], w.box_width[i])
+        for j in range(w.agent_start[k], w.agent_start[k + 1]):
+            box_j = (w.x[j], w.y[j], w.heading[j], w.box_length[j], w.box_width[j])
+            if j == i or not w.present[j] or not boxes_overlap_np(box_i, box_j):
+                continue
+            if out["partner"][i] < 0:
+                out["partner"][i] = j
+            out["collided"][i] = True
+            offset = np.array([w.x[j] - w.x[i], w.y[j] - w.y[i]])
+            normal = offset / np.linalg.norm(offset)
+            v_i, v_j = np.array([w.vx[i], w.vy[i]]), np.array([w.vx[j], w.vy[j]])
+            m_i, m_j = w.mass_kg[i], w.mass_kg[j]
+            dv = m_j / (m_i + m_j) * (1 + restitution) * max(0.0, (v_i - v_j) @ normal)
+            out["delta_v_mps"][i] = max(out["delta_v_mps"][i], dv)
+            heading = np.array([np.cos(w.heading[i]), np.sin(w.heading[i])])
+            if offset @ heading > 0 and v_i @ offset > 0:
+                out["at_fault"][i] = True
+                out["at_fault_delta_v_mps"][i] = max(out["at_fault_delta_v_mps"][i], dv)
+        if offroad_check[i]:
+            segs = w.edge_seg[w.edge_seg_start[k]:w.edge_seg_start[k + 1]]
+            out["offroad"][i] = any(box_edge_crosses_segment_np(box_i, s) for s in segs)
+        out["goal_reached"][i] = np.hypot(w.x[i] - w.goal[i, 0],
+                                          w.y[i] - w.goal[i, 1]) <= goal_radius_m
+    return out

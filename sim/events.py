@@ -1,0 +1,227 @@
+"""Per-step events (collision, off-road, goal, at-fault, delta-v), sparse reward and done rules.
+
+Events of agent i at one step, for the tracked agents only (others are left untouched):
+  collided        bool    its box overlaps the box of another present agent of its world
+  offroad         bool    an edge of its box crosses a road-edge segment (`offroad_check[i]`)
+  goal_reached    bool    its centre is within `goal_radius_m` of its goal
+  at_fault        bool    in some collision, the partner j is in front of i (offset . heading_i
+                          > 0, offset = p_j - p_i) and i moves toward it (v_i . offset > 0):
+                          the NAVSIM rule
+  delta_v_mps     float64 the largest delta-v i takes over its collisions this step:
+                          m_j / (m_i + m_j) (1 + e) max(0, (v_i - v_j) . n), n = unit vector
+                          from i to j, so it is the closing speed that counts (zero when moving
+                          apart); 0 without collision
+  at_fault_delta_v_mps float64 the same, over the collisions where i is at fault
+  partner         int64   the first agent i collides with (global index), -1 if none
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numba import njit, prange
+
+from sim.errors import SpicedError
+from sim.geometry import box_edge_crosses_segment, boxes_overlap
+
+EventBehaviour = Literal["continue", "stop", "remove"]
+RESTITUTION = 0.1
+
+
+@dataclass(frozen=True)
+class EventSettings:
+    """Reward weights and what happens to an agent after an event."""
+
+    goal_weight: float = field(default=1.0, metadata={"description": "reward for the goal"})
+    collision_weight: float = field(
+        default=-1.0, metadata={"description": "reward at each step in collision"})
+    offroad_weight: float = field(
+        default=-1.0, metadata={"description": "reward at each step off-road"})
+    goal_radius_m: float = field(default=2.0, metadata={"description": "goal reached within, m"})
+    goal_remove: bool = field(
+        default=True, metadata={"description": "remove agents from the scene at their goal"})
+    collision_behaviour: EventBehaviour = field(
+        default="continue", metadata={"description": "after a collision: go on, stop (done, "
+                                      "frozen in place) or remove (done, out of the scene)"})
+    offroad_behaviour: EventBehaviour = field(
+        default="continue", metadata={"description": "after going off-road, as above"})
+    offroad_types: tuple[int, ...] = field(
+        default=(1, 3), metadata={"description": "agent types checked for off-road (pedestrians "
+                                  "walk beyond road edges)"})
+    restitution: float = field(default=RESTITUTION,
+                               metadata={"description": "coefficient e of the delta-v formula"})
+
+    def __post_init__(self) -> None:
+        if self.goal_radius_m <= 0:
+            raise SpicedError("goal_radius_m must be > 0")
+        for name in ("collision_behaviour", "offroad_behaviour"):
+            if getattr(self, name) not in ("continue", "stop", "remove"):
+                raise SpicedError(f"{name} must be continue, stop or remove")
+
+
+BEHAVIOUR_CODE = {"continue": 0, "stop": 1, "remove": 2}
+
+
+@njit(cache=True)
+def pair_delta_v(m_i, m_j, vxi, vyi, vxj, vyj, nx, ny, restitution):
+    """Delta-v (m/s) of agent i hit by j; n = (nx, ny) the unit vector from i to j."""
+    closing = (vxi - vxj) * nx + (vyi - vyj) * ny
+    return m_j / (m_i + m_j) * (1.0 + restitution) * max(0.0, closing)
+
+
+@njit(cache=True)
+def _collisions_of(i, lo, hi, x, y, heading, vx, vy, box_length, box_width, radius, mass,
+                   present, restitution):
+    collided, at_fault, partner = False, False, -1
+    dv_max, dv_fault = 0.0, 0.0
+    for j in range(lo, hi):
+        if j == i or not present[j]:
+            continue
+        ox, oy = x[j] - x[i], y[j] - y[i]
+        reach = radius[i] + radius[j]
+        if ox * ox + oy * oy > reach * reach:
+            continue
+        if not boxes_overlap(x[i], y[i], heading[i], box_length[i], box_width[i],
+                             x[j], y[j], heading[j], box_length[j], box_width[j]):
+            continue
+        if not collided:
+            partner = j
+        collided = True
+        dist = math.sqrt(ox * ox + oy * oy)
+        nx, ny = (ox / dist, oy / dist) if dist > 0 else (0.0, 0.0)
+        dv = pair_delta_v(mass[i], mass[j], vx[i], vy[i], vx[j], vy[j], nx, ny, restitution)
+        dv_max = max(dv_max, dv)
+        front = ox * math.cos(heading[i]) + oy * math.sin(heading[i]) > 0
+        toward = vx[i] * ox + vy[i] * oy > 0
+        if front and toward:
+            at_fault = True
+            dv_fault = max(dv_fault, dv)
+    return collided, at_fault, partner, dv_max, dv_fault
+
+
+@njit(cache=True)
+def _offroad_of(i, w, x, y, heading, box_length, box_width, radius, grid_origin, grid_nx,
+                grid_ny, cell_base, cell_m, edge_seg, edge_start, edge_items):
+    nx, ny = grid_nx[w], grid_ny[w]
+    ox, oy = grid_origin[w, 0], grid_origin[w, 1]
+    r = radius[i]
+    ix0 = min(max(int(math.floor((x[i] - r - ox) / cell_m)), 0), nx - 1)
+    ix1 = min(max(int(math.floor((x[i] + r - ox) / cell_m)), 0), nx - 1)
+    iy0 = min(max(int(math.floor((y[i] - r - oy) / cell_m)), 0), ny - 1)
+    iy1 = min(max(int(math.floor((y[i] + r - oy) / cell_m)), 0), ny - 1)
+    for iy in range(iy0, iy1 + 1):
+        for ix in range(ix0, ix1 + 1):
+            c = cell_base[w] + iy * nx + ix
+            for k in range(edge_start[c], edge_start[c + 1]):
+                s = edge_items[k]
+                if box_edge_crosses_segment(x[i], y[i], heading[i], box_length[i], box_width[i],
+                                            edge_seg[s, 0], edge_seg[s, 1], edge_seg[s, 2],
+                                            edge_seg[s, 3]):
+                    return True
+    return False
+
+
+@njit(cache=True, parallel=True)
+def compute_events(tracked, agent_start, world_of, x, y, heading, vx, vy, box_length, box_width,
+                   radius, mass, present, goal, goal_radius_m, offroad_check, grid_origin,
+                   grid_nx, grid_ny, cell_base, cell_m, edge_seg, edge_start, edge_items,
+                   restitution, collided, offroad, goal_reached, at_fault, delta_v,
+                   at_fault_delta_v, partner):
+    """Events of agents `tracked` [K] (global indices) into the per-agent output arrays [N].
+
+    `radius` [N] is half the box diagonal (a cheap first rejection before separating axes).
+    Absent tracked agents get no events.
+    """
+    for k in prange(tracked.shape[0]):
+        i = tracked[k]
+        if not present[i]:
+            collided[i] = offroad[i] = goal_reached[i] = at_fault[i] = False
+            delta_v[i] = at_fault_delta_v[i] = 0.0
+            partner[i] = -1
+            continue
+        w = world_of[i]
+        c, f, p, dv, dvf = _collisions_of(i, agent_start[w], agent_start[w + 1], x, y, heading,
+                                          vx, vy, box_length, box_width, radius, mass, present,
+                                          restitution)
+        collided[i], at_fault[i], partner[i], delta_v[i], at_fault_delta_v[i] = c, f, p, dv, dvf
+        offroad[i] = offroad_check[i] and _offroad_of(
+            i, w, x, y, heading, box_length, box_width, radius, grid_origin, grid_nx, grid_ny,
+            cell_base, cell_m, edge_seg, edge_start, edge_items)
+        gx, gy = x[i] - goal[i, 0], y[i] - goal[i, 1]
+        goal_reached[i] = gx * gx + gy * gy <= goal_radius_m * goal_radius_m
+
+
+@njit(cache=True)
+def _finish(i, remove, done, present, vx, vy, speed):
+    done[i] = True
+    if remove:
+        present[i] = False
+    # A done agent left in the scene stands still as an obstacle.
+    vx[i] = vy[i] = speed[i] = 0.0
+
+
+@njit(cache=True)
+def apply_rewards(agents, collided, offroad, goal_reached, w_goal, w_collision, w_offroad,
+                  goal_remove, collision_code, offroad_code, done, present, vx, vy, speed,
+                  reward):
+    """Reward of agents [K] (global indices) into reward[K]; update done and present [N].
+
+    Done agents get 0 and stay done. Behaviour codes: 0 continue, 1 stop, 2 remove.
+    """
+    for k in range(agents.shape[0]):
+        i = agents[k]
+        if done[i]:
+            reward[k] = 0.0
+            continue
+        reward[k] = (w_goal[i] * goal_reached[i] + w_collision[i] * collided[i]
+                     + w_offroad[i] * offroad[i])
+        if goal_reached[i]:
+            _finish(i, goal_remove, done, present, vx, vy, speed)
+        if collided[i] and collision_code > 0:
+            _finish(i, collision_code == 2 or not present[i], done, present, vx, vy, speed)
+        if offroad[i] and offroad_code > 0:
+            _finish(i, offroad_code == 2 or not present[i], done, present, vx, vy, speed)
+
+
+def box_radius(length: np.ndarray, width: np.ndarray) -> np.ndarray:
+    return 0.5 * np.hypot(length, width)
+
+
+@dataclass
+class Events:
+    """Per-agent event arrays [N] of the current step (see the module docstring)."""
+
+    collided: np.ndarray
+    offroad: np.ndarray
+    goal_reached: np.ndarray
+    at_fault: np.ndarray
+    delta_v_mps: np.ndarray
+    at_fault_delta_v_mps: np.ndarray
+    partner: np.ndarray
+
+    @classmethod
+    def zeros(cls, n: int) -> Events:
+        flags = [np.zeros(n, np.bool_) for _ in range(4)]
+        return cls(*flags, np.zeros(n), np.zeros(n), np.full(n, -1, np.int64))
+
+    def clear(self) -> None:
+        for name in ("collided", "offroad", "goal_reached", "at_fault"):
+            getattr(self, name)[:] = False
+        self.delta_v_mps[:] = 0.0
+        self.at_fault_delta_v_mps[:] = 0.0
+        self.partner[:] = -1
+
+
+def world_events(world, tracked: np.ndarray, events: Events, settings: EventSettings,
+                 radius: np.ndarray, offroad_check: np.ndarray) -> None:
+    """Compute this step's events of agents `tracked` of a `sim.world.World` into `events`."""
+    compute_events(tracked, world.agent_start, world.world_of, world.x, world.y, world.heading,
+                   world.vx, world.vy, world.box_length, world.box_width, radius, world.mass_kg,
+                   world.present, world.goal, settings.goal_radius_m, offroad_check,
+                   world.grid_origin, world.grid_nx, world.grid_ny, world.cell_base, world.cell_m,
+                   world.edge_seg, world.edge_start, world.edge_items, settings.restitution,
+                   events.collided, events.offroad, events.goal_reached, events.at_fault,
+                   events.delta_v_mps, events.at_fault_delta_v_mps, events.partner)

@@ -1,12 +1,16 @@
 """GPUDrive / Nocturne JSON importer: one JSON scene file into `sim.scenario.Scenario`.
 
-Two schema generations exist and are told apart by the `scenario_id` key:
-- new ("gpudrive-json"): `scenario_id`, headings in radians, per-object `id` and optional
-  `metadata` {sdc_track_index, tracks_to_predict, objects_of_interest};
-- old ("nocturne-json"): headings in DEGREES (converted to radians and wrapped to [-pi, pi)),
-  no scenario id (the file stem is used: stable for a given file name), no SDC (-1), no object
-  ids (the object's position in `objects` is used).
-The `source` of each scenario names its generation: "gpudrive-json" or "nocturne-json".
+Schema generations:
+- new ("gpudrive-json"): a `scenario_id` key, optional `metadata` {sdc_track_index,
+  tracks_to_predict, objects_of_interest};
+- old ("nocturne-json"): no scenario id (the file stem is used: stable for a given file name),
+  no SDC (-1).
+The `source` of each scenario names its generation. Heading units do NOT follow that split: on
+the real files, headings are radians exactly when the objects carry `id` / `mark_as_expert`
+(GPUDrive's current converter); files without them, including some with a `scenario_id`, store
+DEGREES (|heading| up to ~800). So headings are read as degrees unless the objects carry ids and
+no valid heading exceeds 2 pi; degrees are converted to radians. Every heading is wrapped to
+[-pi, pi). Objects without `id` get their position in `objects` as id.
 
 Per object: `position` is a list of {x, y[, z]} per step; one old file stores it as
 {x: [...], y: [...]} instead, which is read the same way (as is `velocity`). Missing z and
@@ -101,7 +105,7 @@ def scenario_from_json(doc: object, path: str | Path) -> Scenario:
     scenario_id = str(doc["scenario_id"]) if new else path.stem
     where = f"{path}: scenario {scenario_id!r}"
     try:
-        tracks = _tracks(doc, new, where)
+        tracks = _tracks(doc, where)
         roads = _roads(doc["roads"], where)
         lights = _traffic_lights(doc.get("tl_states") or {}, tracks["x"].shape[1], where)
     except (KeyError, TypeError, ValueError) as exc:
@@ -141,7 +145,7 @@ def _object_arrays(obj: dict, index: int, where: str) -> dict[str, np.ndarray]:
     return arrays
 
 
-def _tracks(doc: dict, new: bool, where: str) -> dict[str, object]:
+def _tracks(doc: dict, where: str) -> dict[str, object]:
     objects = doc["objects"]
     for i, o in enumerate(objects):
         if not isinstance(o, dict):
@@ -156,19 +160,26 @@ def _tracks(doc: dict, new: bool, where: str) -> dict[str, object]:
                else np.zeros((0, num_steps), np.bool_ if k == "valid" else np.float64)
                for k in ("x", "y", "z", "heading", "vx", "vy", "valid")}
     heading = stacked.pop("heading")
-    if not new:
+    if _headings_in_degrees(objects, kept, heading, stacked["valid"]):
         heading = np.radians(heading)
     tracks = {k: v.astype(np.float32) if k != "valid" else v for k, v in stacked.items()}
     tracks["heading"] = _wrap(heading).astype(np.float32)
     sizes = {k: np.array([float(objects[i].get(k, 0.0)) for i in kept], np.float32)
              for k in ("length", "width", "height")}
-    ids = np.array([objects[i]["id"] if new and "id" in objects[i] else i for i in kept],
+    ids = np.array([objects[i].get("id", i) for i in kept],
                    np.int64)
     goal = _goals([objects[i] for i in kept], tracks["x"], tracks["y"], tracks["valid"])
     return {**tracks, **sizes,
             "agent_type": np.array([_AGENT_TYPES[objects[i]["type"]] for i in kept], np.int8),
             "agent_id": ids, "goal": goal,
             **_metadata(doc.get("metadata") or {}, kept, len(objects), ids)}
+
+
+def _headings_in_degrees(objects: list, kept: list[int], heading: np.ndarray,
+                         valid: np.ndarray) -> bool:
+    with_ids = any("id" in objects[i] or "mark_as_expert" in objects[i] for i in kept)
+    beyond_radians = bool(heading.size) and bool((np.abs(heading[valid]) > 2 * np.pi + 1e-3).any())
+    return not with_ids or beyond_radians
 
 
 def _wrap(angle_rad: np.ndarray) -> np.ndarray:

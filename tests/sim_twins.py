@@ -181,3 +181,53 @@ def events_np(w, tracked, goal_radius_m, offroad_check, restitution=0.1) -> dict
         out["goal_reached"][i] = np.hypot(w.x[i] - w.goal[i, 0],
                                           w.y[i] - w.goal[i, 1]) <= goal_radius_m
     return out
+
+
+# ----------------------------------------------------------------------------- observations
+
+
+def observe_np(w, agents, observed, collided, weights, layout) -> np.ndarray:
+    """Observations by sorting: all partners by (distance, index), window segments by
+    (cell rank, segment index). weights: (kl, collision, offroad, goal) arrays [N]."""
+    out = np.zeros((len(agents), layout.dim), np.float32)
+    half = 10
+    offsets = [(dx, dy) for dy in range(-half, half + 1) for dx in range(-half, half + 1)]
+    ranked = sorted(offsets, key=lambda o: (o[0] ** 2 + o[1] ** 2, o[1], o[0]))
+    rank = {o: r for r, o in enumerate(ranked)}
+    for k, i in enumerate(agents):
+        if not observed[k]:
+            continue
+        row = out[k]
+        c, s = np.cos(w.heading[i]), np.sin(w.heading[i])
+        to_ego = np.array([[c, s], [-s, c]])
+        g = to_ego @ (w.goal[i] - [w.x[i], w.y[i]])
+        row[:11] = [*(wt[i] for wt in weights), g[0] * 0.005, g[1] * 0.005, w.speed[i] / 100,
+                    w.width[i] / 15, w.length[i] / 30, float(collided[i]), w.agent_type[i] / 3]
+        world = w.world_of[i]
+        others = [j for j in range(w.agent_start[world], w.agent_start[world + 1])
+                  if j != i and w.present[j]]
+        d = {j: np.hypot(w.x[j] - w.x[i], w.y[j] - w.y[i]) for j in others}
+        near = sorted((j for j in others if d[j] < 50.0), key=lambda j: (d[j], j))[:31]
+        partners = layout.partner_view(row)
+        for slot, j in enumerate(near):
+            e = to_ego @ [w.x[j] - w.x[i], w.y[j] - w.y[i]]
+            rel = w.heading[j] - w.heading[i]
+            partners[slot] = [e[0] * 0.02, e[1] * 0.02, w.width[j] / 15, w.length[j] / 30,
+                              np.cos(rel), np.sin(rel), w.speed[j] / 100]
+        origin, cell = w.grid_origin[world], w.cell_m
+        ego_cell = np.floor((np.array([w.x[i], w.y[i]]) - origin) / cell).astype(int)
+        nx, ny = w.grid_nx[world], w.grid_ny[world]
+        keyed = []
+        for sgi in range(w.obs_seg_start[world], w.obs_seg_start[world + 1]):
+            mid = w.obs_mid[sgi]
+            seg_cell = np.clip(np.floor((mid - origin) / cell).astype(int), 0, [nx - 1, ny - 1])
+            off = tuple(int(v) for v in seg_cell - ego_cell)
+            if off in rank:
+                keyed.append((rank[off], sgi))
+        roads = layout.road_view(row)
+        for slot, (_, sgi) in enumerate(sorted(keyed)[:128]):
+            e = to_ego @ (w.obs_mid[sgi] - [w.x[i], w.y[i]])
+            rel = w.obs_heading[sgi] - w.heading[i]
+            roads[slot] = [e[0] * 0.02, e[1] * 0.02, w.obs_len[sgi] / 100, 0.1 / 100,
+                           np.cos(rel), np.sin(rel), w.obs_type[sgi]]
+    return out

@@ -1,0 +1,239 @@
+"""Ego-frame observations (DESIGN section 4) written into a preallocated float32 buffer.
+
+One row of 11 + 7 * 31 + 7 * 128 = 1124 values per observed agent, zero-padded:
+  ego (11):        kl coef, collision weight, off-road weight, goal weight, goal dx * 0.005,
+                   goal dy * 0.005, signed speed / 100, width / 15, length / 30, collision flag,
+                   type / 3
+  partners (31x7): the other present agents of its world within 50 m, nearest first:
+                   dx * 0.02, dy * 0.02, width / 15, length / 30, cos and sin of the relative
+                   heading, signed speed / 100
+  roads (128x7):   observed road segments (lanes, lines, edges) whose midpoint lies in the
+                   21 x 21 grid cells around the agent's cell, taken cell by cell nearest cell
+                   first: midpoint dx * 0.02, dy * 0.02, length / 100, width / 100, cos and sin of
+                   the relative heading, type (0 lane, 1 line, 2 edge)
+Positions are in the agent's frame (x forward, y left). Rows of agents that are not observed
+(removed, absent, done) are all zeros. `ObservationLayout` names every slice.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+EGO_FIELDS = ("kl_coef", "collision_weight", "offroad_weight", "goal_weight", "goal_dx",
+              "goal_dy", "speed", "width", "length", "collided", "agent_type")
+PARTNER_FIELDS = ("dx", "dy", "width", "length", "cos_heading", "sin_heading", "speed")
+ROAD_FIELDS = ("mid_dx", "mid_dy", "length", "width", "cos_heading", "sin_heading", "type")
+MAX_PARTNERS = 31
+MAX_ROADS = 128
+PARTNER_RADIUS_M = 50.0
+ROAD_GRID_CELLS = 21
+# Polyline segments have no width; every observed segment gets this nominal line width.
+ROAD_SEGMENT_WIDTH_M = 0.1
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Where each part of an observation row lives, so policies never hard-code offsets."""
+
+    partners: int = MAX_PARTNERS
+    roads: int = MAX_ROADS
+
+    @property
+    def ego_dim(self) -> int:
+        return len(EGO_FIELDS)
+
+    @property
+    def partner_dim(self) -> int:
+        return len(PARTNER_FIELDS)
+
+    @property
+    def road_dim(self) -> int:
+        return len(ROAD_FIELDS)
+
+    @property
+    def ego(self) -> slice:
+        return slice(0, self.ego_dim)
+
+    @property
+    def partner_slice(self) -> slice:
+        return slice(self.ego_dim, self.ego_dim + self.partners * self.partner_dim)
+
+    @property
+    def road_slice(self) -> slice:
+        return slice(self.partner_slice.stop, self.partner_slice.stop + self.roads * self.road_dim)
+
+    @property
+    def dim(self) -> int:
+        return self.road_slice.stop
+
+    def ego_index(self, name: str) -> int:
+        return EGO_FIELDS.index(name)
+
+    def partner_view(self, obs: np.ndarray) -> np.ndarray:
+        """[..., partners, 7] view of a [..., dim] observation array."""
+        return obs[..., self.partner_slice].reshape(*obs.shape[:-1], self.partners,
+                                                    self.partner_dim)
+
+    def road_view(self, obs: np.ndarray) -> np.ndarray:
+        """[..., roads, 7] view of a [..., dim] observation array."""
+        return obs[..., self.road_slice].reshape(*obs.shape[:-1], self.roads, self.road_dim)
+
+    def describe(self) -> dict:
+        return {"dim": self.dim, "ego": [self.ego.start, self.ego.stop, list(EGO_FIELDS)],
+                "partners": [self.partner_slice.start, self.partner_slice.stop, self.partners,
+                             list(PARTNER_FIELDS)],
+                "roads": [self.road_slice.start, self.road_slice.stop, self.roads,
+                          list(ROAD_FIELDS)]}
+
+
+LAYOUT = ObservationLayout()
+OBS_DIM = LAYOUT.dim
+
+
+def cell_order(cells: int = ROAD_GRID_CELLS) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets (dix, diy) int64 [cells^2] of the window's cells, nearest to the centre first."""
+    half = cells // 2
+    d = np.arange(-half, half + 1)
+    dix, diy = np.meshgrid(d, d, indexing="xy")
+    dix, diy = dix.ravel(), diy.ravel()
+    order = np.lexsort((dix, diy, dix * dix + diy * diy))
+    return dix[order].astype(np.int64), diy[order].astype(np.int64)
+
+
+@njit(cache=True)
+def _insert_partner(j, d2, idx, dist, count):
+    # Keep the MAX_PARTNERS nearest in ascending order; ties keep the lower index first.
+    n = count
+    if n == idx.shape[0] and d2 >= dist[n - 1]:
+        return n
+    pos = n if n < idx.shape[0] else n - 1
+    while pos > 0 and dist[pos - 1] > d2:
+        if pos < idx.shape[0]:
+            idx[pos], dist[pos] = idx[pos - 1], dist[pos - 1]
+        pos -= 1
+    idx[pos], dist[pos] = j, d2
+    return min(n + 1, idx.shape[0])
+
+
+@njit(cache=True)
+def _ego_block(i, row, x, y, heading, speed, length, width, agent_type, goal, kl_coef,
+               w_collision, w_offroad, w_goal, collided):
+    c, s = math.cos(heading[i]), math.sin(heading[i])
+    gx, gy = goal[i, 0] - x[i], goal[i, 1] - y[i]
+    row[0], row[1], row[2], row[3] = kl_coef[i], w_collision[i], w_offroad[i], w_goal[i]
+    row[4] = (c * gx + s * gy) * 0.005
+    row[5] = (-s * gx + c * gy) * 0.005
+    row[6] = speed[i] / 100.0
+    row[7] = width[i] / 15.0
+    row[8] = length[i] / 30.0
+    row[9] = 1.0 if collided[i] else 0.0
+    row[10] = agent_type[i] / 3.0
+
+
+@njit(cache=True)
+def _partner_block(i, row, lo, hi, x, y, heading, speed, length, width, present, idx, dist):
+    count = 0
+    r2 = PARTNER_RADIUS_M * PARTNER_RADIUS_M
+    for j in range(lo, hi):
+        if j == i or not present[j]:
+            continue
+        d2 = (x[j] - x[i]) ** 2 + (y[j] - y[i]) ** 2
+        if d2 < r2:
+            count = _insert_partner(j, d2, idx, dist, count)
+    c, s = math.cos(heading[i]), math.sin(heading[i])
+    base = len(EGO_FIELDS)
+    for k in range(count):
+        j = idx[k]
+        ex, ey = x[j] - x[i], y[j] - y[i]
+        o = base + 7 * k
+        row[o] = (c * ex + s * ey) * 0.02
+        row[o + 1] = (-s * ex + c * ey) * 0.02
+        row[o + 2] = width[j] / 15.0
+        row[o + 3] = length[j] / 30.0
+        row[o + 4] = math.cos(heading[j] - heading[i])
+        row[o + 5] = math.sin(heading[j] - heading[i])
+        row[o + 6] = speed[j] / 100.0
+
+
+@njit(cache=True)
+def _road_block(i, w, row, x, y, heading, grid_origin, grid_nx, grid_ny, cell_base, cell_m,
+                obs_mid, obs_len, obs_heading, obs_type, obs_start, obs_items, order_dx,
+                order_dy):
+    nx, ny = grid_nx[w], grid_ny[w]
+    cix = int(math.floor((x[i] - grid_origin[w, 0]) / cell_m))
+    ciy = int(math.floor((y[i] - grid_origin[w, 1]) / cell_m))
+    c, s = math.cos(heading[i]), math.sin(heading[i])
+    base = len(EGO_FIELDS) + 7 * MAX_PARTNERS
+    count = 0
+    for q in range(order_dx.shape[0]):
+        ix, iy = cix + order_dx[q], ciy + order_dy[q]
+        if ix < 0 or iy < 0 or ix >= nx or iy >= ny:
+            continue
+        cell = cell_base[w] + iy * nx + ix
+        for m in range(obs_start[cell], obs_start[cell + 1]):
+            if count == MAX_ROADS:
+                return
+            g = obs_items[m]
+            ex, ey = obs_mid[g, 0] - x[i], obs_mid[g, 1] - y[i]
+            o = base + 7 * count
+            row[o] = (c * ex + s * ey) * 0.02
+            row[o + 1] = (-s * ex + c * ey) * 0.02
+            row[o + 2] = obs_len[g] / 100.0
+            row[o + 3] = ROAD_SEGMENT_WIDTH_M / 100.0
+            row[o + 4] = math.cos(obs_heading[g] - heading[i])
+            row[o + 5] = math.sin(obs_heading[g] - heading[i])
+            row[o + 6] = obs_type[g]
+            count += 1
+
+
+@njit(cache=True, parallel=True)
+def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, length, width,
+            agent_type, goal, present, collided, kl_coef, w_collision, w_offroad, w_goal,
+            grid_origin, grid_nx, grid_ny, cell_base, cell_m, obs_mid, obs_len, obs_heading,
+            obs_type, obs_start, obs_items, order_dx, order_dy, scratch_idx, scratch_dist):
+    """Observation rows out[k] of agents[k] (global indices); zeros where not observed[k].
+
+    scratch_idx int64 [K, 31] and scratch_dist float64 [K, 31] are overwritten.
+    """
+    for k in prange(agents.shape[0]):
+        row = out[k]
+        row[:] = 0.0
+        if not observed[k]:
+            continue
+        i = agents[k]
+        w = world_of[i]
+        _ego_block(i, row, x, y, heading, speed, length, width, agent_type, goal, kl_coef,
+                   w_collision, w_offroad, w_goal, collided)
+        _partner_block(i, row, agent_start[w], agent_start[w + 1], x, y, heading, speed, length,
+                       width, present, scratch_idx[k], scratch_dist[k])
+        _road_block(i, w, row, x, y, heading, grid_origin, grid_nx, grid_ny, cell_base, cell_m,
+                    obs_mid, obs_len, obs_heading, obs_type, obs_start, obs_items, order_dx,
+                    order_dy)
+
+
+class Observer:
+    """Preallocated buffers and the call into `observe` for a fixed set of observed agents."""
+
+    def __init__(self, agents: np.ndarray):
+        self.agents = np.ascontiguousarray(agents, np.int64)
+        k = len(self.agents)
+        self.buffer = np.zeros((k, OBS_DIM), np.float32)
+        self._idx = np.zeros((k, MAX_PARTNERS), np.int64)
+        self._dist = np.zeros((k, MAX_PARTNERS), np.float64)
+        self._order = cell_order()
+
+    def __call__(self, world, observed: np.ndarray, collided: np.ndarray, kl_coef: np.ndarray,
+                 w_collision: np.ndarray, w_offroad: np.ndarray, w_goal: np.ndarray
+                 ) -> np.ndarray:
+        """Fill and return the buffer [K, 1124] (reused between calls)."""
+        observe(self.agents, observed, self.buffer, world.agent_start, world.world_of, world.x,
+                world.y, world.heading, world.speed, world.length, world.width, world.agent_type,
+                world.goal, world.present, collided, kl_coef, w_collision, w_offroad, w_goal,
+                world.grid_origin, world.grid_nx, world.grid_ny, world.cell_base, world.cell_m,
+                world.obs_mid, world.obs_len, world.obs_heading, world.obs_type, world.obs_start,
+                world.obs_items, self._order[0], self._order[1], self._idx, self._dist)
+        return self.buffer

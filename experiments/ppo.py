@@ -1,0 +1,380 @@
+"""Self-play PPO with a KL penalty toward a frozen BC anchor (DESIGN section 6).
+
+Read top to bottom like CleanRL, in short named pieces:
+    collect_rollout   horizon steps of the vector env, LSTM state carried, buffers reused
+    compute_advantages GAE over the rollout (done agents stop bootstrapping)
+    update_policy      minibatches of whole agent sequences, clipped PPO + value + entropy
+                       + lambda * KL(anchor || policy) on the visited states, grad clipping
+    train_ppo          the loop: anneal lr, rollout, update, log, checkpoint; resumable
+
+The environment is any `RolloutEnv`: N agent slots, autoreset. A slot is *active* at a step when
+it acts (its agent is controlled and not done); only active transitions enter the loss, so agents
+that reached their goal (and were removed) are masked out.
+"""
+
+from __future__ import annotations
+
+import pickle
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from experiments.checkpoints import load_checkpoint, save_checkpoint
+from experiments.losses import (
+    clip_fraction,
+    clipped_surrogate,
+    clipped_value_loss,
+    entropy,
+    gae,
+    kl_to_anchor,
+    log_prob,
+    masked_mean,
+)
+from experiments.policy import BCNetwork, ObsSlices, RecurrentActorCritic
+from experiments.specs import PPOSpec, resolve_device
+from experiments.tracking import Logger, NoOpLogger
+
+LATEST = "latest.pt"
+
+
+class RolloutEnv(Protocol):
+    """What the trainer needs of a vector environment (sim.env's VecEnv satisfies it).
+
+    reset(seed) -> obs float32 [N, D]
+    step(actions int [N, H]) -> obs [N, D], reward [N], terminated [N], truncated [N], info
+    info carries bool [N] arrays: `active` (slot acted this step), `episode_start` (the returned
+    obs is the first of a new episode for that slot), and per-step events `goal`, `collision`,
+    `offroad`.
+    """
+
+    num_agents: int
+
+    def reset(self, seed: int) -> np.ndarray: ...
+
+    def step(self, actions: np.ndarray): ...
+
+
+@dataclass
+class Rollout:
+    """Preallocated rollout buffers, T = horizon, N = agent slots, H = action heads."""
+
+    obs: torch.Tensor            # [T, N, D]
+    actions: torch.Tensor        # [T, N, H] int64
+    logp: torch.Tensor           # [T, N]
+    values: torch.Tensor         # [T, N]
+    rewards: torch.Tensor        # [T, N]
+    dones: torch.Tensor          # [T, N] 1.0 when the transition ended the slot's episode
+    active: torch.Tensor         # [T, N] 1.0 when the slot acted (the loss mask)
+    starts: torch.Tensor         # [T, N] 1.0 when obs[t] is the first of an episode
+
+    @classmethod
+    def allocate(cls, horizon: int, n: int, obs_dim: int, heads: int, device) -> Rollout:
+        def z(*shape, dtype=torch.float32):
+            return torch.zeros(*shape, dtype=dtype, device=device)
+
+        return cls(z(horizon, n, obs_dim), z(horizon, n, heads, dtype=torch.int64),
+                   z(horizon, n), z(horizon, n), z(horizon, n), z(horizon, n), z(horizon, n),
+                   z(horizon, n))
+
+
+@dataclass
+class EpisodeTally:
+    """Per-slot outcome flags of the running episodes, and finished-episode totals."""
+
+    n: int
+    goal: np.ndarray = field(init=False)
+    collision: np.ndarray = field(init=False)
+    offroad: np.ndarray = field(init=False)
+    finished: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.goal = np.zeros(self.n, bool)
+        self.collision = np.zeros(self.n, bool)
+        self.offroad = np.zeros(self.n, bool)
+        self.reset_totals()
+
+    def reset_totals(self) -> None:
+        self.finished = {"episodes": 0.0, "goal": 0.0, "collision": 0.0, "offroad": 0.0,
+                         "score": 0.0}
+
+    def record(self, info: dict, ended: np.ndarray, active: np.ndarray) -> None:
+        self.goal |= info["goal"] & active
+        self.collision |= info["collision"] & active
+        self.offroad |= info["offroad"] & active
+        ended = ended & (active | self.goal | self.collision | self.offroad)
+        if ended.any():
+            f = self.finished
+            f["episodes"] += ended.sum()
+            f["goal"] += self.goal[ended].sum()
+            f["collision"] += self.collision[ended].sum()
+            f["offroad"] += self.offroad[ended].sum()
+            f["score"] += (self.goal & ~self.collision & ~self.offroad)[ended].sum()
+            self.goal[ended] = self.collision[ended] = self.offroad[ended] = False
+
+    def rates(self) -> dict[str, float]:
+        n = self.finished["episodes"]
+        if n == 0:
+            return {}
+        return {f"{k}_rate" if k != "score" else "score": v / n
+                for k, v in self.finished.items() if k != "episodes"} | {"episodes": n}
+
+
+@dataclass
+class TrainerState:
+    """Everything that changes across updates (what a checkpoint must restore)."""
+
+    policy: RecurrentActorCritic
+    optimiser: torch.optim.Optimizer
+    next_obs: torch.Tensor
+    next_start: torch.Tensor
+    lstm_state: tuple[torch.Tensor, torch.Tensor]
+    update: int = 0
+    global_step: int = 0
+    tally: EpisodeTally | None = None
+
+
+def sample_actions(logits: Sequence[torch.Tensor], generator: torch.Generator) -> torch.Tensor:
+    """One sample per head by the Gumbel-max trick: [N, H] int64."""
+    picks = []
+    for head in logits:
+        u = torch.rand(head.shape, generator=generator, device=head.device).clamp_(1e-10, 1.0)
+        picks.append((head - torch.log(-torch.log(u))).argmax(dim=-1))
+    return torch.stack(picks, dim=-1)
+
+
+@dataclass
+class Timer:
+    """Seconds spent per phase over one update."""
+
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def add(self, name: str, start: float) -> float:
+        now = time.perf_counter()
+        self.seconds[name] = self.seconds.get(name, 0.0) + now - start
+        return now
+
+
+@torch.no_grad()
+def collect_rollout(env: RolloutEnv, state: TrainerState, buf: Rollout,
+                    generator: torch.Generator, timer: Timer) -> None:
+    """Fill `buf` with `horizon` steps; carry LSTM state and the next observation in `state`."""
+    device = buf.obs.device
+    for t in range(buf.obs.shape[0]):
+        start = time.perf_counter()
+        buf.obs[t] = state.next_obs
+        buf.starts[t] = state.next_start
+        logits, value, state.lstm_state = state.policy.step(state.next_obs, state.lstm_state,
+                                                            state.next_start)
+        actions = sample_actions(logits, generator)
+        buf.actions[t], buf.values[t] = actions, value
+        buf.logp[t] = log_prob(logits, actions)
+        start = timer.add("rollout_forward_s", start)
+        obs, reward, terminated, truncated, info = env.step(actions.cpu().numpy())
+        start = timer.add("env_s", start)
+        active = np.asarray(info["active"], bool)
+        ended = np.asarray(terminated, bool) | np.asarray(truncated, bool)
+        buf.rewards[t] = torch.as_tensor(reward, dtype=torch.float32, device=device)
+        buf.dones[t] = torch.as_tensor(ended, dtype=torch.float32, device=device)
+        buf.active[t] = torch.as_tensor(active, dtype=torch.float32, device=device)
+        state.next_obs = torch.as_tensor(obs, dtype=torch.float32, device=device)
+        state.next_start = torch.as_tensor(info["episode_start"], dtype=torch.float32,
+                                           device=device)
+        if state.tally is not None:
+            state.tally.record(info, ended, active)
+        state.global_step += int(active.sum())
+        timer.add("rollout_forward_s", start)
+
+
+@torch.no_grad()
+def compute_advantages(state: TrainerState, buf: Rollout,
+                       spec: PPOSpec) -> tuple[torch.Tensor, torch.Tensor]:
+    """GAE with the value of the observation after the rollout as bootstrap."""
+    _, bootstrap, _ = state.policy.step(state.next_obs, state.lstm_state, state.next_start)
+    return gae(buf.rewards, buf.values, buf.dones, bootstrap, spec.gamma, spec.gae_lambda)
+
+
+def minibatch_loss(policy: RecurrentActorCritic, anchor: BCNetwork | None, buf: Rollout,
+                   agents: torch.Tensor, initial_state, advantages: torch.Tensor,
+                   returns: torch.Tensor, spec: PPOSpec) -> tuple[torch.Tensor, dict]:
+    """The total loss over the sequences of `agents` ([M] slot indices) and its parts."""
+    obs = buf.obs[:, agents]
+    h0, c0 = initial_state[0][agents], initial_state[1][agents]
+    logits, values, _ = policy.unroll(obs, (h0, c0), buf.starts[:, agents])
+    flat = [head.reshape(-1, head.shape[-1]) for head in logits]
+    mask = buf.active[:, agents].reshape(-1)
+    adv = advantages[:, agents].reshape(-1)
+    adv = (adv - masked_mean(adv, mask)) / (masked_std(adv, mask) + 1e-8)
+    logp_new = log_prob(flat, buf.actions[:, agents].reshape(-1, buf.actions.shape[-1]))
+    logp_old = buf.logp[:, agents].reshape(-1)
+    parts = {
+        "policy_loss": clipped_surrogate(logp_new, logp_old, adv, spec.clip_coef, mask),
+        "value_loss": clipped_value_loss(values.reshape(-1), buf.values[:, agents].reshape(-1),
+                                         returns[:, agents].reshape(-1), spec.value_clip, mask),
+        "entropy": entropy(flat, mask),
+    }
+    loss = parts["policy_loss"] + spec.value_coef * parts["value_loss"] \
+        - spec.entropy_coef * parts["entropy"]
+    if anchor is not None:
+        with torch.no_grad():
+            anchor_logits = anchor(obs.reshape(-1, obs.shape[-1]))
+        parts["kl_to_anchor"] = kl_to_anchor(anchor_logits, flat, mask)
+        loss = loss + spec.kl_coef * parts["kl_to_anchor"]
+    parts["clip_fraction"] = clip_fraction(logp_new.detach(), logp_old, spec.clip_coef, mask)
+    return loss, parts
+
+
+def masked_std(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    mean = masked_mean(values, mask)
+    return masked_mean((values - mean) ** 2, mask).sqrt()
+
+
+def update_policy(state: TrainerState, anchor: BCNetwork | None, buf: Rollout,
+                  initial_state, spec: PPOSpec, generator: torch.Generator) -> dict[str, float]:
+    """`update_epochs` passes of minibatch steps over whole agent sequences."""
+    advantages, returns = compute_advantages(state, buf, spec)
+    n = buf.obs.shape[1]
+    per_batch = max(1, spec.minibatch_size // buf.obs.shape[0])
+    sums: dict[str, float] = {}
+    steps = 0
+    for _ in range(spec.update_epochs):
+        order = torch.randperm(n, generator=generator).to(buf.obs.device)
+        for start in range(0, n, per_batch):
+            agents = order[start : start + per_batch]
+            loss, parts = minibatch_loss(state.policy, anchor, buf, agents, initial_state,
+                                         advantages, returns, spec)
+            state.optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(state.policy.parameters(),
+                                                       spec.max_grad_norm)
+            state.optimiser.step()
+            for k, v in {**parts, "loss": loss, "grad_norm": grad_norm}.items():
+                sums[k] = sums.get(k, 0.0) + float(v.detach())
+            steps += 1
+    return {k: v / steps for k, v in sums.items()}
+
+
+def _learning_rate(spec: PPOSpec, global_step: int) -> float:
+    """Linear annealing by the share of `total_steps` already trained on."""
+    if not spec.anneal_lr:
+        return spec.learning_rate
+    return spec.learning_rate * max(0.0, 1.0 - global_step / spec.total_steps)
+
+
+@dataclass
+class PPOResult:
+    policy: RecurrentActorCritic
+    updates: int
+    global_step: int
+    history: list[dict[str, float]]
+
+
+def train_ppo(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bins: Sequence[int],
+              *, run_dir: str | Path | None = None, anchor: BCNetwork | None = None,
+              resume: bool = False, logger: Logger | None = None,
+              on_update: Callable[[dict[str, float]], None] | None = None,
+              obs_layout: dict | None = None, action_grid: dict | None = None,
+              max_updates: int | None = None) -> PPOResult:
+    """Train; checkpoint to `run_dir` every `spec.checkpoint_every` updates and at the end."""
+    logger = logger or NoOpLogger()
+    device = torch.device(resolve_device(spec.device))
+    torch.manual_seed(spec.seed)
+    generator = torch.Generator(device=device).manual_seed(spec.seed)
+    if spec.kl_coef > 0 and anchor is None:
+        from experiments.specs import SpecError
+
+        raise SpecError("kl_coef > 0 needs an anchor checkpoint (--anchor)")
+    if anchor is not None:
+        anchor = anchor.to(device).eval()
+        anchor.requires_grad_(False)
+    run_dir = Path(run_dir) if run_dir is not None else None
+    state = _initial_state(env, spec, slices, action_bins, device)
+    if resume and run_dir is not None and (run_dir / LATEST).exists():
+        env = _restore(run_dir, state, generator, obs_layout, action_grid, device)
+    heads = len(action_bins)
+    buf = Rollout.allocate(spec.horizon, env.num_agents, slices.obs_dim, heads, device)
+    history: list[dict[str, float]] = []
+    while state.global_step < spec.total_steps and (max_updates is None
+                                                    or len(history) < max_updates):
+        row = _one_update(env, state, anchor, buf, spec, generator)
+        history.append(row)
+        logger.log_metrics(row, step=state.global_step)
+        if on_update:
+            on_update(row)
+        if run_dir is not None and (state.update % spec.checkpoint_every == 0
+                                    or state.global_step >= spec.total_steps):
+            _checkpoint(run_dir, env, state, generator, spec, obs_layout, action_grid)
+    return PPOResult(state.policy, state.update, state.global_step, history)
+
+
+def _initial_state(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bins, device):
+    policy = RecurrentActorCritic(slices, action_bins, spec.network).to(device)
+    optimiser = torch.optim.Adam(policy.parameters(), lr=spec.learning_rate,
+                                 betas=spec.adam_betas, eps=spec.adam_eps)
+    obs = torch.as_tensor(env.reset(spec.seed), dtype=torch.float32, device=device)
+    return TrainerState(policy=policy, optimiser=optimiser, next_obs=obs,
+                        next_start=torch.ones(env.num_agents, device=device),
+                        lstm_state=policy.initial_state(env.num_agents, device),
+                        tally=EpisodeTally(env.num_agents))
+
+
+def _one_update(env, state: TrainerState, anchor, buf: Rollout, spec: PPOSpec,
+                generator: torch.Generator) -> dict[str, float]:
+    timer = Timer()
+    lr = _learning_rate(spec, state.global_step)
+    for group in state.optimiser.param_groups:
+        group["lr"] = lr
+    initial_state = (state.lstm_state[0].clone(), state.lstm_state[1].clone())
+    steps_before = state.global_step
+    start = time.perf_counter()
+    collect_rollout(env, state, buf, generator, timer)
+    start = time.perf_counter()
+    metrics = update_policy(state, anchor, buf, initial_state, spec, generator)
+    timer.add("update_s", start)
+    state.update += 1
+    elapsed = sum(timer.seconds.values())
+    row = {"update": state.update, "global_step": state.global_step, "learning_rate": lr,
+           "steps_per_s": (state.global_step - steps_before) / max(elapsed, 1e-9),
+           **metrics, **timer.seconds}
+    if state.tally is not None:
+        row.update(state.tally.rates())
+        state.tally.reset_totals()
+    return row
+
+
+def _checkpoint(run_dir: Path, env, state: TrainerState, generator: torch.Generator,
+                spec: PPOSpec, obs_layout, action_grid) -> None:
+    """One atomic file: weights, optimiser, counters, RNGs, LSTM/obs carry and the pickled env."""
+    env_bytes = torch.frombuffer(bytearray(pickle.dumps(env)), dtype=torch.uint8)
+    extra = {
+        "update": state.update, "global_step": state.global_step,
+        "optimiser": state.optimiser.state_dict(), "generator": generator.get_state(),
+        "torch_rng": torch.get_rng_state(), "next_obs": state.next_obs.cpu(),
+        "next_start": state.next_start.cpu(),
+        "lstm_h": state.lstm_state[0].cpu(), "lstm_c": state.lstm_state[1].cpu(),
+        "env": env_bytes,
+    }
+    save_checkpoint(run_dir / LATEST, kind="ppo", state_dict=state.policy.state_dict(),
+                    spec=spec.model_dump(mode="json"), obs_layout=obs_layout or {},
+                    action_grid=action_grid or {}, extra=extra)
+
+
+def _restore(run_dir: Path, state: TrainerState, generator: torch.Generator, obs_layout,
+             action_grid, device):
+    """Load the latest checkpoint into `state` and `generator`; return the restored env."""
+    ckpt = load_checkpoint(run_dir / LATEST, kind="ppo", obs_layout=obs_layout or {},
+                           action_grid=action_grid or {})
+    state.policy.load_state_dict(ckpt.state_dict)
+    extra = ckpt.extra
+    state.optimiser.load_state_dict(extra["optimiser"])
+    generator.set_state(extra["generator"])
+    torch.set_rng_state(extra["torch_rng"])
+    state.update, state.global_step = int(extra["update"]), int(extra["global_step"])
+    state.next_obs = extra["next_obs"].to(device)
+    state.next_start = extra["next_start"].to(device)
+    state.lstm_state = (extra["lstm_h"].to(device), extra["lstm_c"].to(device))
+    return pickle.loads(extra["env"].numpy().tobytes())

@@ -11,7 +11,7 @@ Actions are factorised: one categorical head per action axis (e.g. 51 x 51 x 127
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -43,10 +43,11 @@ class ObsSlices:
         return self.roads_start + self.num_roads * self.road_dim
 
     @classmethod
-    def from_layout(cls, layout: Mapping) -> ObsSlices:
-        """From the simulator's layout dict (keys ego_dim, num_partners, partner_dim, ...)."""
-        return cls(**{k: int(layout[k]) for k in
-                      ("ego_dim", "num_partners", "partner_dim", "num_roads", "road_dim")})
+    def from_layout(cls, layout) -> ObsSlices:
+        """From the simulator's `sim.observe.ObservationLayout`."""
+        return cls(ego_dim=layout.ego_dim, num_partners=layout.partners,
+                   partner_dim=layout.partner_dim, num_roads=layout.roads,
+                   road_dim=layout.road_dim)
 
     def split(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """[B, D] -> ego [B, E], partners [B, N_p, F_p], roads [B, N_r, F_r]."""

@@ -76,3 +76,12 @@ def test_unroll_equals_stepping_and_resets_at_episode_start():
     _, values_other, _ = net.unroll(obs, other, starts)
     assert not torch.allclose(values_other[:3, 1], values[:3, 1])
     torch.testing.assert_close(values_other[3:, 1], values[3:, 1])
+
+
+def test_slices_follow_the_simulator_layout():
+    from sim.observe import LAYOUT
+
+    slices = ObsSlices.from_layout(LAYOUT)
+    assert slices.obs_dim == LAYOUT.dim == 1124
+    assert (slices.partners_start, slices.roads_start) == (LAYOUT.partner_slice.start,
+                                                           LAYOUT.road_slice.start)

@@ -310,3 +310,50 @@ def import_scenarios(
         scenarios_written=run.written, sources=dict(run.sources),
         skipped=dict(Counter(p.reason for p in run.problems)), problems=run.problems,
         seconds=time.perf_counter() - started)
+
+
+# ----------------------------------------------------------------------------- benchmark
+
+
+def bench_import(sources: Sequence[str | Path], *, fmt: str = "auto", min_steps: int = 1,
+                 workers: int = 1, repeats: int = 3) -> dict:
+    """End-to-end import throughput (read, check, convert, validate, write the store).
+
+    One untimed warm-up import, then `repeats` timed ones into a temporary folder; rates are
+    scenarios written per second of wall time. Peak memory is the high-water resident set of
+    this process and of its largest worker (Linux `ru_maxrss`), which includes the interpreter.
+    """
+    import os
+    import platform
+    import resource
+    import shutil
+    import statistics
+    import tempfile
+
+    rates, summary = [], None
+    with tempfile.TemporaryDirectory(prefix="spiced-bench-import-") as tmp:
+        for r in range(repeats + 1):
+            out = Path(tmp) / f"run-{r}"
+            summary = import_scenarios(sources, out, fmt=fmt, min_steps=min_steps,
+                                       workers=workers)
+            if r:
+                rates.append(summary.scenarios_written / summary.seconds)
+            shutil.rmtree(out)
+    median = statistics.median(rates)
+    return {
+        "benchmark": "import",
+        "sources": [str(s) for s in sources],
+        "format": fmt,
+        "files": summary.files,
+        "scenarios_per_repeat": summary.scenarios_written,
+        "skipped_per_repeat": len(summary.problems),
+        "workers": workers,
+        "repeats": repeats,
+        "scenarios_per_s_median": median,
+        "scenarios_per_s_per_worker": median / workers,
+        "scenarios_per_s_all": rates,
+        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "peak_worker_rss_mib": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,
+        "python": platform.python_version(),
+        "cpus": os.cpu_count(),
+    }

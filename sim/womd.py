@@ -31,6 +31,7 @@ report; `tl_state[l, t]` is its state at step t (UNKNOWN where not reported) and
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from operator import attrgetter
 from pathlib import Path
 
 import numpy as np
@@ -188,12 +189,12 @@ def _tracks(proto: scenario_pb2.Scenario, where: str) -> dict[str, object]:
 
 def _state_matrix(tracks: list, steps: int) -> np.ndarray:
     """float64 [A, T, 10] of the `_STATE_COLUMNS` of every state (doubles keep x, y exact)."""
-    flat = [
-        (s.center_x, s.center_y, s.center_z, s.heading, s.velocity_x, s.velocity_y,
-         s.length, s.width, s.height, s.valid)
-        for t in tracks for s in t.states
-    ]
-    return np.array(flat, np.float64).reshape(len(tracks), steps, len(_STATE_COLUMNS))
+    # One column at a time through `fromiter` is ~1.5x faster than a list of tuples.
+    states = [s for t in tracks for s in t.states]
+    columns = [np.fromiter(map(attrgetter(c), states), np.float64, count=len(states))
+               for c in _STATE_COLUMNS]
+    matrix = np.stack(columns, axis=-1) if states else np.zeros((0, len(_STATE_COLUMNS)))
+    return matrix.reshape(len(tracks), steps, len(_STATE_COLUMNS))
 
 
 def _sizes(boxes: np.ndarray, valid: np.ndarray) -> dict[str, np.ndarray]:
@@ -235,35 +236,44 @@ def _dt_s(timestamps) -> float:
 # ----------------------------------------------------------------------------- map
 
 
-def _feature_points(feature, kind: str) -> list[tuple[float, float, float]]:
+def _feature_points(feature, kind: str) -> list:
+    """The feature's MapPoint messages; a polygon's first point is repeated to close it."""
     data = getattr(feature, kind)
     if kind == "stop_sign":
-        p = data.position
-        return [(p.x, p.y, p.z)] if data.HasField("position") else []
-    points = data.polygon if kind in _POLYGON_KINDS else data.polyline
-    xyz = [(p.x, p.y, p.z) for p in points]
-    if kind in _POLYGON_KINDS and len(xyz) > 1 and xyz[0] != xyz[-1]:
-        xyz.append(xyz[0])
-    return xyz
+        return [data.position] if data.HasField("position") else []
+    if kind not in _POLYGON_KINDS:
+        return list(data.polyline)
+    points = list(data.polygon)
+    first, last = (points[0], points[-1]) if points else (None, None)
+    if len(points) > 1 and (first.x, first.y, first.z) != (last.x, last.y, last.z):
+        points.append(first)
+    return points
+
+
+def _xyz(points: list) -> np.ndarray:
+    """float32 [P, 3] of MapPoint messages, one coordinate at a time (see `_state_matrix`)."""
+    columns = [np.fromiter(map(attrgetter(c), points), np.float64, count=len(points))
+               for c in "xyz"]
+    return np.stack(columns, axis=-1).astype(np.float32)
 
 
 def _roads(features) -> dict[str, np.ndarray]:
-    points: list[tuple[float, float, float]] = []
+    points: list = []
     offsets, types, subtypes, ids = [0], [], [], []
     for feature in features:
         kind = feature.WhichOneof("feature_data")
         if kind not in _FEATURE_KINDS:
             continue
-        xyz = _feature_points(feature, kind)
-        if not xyz:
+        feature_points = _feature_points(feature, kind)
+        if not feature_points:
             continue
-        points.extend(xyz)
+        points.extend(feature_points)
         offsets.append(len(points))
         types.append(_FEATURE_KINDS[kind])
         subtypes.append(getattr(feature, kind).type if kind in _SUBTYPED else 0)
         ids.append(feature.id)
     return {
-        "road_points": np.array(points, np.float32).reshape(-1, 3),
+        "road_points": _xyz(points),
         "road_offsets": np.array(offsets, np.int32),
         "road_type": np.array(types, np.int8),
         "road_subtype": np.array(subtypes, np.int8),

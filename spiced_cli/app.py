@@ -29,7 +29,7 @@ app.add_typer(bench_app, name="bench")
 
 def _register_commands() -> None:
     # Imported for their side effect of adding commands to the groups above.
-    from spiced_cli import bench, data, data_import  # noqa: F401
+    from spiced_cli import bench, bench_import, data, data_import  # noqa: F401
 
 
 def main() -> None:

@@ -1,0 +1,34 @@
+"""`spiced bench import`: end-to-end import throughput of real scenario files (JSON output)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from spiced_cli.app import bench_app
+from spiced_cli.options import JsonFlag, print_json
+
+
+@bench_app.command("import")
+def bench_import_command(
+    sources: Annotated[list[str], typer.Argument(help="Source files, directories or globs.")],
+    fmt: Annotated[str, typer.Option("--format", help="auto, womd or gpudrive-json.")] = "auto",
+    min_steps: Annotated[int, typer.Option(
+        "--min-steps", min=1, help="Skip scenarios with fewer steps.")] = 1,
+    workers: Annotated[int, typer.Option("--workers", min=1, help="Worker processes.")] = 1,
+    repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed repeats.")] = 3,
+    json_output: JsonFlag = False,
+) -> None:
+    """Scenarios/s of `spiced data import` (into a temporary store) and peak memory."""
+    from sim.importer import bench_import
+
+    result = bench_import(sources, fmt=fmt, min_steps=min_steps, workers=workers,
+                          repeats=repeats)
+    if json_output:
+        print_json(result)
+        return
+    print(f"import: {result['scenarios_per_s_median']:.1f} scenarios/s with {workers} worker(s) "
+          f"({result['scenarios_per_s_per_worker']:.1f} per worker; median of {repeats} x "
+          f"{result['scenarios_per_repeat']}); peak RSS {result['peak_rss_mib']:.0f} MiB, "
+          f"largest worker {result['peak_worker_rss_mib']:.0f} MiB")

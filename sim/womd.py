@@ -121,13 +121,16 @@ def convert_record(record: bytes, source_file: str, index: int) -> Scenario:
         raise ScenarioError(f"{where}: {exc}") from exc
 
 
-def scenario_from_proto(proto: scenario_pb2.Scenario, source_file: str = "") -> Scenario:
+def scenario_from_proto(proto: scenario_pb2.Scenario, source_file: str = "",
+                        keep_all_tracks: bool = False) -> Scenario:
     """Convert one parsed message (not yet validated: call `Scenario.validate()`).
 
-    `source_file` only prefixes error messages.
+    `source_file` only prefixes error messages. `keep_all_tracks=True` also keeps `TYPE_UNSET`
+    and `TYPE_OTHER` tracks (the WOSAC realism metric simulates every object), which makes the
+    scenario fail `validate()`; it is for the metric only.
     """
     where = f"{source_file}: scenario {proto.scenario_id!r}"
-    tracks = _tracks(proto, where)
+    tracks = _tracks(proto, where, keep_all_tracks)
     roads = _roads(proto.map_features)
     lights = _traffic_lights(proto, tracks["x"].shape[1], where)
     return Scenario(
@@ -162,9 +165,11 @@ def _num_steps(proto: scenario_pb2.Scenario, where: str) -> int:
     return steps
 
 
-def _tracks(proto: scenario_pb2.Scenario, where: str) -> dict[str, object]:
+def _tracks(proto: scenario_pb2.Scenario, where: str,
+            keep_all_tracks: bool = False) -> dict[str, object]:
     steps = _num_steps(proto, where)
-    kept = [i for i, t in enumerate(proto.tracks) if t.object_type in _KEPT_TYPES]
+    kept = [i for i, t in enumerate(proto.tracks)
+            if keep_all_tracks or t.object_type in _KEPT_TYPES]
     states = _state_matrix([proto.tracks[i] for i in kept], steps)
     valid = states[..., 9] != 0
     x, y = states[..., 0].astype(np.float32), states[..., 1].astype(np.float32)

@@ -149,3 +149,58 @@ def _train_epoch(model: BCNetwork, optimiser: torch.optim.Optimizer, obs: torch.
         total += float(loss.detach()) * rows.shape[0]
         count += rows.shape[0]
     return total / max(1, count)
+
+
+def grid_dict(grid) -> dict:
+    """A `sim.dynamics.ActionGrid` as the plain dict checkpoints store and compare."""
+    return {"low": [float(v) for v in grid.low], "high": [float(v) for v in grid.high],
+            "bins": [int(v) for v in grid.bins]}
+
+
+def fit_anchor(demos_dir, out, spec: BCSpec, logger: Logger | None = None,
+               on_epoch: Callable[[dict[str, float]], None] | None = None) -> dict:
+    """Read demonstrations, train the anchor, save its checkpoint; return a summary dict."""
+    from experiments.checkpoints import save_checkpoint
+    from sim.demos_io import read_demos
+    from sim.observe import LAYOUT
+
+    demos, manifest = read_demos(demos_dir, obs_layout=LAYOUT.describe())
+    grid = manifest["action_grid"]
+    logger = logger or NoOpLogger()
+    logger.log_params({"bc": spec.model_dump(mode="json"), "demos": str(demos_dir),
+                       "minutes": manifest.get("minutes_covered")})
+    result = train_bc(demos, spec, ObsSlices.from_layout(LAYOUT), grid["bins"], logger,
+                      on_epoch)
+    summary = {
+        "checkpoint": str(out), "rows": len(demos), "scenarios": manifest["scenarios"],
+        "minutes_covered": manifest.get("minutes_covered"), "best_epoch": result.best_epoch,
+        "epochs_run": result.epochs_run, "seconds": round(result.seconds, 2),
+        "val": result.val_metrics, "train": result.train_metrics,
+    }
+    save_checkpoint(out, kind="bc", state_dict=result.model.state_dict(),
+                    spec=spec.model_dump(mode="json"), obs_layout=LAYOUT.describe(),
+                    action_grid=grid, extra={"summary": _plain(summary),
+                                             "demos_manifest": _plain(manifest)})
+    logger.log_metrics({f"final_val_{k}": v for k, v in result.val_metrics.items()},
+                       step=result.epochs_run)
+    return summary
+
+
+def _plain(value):
+    """JSON-like copy (checkpoints load with weights_only, which accepts only plain types)."""
+    import json
+
+    return json.loads(json.dumps(value, default=float))
+
+
+def load_anchor(path) -> BCNetwork:
+    """A frozen anchor from a BC checkpoint, checked against the simulator's layout."""
+    from experiments.checkpoints import load_checkpoint
+    from sim.observe import LAYOUT
+
+    ckpt = load_checkpoint(path, kind="bc", obs_layout=LAYOUT.describe())
+    model = BCNetwork(ObsSlices.from_layout(LAYOUT), ckpt.action_grid["bins"],
+                      ckpt.spec["width"], ckpt.spec["hidden"])
+    model.load_state_dict(ckpt.state_dict)
+    model.eval().requires_grad_(False)
+    return model

@@ -8,6 +8,9 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -16,7 +19,7 @@ from sim.importer import find_sources, import_scenarios
 from sim.store import ScenarioStore
 from sim.tfrecord import read_records, write_records
 from sim.womd import read_womd_file
-from tests.cli_helpers import assert_clean_error, spiced, tree_digest
+from tests.cli_helpers import ROOT, assert_clean_error, spiced, tree_digest
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 WOMD = DATA / "womd"
@@ -199,3 +202,23 @@ def test_render_works_on_imported_scenes(tmp_path):
         proc = spiced("data", "render", out, "--scenario", sid, "--out", png)
         assert proc.returncode == 0, proc.stderr
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_killed_import_leaves_no_half_store(tmp_path):
+    out = tmp_path / "killed"
+    command = [sys.executable, "-m", "spiced_cli", "data", "import", str(GPUDRIVE), str(NOCTURNE),
+               str(out), "--min-steps", "2"]
+    proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    # Kill it once the store's first Parquet file is being written beside the target.
+    while not list(tmp_path.glob(".killed.tmp-*/*.parquet")):
+        assert proc.poll() is None, "the import finished before it could be killed"
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    proc.kill()
+    proc.wait()
+    assert not out.exists()
+    summary = import_scenarios([NOCTURNE], out)
+    assert summary.scenarios_written == 4 and out.exists()
+    assert not list(tmp_path.glob(".killed.tmp-*"))  # the dead import's leftovers are gone

@@ -1,0 +1,81 @@
+"""`spiced bench sim`: self-play stepping throughput with random actions and observations."""
+
+from __future__ import annotations
+
+import resource
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sim.bench import machine
+
+
+def _threads() -> int:
+    import numba
+
+    return int(numba.get_num_threads())
+
+
+def bench_sim(store_path: str | Path, agents: int = 1024, steps: int = 90, repeats: int = 3,
+              split: str | None = None, max_scenarios: int | None = None, seed: int = 0) -> dict:
+    """Agent-steps/s of self-play with random discrete actions, observations every step.
+
+    Each repeat resets (new scenarios, drawn until `agents` controlled agents) and runs `steps`
+    steps, or until the episode ends; only `env.step` is timed (not drawing the actions). The
+    median over repeats is reported, with the split of the time between dynamics (incl.
+    co-players), events (incl. rewards) and observations.
+    A warm-up episode (numba compilation or cache load) is excluded.
+    """
+    from sim.env import SimSettings, VecEnv
+    from sim.store import ScenarioStore
+
+    store = ScenarioStore(store_path)
+    ids = store.ids(split)
+    scenarios = store.read(ids[:max_scenarios] if max_scenarios else ids)
+    env = VecEnv(scenarios, SimSettings(mode="self-play", target_agents=agents,
+                                        episode_steps=steps))
+    rng = np.random.default_rng(seed)
+    bins = np.asarray(env.grid.bins)
+    _run(env, rng, bins, seed=seed + 1000, steps=5)
+    rates, splits, worlds, total = [], [], [], 0
+    for r in range(repeats):
+        count, elapsed = _run(env, rng, bins, seed=seed + r, steps=steps)
+        rates.append(count / elapsed)
+        t = env.times
+        spent = t.dynamics_s + t.events_s + t.observations_s
+        splits.append((t.dynamics_s / spent, t.events_s / spent, t.observations_s / spent))
+        worlds.append(env.world.num_worlds)
+        total = env.world.num_agents
+    split_median = [statistics.median(s[k] for s in splits) for k in range(3)]
+    return {
+        "benchmark": "sim", "store": str(store_path), "mode": "self-play",
+        "agents": env.num_policy_agents, "worlds": int(statistics.median(worlds)),
+        "scene_agents_total": int(total), "steps": steps, "repeats": repeats,
+        "obs_dim": env.obs_dim, "threads": _threads(),
+        "agent_steps_per_s": statistics.median(rates), "agent_steps_per_s_all": rates,
+        "time_split": {"dynamics": split_median[0], "events": split_median[1],
+                       "observations": split_median[2]},
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        **machine(),
+    }
+
+
+def _run(env, rng: np.random.Generator, bins: np.ndarray, seed: int, steps: int
+         ) -> tuple[int, float]:
+    env.reset(seed)
+    k = env.num_policy_agents
+    actions = np.empty((k, len(bins)), np.int64)
+    count, elapsed = 0, 0.0
+    for _ in range(steps):
+        for d, n in enumerate(bins):
+            actions[:, d] = rng.integers(0, n, k)
+        # Only agents still running count as stepped (done agents cost nothing).
+        count += int((~env.done[env.policy_agents]).sum())
+        start = time.perf_counter()
+        _, _, _, _, info = env.step(actions)
+        elapsed += time.perf_counter() - start
+        if info["episode_done"]:
+            break
+    return count, elapsed

@@ -1,0 +1,209 @@
+"""Non-learned actors: log replay, the expert (inverse dynamics), IDM along the logged path.
+
+All kernels update the world's state arrays in place for a set of agents (global indices).
+  log replay: the agent is put on its logged state at step t, present where the log is valid.
+  expert:     closed-loop inverse dynamics from the simulated state at t to the logged state at
+              t + 1, so discretisation error does not accumulate; where the log at t + 1 is
+              missing the agent repeats its last executed displacement.
+  IDM:        the agent follows its own logged path (valid logged positions from the start
+              step on) with IDM longitudinal control; the leader is the nearest present agent
+              whose box centre lies within half the two widths of a path point up to
+              `lookahead_m` ahead, and the end of the path is a standing obstacle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit, prange
+
+from sim.dynamics import bin_value, delta_local_inverse, snap_to_bin
+
+
+@dataclass(frozen=True)
+class IdmSettings:
+    """Intelligent Driver Model parameters (DESIGN section 4 ranges)."""
+
+    min_gap_m: float = field(default=2.0, metadata={"description": "jam distance s0, m"})
+    headway_s: float = field(default=1.5, metadata={"description": "time headway T, s"})
+    max_accel_mps2: float = field(default=1.5, metadata={"description": "max acceleration a"})
+    comfort_decel_mps2: float = field(default=2.5,
+                                      metadata={"description": "comfortable braking b"})
+    max_decel_mps2: float = field(default=9.0,
+                                  metadata={"description": "hardest braking allowed, m/s^2"})
+    exponent: float = field(default=4.0, metadata={"description": "free-road exponent delta"})
+    lookahead_m: float = field(default=50.0, metadata={"description": "leader search range, m"})
+    lateral_margin_m: float = field(
+        default=0.5, metadata={"description": "extra lateral slack of the leader test, m"})
+
+
+@njit(cache=True, parallel=True)
+def replay_log(agents, t, dt_s, log_x, log_y, log_heading, log_vx, log_vy, log_valid, x, y,
+               heading, vx, vy, speed, prev_dx, prev_dy, present):
+    """Put agents [K] on their logged state at step t; absent where the log is invalid."""
+    for k in prange(agents.shape[0]):
+        i = agents[k]
+        ok = log_valid[i, t]
+        present[i] = ok
+        if not ok:
+            continue
+        x[i], y[i], heading[i] = log_x[i, t], log_y[i, t], log_heading[i, t]
+        vx[i], vy[i] = log_vx[i, t], log_vy[i, t]
+        c, s = math.cos(heading[i]), math.sin(heading[i])
+        speed[i] = c * vx[i] + s * vy[i]
+        prev_dx[i], prev_dy[i] = speed[i] * dt_s, 0.0
+
+
+@njit(cache=True, parallel=True)
+def expert_delta_local(agents, t_next, discrete, low, high, bins, log_x, log_y, log_heading,
+                       log_valid, x, y, heading, prev_dx, prev_dy, out):
+    """Delta-local expert actions out[K, 3] driving agents [K] toward their log at t_next.
+
+    Clipped to the bounds; snapped to the grid's values when `discrete`.
+    """
+    for k in prange(agents.shape[0]):
+        i = agents[k]
+        if t_next < log_x.shape[1] and log_valid[i, t_next]:
+            dx, dy, dpsi = delta_local_inverse(x[i], y[i], heading[i], log_x[i, t_next],
+                                               log_y[i, t_next], log_heading[i, t_next])
+        else:
+            dx, dy, dpsi = prev_dx[i], prev_dy[i], 0.0
+        a = (dx, dy, dpsi)
+        for d in range(3):
+            v = min(max(a[d], low[d]), high[d])
+            if discrete:
+                v = bin_value(snap_to_bin(v, low[d], high[d], bins[d]), low[d], high[d], bins[d])
+            out[k, d] = v
+
+
+def logged_paths(world, agents: np.ndarray, start_step: int) -> dict[str, np.ndarray]:
+    """Per-agent logged paths from `start_step` on: arrays [K, T] padded with the last point.
+
+    Keys: x, y, heading, s (cumulative arc length, m), n (points per path, int64 [K]),
+    v_desired (the fastest logged speed, m/s [K]).
+    """
+    t0 = start_step
+    vx, vy = world.log_vx[agents, t0:], world.log_vy[agents, t0:]
+    px = world.log_x[agents, t0:].astype(np.float64)
+    py = world.log_y[agents, t0:].astype(np.float64)
+    ph = world.log_heading[agents, t0:].astype(np.float64)
+    valid = world.log_valid[agents, t0:]
+    k, t = px.shape
+    out = {name: np.zeros((k, t)) for name in ("x", "y", "heading", "s")}
+    n = valid.sum(1).astype(np.int64)
+    # Stable sort moves the valid points first, keeping their time order.
+    order = np.argsort(~valid, axis=1, kind="stable")
+    rows = np.arange(k)[:, None]
+    last = np.maximum(n - 1, 0)[:, None]
+    take = np.where(np.arange(t)[None, :] < n[:, None], order, order[rows, last])
+    out["x"], out["y"], out["heading"] = px[rows, take], py[rows, take], ph[rows, take]
+    steps = np.hypot(np.diff(out["x"], axis=1), np.diff(out["y"], axis=1))
+    out["s"][:, 1:] = np.cumsum(steps, axis=1)
+    out["n"] = n
+    speed = np.where(valid, np.hypot(vx, vy), 0.0)
+    out["v_desired"] = speed.max(axis=1).astype(np.float64) if t else np.zeros(k)
+    return out
+
+
+@njit(cache=True)
+def _locate(s_path, n, s):
+    # Index m with s_path[m] <= s < s_path[m + 1] (clamped to the path).
+    lo, hi = 0, n - 1
+    if s <= s_path[0]:
+        return 0
+    if s >= s_path[hi]:
+        return max(hi - 1, 0)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if s_path[mid] <= s:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True)
+def _pose_at(k, s, path_x, path_y, path_h, path_s, path_n):
+    n = path_n[k]
+    if n < 2:
+        return path_x[k, 0], path_y[k, 0], path_h[k, 0]
+    m = _locate(path_s[k], n, s)
+    span = path_s[k, m + 1] - path_s[k, m]
+    u = 0.0 if span <= 0 else min(max((s - path_s[k, m]) / span, 0.0), 1.0)
+    dh = (path_h[k, m + 1] - path_h[k, m] + math.pi) % (2 * math.pi) - math.pi
+    return (path_x[k, m] + u * (path_x[k, m + 1] - path_x[k, m]),
+            path_y[k, m] + u * (path_y[k, m + 1] - path_y[k, m]), path_h[k, m] + u * dh)
+
+
+@njit(cache=True)
+def _leader(k, i, lo, hi, s_i, path_x, path_y, path_s, path_n, x, y, vx, vy, length, width,
+            present, lookahead_m, margin_m, s0):
+    # Returns (gap to the leader's rear, the leader's speed along the path). The end of the
+    # path is a standing wall placed s0 beyond it, so the agent can stop where its log ended.
+    n = path_n[k]
+    gap = path_s[k, n - 1] - s_i + s0 if n > 0 else 1e9
+    v_lead = 0.0
+    start = _locate(path_s[k], n, s_i) if n > 1 else 0
+    for j in range(lo, hi):
+        if j == i or not present[j]:
+            continue
+        if (x[j] - x[i]) ** 2 + (y[j] - y[i]) ** 2 > (lookahead_m + length[j]) ** 2:
+            continue
+        reach = 0.5 * (width[i] + width[j]) + margin_m
+        for m in range(start, n):
+            ahead = path_s[k, m] - s_i
+            if ahead > lookahead_m:
+                break
+            if ahead < 0:
+                continue
+            if (path_x[k, m] - x[j]) ** 2 + (path_y[k, m] - y[j]) ** 2 <= reach * reach:
+                g = ahead - 0.5 * (length[i] + length[j])
+                if g < gap:
+                    gap = g
+                    tx, ty = 0.0, 0.0
+                    if m + 1 < n:
+                        tx, ty = path_x[k, m + 1] - path_x[k, m], path_y[k, m + 1] - path_y[k, m]
+                    norm = math.sqrt(tx * tx + ty * ty)
+                    v_lead = (vx[j] * tx + vy[j] * ty) / norm if norm > 0 else 0.0
+                break
+    return gap, v_lead
+
+
+@njit(cache=True)
+def idm_accel(v, v_desired, gap, v_lead, s0, headway, a_max, b, delta, b_max):
+    """IDM acceleration, m/s^2, clipped to [-b_max, a_max]."""
+    if v_desired < 0.1:
+        return 0.0 if v <= 0 else -b_max
+    s_star = s0 + max(0.0, v * headway + v * (v - v_lead) / (2.0 * math.sqrt(a_max * b)))
+    free = 1.0 - (v / v_desired) ** delta
+    interaction = (s_star / max(gap, 0.1)) ** 2
+    return min(max(a_max * (free - interaction), -b_max), a_max)
+
+
+@njit(cache=True, parallel=True)
+def step_idm(agents, path_x, path_y, path_h, path_s, path_n, v_desired, s_along, agent_start,
+             world_of, x, y, heading, vx, vy, speed, length, width, present, dt_s, s0, headway,
+             a_max, b, delta, b_max, lookahead_m, margin_m, accel_out):
+    """Advance IDM agents [K] (row k of the path arrays) one step along their logged path.
+
+    Leaders are searched in the current positions of all agents, then all IDM agents move.
+    """
+    for k in prange(agents.shape[0]):
+        i = agents[k]
+        w = world_of[i]
+        gap, v_lead = _leader(k, i, agent_start[w], agent_start[w + 1], s_along[k], path_x,
+                              path_y, path_s, path_n, x, y, vx, vy, length, width, present,
+                              lookahead_m, margin_m, s0)
+        accel_out[k] = idm_accel(max(speed[i], 0.0), v_desired[k], gap, v_lead, s0, headway,
+                                 a_max, b, delta, b_max)
+    for k in prange(agents.shape[0]):
+        i = agents[k]
+        v = max(speed[i], 0.0)
+        v_new = max(0.0, v + accel_out[k] * dt_s)
+        s_along[k] += 0.5 * (v + v_new) * dt_s
+        px, py, ph = _pose_at(k, s_along[k], path_x, path_y, path_h, path_s, path_n)
+        x[i], y[i], heading[i] = px, py, ph
+        speed[i] = v_new
+        vx[i], vy[i] = v_new * math.cos(ph), v_new * math.sin(ph)

@@ -1,0 +1,352 @@
+"""The vectorised environment: one step loop for every control mode.
+
+Each agent has one role for the episode, fixed at reset:
+  policy  driven by the caller's actions (self-play: every controlled agent; human-replay and
+          idm: the SDC of each world)
+  expert  driven by closed-loop inverse dynamics toward its log (mode `expert`)
+  log     put on its logged state each step (present only where the log is valid)
+  idm     follows its own logged path with IDM longitudinal control (mode `idm`, agents valid at
+          the start step)
+Modes differ only in these roles. `reset(seed)` chooses scenarios (deterministically from the
+seed), builds the batched world and returns the policy agents' observations; `step(actions)`
+returns (obs [K, 1124] float32, reward [K], terminated [K], truncated [K], info) for the K
+policy agents, all buffers reused between steps. Rows of done policy agents are zeros and their
+actions are ignored.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from sim.control import IdmSettings, expert_delta_local, logged_paths, replay_log, step_idm
+from sim.dynamics import (
+    ActionGrid,
+    DynamicsSettings,
+    decode_actions,
+    default_grid,
+    step_bicycle,
+    step_delta_local,
+)
+from sim.errors import SpicedError
+from sim.events import BEHAVIOUR_CODE, Events, EventSettings, apply_rewards, box_radius
+from sim.events import world_events as compute_world_events
+from sim.metrics import Rollout
+from sim.observe import OBS_DIM, Observer
+from sim.scenario import Scenario
+from sim.world import World, WorldSettings, build_world, choose_scenarios, controlled_candidates
+
+Mode = Literal["self-play", "human-replay", "idm", "log-replay", "expert"]
+ROLE_POLICY, ROLE_EXPERT, ROLE_LOG, ROLE_IDM = 1, 2, 3, 4
+_CONTROL_OF_MODE = {"self-play": "all", "human-replay": "sdc", "idm": "sdc", "log-replay": "none"}
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Everything that defines an environment; `world.control` is set by the mode."""
+
+    mode: Mode = field(default="self-play", metadata={"description": "who drives whom"})
+    expert_actions: Literal["discrete", "continuous"] = field(
+        default="discrete", metadata={"description": "expert mode: snap to the grid or not"})
+    expert_agents: Literal["sdc", "vehicles", "all"] = field(
+        default="sdc", metadata={"description": "expert mode: which agents the expert drives"})
+    action_space: Literal["discrete", "continuous"] = field(
+        default="discrete", metadata={"description": "policy actions: bin indices [K, D] or "
+                                      "values [K, D]"})
+    target_agents: int | None = field(
+        default=None, metadata={"description": "choose scenarios until this many controlled "
+                                "agents (None: every scenario of the pool once)"})
+    resample: bool = field(default=True,
+                           metadata={"description": "choose new scenarios at every reset"})
+    episode_steps: int | None = field(
+        default=None, metadata={"description": "steps per episode (None: to the end of the "
+                                "longest log, 90 for WOMD from step 0)"})
+    kl_coef: float = field(default=0.0,
+                           metadata={"description": "KL coefficient shown in observations"})
+    record: bool = field(default=False,
+                         metadata={"description": "keep states and events for `rollout()`"})
+    world: WorldSettings = field(default_factory=WorldSettings,
+                                 metadata={"description": "batching and road settings"})
+    dynamics: DynamicsSettings = field(default_factory=DynamicsSettings,
+                                       metadata={"description": "dynamics model and limits"})
+    grid: ActionGrid | None = field(
+        default=None, metadata={"description": "action bins and bounds (None: the model's)"})
+    events: EventSettings = field(default_factory=EventSettings,
+                                  metadata={"description": "reward weights and done rules"})
+    idm: IdmSettings = field(default_factory=IdmSettings,
+                             metadata={"description": "IDM co-player parameters"})
+
+    def resolved_world(self) -> WorldSettings:
+        control = self.expert_agents if self.mode == "expert" else _CONTROL_OF_MODE[self.mode]
+        return dataclasses.replace(self.world, control=control)
+
+    def resolved_grid(self) -> ActionGrid:
+        grid = self.grid or default_grid(self.dynamics.model)
+        if grid.dims != (3 if self.dynamics.model == "delta_local" else 2):
+            raise SpicedError(f"action grid has {grid.dims} axes; {self.dynamics.model} needs "
+                              f"{3 if self.dynamics.model == 'delta_local' else 2}")
+        return grid
+
+
+@dataclass
+class StepTimes:
+    """Seconds spent per phase since the last reset."""
+
+    dynamics_s: float = 0.0
+    events_s: float = 0.0
+    observations_s: float = 0.0
+
+
+class VecEnv:
+    """Batched driving environment over a pool of scenarios (see the module docstring)."""
+
+    def __init__(self, scenarios: Sequence[Scenario], settings: SimSettings | None = None):
+        if not scenarios:
+            raise SpicedError("the scenario pool is empty")
+        self.settings = settings or SimSettings()
+        if self.settings.mode == "expert" and self.settings.dynamics.model != "delta_local":
+            raise SpicedError("expert mode needs the delta_local dynamics model")
+        self.pool = list(scenarios)
+        self.grid = self.settings.resolved_grid()
+        self._world_settings = self.settings.resolved_world()
+        self._road_cache: dict = {}
+        self._counts = [len(controlled_candidates(s, self._world_settings)) for s in self.pool]
+        self.world: World | None = None
+        self.times = StepTimes()
+
+    # ------------------------------------------------------------------ reset
+
+    def reset(self, seed: int = 0) -> np.ndarray:
+        """Choose scenarios, build the world, put everyone on the start step; -> obs [K, 1124]."""
+        if self.world is None or self.settings.resample:
+            self._build(np.random.default_rng(seed))
+        w, s = self.world, self.settings
+        self.t = 0
+        self.start_step = s.world.init_step
+        w.set_from_log(self.start_step, dt_s=s.dynamics.dt_s)
+        self.done[:] = False
+        self.done_step[:] = -1
+        self._reset_idm()
+        self.times = StepTimes()
+        self._events_now()
+        if s.record:
+            self._start_record()
+        return self._observe()
+
+    def _build(self, rng: np.random.Generator) -> None:
+        s = self.settings
+        if s.target_agents is None:
+            scenarios, takes = self.pool, None
+        else:
+            chosen, takes = choose_scenarios(self._counts, s.target_agents, rng)
+            scenarios = [self.pool[k] for k in chosen]
+        self.world = w = build_world(scenarios, self._world_settings, takes, self._road_cache)
+        t_max = w.num_steps
+        self.episode_steps = s.episode_steps or (t_max - 1 - s.world.init_step)
+        if self.episode_steps < 1:
+            raise SpicedError("episode_steps must be >= 1")
+        self._assign_roles()
+        n = w.num_agents
+        self.done = np.zeros(n, np.bool_)
+        self.done_step = np.full(n, -1, np.int64)
+        self.events = Events.zeros(n)
+        self.radius = box_radius(w.box_length, w.box_width)
+        self.offroad_check = np.isin(w.agent_type, s.events.offroad_types)
+        e = s.events
+        self.w_goal = np.full(n, e.goal_weight)
+        self.w_collision = np.full(n, e.collision_weight)
+        self.w_offroad = np.full(n, e.offroad_weight)
+        self.kl_coef = np.full(n, s.kl_coef)
+        self.observer = Observer(self.policy_agents)
+        k = len(self.policy_agents)
+        self._reward = np.zeros(len(self.driven_agents))
+        self._actions = np.zeros((len(self.driven_agents), self.grid.dims))
+        self._terminated = np.zeros(k, np.bool_)
+        self._truncated = np.zeros(k, np.bool_)
+        self._low, self._high, self._bins = self.grid.arrays()
+
+    def _assign_roles(self) -> None:
+        w, mode = self.world, self.settings.mode
+        role = np.full(w.num_agents, ROLE_LOG, np.int8)
+        if mode == "expert":
+            role[w.controlled] = ROLE_EXPERT
+        else:
+            role[w.controlled] = ROLE_POLICY
+        if mode == "idm":
+            idm = ~w.controlled & w.log_valid[:, self.settings.world.init_step]
+            role[idm] = ROLE_IDM
+        self.role = role
+        self.policy_agents = np.flatnonzero(role == ROLE_POLICY).astype(np.int64)
+        self.expert_agents = np.flatnonzero(role == ROLE_EXPERT).astype(np.int64)
+        self.log_agents = np.flatnonzero(role == ROLE_LOG).astype(np.int64)
+        self.idm_agents = np.flatnonzero(role == ROLE_IDM).astype(np.int64)
+        # Policy rows first, so the policy's rewards are the first K rows of the driven set.
+        self.driven_agents = np.concatenate([self.policy_agents, self.expert_agents])
+        everyone = mode == "log-replay"
+        self.tracked = np.arange(w.num_agents, dtype=np.int64) if everyone else self.driven_agents
+
+    def _reset_idm(self) -> None:
+        if not len(self.idm_agents):
+            return
+        self._paths = logged_paths(self.world, self.idm_agents, self.start_step)
+        self._s_along = np.zeros(len(self.idm_agents))
+        self._idm_accel = np.zeros(len(self.idm_agents))
+
+    # ------------------------------------------------------------------ step
+
+    @property
+    def num_policy_agents(self) -> int:
+        return len(self.policy_agents)
+
+    @property
+    def obs_dim(self) -> int:
+        return OBS_DIM
+
+    def step(self, actions: np.ndarray | None = None):
+        """Advance every world one step; -> obs, reward, terminated, truncated, info."""
+        if self.world is None:
+            raise SpicedError("call reset() before step()")
+        if self.t >= self.episode_steps:
+            raise SpicedError("the episode is over; call reset()")
+        t0 = time.perf_counter()
+        self._set_policy_actions(actions)
+        self._move()
+        self.t += 1
+        t1 = time.perf_counter()
+        was_done = self.done[self.policy_agents]
+        self._events_now()
+        present_at_events = self.world.present.copy() if self.settings.record else None
+        self._rewards()
+        t2 = time.perf_counter()
+        obs = self._observe()
+        t3 = time.perf_counter()
+        self.times.dynamics_s += t1 - t0
+        self.times.events_s += t2 - t1
+        self.times.observations_s += t3 - t2
+        if self.settings.record:
+            self._record(present_at_events)
+        return obs, *self._outcome(was_done)
+
+    def _set_policy_actions(self, actions) -> None:
+        k = len(self.policy_agents)
+        if k == 0:
+            return
+        a = np.asarray(actions)
+        if a.shape != (k, self.grid.dims):
+            raise SpicedError(f"actions must have shape ({k}, {self.grid.dims}), got {a.shape}")
+        if self.settings.action_space == "discrete":
+            if not np.issubdtype(a.dtype, np.integer):
+                raise SpicedError("discrete actions must be integer bin indices")
+            decode_actions(a.astype(np.int64, copy=False), self._low, self._high, self._bins,
+                           self._actions[:k])
+        else:
+            if not np.isfinite(a).all():
+                raise SpicedError("continuous actions must be finite")
+            self._actions[:k] = a
+
+    def _move(self) -> None:
+        w, s = self.world, self.settings
+        k = len(self.policy_agents)
+        if len(self.expert_agents):
+            expert_delta_local(self.expert_agents, self.start_step + self.t + 1,
+                               s.expert_actions == "discrete", self._low, self._high, self._bins,
+                               w.log_x, w.log_y, w.log_heading, w.log_valid, w.x, w.y, w.heading,
+                               w.prev_dx, w.prev_dy, self._actions[k:])
+        active = ~self.done[self.driven_agents]
+        agents = self.driven_agents[active]
+        actions = self._actions[active]
+        d = s.dynamics
+        if d.model == "delta_local":
+            step_delta_local(agents, actions, self._low, self._high, w.x, w.y, w.heading, w.vx,
+                             w.vy, w.speed, w.prev_dx, w.prev_dy, d.dt_s, d.max_accel_mps2,
+                             np.tan(d.max_slip_rad))
+        else:
+            step_bicycle(agents, actions, self._low, self._high, w.x, w.y, w.heading, w.vx, w.vy,
+                         w.speed, w.prev_dx, w.prev_dy, d.dt_s, d.max_speed_mps)
+        t_log = self.start_step + self.t + 1
+        if len(self.log_agents):
+            if t_log < w.num_steps:
+                replay_log(self.log_agents, t_log, d.dt_s, w.log_x, w.log_y, w.log_heading,
+                           w.log_vx, w.log_vy, w.log_valid, w.x, w.y, w.heading, w.vx, w.vy,
+                           w.speed, w.prev_dx, w.prev_dy, w.present)
+            else:
+                w.present[self.log_agents] = False
+        if len(self.idm_agents):
+            p, i = self._paths, s.idm
+            step_idm(self.idm_agents, p["x"], p["y"], p["heading"], p["s"], p["n"],
+                     p["v_desired"], self._s_along, w.agent_start, w.world_of, w.x, w.y,
+                     w.heading, w.vx, w.vy, w.speed, w.length, w.width, w.present, d.dt_s,
+                     i.min_gap_m, i.headway_s, i.max_accel_mps2, i.comfort_decel_mps2,
+                     i.exponent, i.max_decel_mps2, i.lookahead_m, i.lateral_margin_m,
+                     self._idm_accel)
+
+    def _events_now(self) -> None:
+        compute_world_events(self.world, self.tracked, self.events, self.settings.events,
+                             self.radius, self.offroad_check)
+
+    def _rewards(self) -> None:
+        w, e, ev = self.world, self.settings.events, self.events
+        before = self.done[self.driven_agents]
+        apply_rewards(self.driven_agents, ev.collided, ev.offroad, ev.goal_reached, self.w_goal,
+                      self.w_collision, self.w_offroad, e.goal_remove,
+                      BEHAVIOUR_CODE[e.collision_behaviour], BEHAVIOUR_CODE[e.offroad_behaviour],
+                      self.done, w.present, w.vx, w.vy, w.speed, self._reward)
+        newly = self.driven_agents[self.done[self.driven_agents] & ~before]
+        self.done_step[newly] = self.t
+
+    def _observe(self) -> np.ndarray:
+        p = self.policy_agents
+        observed = self.world.present[p] & ~self.done[p]
+        return self.observer(self.world, observed, self.events.collided, self.kl_coef,
+                             self.w_collision, self.w_offroad, self.w_goal)
+
+    def _outcome(self, was_done: np.ndarray):
+        p, k = self.policy_agents, len(self.policy_agents)
+        done_now = self.done[p]
+        self._terminated[:] = done_now & ~was_done
+        at_end = self.t >= self.episode_steps
+        self._truncated[:] = at_end & ~done_now
+        all_done = bool(self.done[self.driven_agents].all()) if len(self.driven_agents) else False
+        ev = self.events
+        info = {"t": self.t, "episode_done": at_end or all_done,
+                "collided": ev.collided[p], "offroad": ev.offroad[p],
+                "goal_reached": ev.goal_reached[p], "at_fault": ev.at_fault[p],
+                "delta_v_mps": ev.delta_v_mps[p]}
+        return self._reward[:k], self._terminated, self._truncated, info
+
+    # ------------------------------------------------------------------ recording
+
+    def _start_record(self) -> None:
+        s1, n = self.episode_steps + 1, self.world.num_agents
+        self._rec = {name: np.zeros((s1, n), np.float32) for name in ("x", "y", "heading",
+                                                                      "at_fault_delta_v_mps")}
+        for name in ("present", "collided", "offroad", "goal_reached", "at_fault"):
+            self._rec[name] = np.zeros((s1, n), np.bool_)
+        self._record(self.world.present.copy())
+
+    def _record(self, present: np.ndarray) -> None:
+        w, ev, r, t = self.world, self.events, self._rec, self.t
+        r["x"][t], r["y"][t], r["heading"][t] = w.x, w.y, w.heading
+        r["present"][t] = present
+        r["collided"][t], r["offroad"][t] = ev.collided, ev.offroad
+        r["goal_reached"][t], r["at_fault"][t] = ev.goal_reached, ev.at_fault
+        r["at_fault_delta_v_mps"][t] = ev.at_fault_delta_v_mps
+
+    def rollout(self) -> Rollout:
+        """The recorded episode so far (needs `record=True`)."""
+        if not self.settings.record or self.world is None:
+            raise SpicedError("rollout() needs SimSettings(record=True) and a reset()")
+        w, t = self.world, self.t
+        span = slice(self.start_step, self.start_step + t + 1)
+        log = {f"log_{k}": getattr(w, f"log_{k}")[:, span].T.copy()
+               for k in ("x", "y", "heading", "valid")}
+        cut = {k: v[: t + 1].copy() for k, v in self._rec.items()}
+        return Rollout(**cut, **log, controlled=np.isin(self.role, (ROLE_POLICY, ROLE_EXPERT)),
+                       done_step=self.done_step.copy(), world_of=w.world_of.copy(),
+                       agent_type=w.agent_type.copy(), is_sdc=w.is_sdc.copy(),
+                       scenario_ids=list(w.scenario_ids))

@@ -267,8 +267,9 @@ def _scenarios(run: _Run, tasks: Iterable[Task], workers: int) -> Iterator[Scena
             if run.on_progress is not None:
                 run.on_progress(run.files_done, run.total_files)
     if run.written == 0:
+        first = f"; first: {run.problems[0].message}" if run.problems else ""
         raise ImportFailedError(f"no scenario could be imported from {run.total_files} file(s) "
-                           f"({len(run.problems)} problem(s)); nothing written")
+                                f"({len(run.problems)} problem(s)), nothing written{first}")
 
 
 def import_scenarios(
@@ -296,7 +297,11 @@ def import_scenarios(
         raise SpicedError("--min-steps and --workers must be at least 1")
     if Path(out).exists() and not overwrite:
         raise SpicedError(f"{out} already exists (use --overwrite to replace it)")
-    files = find_sources(sources)
+    # A store inside a source folder must not be read back as input (its manifest is JSON).
+    inside_out = Path(out).resolve()
+    files = [f for f in find_sources(sources) if inside_out not in f.parents]
+    if not files:
+        raise SpicedError(f"no scenario files found outside the output store {out}")
     started = time.perf_counter()
     run = _Run(min_steps=min_steps, strict=strict, on_progress=on_progress,
                total_files=len(files))

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.importer import find_sources, import_scenarios
+from sim.importer import ImportFailedError, find_sources, import_scenarios
 from sim.store import ScenarioStore
 from sim.tfrecord import read_records, write_records
 from sim.womd import read_womd_file
@@ -222,3 +222,20 @@ def test_killed_import_leaves_no_half_store(tmp_path):
     summary = import_scenarios([NOCTURNE], out)
     assert summary.scenarios_written == 4 and out.exists()
     assert not list(tmp_path.glob(".killed.tmp-*"))  # the dead import's leftovers are gone
+
+
+def test_nothing_importable_is_an_error_naming_the_first_problem(tmp_path):
+    folder = tmp_path / "in"
+    folder.mkdir()
+    (folder / "a.json").write_text("[1, 2")
+    with pytest.raises(ImportFailedError, match=r"nothing written; first: .*a.json: not valid"):
+        import_scenarios([folder], tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_store_inside_a_source_folder_is_not_read_back(tmp_path):
+    folder = tmp_path / "in"
+    shutil.copytree(NOCTURNE, folder)
+    assert import_scenarios([folder], folder / "store").scenarios_written == 4
+    again = import_scenarios([folder], folder / "store", overwrite=True)
+    assert again.files == 4 and again.problems == []

@@ -1077,3 +1077,27 @@ def realism_metrics(scenario: Scenario, x: np.ndarray, y: np.ndarray, z: np.ndar
         num_sim_agents=int(scene.sim_agents.size),
         num_evaluated=int(scene.evaluated.size),
     )
+
+
+def constant_velocity_rollouts(scenario: Scenario, n_rollouts: int = 32, noise_m: float = 0.0,
+                               seed: int = 0) -> dict[str, np.ndarray]:
+    """A baseline: every agent keeps its velocity and heading from the current step.
+
+    Returns x, y, z (m), heading (rad) float32 [R, A, F]; `noise_m` adds Gaussian position noise
+    per step so rollouts differ.
+    """
+    c = scenario.current_time_index
+    steps = np.arange(1, scenario.num_steps - c, dtype=np.float64) * scenario.dt_s
+    rng = np.random.default_rng(seed)
+    shape = (n_rollouts, scenario.num_agents, steps.size)
+
+    def advance(p: np.ndarray, v: np.ndarray) -> np.ndarray:
+        line = p[:, c, None] + v[:, c, None] * steps
+        return (line + rng.normal(0.0, noise_m, shape) if noise_m else
+                np.broadcast_to(line, shape)).astype(_F32)
+
+    return {
+        "x": advance(scenario.x, scenario.vx), "y": advance(scenario.y, scenario.vy),
+        "z": np.broadcast_to(scenario.z[:, c, None], shape).astype(_F32),
+        "heading": np.broadcast_to(scenario.heading[:, c, None], shape).astype(_F32),
+    }

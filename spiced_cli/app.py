@@ -11,6 +11,7 @@ import sys
 import typer
 
 from sim.errors import SpicedError
+from spiced_cli.eval_cmd import eval_app
 
 app = typer.Typer(
     name="spiced",
@@ -25,10 +26,12 @@ data_app = typer.Typer(help="Scenario stores: generate, import, inspect, render.
 bench_app = typer.Typer(help="Benchmarks (JSON output with --json).", no_args_is_help=True)
 app.add_typer(data_app, name="data")
 app.add_typer(bench_app, name="bench")
+app.add_typer(eval_app, name="eval")
 
 
 def _register_commands() -> None:
     # Imported for their side effect of adding commands to the groups above.
+    import spiced_cli.bench_realism  # noqa: F401
     from spiced_cli import bench, bench_import, data, data_import  # noqa: F401
 
 

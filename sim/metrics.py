@@ -131,7 +131,8 @@ MIN_PATH_M = 1.0
 def route_progress(r: Rollout) -> Metric:
     """Arc length of the logged path covered: the projection of the agent's last present
     position onto its logged path (valid log points from the start), over the path length;
-    in [0, 1]. Undefined for paths shorter than `MIN_PATH_M`."""
+    in [0, 1]. An agent that reached its goal (the path's end by default) has completed its
+    route: 1. Undefined for paths shorter than `MIN_PATH_M`."""
     n_agents = r.x.shape[1]
     value, valid = np.zeros(n_agents), np.zeros(n_agents, bool)
     last = r.x.shape[0] - 1 - np.argmax(r.present[::-1], axis=0)
@@ -146,6 +147,7 @@ def route_progress(r: Rollout) -> Metric:
             continue
         value[i] = _project(px, py, seg, r.x[last[i], i], r.y[last[i], i]) / total
         valid[i] = True
+    value[goal_reached(r)[0] > 0] = 1.0
     return value, valid
 
 

@@ -135,7 +135,8 @@ def _ego_block(i, row, x, y, heading, speed, length, width, agent_type, goal, kl
 
 
 @njit(cache=True)
-def _partner_block(i, row, lo, hi, x, y, heading, speed, length, width, present, idx, dist):
+def _partner_block(i, row, lo, hi, x, y, cos_h, sin_h, speed, length, width, present, idx,
+                   dist):
     count = 0
     r2 = PARTNER_RADIUS_M * PARTNER_RADIUS_M
     for j in range(lo, hi):
@@ -144,7 +145,7 @@ def _partner_block(i, row, lo, hi, x, y, heading, speed, length, width, present,
         d2 = (x[j] - x[i]) ** 2 + (y[j] - y[i]) ** 2
         if d2 < r2:
             count = _insert_partner(j, d2, idx, dist, count)
-    c, s = math.cos(heading[i]), math.sin(heading[i])
+    c, s = cos_h[i], sin_h[i]
     base = len(EGO_FIELDS)
     for k in range(count):
         j = idx[k]
@@ -154,19 +155,20 @@ def _partner_block(i, row, lo, hi, x, y, heading, speed, length, width, present,
         row[o + 1] = (-s * ex + c * ey) * 0.02
         row[o + 2] = width[j] / 15.0
         row[o + 3] = length[j] / 30.0
-        row[o + 4] = math.cos(heading[j] - heading[i])
-        row[o + 5] = math.sin(heading[j] - heading[i])
+        # cos and sin of heading_j - heading_i by the angle-difference identities.
+        row[o + 4] = cos_h[j] * c + sin_h[j] * s
+        row[o + 5] = sin_h[j] * c - cos_h[j] * s
         row[o + 6] = speed[j] / 100.0
 
 
 @njit(cache=True)
-def _road_block(i, w, row, x, y, heading, grid_origin, grid_nx, grid_ny, cell_base, cell_m,
-                obs_mid, obs_len, obs_heading, obs_type, obs_start, obs_items, order_dx,
+def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, cell_base, cell_m,
+                obs_mid, obs_len, obs_cos, obs_sin, obs_type, obs_start, obs_items, order_dx,
                 order_dy):
     nx, ny = grid_nx[w], grid_ny[w]
     cix = int(math.floor((x[i] - grid_origin[w, 0]) / cell_m))
     ciy = int(math.floor((y[i] - grid_origin[w, 1]) / cell_m))
-    c, s = math.cos(heading[i]), math.sin(heading[i])
+    c, s = cos_h[i], sin_h[i]
     base = len(EGO_FIELDS) + 7 * MAX_PARTNERS
     count = 0
     for q in range(order_dx.shape[0]):
@@ -184,8 +186,8 @@ def _road_block(i, w, row, x, y, heading, grid_origin, grid_nx, grid_ny, cell_ba
             row[o + 1] = (-s * ex + c * ey) * 0.02
             row[o + 2] = obs_len[g] / 100.0
             row[o + 3] = ROAD_SEGMENT_WIDTH_M / 100.0
-            row[o + 4] = math.cos(obs_heading[g] - heading[i])
-            row[o + 5] = math.sin(obs_heading[g] - heading[i])
+            row[o + 4] = obs_cos[g] * c + obs_sin[g] * s
+            row[o + 5] = obs_sin[g] * c - obs_cos[g] * s
             row[o + 6] = obs_type[g]
             count += 1
 
@@ -193,12 +195,16 @@ def _road_block(i, w, row, x, y, heading, grid_origin, grid_nx, grid_ny, cell_ba
 @njit(cache=True, parallel=True)
 def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, length, width,
             agent_type, goal, present, collided, kl_coef, w_collision, w_offroad, w_goal,
-            grid_origin, grid_nx, grid_ny, cell_base, cell_m, obs_mid, obs_len, obs_heading,
-            obs_type, obs_start, obs_items, order_dx, order_dy, scratch_idx, scratch_dist):
+            grid_origin, grid_nx, grid_ny, cell_base, cell_m, obs_mid, obs_len, obs_cos, obs_sin,
+            obs_type, obs_start, obs_items, order_dx, order_dy, scratch_idx, scratch_dist, cos_h,
+            sin_h):
     """Observation rows out[k] of agents[k] (global indices); zeros where not observed[k].
 
-    scratch_idx int64 [K, 31] and scratch_dist float64 [K, 31] are overwritten.
+    obs_cos, obs_sin [S]: cos and sin of each observed segment's heading. Scratch, overwritten:
+    scratch_idx int64 [K, 31], scratch_dist float64 [K, 31], cos_h and sin_h float64 [N].
     """
+    for i in prange(x.shape[0]):
+        cos_h[i], sin_h[i] = math.cos(heading[i]), math.sin(heading[i])
     for k in prange(agents.shape[0]):
         row = out[k]
         row[:] = 0.0
@@ -208,11 +214,11 @@ def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, 
         w = world_of[i]
         _ego_block(i, row, x, y, heading, speed, length, width, agent_type, goal, kl_coef,
                    w_collision, w_offroad, w_goal, collided)
-        _partner_block(i, row, agent_start[w], agent_start[w + 1], x, y, heading, speed, length,
-                       width, present, scratch_idx[k], scratch_dist[k])
-        _road_block(i, w, row, x, y, heading, grid_origin, grid_nx, grid_ny, cell_base, cell_m,
-                    obs_mid, obs_len, obs_heading, obs_type, obs_start, obs_items, order_dx,
-                    order_dy)
+        _partner_block(i, row, agent_start[w], agent_start[w + 1], x, y, cos_h, sin_h, speed,
+                       length, width, present, scratch_idx[k], scratch_dist[k])
+        _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, cell_base,
+                    cell_m, obs_mid, obs_len, obs_cos, obs_sin, obs_type, obs_start, obs_items,
+                    order_dx, order_dy)
 
 
 class Observer:
@@ -225,15 +231,23 @@ class Observer:
         self._idx = np.zeros((k, MAX_PARTNERS), np.int64)
         self._dist = np.zeros((k, MAX_PARTNERS), np.float64)
         self._order = cell_order()
+        self._cos_h = self._sin_h = np.zeros(0)
+        self._road_trig: tuple | None = None
 
     def __call__(self, world, observed: np.ndarray, collided: np.ndarray, kl_coef: np.ndarray,
                  w_collision: np.ndarray, w_offroad: np.ndarray, w_goal: np.ndarray
                  ) -> np.ndarray:
         """Fill and return the buffer [K, 1124] (reused between calls)."""
+        if self._cos_h.shape[0] != world.num_agents:
+            self._cos_h, self._sin_h = np.zeros(world.num_agents), np.zeros(world.num_agents)
+        if self._road_trig is None or self._road_trig[0] is not world.obs_heading:
+            self._road_trig = (world.obs_heading, np.cos(world.obs_heading),
+                               np.sin(world.obs_heading))
         observe(self.agents, observed, self.buffer, world.agent_start, world.world_of, world.x,
                 world.y, world.heading, world.speed, world.length, world.width, world.agent_type,
                 world.goal, world.present, collided, kl_coef, w_collision, w_offroad, w_goal,
                 world.grid_origin, world.grid_nx, world.grid_ny, world.cell_base, world.cell_m,
-                world.obs_mid, world.obs_len, world.obs_heading, world.obs_type, world.obs_start,
-                world.obs_items, self._order[0], self._order[1], self._idx, self._dist)
+                world.obs_mid, world.obs_len, self._road_trig[1], self._road_trig[2],
+                world.obs_type, world.obs_start, world.obs_items, self._order[0], self._order[1],
+                self._idx, self._dist, self._cos_h, self._sin_h)
         return self.buffer

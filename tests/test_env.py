@@ -1,0 +1,274 @@
+"""VecEnv: mode masks, API and buffers, determinism, done rules, co-players, expert replay."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim.env import ROLE_EXPERT, ROLE_IDM, ROLE_LOG, ROLE_POLICY, SimSettings, VecEnv
+from sim.errors import SpicedError
+from sim.events import EventSettings
+from sim.metrics import episode_metrics, pooled
+from sim.scenario import AgentType
+from sim.world import WorldSettings
+from tests.sim_fixtures import make_scenario, straight_road, straight_track, traffic_scene
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+
+
+def _pool(n=4):
+    return [traffic_scene(6 + 2 * k, seed=k, scenario_id=f"s{k}") for k in range(n)]
+
+
+def _run(env, actions_fn, seed=0):
+    obs = env.reset(seed)
+    history = [obs.copy()]
+    rewards = []
+    while True:
+        obs, reward, term, trunc, info = env.step(actions_fn(env))
+        history.append(obs.copy())
+        rewards.append(reward.copy())
+        if info["episode_done"]:
+            return np.stack(history), np.stack(rewards), info
+
+
+def _straight_actions(env):
+    # Keep the current forward displacement: bin of prev_dx, no lateral move, no turn.
+    k = env.num_policy_agents
+    a = np.empty((k, 3), np.int64)
+    dx = env.world.prev_dx[env.policy_agents]
+    a[:, 0] = np.clip(np.round((dx + 3.5) / 0.14), 0, 50)
+    a[:, 1], a[:, 2] = 25, 63
+    return a
+
+
+def test_mode_masks():
+    pool = _pool()
+    expect = {
+        "self-play": lambda w: (w.controlled, ROLE_POLICY),
+        "human-replay": lambda w: (w.is_sdc, ROLE_POLICY),
+        "idm": lambda w: (w.is_sdc, ROLE_POLICY),
+        "log-replay": lambda w: (np.zeros(w.num_agents, bool), ROLE_POLICY),
+    }
+    for mode, fn in expect.items():
+        env = VecEnv(pool, SimSettings(mode=mode))
+        env.reset(0)
+        mask, role = fn(env.world)
+        assert ((env.role == role) == mask).all(), mode
+        assert env.num_policy_agents == mask.sum()
+        others = env.role[~mask]
+        assert (others == (ROLE_IDM if mode == "idm" else ROLE_LOG)).all(), mode
+    env = VecEnv(pool, SimSettings(mode="self-play"))
+    env.reset(0)
+    assert env.num_policy_agents == sum(6 + 2 * k for k in range(4))
+    env = VecEnv(pool, SimSettings(mode="expert", expert_agents="vehicles"))
+    env.reset(0)
+    assert (env.role == ROLE_EXPERT).sum() == env.world.num_agents and env.num_policy_agents == 0
+
+
+def test_target_agents_are_met_exactly_and_reset_resamples():
+    env = VecEnv(_pool(), SimSettings(target_agents=25))
+    obs = env.reset(0)
+    assert obs.shape == (25, 1124) and obs.dtype == np.float32
+    ids0 = env.world.scenario_ids
+    seen = {tuple(ids0)}
+    for seed in range(1, 6):
+        env.reset(seed)
+        assert env.num_policy_agents == 25
+        seen.add(tuple(env.world.scenario_ids))
+    assert len(seen) > 1
+    env.reset(0)
+    assert env.world.scenario_ids == ids0
+
+
+def test_api_shapes_buffers_and_errors():
+    env = VecEnv(_pool(2), SimSettings())
+    with pytest.raises(SpicedError, match="reset"):
+        env.step(np.zeros((1, 3), np.int64))
+    obs = env.reset(0)
+    k = env.num_policy_agents
+    with pytest.raises(SpicedError, match="shape"):
+        env.step(np.zeros((k, 2), np.int64))
+    with pytest.raises(SpicedError, match="integer"):
+        env.step(np.zeros((k, 3)))
+    obs2, reward, term, trunc, info = env.step(_straight_actions(env))
+    assert obs2 is obs  # the buffer is reused
+    assert reward.shape == term.shape == trunc.shape == (k,)
+    assert set(info) >= {"collided", "offroad", "goal_reached", "at_fault", "delta_v_mps"}
+
+
+def test_deterministic_given_seed():
+    settings = SimSettings(target_agents=20)
+
+    def rng_actions(env):
+        return np.random.default_rng(env.t).integers(0, [51, 51, 127], (env.num_policy_agents, 3))
+
+    a = _run(VecEnv(_pool(), settings), rng_actions, seed=3)
+    b = _run(VecEnv(_pool(), settings), rng_actions, seed=3)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+
+
+def test_log_replay_follows_the_log_and_reports_events():
+    env = VecEnv(_pool(2), SimSettings(mode="log-replay", record=True))
+    _run(env, lambda e: None)
+    r = env.rollout()
+    assert r.steps == 90
+    np.testing.assert_allclose(r.x[r.log_valid], r.log_x[r.log_valid])
+    m = episode_metrics(r)
+    assert (m["collision"][0][m["collision"][1]] == 0).all()
+    assert np.isclose(pooled(m, np.ones(len(r.controlled), bool))["ade"], 0.0)
+
+
+def test_truncation_at_the_episode_end():
+    env = VecEnv(_pool(1), SimSettings(episode_steps=5, events=EventSettings(goal_remove=False)))
+    env.reset(0)
+    for _ in range(4):
+        _, _, term, trunc, info = env.step(_straight_actions(env))
+        assert not trunc.any() and not info["episode_done"]
+    _, _, term, trunc, info = env.step(_straight_actions(env))
+    assert info["episode_done"] and (trunc | env.done[env.policy_agents]).all()
+    with pytest.raises(SpicedError, match="over"):
+        env.step(_straight_actions(env))
+
+
+def test_goal_reaching_agent_is_removed_rewarded_once_and_zeroed():
+    # One car 3 m from its goal at 10 m/s: it gets there in the first steps.
+    track = straight_track(0.0, -2.0, 0.0, 10.0, steps=91)
+    s = make_scenario([track], straight_road(), goals=np.array([[3.0, -2.0]]))
+    env = VecEnv([s], SimSettings())
+    env.reset(0)
+    total, terminated = 0.0, 0
+    while True:
+        obs, reward, term, trunc, info = env.step(_straight_actions(env))
+        total += reward.sum()
+        terminated += term.sum()
+        if info["episode_done"]:
+            break
+    assert total == 1.0 and terminated == 1 and env.t <= 3
+    assert (obs == 0).all() and not env.world.present[0]
+
+
+def test_collision_behaviour_stop_freezes_the_agent():
+    # Car 0 is 5 m behind car 1 and 4 m/s faster: the policy keeps the speed and hits it.
+    tracks = [straight_track(0.0, -2.0, 0.0, 10.0), straight_track(5.0, -2.0, 0.0, 6.0)]
+    s = make_scenario(tracks, straight_road())
+    env = VecEnv([s], SimSettings(mode="human-replay",
+                                  events=EventSettings(collision_behaviour="stop")))
+    env.reset(0)
+    hit = None
+    for _ in range(30):
+        _, reward, term, _, info = env.step(_straight_actions(env))
+        if term[0]:
+            hit = env.t
+            assert reward[0] == -1.0 and info["collided"][0] and info["at_fault"][0]
+            break
+    assert hit is not None
+    frozen = env.world.x[0]
+    env.step(_straight_actions(env))
+    assert env.world.x[0] == frozen and env.world.present[0]
+
+
+def test_expert_replay_tracks_the_log():
+    tracks = [straight_track(0.0, -2.0, 0.2, 8.0, accel=0.5, yaw_rate=0.1),
+              straight_track(-30.0, 2.0, 0.0, 5.0, accel=-0.3, yaw_rate=-0.05)]
+    s = make_scenario(tracks, straight_road(), goals=np.array([[1e3, 0.0], [1e3, 0.0]]))
+    for actions, bound in [("continuous", 1e-4), ("discrete", 0.15)]:
+        env = VecEnv([s], SimSettings(mode="expert", expert_agents="all", expert_actions=actions,
+                                      record=True))
+        _run(env, lambda e: None)
+        m = episode_metrics(env.rollout())
+        ade, ok = m["ade"]
+        assert ok.all() and ade.max() < bound, (actions, ade)
+
+
+def test_idm_follower_brakes_behind_a_stopped_car():
+    # Agent 1 (IDM) drives at 10 m/s toward agent 2, parked 40 m ahead on its logged path.
+    sdc = straight_track(-60.0, 2.0, 0.0, 5.0)
+    follower = straight_track(0.0, -2.0, 0.0, 10.0)
+    parked = straight_track(40.0, -2.0, 0.0, 0.0)
+    s = make_scenario([sdc, follower, parked], straight_road(), sdc_index=0)
+    env = VecEnv([s], SimSettings(mode="idm", record=True))
+    _run(env, lambda e: np.zeros((1, 3), np.int64) + [25, 25, 63])
+    r = env.rollout()
+    gap = r.x[:, 2] - r.x[:, 1] - 4.5
+    assert not r.collided[:, 1].any()
+    assert 0.5 < gap[-1] < 5.0  # closing in on the jam distance of 2 m
+    assert abs(env.world.speed[1]) < 0.1
+
+
+def test_idm_free_road_keeps_pace():
+    car = straight_track(0.0, -2.0, 0.0, 10.0)
+    sdc = straight_track(-60.0, 2.0, 0.0, 5.0)
+    s = make_scenario([sdc, car], straight_road(length_m=1000.0), sdc_index=0)
+    env = VecEnv([s], SimSettings(mode="idm", episode_steps=30))
+    env.reset(0)
+    for _ in range(30):
+        env.step(np.array([[25, 25, 63]]))
+    assert 8.0 < env.world.speed[1] <= 10.0 + 1e-9  # IDM settles below v_desired = 10
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(SpicedError, match="empty"):
+        VecEnv([], SimSettings())
+    with pytest.raises(SpicedError, match="delta_local"):
+        from sim.dynamics import DynamicsSettings
+
+        VecEnv(_pool(1), SimSettings(mode="expert",
+                                     dynamics=DynamicsSettings(model="bicycle")))
+
+
+def test_bicycle_model_runs():
+    from sim.dynamics import DynamicsSettings
+
+    env = VecEnv(_pool(1), SimSettings(dynamics=DynamicsSettings(model="bicycle"),
+                                       action_space="continuous"))
+    env.reset(0)
+    x0 = env.world.x[env.policy_agents].copy()
+    env.step(np.zeros((env.num_policy_agents, 2)))
+    assert (env.world.x[env.policy_agents] > x0).all()  # still rolling at the logged speed
+
+
+def _real_scenarios():
+    from sim.gpudrive_json import read_json_file
+    from sim.womd import read_womd_file
+
+    if not DATA.exists():
+        pytest.skip(f"real data not found at {DATA}")
+    out = [s for f in sorted((DATA / "womd").glob("*.tfrecord")) for s in read_womd_file(f)]
+    for f in sorted((DATA / "gpudrive_json").glob("*.json")):
+        s = read_json_file(f)
+        if s.num_steps == 91 and s.sdc_index >= 0:
+            out.append(s)
+    return out
+
+
+@pytest.mark.shared_data
+def test_replay_targets_on_real_data():
+    scenarios = _real_scenarios()
+    assert len(scenarios) >= 10
+    results = {}
+    for actions in ("continuous", "discrete"):
+        env = VecEnv(scenarios, SimSettings(mode="expert", expert_actions=actions,
+                                            expert_agents="sdc", record=True,
+                                            world=WorldSettings()))
+        _run(env, lambda e: None)
+        r = env.rollout()
+        results[actions] = pooled(episode_metrics(r), r.controlled)
+    assert results["continuous"]["ade"] <= 0.01
+    assert results["discrete"]["ade"] <= 0.15
+    for actions in results:
+        assert results[actions]["route_progress"] > 0.97
+        assert results[actions]["collision"] <= 0.1
+
+
+@pytest.mark.shared_data
+def test_log_replay_on_real_data_has_few_vehicle_collisions():
+    scenarios = _real_scenarios()[:6]
+    env = VecEnv(scenarios, SimSettings(mode="log-replay", record=True))
+    _run(env, lambda e: None)
+    r = env.rollout()
+    m = pooled(episode_metrics(r), r.agent_type == AgentType.VEHICLE)
+    assert m["ade"] == 0.0 and m["collision"] < 0.2

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from sim.errors import ScenarioError, SourceError
-from sim.protos import scenario_pb2
+from sim.protos import map_pb2, scenario_pb2
 from sim.scenario import AgentType, RoadType
 from sim.store import ScenarioStore, write_store
 from sim.tfrecord import TFRecordError, read_records, write_records
@@ -24,8 +24,12 @@ WOMD = Path(__file__).resolve().parents[2] / "shared" / "data" / "womd"
 ONE = WOMD / "motion_data_one_scenario.tfrecord"
 INPUT = WOMD / "womd_scenario_input.tfrecord"
 
-pytestmark = [pytest.mark.shared_data,
-              pytest.mark.skipif(not WOMD.is_dir(), reason="../shared/data/womd is absent")]
+
+
+def needs_data(test):
+    """Mark a test that reads ../shared/data/womd; it is skipped when the folder is absent."""
+    skip = pytest.mark.skipif(not WOMD.is_dir(), reason="../shared/data/womd is absent")
+    return pytest.mark.shared_data(skip(test))
 
 # From ../shared/data/README.md.
 PUBLISHED = {
@@ -49,6 +53,7 @@ def imported():
     return {p.name: list(read_womd_file(p)) for p in (ONE, INPUT)}
 
 
+@needs_data
 @pytest.mark.parametrize("name", [ONE.name, INPUT.name])
 def test_tracks_match_the_published_numbers(imported, name):
     (s,) = imported[name]
@@ -63,6 +68,7 @@ def test_tracks_match_the_published_numbers(imported, name):
     assert s.valid[s.sdc_index].all() and s.agent_type[s.sdc_index] == AgentType.VEHICLE
 
 
+@needs_data
 @pytest.mark.parametrize("name", [ONE.name, INPUT.name])
 def test_map_features_and_signals_match_the_file(imported, name):
     (s,) = imported[name]
@@ -79,6 +85,7 @@ def test_map_features_and_signals_match_the_file(imported, name):
     assert set(s.tl_lane_id.tolist()) <= set(s.road_id[s.road_type == RoadType.LANE].tolist())
 
 
+@needs_data
 def test_signal_states_per_step_match_the_messages(imported):
     (s,) = imported[ONE.name]
     proto = _proto(ONE)
@@ -92,6 +99,7 @@ def test_signal_states_per_step_match_the_messages(imported):
     assert set(np.unique(s.tl_state).tolist()) > {0}
 
 
+@needs_data
 def test_track_states_subtypes_and_geometry(imported):
     (s,) = imported[ONE.name]
     proto = _proto(ONE)
@@ -116,6 +124,7 @@ def test_track_states_subtypes_and_geometry(imported):
             assert len(points) == len(polygon) + 1 and (points[0] == points[-1]).all()
 
 
+@needs_data
 def test_indices_and_goals(imported):
     (s,) = imported[INPUT.name]
     proto = _proto(INPUT)
@@ -127,6 +136,7 @@ def test_indices_and_goals(imported):
     assert s.goal[a].tolist() == [s.x[a, last[a]], s.y[a, last[a]]]
 
 
+@needs_data
 def test_dropped_tracks_shift_indices_and_keep_ids(imported):
     (original,) = imported[ONE.name]
     proto = _proto(ONE)
@@ -149,6 +159,7 @@ def test_dropped_tracks_shift_indices_and_keep_ids(imported):
     assert scenario_from_proto(shifted).sdc_index == -1
 
 
+@needs_data
 def test_store_round_trip_is_exact(imported, tmp_path):
     scenarios = imported[ONE.name] + imported[INPUT.name]
     write_store(scenarios, tmp_path / "store")
@@ -169,6 +180,7 @@ def _rewrite(tmp_path: Path, edit, name: str = "bad.tfrecord") -> Path:
     return path
 
 
+@needs_data
 def test_truncated_and_corrupted_copies_fail_with_file_and_reason(tmp_path):
     data = ONE.read_bytes()
     truncated = tmp_path / "truncated.tfrecord"
@@ -183,6 +195,7 @@ def test_truncated_and_corrupted_copies_fail_with_file_and_reason(tmp_path):
         assert fragment in str(info.value) and str(path) in str(info.value)
 
 
+@needs_data
 def test_a_record_that_is_not_a_scenario_message(tmp_path):
     path = tmp_path / "garbage.tfrecord"
     record = next(read_records(ONE))
@@ -196,6 +209,7 @@ def _set_state(proto, field: str, value) -> None:
     setattr(proto.tracks[3].states[20], field, value)
 
 
+@needs_data
 @pytest.mark.parametrize("value", [math.nan, math.inf])
 def test_non_finite_valid_state_names_file_and_scenario(tmp_path, value):
     path = _rewrite(tmp_path, lambda p: _set_state(p, "center_x", value))
@@ -205,6 +219,7 @@ def test_non_finite_valid_state_names_file_and_scenario(tmp_path, value):
     assert str(path) in message and "637f20cafde22ff8" in message and "non-finite x" in message
 
 
+@needs_data
 def test_non_finite_invalid_state_is_kept(tmp_path):
     def edit(p):
         _set_state(p, "center_x", math.nan)
@@ -213,6 +228,7 @@ def test_non_finite_invalid_state_is_kept(tmp_path):
     assert np.isnan(s.x[3, 20]) and not s.valid[3, 20]
 
 
+@needs_data
 def test_no_valid_agent(tmp_path):
     def edit(p):
         for track in p.tracks:
@@ -222,12 +238,14 @@ def test_no_valid_agent(tmp_path):
         list(read_womd_file(_rewrite(tmp_path, edit)))
 
 
+@needs_data
 def test_tracks_of_unequal_length_are_refused(tmp_path):
     path = _rewrite(tmp_path, lambda p: p.tracks[5].states.pop())
     with pytest.raises(SourceError, match="states, expected 91"):
         list(read_womd_file(path))
 
 
+@needs_data
 def test_on_error_skips_bad_records_and_keeps_good_ones(tmp_path):
     good = next(read_records(ONE))
     other = next(read_records(INPUT))
@@ -238,3 +256,72 @@ def test_on_error_skips_bad_records_and_keeps_good_ones(tmp_path):
     assert ids == ["637f20cafde22ff8", "ee519cf571686d19"]
     assert len(errors) == 1 and "record 1" in str(errors[0])
     assert convert_record(other, str(path), 2).scenario_id == "ee519cf571686d19"
+
+
+# ----------------------------------------------------------------------------- synthetic message
+# Runs without ../shared/data: a hand-built message exercising every conversion rule.
+
+
+def _point(x, y, z=0.0):
+    return map_pb2.MapPoint(x=x, y=y, z=z)
+
+
+def _synthetic() -> scenario_pb2.Scenario:
+    proto = scenario_pb2.Scenario(scenario_id="synthetic", current_time_index=1,
+                                  timestamps_seconds=[0.0, 0.1, 0.2], sdc_track_index=2,
+                                  objects_of_interest=[30, 10])
+    kinds = [(10, scenario_pb2.Track.TYPE_VEHICLE), (20, scenario_pb2.Track.TYPE_OTHER),
+             (30, scenario_pb2.Track.TYPE_CYCLIST)]
+    for track_id, kind in kinds:
+        track = proto.tracks.add(id=track_id, object_type=kind)
+        for t in range(3):
+            track.states.add(center_x=track_id + t, center_y=-t, center_z=1.0, length=4.0 + t,
+                             width=2.0, height=1.5, heading=0.5, velocity_x=10.0,
+                             velocity_y=0.0, valid=t != 1)
+    proto.tracks_to_predict.add(track_index=1)
+    proto.tracks_to_predict.add(track_index=2)
+    lane = proto.map_features.add(id=100)
+    lane.lane.type = map_pb2.LaneCenter.TYPE_SURFACE_STREET
+    lane.lane.polyline.extend([_point(0, 0), _point(5, 0)])
+    walk = proto.map_features.add(id=101)
+    walk.crosswalk.polygon.extend([_point(0, 0), _point(1, 0), _point(1, 1)])
+    sign = proto.map_features.add(id=102)
+    sign.stop_sign.position.CopyFrom(_point(7, 8, 9))
+    proto.map_features.add(id=103)  # no geometry: dropped
+    for t in range(3):
+        state = proto.dynamic_map_states.add()
+        if t:
+            state.lane_states.add(lane=100, state=map_pb2.TrafficSignalLaneState.LANE_STATE_GO,
+                                  stop_point=_point(5, 0, 1))
+    return proto
+
+
+def test_synthetic_message_converts_by_every_rule(tmp_path):
+    path = tmp_path / "synthetic.tfrecord"
+    write_records(path, [_synthetic().SerializeToString()])
+    (s,) = read_womd_file(path)
+    assert s.agent_id.tolist() == [10, 30] and s.agent_type.tolist() == [1, 3]
+    assert s.sdc_index == 1 and s.tracks_to_predict.tolist() == [1]
+    assert s.objects_of_interest.tolist() == [1, 0]
+    assert s.valid.tolist() == [[True, False, True]] * 2
+    assert s.x[1].tolist() == [30.0, 31.0, 32.0]
+    # Sizes: median over the valid steps 0 and 2 only.
+    assert s.length.tolist() == [5.0, 5.0]
+    assert s.goal.tolist() == [[12.0, -2.0], [32.0, -2.0]]
+    assert (s.current_time_index, s.dt_s) == (1, 0.1)
+    assert s.road_type.tolist() == [RoadType.LANE, RoadType.CROSSWALK, RoadType.STOP_SIGN]
+    assert s.road_subtype.tolist() == [2, 0, 0] and s.road_id.tolist() == [100, 101, 102]
+    assert s.polyline(1).tolist() == [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 0, 0]]
+    assert s.polyline(2).tolist() == [[7, 8, 9]]
+    assert s.tl_lane_id.tolist() == [100] and s.tl_state.tolist() == [[0, 6, 6]]
+    assert s.tl_stop_point.tolist() == [[5, 0, 1]]
+
+
+def test_synthetic_message_with_only_dropped_tracks_has_no_valid_agent(tmp_path):
+    proto = _synthetic()
+    for track in proto.tracks:
+        track.object_type = scenario_pb2.Track.TYPE_UNSET
+    path = tmp_path / "none.tfrecord"
+    write_records(path, [proto.SerializeToString()])
+    with pytest.raises(ScenarioError, match="no valid agent"):
+        list(read_womd_file(path))

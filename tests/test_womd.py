@@ -25,11 +25,11 @@ ONE = WOMD / "motion_data_one_scenario.tfrecord"
 INPUT = WOMD / "womd_scenario_input.tfrecord"
 
 
-
 def needs_data(test):
     """Mark a test that reads ../shared/data/womd; it is skipped when the folder is absent."""
     skip = pytest.mark.skipif(not WOMD.is_dir(), reason="../shared/data/womd is absent")
     return pytest.mark.shared_data(skip(test))
+
 
 # From ../shared/data/README.md.
 PUBLISHED = {

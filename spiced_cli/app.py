@@ -33,6 +33,9 @@ def _register_commands() -> None:
     # Imported for their side effect of adding commands to the groups above.
     import spiced_cli.bench_realism  # noqa: F401
     from spiced_cli import bench, bench_import, data, data_import  # noqa: F401
+    from spiced_cli import sim_cmd
+
+    app.add_typer(sim_cmd.sim_app, name="sim")
 
 
 def main() -> None:

@@ -1,0 +1,92 @@
+"""`spiced sim ...` (replays on real scenes) and `spiced bench sim` (stepping throughput)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+import typer
+
+from spiced_cli.app import bench_app
+from spiced_cli.options import JsonFlag, StorePath, print_json, require_exists
+
+sim_app = typer.Typer(help="Simulator: replay scenes on logs or inferred expert actions.",
+                      no_args_is_help=True)
+
+ReplayModeOpt = Annotated[Literal["log", "expert-discrete", "expert-continuous"], typer.Option(
+    "--mode", help="log: everyone on the log; expert-*: inferred actions through the dynamics.")]
+ReplayAgentsOpt = Annotated[Literal["sdc", "vehicles", "all"] | None, typer.Option(
+    "--agents", help="Agents evaluated (and driven by the expert); default sdc for the expert "
+                     "modes, all for log.")]
+SplitOpt = Annotated[str | None, typer.Option("--split", help="Only this split of the store.")]
+LimitOpt = Annotated[int | None, typer.Option("--n", min=1, help="At most this many scenarios.")]
+
+
+def _scenarios(store: Path, split: str | None, n: int | None):
+    from sim.store import ScenarioStore
+
+    s = ScenarioStore(require_exists(store, "store"))
+    ids = s.ids(split)
+    return s.read(ids[:n] if n else ids)
+
+
+def _pct(v: float | None) -> str:
+    return "n/a" if v is None else f"{100 * v:.2f} %"
+
+
+def _m(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.4f} m"
+
+
+@sim_app.command("replay")
+def replay(
+    store: StorePath,
+    mode: ReplayModeOpt = "expert-discrete",
+    agents: ReplayAgentsOpt = None,
+    box_scale: Annotated[float, typer.Option("--box-scale", min=0.01,
+                                             help="Scale of collision boxes (GPUDrive: 0.7).")
+                         ] = 1.0,
+    split: SplitOpt = None,
+    n: LimitOpt = None,
+    json_output: JsonFlag = False,
+) -> None:
+    """Replay scenes and report route progress, collision, off-road, ADE, lateral/long. error."""
+    from sim.env import replay_report
+
+    report = replay_report(_scenarios(store, split, n), mode=mode, agents=agents,
+                           box_scale=box_scale)
+    if json_output:
+        print_json(report)
+        return
+    print(f"{report['mode']} replay of {report['scenarios']} scenarios, "
+          f"{report['agents']} agents ({report['agents_evaluated']}), box scale {box_scale}")
+    print(f"  route progress {_pct(report['route_progress'])}  collisions "
+          f"{_pct(report['collision_rate'])}  off-road {_pct(report['offroad_rate'])}")
+    print(f"  ADE {_m(report['ade'])}  lateral {_m(report['lateral_deviation'])}  "
+          f"longitudinal {_m(report['longitudinal_deviation'])}")
+
+
+@bench_app.command("sim")
+def bench_sim_cmd(
+    store: StorePath,
+    agents: Annotated[int, typer.Option("--agents", min=1, help="Controlled agents.")] = 1024,
+    steps: Annotated[int, typer.Option("--steps", min=1, help="Steps per repeat.")] = 90,
+    repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed repeats.")] = 3,
+    split: SplitOpt = None,
+    n: LimitOpt = None,
+    json_output: JsonFlag = False,
+) -> None:
+    """Self-play stepping with random actions and observations: agent-steps/s (median)."""
+    from sim.bench_sim import bench_sim
+
+    require_exists(store, "store")
+    result = bench_sim(store, agents=agents, steps=steps, repeats=repeats, split=split,
+                       max_scenarios=n)
+    if json_output:
+        print_json(result)
+        return
+    split_ = result["time_split"]
+    print(f"sim: {result['agent_steps_per_s']:,.0f} agent-steps/s ({result['agents']} agents in "
+          f"{result['worlds']} worlds, {result['threads']} threads, obs {result['obs_dim']}); "
+          f"dynamics {split_['dynamics']:.0%}, events {split_['events']:.0%}, observations "
+          f"{split_['observations']:.0%}; peak RSS {result['peak_rss_mb']:.0f} MB")

@@ -110,9 +110,10 @@ def scenario_from_json(doc: object, path: str | Path) -> Scenario:
         lights = _traffic_lights(doc.get("tl_states") or {}, tracks["x"].shape[1], where)
     except (KeyError, TypeError, ValueError) as exc:
         raise SourceError(f"{where}: malformed ({type(exc).__name__}: {exc})") from exc
+    # JSON carries no time index: WOMD's "now" (step 10), or the last step of a shorter scene.
+    now = max(0, min(CURRENT_TIME_INDEX, tracks["x"].shape[1] - 1))
     return Scenario(scenario_id=scenario_id, source=SOURCE_NEW if new else SOURCE_OLD,
-                    **tracks, current_time_index=CURRENT_TIME_INDEX, dt_s=DT_S,
-                    **roads, **lights)
+                    **tracks, current_time_index=now, dt_s=DT_S, **roads, **lights)
 
 
 # ----------------------------------------------------------------------------- tracks

@@ -25,8 +25,12 @@ INDEX = DATA / "gpudrive_json_index.tsv"
 WITH_METADATA = (GPUDRIVE
                  / "data_processed_debug_gpudrive_tfrecord-00000-of-00150_6d2a107f2e8390a.json")
 
-pytestmark = [pytest.mark.shared_data,
-              pytest.mark.skipif(not INDEX.is_file(), reason="../shared/data is absent")]
+
+
+def needs_data(test):
+    """Mark a test that reads ../shared/data; it is skipped when the folder is absent."""
+    skip = pytest.mark.skipif(not INDEX.is_file(), reason="../shared/data is absent")
+    return pytest.mark.shared_data(skip(test))
 
 
 def _index() -> list[dict]:
@@ -40,6 +44,7 @@ def scenes():
     return {p: read_json_file(p) for p in files}
 
 
+@needs_data
 def test_every_indexed_file_matches_the_index(scenes):
     rows = _index()
     assert len(rows) == 75
@@ -52,6 +57,7 @@ def test_every_indexed_file_matches_the_index(scenes):
         assert got == want, row["file"]
 
 
+@needs_data
 def test_schema_generations_as_published(scenes):
     new = [s for p, s in scenes.items() if p.parent == GPUDRIVE and s.source == "gpudrive-json"]
     assert len(new) == 25
@@ -75,6 +81,7 @@ def _moving_heading_error(s) -> np.ndarray:
     return np.abs(error)
 
 
+@needs_data
 def test_headings_are_radians_along_the_direction_of_motion(scenes):
     for path, s in scenes.items():
         assert np.all(np.abs(s.heading[s.valid]) <= np.float32(np.pi)), path.name
@@ -85,8 +92,10 @@ def test_headings_are_radians_along_the_direction_of_motion(scenes):
 
 
 # An old-schema file, and one with a scenario_id but no object ids: both store degrees.
+@needs_data
 @pytest.mark.parametrize("name", ["maps.50_tfrecord-00080-of-01000_219.json",
                                   "data_debug_tfrecord-ab2a72c63f8fd589.json"])
+@needs_data
 def test_degree_headings_are_converted(scenes, name):
     path = GPUDRIVE / name
     raw = json.loads(path.read_text())
@@ -100,6 +109,7 @@ def test_degree_headings_are_converted(scenes, name):
     assert np.abs(degrees).max() > 2 * np.pi  # so the source really was in degrees
 
 
+@needs_data
 def test_position_as_dict_of_lists_and_traffic_lights(scenes):
     path = NOCTURNE / "state_test.json"
     raw = json.loads(path.read_text())
@@ -115,6 +125,7 @@ def test_position_as_dict_of_lists_and_traffic_lights(scenes):
     assert s.tl_stop_point[0, 0] == np.float32(first["x"][0])
 
 
+@needs_data
 def test_metadata_indices_goals_and_ids(scenes):
     raw = json.loads(WITH_METADATA.read_text())
     s = scenes[WITH_METADATA]
@@ -129,6 +140,7 @@ def test_metadata_indices_goals_and_ids(scenes):
     assert np.array_equal(s.goal, np.float32(goals))
 
 
+@needs_data
 def test_road_types_subtypes_and_closed_polygons(scenes):
     path = GPUDRIVE / "data_processed_debug_gpudrive_tfrecord-00004-of-00150_a5c442237e79e506.json"
     raw = json.loads(path.read_text())
@@ -157,6 +169,7 @@ def _doc() -> dict:
     return json.loads(WITH_METADATA.read_text())
 
 
+@needs_data
 def test_dropped_objects_shift_indices(tmp_path):
     doc = _doc()
     base = scenario_from_json(doc, WITH_METADATA)
@@ -172,6 +185,7 @@ def test_dropped_objects_shift_indices(tmp_path):
     assert s.objects_of_interest.tolist() == base.objects_of_interest.tolist()
 
 
+@needs_data
 def test_fill_value_goal_falls_back_to_last_valid_position():
     doc = _doc()
     doc["objects"][0]["goalPosition"] = {"x": -10000.0, "y": -10000.0}
@@ -188,6 +202,7 @@ def _write(tmp_path: Path, text: str, name: str = "bad.json") -> Path:
     return path
 
 
+@needs_data
 def test_not_json(tmp_path):
     path = _write(tmp_path, WITH_METADATA.read_text()[:5000])
     with pytest.raises(SourceError, match="not valid JSON") as info:
@@ -195,6 +210,7 @@ def test_not_json(tmp_path):
     assert str(path) in str(info.value)
 
 
+@needs_data
 @pytest.mark.parametrize("edit, fragment", [
     (lambda d: d.pop("objects"), "required key 'objects'"),
     (lambda d: d.pop("roads"), "required key 'roads'"),
@@ -203,6 +219,7 @@ def test_not_json(tmp_path):
     (lambda d: d["roads"][0].update(type="river"), "unknown type 'river'"),
     (lambda d: d["roads"][0].pop("geometry"), "malformed (KeyError"),
 ])
+@needs_data
 def test_missing_or_malformed_keys(tmp_path, edit, fragment):
     doc = _doc()
     edit(doc)
@@ -213,6 +230,7 @@ def test_missing_or_malformed_keys(tmp_path, edit, fragment):
     assert fragment in message and str(path) in message
 
 
+@needs_data
 def test_non_finite_valid_state(tmp_path):
     doc = _doc()
     doc["objects"][0]["valid"][30] = True
@@ -224,9 +242,68 @@ def test_non_finite_valid_state(tmp_path):
     assert "non-finite x" in message and str(path) in message and "6d2a107f2e8390a" in message
 
 
+@needs_data
 def test_no_valid_agent(tmp_path):
     doc = _doc()
     for obj in doc["objects"]:
         obj["valid"] = [False] * len(obj["valid"])
     with pytest.raises(ScenarioError, match="no valid agent"):
         read_json_file(_write(tmp_path, json.dumps(doc)))
+
+
+# ----------------------------------------------------------------------------- synthetic documents
+# Run without ../shared/data.
+
+
+def _tiny_old() -> dict:
+    """An old-schema scene: degrees, dict-of-lists positions, a dropped object, a light."""
+    car = {"position": {"x": [0.0, 1.0, 2.0], "y": [0.0, 0.0, 0.0]},
+           "velocity": {"x": [10.0] * 3, "y": [0.0] * 3}, "heading": [0.0, 90.0, 270.0],
+           "valid": [True, True, False], "width": 2.0, "length": 4.5, "type": "vehicle",
+           "goalPosition": {"x": 50.0, "y": 5.0}}
+    cone = dict(car, type="unset")
+    walker = dict(car, type="pedestrian", heading=[-180.0, 180.0, 540.0],
+                  goalPosition={"x": -10000.0, "y": -10000.0})
+    road = {"geometry": [{"x": 0.0, "y": 0.0}, {"x": 1.0, "y": 0.0}, {"x": 1.0, "y": 1.0}],
+            "type": "speed_bump"}
+    lights = {"7": {"state": ["go", "arrow_caution"], "x": [1.0, 1.0], "y": [2.0, 2.0],
+                    "time_index": [0, 2]}}
+    return {"name": "x.json", "objects": [cone, car, walker], "roads": [road],
+            "tl_states": lights}
+
+
+def test_tiny_old_document_converts_by_every_rule():
+    s = scenario_from_json(_tiny_old(), Path("some/tiny_scene.json")).validate()
+    assert (s.scenario_id, s.source, s.sdc_index) == ("tiny_scene", "nocturne-json", -1)
+    assert s.agent_type.tolist() == [AgentType.VEHICLE, AgentType.PEDESTRIAN]
+    assert s.agent_id.tolist() == [1, 2]  # positions in `objects`, the dropped one included
+    assert np.allclose(s.heading[0], [0.0, np.pi / 2, -np.pi / 2], atol=1e-6)
+    assert np.allclose(np.abs(s.heading[1]), np.pi, atol=1e-6)
+    assert s.x[0].tolist() == [0.0, 1.0, 2.0] and s.z.tolist() == [[0.0] * 3] * 2
+    assert s.height.tolist() == [0.0, 0.0]
+    # Car: its goalPosition; walker: fill value, so its last valid position.
+    assert s.goal.tolist() == [[50.0, 5.0], [1.0, 0.0]]
+    assert s.polyline(0)[:, :2].tolist() == [[0, 0], [1, 0], [1, 1], [0, 0]]
+    assert s.road_type.tolist() == [RoadType.SPEED_BUMP]
+    assert s.tl_lane_id.tolist() == [7]
+    assert s.tl_state.tolist() == [[SignalState.GO, SignalState.UNKNOWN,
+                                    SignalState.ARROW_CAUTION]]
+    assert s.tl_stop_point.tolist() == [[1.0, 2.0, 0.0]]
+
+
+def test_tiny_document_with_object_ids_keeps_radians():
+    doc = _tiny_old()
+    for i, obj in enumerate(doc["objects"]):
+        obj.update(id=100 + i, heading=[0.0, 1.0, -1.0])
+    doc["scenario_id"] = "abc"
+    s = scenario_from_json(doc, Path("x.json"))
+    assert (s.scenario_id, s.source) == ("abc", "gpudrive-json")
+    assert s.agent_id.tolist() == [101, 102]
+    assert np.allclose(s.heading[0], [0.0, 1.0, -1.0])
+
+
+def test_tiny_document_bad_signal_name():
+    doc = _tiny_old()
+    doc["tl_states"]["7"]["state"][0] = "purple"
+    with pytest.raises(SourceError, match="unknown state 'purple'"):
+        scenario_from_json(doc, Path("x.json"))

@@ -821,6 +821,8 @@ def traffic_light_violation(x, y, valid, steps, lanes: LaneIndex | None,
     x, y, valid [..., len(steps)] cover `steps` (scene step numbers) including one step before
     the first scored one. A violation at step t: the object's nearest lane carries a signal in
     STOP or ARROW_STOP at t, and the object passes that signal's stop point between t-1 and t.
+    Without surface-street lanes or signals there is no violation (the official code raises on a
+    scene without lanes or dynamic states, which our simulator's scenes may lack).
     """
     out_shape = valid.shape[:-1] + (valid.shape[-1] - 1,)
     if lanes is None or signals is None:

@@ -280,6 +280,19 @@ def test_distance_to_a_straight_road_edge():
                                atol=1e-5)
 
 
+def test_a_car_drifting_across_a_road_edge_goes_off_road():
+    edges = road_edge_index([_edge([[-50, 0, 0], [150, 0, 0]])])  # road for y > 0
+    t = np.arange(40, dtype=np.float32)
+    y = 3.0 - 0.1 * t  # from 3 m inside to 0.9 m beyond the edge
+    corners = realism.box_corners(2.0 * t, y, 0.0, 4.0, 2.0, 1.5, 0.0)
+    d = realism.distance_to_road_edge(corners, np.ones(40, bool), edges)
+    # The most off-road corner is 1 m (half the width) below the centre.
+    np.testing.assert_allclose(d, 1.0 - y, atol=1e-5)
+    off = d > 0
+    assert not off[:20].any() and off[21:].all()
+    assert realism.distance_to_road_edge(corners, np.zeros(40, bool), edges)[0] == -1e10
+
+
 def test_sign_at_polyline_corners_follows_convexity():
     # A left-turning corner (convex road side is the inside of the turn).
     edges = [_edge([[0, 0, 0], [10, 0, 0], [10, 10, 0]])]

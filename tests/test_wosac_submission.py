@@ -138,6 +138,19 @@ def test_scores_need_every_submitted_scenario(tmp_path):
         score_submission(sub, {}, expected_rollouts=4)
 
 
+def test_scenes_load_from_a_store(tmp_path):
+    from sim.store import write_store
+    from sim.wosac_submission import load_scenarios
+
+    scene, arrays = _scene(), _rollouts(_scene())
+    write_store([scene], tmp_path / "store")
+    loaded = load_scenarios(tmp_path / "store", ["hand-01", "absent"])
+    assert list(loaded) == ["hand-01"] and loaded["hand-01"].equals(scene)
+    sub = read_submission(_written(tmp_path, scene, arrays))
+    assert score_submission(sub, loaded, expected_rollouts=4)[0] == realism_metrics(scene,
+                                                                                     **arrays)
+
+
 # ----------------------------------------------------------------------------- official files
 
 

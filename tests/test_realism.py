@@ -183,6 +183,20 @@ def test_box_distance_at_known_separations():
         pytest.approx(-0.5)
 
 
+def test_box_distance_kernel_equals_its_twin():
+    from tests.realism_twins import corners_2d, polygon_signed_distance
+
+    rng = np.random.default_rng(11)
+    scratch = np.empty(8), np.empty(8)
+    for _ in range(300):
+        a = corners_2d(0.0, 0.0, rng.uniform(-4, 4), rng.uniform(0.5, 6), rng.uniform(0.5, 3))
+        b = corners_2d(*rng.uniform(-8, 8, 2), rng.uniform(-4, 4), rng.uniform(0.5, 6),
+                       rng.uniform(0.5, 3))
+        got = convex_box_distance(a[:, 0].copy(), a[:, 1].copy(), b[:, 0].copy(),
+                                  b[:, 1].copy(), *scratch)
+        assert got == pytest.approx(polygon_signed_distance(a, b), abs=1e-9)
+
+
 def _pair(dx, dy, heading2=0.0):
     x = np.array([[[0.0], [dx]]], np.float32)
     y = np.array([[[0.0], [dy]]], np.float32)

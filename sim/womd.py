@@ -114,7 +114,7 @@ def convert_record(record: bytes, source_file: str, index: int) -> Scenario:
     """Parse, convert and validate one record; errors name the file and record (and scenario)."""
     where = f"{source_file}: record {index}"
     proto = parse_scenario(record, where)
-    scenario = scenario_from_proto(proto, where)
+    scenario = scenario_from_proto(proto, where, record=record)
     try:
         return scenario.validate()
     except ScenarioError as exc:
@@ -122,15 +122,18 @@ def convert_record(record: bytes, source_file: str, index: int) -> Scenario:
 
 
 def scenario_from_proto(proto: scenario_pb2.Scenario, source_file: str = "",
-                        keep_all_tracks: bool = False) -> Scenario:
+                        keep_all_tracks: bool = False, *,
+                        record: bytes | None = None) -> Scenario:
     """Convert one parsed message (not yet validated: call `Scenario.validate()`).
 
     `source_file` only prefixes error messages. `keep_all_tracks=True` also keeps `TYPE_UNSET`
     and `TYPE_OTHER` tracks (the WOSAC realism metric simulates every object), which makes the
-    scenario fail `validate()`; it is for the metric only.
+    scenario fail `validate()`; it is for the metric only. `record`, the bytes `proto` was
+    parsed from, lets the track states be decoded by the compiled wire decoder
+    (`sim.womd_wire`: identical values, ~10x faster) instead of through the protobuf runtime.
     """
     where = f"{source_file}: scenario {proto.scenario_id!r}"
-    tracks = _tracks(proto, where, keep_all_tracks)
+    tracks = _tracks(proto, where, keep_all_tracks, record)
     roads = _roads(proto.map_features)
     lights = _traffic_lights(proto, tracks["x"].shape[1], where)
     return Scenario(
@@ -165,12 +168,12 @@ def _num_steps(proto: scenario_pb2.Scenario, where: str) -> int:
     return steps
 
 
-def _tracks(proto: scenario_pb2.Scenario, where: str,
-            keep_all_tracks: bool = False) -> dict[str, object]:
+def _tracks(proto: scenario_pb2.Scenario, where: str, keep_all_tracks: bool = False,
+            record: bytes | None = None) -> dict[str, object]:
     steps = _num_steps(proto, where)
     kept = [i for i, t in enumerate(proto.tracks)
             if keep_all_tracks or t.object_type in _KEPT_TYPES]
-    states = _state_matrix([proto.tracks[i] for i in kept], steps)
+    states = _kept_states(proto, kept, steps, record)
     valid = states[..., 9] != 0
     x, y = states[..., 0].astype(np.float32), states[..., 1].astype(np.float32)
     remap = np.full(len(proto.tracks), -1, np.int64)
@@ -190,6 +193,17 @@ def _tracks(proto: scenario_pb2.Scenario, where: str,
                                             remap),
         "objects_of_interest": _ids_to_indices(proto.objects_of_interest, ids),
     }
+
+
+def _kept_states(proto, kept: list[int], steps: int, record: bytes | None) -> np.ndarray:
+    """float64 [A, T, 10] of the kept tracks, from the wire bytes when given."""
+    if record is not None:
+        from sim.womd_wire import track_states
+
+        every = track_states(record, len(proto.tracks), steps)
+        if every is not None:
+            return every[kept]
+    return _state_matrix([proto.tracks[i] for i in kept], steps)
 
 
 def _state_matrix(tracks: list, steps: int) -> np.ndarray:

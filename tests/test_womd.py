@@ -7,6 +7,7 @@ them is computed from the files.
 from __future__ import annotations
 
 import math
+import struct
 from collections import Counter
 from pathlib import Path
 
@@ -18,7 +19,14 @@ from sim.protos import map_pb2, scenario_pb2
 from sim.scenario import AgentType, RoadType
 from sim.store import ScenarioStore, write_store
 from sim.tfrecord import TFRecordError, read_records, write_records
-from sim.womd import convert_record, parse_scenario, read_womd_file, scenario_from_proto
+from sim.womd import (
+    _state_matrix,
+    convert_record,
+    parse_scenario,
+    read_womd_file,
+    scenario_from_proto,
+)
+from sim.womd_wire import track_states
 
 WOMD = Path(__file__).resolve().parents[2] / "shared" / "data" / "womd"
 ONE = WOMD / "motion_data_one_scenario.tfrecord"
@@ -325,3 +333,63 @@ def test_synthetic_message_with_only_dropped_tracks_has_no_valid_agent(tmp_path)
     write_records(path, [proto.SerializeToString()])
     with pytest.raises(ScenarioError, match="no valid agent"):
         list(read_womd_file(path))
+
+
+# ----------------------------------------------------------------------------- wire decoder twin
+# `sim.womd_wire` (numba) against the protobuf runtime path, which is its reference.
+
+
+@needs_data
+@pytest.mark.parametrize("path", [ONE, INPUT])
+def test_wire_decoder_matches_the_protobuf_runtime_on_real_files(path):
+    record = next(read_records(path))
+    proto = parse_scenario(record)
+    fast = scenario_from_proto(proto, record=record)
+    assert fast.equals(scenario_from_proto(proto))
+    every = track_states(record, len(proto.tracks), fast.num_steps)
+    reference = _state_matrix(list(proto.tracks), fast.num_steps)
+    assert every.tobytes() == reference.tobytes()
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while True:
+        low, value = value & 0x7F, value >> 7
+        out.append(low | (0x80 if value else 0))
+        if not value:
+            return bytes(out)
+
+
+def _field(number: int, wire: int, payload: bytes) -> bytes:
+    if wire == 2:
+        payload = _varint(len(payload)) + payload
+    return _varint(number << 3 | wire) + payload
+
+
+def test_wire_decoder_follows_protobuf_rules_on_unusual_encodings():
+    state = b"".join([
+        _field(11, 0, b"\x01"),                       # fields out of order
+        _field(3, 1, struct.pack("<d", 2.5)),
+        _field(2, 1, struct.pack("<d", 1.0)),
+        _field(2, 1, struct.pack("<d", -7.25)),        # repeated scalar: the last one wins
+        _field(8, 5, struct.pack("<f", 0.3)),
+        _field(15, 0, _varint(300)),                   # unknown field
+        _field(9, 0, _varint(5)),                      # known field, wrong wire type: unknown
+        _field(14, 2, b"abc"),                         # unknown length-delimited field
+        _field(6, 5, struct.pack("<f", float("nan"))),
+    ])
+    track = (_field(1, 0, _varint(7)) + _field(2, 0, _varint(1)) + _field(3, 2, state)
+             + _field(3, 2, b""))                      # an empty state: all defaults
+    record = (_field(5, 2, b"odd") + _field(2, 2, track) + _field(10, 0, _varint(0))
+              + _field(2, 2, track))
+    proto = parse_scenario(record)
+    assert len(proto.tracks) == 2 and proto.tracks[0].states[0].center_x == -7.25
+    reference = _state_matrix(list(proto.tracks), 2)
+    assert track_states(record, 2, 2).tobytes() == reference.tobytes()
+    assert track_states(record, 2, 3) is None  # a step count that does not match
+
+
+def test_wire_decoder_matches_on_the_synthetic_message():
+    proto = _synthetic()
+    record = proto.SerializeToString()
+    assert scenario_from_proto(proto, record=record).equals(scenario_from_proto(proto))

@@ -1,0 +1,91 @@
+"""Procedural scenarios: the embedded default data source (no download needed).
+
+Scene families (`FAMILIES`): a straight multi-lane two-way road with lane changes and sometimes a
+lane drop that forces merges, a 4-way junction (all-way stop or two-way stop) and a T-junction
+(stop sign on the stem). Roads carry lanes, road lines and road edges (curbs with rounded
+corners); junctions also crosswalks and stop signs. Traffic comes from a rule-based "human"
+driver population (see `sim.generator.driving`): vehicles, cyclists and pedestrians whose logged
+tracks never overlap, stay off the curbs, keep |acceleration| <= 4 m/s^2 and speeds within the
+lane limit + 10 %. Scenes have the WOMD shape: 91 steps at 10 Hz, current time index 10, one
+vehicle marked as the SDC. Scene i of a seed is the same whatever n is.
+
+`traffic_side="left"` mirrors every scene (y -> -y), which turns right-hand traffic into
+left-hand traffic with all geometry and rules intact.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from sim.errors import SpicedError
+from sim.generator.scene import GeneratedScene, build_scene
+from sim.scenario import Scenario
+
+FAMILIES: tuple[str, ...] = ("straight", "four_way", "t_junction")
+TRAFFIC_SIDES: tuple[str, ...] = ("right", "left")
+GENERATOR_VERSION = 1
+MAX_ATTEMPTS = 8
+
+
+class GeneratorError(SpicedError):
+    """Bad generator settings (unknown family or traffic side, negative seed or count)."""
+
+
+def check_settings(n: int, seed: int, families: Sequence[str] | None,
+                   traffic_side: str) -> tuple[str, ...]:
+    """Validate settings; returns the families to draw from."""
+    if n < 0:
+        raise GeneratorError(f"number of scenarios must be >= 0, got {n}")
+    if seed < 0:
+        raise GeneratorError(f"seed must be >= 0, got {seed}")
+    if traffic_side not in TRAFFIC_SIDES:
+        raise GeneratorError(f"unknown traffic side {traffic_side!r}; choose one of "
+                             f"{', '.join(TRAFFIC_SIDES)}")
+    chosen = tuple(families) if families else FAMILIES
+    unknown = [f for f in chosen if f not in FAMILIES]
+    if unknown:
+        raise GeneratorError(f"unknown scene family {unknown[0]!r}; choose from "
+                             f"{', '.join(FAMILIES)}")
+    return tuple(dict.fromkeys(chosen))
+
+
+def scenario_id(family: str, seed: int, index: int, traffic_side: str) -> str:
+    side = "" if traffic_side == "right" else f"-{traffic_side}"
+    return f"gen-{family}{side}-s{seed}-{index:06d}"
+
+
+def generate_scene(index: int, seed: int = 0, families: Sequence[str] | None = None,
+                   traffic_side: str = "right") -> GeneratedScene:
+    """Scene `index` of `seed` with its lane speed limits (what `Scenario` cannot hold)."""
+    chosen = check_settings(0, seed, families, traffic_side)
+    family = chosen[int(np.random.default_rng([seed, index]).integers(len(chosen)))]
+    sid = scenario_id(family, seed, index, traffic_side)
+    for attempt in range(MAX_ATTEMPTS):
+        scene = build_scene(family, seed, index, attempt, traffic_side, sid)
+        if scene is not None:
+            return scene
+    raise GeneratorError(f"could not generate scenario {sid} in {MAX_ATTEMPTS} attempts")
+
+
+def generate_scenarios(n: int, seed: int = 0, families: Sequence[str] | None = None,
+                       traffic_side: str = "right") -> Iterator[Scenario]:
+    """Scenes 0..n-1 of `seed`, lazily; deterministic, and scene i does not depend on n."""
+    chosen = check_settings(n, seed, families, traffic_side)
+    for i in range(n):
+        yield generate_scene(i, seed, chosen, traffic_side).scenario
+
+
+def generate_store(out, n: int, seed: int = 0, families=None, traffic_side: str = "right",
+                   overwrite: bool = False) -> dict:
+    """Generate n scenes into a new store at `out`; returns its manifest. The manifest's
+    metadata records the generator settings."""
+    from sim.store import write_store
+
+    chosen = check_settings(n, seed, families, traffic_side)
+    metadata = {"generator": {"version": GENERATOR_VERSION, "n": n, "seed": seed,
+                              "families": list(chosen), "traffic_side": traffic_side}}
+    return write_store(generate_scenarios(n, seed, chosen, traffic_side), Path(out),
+                       overwrite=overwrite, metadata=metadata)

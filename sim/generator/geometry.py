@@ -1,0 +1,180 @@
+"""Plane geometry for the generator: path pieces, oriented boxes, convex regions (numpy).
+
+Everything is float64 in metres and radians. Boxes are given by centre (x, y), heading, length
+(along the heading) and width; their corners come out counter-clockwise. Convex polygons are
+[k, 2] arrays of vertices in counter-clockwise order.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+PATH_SPACING_M = 0.25
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def unit(angle: float) -> np.ndarray:
+    return np.array([np.cos(angle), np.sin(angle)])
+
+
+def left_normal(d: np.ndarray) -> np.ndarray:
+    return np.array([-d[1], d[0]])
+
+
+# ----------------------------------------------------------------------------- path pieces
+# A piece returns dense samples (x, y, heading, curvature) [n, 4] including both ends.
+
+
+def line_piece(p0: np.ndarray, p1: np.ndarray, spacing: float = PATH_SPACING_M) -> np.ndarray:
+    length = float(np.hypot(*(p1 - p0)))
+    n = max(2, int(np.ceil(length / spacing)) + 1)
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    xy = p0 + t * (p1 - p0)
+    heading = np.arctan2(p1[1] - p0[1], p1[0] - p0[0])
+    return np.column_stack([xy, np.full(n, heading), np.zeros(n)])
+
+
+def arc_piece(center: np.ndarray, radius: float, start_angle: float, sweep: float,
+              spacing: float = PATH_SPACING_M) -> np.ndarray:
+    """Arc around `center` from polar angle `start_angle`, turning by `sweep` (rad, signed)."""
+    n = max(2, int(np.ceil(abs(sweep) * radius / spacing)) + 1)
+    a = start_angle + np.linspace(0.0, sweep, n)
+    side = np.sign(sweep)
+    xy = center + radius * np.column_stack([np.cos(a), np.sin(a)])
+    return np.column_stack([xy, a + side * np.pi / 2, np.full(n, side / radius)])
+
+
+def lane_change_piece(p0: np.ndarray, heading: float, length: float, shift: float,
+                      spacing: float = PATH_SPACING_M) -> np.ndarray:
+    """Quintic lateral blend: moves `shift` m to the left over `length` m with zero slope and
+    curvature at both ends (a smooth lane change)."""
+    n = max(2, int(np.ceil(length / spacing)) + 1)
+    tau = np.linspace(0.0, 1.0, n)
+    q = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    dq = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / length
+    ddq = (60 * tau - 180 * tau**2 + 120 * tau**3) / length**2
+    slope, bend = shift * dq, shift * ddq
+    d, nrm = unit(heading), left_normal(unit(heading))
+    xy = p0 + np.outer(tau * length, d) + np.outer(shift * q, nrm)
+    kappa = bend / (1 + slope**2) ** 1.5
+    return np.column_stack([xy, heading + np.arctan(slope), kappa])
+
+
+def turn_pieces(p0: np.ndarray, h0: np.ndarray, p1: np.ndarray, h1: np.ndarray,
+                radius: float | None = None) -> list[np.ndarray]:
+    """Line-arc-line from (p0, direction h0) to (p1, direction h1), tangent-continuous, with an
+    arc of `radius` (default: the largest the two lines allow). A line when directions agree."""
+    cross = h0[0] * h1[1] - h0[1] * h1[0]
+    if abs(cross) < 1e-9:
+        return [line_piece(p0, p1)]
+    # p0 + t h0 = p1 - r h1
+    t, r = np.linalg.solve(np.column_stack([h0, h1]), p1 - p0)
+    if t <= 0 or r <= 0:
+        raise ValueError("turn lines do not meet ahead of both ends")
+    theta = float(np.arctan2(cross, h0 @ h1))
+    tangent = min(t, r) if radius is None else min(t, r, radius * np.tan(abs(theta) / 2))
+    radius = tangent / np.tan(abs(theta) / 2)
+    x = p0 + t * h0
+    a0, a1 = x - tangent * h0, x + tangent * h1
+    side = np.sign(theta)
+    center = a0 + side * radius * left_normal(h0)
+    start = float(np.arctan2(*(a0 - center)[::-1]))
+    pieces = []
+    if t - tangent > 1e-6:
+        pieces.append(line_piece(p0, a0))
+    pieces.append(arc_piece(center, radius, start, theta))
+    if r - tangent > 1e-6:
+        pieces.append(line_piece(a1, p1))
+    return pieces
+
+
+def join_pieces(pieces: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Concatenate pieces (dropping repeated joints); returns samples [n, 4] and arc length [n]."""
+    parts = [pieces[0]] + [p[1:] for p in pieces[1:]]
+    samples = np.concatenate(parts)
+    samples[:, 2] = np.unwrap(samples[:, 2])
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(samples[:, :2], axis=0).T))])
+    return samples, s
+
+
+def coarsen(points: np.ndarray, max_spacing: float = 2.0) -> np.ndarray:
+    """Subsample a dense polyline [n, 2] to at most `max_spacing` m between kept points, keeping
+    every point where the direction turns (so arcs stay smooth) and both ends."""
+    seg = np.hypot(*np.diff(points, axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    keep = np.zeros(len(points), bool)
+    keep[[0, -1]] = True
+    keep[np.unique(np.searchsorted(s, np.arange(0.0, s[-1], max_spacing)))] = True
+    heading = np.unwrap(np.arctan2(*np.diff(points, axis=0).T[::-1]))
+    turn = np.concatenate([[0.0], np.abs(np.diff(heading)), [0.0]])
+    # Keep about one point per 5 degrees of turning.
+    step = np.floor(np.cumsum(turn) / np.deg2rad(5.0))
+    keep[np.concatenate([[True], np.diff(step) > 0])] = True
+    return points[keep]
+
+
+# ----------------------------------------------------------------------------- boxes
+
+
+def box_corners(x, y, heading, length, width) -> np.ndarray:
+    """Corners [..., 4, 2] of oriented boxes, counter-clockwise from front-left... broadcastable."""
+    x, y, heading, length, width = np.broadcast_arrays(*(np.asarray(v, float) for v in
+                                                         (x, y, heading, length, width)))
+    c, s = np.cos(heading), np.sin(heading)
+    hl, hw = length / 2, width / 2
+    ex = np.stack([hl * c, hl * s], -1)
+    ey = np.stack([-hw * s, hw * c], -1)
+    centre = np.stack([x, y], -1)
+    signs = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], float)
+    return centre[..., None, :] + signs[:, 0, None] * ex[..., None, :] + \
+        signs[:, 1, None] * ey[..., None, :]
+
+
+def _edge_normals(poly: np.ndarray) -> np.ndarray:
+    """Outward normals [..., k, 2] of counter-clockwise convex polygons [..., k, 2]."""
+    e = np.roll(poly, -1, axis=-2) - poly
+    return np.stack([e[..., 1], -e[..., 0]], -1)
+
+
+def convex_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether convex polygons a [..., k, 2] and b [..., m, 2] overlap (separating axes;
+    touching counts as overlap)."""
+    axes = np.concatenate([_edge_normals(a), _edge_normals(b)], axis=-2)
+    pa = np.einsum("...kd,...jd->...kj", axes, a)
+    pb = np.einsum("...kd,...jd->...kj", axes, b)
+    separated = (pa.max(-1) < pb.min(-1)) | (pb.max(-1) < pa.min(-1))
+    return ~separated.any(-1)
+
+
+def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from points p [..., 2] to segments a-b [..., 2] (broadcast)."""
+    ab = b - a
+    t = np.clip(np.sum((p - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-12), 0.0, 1.0)
+    return np.hypot(*np.moveaxis(p - (a + t[..., None] * ab), -1, 0))
+
+
+def polygon_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Euclidean distance between convex polygons a [N, k, 2] and b [m, 2]; 0 where they overlap."""
+    bb = np.broadcast_to(b, a.shape[:-2] + b.shape)
+    overlap = convex_overlap(a, bb)
+    b0, b1 = b, np.roll(b, -1, axis=0)
+    a0, a1 = a, np.roll(a, -1, axis=-2)
+    d1 = point_segment_distance(a[..., :, None, :], b0, b1).min(axis=(-1, -2))
+    d2 = point_segment_distance(b[:, None, :], a0[..., None, :, :], a1[..., None, :, :])
+    d = np.minimum(d1, d2.min(axis=(-1, -2)))
+    return np.where(overlap, 0.0, d)
+
+
+def signed_distance_to_polygon(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Signed distance of points p [N, 2] to a convex polygon [k, 2]: negative inside."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    nrm = _edge_normals(poly)
+    nrm = nrm / np.linalg.norm(nrm, axis=-1, keepdims=True)
+    side = np.einsum("nkd,kd->nk", p[:, None, :] - a, nrm)
+    inside = (side <= 0).all(-1)
+    outside_d = point_segment_distance(p[:, None, :], a, b).min(-1)
+    return np.where(inside, side.max(-1), outside_d)

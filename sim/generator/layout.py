@@ -1,0 +1,640 @@
+"""Road layouts of the scene families: lanes, driver paths, road graph, off-road regions.
+
+A layout is built in its own frame (junction centre or road middle at the origin, right-hand
+traffic) from a few discrete parameters, so layouts are cached and shared by many scenes; each
+scene then places traffic on it and moves the result by a random rigid motion (and a mirror for
+left-hand traffic).
+
+Vocabulary:
+  segment  one lane piece with its own coordinate u (m from its start): an approach lane, a
+           junction connector, an exit lane, a through lane, or a sidewalk.
+  path     what one driver follows: a chain of at most three segments, sampled densely
+           (`PATH_SPACING_M`) with heading and curvature. Drivers move along a path's arc length s.
+  block    a convex region off the drivable surface (a corner block with its rounded curb, or
+           the half-plane beyond a straight curb), stored as a convex polygon plus a rounding
+           radius: block = polygon (+) disk(radius). Road edges are the blocks' boundaries.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from sim.generator import geometry as g
+from sim.scenario import LaneSubtype, RoadEdgeSubtype, RoadLineSubtype, RoadType
+
+# Largest boxes the sweep checks must clear (vehicles drawn up to 5.2 x 2.1 m, margin added).
+MAX_VEHICLE_LENGTH_M = 5.2
+MAX_VEHICLE_WIDTH_M = 2.1
+MAX_PEDESTRIAN_SIZE_M = 0.9
+SWEEP_MARGIN_M = 0.25
+# Global arc-length gap between concatenated paths: large enough that a braking envelope
+# (reverse running minimum of v^2 + 2 b S) never leaks from one path into the previous one.
+PATH_GAP_M = 400.0
+CROSSWALK_WIDTH_M = 3.0
+
+SEG_APPROACH, SEG_CONNECTOR, SEG_EXIT, SEG_LANE, SEG_SIDEWALK = range(5)
+KIND_ROAD, KIND_SIDEWALK = 0, 1
+# Limit classes: 0 main road, 1 side road, 2 sidewalk.
+CLASS_MAIN, CLASS_SIDE, CLASS_WALK = 0, 1, 2
+
+
+@dataclass
+class Segment:
+    kind: int
+    samples: np.ndarray           # [n, 4] x, y, heading, curvature
+    limit_classes: tuple[int, int]  # speed limit = min(limit[a], limit[b])
+    arm: int = -1
+    lane: int = -1
+    direction: int = 0            # +1 / -1 along x on the straight road (0 elsewhere)
+
+
+@dataclass
+class Layout:
+    """A cached road layout. Path arrays are concatenated over paths (N samples, P paths)."""
+
+    family: str
+    key: tuple
+    segments: list[Segment]
+    path_segments: np.ndarray     # int [P, 3], -1 where absent
+    path_seg_start: np.ndarray    # float [P, 3] s where each segment starts, inf where absent
+    seg_offset: np.ndarray        # float [P, NSEG] s where segment starts in the path, nan if not
+    path_first: np.ndarray        # int [P] index of the path's first sample
+    path_length: np.ndarray       # float [P] m
+    path_global0: np.ndarray      # float [P] global arc coordinate of the path's start
+    path_kind: np.ndarray         # int [P] KIND_ROAD / KIND_SIDEWALK
+    sample_global_s: np.ndarray          # float [N] global arc coordinate
+    sample_xyhk: np.ndarray       # float [N, 4]
+    sample_class: np.ndarray      # int [N, 2] limit classes of the sample's segment
+    # Junction control (nan / False / 0 where a path has no connector).
+    conn_start: np.ndarray        # float [P] s of the stop line (connector start)
+    conn_end: np.ndarray          # float [P] s of the connector end
+    stop_controlled: np.ndarray   # bool [P]
+    rank: np.ndarray              # int [P] 0 main straight/right, 1 main left, 2 stop-controlled
+    conflict: np.ndarray          # bool [P, P] connector sweeps overlap (False on the diagonal)
+    # Straight road: direction along x and lane-change options.
+    path_direction: np.ndarray    # int [P] +1 / -1 (0 for junction paths)
+    # lane path -> [(s of the decision point, lane-change path, target lane path)]
+    lane_changes: dict[int, list[tuple[float, int, int]]]
+    lane_drop_path: int           # lane path that ends (must change lane), -1 if none
+    lane_drop_stop_s: float       # where drivers on it wait for a gap
+    # Road graph in the layout frame.
+    road_polylines: list[np.ndarray]
+    road_type: np.ndarray
+    road_subtype: np.ndarray
+    road_classes: np.ndarray      # int [R, 2] limit classes for lanes (-1 for other features)
+    blocks: list[tuple[np.ndarray, float]]
+    rejected_paths: list[int] = field(default_factory=list)
+    setback_violations: int = 0
+    envelopes: dict = field(default_factory=dict)   # speed limits -> speed envelope (cache)
+    _spacing: np.ndarray | None = None
+    _last: np.ndarray | None = None
+
+    def sample_index(self, path: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Index of the sample at or before arc length s on `path` and the fraction to the next
+        one (paths are sampled uniformly); path and s broadcast."""
+        if self._spacing is None:
+            count = np.diff(np.append(self.path_first, len(self.sample_global_s)))
+            self._last, self._spacing = count - 2, self.path_length / (count - 1)
+        f = np.minimum(np.maximum(s, 0.0), self.path_length[path]) / self._spacing[path]
+        i = np.minimum(f.astype(np.int64), self._last[path])
+        return self.path_first[path] + i, f - i
+
+    def interp(self, path: np.ndarray, s: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """Linear interpolation of per-sample `values` [N] at arc length s on `path`."""
+        idx, w = self.sample_index(path, s)
+        return values[idx] * (1.0 - w) + values[idx + 1] * w
+
+    @property
+    def num_paths(self) -> int:
+        return int(self.path_length.shape[0])
+
+    def paths_starting_with(self, seg: int) -> np.ndarray:
+        return np.flatnonzero((self.path_segments[:, 0] == seg) & self.usable)
+
+    def paths_through(self, seg: int) -> np.ndarray:
+        return np.flatnonzero((self.path_segments == seg).any(1) & self.usable)
+
+    @property
+    def usable(self) -> np.ndarray:
+        ok = np.ones(self.num_paths, bool)
+        ok[self.rejected_paths] = False
+        return ok
+
+
+# ----------------------------------------------------------------------------- assembly
+
+
+class _Builder:
+    """Collects segments, paths and road features, then packs them into a `Layout`."""
+
+    def __init__(self) -> None:
+        self.segments: list[Segment] = []
+        self.paths: list[list[int]] = []
+        self.lines: list[tuple[np.ndarray, int, int, tuple[int, int]]] = []
+        self.blocks: list[tuple[np.ndarray, float]] = []
+
+    def segment(self, seg: Segment, in_graph: bool = True) -> int:
+        self.segments.append(seg)
+        if in_graph and seg.kind != SEG_SIDEWALK:
+            self.feature(seg.samples[:, :2], RoadType.LANE, LaneSubtype.SURFACE_STREET,
+                         seg.limit_classes)
+        return len(self.segments) - 1
+
+    def feature(self, points: np.ndarray, road_type: int, subtype: int,
+                classes: tuple[int, int] = (-1, -1), coarse: bool = True) -> None:
+        pts = g.coarsen(points) if coarse and len(points) > 2 else points
+        self.lines.append((np.asarray(pts, float), int(road_type), int(subtype), classes))
+
+    def path(self, segs: list[int]) -> int:
+        self.paths.append(segs)
+        return len(self.paths) - 1
+
+    def pack(self, family: str, key: tuple) -> Layout:
+        P, nseg = len(self.paths), len(self.segments)
+        path_segments = np.full((P, 3), -1, np.int64)
+        path_seg_start = np.full((P, 3), np.inf)
+        seg_offset = np.full((P, nseg), np.nan)
+        samples, classes, S, first, length, g0 = [], [], [], [], [], []
+        cursor, n_total = 0.0, 0
+        for p, segs in enumerate(self.paths):
+            pieces, s0 = [], 0.0
+            for k, sid in enumerate(segs):
+                seg = self.segments[sid]
+                path_segments[p, k] = sid
+                path_seg_start[p, k] = s0
+                seg_offset[p, sid] = s0
+                pieces.append(seg.samples)
+                s0 += _length(seg.samples)
+            xyhk, s = _uniform(*g.join_pieces(pieces))
+            cls = np.zeros((len(s), 2), np.int64)
+            for k, sid in enumerate(segs):
+                cls[s >= path_seg_start[p, k] - 1e-9] = self.segments[sid].limit_classes
+            samples.append(xyhk)
+            classes.append(cls)
+            S.append(cursor + s)
+            first.append(n_total)
+            length.append(s[-1])
+            g0.append(cursor)
+            n_total += len(s)
+            cursor += s[-1] + PATH_GAP_M
+        types = np.array([t for _, t, _, _ in self.lines], np.int8)
+        return Layout(
+            family=family, key=key, segments=self.segments,
+            path_segments=path_segments, path_seg_start=path_seg_start, seg_offset=seg_offset,
+            path_first=np.array(first), path_length=np.array(length), path_global0=np.array(g0),
+            path_kind=np.array([KIND_SIDEWALK if self.segments[s[0]].kind == SEG_SIDEWALK
+                                else KIND_ROAD for s in self.paths]),
+            sample_global_s=np.concatenate(S), sample_xyhk=np.concatenate(samples),
+            sample_class=np.concatenate(classes),
+            conn_start=np.full(P, np.nan), conn_end=np.full(P, np.nan),
+            stop_controlled=np.zeros(P, bool), rank=np.zeros(P, np.int64),
+            conflict=np.zeros((P, P), bool), path_direction=np.zeros(P, np.int64),
+            lane_changes={}, lane_drop_path=-1,
+            lane_drop_stop_s=np.inf,
+            road_polylines=[pts for pts, _, _, _ in self.lines], road_type=types,
+            road_subtype=np.array([s for _, _, s, _ in self.lines], np.int8),
+            road_classes=np.array([c for _, _, _, c in self.lines], np.int64).reshape(-1, 2),
+            blocks=self.blocks,
+        )
+
+
+def _uniform(xyhk: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Resample a path at equal arc-length steps of at most PATH_SPACING_M, so that positions
+    along it are looked up by index arithmetic instead of a search."""
+    n = max(2, int(np.ceil(s[-1] / g.PATH_SPACING_M)) + 1)
+    su = np.linspace(0.0, s[-1], n)
+    return np.column_stack([np.interp(su, s, xyhk[:, k]) for k in range(4)]), su
+
+
+def _length(samples: np.ndarray) -> float:
+    return float(np.sum(np.hypot(*np.diff(samples[:, :2], axis=0).T)))
+
+
+def path_samples(layout: Layout, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """Samples [n, 4] and arc length [n] of path p."""
+    i0 = layout.path_first[p]
+    i1 = layout.path_first[p + 1] if p + 1 < layout.num_paths else len(layout.sample_global_s)
+    return layout.sample_xyhk[i0:i1], layout.sample_global_s[i0:i1] - layout.path_global0[p]
+
+
+# ----------------------------------------------------------------------------- junctions
+
+
+@dataclass(frozen=True)
+class JunctionSpec:
+    """A junction of straight arms meeting at the origin.
+
+    arm_deg: outward direction of each arm, counter-clockwise, in [0, 360).
+    lanes_in / lanes_out: lanes toward / away from the centre on each arm.
+    main: whether an arm belongs to the main road (priority); others stop.
+    all_stop: every approach stops (all-way stop) regardless of `main`.
+    """
+
+    family: str
+    arm_deg: tuple[float, ...]
+    lanes_in: tuple[int, ...]
+    lanes_out: tuple[int, ...]
+    main: tuple[bool, ...]
+    all_stop: bool
+    lane_width_m: float
+    corner_radius_m: float
+    arm_length_m: float = 95.0
+    extra_setback_m: float = 0.0
+
+
+@lru_cache(maxsize=256)
+def junction_layout(spec: JunctionSpec) -> Layout:
+    """The layout of a junction; the stop lines move back until no connector sweeps over a
+    vehicle waiting at another approach's stop line."""
+    for extra in np.arange(0.0, 8.01, 1.0):
+        layout = _junction_layout(spec, spec.extra_setback_m + float(extra))
+        if layout.setback_violations == 0:
+            return layout
+    return layout
+
+
+def _junction_layout(spec: JunctionSpec, extra_setback: float) -> Layout:
+    m, w, rc = len(spec.arm_deg), spec.lane_width_m, spec.corner_radius_m
+    phi = np.deg2rad(np.array(spec.arm_deg))
+    d = np.stack([np.cos(phi), np.sin(phi)], 1)
+    n = np.stack([-np.sin(phi), np.cos(phi)], 1)
+    w_in = np.array(spec.lanes_in) * w
+    w_out = np.array(spec.lanes_out) * w
+    far = spec.arm_length_m
+    b = _Builder()
+    tangent_u = np.zeros(m)
+    corners = []
+    for a in range(m):
+        c = (a + 1) % m
+        alpha = (spec.arm_deg[c] - spec.arm_deg[a]) % 360.0
+        corners.append(_corner(b, d, n, w_in, w_out, a, c, alpha, rc, far, tangent_u))
+    u_stop = tangent_u + 0.5 + CROSSWALK_WIDTH_M + 1.0 + extra_setback
+    road_class = [CLASS_MAIN if spec.main[a] else CLASS_SIDE for a in range(m)]
+
+    def at(a: int, u: float, v: float) -> np.ndarray:
+        return u * d[a] + v * n[a]
+
+    approach, exits = {}, {}
+    for a in range(m):
+        cls = (road_class[a], road_class[a])
+        for k in range(spec.lanes_in[a]):
+            v = (k + 0.5) * w
+            approach[a, k] = b.segment(Segment(SEG_APPROACH, g.line_piece(
+                at(a, far, v), at(a, u_stop[a], v)), cls, arm=a, lane=k))
+        for k in range(spec.lanes_out[a]):
+            v = -(k + 0.5) * w
+            exits[a, k] = b.segment(Segment(SEG_EXIT, g.line_piece(
+                at(a, u_stop[a], v), at(a, far, v)), cls, arm=a, lane=k))
+        _arm_markings(b, spec, a, at, u_stop[a], far, w)
+    path_meta = []
+    for a in range(m):
+        for c in range(m):
+            if a == c:
+                continue
+            turn = float(g.wrap_angle(phi[c] - phi[a] - np.pi))
+            for k, j in _movements(turn, spec.lanes_in[a], spec.lanes_out[c]):
+                p0, p1 = at(a, u_stop[a], (k + 0.5) * w), at(c, u_stop[c], -(j + 0.5) * w)
+                # Right turns hug the curb on an arc concentric with it; wider arcs would cut
+                # the corner.
+                radius = rc + 0.5 * w if turn < -np.pi / 6 else None
+                pieces = g.turn_pieces(p0, -d[a], p1, d[c], radius)
+                conn, _ = g.join_pieces(pieces)
+                conn_seg = b.segment(Segment(SEG_CONNECTOR, conn,
+                                             (road_class[a], road_class[c])))
+                b.path([approach[a, k], conn_seg, exits[c, j]])
+                stops = spec.all_stop or not spec.main[a]
+                rank = 2 if stops else (1 if turn > np.pi / 6 else 0)
+                path_meta.append((stops, rank))
+    _sidewalks(b, corners, spec, d, n, w_in, w_out, far)
+    layout = b.pack(spec.family, (spec, extra_setback))
+    road = layout.path_kind == KIND_ROAD
+    layout.conn_start[road] = layout.path_seg_start[road, 1]
+    layout.conn_end[road] = layout.path_seg_start[road, 2]
+    layout.stop_controlled[road] = [s for s, _ in path_meta]
+    layout.rank[road] = [r for _, r in path_meta]
+    for a in range(m):
+        if spec.all_stop or not spec.main[a]:
+            b_pos = at(a, u_stop[a], w_in[a] + 1.0)
+            layout.road_polylines.append(b_pos[None, :])
+            layout.road_type = np.append(layout.road_type, np.int8(RoadType.STOP_SIGN))
+            layout.road_subtype = np.append(layout.road_subtype, np.int8(0))
+            layout.road_classes = np.vstack([layout.road_classes, [-1, -1]])
+    _junction_conflicts(layout)
+    check_layout_clearance(layout)
+    return layout
+
+
+def _movements(turn: float, n_in: int, n_out: int) -> list[tuple[int, int]]:
+    """(incoming lane, outgoing lane) pairs for one turn angle (rad, left positive); lane 0 is
+    next to the centre line."""
+    if abs(turn) < np.pi / 6:
+        return [(k, k) for k in range(min(n_in, n_out))]
+    if abs(turn) > 5 * np.pi / 6:
+        return []
+    if turn > 0:
+        return [(0, 0)]
+    return [(n_in - 1, n_out - 1)]
+
+
+def _corner(b: _Builder, d, n, w_in, w_out, a: int, c: int, alpha: float, rc: float,
+            far: float, tangent_u: np.ndarray):
+    """Curb between arm a and the next arm c (counter-clockwise); adds the block and the road
+    edge; returns (arc centre or None, radius) for the sidewalks."""
+    big = 4 * far
+    if alpha >= 179.0:
+        # Straight curb: the block is the half-plane beyond arm a's left edge.
+        p_start, p_end = far * d[a] + w_in[a] * n[a], far * d[c] - w_out[c] * n[c]
+        b.feature(g.line_piece(p_start, p_end, spacing=2.0)[:, :2], RoadType.ROAD_EDGE,
+                  RoadEdgeSubtype.BOUNDARY, coarse=False)
+        base = w_in[a] * n[a]
+        poly = np.array([base + big * d[a], base - big * d[a],
+                         base - big * d[a] + big * n[a], base + big * d[a] + big * n[a]])
+        b.blocks.append((_ccw(poly), 0.0))
+        return None
+    rhs = np.array([w_in[a] + rc, -(w_out[c] + rc)])
+    centre = np.linalg.solve(np.stack([n[a], n[c]]), rhs)
+    ta, tc = centre - rc * n[a], centre + rc * n[c]
+    tangent_u[a] = max(tangent_u[a], ta @ d[a])
+    tangent_u[c] = max(tangent_u[c], tc @ d[c])
+    start = float(np.arctan2(-n[a][1], -n[a][0]))
+    sweep = -np.deg2rad(180.0 - alpha)
+    edge = np.concatenate([
+        g.line_piece(far * d[a] + w_in[a] * n[a], ta, spacing=2.0)[:-1, :2],
+        g.arc_piece(centre, rc, start, sweep, spacing=0.5)[:, :2],
+        g.line_piece(tc, far * d[c] - w_out[c] * n[c], spacing=2.0)[1:, :2],
+    ])
+    b.feature(edge, RoadType.ROAD_EDGE, RoadEdgeSubtype.BOUNDARY, coarse=False)
+    poly = np.array([centre, centre + big * d[a], centre + big * (d[a] + d[c]),
+                     centre + big * d[c]])
+    b.blocks.append((_ccw(poly), rc))
+    return centre, rc, ta, tc, start, sweep
+
+
+def _ccw(poly: np.ndarray) -> np.ndarray:
+    x, y = poly[:, 0], poly[:, 1]
+    area = np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)
+    return poly if area > 0 else poly[::-1]
+
+
+def _arm_markings(b: _Builder, spec: JunctionSpec, a: int, at, u0: float, u1: float,
+                  w: float) -> None:
+    """Centre line, lane dividers and the crosswalk of one arm."""
+    if spec.lanes_in[a] and spec.lanes_out[a]:
+        b.feature(g.line_piece(at(a, u0, 0.0), at(a, u1, 0.0), 2.0)[:, :2],
+                  RoadType.ROAD_LINE, RoadLineSubtype.SOLID_DOUBLE_YELLOW, coarse=False)
+    for k in range(1, spec.lanes_in[a]):
+        b.feature(g.line_piece(at(a, u0, k * w), at(a, u1, k * w), 2.0)[:, :2],
+                  RoadType.ROAD_LINE, RoadLineSubtype.BROKEN_SINGLE_WHITE, coarse=False)
+    for k in range(1, spec.lanes_out[a]):
+        b.feature(g.line_piece(at(a, u0, -k * w), at(a, u1, -k * w), 2.0)[:, :2],
+                  RoadType.ROAD_LINE, RoadLineSubtype.BROKEN_SINGLE_WHITE, coarse=False)
+    lo, hi = -spec.lanes_out[a] * w, spec.lanes_in[a] * w
+    c0, c1 = u0 - 1.0 - CROSSWALK_WIDTH_M, u0 - 1.0
+    poly = np.array([at(a, c0, lo), at(a, c1, lo), at(a, c1, hi), at(a, c0, hi)])
+    b.feature(np.vstack([poly, poly[:1]]), RoadType.CROSSWALK, 0, coarse=False)
+
+
+def _sidewalks(b: _Builder, corners, spec: JunctionSpec, d, n, w_in, w_out, far) -> None:
+    """Two walking paths inside each block, one per direction, at two depths from the curb."""
+    m = len(spec.arm_deg)
+    for a in range(m):
+        c = (a + 1) % m
+        info = corners[a]
+        for depth, reverse in ((1.3, False), (2.8, True)):
+            start_pt = (far - 3.0) * d[a] + (w_in[a] + depth) * n[a]
+            end_pt = (far - 3.0) * d[c] - (w_out[c] + depth) * n[c]
+            if info is None:
+                pieces = [g.line_piece(start_pt, end_pt)]
+            else:
+                centre, rc, _, _, start, sweep = info
+                r = rc - depth
+                if r < 1.0:
+                    continue
+                ta = centre - r * n[a]
+                tc = centre + r * n[c]
+                pieces = [g.line_piece(start_pt, ta), g.arc_piece(centre, r, start, sweep),
+                          g.line_piece(tc, end_pt)]
+            samples, _ = g.join_pieces(pieces)
+            if reverse:
+                samples = samples[::-1].copy()
+                samples[:, 2] += np.pi
+                samples[:, 3] *= -1
+            seg = b.segment(Segment(SEG_SIDEWALK, samples, (CLASS_WALK, CLASS_WALK)))
+            b.path([seg])
+
+
+def _sweep_boxes(layout: Layout, p: int, s_lo: float, s_hi: float, length: float, width: float,
+                 step: float = 0.5) -> np.ndarray:
+    xyhk, s = path_samples(layout, p)
+    q = np.arange(max(s_lo, 0.0), min(s_hi, s[-1]) + 1e-9, step)
+    x, y = np.interp(q, s, xyhk[:, 0]), np.interp(q, s, xyhk[:, 1])
+    h = np.interp(q, s, xyhk[:, 2])
+    return g.box_corners(x, y, h, length, width)
+
+
+def _junction_conflicts(layout: Layout) -> None:
+    """conflict[p, q]: some position of a largest vehicle on p's junction part (stop line to
+    connector end, plus half a car length either side) overlaps one on q's. Also counts stop-line
+    setback violations: a connector sweep reaching a vehicle waiting at another stop line."""
+    roads = np.flatnonzero(layout.path_kind == KIND_ROAD)
+    L = MAX_VEHICLE_LENGTH_M + 2 * SWEEP_MARGIN_M
+    W = MAX_VEHICLE_WIDTH_M + 2 * SWEEP_MARGIN_M
+    hl = MAX_VEHICLE_LENGTH_M / 2
+    sweeps = {p: _sweep_boxes(layout, p, layout.conn_start[p] - hl, layout.conn_end[p] + hl, L, W)
+              for p in roads}
+    # Vehicles waiting at the stop line: centre from hl + 0.3 m to 20 m before it.
+    waiting = {p: _sweep_boxes(layout, p, layout.conn_start[p] - 20.0,
+                               layout.conn_start[p] - hl - 0.3, L, W) for p in roads}
+    for i, p in enumerate(roads):
+        for q in roads[i + 1:]:
+            if _any_overlap(sweeps[p], sweeps[q]):
+                layout.conflict[p, q] = layout.conflict[q, p] = True
+    violations = 0
+    first_seg = layout.path_segments[:, 0]
+    for p in roads:
+        for q in roads:
+            if first_seg[p] != first_seg[q] and _any_overlap(sweeps[p], waiting[q]):
+                violations += 1
+    layout.setback_violations = violations
+
+
+def _any_overlap(a: np.ndarray, b: np.ndarray) -> bool:
+    ca, cb = a.mean(1), b.mean(1)
+    ra = np.linalg.norm(a - ca[:, None], axis=-1).max()
+    rb = np.linalg.norm(b - cb[:, None], axis=-1).max()
+    close = np.linalg.norm(ca[:, None] - cb[None], axis=-1) <= ra + rb
+    ia, ib = np.nonzero(close)
+    if ia.size == 0:
+        return False
+    return bool(g.convex_overlap(a[ia], b[ib]).any())
+
+
+def check_layout_clearance(layout: Layout) -> None:
+    """Reject paths on which a largest box (vehicle on roads, pedestrian on sidewalks) would
+    touch a curb: road boxes must keep `SWEEP_MARGIN_M` outside every block, sidewalk boxes
+    that far inside their block."""
+    rejected = []
+    for p in range(layout.num_paths):
+        xyhk, s = path_samples(layout, p)
+        if layout.path_kind[p] == KIND_ROAD:
+            boxes = g.box_corners(xyhk[:, 0], xyhk[:, 1], xyhk[:, 2],
+                                  MAX_VEHICLE_LENGTH_M + 2 * SWEEP_MARGIN_M,
+                                  MAX_VEHICLE_WIDTH_M + 2 * SWEEP_MARGIN_M)
+            ok = all(_clear_of_block(boxes, poly, r) for poly, r in layout.blocks)
+        else:
+            size = MAX_PEDESTRIAN_SIZE_M + 2 * SWEEP_MARGIN_M
+            boxes = g.box_corners(xyhk[:, 0], xyhk[:, 1], xyhk[:, 2], size, size)
+            ok = any(_inside_block(boxes, poly, r) for poly, r in layout.blocks)
+        if not ok:
+            rejected.append(p)
+    layout.rejected_paths = rejected
+
+
+def _clear_of_block(boxes: np.ndarray, poly: np.ndarray, radius: float) -> bool:
+    centres = boxes.mean(1)
+    reach = np.linalg.norm(boxes - centres[:, None], axis=-1).max()
+    near = g.signed_distance_to_polygon(centres, poly) <= reach + radius + 1e-6
+    if not near.any():
+        return True
+    dist = g.polygon_distance(boxes[near], poly)
+    return bool((dist > radius + 1e-6).all())
+
+
+def _inside_block(boxes: np.ndarray, poly: np.ndarray, radius: float) -> bool:
+    corners = boxes.reshape(-1, 2)
+    return bool((g.signed_distance_to_polygon(corners, poly) <= radius - 1e-6).all())
+
+
+# ----------------------------------------------------------------------------- straight road
+
+LANE_CHANGE_LENGTH_M = 60.0
+DECISION_SPACING_M = 25.0
+
+
+@dataclass(frozen=True)
+class StraightSpec:
+    """A straight two-way road along x (eastbound lanes at y < 0 for right-hand traffic).
+
+    lane_drop: the outermost eastbound lane ends at `drop_x_m` and its drivers must merge.
+    """
+
+    family: str
+    lanes: int
+    lane_width_m: float
+    lane_drop: bool
+    half_length_m: float = 150.0
+    drop_x_m: float = 30.0
+    taper_m: float = 50.0
+
+
+@lru_cache(maxsize=64)
+def straight_layout(spec: StraightSpec) -> Layout:
+    n, w, half = spec.lanes, spec.lane_width_m, spec.half_length_m
+    b = _Builder()
+    lanes: dict[tuple[int, int], int] = {}
+    drop = (1, n - 1) if spec.lane_drop else None
+    for direction in (1, -1):
+        for k in range(n):
+            y = -direction * (k + 0.5) * w
+            x_end = spec.drop_x_m if (direction, k) == drop else half
+            p0 = np.array([-direction * half, y])
+            p1 = np.array([direction * x_end, y])
+            seg = b.segment(Segment(SEG_LANE, g.line_piece(p0, p1), (CLASS_MAIN, CLASS_MAIN),
+                                    lane=k, direction=direction), in_graph=(direction, k) != drop)
+            lanes[direction, k] = b.path([seg])
+    if drop is not None:
+        _dropped_lane_feature(b, spec)
+    _straight_markings(b, spec)
+    lc_meta = []
+    for (direction, k), lane_path in lanes.items():
+        for target in (k - 1, k + 1):
+            if not 0 <= target < n or (direction, target) == drop:
+                continue
+            x_last = (spec.drop_x_m if (direction, k) == drop else half - 20.0)
+            x_last -= LANE_CHANGE_LENGTH_M
+            for x_d in np.arange(-half + 20.0, x_last + 1e-9, DECISION_SPACING_M):
+                seg = b.segment(Segment(SEG_LANE, _lane_change(spec, direction, k, target, x_d),
+                                        (CLASS_MAIN, CLASS_MAIN), direction=direction),
+                                in_graph=False)
+                lc_meta.append((lane_path, x_d + half, b.path([seg]), lanes[direction, target]))
+    for direction in (1, -1):
+        for depth, sign in ((1.3, 1), (2.8, -1)):
+            y = -direction * (n * w + depth)
+            pts = np.array([[-sign * (half - 3.0), y], [sign * (half - 3.0), y]])
+            seg = b.segment(Segment(SEG_SIDEWALK, g.line_piece(*pts), (CLASS_WALK, CLASS_WALK),
+                                    direction=sign))
+            b.path([seg])
+    layout = b.pack(spec.family, (spec,))
+    layout.path_direction[:] = [b.segments[segs[0]].direction for segs in b.paths]
+    for lane_path, s_d, lc_path, target in lc_meta:
+        layout.lane_changes.setdefault(lane_path, []).append((s_d, lc_path, target))
+    if drop is not None:
+        layout.lane_drop_path = lanes[drop]
+        layout.lane_drop_stop_s = spec.drop_x_m - LANE_CHANGE_LENGTH_M + half
+    check_layout_clearance(layout)
+    return layout
+
+
+def _lane_change(spec: StraightSpec, direction: int, k: int, target: int, x_d: float) -> np.ndarray:
+    w, half = spec.lane_width_m, spec.half_length_m
+    y0 = -direction * (k + 0.5) * w
+    heading = 0.0 if direction > 0 else np.pi
+    # Moving to a lane further from the centre line is a move to the driver's right.
+    shift = -w if target > k else w
+    start, p_lc = np.array([-direction * half, y0]), np.array([direction * x_d, y0])
+    lc = g.lane_change_piece(p_lc, heading, LANE_CHANGE_LENGTH_M, shift)
+    end = np.array([direction * half, -direction * (target + 0.5) * w])
+    samples, _ = g.join_pieces([g.line_piece(start, p_lc), lc, g.line_piece(lc[-1, :2], end)])
+    return samples
+
+
+def _dropped_lane_feature(b: _Builder, spec: StraightSpec) -> None:
+    """Road-graph centreline of the dropped lane: straight, then blending into the next lane
+    along the taper."""
+    n, w, half = spec.lanes, spec.lane_width_m, spec.half_length_m
+    y = -(n - 0.5) * w
+    straight = g.line_piece(np.array([-half, y]), np.array([spec.drop_x_m, y]))
+    blend = g.lane_change_piece(np.array([spec.drop_x_m, y]), 0.0, spec.taper_m, w)
+    samples, _ = g.join_pieces([straight, blend])
+    b.feature(samples[:, :2], RoadType.LANE, LaneSubtype.SURFACE_STREET, (CLASS_MAIN, CLASS_MAIN))
+
+
+def _straight_markings(b: _Builder, spec: StraightSpec) -> None:
+    n, w, half = spec.lanes, spec.lane_width_m, spec.half_length_m
+    big = 4 * half
+
+    def line(y: float, x0: float, x1: float, subtype: int) -> None:
+        b.feature(g.line_piece(np.array([x0, y]), np.array([x1, y]), 2.0)[:, :2],
+                  RoadType.ROAD_LINE, subtype, coarse=False)
+
+    line(0.0, -half, half, RoadLineSubtype.SOLID_DOUBLE_YELLOW)
+    for k in range(1, n):
+        line(k * w, half, -half, RoadLineSubtype.BROKEN_SINGLE_WHITE)
+        x_end = spec.drop_x_m if (spec.lane_drop and k == n - 1) else half
+        line(-k * w, -half, x_end, RoadLineSubtype.BROKEN_SINGLE_WHITE)
+    north = np.array([[half, n * w], [-half, n * w]])
+    b.feature(g.line_piece(*north, spacing=2.0)[:, :2], RoadType.ROAD_EDGE,
+              RoadEdgeSubtype.BOUNDARY, coarse=False)
+    b.blocks.append((_ccw(np.array([[big, n * w], [-big, n * w], [-big, big], [big, big]])), 0.0))
+    south_y = -n * w
+    if spec.lane_drop:
+        x_m, x_t = spec.drop_x_m, spec.drop_x_m + spec.taper_m
+        edge = np.concatenate([
+            g.line_piece(np.array([-half, south_y]), np.array([x_m, south_y]), 2.0)[:-1, :2],
+            g.line_piece(np.array([x_m, south_y]), np.array([x_t, south_y + w]), 2.0)[:-1, :2],
+            g.line_piece(np.array([x_t, south_y + w]), np.array([half, south_y + w]), 2.0)[:, :2],
+        ])
+        slope = np.array([spec.taper_m, w]) / np.hypot(spec.taper_m, w)
+        top = np.array([x_t, south_y + w])
+        far_down = top - big * slope
+        poly = np.array([top, far_down, [far_down[0], -3 * big], [big, -3 * big],
+                         [big, south_y + w]])
+        b.blocks.append((_ccw(poly), 0.0))
+    else:
+        edge = g.line_piece(np.array([-half, south_y]), np.array([half, south_y]), 2.0)[:, :2]
+    b.feature(edge, RoadType.ROAD_EDGE, RoadEdgeSubtype.BOUNDARY, coarse=False)
+    b.blocks.append((_ccw(np.array([[-big, south_y], [big, south_y], [big, -big],
+                                    [-big, -big]])), 0.0))

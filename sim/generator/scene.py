@@ -1,0 +1,396 @@
+"""One generated scene: pick a layout, populate it, drive it, check it, place it in the world.
+
+Randomness comes from one `numpy.random.Generator` per (seed, scene index, attempt), so scene i
+does not depend on how many scenes are generated. The scene is simulated for `BURN_IN_STEPS`
+before the 91 logged steps so that the log starts from settled traffic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.generator import plausibility as check
+from sim.generator.driving import DT_S, Drivers, simulate, speed_envelope
+from sim.generator.layout import (
+    KIND_SIDEWALK,
+    SEG_APPROACH,
+    SEG_EXIT,
+    JunctionSpec,
+    Layout,
+    StraightSpec,
+    junction_layout,
+    path_samples,
+    straight_layout,
+)
+from sim.scenario import (
+    CURRENT_TIME_INDEX,
+    STEPS_WOMD,
+    AgentType,
+    RoadType,
+    Scenario,
+    last_valid_positions,
+)
+
+BURN_IN_STEPS = 20
+MAX_AGENTS = 40
+MIN_AGENTS = 10
+MPH = 0.44704
+WALK_LIMIT_MPS = 2.0
+WORLD_OFFSET_M = 1000.0
+
+
+@dataclass
+class GeneratedScene:
+    """A scenario plus what the map format cannot hold: each lane's speed limit."""
+
+    scenario: Scenario
+    lane_speed_limit_mps: dict[int, float]  # road_id of a LANE polyline -> limit, m/s
+    family: str
+    dropped_agents: int
+
+
+# ----------------------------------------------------------------------------- layouts
+
+
+def choose_layout(family: str, rng: np.random.Generator) -> tuple[Layout, np.ndarray]:
+    """A layout of `family` and speed limits [3] (m/s) by limit class."""
+    w = float(rng.choice([3.5, 3.7]))
+    if family == "straight":
+        spec = StraightSpec("straight", lanes=int(rng.choice([2, 3])), lane_width_m=w,
+                            lane_drop=bool(rng.random() < 0.5))
+        main = float(rng.choice([30, 35, 40])) * MPH
+        return straight_layout(spec), np.array([main, main, WALK_LIMIT_MPS])
+    rc = float(rng.choice([6.0, 9.0]))
+    main = float(rng.choice([25, 30, 35])) * MPH
+    side = min(main, float(rng.choice([20, 25])) * MPH)
+    n_main = int(rng.choice([1, 2]))
+    if family == "four_way":
+        n_side = int(rng.choice([1, 2])) if n_main == 2 else 1
+        lanes = (n_main, n_side, n_main, n_side)
+        spec = JunctionSpec("four_way", (0.0, 90.0, 180.0, 270.0), lanes, lanes,
+                            (True, False, True, False), all_stop=bool(rng.random() < 0.5),
+                            lane_width_m=w, corner_radius_m=rc)
+    elif family == "t_junction":
+        spec = JunctionSpec("t_junction", (0.0, 180.0, 270.0), (n_main, n_main, 1),
+                            (n_main, n_main, 1), (True, True, False), all_stop=False,
+                            lane_width_m=w, corner_radius_m=rc)
+    else:
+        raise ValueError(family)
+    return junction_layout(spec), np.array([main, side, WALK_LIMIT_MPS])
+
+
+# ----------------------------------------------------------------------------- population
+
+
+class _Population:
+    """Accumulates agents (type, size, path, s, v, driver parameters)."""
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+        self.rows: list[dict] = []
+
+    def add(self, agent_type: int, path: int, s: float, v: float, length: float, width: float,
+            lc_target: int = -1, mandatory: bool = False) -> None:
+        r = self.rng
+        if agent_type == AgentType.PEDESTRIAN:
+            params = dict(speed_factor=1.0, v_max=r.uniform(1.0, 1.6), a_max=0.6, b_comf=1.0,
+                          headway_s=1.0, min_gap_m=0.6, height=r.uniform(1.5, 1.9))
+        elif agent_type == AgentType.CYCLIST:
+            params = dict(speed_factor=1.0, v_max=r.uniform(4.0, 6.5), a_max=r.uniform(0.8, 1.2),
+                          b_comf=1.5, headway_s=r.uniform(1.0, 1.5), min_gap_m=1.5,
+                          height=r.uniform(1.6, 1.9))
+        else:
+            params = dict(speed_factor=r.uniform(0.88, 1.05), v_max=np.inf,
+                          a_max=r.uniform(1.0, 2.0), b_comf=r.uniform(1.5, 2.5),
+                          headway_s=r.uniform(1.0, 1.8), min_gap_m=r.uniform(1.5, 3.0),
+                          height=r.uniform(1.4, 1.9))
+        self.rows.append(dict(agent_type=agent_type, path=path, s=s, v=v, length=length,
+                              width=width, lc_target=lc_target, lc_mandatory=mandatory,
+                              stop_steps=int(r.integers(8, 21)), gap_time_s=r.uniform(4.5, 7.0),
+                              **params))
+
+    def vehicle_size(self) -> tuple[float, float]:
+        return self.rng.uniform(4.0, 5.2), self.rng.uniform(1.7, 2.1)
+
+    def cyclist_size(self) -> tuple[float, float]:
+        return self.rng.uniform(1.6, 1.9), self.rng.uniform(0.6, 0.8)
+
+    def drivers(self) -> tuple[Drivers, dict[str, np.ndarray]]:
+        col = {k: np.array([row[k] for row in self.rows]) for k in self.rows[0]}
+        d = Drivers(**{k: col[k] for k in Drivers.__dataclass_fields__})
+        return d, col
+
+
+def _turn_of(layout: Layout, p: int) -> float:
+    xyhk, _ = path_samples(layout, p)
+    return float(xyhk[-1, 2] - xyhk[0, 2])
+
+
+def populate_junction(layout: Layout, limits: np.ndarray, pop: _Population) -> None:
+    r = pop.rng
+    env = np.sqrt(np.maximum(speed_envelope(layout, limits), 0.0))
+    busy = r.uniform(0.4, 1.0)
+    for sid, seg in enumerate(layout.segments):
+        if seg.kind == SEG_APPROACH:
+            _fill_approach(layout, sid, env, busy, pop)
+        elif seg.kind == SEG_EXIT:
+            _fill_exit(layout, sid, env, busy, pop)
+    _add_pedestrians(layout, pop, int(r.integers(3, 10)))
+
+
+def _fill_approach(layout: Layout, sid: int, env: np.ndarray, busy: float, pop: _Population):
+    r = pop.rng
+    paths = layout.paths_starting_with(sid)
+    if paths.size == 0:
+        return
+    turns = np.array([_turn_of(layout, p) for p in paths])
+    rightmost = layout.segments[sid].lane == max(
+        s.lane for s in layout.segments if s.kind == SEG_APPROACH and s.arm ==
+        layout.segments[sid].arm)
+    count = int(r.binomial(5, 0.3 + 0.45 * busy))
+    front_gap = r.uniform(0.5, 25.0)
+    seg_len = layout.conn_start[paths[0]]
+    v_prev = np.inf
+    for _ in range(count):
+        cyclist = rightmost and r.random() < 0.12
+        length, width = pop.cyclist_size() if cyclist else pop.vehicle_size()
+        s = seg_len - front_gap - length / 2
+        if s - length / 2 < 3.0:
+            break
+        allowed = turns < 0.5 if cyclist else np.ones(len(paths), bool)
+        weight = np.where(np.abs(turns[allowed]) < 0.5, 2.0, 1.0)
+        p = int(r.choice(paths[allowed], p=weight / weight.sum()))
+        v = env[layout.path_first[p] + int(s / 0.25)] * r.uniform(0.5, 0.9)
+        v = min(v, np.sqrt(3.0 * max(front_gap - 2.0, 0.0)), v_prev + 0.3 * front_gap)
+        kind = AgentType.CYCLIST if cyclist else AgentType.VEHICLE
+        pop.add(kind, p, s, min(v, 6.0) if cyclist else v, length, width)
+        v_prev = v
+        front_gap += length + r.uniform(4.0, 22.0)
+
+
+def _fill_exit(layout: Layout, sid: int, env: np.ndarray, busy: float, pop: _Population):
+    r = pop.rng
+    paths = np.array([p for p in layout.paths_through(sid) if layout.path_segments[p, 2] == sid])
+    if paths.size == 0:
+        return
+    u = r.uniform(3.0, 30.0)
+    for _ in range(int(r.binomial(3, 0.2 + 0.4 * busy))):
+        p = int(r.choice(paths))
+        length, width = pop.vehicle_size()
+        s = layout.conn_end[p] + u + length / 2
+        if s + length / 2 > layout.path_length[p] - 20.0:
+            break
+        v = env[layout.path_first[p] + int(s / 0.25)] * r.uniform(0.8, 1.0)
+        pop.add(AgentType.VEHICLE, p, s, v, length, width)
+        u += length + r.uniform(10.0, 35.0)
+
+
+def _add_pedestrians(layout: Layout, pop: _Population, count: int) -> None:
+    r = pop.rng
+    walks = np.flatnonzero((layout.path_kind == KIND_SIDEWALK) & layout.usable)
+    placed: list[tuple[int, float]] = []
+    for _ in range(count):
+        p = int(r.choice(walks))
+        s = r.uniform(3.0, layout.path_length[p] - 3.0)
+        if any(q == p and abs(s - s2) < 3.0 for q, s2 in placed):
+            continue
+        size = r.uniform(0.5, 0.9)
+        pop.add(AgentType.PEDESTRIAN, p, s, r.uniform(0.6, 1.3), size, size * r.uniform(0.8, 1))
+        placed.append((p, s))
+
+
+def populate_straight(layout: Layout, limits: np.ndarray, pop: _Population) -> None:
+    r = pop.rng
+    env = np.sqrt(np.maximum(speed_envelope(layout, limits), 0.0))
+    lane_paths = sorted(layout.lane_changes)
+    lane_paths += [p for p in range(layout.num_paths) if layout.path_kind[p] != KIND_SIDEWALK
+                   and p not in layout.lane_changes and _is_lane_path(layout, p)]
+    outer = {}
+    for p in lane_paths:
+        seg = layout.segments[layout.path_segments[p, 0]]
+        if p != layout.lane_drop_path:
+            outer[seg.direction] = max(outer.get(seg.direction, -1), seg.lane)
+    spacing = r.uniform(25.0, 60.0)
+    for p in sorted(set(lane_paths)):
+        seg = layout.segments[layout.path_segments[p, 0]]
+        end = layout.path_length[p] - 5.0
+        if p == layout.lane_drop_path:
+            end = max(s for s, _, _ in layout.lane_changes[p]) - 10.0
+        targets = sorted({t for _, _, t in layout.lane_changes.get(p, [])})
+        s = r.uniform(3.0, spacing)
+        while True:
+            cyclist = seg.lane == outer.get(seg.direction) and r.random() < 0.06
+            length, width = pop.cyclist_size() if cyclist else pop.vehicle_size()
+            s += length / 2
+            if s + length / 2 > end:
+                break
+            v = env[layout.path_first[p] + int(s / 0.25)] * r.uniform(0.8, 1.0)
+            v = min(v, 6.0) if cyclist else v
+            target, mandatory = -1, False
+            if p == layout.lane_drop_path:
+                target, mandatory = targets[0], True
+            elif targets and not cyclist and r.random() < 0.3:
+                target = int(r.choice(targets))
+            pop.add(AgentType.CYCLIST if cyclist else AgentType.VEHICLE, p, s, v, length, width,
+                    target, mandatory)
+            s += length / 2 + r.uniform(0.5, 1.5) * spacing
+    _add_pedestrians(layout, pop, int(r.integers(1, 6)))
+
+
+def _is_lane_path(layout: Layout, p: int) -> bool:
+    return layout.path_segments[p, 1] < 0 and layout.segments[layout.path_segments[p, 0]].lane >= 0
+
+
+def _cap_agents(pop: _Population) -> None:
+    """Keep at most MAX_AGENTS, dropping pedestrians and then random vehicles."""
+    r = pop.rng
+    while len(pop.rows) > MAX_AGENTS:
+        peds = [i for i, row in enumerate(pop.rows) if row["agent_type"] == AgentType.PEDESTRIAN]
+        victim = peds[-1] if len(peds) > 2 else int(r.integers(len(pop.rows)))
+        pop.rows.pop(victim)
+
+
+# ----------------------------------------------------------------------------- the scene
+
+
+def build_scene(family: str, seed: int, index: int, attempt: int, traffic_side: str,
+                scenario_id: str) -> GeneratedScene | None:
+    """Generate one scene; None when no vehicle stays in view for the whole log (caller retries)."""
+    rng = np.random.default_rng([seed, index, attempt])
+    layout, limits = choose_layout(family, rng)
+    pop = _Population(rng)
+    if family == "straight":
+        populate_straight(layout, limits, pop)
+    else:
+        populate_junction(layout, limits, pop)
+    _cap_agents(pop)
+    drivers, col = pop.drivers()
+    steps = BURN_IN_STEPS + STEPS_WOMD
+    s_hist, p_hist = simulate(layout, drivers, limits, steps)
+    tracks = _tracks(layout, limits, s_hist, p_hist, rng, mirror=traffic_side == "left")
+    keep = tracks["valid"].any(1)
+    tracks, col = _subset(tracks, keep), {k: v[keep] for k, v in col.items()}
+    tracks, col, dropped = _drop_violators(tracks, col)
+    if len(col["agent_type"]) < 2:
+        return None
+    sdc = _choose_sdc(tracks, col, layout, rng)
+    if sdc < 0:
+        return None
+    scenario, lane_limits = _scenario(scenario_id, tracks, col, sdc, layout, limits, rng)
+    return GeneratedScene(scenario, lane_limits, family, dropped)
+
+
+def _tracks(layout: Layout, limits, s_hist, p_hist, rng, mirror: bool) -> dict[str, np.ndarray]:
+    """World-frame logged tracks [A, 91] (float32) from arc lengths; velocities are
+    displacements / dt (the step before the log comes from the burn-in)."""
+    x, y, h = (layout.interp(p_hist, s_hist, layout.sample_xyhk[:, k]) for k in range(3))
+    inside = s_hist < layout.path_length[p_hist] - 0.05
+    cls = layout.sample_class[layout.sample_index(p_hist, s_hist)[0]]
+    limit = np.minimum(limits[cls[..., 0]], limits[cls[..., 1]])
+    theta = rng.uniform(-np.pi, np.pi)
+    offset = rng.uniform(-WORLD_OFFSET_M, WORLD_OFFSET_M, 2)
+    x, y, h = _place(x, y, h, theta, offset, mirror)
+    t0 = BURN_IN_STEPS
+    vx, vy = np.diff(x, axis=1) / DT_S, np.diff(y, axis=1) / DT_S
+    valid = inside[:, t0:] & inside[:, t0 - 1:-1]
+    out = {"x": x[:, t0:], "y": y[:, t0:], "heading": np.asarray(_wrap(h[:, t0:])),
+           "vx": vx[:, t0 - 1:], "vy": vy[:, t0 - 1:]}
+    out = {k: np.where(valid, v, 0.0).astype(np.float32) for k, v in out.items()}
+    out["valid"] = valid
+    out["limit"] = limit[:, t0:]
+    out["placement"] = np.array([theta, offset[0], offset[1], float(mirror)])
+    return out
+
+
+def _place(x, y, h, theta: float, offset: np.ndarray, mirror: bool):
+    """Layout frame -> world frame: optional mirror y -> -y (left-hand traffic), rotation by
+    theta, translation by offset."""
+    if mirror:
+        y, h = -y, -h
+    c, s = np.cos(theta), np.sin(theta)
+    return c * x - s * y + offset[0], s * x + c * y + offset[1], h + theta
+
+
+def _wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def _subset(tracks: dict, keep: np.ndarray) -> dict:
+    return {k: (v[keep] if k != "placement" else v) for k, v in tracks.items()}
+
+
+def _drop_violators(tracks, col):
+    """Remove agents that overlap another agent, accelerate too hard or speed; returns the
+    surviving tracks, columns and the number removed."""
+    f64 = {k: tracks[k].astype(np.float64) for k in ("x", "y", "heading")}
+    valid = tracks["valid"]
+    bad = check.accel_violators(f64["x"], f64["y"], f64["heading"], valid, DT_S)
+    bad |= check.speed_violators(f64["x"], f64["y"], valid, tracks["limit"], DT_S)
+    pairs = check.overlapping_pairs(f64["x"], f64["y"], f64["heading"], col["length"],
+                                    col["width"], valid & ~bad[:, None])
+    drop = set(np.flatnonzero(bad).tolist()) | check.agents_to_drop(pairs)
+    keep = np.ones(len(col["agent_type"]), bool)
+    keep[list(drop)] = False
+    return _subset(tracks, keep), {k: v[keep] for k, v in col.items()}, len(drop)
+
+
+def _choose_sdc(tracks, col, layout: Layout, rng) -> int:
+    """A vehicle valid over the whole log, preferring one that moves and crosses the junction."""
+    full = tracks["valid"].all(1) & (col["agent_type"] == AgentType.VEHICLE)
+    if not full.any():
+        return -1
+    moved = np.hypot(tracks["x"][:, -1] - tracks["x"][:, 0], tracks["y"][:, -1] - tracks["y"][:, 0])
+    crosses = np.isfinite(layout.conn_start[col["path"]]) & (
+        col["s"] < layout.conn_start[col["path"]])
+    score = full * (1.0 + (moved > 10.0) + crosses)
+    best = np.flatnonzero(score == score.max())
+    return int(rng.choice(best))
+
+
+def _scenario(scenario_id, tracks, col, sdc, layout: Layout, limits, rng):
+    A = len(col["agent_type"])
+    theta, ox, oy, mirror = tracks["placement"]
+    pts = []
+    for poly in layout.road_polylines:
+        x, y, _ = _place(poly[:, 0], poly[:, 1], 0.0, theta, np.array([ox, oy]), bool(mirror))
+        pts.append(np.column_stack([x, y, np.zeros(len(x))]))
+    offsets = np.concatenate([[0], np.cumsum([len(p) for p in pts])]).astype(np.int32)
+    road_id = np.arange(len(pts), dtype=np.int64) + 1
+    valid = tracks["valid"]
+    goal = last_valid_positions(tracks["x"], tracks["y"], valid)
+    scenario = Scenario(
+        scenario_id=scenario_id, source="generated",
+        x=tracks["x"], y=tracks["y"], z=np.zeros_like(tracks["x"]), heading=tracks["heading"],
+        vx=tracks["vx"], vy=tracks["vy"], valid=valid,
+        length=col["length"].astype(np.float32), width=col["width"].astype(np.float32),
+        height=col["height"].astype(np.float32), agent_type=col["agent_type"].astype(np.int8),
+        agent_id=np.arange(A, dtype=np.int64) + 1, goal=goal, sdc_index=sdc,
+        tracks_to_predict=_tracks_to_predict(tracks, col, sdc, rng),
+        objects_of_interest=np.zeros(0, np.int32),
+        current_time_index=CURRENT_TIME_INDEX, dt_s=DT_S,
+        road_points=np.concatenate(pts).astype(np.float32), road_offsets=offsets,
+        road_type=layout.road_type.astype(np.int8),
+        road_subtype=layout.road_subtype.astype(np.int8),
+        road_id=road_id, tl_lane_id=np.zeros(0, np.int64),
+        tl_state=np.zeros((0, STEPS_WOMD), np.int8), tl_stop_point=np.zeros((0, 3), np.float32),
+    )
+    lanes = np.flatnonzero(layout.road_type == RoadType.LANE)
+    cls = layout.road_classes
+    lane_limits = {int(road_id[r]): float(min(limits[cls[r, 0]], limits[cls[r, 1]]))
+                   for r in lanes}
+    return scenario, lane_limits
+
+
+def _tracks_to_predict(tracks, col, sdc: int, rng) -> np.ndarray:
+    """The SDC and up to four other mostly-valid vehicles or cyclists nearest to it now."""
+    t = CURRENT_TIME_INDEX
+    valid = tracks["valid"]
+    ok = valid[:, t] & (valid.sum(1) >= 80) & (col["agent_type"] != AgentType.PEDESTRIAN)
+    ok[sdc] = False
+    dist = np.hypot(tracks["x"][:, t] - tracks["x"][sdc, t],
+                    tracks["y"][:, t] - tracks["y"][sdc, t])
+    others = np.flatnonzero(ok)[np.argsort(dist[ok], kind="stable")][: int(rng.integers(2, 5))]
+    return np.concatenate([[sdc], others]).astype(np.int32)
+

@@ -1,0 +1,306 @@
+"""The procedural generator: plausibility (independent shapely/numpy oracle), determinism, prefix
+stability, families, traffic side, agent counts, the SDC, settings errors, the store."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import shapely
+
+from sim.errors import SpicedError
+from sim.generator import (
+    FAMILIES,
+    GeneratorError,
+    generate_scenarios,
+    generate_scene,
+    generate_store,
+)
+from sim.generator.layout import JunctionSpec, StraightSpec, junction_layout, straight_layout
+from sim.scenario import AgentType, RoadLineSubtype, RoadType
+from sim.store import ScenarioStore
+from tests import generator_oracle as oracle
+from tests.cli_helpers import assert_clean_error, spiced
+
+ORACLE_SCENES = 240
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return [generate_scene(i, seed=3) for i in range(ORACLE_SCENES)]
+
+
+def test_every_scene_passes_the_independent_oracle(scenes):
+    found = {}
+    for g in scenes:
+        problems = oracle.violations(g.scenario, g.lane_speed_limit_mps)
+        if problems:
+            found[g.scenario.scenario_id] = problems[:3]
+    assert not found, found
+    assert {g.family for g in scenes} == set(FAMILIES)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_many_scenes_pass_the_oracle(side):
+    for i in range(1500):
+        g = generate_scene(i, seed=11, traffic_side=side)
+        problems = oracle.violations(g.scenario, g.lane_speed_limit_mps)
+        assert not problems, (g.scenario.scenario_id, problems[:3])
+
+
+def test_left_hand_scenes_pass_the_oracle():
+    for i in range(30):
+        g = generate_scene(i, seed=5, traffic_side="left")
+        assert not oracle.violations(g.scenario, g.lane_speed_limit_mps)
+
+
+def test_scenes_validate_and_have_the_womd_shape(scenes):
+    for g in scenes:
+        s = g.scenario.validate()
+        assert s.num_steps == 91 and s.current_time_index == 10 and s.dt_s == pytest.approx(0.1)
+        assert s.source == "generated"
+        assert s.scenario_id.startswith(f"gen-{g.family}-s3-")
+        np.testing.assert_array_equal(s.goal[s.valid.any(1)], _last_valid(s)[s.valid.any(1)])
+        for road_type in (RoadType.LANE, RoadType.ROAD_LINE, RoadType.ROAD_EDGE):
+            assert s.count_roads(road_type) > 0
+    assert len({g.scenario.scenario_id for g in scenes}) == len(scenes)
+
+
+def _last_valid(s):
+    last = s.num_steps - 1 - np.argmax(s.valid[:, ::-1], axis=1)
+    rows = np.arange(s.num_agents)
+    return np.stack([s.x[rows, last], s.y[rows, last]], 1)
+
+
+def test_sdc_is_a_vehicle_valid_throughout_and_predicted(scenes):
+    for g in scenes:
+        s = g.scenario
+        assert s.agent_type[s.sdc_index] == AgentType.VEHICLE
+        assert s.valid[s.sdc_index].all()
+        assert s.sdc_index in s.tracks_to_predict
+        assert len(set(s.tracks_to_predict.tolist())) == len(s.tracks_to_predict)
+        assert s.valid[s.tracks_to_predict, s.current_time_index].all()
+    assert np.mean([len(g.scenario.tracks_to_predict) >= 3 for g in scenes]) > 0.8
+
+
+def test_typical_scenes_have_10_to_40_agents_of_all_types(scenes):
+    counts = np.array([g.scenario.num_agents for g in scenes])
+    assert counts.max() <= 40
+    assert np.mean((counts >= 10) & (counts <= 40)) >= 0.9, np.bincount(counts)
+    types = np.concatenate([g.scenario.agent_type for g in scenes])
+    for t in AgentType:
+        assert (types == t).sum() > 0, t
+    assert np.mean(types == AgentType.VEHICLE) > 0.6
+
+
+def test_vehicle_sizes_are_typical(scenes):
+    for g in scenes:
+        s = g.scenario
+        car = s.agent_type == AgentType.VEHICLE
+        assert ((s.length[car] >= 4.0) & (s.length[car] <= 5.2)).all()
+        assert ((s.width[car] >= 1.7) & (s.width[car] <= 2.1)).all()
+
+
+def test_traffic_moves_and_stops(scenes):
+    """Not a frozen picture: most vehicles move, and at junctions some stand still (stop signs,
+    yielding) at some time."""
+    moving, stopped = [], []
+    for g in scenes:
+        s = g.scenario
+        car = np.flatnonzero((s.agent_type == AgentType.VEHICLE) & s.valid.all(1))
+        speed = np.hypot(s.vx[car], s.vy[car])
+        moving.append(speed.max(1) > 3.0)
+        if g.family != "straight":
+            stopped.append(speed.min(1) < 0.3)
+    assert np.mean(np.concatenate(moving)) > 0.7
+    assert np.mean(np.concatenate(stopped)) > 0.1
+
+
+def test_road_graph_uses_womd_subtypes(scenes):
+    for g in scenes[:20]:
+        s = g.scenario
+        lines = s.road_subtype[s.road_type == RoadType.ROAD_LINE]
+        assert RoadLineSubtype.SOLID_DOUBLE_YELLOW in lines
+        assert (s.road_subtype[s.road_type == RoadType.ROAD_EDGE] == 1).all()  # BOUNDARY
+        assert (s.road_subtype[s.road_type == RoadType.LANE] == 2).all()  # SURFACE_STREET
+        if g.family != "straight":
+            assert s.count_roads(RoadType.CROSSWALK) >= 3
+            assert s.count_roads(RoadType.STOP_SIGN) >= 1
+
+
+def test_deterministic_per_seed_bit_exact():
+    a = list(generate_scenarios(6, seed=7))
+    b = list(generate_scenarios(6, seed=7))
+    assert all(x.equals(y) for x, y in zip(a, b, strict=True))
+    c = list(generate_scenarios(6, seed=8))
+    assert not any(x.equals(y) for x, y in zip(a, c, strict=True))
+
+
+def test_scene_i_does_not_depend_on_n():
+    few = list(generate_scenarios(5, seed=2))
+    many = list(generate_scenarios(20, seed=2))
+    assert len(many) == 20
+    assert all(x.equals(y) for x, y in zip(few, many[:5], strict=False))
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_each_family_alone(family):
+    for s in generate_scenarios(4, seed=1, families=[family]):
+        s.validate()
+        assert s.scenario_id.startswith(f"gen-{family}-")
+
+
+def _side_of_centre_line(s) -> np.ndarray:
+    """For vehicles at the current step: +1 left of the centre line (seen along their heading),
+    -1 right, 0 where not beside the centre line."""
+    t = s.current_time_index
+    centre = [r for r in np.flatnonzero(s.road_type == RoadType.ROAD_LINE)
+              if s.road_subtype[r] == RoadLineSubtype.SOLID_DOUBLE_YELLOW]
+    line = shapely.MultiLineString([s.polyline(r)[:, :2].astype(float) for r in centre])
+    sides = []
+    for a in np.flatnonzero((s.agent_type == AgentType.VEHICLE) & s.valid[:, t]):
+        p = shapely.Point(float(s.x[a, t]), float(s.y[a, t]))
+        q = line.interpolate(line.project(p))
+        h = np.array([np.cos(s.heading[a, t]), np.sin(s.heading[a, t])])
+        off = np.array([p.x - q.x, p.y - q.y])
+        if np.linalg.norm(off) > 12.0:
+            sides.append(0)
+            continue
+        sides.append(int(np.sign(h[0] * off[1] - h[1] * off[0])))
+    return np.array(sides)
+
+
+@pytest.mark.parametrize("family", ["straight", "t_junction"])
+def test_traffic_side_left_drives_on_the_left(family):
+    right = np.concatenate([_side_of_centre_line(s) for s in
+                            generate_scenarios(8, seed=4, families=[family])])
+    left = np.concatenate([_side_of_centre_line(s) for s in
+                           generate_scenarios(8, seed=4, families=[family], traffic_side="left")])
+    right, left = right[right != 0], left[left != 0]
+    assert right.size > 20 and left.size > 20
+    # Beside the centre line nearly every vehicle keeps to its side (turning ones may not).
+    assert np.mean(right == -1) > 0.9
+    assert np.mean(left == 1) > 0.9
+
+
+def test_left_hand_ids_differ():
+    s = next(generate_scenarios(1, seed=0, traffic_side="left"))
+    assert "-left-" in s.scenario_id
+
+
+@pytest.mark.parametrize("kwargs, fragment", [
+    ({"families": ["roundabout"]}, "straight, four_way, t_junction"),
+    ({"traffic_side": "middle"}, "right, left"),
+    ({"seed": -1}, "seed"),
+])
+def test_bad_settings_raise_a_domain_error(kwargs, fragment):
+    with pytest.raises(GeneratorError, match=fragment) as info:
+        list(generate_scenarios(2, **kwargs))
+    assert isinstance(info.value, SpicedError)
+
+
+def test_store_round_trip_and_metadata(tmp_path):
+    out = tmp_path / "gen"
+    manifest = generate_store(out, n=6, seed=9, families=["four_way", "straight"])
+    assert manifest["counts"]["scenarios"] == 6
+    meta = manifest["metadata"]["generator"]
+    assert meta["seed"] == 9 and meta["n"] == 6 and meta["traffic_side"] == "right"
+    assert meta["families"] == ["four_way", "straight"]
+    store = ScenarioStore(out)
+    expected = {s.scenario_id: s for s in generate_scenarios(6, 9, ["four_way", "straight"])}
+    for s in store.read(store.ids()):
+        assert s.equals(expected[s.scenario_id])
+
+
+def test_cli_generate_and_bad_family(tmp_path):
+    proc = spiced("data", "generate", tmp_path / "ok", "--n", "3", "--seed", "1",
+                  "--family", "t_junction", "--traffic-side", "left")
+    assert proc.returncode == 0, proc.stderr
+    assert len(ScenarioStore(tmp_path / "ok").ids()) == 3
+    bad = spiced("data", "generate", tmp_path / "bad", "--n", "3", "--family", "roundabout")
+    assert_clean_error(bad, "roundabout", "four_way")
+    assert not (tmp_path / "bad").exists()
+
+
+# ----------------------------------------------------------------------------- layouts
+
+
+def _all_layouts():
+    for w, rc, n_main, n_side, all_stop in itertools.product(
+            (3.5, 3.7), (6.0, 9.0), (1, 2), (1, 2), (False, True)):
+        if n_side > n_main:
+            continue
+        lanes = (n_main, n_side, n_main, n_side)
+        yield junction_layout(JunctionSpec("four_way", (0.0, 90.0, 180.0, 270.0), lanes, lanes,
+                                           (True, False, True, False), all_stop, w, rc))
+    for w, rc, n_main in itertools.product((3.5, 3.7), (6.0, 9.0), (1, 2)):
+        yield junction_layout(JunctionSpec("t_junction", (0.0, 180.0, 270.0), (n_main, n_main, 1),
+                                           (n_main, n_main, 1), (True, True, False), False, w, rc))
+    for w, lanes, drop in itertools.product((3.5, 3.7), (2, 3), (False, True)):
+        yield straight_layout(StraightSpec("straight", lanes, w, drop))
+
+
+def test_every_layout_keeps_all_paths_clear_of_curbs():
+    """The sweep of the largest vehicle (pedestrian) box along every path stays off (inside)
+    the curbs, and no junction connector reaches a vehicle waiting at a stop line."""
+    for layout in _all_layouts():
+        assert layout.rejected_paths == [], layout.key
+        assert layout.setback_violations == 0, layout.key
+
+
+# ----------------------------------------------------------------------------- the oracle
+
+
+@pytest.fixture(scope="module")
+def one():
+    return generate_scene(0, seed=12, families=["four_way"])
+
+
+def _copy(s):
+    import copy
+
+    c = copy.copy(s)
+    for name in ("x", "y", "vx", "vy", "heading"):
+        setattr(c, name, getattr(s, name).copy())
+    return c
+
+
+def test_oracle_sees_planted_overlap(one):
+    s = _copy(one.scenario)
+    a, b = np.flatnonzero(s.valid.all(1))[:2]
+    s.x[b], s.y[b], s.heading[b] = s.x[a] + 0.5, s.y[a], s.heading[a]
+    assert oracle.overlaps(s)
+
+
+def test_oracle_sees_planted_curb_crossing(one):
+    s = _copy(one.scenario)
+    edge = s.roads_of_type(RoadType.ROAD_EDGE)[0]
+    a = s.sdc_index
+    s.x[a, 40], s.y[a, 40] = edge[len(edge) // 2, 0], edge[len(edge) // 2, 1]
+    assert oracle.curb_crossings(s)
+
+
+def test_oracle_sees_planted_hard_braking(one):
+    s = _copy(one.scenario)
+    a = s.sdc_index
+    h = float(s.heading[a, 50])
+    s.x[a, 50] += 0.05 * np.cos(h)
+    s.y[a, 50] += 0.05 * np.sin(h)
+    assert oracle.hard_accelerations(s)
+
+
+def test_oracle_sees_planted_speeding(one):
+    s = _copy(one.scenario)
+    a = s.sdc_index
+    h = float(s.heading[a, 20])
+    s.x[a, 21:] += 0.4 * np.cos(h)  # one step 4 m/s faster
+    s.y[a, 21:] += 0.4 * np.sin(h)
+    limit = max(one.lane_speed_limit_mps.values())
+    speed, _ = oracle.speeds(s)
+    if speed[a, 20] > 1.1 * limit:
+        assert oracle.speeding(s, one.lane_speed_limit_mps)
+    s.x[a, 30:] += 3.0 * np.cos(h)
+    s.y[a, 30:] += 3.0 * np.sin(h)
+    assert oracle.speeding(s, one.lane_speed_limit_mps)

@@ -325,8 +325,9 @@ def bench_import(sources: Sequence[str | Path], *, fmt: str = "auto", min_steps:
     """End-to-end import throughput (read, check, convert, validate, write the store).
 
     One untimed warm-up import, then `repeats` timed ones into a temporary folder; rates are
-    scenarios written per second of wall time. Peak memory is the high-water resident set of
-    this process and of its largest worker (Linux `ru_maxrss`), which includes the interpreter.
+    scenarios written per second of wall time and per CPU-second. Peak memory is the high-water
+    resident set of this process and of its largest worker (Linux `ru_maxrss`), which includes
+    the interpreter and the loaded libraries.
     """
     import os
     import platform
@@ -335,14 +336,22 @@ def bench_import(sources: Sequence[str | Path], *, fmt: str = "auto", min_steps:
     import statistics
     import tempfile
 
-    rates, summary = [], None
+    def cpu_s() -> float:
+        own = resource.getrusage(resource.RUSAGE_SELF)
+        children = resource.getrusage(resource.RUSAGE_CHILDREN)  # finished workers only
+        return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+    rates, cpu_rates, summary = [], [], None
     with tempfile.TemporaryDirectory(prefix="spiced-bench-import-") as tmp:
         for r in range(repeats + 1):
             out = Path(tmp) / f"run-{r}"
+            cpu_before = cpu_s()
             summary = import_scenarios(sources, out, fmt=fmt, min_steps=min_steps,
                                        workers=workers)
+            cpu = cpu_s() - cpu_before
             if r:
                 rates.append(summary.scenarios_written / summary.seconds)
+                cpu_rates.append(summary.scenarios_written / cpu)
             shutil.rmtree(out)
     median = statistics.median(rates)
     return {
@@ -357,6 +366,9 @@ def bench_import(sources: Sequence[str | Path], *, fmt: str = "auto", min_steps:
         "scenarios_per_s_median": median,
         "scenarios_per_s_per_worker": median / workers,
         "scenarios_per_s_all": rates,
+        # Scenarios per CPU-second over all processes: the per-core rate, which unlike wall
+        # time does not depend on what else the machine is running.
+        "scenarios_per_cpu_s_median": statistics.median(cpu_rates),
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "peak_worker_rss_mib": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,
         "python": platform.python_version(),

@@ -29,6 +29,7 @@ def bench_import_command(
         print_json(result)
         return
     print(f"import: {result['scenarios_per_s_median']:.1f} scenarios/s with {workers} worker(s) "
-          f"({result['scenarios_per_s_per_worker']:.1f} per worker; median of {repeats} x "
+          f"({result['scenarios_per_s_per_worker']:.1f} per worker, "
+          f"{result['scenarios_per_cpu_s_median']:.1f} per CPU-second; median of {repeats} x "
           f"{result['scenarios_per_repeat']}); peak RSS {result['peak_rss_mib']:.0f} MiB, "
           f"largest worker {result['peak_worker_rss_mib']:.0f} MiB")

@@ -14,7 +14,6 @@ that reached their goal (and were removed) are masked out.
 
 from __future__ import annotations
 
-import pickle
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -57,6 +56,12 @@ class RolloutEnv(Protocol):
     def reset(self, seed: int) -> np.ndarray: ...
 
     def step(self, actions: np.ndarray): ...
+
+    def get_state(self) -> bytes:
+        """Everything needed to continue the current episodes exactly (for checkpoints)."""
+        ...
+
+    def set_state(self, state: bytes) -> None: ...
 
 
 @dataclass
@@ -294,7 +299,7 @@ def train_ppo(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bins: Se
     run_dir = Path(run_dir) if run_dir is not None else None
     state = _initial_state(env, spec, slices, action_bins, device)
     if resume and run_dir is not None and (run_dir / LATEST).exists():
-        env = _restore(run_dir, state, generator, obs_layout, action_grid, device)
+        _restore(run_dir, env, state, generator, obs_layout, action_grid, device)
     heads = len(action_bins)
     buf = Rollout.allocate(spec.horizon, env.num_agents, slices.obs_dim, heads, device)
     history: list[dict[str, float]] = []
@@ -349,7 +354,7 @@ def _one_update(env, state: TrainerState, anchor, buf: Rollout, spec: PPOSpec,
 def _checkpoint(run_dir: Path, env, state: TrainerState, generator: torch.Generator,
                 spec: PPOSpec, obs_layout, action_grid) -> None:
     """One atomic file: weights, optimiser, counters, RNGs, LSTM/obs carry and the pickled env."""
-    env_bytes = torch.frombuffer(bytearray(pickle.dumps(env)), dtype=torch.uint8)
+    env_bytes = torch.frombuffer(bytearray(env.get_state()), dtype=torch.uint8)
     extra = {
         "update": state.update, "global_step": state.global_step,
         "optimiser": state.optimiser.state_dict(), "generator": generator.get_state(),
@@ -363,9 +368,9 @@ def _checkpoint(run_dir: Path, env, state: TrainerState, generator: torch.Genera
                     action_grid=action_grid or {}, extra=extra)
 
 
-def _restore(run_dir: Path, state: TrainerState, generator: torch.Generator, obs_layout,
-             action_grid, device):
-    """Load the latest checkpoint into `state` and `generator`; return the restored env."""
+def _restore(run_dir: Path, env, state: TrainerState, generator: torch.Generator, obs_layout,
+             action_grid, device) -> None:
+    """Load the latest checkpoint into `state`, `generator` and `env`."""
     ckpt = load_checkpoint(run_dir / LATEST, kind="ppo", obs_layout=obs_layout or {},
                            action_grid=action_grid or {})
     state.policy.load_state_dict(ckpt.state_dict)
@@ -377,4 +382,4 @@ def _restore(run_dir: Path, state: TrainerState, generator: torch.Generator, obs
     state.next_obs = extra["next_obs"].to(device)
     state.next_start = extra["next_start"].to(device)
     state.lstm_state = (extra["lstm_h"].to(device), extra["lstm_c"].to(device))
-    return pickle.loads(extra["env"].numpy().tobytes())
+    env.set_state(extra["env"].numpy().tobytes())

@@ -79,7 +79,10 @@ class PPOSpec(FrozenSpec):
     gamma: float = Field(0.99, gt=0, le=1, description="Discount factor.")
     gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda.")
     max_grad_norm: float = Field(1.0, gt=0, description="Global gradient-norm clip.")
-    episode_steps: int = Field(91, ge=2, description="Self-play episode length in steps.")
+    episode_steps: int = Field(90, ge=1,
+                               description="Self-play episode length in transitions (90 = the "
+                                           "whole 91-step log; longer episodes drop logged "
+                                           "co-players at the log's end).")
     co_players: CoPlayers = Field("self-play",
                                   description="self-play: the policy drives every controllable "
                                               "agent; human-replay: the SDC only, others logged.")
@@ -100,7 +103,7 @@ PPO_PRESETS: dict[str, dict] = {
     "cpu": {"network": "cpu", "num_agents": 512, "horizon": 32, "minibatch_size": 4096},
     # The paper's batch of 524,288 transitions at horizon 32 means 16,384 agents per update.
     "paper": {"network": "paper", "total_steps": 20_000_000_000, "num_agents": 16384,
-              "horizon": 32, "minibatch_size": 32768, "episode_steps": 91},
+              "horizon": 32, "minibatch_size": 32768},
 }
 
 

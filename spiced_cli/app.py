@@ -24,16 +24,27 @@ app = typer.Typer(
 data_app = typer.Typer(help="Scenario stores: generate, import, inspect, render.",
                        no_args_is_help=True)
 bench_app = typer.Typer(help="Benchmarks (JSON output with --json).", no_args_is_help=True)
+demos_app = typer.Typer(help="Human demonstrations: extract SDC trajectories for BC.",
+                        no_args_is_help=True)
+train_app = typer.Typer(help="Training: the BC anchor and self-play PPO.", no_args_is_help=True)
 app.add_typer(data_app, name="data")
+app.add_typer(demos_app, name="demos")
+app.add_typer(train_app, name="train")
 app.add_typer(bench_app, name="bench")
 app.add_typer(eval_app, name="eval")
 
 
 def _register_commands() -> None:
     # Imported for their side effect of adding commands to the groups above.
-    import spiced_cli.bench_realism  # noqa: F401
-    from spiced_cli import bench, bench_import, data, data_import  # noqa: F401
-    from spiced_cli import sim_cmd
+    from spiced_cli import (  # noqa: F401
+        bench,
+        bench_import,
+        bench_realism,
+        data,
+        data_import,
+        sim_cmd,
+        train,
+    )
 
     app.add_typer(sim_cmd.sim_app, name="sim")
 

@@ -36,3 +36,24 @@ def open_logger(tracking_uri: str | None, experiment: str,
         logger.close("FAILED")
         raise
     logger.close()
+
+
+def update_printer(total_steps: int) -> Callable[[dict], None]:
+    """A per-update line with the training signals (PPO's progress)."""
+    from rich.console import Console
+
+    console = Console(stderr=True)
+
+    def show(row: dict) -> None:
+        done = 100.0 * row["global_step"] / total_steps
+        parts = [f"{done:5.1f}%", f"step {row['global_step']:>10,}",
+                 f"{row['steps_per_s']:7.0f} steps/s"]
+        for key, label in (("score", "score"), ("goal_rate", "goal"),
+                           ("collision_rate", "coll"), ("offroad_rate", "offroad"),
+                           ("kl_to_anchor", "KL"), ("entropy", "H"),
+                           ("value_loss", "vloss"), ("clip_fraction", "clip")):
+            if key in row:
+                parts.append(f"{label} {row[key]:.3f}")
+        console.print("  ".join(parts))
+
+    return show

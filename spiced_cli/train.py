@@ -46,3 +46,53 @@ def train_bc(
     print(f"wrote {out}: best epoch {summary['best_epoch']} of {summary['epochs_run']}, "
           f"validation top-1 {val['top1']:.3f}, within-5-bins {val['within5']:.3f}, "
           f"NLL {val['nll']:.3f} ({summary['rows']} rows, {summary['scenarios']} scenarios)")
+
+
+@train_app.command("rl")
+def train_rl(
+    store: Annotated[Path, typer.Argument(help="Scenario store (its training split is used).")],
+    out: Annotated[Path, typer.Option("--out", help="Run directory (checkpoints, summary).")],
+    anchor: Annotated[Path | None, typer.Option(
+        "--anchor", help="BC anchor checkpoint for the KL penalty.")] = None,
+    kl_coef: Annotated[float, typer.Option(
+        "--kl-coef", min=0.0, help="lambda; 0.075 in the paper, 0 = plain self-play.")] = 0.0,
+    preset: Annotated[str, typer.Option("--preset", help="cpu or paper.")] = "cpu",
+    steps: Annotated[int | None, typer.Option(
+        "--steps", min=1, help="Agent transitions to train on (default: the preset's).")] = None,
+    agents: Annotated[int | None, typer.Option(
+        "--agents", min=1, help="Controlled agents per step (default: the preset's).")] = None,
+    co_players: Annotated[str, typer.Option(
+        "--co-players", help="self-play (all agents) or human-replay (SDC vs logs).")]
+    = "self-play",
+    train_scenarios: Annotated[int | None, typer.Option(
+        "--train-scenarios", min=1, help="Use only the first N training scenarios.")] = None,
+    seed: Seed = 0,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue from the latest "
+                                         "checkpoint in --out.")] = False,
+    device: DeviceOption = "auto",
+    tracking_uri: TrackingUri = None,
+    json_output: JsonFlag = False,
+) -> None:
+    """Self-play PPO, optionally regularised toward a frozen BC anchor."""
+    from experiments.rl_run import run_rl
+    from experiments.specs import ppo_preset
+    from spiced_cli.progress import open_logger, update_printer
+
+    overrides = {"kl_coef": kl_coef, "seed": seed, "device": device, "co_players": co_players,
+                 "train_scenarios": train_scenarios}
+    if steps is not None:
+        overrides["total_steps"] = steps
+    if agents is not None:
+        overrides["num_agents"] = agents
+    spec = ppo_preset(preset, **overrides)
+    with open_logger(tracking_uri, "ppo", run_name=out.name) as logger:
+        summary = run_rl(store, out, spec, anchor_path=anchor, resume=resume, logger=logger,
+                         on_update=None if json_output else update_printer(spec.total_steps))
+    if json_output:
+        print_json(summary)
+        return
+    final = summary["final"]
+    print(f"wrote {out}: {summary['global_step']} steps in {summary['updates']} updates; "
+          f"last update score {final.get('score', float('nan')):.3f}, "
+          f"goal {final.get('goal_rate', float('nan')):.3f}, "
+          f"collision {final.get('collision_rate', float('nan')):.3f}")

@@ -8,6 +8,8 @@ A uniform-random policy scores about 0.5; the optimum is 1.0.
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 
 from experiments.policy import ObsSlices
@@ -59,3 +61,9 @@ class ToyEnv:
         info = {"active": active, "episode_start": slot_reset, "goal": goal,
                 "collision": collision, "offroad": np.zeros_like(goal)}
         return self._observe(), reward, terminated, truncated, info
+
+    def get_state(self) -> bytes:
+        return pickle.dumps(self.__dict__)
+
+    def set_state(self, state: bytes) -> None:
+        self.__dict__.update(pickle.loads(state))

@@ -39,11 +39,11 @@ class IdmSettings:
         default=0.5, metadata={"description": "extra lateral slack of the leader test, m"})
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def replay_log(agents, t, dt_s, log_x, log_y, log_heading, log_vx, log_vy, log_valid, x, y,
                heading, vx, vy, speed, prev_dx, prev_dy, present):
     """Put agents [K] on their logged state at step t; absent where the log is invalid."""
-    for k in prange(agents.shape[0]):
+    for k in range(agents.shape[0]):
         i = agents[k]
         ok = log_valid[i, t]
         present[i] = ok
@@ -56,14 +56,14 @@ def replay_log(agents, t, dt_s, log_x, log_y, log_heading, log_vx, log_vy, log_v
         prev_dx[i], prev_dy[i] = speed[i] * dt_s, 0.0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def expert_delta_local(agents, t_next, discrete, low, high, bins, log_x, log_y, log_heading,
                        log_valid, x, y, heading, prev_dx, prev_dy, out):
     """Delta-local expert actions out[K, 3] driving agents [K] toward their log at t_next.
 
     Clipped to the bounds; snapped to the grid's values when `discrete`.
     """
-    for k in prange(agents.shape[0]):
+    for k in range(agents.shape[0]):
         i = agents[k]
         if t_next < log_x.shape[1] and log_valid[i, t_next]:
             dx, dy, dpsi = delta_local_inverse(x[i], y[i], heading[i], log_x[i, t_next],

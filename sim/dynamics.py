@@ -157,10 +157,10 @@ def bin_value(index, low, high, n):
     return low + (high - low) * index / (n - 1)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def decode_actions(indices, low, high, bins, out):
     """Discrete actions [K, D] int -> continuous values [K, D] (bins clipped to range)."""
-    for k in prange(indices.shape[0]):
+    for k in range(indices.shape[0]):
         for d in range(indices.shape[1]):
             i = min(max(indices[k, d], 0), bins[d] - 1)
             out[k, d] = bin_value(i, low[d], high[d], bins[d])
@@ -174,11 +174,11 @@ def encode_actions(values, low, high, bins, out):
             out[k, d] = snap_to_bin(values[k, d], low[d], high[d], bins[d])
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def step_delta_local(agents, actions, low, high, x, y, heading, vx, vy, speed, prev_dx, prev_dy,
                      dt_s, max_accel_mps2, tan_slip):
     """Advance agents[k] by continuous actions[k] ([K, 3], clipped to low/high) in place."""
-    for k in prange(agents.shape[0]):
+    for k in range(agents.shape[0]):
         i = agents[k]
         dx = _clip(actions[k, 0], low[0], high[0])
         dy = _clip(actions[k, 1], low[1], high[1])
@@ -190,11 +190,11 @@ def step_delta_local(agents, actions, low, high, x, y, heading, vx, vy, speed, p
         prev_dx[i], prev_dy[i] = edx, edy
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def step_bicycle(agents, actions, low, high, x, y, heading, vx, vy, speed, prev_dx, prev_dy,
                  dt_s, max_speed_mps):
     """Advance agents[k] by bicycle actions[k] ([K, 2]: accel, curvature) in place."""
-    for k in prange(agents.shape[0]):
+    for k in range(agents.shape[0]):
         i = agents[k]
         accel = _clip(actions[k, 0], low[0], high[0])
         curvature = _clip(actions[k, 1], low[1], high[1])

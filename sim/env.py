@@ -102,10 +102,26 @@ class StepTimes:
     observations_s: float = 0.0
 
 
+def prefer_workqueue_threads() -> None:
+    """Use numba's workqueue threading layer unless the user chose one (NUMBA_THREADING_LAYER).
+
+    On a small shared CPU the OpenMP layer's spinning threads stall when another process holds
+    a core (kernels ran 5x slower with 2 threads than with 1 in our measurements); workqueue
+    degrades gracefully. Only effective before the first parallel kernel of the process runs.
+    """
+    import os
+
+    import numba
+
+    if "NUMBA_THREADING_LAYER" not in os.environ:
+        numba.config.THREADING_LAYER = "workqueue"
+
+
 class VecEnv:
     """Batched driving environment over a pool of scenarios (see the module docstring)."""
 
     def __init__(self, scenarios: Sequence[Scenario], settings: SimSettings | None = None):
+        prefer_workqueue_threads()
         if not scenarios:
             raise SpicedError("the scenario pool is empty")
         self.settings = settings or SimSettings()

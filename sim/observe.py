@@ -104,7 +104,7 @@ def cell_order(cells: int = ROAD_GRID_CELLS) -> tuple[np.ndarray, np.ndarray]:
     return dix[order].astype(np.int64), diy[order].astype(np.int64)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath=True)
 def _insert_partner(j, d2, idx, dist, count):
     # Keep the MAX_PARTNERS nearest in ascending order; ties keep the lower index first.
     n = count
@@ -119,7 +119,7 @@ def _insert_partner(j, d2, idx, dist, count):
     return min(n + 1, idx.shape[0])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath=True)
 def _ego_block(i, row, x, y, heading, speed, length, width, agent_type, goal, kl_coef,
                w_collision, w_offroad, w_goal, collided):
     c, s = math.cos(heading[i]), math.sin(heading[i])
@@ -134,7 +134,7 @@ def _ego_block(i, row, x, y, heading, speed, length, width, agent_type, goal, kl
     row[10] = agent_type[i] / 3.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath=True)
 def _partner_block(i, row, lo, hi, x, y, cos_h, sin_h, speed, length, width, present, idx,
                    dist):
     count = 0
@@ -159,9 +159,10 @@ def _partner_block(i, row, lo, hi, x, y, cos_h, sin_h, speed, length, width, pre
         row[o + 4] = cos_h[j] * c + sin_h[j] * s
         row[o + 5] = sin_h[j] * c - cos_h[j] * s
         row[o + 6] = speed[j] / 100.0
+    row[base + 7 * count:base + 7 * MAX_PARTNERS] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath=True)
 def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, cell_base, cell_m,
                 obs_mid, obs_len, obs_cos, obs_sin, obs_type, obs_start, obs_items, order_dx,
                 order_dy):
@@ -172,13 +173,14 @@ def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, ce
     base = len(EGO_FIELDS) + 7 * MAX_PARTNERS
     count = 0
     for q in range(order_dx.shape[0]):
+        if count == MAX_ROADS:
+            return
         ix, iy = cix + order_dx[q], ciy + order_dy[q]
         if ix < 0 or iy < 0 or ix >= nx or iy >= ny:
             continue
         cell = cell_base[w] + iy * nx + ix
-        for m in range(obs_start[cell], obs_start[cell + 1]):
-            if count == MAX_ROADS:
-                return
+        for m in range(obs_start[cell], min(obs_start[cell + 1],
+                                            obs_start[cell] + MAX_ROADS - count)):
             g = obs_items[m]
             ex, ey = obs_mid[g, 0] - x[i], obs_mid[g, 1] - y[i]
             o = base + 7 * count
@@ -190,9 +192,10 @@ def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, ce
             row[o + 5] = obs_sin[g] * c - obs_cos[g] * s
             row[o + 6] = obs_type[g]
             count += 1
+    row[base + 7 * count:base + 7 * MAX_ROADS] = 0.0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy", fastmath=True)
 def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, length, width,
             agent_type, goal, present, collided, kl_coef, w_collision, w_offroad, w_goal,
             grid_origin, grid_nx, grid_ny, cell_base, cell_m, obs_mid, obs_len, obs_cos, obs_sin,
@@ -207,8 +210,8 @@ def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, 
         cos_h[i], sin_h[i] = math.cos(heading[i]), math.sin(heading[i])
     for k in prange(agents.shape[0]):
         row = out[k]
-        row[:] = 0.0
         if not observed[k]:
+            row[:] = 0.0
             continue
         i = agents[k]
         w = world_of[i]

@@ -272,3 +272,27 @@ def test_log_replay_on_real_data_has_few_vehicle_collisions():
     r = env.rollout()
     m = pooled(episode_metrics(r), r.agent_type == AgentType.VEHICLE)
     assert m["ade"] == 0.0 and m["collision"] < 0.2
+
+
+def test_cli_replay_and_bench_json(tmp_path):
+    import json
+
+    from sim.store import write_store
+    from tests.cli_helpers import assert_clean_error, spiced
+
+    write_store(_pool(3), tmp_path / "store")
+    proc = spiced("sim", "replay", tmp_path / "store", "--mode", "expert-continuous", "--json")
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["agents"] == 3 and report["ade"] < 1e-3 and report["collision_rate"] == 0.0
+    assert {"agents", "collision_rate", "offroad_rate", "route_progress", "ade"} <= set(report)
+    assert [row["scenario_id"] for row in report["per_scenario"]] == ["s0", "s1", "s2"]
+    proc = spiced("sim", "replay", tmp_path / "store", "--mode", "log")
+    assert proc.returncode == 0 and "log replay of 3 scenarios" in proc.stdout, proc.stderr
+    proc = spiced("bench", "sim", tmp_path / "store", "--agents", "16", "--steps", "4",
+                  "--repeats", "1", "--json")
+    assert proc.returncode == 0, proc.stderr
+    bench = json.loads(proc.stdout)
+    assert bench["agents"] == 16 and bench["obs_dim"] == 1124 and bench["agent_steps_per_s"] > 0
+    assert set(bench["time_split"]) == {"dynamics", "events", "observations"}
+    assert_clean_error(spiced("sim", "replay", tmp_path / "missing"), "does not exist")

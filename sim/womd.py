@@ -51,7 +51,7 @@ from sim.tfrecord import read_records
 
 SOURCE = "womd"
 _KEPT_TYPES = tuple(t.value for t in AgentType)
-# Oneof field name -> (road type, whether the geometry is a closed polygon).
+# Oneof field name of a MapFeature -> road type; the polygon kinds are closed at import.
 _FEATURE_KINDS = {
     "lane": RoadType.LANE,
     "road_line": RoadType.ROAD_LINE,
@@ -62,6 +62,8 @@ _FEATURE_KINDS = {
     "driveway": RoadType.DRIVEWAY,
 }
 _POLYGON_KINDS = ("crosswalk", "speed_bump", "driveway")
+# Kinds whose message has a WOMD `type` sub-type.
+_SUBTYPED = ("lane", "road_line", "road_edge")
 
 
 def parse_scenario(data: bytes, where: str = "") -> scenario_pb2.Scenario:
@@ -298,9 +300,6 @@ def _roads(features) -> dict[str, np.ndarray]:
         "road_subtype": np.array(subtypes, np.int8),
         "road_id": np.array(ids, np.int64),
     }
-
-
-_SUBTYPED = ("lane", "road_line", "road_edge")
 
 
 # ----------------------------------------------------------------------------- traffic lights

@@ -93,8 +93,10 @@ def is_new_schema(doc: dict) -> bool:
 
 
 def scenario_from_json(doc: object, path: str | Path) -> Scenario:
-    """Convert a parsed JSON document (not yet validated). `path` names the scene in errors and,
-    for old-schema files, gives the scenario id."""
+    """Convert a parsed JSON document (not yet validated: call `Scenario.validate()`).
+
+    `path` names the scene in errors and, for old-schema files, gives the scenario id.
+    """
     path = Path(path)
     if not isinstance(doc, dict):
         raise SourceError(f"{path}: top level is {type(doc).__name__}, expected an object")
@@ -167,8 +169,7 @@ def _tracks(doc: dict, where: str) -> dict[str, object]:
     tracks["heading"] = _wrap(heading).astype(np.float32)
     sizes = {k: np.array([float(objects[i].get(k, 0.0)) for i in kept], np.float32)
              for k in ("length", "width", "height")}
-    ids = np.array([objects[i].get("id", i) for i in kept],
-                   np.int64)
+    ids = np.array([objects[i].get("id", i) for i in kept], np.int64)
     goal = _goals([objects[i] for i in kept], tracks["x"], tracks["y"], tracks["valid"])
     return {**tracks, **sizes,
             "agent_type": np.array([_AGENT_TYPES[objects[i]["type"]] for i in kept], np.int8),

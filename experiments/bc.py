@@ -193,14 +193,38 @@ def _plain(value):
     return json.loads(json.dumps(value, default=float))
 
 
-def load_anchor(path) -> BCNetwork:
-    """A frozen anchor from a BC checkpoint, checked against the simulator's layout."""
+class FrozenAnchor(torch.nn.Module):
+    """A BC network that sees observations with the reward conditioning it was trained on.
+
+    Observations carry the RL run's conditioning (KL coefficient, reward weights) in the ego
+    block; the demonstrations were recorded with fixed values. The anchor models human driving,
+    which does not depend on those settings, so they are reset to the recorded values before
+    the anchor looks (otherwise inputs it never saw vary would shift its outputs arbitrarily).
+    """
+
+    def __init__(self, net: BCNetwork, indices: Sequence[int], values: Sequence[float]):
+        super().__init__()
+        self.net = net
+        self.register_buffer("indices", torch.as_tensor(list(indices), dtype=torch.long))
+        self.register_buffer("values", torch.as_tensor(list(values), dtype=torch.float32))
+        self.requires_grad_(False)
+        self.eval()
+
+    def forward(self, obs: torch.Tensor) -> list[torch.Tensor]:
+        obs = obs.clone()
+        obs[:, self.indices] = self.values.to(obs.dtype)
+        return self.net(obs)
+
+
+def load_anchor(path) -> FrozenAnchor:
+    """The frozen anchor of a BC checkpoint, checked against the simulator's layout."""
     from experiments.checkpoints import load_checkpoint
     from sim.observe import LAYOUT
 
     ckpt = load_checkpoint(path, kind="bc", obs_layout=LAYOUT.describe())
-    model = BCNetwork(ObsSlices.from_layout(LAYOUT), ckpt.action_grid["bins"],
-                      ckpt.spec["width"], ckpt.spec["hidden"])
-    model.load_state_dict(ckpt.state_dict)
-    model.eval().requires_grad_(False)
-    return model
+    net = BCNetwork(ObsSlices.from_layout(LAYOUT), ckpt.action_grid["bins"],
+                    ckpt.spec["width"], ckpt.spec["hidden"])
+    net.load_state_dict(ckpt.state_dict)
+    conditioning = ckpt.extra["demos_manifest"]["conditioning"]
+    indices = [LAYOUT.ego_index(name) for name in conditioning]
+    return FrozenAnchor(net, indices, list(conditioning.values()))

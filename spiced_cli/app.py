@@ -42,6 +42,7 @@ def _register_commands() -> None:
         bench_realism,
         data,
         data_import,
+        demos_cmd,
         sim_cmd,
         train,
     )

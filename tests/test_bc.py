@@ -109,3 +109,21 @@ def test_demos_round_trip_and_layout_check(tmp_path):
         write_demos(demos, tmp_path / "d", {})
     with pytest.raises(DemosError, match="do not exist"):
         read_demos(tmp_path / "nothing")
+
+
+def test_frozen_anchor_ignores_the_run_conditioning():
+    from experiments.bc import FrozenAnchor
+
+    net = BCNetwork(SLICES, BINS, width=16, hidden=32)
+    anchor = FrozenAnchor(net, [0, 1], [0.0, -1.0])
+    obs = synthetic_demos(n_scenarios=2, steps=3).obs
+    a = torch.from_numpy(obs.copy())
+    b = a.clone()
+    b[:, 0] = 0.075
+    b[:, 1] = -5.0
+    for x, y in zip(anchor(a), anchor(b), strict=True):
+        torch.testing.assert_close(x, y)
+    a[:, 0], a[:, 1] = 0.0, -1.0
+    for x, y in zip(anchor(b), net(a), strict=True):
+        torch.testing.assert_close(x, y)
+    assert not any(p.requires_grad for p in anchor.parameters())

@@ -131,12 +131,13 @@ def scenario_from_proto(proto: scenario_pb2.Scenario, source_file: str = "",
     `source_file` only prefixes error messages. `keep_all_tracks=True` also keeps `TYPE_UNSET`
     and `TYPE_OTHER` tracks (the WOSAC realism metric simulates every object), which makes the
     scenario fail `validate()`; it is for the metric only. `record`, the bytes `proto` was
-    parsed from, lets the track states be decoded by the compiled wire decoder
-    (`sim.womd_wire`: identical values, ~10x faster) instead of through the protobuf runtime.
+    parsed from, lets track states and map points be decoded by the compiled wire decoder
+    (`sim.womd_wire`: identical values, several times faster) instead of through the protobuf
+    runtime.
     """
     where = f"{source_file}: scenario {proto.scenario_id!r}"
     tracks = _tracks(proto, where, keep_all_tracks, record)
-    roads = _roads(proto.map_features)
+    roads = _roads(proto.map_features, record)
     lights = _traffic_lights(proto, tracks["x"].shape[1], where)
     return Scenario(
         scenario_id=proto.scenario_id,
@@ -257,44 +258,59 @@ def _dt_s(timestamps) -> float:
 # ----------------------------------------------------------------------------- map
 
 
-def _feature_points(feature, kind: str) -> list:
-    """The feature's MapPoint messages; a polygon's first point is repeated to close it."""
+def _source_points(feature, kind: str | None) -> list:
+    """The feature's MapPoint messages as the source lists them (polygons not closed)."""
+    if kind not in _FEATURE_KINDS:
+        return []
     data = getattr(feature, kind)
     if kind == "stop_sign":
         return [data.position] if data.HasField("position") else []
-    if kind not in _POLYGON_KINDS:
-        return list(data.polyline)
-    points = list(data.polygon)
-    first, last = (points[0], points[-1]) if points else (None, None)
-    if len(points) > 1 and (first.x, first.y, first.z) != (last.x, last.y, last.z):
-        points.append(first)
-    return points
+    return list(data.polygon if kind in _POLYGON_KINDS else data.polyline)
 
 
-def _xyz(points: list) -> np.ndarray:
-    """float32 [P, 3] of MapPoint messages, one coordinate at a time (see `_state_matrix`)."""
-    columns = [np.fromiter(map(attrgetter(c), points), np.float64, count=len(points))
+def _point_count(feature, kind: str | None) -> int:
+    if kind not in _FEATURE_KINDS:
+        return 0
+    data = getattr(feature, kind)
+    if kind == "stop_sign":
+        return int(data.HasField("position"))
+    return len(data.polygon if kind in _POLYGON_KINDS else data.polyline)
+
+
+def _all_points(features, kinds: list, counts: list[int], record: bytes | None) -> np.ndarray:
+    """float64 [sum(counts), 3] of every feature's source points, from the wire when given."""
+    if record is not None:
+        from sim.womd_wire import map_points
+
+        points = map_points(record, np.array(counts, np.int64))
+        if points is not None:
+            return points
+    messages = [p for f, k in zip(features, kinds, strict=True) for p in _source_points(f, k)]
+    columns = [np.fromiter(map(attrgetter(c), messages), np.float64, count=len(messages))
                for c in "xyz"]
-    return np.stack(columns, axis=-1).astype(np.float32)
+    return np.stack(columns, axis=-1)
 
 
-def _roads(features) -> dict[str, np.ndarray]:
-    points: list = []
+def _roads(features, record: bytes | None = None) -> dict[str, np.ndarray]:
+    kinds = [f.WhichOneof("feature_data") for f in features]
+    counts = [_point_count(f, k) for f, k in zip(features, kinds, strict=True)]
+    source = _all_points(features, kinds, counts, record)
+    index: list[int] = []
     offsets, types, subtypes, ids = [0], [], [], []
-    for feature in features:
-        kind = feature.WhichOneof("feature_data")
-        if kind not in _FEATURE_KINDS:
+    start = 0
+    for feature, kind, count in zip(features, kinds, counts, strict=True):
+        first, start = start, start + count
+        if count == 0:
             continue
-        feature_points = _feature_points(feature, kind)
-        if not feature_points:
-            continue
-        points.extend(feature_points)
-        offsets.append(len(points))
+        index.extend(range(first, start))
+        if kind in _POLYGON_KINDS and count > 1 and (source[first] != source[start - 1]).any():
+            index.append(first)
+        offsets.append(len(index))
         types.append(_FEATURE_KINDS[kind])
         subtypes.append(getattr(feature, kind).type if kind in _SUBTYPED else 0)
         ids.append(feature.id)
     return {
-        "road_points": _xyz(points),
+        "road_points": source[np.array(index, np.int64)].astype(np.float32).reshape(-1, 3),
         "road_offsets": np.array(offsets, np.int32),
         "road_type": np.array(types, np.int8),
         "road_subtype": np.array(subtypes, np.int8),

@@ -159,3 +159,127 @@ def track_states(record: bytes, num_tracks: int, steps: int) -> np.ndarray | Non
     if not _scenario_states(buf, out, _COLUMN_OF_FIELD, _WIRE_OF_FIELD):
         return None
     return out
+
+
+# ----------------------------------------------------------------------------- map points
+
+_SCENARIO_MAP_FEATURES = 8  # Scenario.map_features
+# MapFeature oneof field number -> field number of its points inside that message:
+# lane.polyline (8), road_line / road_edge .polyline (2), stop_sign.position (2),
+# crosswalk / speed_bump / driveway .polygon (1).
+_POINTS_FIELD = np.full(16, -1, np.int64)
+for _field, _points in {3: 8, 4: 2, 5: 2, 7: 2, 8: 1, 9: 1, 10: 1}.items():
+    _POINTS_FIELD[_field] = _points
+
+
+@njit(cache=True)
+def _fixed64(buf, i, scratch8, as_f64):
+    bits = np.uint64(0)
+    for k in range(8):
+        bits |= np.uint64(buf[i + k]) << np.uint64(8 * k)
+    scratch8[0] = bits
+    return as_f64[0]
+
+
+@njit(cache=True)
+def _map_point(buf, i, end, row, scratch8, as_f64):
+    """Decode the MapPoint in buf[i:end] (x, y, z doubles, fields 1-3) into row [3]."""
+    while i < end:
+        key, i = _varint(buf, i)
+        field = np.int64(key >> np.uint64(3))
+        wire = np.int64(key & np.uint64(7))
+        if 1 <= field <= 3 and wire == 1:
+            row[field - 1] = _fixed64(buf, i, scratch8, as_f64)
+            i += 8
+        else:
+            i = _skip(buf, i, wire)
+            if i < 0:
+                return False
+    return i == end
+
+
+@njit(cache=True)
+def _feature_points(buf, i, end, points_field, points, n, scratch8, as_f64):
+    """Append the points of the kind message in buf[i:end]; next free row, or -1."""
+    while i < end:
+        key, i = _varint(buf, i)
+        field = np.int64(key >> np.uint64(3))
+        wire = np.int64(key & np.uint64(7))
+        if field == points_field and wire == 2:
+            length, i = _varint(buf, i)
+            stop = i + np.int64(length)
+            if n >= points.shape[0] or not _map_point(buf, i, stop, points[n], scratch8, as_f64):
+                return -1
+            n += 1
+            i = stop
+        else:
+            i = _skip(buf, i, wire)
+            if i < 0:
+                return -1
+    return n
+
+
+@njit(cache=True)
+def _feature(buf, i, end, points, n, points_field_of, scratch8, as_f64):
+    """Append the points of the MapFeature in buf[i:end]; next free row, or -1."""
+    while i < end:
+        key, i = _varint(buf, i)
+        field = np.int64(key >> np.uint64(3))
+        wire = np.int64(key & np.uint64(7))
+        inner = points_field_of[field] if field < points_field_of.size else -1
+        if inner >= 0 and wire == 2:
+            length, i = _varint(buf, i)
+            stop = i + np.int64(length)
+            n = _feature_points(buf, i, stop, inner, points, n, scratch8, as_f64)
+            if n < 0:
+                return -1
+            i = stop
+        else:
+            i = _skip(buf, i, wire)
+            if i < 0:
+                return -1
+    return n
+
+
+@njit(cache=True)
+def _scenario_map_points(buf, points, counts, points_field_of):
+    """Fill points [P, 3] with every feature's points in order and counts [F] per feature."""
+    scratch8 = np.zeros(1, np.uint64)
+    as_f64 = scratch8.view(np.float64)
+    feature = 0
+    n = 0
+    i = 0
+    while i < buf.size:
+        key, i = _varint(buf, i)
+        field = np.int64(key >> np.uint64(3))
+        wire = np.int64(key & np.uint64(7))
+        if field == _SCENARIO_MAP_FEATURES and wire == 2:
+            length, i = _varint(buf, i)
+            stop = i + np.int64(length)
+            if feature >= counts.size:
+                return False
+            start = n
+            n = _feature(buf, i, stop, points, n, points_field_of, scratch8, as_f64)
+            if n < 0:
+                return False
+            counts[feature] = n - start
+            feature += 1
+            i = stop
+        else:
+            i = _skip(buf, i, wire)
+            if i < 0:
+                return False
+    return feature == counts.size and n == points.shape[0]
+
+
+def map_points(record: bytes, expected_counts: np.ndarray) -> np.ndarray | None:
+    """float64 [sum(expected_counts), 3]: every map feature's points in order (polygons not yet
+    closed), or None unless each feature has exactly its expected number of points (the count
+    the protobuf runtime reports, so a message the runtime reads differently falls back)."""
+    expected = np.asarray(expected_counts, np.int64)
+    points = np.zeros((int(expected.sum()), 3), np.float64)
+    counts = np.zeros(expected.size, np.int64)
+    buf = np.frombuffer(record, np.uint8)
+    if not _scenario_map_points(buf, points, counts, _POINTS_FIELD):
+        return None
+    return points if np.array_equal(counts, expected) else None

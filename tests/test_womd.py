@@ -20,13 +20,14 @@ from sim.scenario import AgentType, RoadType
 from sim.store import ScenarioStore, write_store
 from sim.tfrecord import TFRecordError, read_records, write_records
 from sim.womd import (
+    _roads,
     _state_matrix,
     convert_record,
     parse_scenario,
     read_womd_file,
     scenario_from_proto,
 )
-from sim.womd_wire import track_states
+from sim.womd_wire import map_points, track_states
 
 WOMD = Path(__file__).resolve().parents[2] / "shared" / "data" / "womd"
 ONE = WOMD / "motion_data_one_scenario.tfrecord"
@@ -393,3 +394,41 @@ def test_wire_decoder_matches_on_the_synthetic_message():
     proto = _synthetic()
     record = proto.SerializeToString()
     assert scenario_from_proto(proto, record=record).equals(scenario_from_proto(proto))
+
+
+def _map_point(x: float, y: float, z: float) -> bytes:
+    return b"".join(_field(n, 1, struct.pack("<d", v)) for n, v in ((3, z), (1, x), (2, y)))
+
+
+def _roads_equal(a: dict, b: dict) -> bool:
+    return all(a[k].dtype == b[k].dtype and a[k].tobytes() == b[k].tobytes() for k in a)
+
+
+def test_map_point_decoder_follows_protobuf_rules_on_unusual_encodings():
+    lane = (_field(2, 0, _varint(2)) + _field(8, 2, _map_point(1, 2, 3))
+            + _field(20, 0, _varint(9))                # unknown field inside the lane
+            + _field(8, 2, _map_point(4, 5, 6) + _field(7, 0, _varint(1))))
+    polygon = b"".join(_field(1, 2, _map_point(x, y, 0)) for x, y in ((0, 0), (1, 0), (1, 1)))
+    features = [
+        _field(1, 0, _varint(5)) + _field(3, 2, lane),
+        _field(8, 2, polygon) + _field(1, 0, _varint(6)),  # id after the oneof
+        _field(1, 0, _varint(8)),                          # no geometry at all
+    ]
+    record = b"".join(_field(8, 2, f) for f in features)
+    proto = parse_scenario(record)
+    assert _roads_equal(_roads(proto.map_features, record), _roads(proto.map_features))
+    assert map_points(record, np.array([2, 3, 0])) is not None
+    # Two oneof members (the runtime keeps the last) or a merged stop-sign position: the
+    # decoder's counts differ from the runtime's and conversion falls back to the runtime.
+    line = _field(2, 2, _map_point(9, 9, 9))
+    edge = _field(2, 2, _map_point(7, 7, 7)) + _field(2, 2, _map_point(8, 8, 8))
+    sign = _field(2, 2, _field(1, 1, struct.pack("<d", 1.0))) + _field(
+        2, 2, _field(2, 1, struct.pack("<d", 2.0)))
+    odd = [_field(4, 2, line) + _field(5, 2, edge), _field(7, 2, sign)]
+    record = b"".join(_field(8, 2, f) for f in odd)
+    proto = parse_scenario(record)
+    assert proto.map_features[0].WhichOneof("feature_data") == "road_edge"
+    position = proto.map_features[1].stop_sign.position
+    assert (position.x, position.y) == (1, 2)
+    assert map_points(record, np.array([2, 1])) is None
+    assert _roads_equal(_roads(proto.map_features, record), _roads(proto.map_features))

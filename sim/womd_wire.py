@@ -66,6 +66,26 @@ def _skip(buf, i, wire):
 
 
 @njit(cache=True)
+def _fixed64(buf, i, scratch8, as_f64):
+    """The little-endian double at buf[i:i + 8] (bit cast through a one-element array)."""
+    bits = np.uint64(0)
+    for k in range(8):
+        bits |= np.uint64(buf[i + k]) << np.uint64(8 * k)
+    scratch8[0] = bits
+    return as_f64[0]
+
+
+@njit(cache=True)
+def _fixed32(buf, i, scratch4, as_f32):
+    """The little-endian float at buf[i:i + 4], as float64."""
+    bits = np.uint32(0)
+    for k in range(4):
+        bits |= np.uint32(buf[i + k]) << np.uint32(8 * k)
+    scratch4[0] = bits
+    return np.float64(as_f32[0])
+
+
+@njit(cache=True)
 def _state(buf, i, end, row, scratch, column_of, wire_of):
     """Decode the ObjectState in buf[i:end] into row [10]."""
     scratch8, as_f64, scratch4, as_f32 = scratch
@@ -80,18 +100,10 @@ def _state(buf, i, end, row, scratch, column_of, wire_of):
                 return False
             continue
         if wire == 1:
-            bits = np.uint64(0)
-            for k in range(8):
-                bits |= np.uint64(buf[i + k]) << np.uint64(8 * k)
-            scratch8[0] = bits
-            row[column] = as_f64[0]
+            row[column] = _fixed64(buf, i, scratch8, as_f64)
             i += 8
         elif wire == 5:
-            bits32 = np.uint32(0)
-            for k in range(4):
-                bits32 |= np.uint32(buf[i + k]) << np.uint32(8 * k)
-            scratch4[0] = bits32
-            row[column] = np.float64(as_f32[0])
+            row[column] = _fixed32(buf, i, scratch4, as_f32)
             i += 4
         else:
             value, i = _varint(buf, i)
@@ -170,15 +182,6 @@ _SCENARIO_MAP_FEATURES = 8  # Scenario.map_features
 _POINTS_FIELD = np.full(16, -1, np.int64)
 for _field, _points in {3: 8, 4: 2, 5: 2, 7: 2, 8: 1, 9: 1, 10: 1}.items():
     _POINTS_FIELD[_field] = _points
-
-
-@njit(cache=True)
-def _fixed64(buf, i, scratch8, as_f64):
-    bits = np.uint64(0)
-    for k in range(8):
-        bits |= np.uint64(buf[i + k]) << np.uint64(8 * k)
-    scratch8[0] = bits
-    return as_f64[0]
 
 
 @njit(cache=True)

@@ -1,10 +1,13 @@
-"""Numba decoding of WOMD track states straight from the serialized `Scenario` bytes.
+"""Numba decoding of WOMD track states and map points straight from serialized `Scenario` bytes.
 
-Reading ~23k `ObjectState` messages one attribute at a time through the protobuf runtime is the
-slowest step of a WOMD import (~10 ms per scene); walking the protobuf wire format in a compiled
-loop gives the same float64 values in well under a millisecond. Used only on bytes that the
-protobuf runtime has already parsed (so they are well-formed); the runtime path in `sim.womd` is
-the reference twin, and `tests/test_womd.py` checks that both agree.
+Reading ~23k `ObjectState` and ~20k `MapPoint` messages one attribute at a time through the
+protobuf runtime was the slowest part of a WOMD import (~15 ms per scene); walking the protobuf
+wire format in a compiled loop gives the same float64 values in about a millisecond. Used only
+on bytes that the protobuf runtime has already parsed (so they are well-formed), and only where
+the counts agree with the runtime's; the runtime path in `sim.womd` is the reference twin, and
+`tests/test_womd.py` checks that both agree bit for bit.
+
+Public: `track_states(record, num_tracks, steps)`, `map_points(record, expected_counts)`.
 
 Wire format (protobuf encoding): each field is a varint key (field_number << 3 | wire_type)
 followed by a varint (type 0), 8 little-endian bytes (type 1), a varint length and that many bytes

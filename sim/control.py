@@ -8,7 +8,10 @@ All kernels update the world's state arrays in place for a set of agents (global
   IDM:        the agent follows its own logged path (valid logged positions from the start
               step on) with IDM longitudinal control; the leader is the nearest present agent
               whose box centre lies within half the two widths of a path point up to
-              `lookahead_m` ahead, and the end of the path is a standing obstacle.
+              `lookahead_m` ahead. An agent whose log starts later enters at its first logged
+              state, at its logged speed. An agent logged to the last step stops at the end of
+              its path (a standing wall there); one whose log ends earlier (it left the
+              sensors' view) drives on and leaves the scene at the end of its path.
 """
 
 from __future__ import annotations
@@ -82,7 +85,9 @@ def logged_paths(world, agents: np.ndarray, start_step: int) -> dict[str, np.nda
     """Per-agent logged paths from `start_step` on: arrays [K, T] padded with the last point.
 
     Keys: x, y, heading, s (cumulative arc length, m), n (points per path, int64 [K]),
-    v_desired (the fastest logged speed, m/s [K]).
+    v_desired (the fastest logged speed, m/s [K]), spawn (the first valid log step, absolute,
+    int64 [K]; a large number if never valid), v_spawn (the logged speed there, m/s [K]),
+    wall (bool [K]: logged to the last step, so the path's end is where it stops).
     """
     t0 = start_step
     vx, vy = world.log_vx[agents, t0:], world.log_vy[agents, t0:]
@@ -104,6 +109,10 @@ def logged_paths(world, agents: np.ndarray, start_step: int) -> dict[str, np.nda
     out["n"] = n
     speed = np.where(valid, np.hypot(vx, vy), 0.0)
     out["v_desired"] = speed.max(axis=1).astype(np.float64) if t else np.zeros(k)
+    first = np.argmax(valid, axis=1)
+    out["spawn"] = np.where(n > 0, t0 + first, np.iinfo(np.int64).max // 2).astype(np.int64)
+    out["v_spawn"] = speed[np.arange(k), first].astype(np.float64) if t else np.zeros(k)
+    out["wall"] = valid[:, -1].copy() if t else np.zeros(k, np.bool_)
     return out
 
 
@@ -138,12 +147,12 @@ def _pose_at(k, s, path_x, path_y, path_h, path_s, path_n):
 
 
 @njit(cache=True)
-def _leader(k, i, lo, hi, s_i, path_x, path_y, path_s, path_n, x, y, vx, vy, length, width,
-            present, lookahead_m, margin_m, s0):
-    # Returns (gap to the leader's rear, the leader's speed along the path). The end of the
-    # path is a standing wall placed s0 beyond it, so the agent can stop where its log ended.
+def _leader(k, i, lo, hi, s_i, path_x, path_y, path_s, path_n, wall, x, y, vx, vy, length,
+            width, present, lookahead_m, margin_m, s0):
+    # Returns (gap to the leader's rear, the leader's speed along the path). A wall at the
+    # end of the path sits s0 beyond it, so the agent can stop where its log ended.
     n = path_n[k]
-    gap = path_s[k, n - 1] - s_i + s0 if n > 0 else 1e9
+    gap = path_s[k, n - 1] - s_i + s0 if (n > 0 and wall[k]) else 1e9
     v_lead = 0.0
     start = _locate(path_s[k], n, s_i) if n > 1 else 0
     for j in range(lo, hi):
@@ -183,27 +192,43 @@ def idm_accel(v, v_desired, gap, v_lead, s0, headway, a_max, b, delta, b_max):
 
 
 @njit(cache=True, parallel=True)
-def step_idm(agents, path_x, path_y, path_h, path_s, path_n, v_desired, s_along, agent_start,
-             world_of, x, y, heading, vx, vy, speed, length, width, present, dt_s, s0, headway,
-             a_max, b, delta, b_max, lookahead_m, margin_m, accel_out):
-    """Advance IDM agents [K] (row k of the path arrays) one step along their logged path.
+def step_idm(agents, t_next, path_x, path_y, path_h, path_s, path_n, v_desired, spawn, v_spawn,
+             wall, s_along, agent_start, world_of, x, y, heading, vx, vy, speed, length, width,
+             present, dt_s, s0, headway, a_max, b, delta, b_max, lookahead_m, margin_m,
+             accel_out):
+    """Advance IDM agents [K] (row k of the path arrays) to log step t_next along their path.
 
     Leaders are searched in the current positions of all agents, then all IDM agents move.
+    Agents whose log starts at t_next enter at their first logged state; later ones stay out;
+    agents without a wall leave the scene at the end of their path.
     """
     for k in prange(agents.shape[0]):
         i = agents[k]
+        if spawn[k] >= t_next or not present[i]:
+            continue
         w = world_of[i]
         gap, v_lead = _leader(k, i, agent_start[w], agent_start[w + 1], s_along[k], path_x,
-                              path_y, path_s, path_n, x, y, vx, vy, length, width, present,
+                              path_y, path_s, path_n, wall, x, y, vx, vy, length, width, present,
                               lookahead_m, margin_m, s0)
         accel_out[k] = idm_accel(max(speed[i], 0.0), v_desired[k], gap, v_lead, s0, headway,
                                  a_max, b, delta, b_max)
     for k in prange(agents.shape[0]):
         i = agents[k]
-        v = max(speed[i], 0.0)
-        v_new = max(0.0, v + accel_out[k] * dt_s)
-        s_along[k] += 0.5 * (v + v_new) * dt_s
+        if spawn[k] > t_next:
+            continue
+        if spawn[k] == t_next:
+            s_along[k], v_new = 0.0, v_spawn[k]
+            present[i] = True
+        elif not present[i]:
+            continue
+        else:
+            v = max(speed[i], 0.0)
+            v_new = max(0.0, v + accel_out[k] * dt_s)
+            s_along[k] += 0.5 * (v + v_new) * dt_s
         px, py, ph = _pose_at(k, s_along[k], path_x, path_y, path_h, path_s, path_n)
         x[i], y[i], heading[i] = px, py, ph
         speed[i] = v_new
         vx[i], vy[i] = v_new * math.cos(ph), v_new * math.sin(ph)
+        n = path_n[k]
+        if not wall[k] and (n < 2 or s_along[k] >= path_s[k, n - 1]):
+            present[i] = False

@@ -5,8 +5,8 @@ Each agent has one role for the episode, fixed at reset:
           idm: the SDC of each world)
   expert  driven by closed-loop inverse dynamics toward its log (mode `expert`)
   log     put on its logged state each step (present only where the log is valid)
-  idm     follows its own logged path with IDM longitudinal control (mode `idm`, agents valid at
-          the start step)
+  idm     follows its own logged path with IDM longitudinal control (mode `idm`; an agent whose
+          log starts later enters at its first logged state)
 Modes differ only in these roles. `reset(seed)` chooses scenarios (deterministically from the
 seed), builds the batched world and returns the policy agents' observations; `step(actions)`
 returns (obs [K, 1124] float32, reward [K], terminated [K], truncated [K], info) for the K
@@ -194,8 +194,7 @@ class VecEnv:
         else:
             role[w.controlled] = ROLE_POLICY
         if mode == "idm":
-            idm = ~w.controlled & w.log_valid[:, self.settings.world.init_step]
-            role[idm] = ROLE_IDM
+            role[~w.controlled] = ROLE_IDM
         self.role = role
         self.policy_agents = np.flatnonzero(role == ROLE_POLICY).astype(np.int64)
         self.expert_agents = np.flatnonzero(role == ROLE_EXPERT).astype(np.int64)
@@ -294,9 +293,10 @@ class VecEnv:
                 w.present[self.log_agents] = False
         if len(self.idm_agents):
             p, i = self._paths, s.idm
-            step_idm(self.idm_agents, p["x"], p["y"], p["heading"], p["s"], p["n"],
-                     p["v_desired"], self._s_along, w.agent_start, w.world_of, w.x, w.y,
-                     w.heading, w.vx, w.vy, w.speed, w.length, w.width, w.present, d.dt_s,
+            step_idm(self.idm_agents, t_log, p["x"], p["y"], p["heading"], p["s"], p["n"],
+                     p["v_desired"], p["spawn"], p["v_spawn"], p["wall"], self._s_along,
+                     w.agent_start, w.world_of, w.x, w.y, w.heading, w.vx, w.vy, w.speed,
+                     w.length, w.width, w.present, d.dt_s,
                      i.min_gap_m, i.headway_s, i.max_accel_mps2, i.comfort_decel_mps2,
                      i.exponent, i.max_decel_mps2, i.lookahead_m, i.lateral_margin_m,
                      self._idm_accel)

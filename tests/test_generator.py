@@ -304,3 +304,31 @@ def test_oracle_sees_planted_speeding(one):
     s.x[a, 30:] += 3.0 * np.cos(h)
     s.y[a, 30:] += 3.0 * np.sin(h)
     assert oracle.speeding(s, one.lane_speed_limit_mps)
+
+
+# ----------------------------------------------------------------------------- numba twin
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_traffic_kernel_matches_numpy_twin(family):
+    """The numba step loop and its plain numpy twin give the same histories."""
+    from sim.generator import driving, scene
+    from tests.generator_twin import simulate_numpy
+
+    switched = 0
+    for index in range(6):
+        rng = np.random.default_rng([21, index, 0])
+        layout, limits = scene.choose_layout(family, rng)
+        pop = scene._Population(rng)
+        if family == "straight":
+            scene.populate_straight(layout, limits, pop)
+        else:
+            scene.populate_junction(layout, limits, pop)
+        drivers, _ = pop.drivers()
+        s_fast, p_fast = driving.simulate(layout, drivers, limits, 111)
+        s_slow, p_slow = simulate_numpy(layout, drivers, limits, 111)
+        np.testing.assert_array_equal(p_fast, p_slow)
+        np.testing.assert_allclose(s_fast, s_slow, rtol=0, atol=1e-9)
+        switched += int((p_fast[:, -1] != p_fast[:, 0]).sum())
+    if family == "straight":
+        assert switched > 0  # lane changes happened, so their branch was compared too

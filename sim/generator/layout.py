@@ -88,7 +88,7 @@ class Layout:
     blocks: list[tuple[np.ndarray, float]]
     rejected_paths: list[int] = field(default_factory=list)
     setback_violations: int = 0
-    envelopes: dict = field(default_factory=dict)   # speed limits -> speed envelope (cache)
+    envelopes: dict = field(default_factory=dict)   # cache: speed limits -> envelope, ...
     _spacing: np.ndarray | None = None
     _last: np.ndarray | None = None
 

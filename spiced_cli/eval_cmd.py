@@ -1,4 +1,7 @@
-"""`spiced eval ...`: evaluation commands; `spiced eval realism` scores WOSAC submissions."""
+"""`spiced eval ...`: closed-loop policy evaluation and WOSAC realism of submissions.
+
+`spiced eval CKPT STORE ...` is short for `spiced eval policy CKPT STORE ...`.
+"""
 
 from __future__ import annotations
 
@@ -6,11 +9,69 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import typer
+from typer.core import TyperGroup
 
 from spiced_cli.options import JsonFlag, print_json, require_exists
 
-eval_app = typer.Typer(help="Evaluation: WOSAC realism of rollouts and submissions.",
-                       no_args_is_help=True)
+
+class _PolicyByDefault(TyperGroup):
+    """A group whose first argument, when it is not a command name, starts `policy`."""
+
+    def parse_args(self, ctx, args):
+        if args and args[0] not in self.commands and not args[0].startswith("-"):
+            args = ["policy", *args]
+        return super().parse_args(ctx, args)
+
+
+eval_app = typer.Typer(cls=_PolicyByDefault, no_args_is_help=True,
+                       help="Evaluation: closed-loop policy metrics (`spiced eval CKPT STORE`) "
+                            "and WOSAC realism of submissions.")
+EvalModeName = Literal["self-play", "human-replay", "idm"]
+
+
+@eval_app.command("policy")
+def eval_policy(
+    checkpoint: Annotated[str, typer.Argument(
+        help="BC or PPO checkpoint, or 'random' for the uniform-random baseline.")],
+    store: Annotated[Path, typer.Argument(help="Scenario store.")],
+    mode: Annotated[EvalModeName, typer.Option("--mode", help="Who the policy drives.")]
+    = "human-replay",
+    split: Annotated[str, typer.Option("--split", help="train, val or test.")] = "test",
+    rollouts: Annotated[int, typer.Option("--rollouts", min=1,
+                                          help="Rollouts per scenario.")] = 1,
+    limit: Annotated[int | None, typer.Option("--limit", min=1,
+                                              help="First N scenarios of the split.")] = None,
+    deterministic: Annotated[bool, typer.Option(
+        "--deterministic", help="Take the most likely bins instead of sampling.")] = False,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    json_output: JsonFlag = False,
+) -> None:
+    """Roll a policy out closed-loop and report score, collisions, off-road, progress, ADE."""
+    from experiments.evaluate import evaluate_checkpoint
+
+    if checkpoint != "random":
+        require_exists(Path(checkpoint), "checkpoint")
+    result = evaluate_checkpoint(checkpoint, store, mode=mode, split=split, rollouts=rollouts,
+                                 limit=limit, seed=seed, deterministic=deterministic)
+    if json_output:
+        print_json(result)
+        return
+    _print_metrics(result)
+
+
+def _print_metrics(result: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{result['checkpoint']} on {result['split']} of {result['store']}, "
+                        f"{result['mode']}, {result['agents']} agent episodes")
+    for column in ("metric", "mean", "s.e."):
+        table.add_column(column)
+    for name, m in result["metrics"].items():
+        mean = "-" if m["mean"] is None else f"{m['mean']:.4f}"
+        se = "-" if m["se"] is None else f"{m['se']:.4f}"
+        table.add_row(name, mean, se)
+    Console().print(table)
 
 ConfigName = Literal["2024", "2025"]
 

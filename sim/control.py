@@ -158,9 +158,10 @@ def _leader(k, i, lo, hi, s_i, path_x, path_y, path_s, path_n, wall, x, y, vx, v
     for j in range(lo, hi):
         if j == i or not present[j]:
             continue
-        if (x[j] - x[i]) ** 2 + (y[j] - y[i]) ** 2 > (lookahead_m + length[j]) ** 2:
-            continue
         reach = 0.5 * (width[i] + width[j]) + margin_m
+        # Path points ahead lie within lookahead_m of the agent, so farther ones cannot lead.
+        if (x[j] - x[i]) ** 2 + (y[j] - y[i]) ** 2 > (lookahead_m + reach) ** 2:
+            continue
         for m in range(start, n):
             ahead = path_s[k, m] - s_i
             if ahead > lookahead_m:

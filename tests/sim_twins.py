@@ -231,3 +231,92 @@ def observe_np(w, agents, observed, collided, weights, layout) -> np.ndarray:
             roads[slot] = [e[0] * 0.02, e[1] * 0.02, w.obs_len[sgi] / 100, 0.1 / 100,
                            np.cos(rel), np.sin(rel), w.obs_type[sgi]]
     return out
+
+
+# ----------------------------------------------------------------------------- control
+
+
+def expert_np(x, y, heading, prev_dx, prev_dy, target, ok, low, high, bins, discrete):
+    """Closed-loop expert actions [K, 3]: inverse toward target (x, y, heading) rows where ok."""
+    dx, dy, dpsi = delta_local_inverse_np(x, y, heading, *target)
+    a = np.stack([np.where(ok, dx, prev_dx), np.where(ok, dy, prev_dy),
+                  np.where(ok, dpsi, 0.0)], 1)
+    a = np.clip(a, low, high)
+    if discrete:
+        for d in range(3):
+            centres = np.linspace(low[d], high[d], bins[d])
+            a[:, d] = centres[np.argmin(np.abs(a[:, d, None] - centres[None]), axis=1)]
+    return a
+
+
+def idm_accel_np(v, v0, gap, v_lead, s0=2.0, headway=1.5, a_max=1.5, b=2.5, delta=4.0,
+                 b_max=9.0):
+    if v0 < 0.1:
+        return 0.0 if v <= 0 else -b_max
+    s_star = s0 + max(0.0, v * headway + v * (v - v_lead) / (2 * np.sqrt(a_max * b)))
+    return float(np.clip(a_max * (1 - (v / v0) ** delta - (s_star / max(gap, 0.1)) ** 2),
+                         -b_max, a_max))
+
+
+def _along(ps, px, py, n, s):
+    # The point at arc length s: on the last segment starting at or before s (repeated arc
+    # lengths, from standing still, resolve to the later segment).
+    if n < 2:
+        return px[0], py[0]
+    m = int(np.clip(np.searchsorted(ps, s, side="right") - 1, 0, n - 2))
+    span = ps[m + 1] - ps[m]
+    u = 0.0 if span <= 0 else float(np.clip((s - ps[m]) / span, 0, 1))
+    return px[m] + u * (px[m + 1] - px[m]), py[m] + u * (py[m + 1] - py[m])
+
+
+def idm_step_np(env, dt_s=0.1):
+    """One IDM step of every IDM agent of a VecEnv, by brute force over path points."""
+    w, p, s = env.world, env._paths, env.settings.idm
+    t_next = env.start_step + env.t + 1
+    x, y, speed, present = w.x.copy(), w.y.copy(), w.speed.copy(), w.present.copy()
+    s_along = env._s_along.copy()
+    accel = np.zeros(len(env.idm_agents))
+    for k, i in enumerate(env.idm_agents):
+        if p["spawn"][k] >= t_next or not w.present[i]:
+            continue
+        n = p["n"][k]
+        ps, px, py = p["s"][k, :n], p["x"][k, :n], p["y"][k, :n]
+        gap = ps[-1] - s_along[k] + s.min_gap_m if p["wall"][k] else 1e9
+        v_lead = 0.0
+        world = w.world_of[i]
+        for j in range(w.agent_start[world], w.agent_start[world + 1]):
+            if j == i or not w.present[j]:
+                continue
+            ahead = ps - s_along[k]
+            near = np.hypot(px - w.x[j], py - w.y[j]) <= 0.5 * (w.width[i] + w.width[j]) + \
+                s.lateral_margin_m
+            cand = np.flatnonzero(near & (ahead >= 0) & (ahead <= s.lookahead_m))
+            if len(cand) == 0:
+                continue
+            m = cand[0]
+            g = ahead[m] - 0.5 * (w.length[i] + w.length[j])
+            if g < gap:
+                gap = g
+                t = np.array([px[m + 1] - px[m], py[m + 1] - py[m]]) if m + 1 < n else np.zeros(2)
+                norm = np.hypot(*t)
+                v_lead = (w.vx[j] * t[0] + w.vy[j] * t[1]) / norm if norm > 0 else 0.0
+        accel[k] = idm_accel_np(max(w.speed[i], 0), p["v_desired"][k], gap, v_lead)
+    for k, i in enumerate(env.idm_agents):
+        n = p["n"][k]
+        if p["spawn"][k] > t_next:
+            continue
+        if p["spawn"][k] == t_next:
+            s_along[k], v_new = 0.0, p["v_spawn"][k]
+            present[i] = True
+        elif not w.present[i]:
+            continue
+        else:
+            v = max(w.speed[i], 0)
+            v_new = max(0.0, v + accel[k] * dt_s)
+            s_along[k] += 0.5 * (v + v_new) * dt_s
+        ps = p["s"][k, :max(n, 1)]
+        x[i], y[i] = _along(ps, p["x"][k], p["y"][k], n, s_along[k])
+        speed[i] = v_new
+        if not p["wall"][k] and (n < 2 or s_along[k] >= ps[-1]):
+            present[i] = False
+    return x, y, speed, present, s_along

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -296,3 +297,72 @@ def test_cli_replay_and_bench_json(tmp_path):
     assert bench["agents"] == 16 and bench["obs_dim"] == 1124 and bench["agent_steps_per_s"] > 0
     assert set(bench["time_split"]) == {"dynamics", "events", "observations"}
     assert_clean_error(spiced("sim", "replay", tmp_path / "missing"), "does not exist")
+
+
+# ----------------------------------------------------------------------------- control kernels
+
+
+def test_expert_kernel_matches_twin():
+    from sim.control import expert_delta_local
+    from sim.dynamics import DELTA_LOCAL_GRID
+    from tests.sim_twins import expert_np
+
+    env = VecEnv(_pool(2), SimSettings(mode="expert", expert_agents="all"))
+    env.reset(0)
+    w = env.world
+    rng = np.random.default_rng(0)
+    w.x += rng.normal(0, 0.3, w.num_agents)
+    w.heading += rng.normal(0, 0.05, w.num_agents)
+    w.log_valid[::3, 1] = False
+    agents = env.expert_agents
+    low, high, bins = DELTA_LOCAL_GRID.arrays()
+    for discrete in (False, True):
+        out = np.zeros((len(agents), 3))
+        expert_delta_local(agents, 1, discrete, low, high, bins, w.log_x, w.log_y, w.log_heading,
+                           w.log_valid, w.x, w.y, w.heading, w.prev_dx, w.prev_dy, out)
+        target = (w.log_x[agents, 1], w.log_y[agents, 1], w.log_heading[agents, 1])
+        want = expert_np(w.x[agents], w.y[agents], w.heading[agents], w.prev_dx[agents],
+                         w.prev_dy[agents], target, w.log_valid[agents, 1], low, high, bins,
+                         discrete)
+        np.testing.assert_allclose(out, want, atol=1e-9)
+
+
+def test_idm_kernels_match_twin_on_real_scenes():
+    from sim.control import idm_accel
+    from tests.sim_twins import idm_accel_np, idm_step_np
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        args = rng.uniform([0, 0, -5, 0], [30, 30, 80, 30])
+        assert idm_accel(*args, 2.0, 1.5, 1.5, 2.5, 4.0, 9.0) == pytest.approx(
+            idm_accel_np(*args))
+    # Without an SDC every agent is an IDM co-player, so the twin sees the same positions.
+    scenarios = [dataclasses.replace(s, sdc_index=-1) for s in _real_scenarios()[:3]]
+    env = VecEnv(scenarios, SimSettings(mode="idm"))
+    env.reset(0)
+    w = env.world
+    assert env.num_policy_agents == 0
+    for step in range(25):
+        want = idm_step_np(env)
+        env.step(None)
+        idm = env.idm_agents
+        np.testing.assert_allclose(w.x[idm], want[0][idm], atol=1e-6, err_msg=str(step))
+        np.testing.assert_allclose(w.y[idm], want[1][idm], atol=1e-6)
+        np.testing.assert_allclose(w.speed[idm], want[2][idm], atol=1e-9)
+        np.testing.assert_array_equal(w.present[idm], want[3][idm])
+
+
+def test_idm_late_tracks_enter_and_ended_tracks_leave():
+    sdc = straight_track(-60.0, 2.0, 0.0, 5.0)
+    late = straight_track(0.0, -2.0, 0.0, 8.0)
+    late.valid[:10] = False
+    gone = straight_track(30.0, -2.0, 0.0, 8.0)
+    gone.valid[20:] = False
+    s = make_scenario([sdc, late, gone], straight_road(), sdc_index=0)
+    env = VecEnv([s], SimSettings(mode="idm", record=True))
+    _run(env, lambda e: np.array([[25, 25, 63]]))
+    r = env.rollout()
+    assert not r.present[:10, 1].any() and r.present[10:, 1].all()
+    np.testing.assert_allclose(r.x[10, 1], r.log_x[10, 1], atol=1e-5)
+    leaves = np.argmin(r.present[:, 2])
+    assert 15 <= leaves <= 25 and not r.present[leaves:, 2].any()

@@ -359,8 +359,13 @@ class VecEnv:
             raise SpicedError("rollout() needs SimSettings(record=True) and a reset()")
         w, t = self.world, self.t
         span = slice(self.start_step, self.start_step + t + 1)
-        log = {f"log_{k}": getattr(w, f"log_{k}")[:, span].T.copy()
-               for k in ("x", "y", "heading", "valid")}
+        log = {}
+        for k in ("x", "y", "heading", "valid"):
+            # Self-play may run past the end of the logs: pad with invalid steps.
+            out = np.zeros((t + 1, w.num_agents), getattr(w, f"log_{k}").dtype)
+            part = getattr(w, f"log_{k}")[:, span].T
+            out[: len(part)] = part
+            log[f"log_{k}"] = out
         cut = {k: v[: t + 1].copy() for k, v in self._rec.items()}
         return Rollout(**cut, **log, controlled=np.isin(self.role, (ROLE_POLICY, ROLE_EXPERT)),
                        done_step=self.done_step.copy(), world_of=w.world_of.copy(),

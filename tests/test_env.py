@@ -366,3 +366,14 @@ def test_idm_late_tracks_enter_and_ended_tracks_leave():
     np.testing.assert_allclose(r.x[10, 1], r.log_x[10, 1], atol=1e-5)
     leaves = np.argmin(r.present[:, 2])
     assert 15 <= leaves <= 25 and not r.present[leaves:, 2].any()
+
+
+def test_self_play_may_run_past_the_logs():
+    far = [dataclasses.replace(s, goal=s.goal + [1e3, 0]) for s in _pool(1)]
+    env = VecEnv(far, SimSettings(episode_steps=120, record=True))
+    _run(env, _straight_actions)
+    r = env.rollout()
+    assert r.steps == 120 and r.log_x.shape == r.x.shape
+    assert not r.log_valid[91:].any() and r.present[120, env.policy_agents].all()
+    ok = episode_metrics(r)["ade"][1]
+    assert ok[env.policy_agents].all()

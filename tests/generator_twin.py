@@ -166,7 +166,7 @@ class _Sim:
             else:
                 denied[i] = True
         waiting = need & ~self.holding & (stop_c | denied)
-        return np.where(waiting, dist - 0.3, np.inf)
+        return np.where(waiting, dist - 0.5 + d.min_gap_m, np.inf)
 
     def _may_enter(self, i: int, need: np.ndarray, dist: np.ndarray, pos: np.ndarray) -> bool:
         L, d = self.L, self.d

@@ -118,7 +118,7 @@ def _may_enter(i, path, s, v, length, active, holding, need, dist, pos, conflict
 def _junction_control(t, path, s, v, hl, length, active, has_junction, passed, holding,
                       stop_count, arrival, stop_steps, gap_time, conn_start, conn_end,
                       stop_controlled, rank, conflict, first_seg, pos, commit_horizon_s,
-                      stop_speed, need, dist, eligible, denied, order, gap_stop):
+                      stop_speed, s0, need, dist, eligible, denied, order, gap_stop):
     A = s.shape[0]
     for i in range(A):
         p = path[i]
@@ -164,7 +164,8 @@ def _junction_control(t, path, s, v, hl, length, active, has_junction, passed, h
             denied[i] = True
     for i in range(A):
         waiting = need[i] and not holding[i] and (stop_controlled[path[i]] or denied[i])
-        gap_stop[i] = dist[i] - 0.3 if waiting else np.inf
+        # The obstacle sits min_gap past the line so that IDM stops the front 0.5 m before it.
+        gap_stop[i] = dist[i] - 0.5 + s0[i] if waiting else np.inf
 
 
 @njit(cache=True)
@@ -228,8 +229,8 @@ def run_traffic(steps, dt, max_brake, clearance, safe_brake, commit_horizon_s, s
             _junction_control(t, path, s, v, hl, agent_length, active, has_junction, passed,
                               holding, stop_count, arrival, stop_steps, gap_time, conn_start,
                               conn_end, stop_controlled, rank, conflict, first_seg, pos,
-                              commit_horizon_s, stop_speed, need, dist, eligible, denied, order,
-                              gap_stop)
+                              commit_horizon_s, stop_speed, s0, need, dist, eligible, denied,
+                              order, gap_stop)
         else:
             for i in range(A):
                 xs[i] = _interp(sample_x, first, spacing, last, length, path[i], s[i])

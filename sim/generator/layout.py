@@ -443,33 +443,33 @@ def _junction_conflicts(layout: Layout) -> None:
     L = MAX_VEHICLE_LENGTH_M + 2 * SWEEP_MARGIN_M
     W = MAX_VEHICLE_WIDTH_M + 2 * SWEEP_MARGIN_M
     hl = MAX_VEHICLE_LENGTH_M / 2
-    sweeps = {p: _sweep_boxes(layout, p, layout.conn_start[p] - hl, layout.conn_end[p] + hl, L, W)
-              for p in roads}
+    sweeps = [_sweep_boxes(layout, p, layout.conn_start[p] - hl, layout.conn_end[p] + hl, L, W)
+              for p in roads]
     # Vehicles waiting at the stop line: centre from hl + 0.3 m to 20 m before it.
-    waiting = {p: _sweep_boxes(layout, p, layout.conn_start[p] - 20.0,
-                               layout.conn_start[p] - hl - 0.3, L, W) for p in roads}
+    waiting = [_sweep_boxes(layout, p, layout.conn_start[p] - 20.0,
+                            layout.conn_start[p] - hl - 0.3, L, W) for p in roads]
     for i, p in enumerate(roads):
-        for q in roads[i + 1:]:
-            if _any_overlap(sweeps[p], sweeps[q]):
-                layout.conflict[p, q] = layout.conflict[q, p] = True
-    violations = 0
+        for j in range(i + 1, len(roads)):
+            if _any_overlap(sweeps[i], sweeps[j]):
+                layout.conflict[p, roads[j]] = layout.conflict[roads[j], p] = True
     first_seg = layout.path_segments[:, 0]
-    for p in roads:
-        for q in roads:
-            if first_seg[p] != first_seg[q] and _any_overlap(sweeps[p], waiting[q]):
-                violations += 1
-    layout.setback_violations = violations
+    layout.setback_violations = sum(
+        first_seg[p] != first_seg[q] and _any_overlap(sweeps[i], waiting[j])
+        for i, p in enumerate(roads) for j, q in enumerate(roads))
 
 
 def _any_overlap(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether some box of a [n, 4, 2] overlaps some box of b [m, 4, 2]."""
     ca, cb = a.mean(1), b.mean(1)
-    ra = np.linalg.norm(a - ca[:, None], axis=-1).max()
-    rb = np.linalg.norm(b - cb[:, None], axis=-1).max()
-    close = np.linalg.norm(ca[:, None] - cb[None], axis=-1) <= ra + rb
-    ia, ib = np.nonzero(close)
-    if ia.size == 0:
-        return False
-    return bool(g.convex_overlap(a[ia], b[ib]).any())
+    inner = np.linalg.norm(a[:, 1] - a[:, 2], axis=-1).min() / 2 + \
+        np.linalg.norm(b[:, 1] - b[:, 2], axis=-1).min() / 2
+    outer = np.linalg.norm(a - ca[:, None], axis=-1).max() + \
+        np.linalg.norm(b - cb[:, None], axis=-1).max()
+    d = np.linalg.norm(ca[:, None] - cb[None], axis=-1)
+    if (d < inner).any():
+        return True  # inscribed circles overlap
+    ia, ib = np.nonzero(d <= outer)
+    return bool(ia.size) and bool(g.convex_overlap(a[ia], b[ib]).any())
 
 
 def check_layout_clearance(layout: Layout) -> None:

@@ -44,6 +44,8 @@ def check_settings(n: int, seed: int, families: Sequence[str] | None,
     if traffic_side not in TRAFFIC_SIDES:
         raise GeneratorError(f"unknown traffic side {traffic_side!r}; choose one of "
                              f"{', '.join(TRAFFIC_SIDES)}")
+    if isinstance(families, str):
+        families = [families]
     chosen = tuple(families) if families else FAMILIES
     unknown = [f for f in chosen if f not in FAMILIES]
     if unknown:

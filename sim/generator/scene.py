@@ -70,7 +70,7 @@ def choose_layout(family: str, rng: np.random.Generator) -> tuple[Layout, np.nda
         n_side = int(rng.choice([1, 2])) if n_main == 2 else 1
         lanes = (n_main, n_side, n_main, n_side)
         spec = JunctionSpec("four_way", (0.0, 90.0, 180.0, 270.0), lanes, lanes,
-                            (True, False, True, False), all_stop=bool(rng.random() < 0.5),
+                            (True, False, True, False), all_stop=bool(rng.random() < 0.35),
                             lane_width_m=w, corner_radius_m=rc)
     elif family == "t_junction":
         spec = JunctionSpec("t_junction", (0.0, 180.0, 270.0), (n_main, n_main, 1),

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.generator import kernels
-from sim.generator.layout import KIND_ROAD, Layout, path_samples
+from sim.generator.layout import Layout, path_samples
 
 DT_S = 0.1
 MAX_BRAKE_MPS2 = 3.5
@@ -52,7 +52,6 @@ class Drivers:
     stop_steps: np.ndarray    # int, steps standing at a stop line before asking to go
     gap_time_s: np.ndarray    # accepted time gap to priority traffic
     lc_target: np.ndarray     # int lane path to change to, -1 for none
-    lc_mandatory: np.ndarray  # bool, the lane ends
 
 
 def speed_envelope(layout: Layout, limits_mps: np.ndarray) -> np.ndarray:
@@ -134,7 +133,3 @@ def _lane_change_table(L: Layout, d: Drivers):
         if r:
             target_y[a] = path_samples(L, int(d.lc_target[a]))[0][0, 1]
     return lc_s, lc_path, np.array([len(r) for r in rows], np.int64), target_y
-
-
-def road_paths(layout: Layout) -> np.ndarray:
-    return np.flatnonzero((layout.path_kind == KIND_ROAD) & layout.usable)

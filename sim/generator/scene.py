@@ -92,7 +92,7 @@ class _Population:
         self.rows: list[dict] = []
 
     def add(self, agent_type: int, path: int, s: float, v: float, length: float, width: float,
-            lc_target: int = -1, mandatory: bool = False) -> None:
+            lc_target: int = -1) -> None:
         r = self.rng
         if agent_type == AgentType.PEDESTRIAN:
             params = dict(speed_factor=1.0, v_max=r.uniform(1.0, 1.6), a_max=0.6, b_comf=1.0,
@@ -107,7 +107,7 @@ class _Population:
                           headway_s=r.uniform(1.0, 1.8), min_gap_m=r.uniform(1.5, 3.0),
                           height=r.uniform(1.4, 1.9))
         self.rows.append(dict(agent_type=agent_type, path=path, s=s, v=v, length=length,
-                              width=width, lc_target=lc_target, lc_mandatory=mandatory,
+                              width=width, lc_target=lc_target,
                               stop_steps=int(r.integers(8, 21)), gap_time_s=r.uniform(4.5, 7.0),
                               **params))
 
@@ -162,7 +162,7 @@ def _fill_approach(layout: Layout, sid: int, env: np.ndarray, busy: float, pop: 
         allowed = turns < 0.5 if cyclist else np.ones(len(paths), bool)
         weight = np.where(np.abs(turns[allowed]) < 0.5, 2.0, 1.0)
         p = int(r.choice(paths[allowed], p=weight / weight.sum()))
-        v = env[layout.path_first[p] + int(s / 0.25)] * r.uniform(0.5, 0.9)
+        v = float(layout.interp(p, s, env)) * r.uniform(0.5, 0.9)
         v = min(v, np.sqrt(3.0 * max(front_gap - 2.0, 0.0)), v_prev + 0.3 * front_gap)
         kind = AgentType.CYCLIST if cyclist else AgentType.VEHICLE
         pop.add(kind, p, s, min(v, 6.0) if cyclist else v, length, width)
@@ -182,7 +182,7 @@ def _fill_exit(layout: Layout, sid: int, env: np.ndarray, busy: float, pop: _Pop
         s = layout.conn_end[p] + u + length / 2
         if s + length / 2 > layout.path_length[p] - 20.0:
             break
-        v = env[layout.path_first[p] + int(s / 0.25)] * r.uniform(0.8, 1.0)
+        v = float(layout.interp(p, s, env)) * r.uniform(0.8, 1.0)
         pop.add(AgentType.VEHICLE, p, s, v, length, width)
         u += length + r.uniform(10.0, 35.0)
 
@@ -226,15 +226,15 @@ def populate_straight(layout: Layout, limits: np.ndarray, pop: _Population) -> N
             s += length / 2
             if s + length / 2 > end:
                 break
-            v = env[layout.path_first[p] + int(s / 0.25)] * r.uniform(0.8, 1.0)
+            v = float(layout.interp(p, s, env)) * r.uniform(0.8, 1.0)
             v = min(v, 6.0) if cyclist else v
-            target, mandatory = -1, False
+            target = -1
             if p == layout.lane_drop_path:
-                target, mandatory = targets[0], True
+                target = targets[0]  # the lane ends: must merge
             elif targets and not cyclist and r.random() < 0.3:
                 target = int(r.choice(targets))
             pop.add(AgentType.CYCLIST if cyclist else AgentType.VEHICLE, p, s, v, length, width,
-                    target, mandatory)
+                    target)
             s += length / 2 + r.uniform(0.5, 1.5) * spacing
     _add_pedestrians(layout, pop, int(r.integers(1, 6)))
 

@@ -8,9 +8,11 @@ One row of 11 + 7 * 31 + 7 * 128 = 1124 values per observed agent, zero-padded:
                    dx * 0.02, dy * 0.02, width / 15, length / 30, cos and sin of the relative
                    heading, signed speed / 100
   roads (128x7):   observed road segments (lanes, lines, edges) whose midpoint lies in the
-                   21 x 21 grid cells around the agent's cell, taken cell by cell nearest cell
-                   first: midpoint dx * 0.02, dy * 0.02, length / 100, width / 100, cos and sin of
-                   the relative heading, type (0 lane, 1 line, 2 edge)
+                   21 x 21 grid cells around the agent's cell, taken ring by ring of cells
+                   (nearest ring first; in a ring: bottom row, top row, left column, right
+                   column, each in grid order): midpoint dx * 0.02, dy * 0.02, length / 100,
+                   width / 100, cos and sin of the relative heading, type (0 lane, 1 line,
+                   2 edge)
 Positions are in the agent's frame (x forward, y left). Rows of agents that are not observed
 (removed, absent, done) are all zeros. `ObservationLayout` names every slice.
 """
@@ -94,16 +96,6 @@ LAYOUT = ObservationLayout()
 OBS_DIM = LAYOUT.dim
 
 
-def cell_order(cells: int = ROAD_GRID_CELLS) -> tuple[np.ndarray, np.ndarray]:
-    """Offsets (dix, diy) int64 [cells^2] of the window's cells, nearest to the centre first."""
-    half = cells // 2
-    d = np.arange(-half, half + 1)
-    dix, diy = np.meshgrid(d, d, indexing="xy")
-    dix, diy = dix.ravel(), diy.ravel()
-    order = np.lexsort((dix, diy, dix * dix + diy * diy))
-    return dix[order].astype(np.int64), diy[order].astype(np.int64)
-
-
 @njit(cache=True, error_model="numpy", fastmath=True)
 def _insert_partner(j, d2, idx, dist, count):
     # Keep the MAX_PARTNERS nearest in ascending order; ties keep the lower index first.
@@ -163,35 +155,52 @@ def _partner_block(i, row, lo, hi, x, y, cos_h, sin_h, speed, length, width, pre
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)
+def _take_run(lo, hi, count, i, row, x, y, c, s, obs_mid, obs_len, obs_cos, obs_sin, obs_type,
+              items):
+    # Write the segments items[lo:hi] (one run of cells) after the `count` already written.
+    base = len(EGO_FIELDS) + 7 * MAX_PARTNERS
+    for m in range(lo, min(hi, lo + MAX_ROADS - count)):
+        g = items[m]
+        ex, ey = obs_mid[g, 0] - x[i], obs_mid[g, 1] - y[i]
+        o = base + 7 * count
+        row[o] = (c * ex + s * ey) * 0.02
+        row[o + 1] = (-s * ex + c * ey) * 0.02
+        row[o + 2] = obs_len[g] / 100.0
+        row[o + 3] = ROAD_SEGMENT_WIDTH_M / 100.0
+        row[o + 4] = obs_cos[g] * c + obs_sin[g] * s
+        row[o + 5] = obs_sin[g] * c - obs_cos[g] * s
+        row[o + 6] = obs_type[g]
+        count += 1
+    return count
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
 def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, cell_base, cell_m,
-                obs_mid, obs_len, obs_cos, obs_sin, obs_type, obs_start, obs_items, order_dx,
-                order_dy):
-    nx, ny = grid_nx[w], grid_ny[w]
+                obs_mid, obs_len, obs_cos, obs_sin, obs_type, row_start, row_items, col_start,
+                col_items):
+    # Square rings of cells around the agent's cell, nearest ring first; each ring is read as
+    # four runs (bottom row, top row, left column, right column), each one CSR slice.
+    nx, ny, cb = grid_nx[w], grid_ny[w], cell_base[w]
     cix = int(math.floor((x[i] - grid_origin[w, 0]) / cell_m))
     ciy = int(math.floor((y[i] - grid_origin[w, 1]) / cell_m))
     c, s = cos_h[i], sin_h[i]
-    base = len(EGO_FIELDS) + 7 * MAX_PARTNERS
     count = 0
-    for q in range(order_dx.shape[0]):
-        if count == MAX_ROADS:
-            return
-        ix, iy = cix + order_dx[q], ciy + order_dy[q]
-        if ix < 0 or iy < 0 or ix >= nx or iy >= ny:
-            continue
-        cell = cell_base[w] + iy * nx + ix
-        for m in range(obs_start[cell], min(obs_start[cell + 1],
-                                            obs_start[cell] + MAX_ROADS - count)):
-            g = obs_items[m]
-            ex, ey = obs_mid[g, 0] - x[i], obs_mid[g, 1] - y[i]
-            o = base + 7 * count
-            row[o] = (c * ex + s * ey) * 0.02
-            row[o + 1] = (-s * ex + c * ey) * 0.02
-            row[o + 2] = obs_len[g] / 100.0
-            row[o + 3] = ROAD_SEGMENT_WIDTH_M / 100.0
-            row[o + 4] = obs_cos[g] * c + obs_sin[g] * s
-            row[o + 5] = obs_sin[g] * c - obs_cos[g] * s
-            row[o + 6] = obs_type[g]
-            count += 1
+    for r in range(ROAD_GRID_CELLS // 2 + 1):
+        x0, x1 = max(cix - r, 0), min(cix + r, nx - 1)
+        for iy in (ciy - r, ciy + r):
+            if 0 <= iy < ny and x0 <= x1 and count < MAX_ROADS:
+                lo, hi = row_start[cb + iy * nx + x0], row_start[cb + iy * nx + x1 + 1]
+                count = _take_run(lo, hi, count, i, row, x, y, c, s, obs_mid, obs_len, obs_cos,
+                                  obs_sin, obs_type, row_items)
+            if r == 0:
+                break
+        y0, y1 = max(ciy - r + 1, 0), min(ciy + r - 1, ny - 1)
+        for ix in (cix - r, cix + r):
+            if r > 0 and 0 <= ix < nx and y0 <= y1 and count < MAX_ROADS:
+                lo, hi = col_start[cb + ix * ny + y0], col_start[cb + ix * ny + y1 + 1]
+                count = _take_run(lo, hi, count, i, row, x, y, c, s, obs_mid, obs_len, obs_cos,
+                                  obs_sin, obs_type, col_items)
+    base = len(EGO_FIELDS) + 7 * MAX_PARTNERS
     row[base + 7 * count:base + 7 * MAX_ROADS] = 0.0
 
 
@@ -199,11 +208,12 @@ def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, ce
 def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, length, width,
             agent_type, goal, present, collided, kl_coef, w_collision, w_offroad, w_goal,
             grid_origin, grid_nx, grid_ny, cell_base, cell_m, obs_mid, obs_len, obs_cos, obs_sin,
-            obs_type, obs_start, obs_items, order_dx, order_dy, scratch_idx, scratch_dist, cos_h,
-            sin_h):
+            obs_type, row_start, row_items, col_start, col_items, scratch_idx, scratch_dist,
+            cos_h, sin_h):
     """Observation rows out[k] of agents[k] (global indices); zeros where not observed[k].
 
-    obs_cos, obs_sin [S]: cos and sin of each observed segment's heading. Scratch, overwritten:
+    obs_cos, obs_sin [S]: cos and sin of each observed segment's heading; row_* and col_* the
+    row-major and column-major CSR tables of the observed segments. Scratch, overwritten:
     scratch_idx int64 [K, 31], scratch_dist float64 [K, 31], cos_h and sin_h float64 [N].
     """
     for i in prange(x.shape[0]):
@@ -220,8 +230,8 @@ def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, 
         _partner_block(i, row, agent_start[w], agent_start[w + 1], x, y, cos_h, sin_h, speed,
                        length, width, present, scratch_idx[k], scratch_dist[k])
         _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, cell_base,
-                    cell_m, obs_mid, obs_len, obs_cos, obs_sin, obs_type, obs_start, obs_items,
-                    order_dx, order_dy)
+                    cell_m, obs_mid, obs_len, obs_cos, obs_sin, obs_type, row_start, row_items,
+                    col_start, col_items)
 
 
 class Observer:
@@ -233,7 +243,6 @@ class Observer:
         self.buffer = np.zeros((k, OBS_DIM), np.float32)
         self._idx = np.zeros((k, MAX_PARTNERS), np.int64)
         self._dist = np.zeros((k, MAX_PARTNERS), np.float64)
-        self._order = cell_order()
         self._cos_h = self._sin_h = np.zeros(0)
         self._road_trig: tuple | None = None
 
@@ -251,6 +260,6 @@ class Observer:
                 world.goal, world.present, collided, kl_coef, w_collision, w_offroad, w_goal,
                 world.grid_origin, world.grid_nx, world.grid_ny, world.cell_base, world.cell_m,
                 world.obs_mid, world.obs_len, self._road_trig[1], self._road_trig[2],
-                world.obs_type, world.obs_start, world.obs_items, self._order[0], self._order[1],
-                self._idx, self._dist, self._cos_h, self._sin_h)
+                world.obs_type, world.obs_start, world.obs_items, world.obs_col_start,
+                world.obs_col_items, self._idx, self._dist, self._cos_h, self._sin_h)
         return self.buffer

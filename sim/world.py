@@ -9,7 +9,9 @@ at load. Two segment sets per world:
     each registered in the cell of its midpoint (each is observed once).
 World w owns edge segments `edge_seg_start[w]:edge_seg_start[w + 1]` (and likewise observed
 segments). Grid cells of all worlds are numbered globally: cell (ix, iy) of world w is
-`cell_base[w] + iy * grid_nx[w] + ix`; a CSR table maps cells to segment indices.
+`cell_base[w] + iy * grid_nx[w] + ix`; a CSR table maps cells to segment indices. The observed
+segments have a second, column-major table (cell `cell_base[w] + ix * grid_ny[w] + iy`), so
+that a run of cells along a row or along a column is one contiguous slice of items.
 
 Static agent arrays (N agents, T = longest log):
   world_of int32 [N]; log_x, log_y, log_heading, log_vx, log_vy float32 [N, T] (m, rad, m/s);
@@ -88,6 +90,8 @@ class RoadData:
     obs_type: np.ndarray       # int8 [So] RoadType (0 lane, 1 line, 2 edge)
     obs_start: np.ndarray
     obs_items: np.ndarray
+    obs_col_start: np.ndarray  # the same grid numbered column-major: cell ix * ny + iy
+    obs_col_items: np.ndarray
 
 
 def _polyline_segments(s: Scenario, r: int) -> np.ndarray:
@@ -128,8 +132,11 @@ def road_data(s: Scenario, settings: WorldSettings) -> RoadData:
                           " too large for the road grid")
     edge_start, edge_items = build_grid(edge_seg, origin_x, origin_y, cell, nx, ny, False)
     obs_start, obs_items = build_grid(obs_seg, origin_x, origin_y, cell, nx, ny, True)
+    # Swapping x and y numbers the cells column-major, so a column of cells is one CSR run.
+    col_start, col_items = build_grid(np.ascontiguousarray(obs_seg[:, [1, 0, 3, 2]]), origin_y,
+                                      origin_x, cell, ny, nx, True)
     return RoadData(origin_x, origin_y, nx, ny, edge_seg, edge_start, edge_items, obs_seg,
-                    obs_type, obs_start, obs_items)
+                    obs_type, obs_start, obs_items, col_start, col_items)
 
 
 def controlled_candidates(s: Scenario, settings: WorldSettings) -> np.ndarray:
@@ -223,6 +230,8 @@ class World:
     obs_heading: np.ndarray
     obs_start: np.ndarray
     obs_items: np.ndarray
+    obs_col_start: np.ndarray
+    obs_col_items: np.ndarray
     cell_m: float
     x: np.ndarray = field(init=False)
     y: np.ndarray = field(init=False)
@@ -346,6 +355,16 @@ def _agent_arrays(scenarios, settings, takes, t_max) -> dict:
     }
 
 
+def _concat_csr(starts: list[np.ndarray], items: list[np.ndarray], seg_base: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """One CSR table of the worlds' grids (cells numbered globally, items offset per world)."""
+    item_base = np.concatenate([[0], np.cumsum([len(v) for v in items])[:-1]])
+    all_items = np.concatenate([v + b for v, b in zip(items, seg_base, strict=True)])
+    all_start = np.concatenate([*(v[:-1] + b for v, b in zip(starts, item_base, strict=True)),
+                                [len(all_items)]])
+    return all_start.astype(np.int64), all_items.astype(np.int32)
+
+
 def _road_arrays(roads: list[RoadData]) -> dict:
     cells = np.array([rd.nx * rd.ny for rd in roads], np.int64)
     cell_base = np.zeros(len(roads), np.int64)
@@ -356,17 +375,12 @@ def _road_arrays(roads: list[RoadData]) -> dict:
     for kind in ("edge", "obs"):
         seg = [getattr(rd, f"{kind}_seg") for rd in roads]
         seg_base = np.concatenate([[0], np.cumsum([len(v) for v in seg])[:-1]]).astype(np.int64)
-        item_base = np.concatenate(
-            [[0], np.cumsum([len(getattr(rd, f"{kind}_items")) for rd in roads])[:-1]])
         out[f"{kind}_seg"] = np.concatenate(seg)
         out[f"{kind}_seg_start"] = np.append(seg_base, len(out[f"{kind}_seg"]))
-        out[f"{kind}_items"] = np.concatenate(
-            [getattr(rd, f"{kind}_items") + b for rd, b in zip(roads, seg_base, strict=True)]
-        ).astype(np.int32)
-        starts = [getattr(rd, f"{kind}_start")[:-1] + b
-                  for rd, b in zip(roads, item_base, strict=True)]
-        out[f"{kind}_start"] = np.concatenate([*starts, [len(out[f"{kind}_items"])]]).astype(
-            np.int64)
+        for table in ((kind,) if kind == "edge" else ("obs", "obs_col")):
+            out[f"{table}_start"], out[f"{table}_items"] = _concat_csr(
+                [getattr(rd, f"{table}_start") for rd in roads],
+                [getattr(rd, f"{table}_items") for rd in roads], seg_base)
     seg = out["obs_seg"]
     out["obs_type"] = np.concatenate([rd.obs_type for rd in roads])
     out["obs_mid"] = 0.5 * (seg[:, :2] + seg[:, 2:])

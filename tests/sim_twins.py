@@ -186,14 +186,23 @@ def events_np(w, tracked, goal_radius_m, offroad_check, restitution=0.1) -> dict
 # ----------------------------------------------------------------------------- observations
 
 
+def _ring_key(dx, dy):
+    # Square ring of the cell offset, then side: bottom row, top row, left and right columns.
+    r = max(abs(dx), abs(dy))
+    if r == 0:
+        return 0, 0, 0
+    if dy == -r:
+        return r, 0, dx
+    if dy == r:
+        return r, 1, dx
+    return (r, 2, dy) if dx == -r else (r, 3, dy)
+
+
 def observe_np(w, agents, observed, collided, weights, layout) -> np.ndarray:
     """Observations by sorting: all partners by (distance, index), window segments by
-    (cell rank, segment index). weights: (kl, collision, offroad, goal) arrays [N]."""
+    (ring, side, position along the side, segment index). weights: (kl, collision, offroad,
+    goal) arrays [N]."""
     out = np.zeros((len(agents), layout.dim), np.float32)
-    half = 10
-    offsets = [(dx, dy) for dy in range(-half, half + 1) for dx in range(-half, half + 1)]
-    ranked = sorted(offsets, key=lambda o: (o[0] ** 2 + o[1] ** 2, o[1], o[0]))
-    rank = {o: r for r, o in enumerate(ranked)}
     for k, i in enumerate(agents):
         if not observed[k]:
             continue
@@ -221,11 +230,11 @@ def observe_np(w, agents, observed, collided, weights, layout) -> np.ndarray:
         for sgi in range(w.obs_seg_start[world], w.obs_seg_start[world + 1]):
             mid = w.obs_mid[sgi]
             seg_cell = np.clip(np.floor((mid - origin) / cell).astype(int), 0, [nx - 1, ny - 1])
-            off = tuple(int(v) for v in seg_cell - ego_cell)
-            if off in rank:
-                keyed.append((rank[off], sgi))
+            dx, dy = (int(v) for v in seg_cell - ego_cell)
+            if max(abs(dx), abs(dy)) <= 10:
+                keyed.append((*_ring_key(dx, dy), sgi))
         roads = layout.road_view(row)
-        for slot, (_, sgi) in enumerate(sorted(keyed)[:128]):
+        for slot, (*_, sgi) in enumerate(sorted(keyed)[:128]):
             e = to_ego @ (w.obs_mid[sgi] - [w.x[i], w.y[i]])
             rel = w.obs_heading[sgi] - w.heading[i]
             roads[slot] = [e[0] * 0.02, e[1] * 0.02, w.obs_len[sgi] / 100, 0.1 / 100,

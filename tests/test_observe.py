@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.observe import LAYOUT, OBS_DIM, Observer, cell_order
+from sim.observe import LAYOUT, OBS_DIM, Observer
 from sim.world import WorldSettings, build_world
 from tests import sim_twins as tw
 from tests.sim_fixtures import Track, make_scenario, straight_road, straight_track
@@ -31,13 +31,6 @@ def test_layout_numbers():
     assert LAYOUT.road_view(obs)[1, 0, 0] == OBS_DIM + 228
     assert LAYOUT.ego_index("collided") == 9
     assert LAYOUT.describe()["roads"][:3] == [228, 1124, 128]
-
-
-def test_cell_order_is_nearest_first_and_complete():
-    dx, dy = cell_order()
-    assert len(dx) == 441 and (dx[0], dy[0]) == (0, 0)
-    d2 = dx * dx + dy * dy
-    assert (np.diff(d2) >= 0).all() and len(set(zip(dx, dy, strict=True))) == 441
 
 
 def _random_world(rng, n_agents=60, n_roads=150):

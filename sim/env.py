@@ -70,6 +70,9 @@ class SimSettings:
                            metadata={"description": "KL coefficient shown in observations"})
     record: bool = field(default=False,
                          metadata={"description": "keep states and events for `rollout()`"})
+    road_cache_scenarios: int = field(
+        default=1024, metadata={"description": "scenarios whose road grids are kept between "
+                                "resets (about 0.3 MB each for WOMD scenes)"})
     world: WorldSettings = field(default_factory=WorldSettings,
                                  metadata={"description": "batching and road settings"})
     dynamics: DynamicsSettings = field(default_factory=DynamicsSettings,
@@ -162,6 +165,7 @@ class VecEnv:
             chosen, takes = choose_scenarios(self._counts, s.target_agents, rng)
             scenarios = [self.pool[k] for k in chosen]
         self.world = w = build_world(scenarios, self._world_settings, takes, self._road_cache)
+        self._trim_road_cache()
         t_max = w.num_steps
         self.episode_steps = s.episode_steps or (t_max - 1 - s.world.init_step)
         if self.episode_steps < 1:
@@ -185,6 +189,12 @@ class VecEnv:
         self._terminated = np.zeros(k, np.bool_)
         self._truncated = np.zeros(k, np.bool_)
         self._low, self._high, self._bins = self.grid.arrays()
+
+    def _trim_road_cache(self) -> None:
+        # Oldest first (dicts keep insertion order); the current world holds its own arrays.
+        excess = len(self._road_cache) - self.settings.road_cache_scenarios
+        for key in list(self._road_cache)[: max(excess, 0)]:
+            del self._road_cache[key]
 
     def _assign_roles(self) -> None:
         w, mode = self.world, self.settings.mode

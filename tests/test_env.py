@@ -377,3 +377,10 @@ def test_self_play_may_run_past_the_logs():
     assert not r.log_valid[91:].any() and r.present[120, env.policy_agents].all()
     ok = episode_metrics(r)["ade"][1]
     assert ok[env.policy_agents].all()
+
+
+def test_road_cache_is_bounded():
+    env = VecEnv(_pool(4), SimSettings(target_agents=6, road_cache_scenarios=2))
+    for seed in range(6):
+        env.reset(seed)
+        assert len(env._road_cache) <= 2

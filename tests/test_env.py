@@ -380,7 +380,7 @@ def test_self_play_may_run_past_the_logs():
 
 
 def test_road_cache_is_bounded():
-    env = VecEnv(_pool(4), SimSettings(target_agents=6, road_cache_scenarios=2))
+    env = VecEnv(_pool(4), SimSettings(target_agents=30, road_cache_scenarios=2))
     for seed in range(6):
         env.reset(seed)
-        assert len(env._road_cache) <= 2
+        assert env.world.num_worlds >= 3 and len(env._road_cache) == 2

@@ -231,7 +231,7 @@ def populate_straight(layout: Layout, limits: np.ndarray, pop: _Population) -> N
             target = -1
             if p == layout.lane_drop_path:
                 target = targets[0]  # the lane ends: must merge
-            elif targets and not cyclist and r.random() < 0.3:
+            elif targets and not cyclist and r.random() < 0.5:
                 target = int(r.choice(targets))
             pop.add(AgentType.CYCLIST if cyclist else AgentType.VEHICLE, p, s, v, length, width,
                     target)

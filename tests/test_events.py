@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -165,3 +167,35 @@ def test_done_agents_get_no_reward_and_weights_apply():
     reward, done, present, _ = _rewards(EV, settings, done=np.array([0, 0, 0, 1], bool))
     assert reward.tolist() == [-0.5, -0.25, 2.0, 0.0]
     assert present.all() and done.tolist() == [False, False, True, True]
+
+
+@pytest.mark.shared_data
+def test_offroad_and_collisions_agree_with_shapely_on_real_scenes():
+    import shapely
+
+    from sim.womd import read_womd_file
+
+    data = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "womd"
+    if not data.exists():
+        pytest.skip(f"real data not found at {data}")
+    checked = 0
+    for path in sorted(data.glob("*.tfrecord")):
+        for s in read_womd_file(path):
+            world = build_world([s], WorldSettings())
+            edges = shapely.MultiLineString([p[:, :2] for p in s.roads_of_type(2) if len(p) > 1])
+            for t in (0, 45, 90):
+                world.set_from_log(t)
+                ev = _events(world, settings=EventSettings(offroad_types=(1, 2, 3)))
+                idx = np.flatnonzero(world.present)
+                boxes = [shapely.Polygon(tw.corners_np(world.x[i], world.y[i], world.heading[i],
+                                                       world.box_length[i], world.box_width[i]))
+                         for i in idx]
+                crossing = shapely.intersects(shapely.boundary(boxes), edges)
+                np.testing.assert_array_equal(ev.offroad[idx], crossing)
+                tree = shapely.STRtree(boxes)
+                pairs = tree.query(boxes, predicate="intersects")
+                hit = np.zeros(len(idx), bool)
+                hit[pairs[0][pairs[0] != pairs[1]]] = True
+                np.testing.assert_array_equal(ev.collided[idx], hit)
+                checked += len(idx)
+    assert checked > 300

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.errors import SpicedError
+from sim.generator import scene
 from sim.generator.scene import GeneratedScene, build_scene
 from sim.scenario import Scenario
 
@@ -66,9 +67,9 @@ def generate_scene(index: int, seed: int = 0, families: Sequence[str] | None = N
     family = chosen[int(np.random.default_rng([seed, index]).integers(len(chosen)))]
     sid = scenario_id(family, seed, index, traffic_side)
     for attempt in range(MAX_ATTEMPTS):
-        scene = build_scene(family, seed, index, attempt, traffic_side, sid)
-        if scene is not None:
-            return scene
+        built = build_scene(family, seed, index, attempt, traffic_side, sid)
+        if built is not None:
+            return built
     raise GeneratorError(f"could not generate scenario {sid} in {MAX_ATTEMPTS} attempts")
 
 
@@ -87,7 +88,13 @@ def generate_store(out, n: int, seed: int = 0, families=None, traffic_side: str 
     from sim.store import write_store
 
     chosen = check_settings(n, seed, families, traffic_side)
-    metadata = {"generator": {"version": GENERATOR_VERSION, "n": n, "seed": seed,
-                              "families": list(chosen), "traffic_side": traffic_side}}
+    metadata = {"generator": {
+        "version": GENERATOR_VERSION, "n": n, "seed": seed, "families": list(chosen),
+        "traffic_side": traffic_side,
+        # Per-lane limits are not part of the scenario format; these are the values drawn from.
+        "speed_limits_mph": {"straight": list(scene.STRAIGHT_LIMITS_MPH),
+                             "junction_main_road": list(scene.MAIN_LIMITS_MPH),
+                             "junction_side_road": list(scene.SIDE_LIMITS_MPH)},
+    }}
     return write_store(generate_scenarios(n, seed, chosen, traffic_side), Path(out),
                        overwrite=overwrite, metadata=metadata)

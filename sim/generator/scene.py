@@ -37,6 +37,10 @@ BURN_IN_STEPS = 20
 MAX_AGENTS = 40
 MIN_AGENTS = 10
 MPH = 0.44704
+# Speed limits drawn per scene (mph); lanes of the main road share one, side roads another.
+STRAIGHT_LIMITS_MPH = (30, 35, 40)
+MAIN_LIMITS_MPH = (25, 30, 35)
+SIDE_LIMITS_MPH = (20, 25)
 WALK_LIMIT_MPS = 2.0
 WORLD_OFFSET_M = 1000.0
 
@@ -60,11 +64,11 @@ def choose_layout(family: str, rng: np.random.Generator) -> tuple[Layout, np.nda
     if family == "straight":
         spec = StraightSpec("straight", lanes=int(rng.choice([2, 3])), lane_width_m=w,
                             lane_drop=bool(rng.random() < 0.5))
-        main = float(rng.choice([30, 35, 40])) * MPH
+        main = float(rng.choice(STRAIGHT_LIMITS_MPH)) * MPH
         return straight_layout(spec), np.array([main, main, WALK_LIMIT_MPS])
     rc = float(rng.choice([6.0, 9.0]))
-    main = float(rng.choice([25, 30, 35])) * MPH
-    side = min(main, float(rng.choice([20, 25])) * MPH)
+    main = float(rng.choice(MAIN_LIMITS_MPH)) * MPH
+    side = min(main, float(rng.choice(SIDE_LIMITS_MPH)) * MPH)
     n_main = int(rng.choice([1, 2]))
     if family == "four_way":
         n_side = int(rng.choice([1, 2])) if n_main == 2 else 1

@@ -21,7 +21,7 @@ from sim.generator.layout import JunctionSpec, StraightSpec, junction_layout, st
 from sim.scenario import AgentType, RoadLineSubtype, RoadType
 from sim.store import ScenarioStore
 from tests import generator_oracle as oracle
-from tests.cli_helpers import assert_clean_error, spiced
+from tests.cli_helpers import ROOT, assert_clean_error, spiced
 
 ORACLE_SCENES = 240
 
@@ -332,3 +332,28 @@ def test_traffic_kernel_matches_numpy_twin(family):
         switched += int((p_fast[:, -1] != p_fast[:, 0]).sum())
     if family == "straight":
         assert switched > 0  # lane changes happened, so their branch was compared too
+
+
+def _digest(scenarios) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for s in scenarios:
+        h.update(s.scenario_id.encode())
+        for name in ("x", "y", "heading", "vx", "vy", "valid", "length", "road_points"):
+            h.update(getattr(s, name).tobytes())
+    return h.hexdigest()
+
+
+def test_same_scenes_in_a_fresh_process():
+    """Nothing depends on process state (hash seeds, caches, compilation)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("from sim.generator import generate_scenarios; from tests.test_generator import "
+            "_digest; print(_digest(generate_scenarios(4, seed=13)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                         timeout=300, env={**os.environ, "PYTHONHASHSEED": "123"})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == _digest(generate_scenarios(4, seed=13))

@@ -103,20 +103,29 @@ def _collisions_of(i, lo, hi, x, y, heading, vx, vy, box_length, box_width, radi
 
 
 @njit(cache=True)
-def _offroad_of(i, w, x, y, heading, box_length, box_width, radius, grid_origin, grid_nx,
+def _offroad_of(i, w, x, y, heading, box_length, box_width, grid_origin, grid_nx,
                 grid_ny, cell_base, cell_m, edge_seg, edge_start, edge_items):
     nx, ny = grid_nx[w], grid_ny[w]
     ox, oy = grid_origin[w, 0], grid_origin[w, 1]
-    r = radius[i]
-    ix0 = min(max(int(math.floor((x[i] - r - ox) / cell_m)), 0), nx - 1)
-    ix1 = min(max(int(math.floor((x[i] + r - ox) / cell_m)), 0), nx - 1)
-    iy0 = min(max(int(math.floor((y[i] - r - oy) / cell_m)), 0), ny - 1)
-    iy1 = min(max(int(math.floor((y[i] + r - oy) / cell_m)), 0), ny - 1)
+    # The box's axis-aligned bounding box: half extents along x and y.
+    ac, as_ = abs(math.cos(heading[i])), abs(math.sin(heading[i]))
+    hl, hw = 0.5 * box_length[i], 0.5 * box_width[i]
+    ex, ey = ac * hl + as_ * hw, as_ * hl + ac * hw
+    ix0 = min(max(int(math.floor((x[i] - ex - ox) / cell_m)), 0), nx - 1)
+    ix1 = min(max(int(math.floor((x[i] + ex - ox) / cell_m)), 0), nx - 1)
+    iy0 = min(max(int(math.floor((y[i] - ey - oy) / cell_m)), 0), ny - 1)
+    iy1 = min(max(int(math.floor((y[i] + ey - oy) / cell_m)), 0), ny - 1)
     for iy in range(iy0, iy1 + 1):
         for ix in range(ix0, ix1 + 1):
             c = cell_base[w] + iy * nx + ix
             for k in range(edge_start[c], edge_start[c + 1]):
                 s = edge_items[k]
+                # Cheap exact rejection: segment and box bounding boxes apart.
+                if (max(edge_seg[s, 0], edge_seg[s, 2]) < x[i] - ex
+                        or min(edge_seg[s, 0], edge_seg[s, 2]) > x[i] + ex
+                        or max(edge_seg[s, 1], edge_seg[s, 3]) < y[i] - ey
+                        or min(edge_seg[s, 1], edge_seg[s, 3]) > y[i] + ey):
+                    continue
                 if box_edge_crosses_segment(x[i], y[i], heading[i], box_length[i], box_width[i],
                                             edge_seg[s, 0], edge_seg[s, 1], edge_seg[s, 2],
                                             edge_seg[s, 3]):
@@ -148,7 +157,7 @@ def compute_events(tracked, agent_start, world_of, x, y, heading, vx, vy, box_le
                                           restitution)
         collided[i], at_fault[i], partner[i], delta_v[i], at_fault_delta_v[i] = c, f, p, dv, dvf
         offroad[i] = offroad_check[i] and _offroad_of(
-            i, w, x, y, heading, box_length, box_width, radius, grid_origin, grid_nx, grid_ny,
+            i, w, x, y, heading, box_length, box_width, grid_origin, grid_nx, grid_ny,
             cell_base, cell_m, edge_seg, edge_start, edge_items)
         gx, gy = x[i] - goal[i, 0], y[i] - goal[i, 1]
         goal_reached[i] = gx * gx + gy * gy <= goal_radius_m * goal_radius_m

@@ -167,9 +167,10 @@ class VecEnv:
         self.world = w = build_world(scenarios, self._world_settings, takes, self._road_cache)
         self._trim_road_cache()
         t_max = w.num_steps
-        self.episode_steps = s.episode_steps or (t_max - 1 - s.world.init_step)
+        default_steps = t_max - 1 - s.world.init_step
+        self.episode_steps = default_steps if s.episode_steps is None else s.episode_steps
         if self.episode_steps < 1:
-            raise SpicedError("episode_steps must be >= 1")
+            raise SpicedError(f"episode_steps must be >= 1, got {self.episode_steps}")
         self._assign_roles()
         n = w.num_agents
         self.done = np.zeros(n, np.bool_)

@@ -384,3 +384,21 @@ def test_road_cache_is_bounded():
     for seed in range(6):
         env.reset(seed)
         assert env.world.num_worlds >= 3 and len(env._road_cache) == 2
+
+
+def test_custom_action_grid_and_bad_episode_length():
+    from sim.dynamics import ActionGrid
+
+    grid = ActionGrid(low=(-2.0, -0.1, -0.2), high=(2.0, 0.1, 0.2), bins=(5, 3, 9))
+    env = VecEnv(_pool(1), SimSettings(grid=grid, episode_steps=3))
+    env.reset(0)
+    k = env.num_policy_agents
+    x0 = env.world.x[env.policy_agents].copy()
+    heading0 = env.world.heading[env.policy_agents].copy()
+    env.step(np.tile([4, 1, 8], (k, 1)))  # dx bin 4 = +2.0 m (speed change limited), turn 0.2
+    np.testing.assert_allclose(env.world.heading[env.policy_agents] - heading0, 0.2, atol=1e-9)
+    assert (env.world.x[env.policy_agents] > x0).all()
+    with pytest.raises(SpicedError, match="episode_steps"):
+        VecEnv(_pool(1), SimSettings(episode_steps=0)).reset(0)
+    with pytest.raises(SpicedError, match="axes"):
+        VecEnv(_pool(1), SimSettings(grid=ActionGrid(low=(0.0,), high=(1.0,), bins=(3,))))

@@ -320,7 +320,7 @@ class VecEnv:
         w, e, ev = self.world, self.settings.events, self.events
         before = self.done[self.driven_agents]
         apply_rewards(self.driven_agents, ev.collided, ev.offroad, ev.goal_reached, self.w_goal,
-                      self.w_collision, self.w_offroad, e.goal_remove,
+                      self.w_collision, self.w_offroad, e.goal_done, e.goal_remove,
                       BEHAVIOUR_CODE[e.collision_behaviour], BEHAVIOUR_CODE[e.offroad_behaviour],
                       self.done, w.present, w.vx, w.vy, w.speed, self._reward)
         newly = self.driven_agents[self.done[self.driven_agents] & ~before]
@@ -401,11 +401,13 @@ def replay_report(scenarios: Sequence[Scenario], mode: ReplayMode = "expert-disc
     """
     agents = agents or ("all" if mode == "log" else "sdc")
     world = WorldSettings(box_scale=box_scale, max_controlled_per_world=1_000_000)
+    # Whole logs are replayed: the goal is recorded but does not end an agent's episode.
+    events = EventSettings(goal_done=False)
     if mode == "log":
-        settings = SimSettings(mode="log-replay", record=True, world=world)
+        settings = SimSettings(mode="log-replay", record=True, world=world, events=events)
     else:
         settings = SimSettings(mode="expert", expert_agents=agents, record=True, world=world,
-                               expert_actions=mode.removeprefix("expert-"))
+                               expert_actions=mode.removeprefix("expert-"), events=events)
     values: dict[str, list[np.ndarray]] = {name: [] for name in _REPORTED}
     valid: dict[str, list[np.ndarray]] = {name: [] for name in _REPORTED}
     per_scenario = []

@@ -41,6 +41,10 @@ class EventSettings:
     offroad_weight: float = field(
         default=-1.0, metadata={"description": "reward at each step off-road"})
     goal_radius_m: float = field(default=2.0, metadata={"description": "goal reached within, m"})
+    goal_done: bool = field(
+        default=True, metadata={"description": "reaching the goal ends the agent's episode; "
+                                "False: it drives on (rewarded at each step at the goal), as "
+                                "replays of whole logs need"})
     goal_remove: bool = field(
         default=True, metadata={"description": "remove agents from the scene at their goal"})
     collision_behaviour: EventBehaviour = field(
@@ -174,8 +178,8 @@ def _finish(i, remove, done, present, vx, vy, speed):
 
 @njit(cache=True)
 def apply_rewards(agents, collided, offroad, goal_reached, w_goal, w_collision, w_offroad,
-                  goal_remove, collision_code, offroad_code, done, present, vx, vy, speed,
-                  reward):
+                  goal_done, goal_remove, collision_code, offroad_code, done, present, vx, vy,
+                  speed, reward):
     """Reward of agents [K] (global indices) into reward[K]; update done and present [N].
 
     Done agents get 0 and stay done. Behaviour codes: 0 continue, 1 stop, 2 remove.
@@ -187,7 +191,7 @@ def apply_rewards(agents, collided, offroad, goal_reached, w_goal, w_collision, 
             continue
         reward[k] = (w_goal[i] * goal_reached[i] + w_collision[i] * collided[i]
                      + w_offroad[i] * offroad[i])
-        if goal_reached[i]:
+        if goal_reached[i] and goal_done:
             _finish(i, goal_remove, done, present, vx, vy, speed)
         if collided[i] and collision_code > 0:
             _finish(i, collision_code == 2 or not present[i], done, present, vx, vy, speed)

@@ -13,7 +13,6 @@ from sim.errors import SpicedError
 from sim.events import EventSettings
 from sim.metrics import episode_metrics, pooled
 from sim.scenario import AgentType
-from sim.world import WorldSettings
 from tests.sim_fixtures import make_scenario, straight_road, straight_track, traffic_scene
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
@@ -248,21 +247,18 @@ def _real_scenarios():
 
 @pytest.mark.shared_data
 def test_replay_targets_on_real_data():
+    from sim.env import replay_report
+
     scenarios = _real_scenarios()
     assert len(scenarios) >= 10
-    results = {}
-    for actions in ("continuous", "discrete"):
-        env = VecEnv(scenarios, SimSettings(mode="expert", expert_actions=actions,
-                                            expert_agents="sdc", record=True,
-                                            world=WorldSettings()))
-        _run(env, lambda e: None)
-        r = env.rollout()
-        results[actions] = pooled(episode_metrics(r), r.controlled)
-    assert results["continuous"]["ade"] <= 0.01
-    assert results["discrete"]["ade"] <= 0.15
-    for actions in results:
-        assert results[actions]["route_progress"] > 0.97
-        assert results[actions]["collision"] <= 0.1
+    cont = replay_report(scenarios, mode="expert-continuous")
+    disc = replay_report(scenarios, mode="expert-discrete")
+    assert cont["agents"] == disc["agents"] == len(scenarios)  # one SDC each
+    assert cont["ade"] <= 0.01 and disc["ade"] <= 0.15
+    assert disc["ade"] > cont["ade"]  # the bins cost something
+    for report in (cont, disc):
+        assert report["route_progress"] > 0.97
+        assert report["collision_rate"] <= 0.1 and report["offroad_rate"] <= 0.1
 
 
 @pytest.mark.shared_data

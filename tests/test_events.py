@@ -136,7 +136,7 @@ def _rewards(events, settings, done=None, n=4):
     weights = [np.full(n, v) for v in (settings.goal_weight, settings.collision_weight,
                                        settings.offroad_weight)]
     apply_rewards(agents, events["collided"], events["offroad"], events["goal"], *weights,
-                  settings.goal_remove,
+                  settings.goal_done, settings.goal_remove,
                   BEHAVIOUR_CODE[settings.collision_behaviour],
                   BEHAVIOUR_CODE[settings.offroad_behaviour], done, present, *v, reward)
     return reward, done, present, v[0]
@@ -199,3 +199,9 @@ def test_offroad_and_collisions_agree_with_shapely_on_real_scenes():
                 np.testing.assert_array_equal(ev.collided[idx], hit)
                 checked += len(idx)
     assert checked > 300
+
+
+def test_goal_done_false_keeps_the_agent_running():
+    reward, done, present, _ = _rewards(EV, EventSettings(goal_done=False))
+    assert reward.tolist() == [-1.0, -1.0, 1.0, -2.0]
+    assert not done.any() and present.all()

@@ -127,6 +127,36 @@ def motion_consistency(s: Scenario) -> list[str]:
     return found
 
 
+def red_light_crossings(s: Scenario) -> list[str]:
+    """Vehicles whose front crosses the stop line of a lane they drive along while its light is
+    red (WOMD STOP). The stop line is the line through the stop point across the lane's first
+    direction; 'along the lane' means heading within 45 degrees and centre within 1.5 m of the
+    lane's axis."""
+    from sim.scenario import SignalState
+
+    found = []
+    index = {int(r): k for k, r in enumerate(s.road_id)}
+    car = np.flatnonzero(s.agent_type == AgentType.VEHICLE)
+    x, y, h = (getattr(s, n)[car].astype(float) for n in ("x", "y", "heading"))
+    hl = s.length[car].astype(float)[:, None] / 2
+    fx, fy = x + hl * np.cos(h), y + hl * np.sin(h)
+    valid = s.valid[car]
+    for k, lane_id in enumerate(s.tl_lane_id):
+        pts = s.polyline(index[int(lane_id)])[:, :2].astype(float)
+        d = pts[1] - pts[0]
+        d /= np.linalg.norm(d)
+        q = s.tl_stop_point[k, :2].astype(float)
+        along = (fx - q[0]) * d[0] + (fy - q[1]) * d[1]
+        lateral = np.abs((x - q[0]) * d[1] - (y - q[1]) * d[0])
+        aligned = np.cos(h - np.arctan2(d[1], d[0])) > np.cos(np.pi / 4)
+        red = s.tl_state[k] == SignalState.STOP
+        cross = (along[:, :-1] < 0) & (along[:, 1:] >= 0) & red[None, 1:]
+        cross &= valid[:, :-1] & valid[:, 1:] & aligned[:, :-1] & (lateral[:, :-1] < 1.5)
+        found += [f"vehicle {car[a]} crosses the stop line of lane {lane_id} on red at step "
+                  f"{t + 1}" for a, t in zip(*np.nonzero(cross), strict=True)]
+    return found
+
+
 def violations(s: Scenario, lane_limits: dict[int, float]) -> list[str]:
     return (overlaps(s) + curb_crossings(s) + hard_accelerations(s) + speeding(s, lane_limits)
-            + motion_consistency(s))
+            + motion_consistency(s) + red_light_crossings(s))

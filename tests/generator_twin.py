@@ -15,6 +15,7 @@ from sim.generator.driving import (
     MAX_BRAKE_MPS2,
     SAFE_BRAKE_MPS2,
     STOP_SPEED_MPS,
+    YELLOW_BRAKE_MPS2,
     Drivers,
     speed_envelope,
 )
@@ -35,8 +36,10 @@ def idm_interaction(v, v_lead, gap, d: Drivers) -> np.ndarray:
 class _Sim:
     """One scene's traffic; `run` returns per-step path and arc-length histories."""
 
-    def __init__(self, layout: Layout, d: Drivers, limits_mps: np.ndarray, steps: int):
+    def __init__(self, layout: Layout, d: Drivers, limits_mps: np.ndarray, steps: int,
+                 path_signal: np.ndarray | None = None):
         self.L, self.d, self.steps = layout, d, steps
+        self.path_signal = path_signal
         self.env2 = speed_envelope(layout, limits_mps)
         self.sample_x = np.ascontiguousarray(layout.sample_xyhk[:, 0])
         self.sample_y = np.ascontiguousarray(layout.sample_xyhk[:, 1])
@@ -147,8 +150,13 @@ class _Sim:
         release = self.holding & (self.s - self.hl > ce + 0.5)
         self.holding[release] = False
         self.passed |= release
-        need = self.has_junction & ~self.passed & ~self.holding & self.active
         dist = cs - (self.s + self.hl)
+        red = np.zeros(self.A, bool)
+        if L.signalised:
+            red = self.path_signal[self.path, t] != 0
+            can_stop = dist > self.v * self.v / (2 * YELLOW_BRAKE_MPS2) + 1.0
+            self.holding[self.holding & red & can_stop] = False
+        need = self.has_junction & ~self.passed & ~self.holding & self.active
         # A driver already across its stop line is committed (only after an overshoot).
         over = need & (dist < -0.5)
         self.holding |= over
@@ -157,7 +165,8 @@ class _Sim:
         at_line = need & stop_c & (dist < 3.0) & (self.v < STOP_SPEED_MPS)
         self.stop_count[at_line] += 1
         commit = np.maximum(15.0, self.v * COMMIT_HORIZON_S)
-        eligible = need & np.where(stop_c, self.stop_count >= d.stop_steps, dist < commit)
+        eligible = need & np.where(stop_c, self.stop_count >= d.stop_steps,
+                                   (dist < commit) & ~red)
         self.arrival[eligible & (self.arrival == np.iinfo(np.int64).max)] = t
         denied = np.zeros(self.A, bool)
         for i in sorted(np.flatnonzero(eligible), key=lambda a: (self.arrival[a], a)):
@@ -165,7 +174,7 @@ class _Sim:
                 self.holding[i] = True
             else:
                 denied[i] = True
-        waiting = need & ~self.holding & (stop_c | denied)
+        waiting = need & ~self.holding & (stop_c | denied | red)
         return np.where(waiting, dist - 0.5 + d.min_gap_m, np.inf)
 
     def _may_enter(self, i: int, need: np.ndarray, dist: np.ndarray, pos: np.ndarray) -> bool:
@@ -243,6 +252,6 @@ class _Sim:
         return gap
 
 
-def simulate_numpy(layout: Layout, drivers: Drivers, limits_mps: np.ndarray,
-                   steps: int) -> tuple[np.ndarray, np.ndarray]:
-    return _Sim(layout, drivers, limits_mps, steps).run()
+def simulate_numpy(layout: Layout, drivers: Drivers, limits_mps: np.ndarray, steps: int,
+                   path_signal: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    return _Sim(layout, drivers, limits_mps, steps, path_signal).run()

@@ -3,6 +3,7 @@ stability, families, traffic side, agent counts, the SDC, settings errors, the s
 
 from __future__ import annotations
 
+import copy
 import itertools
 
 import numpy as np
@@ -127,7 +128,7 @@ def test_road_graph_uses_womd_subtypes(scenes):
         assert (s.road_subtype[s.road_type == RoadType.LANE] == 2).all()  # SURFACE_STREET
         if g.family != "straight":
             assert s.count_roads(RoadType.CROSSWALK) >= 3
-            assert s.count_roads(RoadType.STOP_SIGN) >= 1
+            assert s.count_roads(RoadType.STOP_SIGN) >= 1 or s.tl_lane_id.size > 0
 
 
 def test_deterministic_per_seed_bit_exact():
@@ -228,13 +229,14 @@ def test_cli_generate_and_bad_family(tmp_path):
 
 
 def _all_layouts():
-    for w, rc, n_main, n_side, all_stop in itertools.product(
-            (3.5, 3.7), (6.0, 9.0), (1, 2), (1, 2), (False, True)):
+    for w, rc, n_main, n_side, control in itertools.product(
+            (3.5, 3.7), (6.0, 9.0), (1, 2), (1, 2), ("two_way", "all_way", "signal")):
         if n_side > n_main:
             continue
         lanes = (n_main, n_side, n_main, n_side)
-        yield junction_layout(JunctionSpec("four_way", (0.0, 90.0, 180.0, 270.0), lanes, lanes,
-                                           (True, False, True, False), all_stop, w, rc))
+        yield junction_layout(JunctionSpec(
+            "four_way", (0.0, 90.0, 180.0, 270.0), lanes, lanes, (True, False, True, False),
+            control == "all_way", w, rc, signal=control == "signal"))
     for w, rc, n_main in itertools.product((3.5, 3.7), (6.0, 9.0), (1, 2)):
         yield junction_layout(JunctionSpec("t_junction", (0.0, 180.0, 270.0), (n_main, n_main, 1),
                                            (n_main, n_main, 1), (True, True, False), False, w, rc))
@@ -259,8 +261,6 @@ def one():
 
 
 def _copy(s):
-    import copy
-
     c = copy.copy(s)
     for name in ("x", "y", "vx", "vy", "heading"):
         setattr(c, name, getattr(s, name).copy())
@@ -291,6 +291,23 @@ def test_oracle_sees_planted_hard_braking(one):
     assert oracle.hard_accelerations(s)
 
 
+def test_signalised_junctions_carry_womd_light_states():
+    lit = [g.scenario for g in (generate_scene(i, seed=22, families=["four_way"])
+                                for i in range(12)) if g.scenario.tl_lane_id.size]
+    assert len(lit) >= 3
+    for s in lit:
+        assert set(np.unique(s.tl_state)) <= {4, 5, 6}  # STOP, CAUTION, GO
+        assert (s.tl_state == 4).any() and (s.tl_state == 6).any()
+        lanes = set(s.road_id[s.road_type == RoadType.LANE].tolist())
+        assert set(s.tl_lane_id.tolist()) <= lanes
+        assert s.count_roads(RoadType.STOP_SIGN) == 0
+        # Independent check: vehicles do cross stop lines, but never on red.
+        assert not oracle.red_light_crossings(s)
+    everything_red = copy.copy(lit[0])
+    everything_red.tl_state = np.full_like(lit[0].tl_state, 4)
+    assert oracle.red_light_crossings(everything_red)
+
+
 def test_oracle_sees_planted_speeding(one):
     s = _copy(one.scenario)
     a = s.sdc_index
@@ -315,9 +332,10 @@ def test_traffic_kernel_matches_numpy_twin(family):
     from sim.generator import driving, scene
     from tests.generator_twin import simulate_numpy
 
-    switched = 0
+    switched, controls = 0, set()
     for index in range(6):
-        rng = np.random.default_rng([21, index, 0])
+        # Seed 22 covers every junction control (two-way stop, all-way stop, lights).
+        rng = np.random.default_rng([22, index, 0])
         layout, limits = scene.choose_layout(family, rng)
         pop = scene._Population(rng)
         if family == "straight":
@@ -325,13 +343,20 @@ def test_traffic_kernel_matches_numpy_twin(family):
         else:
             scene.populate_junction(layout, limits, pop)
         drivers, _ = pop.drivers()
-        s_fast, p_fast = driving.simulate(layout, drivers, limits, 111)
-        s_slow, p_slow = simulate_numpy(layout, drivers, limits, 111)
+        signal = scene.signal_plan(layout, rng, 111)
+        s_fast, p_fast = driving.simulate(layout, drivers, limits, 111, signal)
+        s_slow, p_slow = simulate_numpy(layout, drivers, limits, 111, signal)
+        if family != "straight":
+            controls.add("signal" if layout.signalised else
+                         "all" if layout.stop_controlled[layout.path_arm >= 0].all()
+                         else "two_way")
         np.testing.assert_array_equal(p_fast, p_slow)
         np.testing.assert_allclose(s_fast, s_slow, rtol=0, atol=1e-9)
         switched += int((p_fast[:, -1] != p_fast[:, 0]).sum())
     if family == "straight":
         assert switched > 0  # lane changes happened, so their branch was compared too
+    if family == "four_way":
+        assert controls == {"signal", "all", "two_way"}
 
 
 def _digest(scenarios) -> str:

@@ -32,6 +32,7 @@ SAFE_BRAKE_MPS2 = 1.5        # a lane change may not force anyone to brake harde
 STOP_SPEED_MPS = 0.3
 COMMIT_HORIZON_S = 8.0       # priority drivers ask for a reservation this far ahead (time)
 LATERAL_CLEARANCE_M = 0.8    # straight roads: same corridor if boxes are closer than this
+YELLOW_BRAKE_MPS2 = 2.5      # at yellow, drivers who can stop with this braking do stop
 
 
 @dataclass
@@ -72,9 +73,11 @@ def speed_envelope(layout: Layout, limits_mps: np.ndarray) -> np.ndarray:
     return env2
 
 
-def simulate(layout: Layout, drivers: Drivers, limits_mps: np.ndarray,
-             steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """Run the traffic; returns arc length s [A, steps] (m) and path index [A, steps]."""
+def simulate(layout: Layout, drivers: Drivers, limits_mps: np.ndarray, steps: int,
+             path_signal: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Run the traffic; returns arc length s [A, steps] (m) and path index [A, steps].
+    path_signal [P, steps]: the light facing each path (0 go, 1 yellow, 2 red) on signalised
+    layouts."""
     L, d = layout, drivers
     A = len(d.s)
     count = np.diff(np.append(L.path_first, len(L.sample_global_s)))
@@ -88,9 +91,12 @@ def simulate(layout: Layout, drivers: Drivers, limits_mps: np.ndarray,
                  if L.lane_drop_path >= 0 else np.inf)
     f8, b1 = (lambda: np.zeros(A)), (lambda: np.zeros(A, np.bool_))
     s_hist, p_hist = np.zeros((A, steps)), np.zeros((A, steps), np.int64)
+    if path_signal is None:
+        path_signal = np.zeros((L.num_paths, steps), np.int8)
     kernels.run_traffic(
         steps, DT_S, MAX_BRAKE_MPS2, LATERAL_CLEARANCE_M, SAFE_BRAKE_MPS2, COMMIT_HORIZON_S,
-        STOP_SPEED_MPS, bool(np.isfinite(L.conn_start).any()),
+        STOP_SPEED_MPS, YELLOW_BRAKE_MPS2, bool(np.isfinite(L.conn_start).any()),
+        bool(L.signalised), path_signal,
         L.path_segments, L.path_seg_start, L.seg_offset, L.path_first,
         L.path_length / (count - 1), count - 2, L.path_length, speed_envelope(L, limits_mps),
         *_sample_xy(L),

@@ -1,7 +1,8 @@
 """Numba kernel of the driver population's step loop (see `sim.generator.driving` for the rules).
 
 One call runs every step of one scene. Arrays are flat: A agents, P paths, S segments, N path
-samples, K lane-change options per agent. The kernel allocates nothing; the facade
+samples, K lane-change options per agent; path_signal [P, steps] is the light facing each path
+(0 go, 1 yellow, 2 red). The kernel allocates nothing; the facade
 (`driving.simulate`) allocates the work arrays. Its numpy twin is `tests/generator_twin.py`.
 """
 
@@ -118,13 +119,18 @@ def _may_enter(i, path, s, v, length, active, holding, need, dist, pos, conflict
 def _junction_control(t, path, s, v, hl, length, active, has_junction, passed, holding,
                       stop_count, arrival, stop_steps, gap_time, conn_start, conn_end,
                       stop_controlled, rank, conflict, first_seg, pos, commit_horizon_s,
-                      stop_speed, s0, need, dist, eligible, denied, order, gap_stop):
+                      stop_speed, s0, signal, path_signal, yellow_brake, need, dist, eligible,
+                      denied, order, gap_stop):
     A = s.shape[0]
     for i in range(A):
         p = path[i]
         if holding[i] and s[i] - hl[i] > conn_end[p] + 0.5:
             holding[i] = False
             passed[i] = True
+        # Yellow or red: give the reservation back if the stop line can still be held.
+        if signal and holding[i] and path_signal[p, t] != 0 and \
+                conn_start[p] - (s[i] + hl[i]) > v[i] * v[i] / (2 * yellow_brake) + 1.0:
+            holding[i] = False
     n_eligible = 0
     for i in range(A):
         p = path[i]
@@ -137,10 +143,11 @@ def _junction_control(t, path, s, v, hl, length, active, has_junction, passed, h
         if need[i] and stop_c and dist[i] < 3.0 and v[i] < stop_speed:
             stop_count[i] += 1
         commit = max(15.0, v[i] * commit_horizon_s)
+        red = signal and path_signal[p, t] != 0
         if stop_c:
             eligible[i] = need[i] and stop_count[i] >= stop_steps[i]
         else:
-            eligible[i] = need[i] and dist[i] < commit
+            eligible[i] = need[i] and dist[i] < commit and not red
         if eligible[i]:
             if arrival[i] == NO_ARRIVAL:
                 arrival[i] = t
@@ -163,7 +170,8 @@ def _junction_control(t, path, s, v, hl, length, active, has_junction, passed, h
         else:
             denied[i] = True
     for i in range(A):
-        waiting = need[i] and not holding[i] and (stop_controlled[path[i]] or denied[i])
+        red = signal and path_signal[path[i], t] != 0
+        waiting = need[i] and not holding[i] and (stop_controlled[path[i]] or denied[i] or red)
         # The obstacle sits min_gap past the line so that IDM stops the front 0.5 m before it.
         gap_stop[i] = dist[i] - 0.5 + s0[i] if waiting else np.inf
 
@@ -208,7 +216,7 @@ def _safe_change(a, target_y, path, xs, ys, v, hl, width, active, direction, cle
 
 @njit(cache=True)
 def run_traffic(steps, dt, max_brake, clearance, safe_brake, commit_horizon_s, stop_speed,
-                junction,
+                yellow_brake, junction, signal, path_signal,
                 # layout
                 path_segments, path_seg_start, seg_offset, first, spacing, last, length,
                 env2, sample_x, sample_y, direction, conn_start, conn_end, stop_controlled,
@@ -229,8 +237,8 @@ def run_traffic(steps, dt, max_brake, clearance, safe_brake, commit_horizon_s, s
             _junction_control(t, path, s, v, hl, agent_length, active, has_junction, passed,
                               holding, stop_count, arrival, stop_steps, gap_time, conn_start,
                               conn_end, stop_controlled, rank, conflict, first_seg, pos,
-                              commit_horizon_s, stop_speed, s0, need, dist, eligible, denied,
-                              order, gap_stop)
+                              commit_horizon_s, stop_speed, s0, signal, path_signal,
+                              yellow_brake, need, dist, eligible, denied, order, gap_stop)
         else:
             for i in range(A):
                 xs[i] = _interp(sample_x, first, spacing, last, length, path[i], s[i])

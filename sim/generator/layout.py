@@ -86,6 +86,9 @@ class Layout:
     road_subtype: np.ndarray
     road_classes: np.ndarray      # int [R, 2] limit classes for lanes (-1 for other features)
     blocks: list[tuple[np.ndarray, float]]
+    segment_road: np.ndarray      # int [NSEG] road polyline of a segment's lane, -1 if none
+    path_arm: np.ndarray          # int [P] arm a junction path comes from (-1 elsewhere)
+    signalised: bool = False      # traffic lights (by arm) instead of stop signs
     rejected_paths: list[int] = field(default_factory=list)
     setback_violations: int = 0
     envelopes: dict = field(default_factory=dict)   # cache: speed limits -> envelope, ...
@@ -135,10 +138,13 @@ class _Builder:
         self.paths: list[list[int]] = []
         self.lines: list[tuple[np.ndarray, int, int, tuple[int, int]]] = []
         self.blocks: list[tuple[np.ndarray, float]] = []
+        self.segment_road: list[int] = []
 
     def segment(self, seg: Segment, in_graph: bool = True) -> int:
         self.segments.append(seg)
+        self.segment_road.append(-1)
         if in_graph and seg.kind != SEG_SIDEWALK:
+            self.segment_road[-1] = len(self.lines)
             self.feature(seg.samples[:, :2], RoadType.LANE, LaneSubtype.SURFACE_STREET,
                          seg.limit_classes)
         return len(self.segments) - 1
@@ -197,7 +203,8 @@ class _Builder:
             road_polylines=[pts for pts, _, _, _ in self.lines], road_type=types,
             road_subtype=np.array([s for _, _, s, _ in self.lines], np.int8),
             road_classes=np.array([c for _, _, _, c in self.lines], np.int64).reshape(-1, 2),
-            blocks=self.blocks,
+            blocks=self.blocks, segment_road=np.array(self.segment_road, np.int64),
+            path_arm=np.full(P, -1, np.int64),
         )
 
 
@@ -231,6 +238,7 @@ class JunctionSpec:
     lanes_in / lanes_out: lanes toward / away from the centre on each arm.
     main: whether an arm belongs to the main road (priority); others stop.
     all_stop: every approach stops (all-way stop) regardless of `main`.
+    signal: traffic lights instead of stop signs (main arms and side arms take turns).
     """
 
     family: str
@@ -243,6 +251,7 @@ class JunctionSpec:
     corner_radius_m: float
     arm_length_m: float = 95.0
     extra_setback_m: float = 0.0
+    signal: bool = False
 
 
 @lru_cache(maxsize=256)
@@ -305,18 +314,20 @@ def _junction_layout(spec: JunctionSpec, extra_setback: float) -> Layout:
                 conn_seg = b.segment(Segment(SEG_CONNECTOR, conn,
                                              (road_class[a], road_class[c])))
                 b.path([approach[a, k], conn_seg, exits[c, j]])
-                stops = spec.all_stop or not spec.main[a]
+                stops = (spec.all_stop or not spec.main[a]) and not spec.signal
                 rank = 2 if stops else (1 if turn > np.pi / 6 else 0)
-                path_meta.append((stops, rank))
+                path_meta.append((stops, rank, a))
     _sidewalks(b, corners, spec, d, n, w_in, w_out, far)
     layout = b.pack(spec.family, (spec, extra_setback))
     road = layout.path_kind == KIND_ROAD
     layout.conn_start[road] = layout.path_seg_start[road, 1]
     layout.conn_end[road] = layout.path_seg_start[road, 2]
-    layout.stop_controlled[road] = [s for s, _ in path_meta]
-    layout.rank[road] = [r for _, r in path_meta]
+    layout.stop_controlled[road] = [s for s, _, _ in path_meta]
+    layout.rank[road] = [r for _, r, _ in path_meta]
+    layout.path_arm[road] = [a for _, _, a in path_meta]
+    layout.signalised = spec.signal
     for a in range(m):
-        if spec.all_stop or not spec.main[a]:
+        if (spec.all_stop or not spec.main[a]) and not spec.signal:
             b_pos = at(a, u_stop[a], w_in[a] + 1.0)
             layout.road_polylines.append(b_pos[None, :])
             layout.road_type = np.append(layout.road_type, np.int8(RoadType.STOP_SIGN))

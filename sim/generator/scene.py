@@ -30,6 +30,7 @@ from sim.scenario import (
     AgentType,
     RoadType,
     Scenario,
+    SignalState,
     last_valid_positions,
 )
 
@@ -42,6 +43,8 @@ STRAIGHT_LIMITS_MPH = (30, 35, 40)
 MAIN_LIMITS_MPH = (25, 30, 35)
 SIDE_LIMITS_MPH = (20, 25)
 WALK_LIMIT_MPS = 2.0
+YELLOW_S = 4.0
+ALL_RED_S = 1.5
 WORLD_OFFSET_M = 1000.0
 
 
@@ -73,9 +76,10 @@ def choose_layout(family: str, rng: np.random.Generator) -> tuple[Layout, np.nda
     if family == "four_way":
         n_side = int(rng.choice([1, 2])) if n_main == 2 else 1
         lanes = (n_main, n_side, n_main, n_side)
+        control = rng.choice(["two_way_stop", "all_way_stop", "signal"], p=[0.4, 0.25, 0.35])
         spec = JunctionSpec("four_way", (0.0, 90.0, 180.0, 270.0), lanes, lanes,
-                            (True, False, True, False), all_stop=bool(rng.random() < 0.35),
-                            lane_width_m=w, corner_radius_m=rc)
+                            (True, False, True, False), all_stop=control == "all_way_stop",
+                            lane_width_m=w, corner_radius_m=rc, signal=control == "signal")
     elif family == "t_junction":
         spec = JunctionSpec("t_junction", (0.0, 180.0, 270.0), (n_main, n_main, 1),
                             (n_main, n_main, 1), (True, True, False), all_stop=False,
@@ -272,7 +276,8 @@ def build_scene(family: str, seed: int, index: int, attempt: int, traffic_side: 
     _cap_agents(pop)
     drivers, col = pop.drivers()
     steps = BURN_IN_STEPS + STEPS_WOMD
-    s_hist, p_hist = simulate(layout, drivers, limits, steps)
+    signal = signal_plan(layout, rng, steps)
+    s_hist, p_hist = simulate(layout, drivers, limits, steps, signal)
     tracks = _tracks(layout, limits, s_hist, p_hist, rng, mirror=traffic_side == "left")
     keep = tracks["valid"].any(1)
     tracks, col = _subset(tracks, keep), {k: v[keep] for k, v in col.items()}
@@ -282,8 +287,29 @@ def build_scene(family: str, seed: int, index: int, attempt: int, traffic_side: 
     sdc = _choose_sdc(tracks, col, layout, rng)
     if sdc < 0:
         return None
-    scenario, lane_limits = _scenario(scenario_id, tracks, col, sdc, layout, limits, rng)
+    scenario, lane_limits = _scenario(scenario_id, tracks, col, sdc, layout, limits, rng,
+                                      signal[:, BURN_IN_STEPS:])
     return GeneratedScene(scenario, lane_limits, family, dropped)
+
+
+def signal_plan(layout: Layout, rng, steps: int) -> np.ndarray:
+    """The light facing each path [P, steps] (0 green, 1 yellow, 2 red): main-road arms and
+    side-road arms take turns, each green followed by yellow and an all-red interval; the
+    cycle starts at a random point. All green (0) on layouts without lights."""
+    plan = np.zeros((layout.num_paths, steps), np.int8)
+    if not layout.signalised:
+        return plan
+    green_main, green_side = rng.uniform(8.0, 14.0), rng.uniform(6.0, 12.0)
+    cycle = green_main + green_side + 2 * (YELLOW_S + ALL_RED_S)
+    tau = (np.arange(steps) * DT_S + rng.uniform(0.0, cycle)) % cycle
+    main = np.where(tau < green_main, 0, np.where(tau < green_main + YELLOW_S, 1, 2))
+    tb = tau - (green_main + YELLOW_S + ALL_RED_S)
+    side = np.where((tb >= 0) & (tb < green_side), 0,
+                    np.where((tb >= green_side) & (tb < green_side + YELLOW_S), 1, 2))
+    spec = layout.key[0]
+    for p in np.flatnonzero(layout.path_arm >= 0):
+        plan[p] = main if spec.main[layout.path_arm[p]] else side
+    return plan
 
 
 def _tracks(layout: Layout, limits, s_hist, p_hist, rng, mirror: bool) -> dict[str, np.ndarray]:
@@ -353,9 +379,10 @@ def _choose_sdc(tracks, col, layout: Layout, rng) -> int:
     return int(rng.choice(best))
 
 
-def _scenario(scenario_id, tracks, col, sdc, layout: Layout, limits, rng):
+def _scenario(scenario_id, tracks, col, sdc, layout: Layout, limits, rng, signal):
     A = len(col["agent_type"])
     theta, ox, oy, mirror = tracks["placement"]
+    tl_lane, tl_state, tl_stop = _lights(layout, signal, theta, np.array([ox, oy]), bool(mirror))
     pts = []
     for poly in layout.road_polylines:
         x, y, _ = _place(poly[:, 0], poly[:, 1], 0.0, theta, np.array([ox, oy]), bool(mirror))
@@ -377,14 +404,31 @@ def _scenario(scenario_id, tracks, col, sdc, layout: Layout, limits, rng):
         road_points=np.concatenate(pts).astype(np.float32), road_offsets=offsets,
         road_type=layout.road_type.astype(np.int8),
         road_subtype=layout.road_subtype.astype(np.int8),
-        road_id=road_id, tl_lane_id=np.zeros(0, np.int64),
-        tl_state=np.zeros((0, STEPS_WOMD), np.int8), tl_stop_point=np.zeros((0, 3), np.float32),
+        road_id=road_id, tl_lane_id=tl_lane, tl_state=tl_state, tl_stop_point=tl_stop,
     )
     lanes = np.flatnonzero(layout.road_type == RoadType.LANE)
     cls = layout.road_classes
     lane_limits = {int(road_id[r]): float(min(limits[cls[r, 0]], limits[cls[r, 1]]))
                    for r in lanes}
     return scenario, lane_limits
+
+
+_WOMD_SIGNAL = np.array([SignalState.GO, SignalState.CAUTION, SignalState.STOP], np.int8)
+
+
+def _lights(layout: Layout, signal: np.ndarray, theta: float, offset: np.ndarray, mirror: bool):
+    """Traffic-light fields: one controlled lane per junction connector (its road id = index + 1),
+    WOMD states per logged step, and the stop point (the connector's start) in the world."""
+    if not layout.signalised:
+        return np.zeros(0, np.int64), np.zeros((0, STEPS_WOMD), np.int8), np.zeros((0, 3),
+                                                                                   np.float32)
+    paths = np.flatnonzero(layout.path_arm >= 0)
+    lane = layout.segment_road[layout.path_segments[paths, 1]] + 1
+    sx = layout.interp(paths, layout.conn_start[paths], layout.sample_xyhk[:, 0])
+    sy = layout.interp(paths, layout.conn_start[paths], layout.sample_xyhk[:, 1])
+    x, y, _ = _place(sx, sy, 0.0, theta, offset, mirror)
+    stop = np.column_stack([x, y, np.zeros(len(x))]).astype(np.float32)
+    return lane.astype(np.int64), _WOMD_SIGNAL[signal[paths]], stop
 
 
 def _tracks_to_predict(tracks, col, sdc: int, rng) -> np.ndarray:

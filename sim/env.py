@@ -3,7 +3,8 @@
 Each agent has one role for the episode, fixed at reset:
   policy  driven by the caller's actions (self-play: every controlled agent; human-replay and
           idm: the SDC of each world)
-  expert  driven by closed-loop inverse dynamics toward its log (mode `expert`)
+  expert  driven by closed-loop inverse dynamics toward its log (mode `expert`); it leaves the
+          scene when its log ends
   log     put on its logged state each step (present only where the log is valid)
   idm     follows its own logged path with IDM longitudinal control (mode `idm`; an agent whose
           log starts later enters at its first logged state)
@@ -175,6 +176,7 @@ class VecEnv:
         n = w.num_agents
         self.done = np.zeros(n, np.bool_)
         self.done_step = np.full(n, -1, np.int64)
+        self._last_valid = t_max - 1 - np.argmax(w.log_valid[:, ::-1], axis=1)
         self.events = Events.zeros(n)
         self.radius = box_radius(w.box_length, w.box_width)
         self.offroad_check = np.isin(w.agent_type, s.events.offroad_types)
@@ -243,6 +245,7 @@ class VecEnv:
         self._set_policy_actions(actions)
         self._move()
         self.t += 1
+        self._end_expert_logs()
         t1 = time.perf_counter()
         was_done = self.done[self.policy_agents]
         self._events_now()
@@ -311,6 +314,16 @@ class VecEnv:
                      i.min_gap_m, i.headway_s, i.max_accel_mps2, i.comfort_decel_mps2,
                      i.exponent, i.max_decel_mps2, i.lookahead_m, i.lateral_margin_m,
                      self._idm_accel)
+
+    def _end_expert_logs(self) -> None:
+        # An expert agent whose log has ended has nothing left to follow: it leaves the scene.
+        if not len(self.expert_agents):
+            return
+        ended = self.expert_agents[self._last_valid[self.expert_agents] < self.start_step + self.t]
+        ended = ended[~self.done[ended]]
+        self.world.present[ended] = False
+        self.done[ended] = True
+        self.done_step[ended] = self.t
 
     def _events_now(self) -> None:
         compute_world_events(self.world, self.tracked, self.events, self.settings.events,

@@ -398,3 +398,16 @@ def test_custom_action_grid_and_bad_episode_length():
         VecEnv(_pool(1), SimSettings(episode_steps=0)).reset(0)
     with pytest.raises(SpicedError, match="axes"):
         VecEnv(_pool(1), SimSettings(grid=ActionGrid(low=(0.0,), high=(1.0,), bins=(3,))))
+
+
+def test_expert_leaves_when_its_log_ends():
+    short = straight_track(0.0, -2.0, 0.0, 8.0)
+    short.valid[30:] = False
+    full = straight_track(-30.0, 2.0, 0.0, 5.0)
+    goals = np.array([[1e3, 0.0], [1e3, 0.0]])
+    s = make_scenario([short, full], straight_road(), goals=goals)
+    env = VecEnv([s], SimSettings(mode="expert", expert_agents="all", record=True))
+    _run(env, lambda e: None)
+    r = env.rollout()
+    assert r.present[:30, 0].all() and not r.present[30:, 0].any() and r.done_step[0] == 30
+    assert r.present[:, 1].all() and env.t == 90

@@ -137,6 +137,8 @@ def _turn_of(layout: Layout, p: int) -> float:
 
 
 def populate_junction(layout: Layout, limits: np.ndarray, pop: _Population) -> None:
+    """Queues of vehicles (a few cyclists in the kerb lanes) on every approach, some vehicles
+    already leaving on the exit lanes, pedestrians on the sidewalks."""
     r = pop.rng
     env = np.sqrt(np.maximum(speed_envelope(layout, limits), 0.0))
     busy = r.uniform(0.4, 1.0)
@@ -210,6 +212,8 @@ def _add_pedestrians(layout: Layout, pop: _Population, count: int) -> None:
 
 
 def populate_straight(layout: Layout, limits: np.ndarray, pop: _Population) -> None:
+    """Spaced traffic in every lane (a few cyclists in the kerb lanes); half the vehicles want a
+    lane change, all on a dropped lane must merge; pedestrians on the sidewalks."""
     r = pop.rng
     env = np.sqrt(np.maximum(speed_envelope(layout, limits), 0.0))
     lane_paths = sorted(layout.lane_changes)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import resource
 import statistics
 import time
@@ -39,10 +40,11 @@ def bench_sim(store_path: str | Path, agents: int = 1024, steps: int = 90, repea
     rng = np.random.default_rng(seed)
     bins = np.asarray(env.grid.bins)
     _run(env, rng, bins, seed=seed + 1000, steps=5)
-    rates, splits, worlds, total = [], [], [], 0
+    rates, cpu_rates, splits, worlds, total = [], [], [], [], 0
     for r in range(repeats):
-        count, elapsed = _run(env, rng, bins, seed=seed + r, steps=steps)
+        count, elapsed, cpu = _run(env, rng, bins, seed=seed + r, steps=steps)
         rates.append(count / elapsed)
+        cpu_rates.append(count / cpu)
         t = env.times
         spent = t.dynamics_s + t.events_s + t.observations_s
         splits.append((t.dynamics_s / spent, t.events_s / spent, t.observations_s / spent))
@@ -55,6 +57,10 @@ def bench_sim(store_path: str | Path, agents: int = 1024, steps: int = 90, repea
         "scene_agents_total": int(total), "steps": steps, "repeats": repeats,
         "obs_dim": env.obs_dim, "threads": _threads(),
         "agent_steps_per_s": statistics.median(rates), "agent_steps_per_s_all": rates,
+        # Per second of process CPU time summed over threads: the work itself, less sensitive
+        # than wall time to other processes competing for the cores.
+        "agent_steps_per_cpu_s": statistics.median(cpu_rates),
+        "load_average_1min": os.getloadavg()[0],
         "time_split": {"dynamics": split_median[0], "events": split_median[1],
                        "observations": split_median[2]},
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
@@ -63,19 +69,20 @@ def bench_sim(store_path: str | Path, agents: int = 1024, steps: int = 90, repea
 
 
 def _run(env, rng: np.random.Generator, bins: np.ndarray, seed: int, steps: int
-         ) -> tuple[int, float]:
+         ) -> tuple[int, float, float]:
     env.reset(seed)
     k = env.num_policy_agents
     actions = np.empty((k, len(bins)), np.int64)
-    count, elapsed = 0, 0.0
+    count, elapsed, cpu = 0, 0.0, 0.0
     for _ in range(steps):
         for d, n in enumerate(bins):
             actions[:, d] = rng.integers(0, n, k)
         # Only agents still running count as stepped (done agents cost nothing).
         count += int((~env.done[env.policy_agents]).sum())
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         _, _, _, _, info = env.step(actions)
         elapsed += time.perf_counter() - start
+        cpu += time.process_time() - start_cpu
         if info["episode_done"]:
             break
-    return count, elapsed
+    return count, elapsed, cpu

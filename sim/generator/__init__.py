@@ -3,12 +3,12 @@
 Scene families (`FAMILIES`): a straight multi-lane two-way road with lane changes and sometimes a
 lane drop that forces merges, a 4-way junction (two-way stop, all-way stop or traffic lights)
 and a T-junction (stop sign on the stem). Roads carry lanes, road lines and road edges (curbs
-with rounded corners); junctions also crosswalks, and stop signs or light states per lane. Traffic comes from a rule-based "human"
-driver population (see `sim.generator.driving`): vehicles, cyclists and pedestrians whose logged
-tracks never overlap, stay off the curbs, keep |acceleration| <= 4 m/s^2 and speeds within the
-lane limit + 10 %. Scenes have the WOMD shape: 91 steps at 10 Hz, current time index 10, one
-vehicle marked as the SDC. Scene i of a seed is the same whatever n is. Scenario ids read
-`gen-<family>[-left]-s<seed>-<i:06d>`.
+with rounded corners); junctions also crosswalks, and stop signs or light states per lane.
+Traffic comes from a rule-based "human" driver population (see `sim.generator.driving`):
+vehicles, cyclists and pedestrians whose logged tracks never overlap, stay off the curbs, keep
+|acceleration| <= 4 m/s^2 and speeds within the lane limit + 10 %. Scenes have the WOMD shape:
+91 steps at 10 Hz, current time index 10, one vehicle marked as the SDC. Scene i of a seed is
+the same whatever n is. Scenario ids read `gen-<family>[-left]-s<seed>-<i:06d>`.
 
 Per-lane speed limits are not part of the scenario format: `generate_scene` returns them beside
 the scenario (`GeneratedScene.lane_speed_limit_mps`, by lane road id).

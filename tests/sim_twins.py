@@ -329,3 +329,18 @@ def idm_step_np(env, dt_s=0.1):
         if not p["wall"][k] and (n < 2 or s_along[k] >= ps[-1]):
             present[i] = False
     return x, y, speed, present, s_along
+
+
+def rewards_np(collided, offroad, goal, weights, goal_done, goal_remove, collision_code,
+               offroad_code, done, present):
+    """Sparse reward and done rules, vectorised; returns (reward, done, present, frozen)."""
+    w_goal, w_col, w_off = weights
+    active = ~done
+    reward = np.where(active, w_goal * goal + w_col * collided + w_off * offroad, 0.0)
+    finish_goal = active & goal & goal_done
+    finish_col = active & collided & (collision_code > 0)
+    finish_off = active & offroad & (offroad_code > 0)
+    new_done = done | finish_goal | finish_col | finish_off
+    leave = (finish_goal & goal_remove) | (finish_col & (collision_code == 2)) | \
+        (finish_off & (offroad_code == 2))
+    return reward, new_done, present & ~leave, new_done & ~done

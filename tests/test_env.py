@@ -117,6 +117,7 @@ def test_log_replay_follows_the_log_and_reports_events():
     r = env.rollout()
     assert r.steps == 90
     np.testing.assert_allclose(r.x[r.log_valid], r.log_x[r.log_valid])
+    np.testing.assert_array_equal(r.present, r.log_valid)
     m = episode_metrics(r)
     assert (m["collision"][0][m["collision"][1]] == 0).all()
     assert np.isclose(pooled(m, np.ones(len(r.controlled), bool))["ade"], 0.0)

@@ -205,3 +205,26 @@ def test_goal_done_false_keeps_the_agent_running():
     reward, done, present, _ = _rewards(EV, EventSettings(goal_done=False))
     assert reward.tolist() == [-1.0, -1.0, 1.0, -2.0]
     assert not done.any() and present.all()
+
+
+def test_rewards_match_the_twin_on_random_cases():
+    from tests.sim_twins import rewards_np
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        n = 40
+        flags = [rng.random(n) < 0.3 for _ in range(3)]
+        weights = [rng.normal(size=n) for _ in range(3)]
+        done0 = rng.random(n) < 0.2
+        goal_done, goal_remove = bool(rng.integers(2)), bool(rng.integers(2))
+        codes = int(rng.integers(3)), int(rng.integers(3))
+        done, present = done0.copy(), np.ones(n, bool)
+        vx, vy, speed, reward = np.ones(n), np.ones(n), np.ones(n), np.zeros(n)
+        apply_rewards(np.arange(n, dtype=np.int64), *flags, *weights, goal_done, goal_remove,
+                      *codes, done, present, vx, vy, speed, reward)
+        want = rewards_np(*flags, weights, goal_done, goal_remove, *codes, done0,
+                          np.ones(n, bool))
+        np.testing.assert_allclose(reward, want[0])
+        np.testing.assert_array_equal(done, want[1])
+        np.testing.assert_array_equal(present, want[2])
+        np.testing.assert_array_equal(speed == 0, want[3])

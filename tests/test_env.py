@@ -268,6 +268,8 @@ def test_log_replay_on_real_data_has_few_vehicle_collisions():
     env = VecEnv(scenarios, SimSettings(mode="log-replay", record=True))
     _run(env, lambda e: None)
     r = env.rollout()
+    np.testing.assert_array_equal(r.present, r.log_valid)  # tracks come and go with the log
+    assert not r.log_valid.all()
     m = pooled(episode_metrics(r), r.agent_type == AgentType.VEHICLE)
     assert m["ade"] == 0.0 and m["collision"] < 0.2
 

@@ -382,3 +382,16 @@ def test_same_scenes_in_a_fresh_process():
                          timeout=300, env={**os.environ, "PYTHONHASHSEED": "123"})
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == _digest(generate_scenarios(4, seed=13))
+
+
+def test_generator_drops_red_light_runners_by_its_own_check():
+    from sim.generator.plausibility import red_light_runners
+
+    s = np.array([[8.0, 9.0, 10.0, 11.0], [1.0, 2.0, 3.0, 4.0]])  # agent 0 reaches s=12 front
+    paths = np.zeros((2, 4), np.int64)
+    line = np.array([11.5])
+    red_late = np.array([[0, 0, 0, 2]], np.int8)
+    red_early = np.array([[2, 2, 0, 0]], np.int8)
+    half = np.array([1.0, 1.0])
+    assert red_light_runners(s, paths, line, red_late, half).tolist() == [True, False]
+    assert red_light_runners(s, paths, line, red_early, half).tolist() == [False, False]

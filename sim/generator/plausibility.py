@@ -60,6 +60,17 @@ def speed_violators(x, y, valid, limit_mps, dt_s: float) -> np.ndarray:
     return ((speed > SPEED_TOLERANCE * limit - 0.05) & ok).any(1)
 
 
+def red_light_runners(s_hist, p_hist, conn_start, signal, half_length) -> np.ndarray:
+    """Bool [A]: the front (s + half length, m) passes the stop line (connector start) of the
+    agent's path during a step that ends on red. s_hist, p_hist [A, T] logged arc length and
+    path; conn_start [P] (nan where no junction); signal [P, T] 2 = red."""
+    line = conn_start[p_hist]
+    front = s_hist + half_length[:, None]
+    red = np.take_along_axis(signal, p_hist, axis=0) == 2
+    crossed = (front[:, :-1] < line[:, 1:]) & (front[:, 1:] >= line[:, 1:])
+    return (crossed & red[:, 1:]).any(1)
+
+
 def agents_to_drop(pairs: list[tuple[int, int]], keep_first: set[int] = frozenset()) -> set[int]:
     """A small set of agents whose removal leaves no overlapping pair: greedily the agent in
     most pairs (agents in `keep_first` last)."""

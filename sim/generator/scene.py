@@ -283,7 +283,10 @@ def build_scene(family: str, seed: int, index: int, attempt: int, traffic_side: 
     signal = signal_plan(layout, rng, steps)
     s_hist, p_hist = simulate(layout, drivers, limits, steps, signal)
     tracks = _tracks(layout, limits, s_hist, p_hist, rng, mirror=traffic_side == "left")
-    keep = tracks["valid"].any(1)
+    log = slice(BURN_IN_STEPS - 1, None)
+    runners = check.red_light_runners(s_hist[:, log], p_hist[:, log], layout.conn_start,
+                                      signal[:, log], drivers.length / 2)
+    keep = tracks["valid"].any(1) & ~runners
     tracks, col = _subset(tracks, keep), {k: v[keep] for k, v in col.items()}
     tracks, col, dropped = _drop_violators(tracks, col)
     if len(col["agent_type"]) < 2:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 from numba import njit, prange
@@ -84,6 +84,12 @@ class DynamicsSettings:
         default=0.7, metadata={"description": "constraint (2): |dy| <= |dx| tan(max_slip_rad)"})
     max_speed_mps: float = field(
         default=40.0, metadata={"description": "bicycle model: speed clipped to +-this, m/s"})
+
+    def __post_init__(self) -> None:
+        if self.model not in get_args(DynamicsModel):
+            raise SpicedError(f"dynamics model must be one of {', '.join(get_args(DynamicsModel))}")
+        if not (self.dt_s > 0 and self.max_accel_mps2 > 0 and self.max_speed_mps > 0):
+            raise SpicedError("dt_s, max_accel_mps2 and max_speed_mps must be > 0")
 
 
 def wrap_angle(a):

@@ -21,7 +21,7 @@ import dataclasses
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -43,6 +43,10 @@ from sim.scenario import Scenario
 from sim.world import World, WorldSettings, build_world, choose_scenarios, controlled_candidates
 
 Mode = Literal["self-play", "human-replay", "idm", "log-replay", "expert"]
+ActionKind = Literal["discrete", "continuous"]
+ExpertAgents = Literal["sdc", "vehicles", "all"]
+_CHOICES = {"mode": Mode, "expert_actions": ActionKind, "expert_agents": ExpertAgents,
+            "action_space": ActionKind}
 ROLE_POLICY, ROLE_EXPERT, ROLE_LOG, ROLE_IDM = 1, 2, 3, 4
 _CONTROL_OF_MODE = {"self-play": "all", "human-replay": "sdc", "idm": "sdc", "log-replay": "none"}
 
@@ -52,11 +56,11 @@ class SimSettings:
     """Everything that defines an environment; `world.control` is set by the mode."""
 
     mode: Mode = field(default="self-play", metadata={"description": "who drives whom"})
-    expert_actions: Literal["discrete", "continuous"] = field(
+    expert_actions: ActionKind = field(
         default="discrete", metadata={"description": "expert mode: snap to the grid or not"})
-    expert_agents: Literal["sdc", "vehicles", "all"] = field(
+    expert_agents: ExpertAgents = field(
         default="sdc", metadata={"description": "expert mode: which agents the expert drives"})
-    action_space: Literal["discrete", "continuous"] = field(
+    action_space: ActionKind = field(
         default="discrete", metadata={"description": "policy actions: bin indices [K, D] or "
                                       "values [K, D]"})
     target_agents: int | None = field(
@@ -84,6 +88,17 @@ class SimSettings:
                                   metadata={"description": "reward weights and done rules"})
     idm: IdmSettings = field(default_factory=IdmSettings,
                              metadata={"description": "IDM co-player parameters"})
+
+    def __post_init__(self) -> None:
+        for name, kind in _CHOICES.items():
+            choices = get_args(kind)
+            if getattr(self, name) not in choices:
+                raise SpicedError(f"{name} must be one of {', '.join(choices)}, "
+                                  f"got {getattr(self, name)!r}")
+        if self.target_agents is not None and self.target_agents < 1:
+            raise SpicedError(f"target_agents must be >= 1, got {self.target_agents}")
+        if self.road_cache_scenarios < 0:
+            raise SpicedError("road_cache_scenarios must be >= 0")
 
     def resolved_world(self) -> WorldSettings:
         control = self.expert_agents if self.mode == "expert" else _CONTROL_OF_MODE[self.mode]

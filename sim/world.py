@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -69,6 +69,8 @@ class WorldSettings:
         default=10.0, metadata={"description": "longest observed road segment, m"})
 
     def __post_init__(self) -> None:
+        if self.control not in get_args(ControlChoice):
+            raise SpicedError(f"control must be one of {', '.join(get_args(ControlChoice))}")
         if self.init_step < 0 or self.max_controlled_per_world < 0:
             raise SpicedError("world settings: init_step and max_controlled_per_world must be >= 0")
         if not (self.box_scale > 0 and self.cell_m > 0 and self.road_max_segment_m > 0):

@@ -13,6 +13,7 @@ from sim.errors import SpicedError
 from sim.events import EventSettings
 from sim.metrics import episode_metrics, pooled
 from sim.scenario import AgentType
+from sim.world import WorldSettings
 from tests.sim_fixtures import make_scenario, straight_road, straight_track, traffic_scene
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
@@ -212,8 +213,20 @@ def test_idm_free_road_keeps_pace():
 
 
 def test_bad_settings_are_refused():
+    from sim.dynamics import DynamicsSettings as Dyn
+
     with pytest.raises(SpicedError, match="empty"):
         VecEnv([], SimSettings())
+    with pytest.raises(SpicedError, match="mode must be one of"):
+        SimSettings(mode="selfplay")
+    with pytest.raises(SpicedError, match="expert_agents"):
+        SimSettings(expert_agents="cars")
+    with pytest.raises(SpicedError, match="target_agents"):
+        SimSettings(target_agents=0)
+    with pytest.raises(SpicedError, match="dynamics model"):
+        Dyn(model="unicycle")
+    with pytest.raises(SpicedError, match="control"):
+        WorldSettings(control="some")
     with pytest.raises(SpicedError, match="delta_local"):
         from sim.dynamics import DynamicsSettings
 

@@ -38,7 +38,7 @@ from sim.errors import SpicedError
 from sim.events import BEHAVIOUR_CODE, Events, EventSettings, apply_rewards, box_radius
 from sim.events import world_events as compute_world_events
 from sim.metrics import Rollout, episode_metrics
-from sim.observe import OBS_DIM, Observer
+from sim.observe import OBS_DIM, Observer, prefer_workqueue_threads
 from sim.scenario import Scenario
 from sim.world import World, WorldSettings, build_world, choose_scenarios, controlled_candidates
 
@@ -119,21 +119,6 @@ class StepTimes:
     dynamics_s: float = 0.0
     events_s: float = 0.0
     observations_s: float = 0.0
-
-
-def prefer_workqueue_threads() -> None:
-    """Use numba's workqueue threading layer unless the user chose one (NUMBA_THREADING_LAYER).
-
-    On a small shared CPU the OpenMP layer's spinning threads stall when another process holds
-    a core (kernels ran 5x slower with 2 threads than with 1 in our measurements); workqueue
-    degrades gracefully. Only effective before the first parallel kernel of the process runs.
-    """
-    import os
-
-    import numba
-
-    if "NUMBA_THREADING_LAYER" not in os.environ:
-        numba.config.THREADING_LAYER = "workqueue"
 
 
 class VecEnv:

@@ -234,10 +234,26 @@ def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, 
                     col_start, col_items)
 
 
+def prefer_workqueue_threads() -> None:
+    """Use numba's workqueue threading layer unless the user chose one (NUMBA_THREADING_LAYER).
+
+    On a small shared CPU the OpenMP layer's spinning threads stall when another process holds
+    a core (kernels ran 5x slower with 2 threads than with 1 in our measurements); workqueue
+    degrades gracefully. Only effective before the first parallel kernel of the process runs.
+    """
+    import os
+
+    import numba
+
+    if "NUMBA_THREADING_LAYER" not in os.environ:
+        numba.config.THREADING_LAYER = "workqueue"
+
+
 class Observer:
     """Preallocated buffers and the call into `observe` for a fixed set of observed agents."""
 
     def __init__(self, agents: np.ndarray):
+        prefer_workqueue_threads()
         self.agents = np.ascontiguousarray(agents, np.int64)
         k = len(self.agents)
         self.buffer = np.zeros((k, OBS_DIM), np.float32)

@@ -65,10 +65,47 @@ def stream_mlp(in_dim: int, width: int) -> nn.Sequential:
 
 
 def masked_max(features: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-    """Max over rows [B, N, W] where `present` [B, N]; zeros when no row is present."""
+    """Max over rows [B, N, W] where `present` [B, N]; zeros when no row is present.
+
+    The dense reference of `pooled_encoding` (which only encodes the present rows).
+    """
     filled = features.masked_fill(~present[..., None], float("-inf"))
     pooled = filled.max(dim=1).values
     return torch.where(torch.isfinite(pooled), pooled, torch.zeros_like(pooled))
+
+
+def run_stream(mlp: nn.Sequential, rows: torch.Tensor) -> torch.Tensor:
+    """`mlp(rows)` for [P, F] rows with the ReLU in place (one full-size buffer fewer)."""
+    first, norm, _, last = mlp
+    h = nn.functional.linear(rows, first.weight, first.bias)
+    h = nn.functional.layer_norm(h, norm.normalized_shape, norm.weight, norm.bias, norm.eps)
+    return nn.functional.linear(h.relu_(), last.weight, last.bias)
+
+
+def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, present: torch.Tensor,
+                    batch: int, prepare=None) -> torch.Tensor:
+    """Max-pooled encoding [B, W] of B groups of N rows (`rows` [B * N, F], `present` [B * N]).
+
+    Equal to `masked_max(mlp(rows).view(B, N, W), present.view(B, N))`, but only the present
+    rows go through the MLP (about a third of the partner rows and 85-90% of the road rows in
+    self-play), and the max is a segment max over those rows (they are in group order, so
+    each group's rows are contiguous). `prepare` maps the gathered raw rows to the MLP's input.
+    """
+    index = present.nonzero().squeeze(1)
+    picked = rows.index_select(0, index)
+    h = run_stream(mlp, prepare(picked) if prepare is not None else picked)
+    counts = torch.bincount(torch.div(index, present.shape[0] // batch, rounding_mode="floor"),
+                            minlength=batch)
+    pooled = torch.segment_reduce(h, "max", lengths=counts, unsafe=True)
+    return torch.where((counts > 0)[:, None], pooled, torch.zeros((), dtype=h.dtype,
+                                                                  device=h.device))
+
+
+def road_features(roads: torch.Tensor) -> torch.Tensor:
+    """Raw road rows [P, F_r] -> [P, F_r - 1 + ROAD_CLASSES]: the class as a one-hot."""
+    road_class = roads[:, -1].round().long().clamp(0, ROAD_CLASSES - 1)
+    return torch.cat([roads[:, :-1],
+                      nn.functional.one_hot(road_class, ROAD_CLASSES).to(roads.dtype)], -1)
 
 
 class Encoders(nn.Module):
@@ -83,16 +120,17 @@ class Encoders(nn.Module):
         self.out_dim = 3 * width
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        ego, partners, roads = self.slices.split(obs)
-        partner_present = partners.abs().sum(dim=-1) > 0
-        road_present = roads.abs().sum(dim=-1) > 0
-        road_class = roads[..., -1].round().long().clamp(0, ROAD_CLASSES - 1)
-        road_in = torch.cat([roads[..., :-1],
-                             nn.functional.one_hot(road_class, ROAD_CLASSES).to(roads.dtype)], -1)
+        s, batch = self.slices, obs.shape[0]
+        # [B * N, F] row tables (one small copy each: the slices are strided in `obs`).
+        partners = obs[:, s.partners_start : s.roads_start].reshape(-1, s.partner_dim)
+        roads = obs[:, s.roads_start : s.obs_dim].reshape(-1, s.road_dim)
+        # A padded row is all zeros; every real row has a non-zero size or offset.
+        partner_present = partners.abs().amax(dim=1) > 0
+        road_present = roads.abs().amax(dim=1) > 0
         return torch.cat([
-            self.ego(ego),
-            masked_max(self.partner(partners), partner_present),
-            masked_max(self.road(road_in), road_present),
+            run_stream(self.ego, obs[:, : s.ego_dim]),
+            pooled_encoding(self.partner, partners, partner_present, batch),
+            pooled_encoding(self.road, roads, road_present, batch, prepare=road_features),
         ], dim=-1)
 
 
@@ -125,8 +163,10 @@ class RLNetworkPreset:
 RL_PRESETS = {
     # DESIGN section 6: encoders 64, shared 3x64 -> 256 -> 256, LSTM 256.
     "paper": RLNetworkPreset(encoder_width=64, shared=256, lstm=256),
-    # CPU preset: same encoders, shared trunk and LSTM shrunk to 128 (about 4x fewer LSTM FLOPs).
-    "cpu": RLNetworkPreset(encoder_width=64, shared=128, lstm=128),
+    # CPU preset: encoders at width 32 (the road encoder runs on up to 128 rows per agent and
+    # is most of the network's FLOPs; width 32 cuts them ~3.4x), shared trunk 3x32 -> 128 ->
+    # 128 and LSTM 128 (about 4x fewer LSTM FLOPs).
+    "cpu": RLNetworkPreset(encoder_width=32, shared=128, lstm=128),
 }
 
 
@@ -153,11 +193,24 @@ class RecurrentActorCritic(nn.Module):
         zeros = torch.zeros(n, self.lstm_size, device=device)
         return zeros, zeros.clone()
 
+    def heads(self, h: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """LSTM output [B, lstm] -> logits per head [B, K_h], value [B].
+
+        One matmul for every actor head and the critic (their weights concatenated); the
+        parameters stay separate modules so checkpoints keep their keys.
+        """
+        weight = torch.cat([head.weight for head in self.actor] + [self.critic.weight])
+        bias = torch.cat([head.bias for head in self.actor] + [self.critic.bias])
+        out = nn.functional.linear(h, weight, bias)
+        *logits, value = out.split([head.out_features for head in self.actor] + [1], dim=-1)
+        return logits, value.squeeze(-1)
+
     def step(self, obs: torch.Tensor, state, episode_start: torch.Tensor):
         """One step for N agents: obs [N, D] -> (logits per head [N, K_h], value [N], state)."""
         keep = (1.0 - episode_start)[:, None]
         h, c = self.lstm(self.shared(self.encoders(obs)), (state[0] * keep, state[1] * keep))
-        return [head(h) for head in self.actor], self.critic(h).squeeze(-1), (h, c)
+        logits, value = self.heads(h)
+        return logits, value, (h, c)
 
     def unroll(self, obs: torch.Tensor, state, episode_starts: torch.Tensor):
         """A sequence: obs [T, N, D], starts [T, N] -> logits [T, N, K_h] per head, values [T, N].
@@ -168,14 +221,14 @@ class RecurrentActorCritic(nn.Module):
         steps, n = obs.shape[:2]
         x = self.shared(self.encoders(obs.reshape(steps * n, -1))).reshape(steps, n, -1)
         h, c = state
+        keep = (1.0 - episode_starts)[..., None]
         outputs = []
         for t in range(steps):
-            keep = (1.0 - episode_starts[t])[:, None]
-            h, c = self.lstm(x[t], (h * keep, c * keep))
+            h, c = self.lstm(x[t], (h * keep[t], c * keep[t]))
             outputs.append(h)
-        hs = torch.stack(outputs).reshape(steps * n, -1)
-        logits = [head(hs).reshape(steps, n, -1) for head in self.actor]
-        return logits, self.critic(hs).reshape(steps, n), (h, c)
+        logits, values = self.heads(torch.stack(outputs).reshape(steps * n, -1))
+        return ([head.reshape(steps, n, -1) for head in logits], values.reshape(steps, n),
+                (h, c))
 
 
 def parameter_count(module: nn.Module) -> int:

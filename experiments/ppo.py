@@ -164,35 +164,49 @@ class Timer:
         return now
 
 
-@torch.no_grad()
+def as_float_tensor(array: np.ndarray, out: torch.Tensor) -> None:
+    """Copy an env array (bool or float, [N] or [N, D]) into a preallocated tensor row."""
+    out.copy_(torch.from_numpy(np.asarray(array)))
+
+
+@torch.inference_mode()
 def collect_rollout(env: RolloutEnv, state: TrainerState, buf: Rollout,
                     generator: torch.Generator, timer: Timer) -> None:
-    """Fill `buf` with `horizon` steps; carry LSTM state and the next observation in `state`."""
-    device = buf.obs.device
-    for t in range(buf.obs.shape[0]):
+    """Fill `buf` with `horizon` steps; carry LSTM state and the next observation in `state`.
+
+    The network reads each step's observation from its buffer row (`buf.obs[t]`) and the env's
+    next observation is copied straight into the following row, so each observation is copied
+    once (the env reuses its own output buffers, so a copy is needed).
+    """
+    horizon = buf.obs.shape[0]
+    buf.obs[0].copy_(state.next_obs)
+    buf.starts[0].copy_(state.next_start)
+    h, c = state.lstm_state
+    for t in range(horizon):
         start = time.perf_counter()
-        buf.obs[t] = state.next_obs
-        buf.starts[t] = state.next_start
-        logits, value, state.lstm_state = state.policy.step(state.next_obs, state.lstm_state,
-                                                            state.next_start)
+        logits, value, (h, c) = state.policy.step(buf.obs[t], (h, c), buf.starts[t])
         actions = sample_actions(logits, generator)
-        buf.actions[t], buf.values[t] = actions, value
+        buf.actions[t] = actions
+        buf.values[t] = value
         buf.logp[t] = log_prob(logits, actions)
+        actions_np = actions.cpu().numpy()
         start = timer.add("rollout_forward_s", start)
-        obs, reward, terminated, truncated, info = env.step(actions.cpu().numpy())
+        obs, reward, terminated, truncated, info = env.step(actions_np)
         start = timer.add("env_s", start)
         active = np.asarray(info["active"], bool)
         ended = np.asarray(terminated, bool) | np.asarray(truncated, bool)
-        buf.rewards[t] = torch.as_tensor(reward, dtype=torch.float32, device=device)
-        buf.dones[t] = torch.as_tensor(ended, dtype=torch.float32, device=device)
-        buf.active[t] = torch.as_tensor(active, dtype=torch.float32, device=device)
-        state.next_obs = torch.as_tensor(obs, dtype=torch.float32, device=device)
-        state.next_start = torch.as_tensor(info["episode_start"], dtype=torch.float32,
-                                           device=device)
+        last = t + 1 == horizon
+        as_float_tensor(obs, state.next_obs if last else buf.obs[t + 1])
+        as_float_tensor(info["episode_start"], state.next_start if last else buf.starts[t + 1])
+        as_float_tensor(reward, buf.rewards[t])
+        as_float_tensor(ended, buf.dones[t])
+        as_float_tensor(active, buf.active[t])
         if state.tally is not None:
             state.tally.record(info, ended, active)
         state.global_step += int(active.sum())
-        timer.add("rollout_forward_s", start)
+        timer.add("rollout_other_s", start)
+    state.lstm_state[0].copy_(h)
+    state.lstm_state[1].copy_(c)
 
 
 @torch.no_grad()
@@ -287,6 +301,8 @@ def train_ppo(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bins: Se
     """Train; checkpoint to `run_dir` every `spec.checkpoint_every` updates and at the end."""
     logger = logger or NoOpLogger()
     device = torch.device(resolve_device(spec.device))
+    if spec.torch_threads is not None:
+        torch.set_num_threads(spec.torch_threads)
     torch.manual_seed(spec.seed)
     generator = torch.Generator(device=device).manual_seed(spec.seed)
     if spec.kl_coef > 0 and anchor is None:
@@ -320,7 +336,8 @@ def _initial_state(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bin
     policy = RecurrentActorCritic(slices, action_bins, spec.network).to(device)
     optimiser = torch.optim.Adam(policy.parameters(), lr=spec.learning_rate,
                                  betas=spec.adam_betas, eps=spec.adam_eps)
-    obs = torch.as_tensor(env.reset(spec.seed), dtype=torch.float32, device=device)
+    # A copy: the env reuses its output buffer, and the rollout writes into `next_obs`.
+    obs = torch.tensor(np.asarray(env.reset(spec.seed)), dtype=torch.float32, device=device)
     return TrainerState(policy=policy, optimiser=optimiser, next_obs=obs,
                         next_start=torch.ones(env.num_agents, device=device),
                         lstm_state=policy.initial_state(env.num_agents, device),

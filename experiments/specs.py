@@ -92,6 +92,10 @@ class PPOSpec(FrozenSpec):
     checkpoint_every: int = Field(50, ge=1, description="Updates between checkpoints.")
     seed: int = Field(0, description="Seed of initialisation, scenario sampling and actions.")
     device: Device = Field("auto", description="auto = CUDA when present, else CPU.")
+    torch_threads: int | None = Field(
+        None, ge=1, description="CPU threads for torch (None: torch's default, one per core). "
+                                "On a CPU shared with other jobs 1 can beat 2: idle threads "
+                                "of a busy core stall every matmul.")
 
     @property
     def batch_size(self) -> int:
@@ -100,10 +104,13 @@ class PPOSpec(FrozenSpec):
 
 
 PPO_PRESETS: dict[str, dict] = {
-    "cpu": {"network": "cpu", "num_agents": 512, "horizon": 32, "minibatch_size": 4096},
+    # One torch thread: on this 2-core CPU shared with other jobs two threads ran the network
+    # 2-5x slower than one (see `spiced bench train`); pass torch_threads=2 on an idle machine.
+    "cpu": {"network": "cpu", "num_agents": 512, "horizon": 32, "minibatch_size": 4096,
+            "torch_threads": 1},
     # The paper's batch of 524,288 transitions at horizon 32 means 16,384 agents per update.
     "paper": {"network": "paper", "total_steps": 20_000_000_000, "num_agents": 16384,
-              "horizon": 32, "minibatch_size": 32768},
+              "horizon": 32, "minibatch_size": 32768, "torch_threads": 1},
 }
 
 

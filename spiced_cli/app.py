@@ -40,6 +40,7 @@ def _register_commands() -> None:
         bench,
         bench_import,
         bench_realism,
+        bench_train,
         data,
         data_import,
         demos_cmd,

@@ -1,0 +1,44 @@
+"""`spiced bench train`: PPO steps/s end to end, the network's own limit and the time split."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from spiced_cli.app import bench_app
+from spiced_cli.options import JsonFlag, print_json, require_exists
+
+
+@bench_app.command("train")
+def bench_train_command(
+    store: Annotated[Path, typer.Argument(help="Scenario store (its training split is used).")],
+    preset: Annotated[str, typer.Option("--preset", help="cpu or paper.")] = "cpu",
+    agents: Annotated[int, typer.Option("--agents", min=1,
+                                        help="Controlled agents per step.")] = 1024,
+    repeats: Annotated[int, typer.Option("--repeats", min=1,
+                                         help="Timed PPO updates (medians).")] = 3,
+    minibatch: Annotated[int, typer.Option("--minibatch", min=1,
+                                           help="Transitions per minibatch.")] = 4096,
+    threads: Annotated[int | None, typer.Option(
+        "--threads", min=1, help="Torch CPU threads (default: the preset's).")] = None,
+    json_output: JsonFlag = False,
+) -> None:
+    """Self-play PPO throughput (agent steps/s) and steps/s of the network alone."""
+    from experiments.bench_train import bench_train
+    from experiments.specs import PPO_PRESETS, SpecError
+
+    require_exists(store, "store")
+    if preset not in PPO_PRESETS:
+        raise SpecError(f"unknown PPO preset {preset!r}; choose one of {', '.join(PPO_PRESETS)}")
+    result = bench_train(store, preset=preset, agents=agents, repeats=repeats,
+                         minibatch=minibatch, threads=threads)
+    if json_output:
+        print_json(result)
+        return
+    split = "  ".join(f"{k.removesuffix('_s')} {v:.0%}" for k, v in result["time_share"].items())
+    print(f"train ({preset}, {result['params']:,} params, {agents} agents, "
+          f"{result['torch_threads']} thread(s)): {result['steps_per_s']:,.0f} steps/s; network "
+          f"alone {result['net_limit_steps_per_s']:,.0f} steps/s "
+          f"(ratio {result['ratio_to_net_limit']:.2f}); time: {split}")

@@ -120,6 +120,12 @@ class _Sim:
         pos_r = off[self.path[:, None], seg_r[None, :]] + u_r[None, :]
         pos_c = off[self.path[:, None], seg_c[None, :]] + u_c[None, :] - self.hl[None, :]
         pos = np.where(np.isnan(pos_r), pos_c, pos_r)
+        L = self.L
+        shadow = L.shadow[self.path[:, None], self.path[None, :]]
+        turning_off = ((shadow > 0) & (seg_c == L.path_segments[self.path, 1])[None, :]
+                       & (u_c[None, :] <= shadow))
+        pos_s = L.conn_start[self.path][:, None] + u_c[None, :] - self.hl[None, :]
+        pos = np.where(np.isnan(pos) & turning_off, pos_s, pos)
         ok = (pos > self.s[:, None]) & self.not_self & self.active[None, :]
         gap = np.where(ok, pos - (self.s + self.hl)[:, None], np.inf)
         j = np.argmin(gap, axis=1)

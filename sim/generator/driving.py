@@ -101,6 +101,7 @@ def simulate(layout: Layout, drivers: Drivers, limits_mps: np.ndarray, steps: in
         L.path_length / (count - 1), count - 2, L.path_length, speed_envelope(L, limits_mps),
         *_sample_xy(L),
         L.path_direction, L.conn_start, L.conn_end, L.stop_controlled, L.rank, L.conflict,
+        L.shadow,
         L.path_segments[:, 0].copy(), int(L.lane_drop_path), float(drop_last),
         path, s, d.v.astype(np.float64).copy(), hl, d.width, d.length, d.speed_factor,
         d.v_max, d.a_max, d.b_comf, d.headway_s, d.min_gap_m, d.stop_steps.astype(np.int64),

@@ -46,7 +46,7 @@ def _seg_coord(path_segments, path_seg_start, p, s):
 
 @njit(cache=True)
 def _leaders_on_segments(path, s, v, hl, active, path_segments, path_seg_start, seg_offset,
-                         gap_lead, v_lead, pos):
+                         shadow, conn_start, gap_lead, v_lead, pos):
     A = s.shape[0]
     for i in range(A):
         gap_lead[i] = np.inf
@@ -58,9 +58,13 @@ def _leaders_on_segments(path, s, v, hl, active, path_segments, path_seg_start, 
                 continue
             seg_r, u_r = _seg_coord(path_segments, path_seg_start, path[j], s[j] - hl[j])
             q = seg_offset[path[i], seg_r] + u_r
+            seg_c, u_c = _seg_coord(path_segments, path_seg_start, path[j], s[j])
             if np.isnan(q):
-                seg_c, u_c = _seg_coord(path_segments, path_seg_start, path[j], s[j])
                 q = seg_offset[path[i], seg_c] + u_c - hl[j]
+            # A driver just turning off one's own approach lane is still in the way.
+            sh = shadow[path[i], path[j]]
+            if np.isnan(q) and sh > 0 and seg_c == path_segments[path[j], 1] and u_c <= sh:
+                q = conn_start[path[i]] + u_c - hl[j]
             if q > s[i]:
                 pos[i, j] = q
                 g = q - (s[i] + hl[i])
@@ -220,7 +224,7 @@ def run_traffic(steps, dt, max_brake, clearance, safe_brake, commit_horizon_s, s
                 # layout
                 path_segments, path_seg_start, seg_offset, first, spacing, last, length,
                 env2, sample_x, sample_y, direction, conn_start, conn_end, stop_controlled,
-                rank, conflict, first_seg, lane_drop_path, lane_drop_last_s,
+                rank, conflict, shadow, first_seg, lane_drop_path, lane_drop_last_s,
                 # drivers
                 path, s, v, hl, width, agent_length, speed_factor, v_max, a_max, b_comf,
                 headway, s0, stop_steps, gap_time, lc_s, lc_path, lc_target_y, lc_count,
@@ -233,7 +237,7 @@ def run_traffic(steps, dt, max_brake, clearance, safe_brake, commit_horizon_s, s
     for t in range(steps):
         if junction:
             _leaders_on_segments(path, s, v, hl, active, path_segments, path_seg_start,
-                                 seg_offset, gap_lead, v_lead, pos)
+                                 seg_offset, shadow, conn_start, gap_lead, v_lead, pos)
             _junction_control(t, path, s, v, hl, agent_length, active, has_junction, passed,
                               holding, stop_count, arrival, stop_steps, gap_time, conn_start,
                               conn_end, stop_controlled, rank, conflict, first_seg, pos,

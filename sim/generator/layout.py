@@ -73,7 +73,12 @@ class Layout:
     conn_end: np.ndarray          # float [P] s of the connector end
     stop_controlled: np.ndarray   # bool [P]
     rank: np.ndarray              # int [P] 0 main straight/right, 1 main left, 2 stop-controlled
-    conflict: np.ndarray          # bool [P, P] connector sweeps overlap (False on the diagonal)
+    conflict: np.ndarray          # bool [P, P] connector sweeps overlap (False on the diagonal
+    #                               and between paths leaving the same approach lane)
+    # shadow[p, q]: paths from one approach lane diverge; while a driver on q has its centre at
+    # most shadow[p, q] m into q's connector its box may still reach p's, so p's drivers follow
+    # it as a leader (0 where unrelated).
+    shadow: np.ndarray            # float [P, P] m
     # Straight road: direction along x and lane-change options.
     path_direction: np.ndarray    # int [P] +1 / -1 (0 for junction paths)
     # lane path -> [(s of the decision point, lane-change path, target lane path)]
@@ -197,7 +202,8 @@ class _Builder:
             sample_class=np.concatenate(classes),
             conn_start=np.full(P, np.nan), conn_end=np.full(P, np.nan),
             stop_controlled=np.zeros(P, bool), rank=np.zeros(P, np.int64),
-            conflict=np.zeros((P, P), bool), path_direction=np.zeros(P, np.int64),
+            conflict=np.zeros((P, P), bool), shadow=np.zeros((P, P)),
+            path_direction=np.zeros(P, np.int64),
             lane_changes={}, lane_drop_path=-1,
             lane_drop_stop_s=np.inf,
             road_polylines=[pts for pts, _, _, _ in self.lines], road_type=types,
@@ -459,14 +465,31 @@ def _junction_conflicts(layout: Layout) -> None:
     # Vehicles waiting at the stop line: centre from hl + 0.3 m to 20 m before it.
     waiting = [_sweep_boxes(layout, p, layout.conn_start[p] - 20.0,
                             layout.conn_start[p] - hl - 0.3, L, W) for p in roads]
+    first_seg = layout.path_segments[:, 0]
     for i, p in enumerate(roads):
         for j in range(i + 1, len(roads)):
-            if _any_overlap(sweeps[i], sweeps[j]):
-                layout.conflict[p, roads[j]] = layout.conflict[roads[j], p] = True
-    first_seg = layout.path_segments[:, 0]
+            q = roads[j]
+            if first_seg[p] == first_seg[q]:
+                # Same approach lane: drivers queue in order and follow each other through the
+                # shared start of their connectors instead of reserving against each other.
+                layout.shadow[p, q] = _shadow(layout, q, sweeps[i], L, W)
+                layout.shadow[q, p] = _shadow(layout, p, sweeps[j], L, W)
+            elif _any_overlap(sweeps[i], sweeps[j]):
+                layout.conflict[p, q] = layout.conflict[q, p] = True
     layout.setback_violations = sum(
         first_seg[p] != first_seg[q] and _any_overlap(sweeps[i], waiting[j])
         for i, p in enumerate(roads) for j, q in enumerate(roads))
+
+
+def _shadow(layout: Layout, q: int, sweep_p: np.ndarray, length: float, width: float) -> float:
+    """How far (m, centre along q's connector) a largest box on q still overlaps path p's sweep
+    (the overlapping positions form a prefix because sibling connectors only diverge)."""
+    conn_len = layout.conn_end[q] - layout.conn_start[q]
+    u = np.arange(0.0, conn_len + 1e-9, 0.5)
+    boxes = _sweep_boxes(layout, q, layout.conn_start[q], layout.conn_end[q], length, width)
+    hit = [_any_overlap(boxes[k:k + 1], sweep_p) for k in range(len(boxes))]
+    last = np.flatnonzero(hit)
+    return float(u[last[-1]] + 0.5) if last.size else 0.0
 
 
 def _any_overlap(a: np.ndarray, b: np.ndarray) -> bool:

@@ -311,16 +311,16 @@ def test_signalised_junctions_carry_womd_light_states():
 def test_oracle_sees_planted_speeding(one):
     s = _copy(one.scenario)
     a = s.sdc_index
-    h = float(s.heading[a, 20])
-    s.x[a, 21:] += 0.4 * np.cos(h)  # one step 4 m/s faster
-    s.y[a, 21:] += 0.4 * np.sin(h)
+    assert not oracle.speeding(s, one.lane_speed_limit_mps)
     limit = max(one.lane_speed_limit_mps.values())
     speed, _ = oracle.speeds(s)
-    if speed[a, 20] > 1.1 * limit:
-        assert oracle.speeding(s, one.lane_speed_limit_mps)
-    s.x[a, 30:] += 3.0 * np.cos(h)
-    s.y[a, 30:] += 3.0 * np.sin(h)
-    assert oracle.speeding(s, one.lane_speed_limit_mps)
+    # Stretch one step along the heading so that it is 20 % above the fastest lane's limit.
+    extra = (1.2 * limit - speed[a, 30]) * s.dt_s
+    h = float(s.heading[a, 30])
+    s.x[a, 31:] += extra * np.cos(h)
+    s.y[a, 31:] += extra * np.sin(h)
+    found = oracle.speeding(s, one.lane_speed_limit_mps)
+    assert any("over step 30" in f for f in found), found
 
 
 # ----------------------------------------------------------------------------- numba twin

@@ -155,12 +155,20 @@ def _leader(k, i, lo, hi, s_i, path_x, path_y, path_s, path_n, wall, x, y, vx, v
     gap = path_s[k, n - 1] - s_i + s0 if (n > 0 and wall[k]) else 1e9
     v_lead = 0.0
     start = _locate(path_s[k], n, s_i) if n > 1 else 0
+    # Bounding box of the path points searched; partners farther than `reach` from it are out.
+    bx0, by0, bx1, by1 = 1e18, 1e18, -1e18, -1e18
+    for m in range(start, n):
+        ahead = path_s[k, m] - s_i
+        if ahead > lookahead_m:
+            break
+        if ahead >= 0:
+            bx0, bx1 = min(bx0, path_x[k, m]), max(bx1, path_x[k, m])
+            by0, by1 = min(by0, path_y[k, m]), max(by1, path_y[k, m])
     for j in range(lo, hi):
         if j == i or not present[j]:
             continue
         reach = 0.5 * (width[i] + width[j]) + margin_m
-        # Path points ahead lie within lookahead_m of the agent, so farther ones cannot lead.
-        if (x[j] - x[i]) ** 2 + (y[j] - y[i]) ** 2 > (lookahead_m + reach) ** 2:
+        if x[j] < bx0 - reach or x[j] > bx1 + reach or y[j] < by0 - reach or y[j] > by1 + reach:
             continue
         for m in range(start, n):
             ahead = path_s[k, m] - s_i

@@ -131,6 +131,23 @@ def test_road_graph_uses_womd_subtypes(scenes):
             assert s.count_roads(RoadType.STOP_SIGN) >= 1 or s.tl_lane_id.size > 0
 
 
+def test_road_edges_enclose_the_drivable_surface(scenes):
+    """Road edges (curbs, curb returns, the closed road ends) form a closed boundary: they
+    polygonise into one area holding every vehicle and cyclist, and no pedestrian."""
+    for g in scenes[:60]:
+        s = g.scenario
+        edges = [shapely.LineString(p[:, :2].astype(float))
+                 for p in s.roads_of_type(RoadType.ROAD_EDGE)]
+        areas = list(shapely.polygonize(edges).geoms)
+        assert len(areas) == 1, (s.scenario_id, len(areas))
+        on_road = s.agent_type != AgentType.PEDESTRIAN
+        for who, expected in ((on_road, True), (~on_road, False)):
+            a, t = np.nonzero(s.valid & who[:, None])
+            inside = shapely.contains_xy(areas[0], s.x[a, t].astype(float),
+                                         s.y[a, t].astype(float))
+            assert (inside == expected).all(), s.scenario_id
+
+
 def test_deterministic_per_seed_bit_exact():
     a = list(generate_scenarios(6, seed=7))
     b = list(generate_scenarios(6, seed=7))

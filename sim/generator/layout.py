@@ -34,6 +34,8 @@ SWEEP_MARGIN_M = 0.25
 # (reverse running minimum of v^2 + 2 b S) never leaks from one path into the previous one.
 PATH_GAP_M = 400.0
 CROSSWALK_WIDTH_M = 3.0
+# Road edges close each road's open end this far beyond the end of its lanes.
+MOUTH_M = 4.0
 
 SEG_APPROACH, SEG_CONNECTOR, SEG_EXIT, SEG_LANE, SEG_SIDEWALK = range(5)
 KIND_ROAD, KIND_SIDEWALK = 0, 1
@@ -304,6 +306,7 @@ def _junction_layout(spec: JunctionSpec, extra_setback: float) -> Layout:
             exits[a, k] = b.segment(Segment(SEG_EXIT, g.line_piece(
                 at(a, u_stop[a], v), at(a, far, v)), cls, arm=a, lane=k))
         _arm_markings(b, spec, a, at, u_stop[a], far, w)
+        _close_mouth(b, at(a, far + MOUTH_M, -w_out[a]), at(a, far + MOUTH_M, w_in[a]), d[a])
     path_meta = []
     for a in range(m):
         for c in range(m):
@@ -361,9 +364,10 @@ def _corner(b: _Builder, d, n, w_in, w_out, a: int, c: int, alpha: float, rc: fl
     """Curb between arm a and the next arm c (counter-clockwise); adds the block and the road
     edge; returns (arc centre or None, radius) for the sidewalks."""
     big = 4 * far
+    end = far + MOUTH_M
     if alpha >= 179.0:
         # Straight curb: the block is the half-plane beyond arm a's left edge.
-        p_start, p_end = far * d[a] + w_in[a] * n[a], far * d[c] - w_out[c] * n[c]
+        p_start, p_end = end * d[a] + w_in[a] * n[a], end * d[c] - w_out[c] * n[c]
         b.feature(g.line_piece(p_start, p_end, spacing=2.0)[:, :2], RoadType.ROAD_EDGE,
                   RoadEdgeSubtype.BOUNDARY, coarse=False)
         base = w_in[a] * n[a]
@@ -379,15 +383,28 @@ def _corner(b: _Builder, d, n, w_in, w_out, a: int, c: int, alpha: float, rc: fl
     start = float(np.arctan2(-n[a][1], -n[a][0]))
     sweep = -np.deg2rad(180.0 - alpha)
     edge = np.concatenate([
-        g.line_piece(far * d[a] + w_in[a] * n[a], ta, spacing=2.0)[:-1, :2],
+        g.line_piece(end * d[a] + w_in[a] * n[a], ta, spacing=2.0)[:-1, :2],
         g.arc_piece(centre, rc, start, sweep, spacing=0.5)[:, :2],
-        g.line_piece(tc, far * d[c] - w_out[c] * n[c], spacing=2.0)[1:, :2],
+        g.line_piece(tc, end * d[c] - w_out[c] * n[c], spacing=2.0)[1:, :2],
     ])
     b.feature(edge, RoadType.ROAD_EDGE, RoadEdgeSubtype.BOUNDARY, coarse=False)
     poly = np.array([centre, centre + big * d[a], centre + big * (d[a] + d[c]),
                      centre + big * d[c]])
     b.blocks.append((_ccw(poly), rc))
     return centre, rc, ta, tc, start, sweep
+
+
+def _close_mouth(b: _Builder, p0: np.ndarray, p1: np.ndarray, outward: np.ndarray) -> None:
+    """Road edge across the open end of a road (so the edges enclose the drivable surface) and
+    the half-plane beyond it as a block. Paths end MOUTH_M before it, so boxes never reach it."""
+    b.feature(g.line_piece(p0, p1, spacing=2.0)[:, :2], RoadType.ROAD_EDGE,
+              RoadEdgeSubtype.BOUNDARY, coarse=False)
+    big = 1000.0
+    side = g.left_normal(outward)
+    mid = (p0 + p1) / 2
+    poly = np.array([mid - big * side, mid + big * side, mid + big * side + big * outward,
+                     mid - big * side + big * outward])
+    b.blocks.append((_ccw(poly), 0.0))
 
 
 def _ccw(poly: np.ndarray) -> np.ndarray:
@@ -649,7 +666,8 @@ def _straight_markings(b: _Builder, spec: StraightSpec) -> None:
         line(k * w, half, -half, RoadLineSubtype.BROKEN_SINGLE_WHITE)
         x_end = spec.drop_x_m if (spec.lane_drop and k == n - 1) else half
         line(-k * w, -half, x_end, RoadLineSubtype.BROKEN_SINGLE_WHITE)
-    north = np.array([[half, n * w], [-half, n * w]])
+    end = half + MOUTH_M
+    north = np.array([[end, n * w], [-end, n * w]])
     b.feature(g.line_piece(*north, spacing=2.0)[:, :2], RoadType.ROAD_EDGE,
               RoadEdgeSubtype.BOUNDARY, coarse=False)
     b.blocks.append((_ccw(np.array([[big, n * w], [-big, n * w], [-big, big], [big, big]])), 0.0))
@@ -657,9 +675,9 @@ def _straight_markings(b: _Builder, spec: StraightSpec) -> None:
     if spec.lane_drop:
         x_m, x_t = spec.drop_x_m, spec.drop_x_m + spec.taper_m
         edge = np.concatenate([
-            g.line_piece(np.array([-half, south_y]), np.array([x_m, south_y]), 2.0)[:-1, :2],
+            g.line_piece(np.array([-end, south_y]), np.array([x_m, south_y]), 2.0)[:-1, :2],
             g.line_piece(np.array([x_m, south_y]), np.array([x_t, south_y + w]), 2.0)[:-1, :2],
-            g.line_piece(np.array([x_t, south_y + w]), np.array([half, south_y + w]), 2.0)[:, :2],
+            g.line_piece(np.array([x_t, south_y + w]), np.array([end, south_y + w]), 2.0)[:, :2],
         ])
         slope = np.array([spec.taper_m, w]) / np.hypot(spec.taper_m, w)
         top = np.array([x_t, south_y + w])
@@ -668,7 +686,10 @@ def _straight_markings(b: _Builder, spec: StraightSpec) -> None:
                          [big, south_y + w]])
         b.blocks.append((_ccw(poly), 0.0))
     else:
-        edge = g.line_piece(np.array([-half, south_y]), np.array([half, south_y]), 2.0)[:, :2]
+        edge = g.line_piece(np.array([-end, south_y]), np.array([end, south_y]), 2.0)[:, :2]
     b.feature(edge, RoadType.ROAD_EDGE, RoadEdgeSubtype.BOUNDARY, coarse=False)
     b.blocks.append((_ccw(np.array([[-big, south_y], [big, south_y], [big, -big],
                                     [-big, -big]])), 0.0))
+    east_south = south_y + w if spec.lane_drop else south_y
+    _close_mouth(b, np.array([end, east_south]), np.array([end, n * w]), np.array([1.0, 0.0]))
+    _close_mouth(b, np.array([-end, n * w]), np.array([-end, south_y]), np.array([-1.0, 0.0]))

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from experiments import ppo
 from experiments.policy import BCNetwork
 from experiments.ppo import EpisodeTally, train_ppo
 from experiments.specs import PPOSpec, SpecError
@@ -60,3 +61,72 @@ def test_resume_gives_the_same_next_update(tmp_path):
     for a, b in zip(straight.policy.state_dict().values(), resumed.policy.state_dict().values(),
                     strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def _rollout(spec: PPOSpec):
+    """One collected rollout of the toy env with a fresh policy: (state, buffer, generator)."""
+    env = ToyEnv()
+    state = ppo._initial_state(env, spec, SLICES, BINS, torch.device("cpu"))
+    initial = (state.lstm_state[0].clone(), state.lstm_state[1].clone())
+    buf = ppo.Rollout.allocate(spec.horizon, env.num_agents, SLICES.obs_dim, len(BINS), "cpu")
+    generator = torch.Generator().manual_seed(0)
+    ppo.collect_rollout(env, state, buf, generator, ppo.Timer())
+    return state, buf, initial
+
+
+def _loss_gradient(state, buf, initial, advantages, returns, spec) -> list[torch.Tensor]:
+    agents = torch.arange(buf.obs.shape[1])
+    loss, _ = ppo.minibatch_loss(state.policy, None, buf, agents, initial, advantages, returns,
+                                 spec)
+    return torch.autograd.grad(loss, list(state.policy.parameters()))
+
+
+def test_done_agents_contribute_nothing_to_the_gradient():
+    spec = _spec(horizon=16)
+    torch.manual_seed(0)
+    state, buf, initial = _rollout(spec)
+    advantages, returns = ppo.compute_advantages(state, buf, spec)
+    inactive = buf.active == 0
+    assert inactive.any() and (buf.active == 1).any()
+    base = _loss_gradient(state, buf, initial, advantages, returns, spec)
+
+    def perturbed(where: torch.Tensor):
+        """Copies of the buffer and targets with garbage in the transitions `where` [T, N]."""
+        noisy = ppo.Rollout(**{k: v.clone() for k, v in vars(buf).items()})
+        noisy.obs[where] = torch.randn(int(where.sum()), SLICES.obs_dim)
+        noisy.actions[where] = torch.randint(0, 2, (int(where.sum()), len(BINS)))
+        noisy.logp[where] = torch.randn(int(where.sum()))
+        noisy.values[where] = torch.randn(int(where.sum()))
+        adv, ret = advantages.clone(), returns.clone()
+        adv[where] = 100.0 * torch.randn(int(where.sum()))
+        ret[where] = 100.0 * torch.randn(int(where.sum()))
+        return _loss_gradient(state, noisy, initial, adv, ret, spec)
+
+    # Garbage in every inactive transition (obs, actions, old log-probs and values, targets):
+    # the gradient is unchanged, since done slots are masked and their LSTM state is cleared at
+    # the next episode start.
+    for a, b in zip(base, perturbed(inactive), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
+    # The same garbage in a few active transitions does change it (the check can fail).
+    some_active = (buf.active == 1) & (torch.rand(buf.active.shape) < 0.05)
+    changed = perturbed(some_active)
+    assert any(not torch.allclose(a, b, rtol=1e-3, atol=1e-5)
+               for a, b in zip(base, changed, strict=True))
+
+
+def test_rollout_clears_lstm_state_at_episode_starts():
+    spec = _spec(horizon=16)
+    torch.manual_seed(0)
+    state, buf, _ = _rollout(spec)
+    starts = buf.starts == 1
+    assert starts[1:].any() and (~starts[1:]).any()
+    policy, n = state.policy, buf.obs.shape[1]
+    with torch.no_grad():
+        for t in range(1, buf.obs.shape[0]):
+            # The value recorded at step t, recomputed from a zero LSTM state.
+            _, fresh, _ = policy.step(buf.obs[t], policy.initial_state(n), torch.ones(n))
+            at_start = starts[t]
+            torch.testing.assert_close(fresh[at_start], buf.values[t][at_start])
+            if t > 2:
+                # Mid-episode the carried state matters: a zero state gives other values.
+                assert not torch.allclose(fresh[~at_start], buf.values[t][~at_start])

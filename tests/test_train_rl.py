@@ -1,0 +1,91 @@
+"""`spiced train rl` end to end through the CLI on a tiny store: a run, its resume, the KL
+path with an anchor, and bad input (one line, exit 1, nothing written)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from sim.store import write_store
+from tests.cli_helpers import assert_clean_error, spiced
+from tests.sim_fixtures import traffic_scene
+
+TINY = ("--agents", "8", "--seed", "3", "--json")
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    path = tmp_path_factory.mktemp("train_rl") / "store"
+    write_store([traffic_scene(seed=k, scenario_id=f"rl-{k}") for k in range(3)], path,
+                fractions=(1.0, 0.0, 0.0))
+    return path
+
+
+@pytest.fixture(scope="module")
+def anchor(tmp_path_factory):
+    """An untrained BC checkpoint in the format `spiced train bc` writes (small width)."""
+    from experiments.bc import grid_dict
+    from experiments.checkpoints import save_checkpoint
+    from experiments.policy import BCNetwork, ObsSlices
+    from experiments.specs import BCSpec
+    from sim.dynamics import default_grid
+    from sim.observe import LAYOUT
+
+    grid = default_grid("delta_local")
+    spec = BCSpec(width=8, hidden=16)
+    torch.manual_seed(0)
+    net = BCNetwork(ObsSlices.from_layout(LAYOUT), grid.bins, spec.width, spec.hidden)
+    path = tmp_path_factory.mktemp("anchor") / "anchor.pt"
+    conditioning = {"kl_coef": 0.0, "collision_weight": -1.0, "offroad_weight": -1.0,
+                    "goal_weight": 1.0}
+    save_checkpoint(path, kind="bc", state_dict=net.state_dict(), spec=spec.model_dump(),
+                    obs_layout=LAYOUT.describe(), action_grid=grid_dict(grid),
+                    extra={"demos_manifest": {"conditioning": conditioning}})
+    return path
+
+
+def _train(store, out, *args):
+    return spiced("train", "rl", store, "--out", out, *TINY, *args)
+
+
+def test_tiny_run_then_resume(store, tmp_path):
+    out = tmp_path / "run"
+    first = _train(store, out, "--steps", "300")
+    assert first.returncode == 0, first.stderr
+    summary = json.loads(first.stdout)
+    # 8 slots x horizon 32 = at most 256 steps per update, so 300 steps take two updates.
+    assert summary["updates"] == 2 and 300 <= summary["global_step"] <= 512
+    assert {p.name for p in out.iterdir()} >= {"latest.pt", "spec.json", "summary.json"}
+    for key in ("loss", "value_loss", "entropy", "clip_fraction", "steps_per_s", "env_s"):
+        assert key in summary["final"], key
+    assert json.loads((out / "spec.json").read_text())["spec"]["num_agents"] == 8
+
+    again = _train(store, out, "--steps", "300")
+    assert_clean_error(again, "already holds a run", "--resume")
+
+    resumed = _train(store, out, "--steps", "700", "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    more = json.loads(resumed.stdout)
+    assert more["updates"] > summary["updates"]
+    assert summary["global_step"] < more["global_step"] and more["global_step"] >= 700
+    assert json.loads((out / "summary.json").read_text())["updates"] == more["updates"]
+
+
+def test_kl_to_anchor_is_trained_and_logged(store, anchor, tmp_path):
+    proc = _train(store, tmp_path / "run", "--steps", "200", "--anchor", anchor,
+                  "--kl-coef", "0.075")
+    assert proc.returncode == 0, proc.stderr
+    final = json.loads(proc.stdout)["final"]
+    assert final["kl_to_anchor"] > 0.0
+
+
+def test_bad_input(store, tmp_path):
+    out = tmp_path / "run"
+    assert_clean_error(_train(store, out, "--anchor", tmp_path / "missing.pt", "--kl-coef",
+                              "0.075"), "missing.pt", "does not exist")
+    assert_clean_error(_train(store, out, "--kl-coef", "0.075"), "needs an anchor")
+    assert_clean_error(_train(store, out, "--preset", "gpu"), "unknown PPO preset")
+    assert_clean_error(_train(tmp_path / "no_store", out), "no_store")
+    assert not out.exists()

@@ -55,7 +55,7 @@ class GeneratedScene:
     scenario: Scenario
     lane_speed_limit_mps: dict[int, float]  # road_id of a LANE polyline -> limit, m/s
     family: str
-    dropped_agents: int
+    dropped_agents: int  # removed for breaking a plausibility rule (not those out of view)
 
 
 # ----------------------------------------------------------------------------- layouts
@@ -296,7 +296,7 @@ def build_scene(family: str, seed: int, index: int, attempt: int, traffic_side: 
         return None
     scenario, lane_limits = _scenario(scenario_id, tracks, col, sdc, layout, limits, rng,
                                       signal[:, BURN_IN_STEPS:])
-    return GeneratedScene(scenario, lane_limits, family, dropped)
+    return GeneratedScene(scenario, lane_limits, family, dropped + int(runners.sum()))
 
 
 def signal_plan(layout: Layout, rng, steps: int) -> np.ndarray:

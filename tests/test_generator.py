@@ -347,7 +347,6 @@ def test_oracle_sees_planted_speeding(one):
 def test_traffic_kernel_matches_numpy_twin(family):
     """The numba step loop and its plain numpy twin give the same histories."""
     from sim.generator import driving, scene
-    from tests.generator_twin import simulate_numpy
 
     switched, controls = 0, set()
     for index in range(6):
@@ -362,7 +361,7 @@ def test_traffic_kernel_matches_numpy_twin(family):
         drivers, _ = pop.drivers()
         signal = scene.signal_plan(layout, rng, 111)
         s_fast, p_fast = driving.simulate(layout, drivers, limits, 111, signal)
-        s_slow, p_slow = simulate_numpy(layout, drivers, limits, 111, signal)
+        s_slow, p_slow = oracle.simulate_numpy(layout, drivers, limits, 111, signal)
         if family != "straight":
             controls.add("signal" if layout.signalised else
                          "all" if layout.stop_controlled[layout.path_arm >= 0].all()

@@ -2,8 +2,8 @@
 
 One call runs every step of one scene. Arrays are flat: A agents, P paths, S segments, N path
 samples, K lane-change options per agent; path_signal [P, steps] is the light facing each path
-(0 go, 1 yellow, 2 red). The kernel allocates nothing; the facade
-(`driving.simulate`) allocates the work arrays. Its numpy twin is `tests/generator_twin.py`.
+(0 go, 1 yellow, 2 red). The kernel allocates nothing; the facade (`driving.simulate`)
+allocates the work arrays. Its numpy twin is `simulate_numpy` in `tests/generator_oracle.py`.
 """
 
 from __future__ import annotations

@@ -181,11 +181,14 @@ def encode_actions(values, low, high, bins, out):
 
 
 @njit(cache=True)
-def step_delta_local(agents, actions, low, high, x, y, heading, vx, vy, speed, prev_dx, prev_dy,
-                     dt_s, max_accel_mps2, tan_slip):
-    """Advance agents[k] by continuous actions[k] ([K, 3], clipped to low/high) in place."""
+def step_delta_local(agents, actions, skip, low, high, x, y, heading, vx, vy, speed, prev_dx,
+                     prev_dy, dt_s, max_accel_mps2, tan_slip):
+    """Advance agents[k] by continuous actions[k] ([K, 3], clipped to low/high) in place;
+    agents i with skip[i] ([N] bool, e.g. done) are left as they are."""
     for k in range(agents.shape[0]):
         i = agents[k]
+        if skip[i]:
+            continue
         dx = _clip(actions[k, 0], low[0], high[0])
         dy = _clip(actions[k, 1], low[1], high[1])
         dpsi = _clip(actions[k, 2], low[2], high[2])
@@ -197,11 +200,14 @@ def step_delta_local(agents, actions, low, high, x, y, heading, vx, vy, speed, p
 
 
 @njit(cache=True)
-def step_bicycle(agents, actions, low, high, x, y, heading, vx, vy, speed, prev_dx, prev_dy,
-                 dt_s, max_speed_mps):
-    """Advance agents[k] by bicycle actions[k] ([K, 2]: accel, curvature) in place."""
+def step_bicycle(agents, actions, skip, low, high, x, y, heading, vx, vy, speed, prev_dx,
+                 prev_dy, dt_s, max_speed_mps):
+    """Advance agents[k] by bicycle actions[k] ([K, 2]: accel, curvature) in place, but not
+    those with skip[i]."""
     for k in range(agents.shape[0]):
         i = agents[k]
+        if skip[i]:
+            continue
         accel = _clip(actions[k, 0], low[0], high[0])
         curvature = _clip(actions[k, 1], low[1], high[1])
         nx, ny, npsi, nvx, nvy, nspeed = bicycle_forward(

@@ -192,6 +192,7 @@ class VecEnv:
         self._terminated = np.zeros(k, np.bool_)
         self._truncated = np.zeros(k, np.bool_)
         self._low, self._high, self._bins = self.grid.arrays()
+        self._tan_slip = float(np.tan(s.dynamics.max_slip_rad))
 
     def _trim_road_cache(self) -> None:
         # Oldest first (dicts keep insertion order); the current world holds its own arrays.
@@ -286,17 +287,16 @@ class VecEnv:
                                s.expert_actions == "discrete", self._low, self._high, self._bins,
                                w.log_x, w.log_y, w.log_heading, w.log_valid, w.x, w.y, w.heading,
                                w.prev_dx, w.prev_dy, self._actions[k:])
-        active = ~self.done[self.driven_agents]
-        agents = self.driven_agents[active]
-        actions = self._actions[active]
         d = s.dynamics
+        # Done agents stay where they are (removed, or standing as obstacles).
         if d.model == "delta_local":
-            step_delta_local(agents, actions, self._low, self._high, w.x, w.y, w.heading, w.vx,
-                             w.vy, w.speed, w.prev_dx, w.prev_dy, d.dt_s, d.max_accel_mps2,
-                             np.tan(d.max_slip_rad))
+            step_delta_local(self.driven_agents, self._actions, self.done, self._low, self._high,
+                             w.x, w.y, w.heading, w.vx, w.vy, w.speed, w.prev_dx, w.prev_dy,
+                             d.dt_s, d.max_accel_mps2, self._tan_slip)
         else:
-            step_bicycle(agents, actions, self._low, self._high, w.x, w.y, w.heading, w.vx, w.vy,
-                         w.speed, w.prev_dx, w.prev_dy, d.dt_s, d.max_speed_mps)
+            step_bicycle(self.driven_agents, self._actions, self.done, self._low, self._high, w.x,
+                         w.y, w.heading, w.vx, w.vy, w.speed, w.prev_dx, w.prev_dy, d.dt_s,
+                         d.max_speed_mps)
         t_log = self.start_step + self.t + 1
         if len(self.log_agents):
             if t_log < w.num_steps:

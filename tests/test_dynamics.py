@@ -43,14 +43,16 @@ def test_delta_local_step_matches_twin():
     before = {k: v.copy() for k, v in s.items()}
     actions = rng.uniform(LOW * 1.2, HIGH * 1.2, (n, 3))  # some beyond the bounds
     agents = np.arange(n, dtype=np.int64)
-    d.step_delta_local(agents, actions, LOW, HIGH, s["x"], s["y"], s["heading"], s["vx"],
+    skip = rng.random(n) < 0.2
+    d.step_delta_local(agents, actions, skip, LOW, HIGH, s["x"], s["y"], s["heading"], s["vx"],
                        s["vy"], s["speed"], s["prev_dx"], s["prev_dy"], 0.1, 8.0, math.tan(0.7))
     clipped = np.clip(actions, LOW, HIGH)
     x, y, psi, vx, vy, dx, dy = tw.delta_local_forward_np(
         before["x"], before["y"], before["heading"], clipped, before["prev_dx"])
-    for got, want in [(s["x"], x), (s["y"], y), (s["heading"], psi), (s["vx"], vx),
-                      (s["vy"], vy), (s["prev_dx"], dx), (s["prev_dy"], dy)]:
-        np.testing.assert_allclose(got, want, atol=1e-9)
+    for name, want in [("x", x), ("y", y), ("heading", psi), ("vx", vx), ("vy", vy),
+                       ("prev_dx", dx), ("prev_dy", dy)]:
+        np.testing.assert_allclose(s[name][~skip], want[~skip], atol=1e-9)
+        np.testing.assert_array_equal(s[name][skip], before[name][skip])  # skipped: untouched
 
 
 def test_constraints_clip_in_order():
@@ -88,8 +90,9 @@ def test_bicycle_step_matches_twin_and_inverts():
     before = {k: v.copy() for k, v in s.items()}
     low, high, _ = d.BICYCLE_GRID.arrays()
     actions = rng.uniform(low, high, (n, 2))
-    d.step_bicycle(np.arange(n, dtype=np.int64), actions, low, high, s["x"], s["y"], s["heading"],
-                   s["vx"], s["vy"], s["speed"], s["prev_dx"], s["prev_dy"], 0.1, 40.0)
+    d.step_bicycle(np.arange(n, dtype=np.int64), actions, np.zeros(n, np.bool_), low, high,
+                   s["x"], s["y"], s["heading"], s["vx"], s["vy"], s["speed"], s["prev_dx"],
+                   s["prev_dy"], 0.1, 40.0)
     want = tw.bicycle_forward_np(before["x"], before["y"], before["heading"], before["speed"],
                                  actions[:, 0], actions[:, 1])
     for got, w in zip([s["x"], s["y"], s["heading"], s["vx"], s["vy"], s["speed"]], want,

@@ -86,19 +86,46 @@ def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, present: torch.Tenso
                     batch: int, prepare=None) -> torch.Tensor:
     """Max-pooled encoding [B, W] of B groups of N rows (`rows` [B * N, F], `present` [B * N]).
 
-    Equal to `masked_max(mlp(rows).view(B, N, W), present.view(B, N))`, but only the present
-    rows go through the MLP (about a third of the partner rows and 85-90% of the road rows in
-    self-play), and the max is a segment max over those rows (they are in group order, so
-    each group's rows are contiguous). `prepare` maps the gathered raw rows to the MLP's input.
+    Equal to `masked_max(mlp(rows).view(B, N, W), present.view(B, N))`, computed cheaper:
+    - only present rows go through the MLP (about a third of the partner rows and 85-90% of
+      the road rows in self-play);
+    - under autograd, the max's gradient reaches only each group's winning row per channel, so
+      all rows run without autograd to find the winners, and only the distinct winners (at
+      most W per group, typically far fewer than N) are run again with autograd. The output is
+      the winners' recomputed values: the same numbers up to float rounding, and the same
+      gradient (ties between rows aside, which get the whole gradient on one of them).
     """
+    per_group = present.shape[0] // batch
     index = present.nonzero().squeeze(1)
-    picked = rows.index_select(0, index)
-    h = run_stream(mlp, prepare(picked) if prepare is not None else picked)
-    counts = torch.bincount(torch.div(index, present.shape[0] // batch, rounding_mode="floor"),
-                            minlength=batch)
-    pooled = torch.segment_reduce(h, "max", lengths=counts, unsafe=True)
-    return torch.where((counts > 0)[:, None], pooled, torch.zeros((), dtype=h.dtype,
-                                                                  device=h.device))
+    x = rows.index_select(0, index)
+    x = prepare(x) if prepare is not None else x
+    owner = torch.div(index, per_group, rounding_mode="floor")
+    counts = torch.bincount(owner, minlength=batch)
+    occupied = (counts > 0)[:, None]
+    if not (torch.is_grad_enabled() and mlp[0].weight.requires_grad) or index.numel() == 0:
+        pooled = torch.segment_reduce(run_stream(mlp, x), "max", lengths=counts, unsafe=True)
+        return torch.where(occupied, pooled, torch.zeros((), dtype=x.dtype, device=x.device))
+    with torch.no_grad():
+        winners = segment_argmax(run_stream(mlp, x), counts, owner)           # [B, W]
+        distinct, slot = torch.unique(winners, return_inverse=True)
+    h = run_stream(mlp, x.index_select(0, distinct))                            # [U, W]
+    pooled = h.gather(0, slot)
+    return torch.where(occupied, pooled, torch.zeros((), dtype=x.dtype, device=x.device))
+
+
+def segment_argmax(h: torch.Tensor, counts: torch.Tensor, owner: torch.Tensor) -> torch.Tensor:
+    """Row of `h` [P, W] holding each group's max per channel: [B, W] (0 for empty groups).
+
+    `owner` [P] is each row's group (non-decreasing), `counts` [B] the rows per group. Rows
+    equal to their group's max are found by comparison (a strided argmax over a padded
+    [B, N, W] copy was several times slower); among tied rows, which are identical rows with
+    identical gradients, any one is taken.
+    """
+    top = torch.segment_reduce(h, "max", lengths=counts, unsafe=True)
+    row, channel = (h == top.index_select(0, owner)).nonzero(as_tuple=True)
+    winners = torch.zeros(top.shape, dtype=torch.long, device=h.device)
+    winners[owner[row], channel] = row
+    return winners
 
 
 def road_features(roads: torch.Tensor) -> torch.Tensor:

@@ -5,7 +5,9 @@ from __future__ import annotations
 import torch
 
 from experiments.policy import (
+    ROAD_CLASSES,
     BCNetwork,
+    Encoders,
     ObsSlices,
     RecurrentActorCritic,
     masked_max,
@@ -33,6 +35,38 @@ def test_masked_max():
     present = torch.tensor([[True, True, False]])
     torch.testing.assert_close(masked_max(x, present), torch.tensor([[3.0, -1.0]]))
     torch.testing.assert_close(masked_max(x, torch.zeros_like(present)), torch.zeros(1, 2))
+
+
+def _dense_encoders(enc: Encoders, obs: torch.Tensor) -> torch.Tensor:
+    """The encoders written plainly: every row through the MLPs, then a masked max."""
+    ego, partners, roads = enc.slices.split(obs)
+    road_class = roads[..., -1].round().long().clamp(0, ROAD_CLASSES - 1)
+    road_in = torch.cat([roads[..., :-1],
+                         torch.nn.functional.one_hot(road_class, ROAD_CLASSES).float()], -1)
+    return torch.cat([enc.ego(ego), masked_max(enc.partner(partners), partners.abs().sum(-1) > 0),
+                      masked_max(enc.road(road_in), roads.abs().sum(-1) > 0)], -1)
+
+
+def test_encoders_equal_the_dense_masked_max_with_the_same_gradient():
+    torch.manual_seed(3)
+    enc = Encoders(SLICES, 16)
+    obs = _obs(6)
+    obs[2, SLICES.partners_start :] = 0.0  # an agent with no partners and no roads
+    fast, dense = enc(obs), _dense_encoders(enc, obs)
+    torch.testing.assert_close(fast, dense)
+    assert (fast[2, 16:] == 0).all() and fast[:, 16:].abs().sum() > 0
+    weights = torch.randn_like(fast)  # a loss that weighs every channel differently
+    grads_fast = torch.autograd.grad((fast * weights).sum(), list(enc.parameters()))
+    grads_dense = torch.autograd.grad((dense * weights).sum(), list(enc.parameters()))
+    for a, b in zip(grads_fast, grads_dense, strict=True):
+        torch.testing.assert_close(a, b)
+    with torch.no_grad():
+        torch.testing.assert_close(enc(obs), dense)
+    # Nothing present anywhere: zeros, and the backward pass still runs.
+    empty = torch.zeros(3, SLICES.obs_dim)
+    out = enc(empty)
+    out.sum().backward()
+    assert (out[:, 16:] == 0).all()
 
 
 def test_bc_output_ignores_partner_order_and_padding():

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sim import dynamics as d
 from sim.errors import SpicedError
@@ -132,3 +134,17 @@ def test_infer_log_actions_marks_missing_steps():
     np.testing.assert_allclose(cont[0, :, 0], 1.0, atol=1e-6)
     assert (disc[0, :, 0] == 32).all()  # 1.0 m is bin (1 + 3.5) / 0.14 = 32.1 -> 32
     assert (disc[1, 2] == -1).all() and np.isnan(cont[1, 2]).all()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(-3.5, 3.5), st.floats(-3.5, 3.5), st.floats(-0.1, 0.1), st.floats(-0.5, 0.5),
+       st.floats(-np.pi, np.pi))
+def test_constraints_always_hold(prev_dx, dx, dy, dpsi, psi):
+    out = d.delta_local_forward(0.0, 0.0, psi, dx, dy, dpsi, prev_dx, 0.1, 8.0, math.tan(0.7))
+    dx_exec, dy_exec = out[5], out[6]
+    assert abs(dx_exec - prev_dx) <= 8.0 * 0.1 * 0.1 + 1e-12
+    assert abs(dy_exec) <= abs(dx_exec) * math.tan(0.7) + 1e-12
+    # Within the limits the action is executed as asked.
+    if abs(dx - prev_dx) <= 0.08 and abs(dy) <= abs(dx) * math.tan(0.7):
+        assert dx_exec == dx and dy_exec == dy
+    assert math.hypot(out[0], out[1]) == pytest.approx(math.hypot(dx_exec, dy_exec), abs=1e-12)

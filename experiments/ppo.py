@@ -10,6 +10,10 @@ Read top to bottom like CleanRL, in short named pieces:
 The environment is any `RolloutEnv`: N agent slots, autoreset. A slot is *active* at a step when
 it acts (its agent is controlled and not done); only active transitions enter the loss, so agents
 that reached their goal (and were removed) are masked out.
+
+Every update's row carries its time split: `env_s` (the simulator), `rollout_forward_s` (policy
+forward and action sampling), `rollout_other_s` (buffer copies, episode bookkeeping) and
+`update_s` (advantages and the minibatch passes); `spiced bench train` reports their medians.
 """
 
 from __future__ import annotations

@@ -54,6 +54,11 @@ def update_printer(total_steps: int) -> Callable[[dict], None]:
                            ("value_loss", "vloss"), ("clip_fraction", "clip")):
             if key in row:
                 parts.append(f"{label} {row[key]:.3f}")
+        phases = {"env": row.get("env_s", 0.0), "fwd": row.get("rollout_forward_s", 0.0),
+                  "upd": row.get("update_s", 0.0)}
+        total = sum(phases.values()) + row.get("rollout_other_s", 0.0)
+        if total > 0:
+            parts.append("time " + " ".join(f"{k} {v / total:.0%}" for k, v in phases.items()))
         console.print("  ".join(parts))
 
     return show

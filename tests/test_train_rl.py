@@ -89,3 +89,20 @@ def test_bad_input(store, tmp_path):
     assert_clean_error(_train(store, out, "--preset", "gpu"), "unknown PPO preset")
     assert_clean_error(_train(tmp_path / "no_store", out), "no_store")
     assert not out.exists()
+
+
+def test_bench_train_reports_rates_and_the_time_split(store, tmp_path):
+    proc = spiced("bench", "train", store, "--agents", "8", "--repeats", "1", "--minibatch",
+                  "128", "--json")
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    assert result["preset"] == "cpu" and result["params"] > 100_000
+    assert result["steps_per_s"] > 0 and result["net_limit_steps_per_s"] > 0
+    assert result["ratio_to_net_limit"] == pytest.approx(
+        result["steps_per_s"] / result["net_limit_steps_per_s"])
+    assert set(result["seconds_per_update"]) == {"env_s", "rollout_forward_s", "rollout_other_s",
+                                                 "update_s"}
+    assert sum(result["time_share"].values()) == pytest.approx(1.0)
+    assert_clean_error(spiced("bench", "train", tmp_path / "nowhere"), "nowhere",
+                       "does not exist")
+    assert_clean_error(spiced("bench", "train", store, "--preset", "gpu"), "unknown PPO preset")

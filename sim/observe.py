@@ -37,6 +37,25 @@ ROAD_GRID_CELLS = 21
 ROAD_SEGMENT_WIDTH_M = 0.1
 
 
+def prefer_workqueue_threads() -> None:
+    """Use numba's workqueue threading layer unless the user chose one (NUMBA_THREADING_LAYER).
+
+    On a small shared CPU the OpenMP layer's spinning threads stall when another process holds
+    a core: with both cores busy elsewhere, `spiced bench sim` ran 25k agent-steps/s on OpenMP
+    against 122k on workqueue. Only effective before numba's thread pool starts.
+    """
+    import os
+
+    import numba
+
+    if "NUMBA_THREADING_LAYER" not in os.environ:
+        numba.config.THREADING_LAYER = "workqueue"
+
+
+# At import, before any parallel kernel of the process can start numba's thread pool.
+prefer_workqueue_threads()
+
+
 @dataclass(frozen=True)
 class ObservationLayout:
     """Where each part of an observation row lives, so policies never hard-code offsets."""
@@ -232,21 +251,6 @@ def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, 
         _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, cell_base,
                     cell_m, obs_mid, obs_len, obs_cos, obs_sin, obs_type, row_start, row_items,
                     col_start, col_items)
-
-
-def prefer_workqueue_threads() -> None:
-    """Use numba's workqueue threading layer unless the user chose one (NUMBA_THREADING_LAYER).
-
-    On a small shared CPU the OpenMP layer's spinning threads stall when another process holds
-    a core (kernels ran 5x slower with 2 threads than with 1 in our measurements); workqueue
-    degrades gracefully. Only effective before the first parallel kernel of the process runs.
-    """
-    import os
-
-    import numba
-
-    if "NUMBA_THREADING_LAYER" not in os.environ:
-        numba.config.THREADING_LAYER = "workqueue"
 
 
 class Observer:

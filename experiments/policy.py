@@ -95,6 +95,8 @@ def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, present: torch.Tenso
       the winners' recomputed values: the same numbers up to float rounding, and the same
       gradient (ties between rows aside, which get the whole gradient on one of them).
     """
+    if batch == 0:
+        return torch.zeros(0, mlp[-1].out_features, dtype=rows.dtype, device=rows.device)
     per_group = present.shape[0] // batch
     index = present.nonzero().squeeze(1)
     x = rows.index_select(0, index)

@@ -119,3 +119,9 @@ def test_slices_follow_the_simulator_layout():
     assert slices.obs_dim == LAYOUT.dim == 1124
     assert (slices.partners_start, slices.roads_start) == (LAYOUT.partner_slice.start,
                                                            LAYOUT.road_slice.start)
+
+
+def test_networks_accept_an_empty_batch():
+    # A scene set with no policy agent (e.g. no SDC in human-replay) gives zero rows.
+    net = BCNetwork(SLICES, BINS, width=16, hidden=32)
+    assert [t.shape for t in net(torch.zeros(0, SLICES.obs_dim))] == [(0, 5), (0, 5), (0, 9)]

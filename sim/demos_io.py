@@ -17,7 +17,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import shutil
 import uuid
 from collections.abc import Mapping, Sequence
@@ -29,6 +28,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from sim.errors import SpicedError
+from sim.store import replace_directory
 
 FORMAT_VERSION = 1
 SECONDS_PER_SCENARIO = 9.0
@@ -98,13 +98,7 @@ def write_demos(demos: Demonstrations, out: str | Path, manifest: Mapping,
                 "rows": len(demos), "scenarios": int(len(np.unique(demos.scenario_id))),
                 **dict(manifest)}
         (tmp / MANIFEST).write_text(json.dumps(full, indent=1))
-        if out.exists():
-            old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
-            os.rename(out, old)
-            os.rename(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, out)
+        replace_directory(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -206,7 +206,7 @@ def write_store(
     tmp.mkdir()
     try:
         manifest = _write_into(scenarios, tmp, fractions, metadata or {})
-        _replace(tmp, path)
+        replace_directory(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -253,7 +253,8 @@ def _accumulate(into: dict[str, int], counts: dict[str, int]) -> None:
         into[k] = into.get(k, 0) + v
 
 
-def _replace(tmp: Path, path: Path) -> None:
+def replace_directory(tmp: Path, path: Path) -> None:
+    """Move a finished directory `tmp` to `path`, replacing any old one only once `tmp` is whole."""
     if not path.exists():
         os.rename(tmp, path)
         return

@@ -82,52 +82,52 @@ def run_stream(mlp: nn.Sequential, rows: torch.Tensor) -> torch.Tensor:
     return nn.functional.linear(h.relu_(), last.weight, last.bias)
 
 
-def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, present: torch.Tensor,
-                    batch: int, prepare=None) -> torch.Tensor:
-    """Max-pooled encoding [B, W] of B groups of N rows (`rows` [B * N, F], `present` [B * N]).
+# Rows per chunk of the pooled encoders: 16,384 rows of width 32 are 2 MiB of float32, so a
+# chunk's activations stay in cache through Linear - LayerNorm - ReLU - Linear - max. Whole
+# batches (up to 524,288 road rows in a minibatch) went through memory at every op and ran
+# 2-3x slower on this machine.
+CHUNK_ROWS = 16_384
 
-    Equal to `masked_max(mlp(rows).view(B, N, W), present.view(B, N))`, computed cheaper:
-    - only present rows go through the MLP (about a third of the partner rows and 85-90% of
-      the road rows in self-play);
-    - under autograd, the max's gradient reaches only each group's winning row per channel, so
-      all rows run without autograd to find the winners, and only the distinct winners (at
-      most W per group, typically far fewer than N) are run again with autograd. The output is
-      the winners' recomputed values: the same numbers up to float rounding, and the same
-      gradient (ties between rows aside, which get the whole gradient on one of them).
+
+def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, prepare=None) -> torch.Tensor:
+    """Max-pooled encoding [B, W] of B groups of N rows (`rows` [B, N, F], a view is fine).
+
+    Equal to `masked_max(mlp(rows), present)` where a row is present unless it is all zeros
+    (padding), computed in chunks of groups so that the activations stay in cache. Under
+    autograd, the max's gradient reaches only each group's winning row per channel, so the
+    chunks run without autograd to find the winners, and only the distinct winners (at most W
+    per group, typically far fewer than N) are run again with autograd. The output is the
+    winners' recomputed values: the same numbers up to float rounding, and the same gradient
+    (ties between rows aside, which get the whole gradient on one of them).
     """
-    if batch == 0:
-        return torch.zeros(0, mlp[-1].out_features, dtype=rows.dtype, device=rows.device)
-    per_group = present.shape[0] // batch
-    index = present.nonzero().squeeze(1)
-    x = rows.index_select(0, index)
-    x = prepare(x) if prepare is not None else x
-    owner = torch.div(index, per_group, rounding_mode="floor")
-    counts = torch.bincount(owner, minlength=batch)
-    occupied = (counts > 0)[:, None]
-    if not (torch.is_grad_enabled() and mlp[0].weight.requires_grad) or index.numel() == 0:
-        pooled = torch.segment_reduce(run_stream(mlp, x), "max", lengths=counts, unsafe=True)
-        return torch.where(occupied, pooled, torch.zeros((), dtype=x.dtype, device=x.device))
+    batch, per_group, features = rows.shape
+    width = mlp[-1].out_features
+    train = torch.is_grad_enabled() and mlp[0].weight.requires_grad
+    pooled = torch.zeros(batch, width, dtype=rows.dtype, device=rows.device)
+    winners = torch.zeros(batch, width, dtype=torch.long, device=rows.device) if train else None
+    occupied = torch.zeros(batch, 1, dtype=torch.bool, device=rows.device)
+    step = max(1, CHUNK_ROWS // max(per_group, 1))
     with torch.no_grad():
-        winners = segment_argmax(run_stream(mlp, x), counts, owner)           # [B, W]
-        distinct, slot = torch.unique(winners, return_inverse=True)
-    h = run_stream(mlp, x.index_select(0, distinct))                            # [U, W]
-    pooled = h.gather(0, slot)
-    return torch.where(occupied, pooled, torch.zeros((), dtype=x.dtype, device=x.device))
-
-
-def segment_argmax(h: torch.Tensor, counts: torch.Tensor, owner: torch.Tensor) -> torch.Tensor:
-    """Row of `h` [P, W] holding each group's max per channel: [B, W] (0 for empty groups).
-
-    `owner` [P] is each row's group (non-decreasing), `counts` [B] the rows per group. Rows
-    equal to their group's max are found by comparison (a strided argmax over a padded
-    [B, N, W] copy was several times slower); among tied rows, which are identical rows with
-    identical gradients, any one is taken.
-    """
-    top = torch.segment_reduce(h, "max", lengths=counts, unsafe=True)
-    row, channel = (h == top.index_select(0, owner)).nonzero(as_tuple=True)
-    winners = torch.zeros(top.shape, dtype=torch.long, device=h.device)
-    winners[owner[row], channel] = row
-    return winners
+        for lo in range(0, batch, step):
+            chunk = rows[lo : lo + step].reshape(-1, features)
+            absent = (chunk.abs().amax(dim=1) == 0).view(-1, per_group, 1)
+            x = prepare(chunk) if prepare is not None else chunk
+            h = run_stream(mlp, x).view(-1, per_group, width).masked_fill_(absent, -torch.inf)
+            if train:
+                top, at = h.max(dim=1)
+                winners[lo : lo + step] = at
+            else:
+                top = h.amax(dim=1)
+            occupied[lo : lo + step] = ~absent.all(dim=1)
+            pooled[lo : lo + step] = top.masked_fill_(~occupied[lo : lo + step], 0.0)
+    if not train or batch == 0:
+        return pooled
+    group = torch.arange(batch, device=rows.device)[:, None].expand(-1, width)
+    distinct, slot = torch.unique(group * per_group + winners, return_inverse=True)
+    x = rows[distinct // per_group, distinct % per_group]                         # [U, F]
+    h = run_stream(mlp, prepare(x) if prepare is not None else x)                 # [U, W]
+    return torch.where(occupied, h.gather(0, slot), torch.zeros((), dtype=h.dtype,
+                                                                device=h.device))
 
 
 def road_features(roads: torch.Tensor) -> torch.Tensor:
@@ -149,17 +149,14 @@ class Encoders(nn.Module):
         self.out_dim = 3 * width
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        s, batch = self.slices, obs.shape[0]
-        # [B * N, F] row tables (one small copy each: the slices are strided in `obs`).
-        partners = obs[:, s.partners_start : s.roads_start].reshape(-1, s.partner_dim)
-        roads = obs[:, s.roads_start : s.obs_dim].reshape(-1, s.road_dim)
-        # A padded row is all zeros; every real row has a non-zero size or offset.
-        partner_present = partners.abs().amax(dim=1) > 0
-        road_present = roads.abs().amax(dim=1) > 0
+        s = self.slices
+        partners = obs[:, s.partners_start : s.roads_start].unflatten(1, (s.num_partners,
+                                                                          s.partner_dim))
+        roads = obs[:, s.roads_start : s.obs_dim].unflatten(1, (s.num_roads, s.road_dim))
         return torch.cat([
             run_stream(self.ego, obs[:, : s.ego_dim]),
-            pooled_encoding(self.partner, partners, partner_present, batch),
-            pooled_encoding(self.road, roads, road_present, batch, prepare=road_features),
+            pooled_encoding(self.partner, partners),
+            pooled_encoding(self.road, roads, prepare=road_features),
         ], dim=-1)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from experiments import policy
 from experiments.policy import (
     ROAD_CLASSES,
     BCNetwork,
@@ -67,6 +68,23 @@ def test_encoders_equal_the_dense_masked_max_with_the_same_gradient():
     out = enc(empty)
     out.sum().backward()
     assert (out[:, 16:] == 0).all()
+
+
+def test_encoders_in_chunks_equal_one_chunk(monkeypatch):
+    # Chunks of 7 rows hold one group of partners and one of roads: every group is its own
+    # chunk, including the empty one and the last.
+    torch.manual_seed(4)
+    enc = Encoders(SLICES, 16)
+    obs = _obs(5, partners=2, roads=5)
+    obs[3, SLICES.partners_start :] = 0.0
+    whole = enc(obs)
+    grads = torch.autograd.grad(whole.square().sum(), list(enc.parameters()))
+    monkeypatch.setattr(policy, "CHUNK_ROWS", 7)
+    chunked = enc(obs)
+    torch.testing.assert_close(chunked, whole)
+    for a, b in zip(torch.autograd.grad(chunked.square().sum(), list(enc.parameters())), grads,
+                    strict=True):
+        torch.testing.assert_close(a, b)
 
 
 def test_bc_output_ignores_partner_order_and_padding():

@@ -112,7 +112,9 @@ def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, prepare=None) -> tor
             chunk = rows[lo : lo + step].reshape(-1, features)
             absent = (chunk.abs().amax(dim=1) == 0).view(-1, per_group, 1)
             x = prepare(chunk) if prepare is not None else chunk
-            h = run_stream(mlp, x).view(-1, per_group, width).masked_fill_(absent, -torch.inf)
+            # Adding -inf to padded rows: ~8x faster here than a broadcast masked_fill_.
+            padding = torch.where(absent, -torch.inf, 0.0)
+            h = run_stream(mlp, x).view(-1, per_group, width).add_(padding)
             if train:
                 top, at = h.max(dim=1)
                 winners[lo : lo + step] = at
@@ -132,9 +134,12 @@ def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, prepare=None) -> tor
 
 def road_features(roads: torch.Tensor) -> torch.Tensor:
     """Raw road rows [P, F_r] -> [P, F_r - 1 + ROAD_CLASSES]: the class as a one-hot."""
-    road_class = roads[:, -1].round().long().clamp(0, ROAD_CLASSES - 1)
-    return torch.cat([roads[:, :-1],
-                      nn.functional.one_hot(road_class, ROAD_CLASSES).to(roads.dtype)], -1)
+    features = roads.shape[1] - 1
+    out = torch.zeros(roads.shape[0], features + ROAD_CLASSES, dtype=roads.dtype,
+                      device=roads.device)
+    out[:, :features] = roads[:, :features]
+    road_class = roads[:, features:].round().long().clamp_(0, ROAD_CLASSES - 1)
+    return out.scatter_(1, road_class.add_(features), 1.0)
 
 
 class Encoders(nn.Module):

@@ -174,29 +174,26 @@ def _partner_block(i, row, lo, hi, x, y, cos_h, sin_h, speed, length, width, pre
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)
-def _take_run(lo, hi, count, i, row, x, y, c, s, obs_mid, obs_len, obs_cos, obs_sin, obs_type,
-              items):
-    # Write the segments items[lo:hi] (one run of cells) after the `count` already written.
+def _take_run(lo, hi, count, i, row, x, y, c, s, pack):
+    # Write the packed segments pack[lo:hi] (one run of cells) after the `count` already written.
     base = len(EGO_FIELDS) + 7 * MAX_PARTNERS
     for m in range(lo, min(hi, lo + MAX_ROADS - count)):
-        g = items[m]
-        ex, ey = obs_mid[g, 0] - x[i], obs_mid[g, 1] - y[i]
+        ex, ey = pack[m, 0] - x[i], pack[m, 1] - y[i]
         o = base + 7 * count
         row[o] = (c * ex + s * ey) * 0.02
         row[o + 1] = (-s * ex + c * ey) * 0.02
-        row[o + 2] = obs_len[g] / 100.0
+        row[o + 2] = pack[m, 2]
         row[o + 3] = ROAD_SEGMENT_WIDTH_M / 100.0
-        row[o + 4] = obs_cos[g] * c + obs_sin[g] * s
-        row[o + 5] = obs_sin[g] * c - obs_cos[g] * s
-        row[o + 6] = obs_type[g]
+        row[o + 4] = pack[m, 3] * c + pack[m, 4] * s
+        row[o + 5] = pack[m, 4] * c - pack[m, 3] * s
+        row[o + 6] = pack[m, 5]
         count += 1
     return count
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)
 def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, cell_base, cell_m,
-                obs_mid, obs_len, obs_cos, obs_sin, obs_type, row_start, row_items, col_start,
-                col_items):
+                row_start, row_pack, col_start, col_pack):
     # Square rings of cells around the agent's cell, nearest ring first; each ring is read as
     # four runs (bottom row, top row, left column, right column), each one CSR slice.
     nx, ny, cb = grid_nx[w], grid_ny[w], cell_base[w]
@@ -209,16 +206,14 @@ def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, ce
         for iy in (ciy - r, ciy + r):
             if 0 <= iy < ny and x0 <= x1 and count < MAX_ROADS:
                 lo, hi = row_start[cb + iy * nx + x0], row_start[cb + iy * nx + x1 + 1]
-                count = _take_run(lo, hi, count, i, row, x, y, c, s, obs_mid, obs_len, obs_cos,
-                                  obs_sin, obs_type, row_items)
+                count = _take_run(lo, hi, count, i, row, x, y, c, s, row_pack)
             if r == 0:
                 break
         y0, y1 = max(ciy - r + 1, 0), min(ciy + r - 1, ny - 1)
         for ix in (cix - r, cix + r):
             if r > 0 and 0 <= ix < nx and y0 <= y1 and count < MAX_ROADS:
                 lo, hi = col_start[cb + ix * ny + y0], col_start[cb + ix * ny + y1 + 1]
-                count = _take_run(lo, hi, count, i, row, x, y, c, s, obs_mid, obs_len, obs_cos,
-                                  obs_sin, obs_type, col_items)
+                count = _take_run(lo, hi, count, i, row, x, y, c, s, col_pack)
     base = len(EGO_FIELDS) + 7 * MAX_PARTNERS
     row[base + 7 * count:base + 7 * MAX_ROADS] = 0.0
 
@@ -226,17 +221,20 @@ def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, ce
 @njit(cache=True, parallel=True, error_model="numpy", fastmath=True)
 def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, length, width,
             agent_type, goal, present, collided, kl_coef, w_collision, w_offroad, w_goal,
-            grid_origin, grid_nx, grid_ny, cell_base, cell_m, obs_mid, obs_len, obs_cos, obs_sin,
-            obs_type, row_start, row_items, col_start, col_items, scratch_idx, scratch_dist,
-            cos_h, sin_h):
+            grid_origin, grid_nx, grid_ny, cell_base, cell_m, row_start, row_pack, col_start,
+            col_pack, scratch_idx, scratch_dist, cos_h, sin_h):
     """Observation rows out[k] of agents[k] (global indices); zeros where not observed[k].
 
-    obs_cos, obs_sin [S]: cos and sin of each observed segment's heading; row_* and col_* the
-    row-major and column-major CSR tables of the observed segments. Scratch, overwritten:
-    scratch_idx int64 [K, 31], scratch_dist float64 [K, 31], cos_h and sin_h float64 [N].
+    row_start / col_start: the row-major and column-major CSR tables of the observed segments;
+    row_pack / col_pack float64 [M, 6]: the segments of their items in table order (midpoint
+    x, y, length / 100, cos and sin of the heading, type), so a run of cells reads contiguous
+    memory (see `pack_segments`). Scratch, overwritten: scratch_idx int64 [K, 31],
+    scratch_dist float64 [K, 31], cos_h and sin_h float64 [N] (set for present agents only:
+    nobody else is read).
     """
     for i in prange(x.shape[0]):
-        cos_h[i], sin_h[i] = math.cos(heading[i]), math.sin(heading[i])
+        if present[i]:
+            cos_h[i], sin_h[i] = math.cos(heading[i]), math.sin(heading[i])
     for k in prange(agents.shape[0]):
         row = out[k]
         if not observed[k]:
@@ -249,8 +247,19 @@ def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, 
         _partner_block(i, row, agent_start[w], agent_start[w + 1], x, y, cos_h, sin_h, speed,
                        length, width, present, scratch_idx[k], scratch_dist[k])
         _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, cell_base,
-                    cell_m, obs_mid, obs_len, obs_cos, obs_sin, obs_type, row_start, row_items,
-                    col_start, col_items)
+                    cell_m, row_start, row_pack, col_start, col_pack)
+
+
+def pack_segments(world, items: np.ndarray) -> np.ndarray:
+    """float64 [M, 6] of the observed segments items[m] in table order: midpoint x, y,
+    length / 100, cos and sin of the heading, type."""
+    pack = np.empty((len(items), 6), np.float64)
+    pack[:, :2] = world.obs_mid[items]
+    pack[:, 2] = world.obs_len[items] / 100.0
+    heading = world.obs_heading[items]
+    pack[:, 3], pack[:, 4] = np.cos(heading), np.sin(heading)
+    pack[:, 5] = world.obs_type[items]
+    return pack
 
 
 class Observer:
@@ -264,7 +273,7 @@ class Observer:
         self._idx = np.zeros((k, MAX_PARTNERS), np.int64)
         self._dist = np.zeros((k, MAX_PARTNERS), np.float64)
         self._cos_h = self._sin_h = np.zeros(0)
-        self._road_trig: tuple | None = None
+        self._packs: tuple | None = None
 
     def __call__(self, world, observed: np.ndarray, collided: np.ndarray, kl_coef: np.ndarray,
                  w_collision: np.ndarray, w_offroad: np.ndarray, w_goal: np.ndarray
@@ -272,14 +281,14 @@ class Observer:
         """Fill and return the buffer [K, 1124] (reused between calls)."""
         if self._cos_h.shape[0] != world.num_agents:
             self._cos_h, self._sin_h = np.zeros(world.num_agents), np.zeros(world.num_agents)
-        if self._road_trig is None or self._road_trig[0] is not world.obs_heading:
-            self._road_trig = (world.obs_heading, np.cos(world.obs_heading),
-                               np.sin(world.obs_heading))
+        # The roads of a world never change: pack them once per world.
+        if self._packs is None or self._packs[0] is not world.obs_items:
+            self._packs = (world.obs_items, pack_segments(world, world.obs_items),
+                           pack_segments(world, world.obs_col_items))
         observe(self.agents, observed, self.buffer, world.agent_start, world.world_of, world.x,
                 world.y, world.heading, world.speed, world.length, world.width, world.agent_type,
                 world.goal, world.present, collided, kl_coef, w_collision, w_offroad, w_goal,
                 world.grid_origin, world.grid_nx, world.grid_ny, world.cell_base, world.cell_m,
-                world.obs_mid, world.obs_len, self._road_trig[1], self._road_trig[2],
-                world.obs_type, world.obs_start, world.obs_items, world.obs_col_start,
-                world.obs_col_items, self._idx, self._dist, self._cos_h, self._sin_h)
+                world.obs_start, self._packs[1], world.obs_col_start, self._packs[2], self._idx,
+                self._dist, self._cos_h, self._sin_h)
         return self.buffer

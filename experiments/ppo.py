@@ -18,6 +18,7 @@ forward and action sampling), `rollout_other_s` (buffer copies, episode bookkeep
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -223,7 +224,8 @@ def compute_advantages(state: TrainerState, buf: Rollout,
 
 def minibatch_loss(policy: RecurrentActorCritic, anchor: BCNetwork | None, buf: Rollout,
                    agents: torch.Tensor, initial_state, advantages: torch.Tensor,
-                   returns: torch.Tensor, spec: PPOSpec) -> tuple[torch.Tensor, dict]:
+                   returns: torch.Tensor, spec: PPOSpec,
+                   generator: torch.Generator) -> tuple[torch.Tensor, dict]:
     """The total loss over the sequences of `agents` ([M] slot indices) and its parts."""
     obs = buf.obs[:, agents]
     h0, c0 = initial_state[0][agents], initial_state[1][agents]
@@ -243,12 +245,25 @@ def minibatch_loss(policy: RecurrentActorCritic, anchor: BCNetwork | None, buf: 
     loss = parts["policy_loss"] + spec.value_coef * parts["value_loss"] \
         - spec.entropy_coef * parts["entropy"]
     if anchor is not None:
+        rows = kl_rows(mask, spec.kl_sample_fraction, generator)
         with torch.no_grad():
-            anchor_logits = anchor(obs.reshape(-1, obs.shape[-1]))
-        parts["kl_to_anchor"] = kl_to_anchor(anchor_logits, flat, mask)
+            anchor_logits = anchor(obs.reshape(-1, obs.shape[-1]).index_select(0, rows))
+        parts["kl_to_anchor"] = kl_to_anchor(anchor_logits, [f.index_select(0, rows) for f in flat],
+                                             mask.index_select(0, rows))
         loss = loss + spec.kl_coef * parts["kl_to_anchor"]
     parts["clip_fraction"] = clip_fraction(logp_new.detach(), logp_old, spec.clip_coef, mask)
     return loss, parts
+
+
+def kl_rows(mask: torch.Tensor, fraction: float, generator: torch.Generator) -> torch.Tensor:
+    """Indices of the flat transitions the anchor sees: all when `fraction` is 1, else a
+    uniform draw without replacement of ceil(fraction * counted) of the counted ones."""
+    if fraction >= 1.0:
+        return torch.arange(mask.shape[0], device=mask.device)
+    counted = mask.nonzero().squeeze(1)
+    keep = math.ceil(fraction * counted.numel())
+    pick = torch.randperm(counted.numel(), generator=generator, device=generator.device)[:keep]
+    return counted.index_select(0, pick.to(mask.device))
 
 
 def masked_std(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -269,7 +284,7 @@ def update_policy(state: TrainerState, anchor: BCNetwork | None, buf: Rollout,
         for start in range(0, n, per_batch):
             agents = order[start : start + per_batch]
             loss, parts = minibatch_loss(state.policy, anchor, buf, agents, initial_state,
-                                         advantages, returns, spec)
+                                         advantages, returns, spec, generator)
             state.optimiser.zero_grad(set_to_none=True)
             loss.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(state.policy.parameters(),

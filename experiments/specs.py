@@ -76,6 +76,11 @@ class PPOSpec(FrozenSpec):
     kl_coef: float = Field(0.0, ge=0,
                            description="lambda, weight of KL(anchor || policy); 0.075 in the "
                                        "paper, 0 = unregularised self-play.")
+    kl_sample_fraction: float = Field(
+        1.0, gt=0, le=1,
+        description="Share of each minibatch's counted transitions on which the anchor is run "
+                    "for the KL term, drawn uniformly: an unbiased estimate of the mean KL at "
+                    "that share of the anchor's cost; 1 = every transition.")
     gamma: float = Field(0.99, gt=0, le=1, description="Discount factor.")
     gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda.")
     max_grad_norm: float = Field(1.0, gt=0, description="Global gradient-norm clip.")

@@ -56,6 +56,10 @@ def train_rl(
         "--anchor", help="BC anchor checkpoint for the KL penalty.")] = None,
     kl_coef: Annotated[float, typer.Option(
         "--kl-coef", min=0.0, help="lambda; 0.075 in the paper, 0 = plain self-play.")] = 0.0,
+    kl_sample: Annotated[float, typer.Option(
+        "--kl-sample", max=1.0,
+        help="Share of each minibatch's transitions the anchor is run on for the KL "
+             "(uniform draw; 1 = all).")] = 1.0,
     preset: Annotated[str, typer.Option("--preset", help="cpu or paper.")] = "cpu",
     steps: Annotated[int | None, typer.Option(
         "--steps", min=1, help="Agent transitions to train on (default: the preset's).")] = None,
@@ -78,8 +82,8 @@ def train_rl(
     from experiments.specs import ppo_preset
     from spiced_cli.progress import open_logger, update_printer
 
-    overrides = {"kl_coef": kl_coef, "seed": seed, "device": device, "co_players": co_players,
-                 "train_scenarios": train_scenarios}
+    overrides = {"kl_coef": kl_coef, "kl_sample_fraction": kl_sample, "seed": seed,
+                 "device": device, "co_players": co_players, "train_scenarios": train_scenarios}
     if steps is not None:
         overrides["total_steps"] = steps
     if agents is not None:

@@ -77,7 +77,7 @@ def _rollout(spec: PPOSpec):
 def _loss_gradient(state, buf, initial, advantages, returns, spec) -> list[torch.Tensor]:
     agents = torch.arange(buf.obs.shape[1])
     loss, _ = ppo.minibatch_loss(state.policy, None, buf, agents, initial, advantages, returns,
-                                 spec)
+                                 spec, torch.Generator().manual_seed(0))
     return torch.autograd.grad(loss, list(state.policy.parameters()))
 
 
@@ -130,3 +130,19 @@ def test_rollout_clears_lstm_state_at_episode_starts():
             if t > 2:
                 # Mid-episode the carried state matters: a zero state gives other values.
                 assert not torch.allclose(fresh[~at_start], buf.values[t][~at_start])
+
+
+def test_kl_rows_draw_a_share_of_the_counted_transitions_without_bias():
+    mask = torch.tensor([1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 1.0, 1.0, 0.0])
+    generator = torch.Generator().manual_seed(0)
+    assert ppo.kl_rows(mask, 1.0, generator).tolist() == list(range(10))
+    counted = set(mask.nonzero().squeeze(1).tolist())
+    values = torch.arange(10.0) ** 2  # a per-transition KL stand-in
+    means = []
+    for _ in range(4000):
+        rows = ppo.kl_rows(mask, 0.25, generator)
+        assert rows.numel() == 2 and len(set(rows.tolist())) == 2  # ceil(0.25 * 7)
+        assert set(rows.tolist()) <= counted
+        means.append(values[rows].mean())
+    full = values[mask == 1].mean()
+    assert abs(torch.stack(means).mean() - full) < 0.05 * full  # ~5 standard errors

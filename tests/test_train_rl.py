@@ -79,6 +79,10 @@ def test_kl_to_anchor_is_trained_and_logged(store, anchor, tmp_path):
     assert proc.returncode == 0, proc.stderr
     final = json.loads(proc.stdout)["final"]
     assert final["kl_to_anchor"] > 0.0
+    sampled = _train(store, tmp_path / "sampled", "--steps", "200", "--anchor", anchor,
+                     "--kl-coef", "0.075", "--kl-sample", "0.25")
+    assert sampled.returncode == 0, sampled.stderr
+    assert json.loads(sampled.stdout)["final"]["kl_to_anchor"] > 0.0
 
 
 def test_bad_input(store, tmp_path):
@@ -87,6 +91,7 @@ def test_bad_input(store, tmp_path):
                               "0.075"), "missing.pt", "does not exist")
     assert_clean_error(_train(store, out, "--kl-coef", "0.075"), "needs an anchor")
     assert_clean_error(_train(store, out, "--preset", "gpu"), "unknown PPO preset")
+    assert_clean_error(_train(store, out, "--kl-sample", "0"), "kl_sample_fraction")
     assert_clean_error(_train(tmp_path / "no_store", out), "no_store")
     assert not out.exists()
 

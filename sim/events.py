@@ -108,7 +108,7 @@ def _collisions_of(i, lo, hi, x, y, heading, vx, vy, box_length, box_width, radi
 
 @njit(cache=True)
 def _offroad_of(i, w, x, y, heading, box_length, box_width, grid_origin, grid_nx,
-                grid_ny, cell_base, cell_m, edge_seg, edge_start, edge_items):
+                grid_ny, cell_base, cell_m, edge_start, edge_pack):
     nx, ny = grid_nx[w], grid_ny[w]
     ox, oy = grid_origin[w, 0], grid_origin[w, 1]
     # The box's axis-aligned bounding box: half extents along x and y.
@@ -123,16 +123,15 @@ def _offroad_of(i, w, x, y, heading, box_length, box_width, grid_origin, grid_nx
         for ix in range(ix0, ix1 + 1):
             c = cell_base[w] + iy * nx + ix
             for k in range(edge_start[c], edge_start[c + 1]):
-                s = edge_items[k]
                 # Cheap exact rejection: segment and box bounding boxes apart.
-                if (max(edge_seg[s, 0], edge_seg[s, 2]) < x[i] - ex
-                        or min(edge_seg[s, 0], edge_seg[s, 2]) > x[i] + ex
-                        or max(edge_seg[s, 1], edge_seg[s, 3]) < y[i] - ey
-                        or min(edge_seg[s, 1], edge_seg[s, 3]) > y[i] + ey):
+                if (max(edge_pack[k, 0], edge_pack[k, 2]) < x[i] - ex
+                        or min(edge_pack[k, 0], edge_pack[k, 2]) > x[i] + ex
+                        or max(edge_pack[k, 1], edge_pack[k, 3]) < y[i] - ey
+                        or min(edge_pack[k, 1], edge_pack[k, 3]) > y[i] + ey):
                     continue
                 if box_edge_crosses_segment(x[i], y[i], heading[i], box_length[i], box_width[i],
-                                            edge_seg[s, 0], edge_seg[s, 1], edge_seg[s, 2],
-                                            edge_seg[s, 3]):
+                                            edge_pack[k, 0], edge_pack[k, 1], edge_pack[k, 2],
+                                            edge_pack[k, 3]):
                     return True
     return False
 
@@ -140,12 +139,12 @@ def _offroad_of(i, w, x, y, heading, box_length, box_width, grid_origin, grid_nx
 @njit(cache=True, parallel=True)
 def compute_events(tracked, agent_start, world_of, x, y, heading, vx, vy, box_length, box_width,
                    radius, mass, present, goal, goal_radius_m, offroad_check, grid_origin,
-                   grid_nx, grid_ny, cell_base, cell_m, edge_seg, edge_start, edge_items,
-                   restitution, collided, offroad, goal_reached, at_fault, delta_v,
-                   at_fault_delta_v, partner):
+                   grid_nx, grid_ny, cell_base, cell_m, edge_start, edge_pack, restitution,
+                   collided, offroad, goal_reached, at_fault, delta_v, at_fault_delta_v, partner):
     """Events of agents `tracked` [K] (global indices) into the per-agent output arrays [N].
 
-    `radius` [N] is half the box diagonal (a cheap first rejection before separating axes).
+    `radius` [N] is half the box diagonal (a cheap first rejection before separating axes);
+    `edge_pack` the edge segments in the order of the grid table (`World.edge_pack`).
     Absent tracked agents get no events.
     """
     for k in prange(tracked.shape[0]):
@@ -162,7 +161,7 @@ def compute_events(tracked, agent_start, world_of, x, y, heading, vx, vy, box_le
         collided[i], at_fault[i], partner[i], delta_v[i], at_fault_delta_v[i] = c, f, p, dv, dvf
         offroad[i] = offroad_check[i] and _offroad_of(
             i, w, x, y, heading, box_length, box_width, grid_origin, grid_nx, grid_ny,
-            cell_base, cell_m, edge_seg, edge_start, edge_items)
+            cell_base, cell_m, edge_start, edge_pack)
         gx, gy = x[i] - goal[i, 0], y[i] - goal[i, 1]
         goal_reached[i] = gx * gx + gy * gy <= goal_radius_m * goal_radius_m
 
@@ -235,6 +234,6 @@ def world_events(world, tracked: np.ndarray, events: Events, settings: EventSett
                    world.vx, world.vy, world.box_length, world.box_width, radius, world.mass_kg,
                    world.present, world.goal, settings.goal_radius_m, offroad_check,
                    world.grid_origin, world.grid_nx, world.grid_ny, world.cell_base, world.cell_m,
-                   world.edge_seg, world.edge_start, world.edge_items, settings.restitution,
+                   world.edge_start, world.edge_pack, settings.restitution,
                    events.collided, events.offroad, events.goal_reached, events.at_fault,
                    events.delta_v_mps, events.at_fault_delta_v_mps, events.partner)

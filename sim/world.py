@@ -12,6 +12,8 @@ segments). Grid cells of all worlds are numbered globally: cell (ix, iy) of worl
 `cell_base[w] + iy * grid_nx[w] + ix`; a CSR table maps cells to segment indices. The observed
 segments have a second, column-major table (cell `cell_base[w] + ix * grid_ny[w] + iy`), so
 that a run of cells along a row or along a column is one contiguous slice of items.
+`edge_pack` float64 [len(edge_items), 4] is `edge_seg[edge_items]`: the edge segments in table
+order.
 
 Static agent arrays (N agents, T = longest log):
   world_of int32 [N]; log_x, log_y, log_heading, log_vx, log_vy float32 [N, T] (m, rad, m/s);
@@ -224,6 +226,7 @@ class World:
     edge_seg_start: np.ndarray
     edge_start: np.ndarray
     edge_items: np.ndarray
+    edge_pack: np.ndarray
     obs_seg: np.ndarray
     obs_seg_start: np.ndarray
     obs_type: np.ndarray
@@ -383,6 +386,8 @@ def _road_arrays(roads: list[RoadData]) -> dict:
             out[f"{table}_start"], out[f"{table}_items"] = _concat_csr(
                 [getattr(rd, f"{table}_start") for rd in roads],
                 [getattr(rd, f"{table}_items") for rd in roads], seg_base)
+    # Edge segments copied in table order: an off-road test reads each cell's run contiguously.
+    out["edge_pack"] = out["edge_seg"][out["edge_items"]]
     seg = out["obs_seg"]
     out["obs_type"] = np.concatenate([rd.obs_type for rd in roads])
     out["obs_mid"] = 0.5 * (seg[:, :2] + seg[:, 2:])

@@ -87,6 +87,8 @@ def test_road_grids_match_the_twin_per_world():
     scenes = _scenes()
     settings = WorldSettings()
     world = build_world(scenes, settings)
+    # The off-road test's copy of the edge segments, in table order.
+    np.testing.assert_array_equal(world.edge_pack, world.edge_seg[world.edge_items])
     for w, s in enumerate(scenes):
         rd = road_data(s, settings)
         nx, ny = int(world.grid_nx[w]), int(world.grid_ny[w])

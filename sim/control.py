@@ -43,20 +43,28 @@ class IdmSettings:
 
 
 @njit(cache=True)
-def replay_log(agents, t, dt_s, log_x, log_y, log_heading, log_vx, log_vy, log_valid, x, y,
-               heading, vx, vy, speed, prev_dx, prev_dy, present):
-    """Put agents [K] on their logged state at step t; absent where the log is invalid."""
+def replay_log(agents, dt_s, log_x, log_y, log_heading, log_vx, log_vy, log_valid, x, y, heading,
+               vx, vy, speed, prev_dx, prev_dy, present):
+    """Put agents [K] on their logged state of one step, given as log_*[k] [K] for agents[k]
+    (see `log_rows`); absent where the log is invalid."""
     for k in range(agents.shape[0]):
         i = agents[k]
-        ok = log_valid[i, t]
+        ok = log_valid[k]
         present[i] = ok
         if not ok:
             continue
-        x[i], y[i], heading[i] = log_x[i, t], log_y[i, t], log_heading[i, t]
-        vx[i], vy[i] = log_vx[i, t], log_vy[i, t]
+        x[i], y[i], heading[i] = log_x[k], log_y[k], log_heading[k]
+        vx[i], vy[i] = log_vx[k], log_vy[k]
         c, s = math.cos(heading[i]), math.sin(heading[i])
         speed[i] = c * vx[i] + s * vy[i]
         prev_dx[i], prev_dy[i] = speed[i] * dt_s, 0.0
+
+
+def log_rows(world, agents: np.ndarray) -> dict[str, np.ndarray]:
+    """The logs of agents [K] step-major ([T, K] each, keys x, y, heading, vx, vy, valid): a
+    step's row is one contiguous read for `replay_log`."""
+    return {name: np.ascontiguousarray(getattr(world, f"log_{name}")[agents].T)
+            for name in ("x", "y", "heading", "vx", "vy", "valid")}
 
 
 @njit(cache=True)

@@ -25,7 +25,14 @@ from typing import Literal, get_args
 
 import numpy as np
 
-from sim.control import IdmSettings, expert_delta_local, logged_paths, replay_log, step_idm
+from sim.control import (
+    IdmSettings,
+    expert_delta_local,
+    log_rows,
+    logged_paths,
+    replay_log,
+    step_idm,
+)
 from sim.dynamics import (
     ActionGrid,
     DynamicsSettings,
@@ -173,6 +180,7 @@ class VecEnv:
         if self.episode_steps < 1:
             raise SpicedError(f"episode_steps must be >= 1, got {self.episode_steps}")
         self._assign_roles()
+        self._log_rows = log_rows(w, self.log_agents)
         n = w.num_agents
         self.done = np.zeros(n, np.bool_)
         self.done_step = np.full(n, -1, np.int64)
@@ -300,9 +308,11 @@ class VecEnv:
         t_log = self.start_step + self.t + 1
         if len(self.log_agents):
             if t_log < w.num_steps:
-                replay_log(self.log_agents, t_log, d.dt_s, w.log_x, w.log_y, w.log_heading,
-                           w.log_vx, w.log_vy, w.log_valid, w.x, w.y, w.heading, w.vx, w.vy,
-                           w.speed, w.prev_dx, w.prev_dy, w.present)
+                r = self._log_rows
+                replay_log(self.log_agents, d.dt_s, r["x"][t_log], r["y"][t_log],
+                           r["heading"][t_log], r["vx"][t_log], r["vy"][t_log],
+                           r["valid"][t_log], w.x, w.y, w.heading, w.vx, w.vy, w.speed,
+                           w.prev_dx, w.prev_dy, w.present)
             else:
                 w.present[self.log_agents] = False
         if len(self.idm_agents):

@@ -245,6 +245,19 @@ def observe_np(w, agents, observed, collided, weights, layout) -> np.ndarray:
 # ----------------------------------------------------------------------------- control
 
 
+def replay_log_np(w, agents, t, dt_s=0.1) -> dict[str, np.ndarray]:
+    """State of agents [K] put on their log at step t: x, y, heading, vx, vy, speed, prev_dx,
+    prev_dy, present (others' values are NaN where the log is invalid)."""
+    ok = w.log_valid[agents, t]
+    out = {"present": ok}
+    for name in ("x", "y", "heading", "vx", "vy"):
+        out[name] = np.where(ok, getattr(w, f"log_{name}")[agents, t], np.nan)
+    c, s = np.cos(out["heading"]), np.sin(out["heading"])
+    out["speed"] = c * out["vx"] + s * out["vy"]
+    out["prev_dx"], out["prev_dy"] = out["speed"] * dt_s, np.where(ok, 0.0, np.nan)
+    return out
+
+
 def expert_np(x, y, heading, prev_dx, prev_dy, target, ok, low, high, bins, discrete):
     """Closed-loop expert actions [K, 3]: inverse toward target (x, y, heading) rows where ok."""
     dx, dy, dpsi = delta_local_inverse_np(x, y, heading, *target)

@@ -315,6 +315,26 @@ def test_cli_replay_and_bench_json(tmp_path):
 # ----------------------------------------------------------------------------- control kernels
 
 
+def test_log_replay_kernel_matches_twin():
+    from sim.control import log_rows, replay_log
+    from tests.sim_twins import replay_log_np
+
+    env = VecEnv(_pool(2), SimSettings(mode="log-replay"))
+    env.reset(0)
+    w = env.world
+    w.log_valid[::3, 2] = False
+    agents = env.log_agents[::2]
+    rows = log_rows(w, agents)
+    replay_log(agents, 0.1, *(rows[k][2] for k in ("x", "y", "heading", "vx", "vy", "valid")),
+               w.x, w.y, w.heading, w.vx, w.vy, w.speed, w.prev_dx, w.prev_dy, w.present)
+    want = replay_log_np(w, agents, 2)
+    ok = want["present"]
+    assert ok.any() and not ok.all()
+    np.testing.assert_array_equal(w.present[agents], ok)
+    for name in ("x", "y", "heading", "vx", "vy", "speed", "prev_dx", "prev_dy"):
+        np.testing.assert_allclose(getattr(w, name)[agents][ok], want[name][ok], atol=1e-9)
+
+
 def test_expert_kernel_matches_twin():
     from sim.control import expert_delta_local
     from sim.dynamics import DELTA_LOCAL_GRID

@@ -110,11 +110,9 @@ def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, prepare=None) -> tor
     with torch.no_grad():
         for lo in range(0, batch, step):
             chunk = rows[lo : lo + step].reshape(-1, features)
-            absent = (chunk.abs().amax(dim=1) == 0).view(-1, per_group, 1)
-            x = prepare(chunk) if prepare is not None else chunk
-            # Adding -inf to padded rows: ~8x faster here than a broadcast masked_fill_.
-            padding = torch.where(absent, -torch.inf, 0.0)
-            h = run_stream(mlp, x).view(-1, per_group, width).add_(padding)
+            absent = chunk.abs().amax(dim=1) == 0
+            h = encode_rows(mlp, chunk, absent, prepare).view(-1, per_group, width)
+            absent = absent.view(-1, per_group, 1)
             if train:
                 top, at = h.max(dim=1)
                 winners[lo : lo + step] = at
@@ -130,6 +128,27 @@ def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, prepare=None) -> tor
     h = run_stream(mlp, prepare(x) if prepare is not None else x)                 # [U, W]
     return torch.where(occupied, h.gather(0, slot), torch.zeros((), dtype=h.dtype,
                                                                 device=h.device))
+
+
+# On CPU, a chunk with fewer present rows than this share runs only its present rows through
+# the MLP (partner rows are ~25 % present in self-play; road rows ~75 %, where gathering and
+# scattering cost more than the MLP rows they save).
+SPARSE_BELOW = 0.5
+
+
+def encode_rows(mlp: nn.Sequential, rows: torch.Tensor, absent: torch.Tensor,
+                prepare=None) -> torch.Tensor:
+    """`mlp(rows)` [P, W] for rows [P, F], with -inf on the `absent` [P] rows."""
+    absent_count = int(absent.sum()) if rows.device.type == "cpu" else 0
+    if absent_count > (1.0 - SPARSE_BELOW) * rows.shape[0]:
+        keep = (~absent).nonzero().squeeze(1)
+        x = rows.index_select(0, keep)
+        h = run_stream(mlp, prepare(x) if prepare is not None else x)
+        out = torch.full((rows.shape[0], h.shape[1]), -torch.inf, dtype=h.dtype)
+        return out.index_copy_(0, keep, h)
+    h = run_stream(mlp, prepare(rows) if prepare is not None else rows)
+    # Adding -inf to padded rows: ~8x faster here than a broadcast masked_fill_.
+    return h.add_(torch.where(absent, -torch.inf, 0.0)[:, None])
 
 
 def road_features(roads: torch.Tensor) -> torch.Tensor:

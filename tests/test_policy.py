@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from experiments import policy
@@ -70,20 +71,24 @@ def test_encoders_equal_the_dense_masked_max_with_the_same_gradient():
     assert (out[:, 16:] == 0).all()
 
 
-def test_encoders_in_chunks_equal_one_chunk(monkeypatch):
-    # Chunks of 7 rows hold one group of partners and one of roads: every group is its own
-    # chunk, including the empty one and the last.
+@pytest.mark.parametrize("chunk_rows", [7, 16_384])
+@pytest.mark.parametrize("sparse_below", [0.0, 1.0])
+def test_encoders_in_chunks_and_sparse_chunks_equal_the_dense_reference(monkeypatch, chunk_rows,
+                                                                       sparse_below):
+    # Chunks of 7 rows hold one group of partners or roads each, so every group is its own
+    # chunk (the empty one and the last included); sparse_below 1.0 sends every chunk with a
+    # padded row down the present-rows-only path, 0.0 none.
+    monkeypatch.setattr(policy, "CHUNK_ROWS", chunk_rows)
+    monkeypatch.setattr(policy, "SPARSE_BELOW", sparse_below)
     torch.manual_seed(4)
     enc = Encoders(SLICES, 16)
     obs = _obs(5, partners=2, roads=5)
     obs[3, SLICES.partners_start :] = 0.0
-    whole = enc(obs)
-    grads = torch.autograd.grad(whole.square().sum(), list(enc.parameters()))
-    monkeypatch.setattr(policy, "CHUNK_ROWS", 7)
-    chunked = enc(obs)
-    torch.testing.assert_close(chunked, whole)
-    for a, b in zip(torch.autograd.grad(chunked.square().sum(), list(enc.parameters())), grads,
-                    strict=True):
+    out, dense = enc(obs), _dense_encoders(enc, obs)
+    torch.testing.assert_close(out, dense)
+    grads = torch.autograd.grad(out.square().sum(), list(enc.parameters()))
+    dense_grads = torch.autograd.grad(dense.square().sum(), list(enc.parameters()))
+    for a, b in zip(grads, dense_grads, strict=True):
         torch.testing.assert_close(a, b)
 
 

@@ -193,9 +193,10 @@ def _take_run(lo, hi, count, i, row, x, y, c, s, pack):
 
 @njit(cache=True, error_model="numpy", fastmath=True)
 def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, cell_base, cell_m,
-                row_start, row_pack, col_start, col_pack):
-    # Square rings of cells around the agent's cell, nearest ring first; each ring is read as
-    # four runs (bottom row, top row, left column, right column), each one CSR slice.
+                cell_start, pack):
+    # Square rings of cells around the agent's cell, nearest ring first; in a ring the bottom
+    # and top rows are one run of the row-major table each, the left and right columns a run
+    # per cell. One table only: each segment of the window is read from one place in memory.
     nx, ny, cb = grid_nx[w], grid_ny[w], cell_base[w]
     cix = int(math.floor((x[i] - grid_origin[w, 0]) / cell_m))
     ciy = int(math.floor((y[i] - grid_origin[w, 1]) / cell_m))
@@ -205,15 +206,20 @@ def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, ce
         x0, x1 = max(cix - r, 0), min(cix + r, nx - 1)
         for iy in (ciy - r, ciy + r):
             if 0 <= iy < ny and x0 <= x1 and count < MAX_ROADS:
-                lo, hi = row_start[cb + iy * nx + x0], row_start[cb + iy * nx + x1 + 1]
-                count = _take_run(lo, hi, count, i, row, x, y, c, s, row_pack)
+                lo, hi = cell_start[cb + iy * nx + x0], cell_start[cb + iy * nx + x1 + 1]
+                count = _take_run(lo, hi, count, i, row, x, y, c, s, pack)
             if r == 0:
                 break
         y0, y1 = max(ciy - r + 1, 0), min(ciy + r - 1, ny - 1)
         for ix in (cix - r, cix + r):
-            if r > 0 and 0 <= ix < nx and y0 <= y1 and count < MAX_ROADS:
-                lo, hi = col_start[cb + ix * ny + y0], col_start[cb + ix * ny + y1 + 1]
-                count = _take_run(lo, hi, count, i, row, x, y, c, s, col_pack)
+            if r == 0 or not 0 <= ix < nx:
+                continue
+            for iy in range(y0, y1 + 1):
+                if count >= MAX_ROADS:
+                    break
+                cell = cb + iy * nx + ix
+                count = _take_run(cell_start[cell], cell_start[cell + 1], count, i, row, x, y,
+                                  c, s, pack)
     base = len(EGO_FIELDS) + 7 * MAX_PARTNERS
     row[base + 7 * count:base + 7 * MAX_ROADS] = 0.0
 
@@ -221,16 +227,15 @@ def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, ce
 @njit(cache=True, parallel=True, error_model="numpy", fastmath=True)
 def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, length, width,
             agent_type, goal, present, collided, kl_coef, w_collision, w_offroad, w_goal,
-            grid_origin, grid_nx, grid_ny, cell_base, cell_m, row_start, row_pack, col_start,
-            col_pack, scratch_idx, scratch_dist, cos_h, sin_h):
+            grid_origin, grid_nx, grid_ny, cell_base, cell_m, cell_start, pack, scratch_idx,
+            scratch_dist, cos_h, sin_h):
     """Observation rows out[k] of agents[k] (global indices); zeros where not observed[k].
 
-    row_start / col_start: the row-major and column-major CSR tables of the observed segments;
-    row_pack / col_pack float64 [M, 6]: the segments of their items in table order (midpoint
-    x, y, length / 100, cos and sin of the heading, type), so a run of cells reads contiguous
-    memory (see `pack_segments`). Scratch, overwritten: scratch_idx int64 [K, 31],
-    scratch_dist float64 [K, 31], cos_h and sin_h float64 [N] (set for present agents only:
-    nobody else is read).
+    cell_start: the row-major CSR table of the observed segments; pack float64 [M, 6]: the
+    segments of its items in table order (midpoint x, y, length / 100, cos and sin of the
+    heading, type), so a run of cells reads contiguous memory (see `pack_segments`).
+    Scratch, overwritten: scratch_idx int64 [K, 31], scratch_dist float64 [K, 31], cos_h and
+    sin_h float64 [N] (set for present agents only: nobody else is read).
     """
     for i in prange(x.shape[0]):
         if present[i]:
@@ -247,7 +252,7 @@ def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, 
         _partner_block(i, row, agent_start[w], agent_start[w + 1], x, y, cos_h, sin_h, speed,
                        length, width, present, scratch_idx[k], scratch_dist[k])
         _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, cell_base,
-                    cell_m, row_start, row_pack, col_start, col_pack)
+                    cell_m, cell_start, pack)
 
 
 def pack_segments(world, items: np.ndarray) -> np.ndarray:
@@ -273,7 +278,7 @@ class Observer:
         self._idx = np.zeros((k, MAX_PARTNERS), np.int64)
         self._dist = np.zeros((k, MAX_PARTNERS), np.float64)
         self._cos_h = self._sin_h = np.zeros(0)
-        self._packs: tuple | None = None
+        self._pack: tuple | None = None
 
     def __call__(self, world, observed: np.ndarray, collided: np.ndarray, kl_coef: np.ndarray,
                  w_collision: np.ndarray, w_offroad: np.ndarray, w_goal: np.ndarray
@@ -282,13 +287,11 @@ class Observer:
         if self._cos_h.shape[0] != world.num_agents:
             self._cos_h, self._sin_h = np.zeros(world.num_agents), np.zeros(world.num_agents)
         # The roads of a world never change: pack them once per world.
-        if self._packs is None or self._packs[0] is not world.obs_items:
-            self._packs = (world.obs_items, pack_segments(world, world.obs_items),
-                           pack_segments(world, world.obs_col_items))
+        if self._pack is None or self._pack[0] is not world.obs_items:
+            self._pack = (world.obs_items, pack_segments(world, world.obs_items))
         observe(self.agents, observed, self.buffer, world.agent_start, world.world_of, world.x,
                 world.y, world.heading, world.speed, world.length, world.width, world.agent_type,
                 world.goal, world.present, collided, kl_coef, w_collision, w_offroad, w_goal,
                 world.grid_origin, world.grid_nx, world.grid_ny, world.cell_base, world.cell_m,
-                world.obs_start, self._packs[1], world.obs_col_start, self._packs[2], self._idx,
-                self._dist, self._cos_h, self._sin_h)
+                world.obs_start, self._pack[1], self._idx, self._dist, self._cos_h, self._sin_h)
         return self.buffer

@@ -9,9 +9,8 @@ at load. Two segment sets per world:
     each registered in the cell of its midpoint (each is observed once).
 World w owns edge segments `edge_seg_start[w]:edge_seg_start[w + 1]` (and likewise observed
 segments). Grid cells of all worlds are numbered globally: cell (ix, iy) of world w is
-`cell_base[w] + iy * grid_nx[w] + ix`; a CSR table maps cells to segment indices. The observed
-segments have a second, column-major table (cell `cell_base[w] + ix * grid_ny[w] + iy`), so
-that a run of cells along a row or along a column is one contiguous slice of items.
+`cell_base[w] + iy * grid_nx[w] + ix`; a CSR table maps cells to segment indices, so a run of
+cells along a row is one contiguous slice of items.
 `edge_pack` float64 [len(edge_items), 4] is `edge_seg[edge_items]`: the edge segments in table
 order.
 
@@ -94,8 +93,6 @@ class RoadData:
     obs_type: np.ndarray       # int8 [So] RoadType (0 lane, 1 line, 2 edge)
     obs_start: np.ndarray
     obs_items: np.ndarray
-    obs_col_start: np.ndarray  # the same grid numbered column-major: cell ix * ny + iy
-    obs_col_items: np.ndarray
 
 
 def _polyline_segments(s: Scenario, r: int) -> np.ndarray:
@@ -136,11 +133,8 @@ def road_data(s: Scenario, settings: WorldSettings) -> RoadData:
                           " too large for the road grid")
     edge_start, edge_items = build_grid(edge_seg, origin_x, origin_y, cell, nx, ny, False)
     obs_start, obs_items = build_grid(obs_seg, origin_x, origin_y, cell, nx, ny, True)
-    # Swapping x and y numbers the cells column-major, so a column of cells is one CSR run.
-    col_start, col_items = build_grid(np.ascontiguousarray(obs_seg[:, [1, 0, 3, 2]]), origin_y,
-                                      origin_x, cell, ny, nx, True)
     return RoadData(origin_x, origin_y, nx, ny, edge_seg, edge_start, edge_items, obs_seg,
-                    obs_type, obs_start, obs_items, col_start, col_items)
+                    obs_type, obs_start, obs_items)
 
 
 def controlled_candidates(s: Scenario, settings: WorldSettings) -> np.ndarray:
@@ -235,8 +229,6 @@ class World:
     obs_heading: np.ndarray
     obs_start: np.ndarray
     obs_items: np.ndarray
-    obs_col_start: np.ndarray
-    obs_col_items: np.ndarray
     cell_m: float
     x: np.ndarray = field(init=False)
     y: np.ndarray = field(init=False)
@@ -382,10 +374,9 @@ def _road_arrays(roads: list[RoadData]) -> dict:
         seg_base = np.concatenate([[0], np.cumsum([len(v) for v in seg])[:-1]]).astype(np.int64)
         out[f"{kind}_seg"] = np.concatenate(seg)
         out[f"{kind}_seg_start"] = np.append(seg_base, len(out[f"{kind}_seg"]))
-        for table in ((kind,) if kind == "edge" else ("obs", "obs_col")):
-            out[f"{table}_start"], out[f"{table}_items"] = _concat_csr(
-                [getattr(rd, f"{table}_start") for rd in roads],
-                [getattr(rd, f"{table}_items") for rd in roads], seg_base)
+        out[f"{kind}_start"], out[f"{kind}_items"] = _concat_csr(
+            [getattr(rd, f"{kind}_start") for rd in roads],
+            [getattr(rd, f"{kind}_items") for rd in roads], seg_base)
     # Edge segments copied in table order: an off-road test reads each cell's run contiguously.
     out["edge_pack"] = out["edge_seg"][out["edge_items"]]
     seg = out["obs_seg"]

@@ -101,13 +101,6 @@ def test_road_grids_match_the_twin_per_world():
             for c in range(nx * ny):
                 got = items[start[base + c]:start[base + c + 1]] - seg_base
                 assert got.tolist() == twin[c], (w, kind, c)
-            if kind == "obs":
-                # The column-major table: cell ix * ny + iy holds the same items.
-                start, items = world.obs_col_start, world.obs_col_items
-                for c in range(nx * ny):
-                    ix, iy = c % nx, c // nx
-                    cc = base + ix * ny + iy
-                    assert (items[start[cc]:start[cc + 1]] - seg_base).tolist() == twin[c]
     # Two edges of 300 m at 0.5 m spacing, as logged; observed polylines simplified to 10 m.
     rd = road_data(scenes[0], settings)
     assert len(rd.edge_seg) == 2 * 600

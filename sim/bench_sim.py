@@ -19,6 +19,15 @@ def _threads() -> int:
     return int(numba.get_num_threads())
 
 
+def _threading_layer() -> str:
+    import numba
+
+    try:
+        return str(numba.threading_layer())
+    except ValueError:
+        return "none"
+
+
 def bench_sim(store_path: str | Path, agents: int = 1024, steps: int = 90, repeats: int = 3,
               split: str | None = None, max_scenarios: int | None = None, seed: int = 0) -> dict:
     """Agent-steps/s of self-play with random discrete actions, observations every step.
@@ -56,6 +65,7 @@ def bench_sim(store_path: str | Path, agents: int = 1024, steps: int = 90, repea
         "agents": env.num_policy_agents, "worlds": int(statistics.median(worlds)),
         "scene_agents_total": int(total), "steps": steps, "repeats": repeats,
         "obs_dim": env.obs_dim, "threads": _threads(),
+        "threading_layer": _threading_layer(),
         "agent_steps_per_s": statistics.median(rates), "agent_steps_per_s_all": rates,
         # Per second of process CPU time summed over threads: the work itself, less sensitive
         # than wall time to other processes competing for the cores.

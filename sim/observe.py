@@ -37,23 +37,45 @@ ROAD_GRID_CELLS = 21
 ROAD_SEGMENT_WIDTH_M = 0.1
 
 
-def prefer_workqueue_threads() -> None:
-    """Use numba's workqueue threading layer unless the user chose one (NUMBA_THREADING_LAYER).
+def prefer_threading_layer() -> None:
+    """Prefer numba's TBB threading layer, else workqueue, unless the user chose one
+    (NUMBA_THREADING_LAYER).
 
-    On a small shared CPU the OpenMP layer's spinning threads stall when another process holds
-    a core: with both cores busy elsewhere, `spiced bench sim` ran 25k agent-steps/s on OpenMP
-    against 122k on workqueue. Only effective before numba's thread pool starts.
+    On this small shared CPU the OpenMP layer's spinning threads stall when another process
+    holds a core (`spiced bench sim`: 25k agent-steps/s on OpenMP against 122k on workqueue,
+    both cores busy elsewhere). TBB steals the work of a thread that lost its core and runs
+    part of each kernel on the calling thread: 430-540k against 230-310k on workqueue on a
+    quiet machine, and no worse with a competing process. Only effective before numba's
+    thread pool starts.
     """
     import os
 
     import numba
 
-    if "NUMBA_THREADING_LAYER" not in os.environ:
-        numba.config.THREADING_LAYER = "workqueue"
+    if "NUMBA_THREADING_LAYER" in os.environ:
+        return
+    _preload_tbb()
+    numba.config.THREADING_LAYER = "default"
+    numba.config.THREADING_LAYER_PRIORITY = ["tbb", "workqueue", "omp"]
+
+
+def _preload_tbb() -> None:
+    # pip's `tbb` puts libtbb.so.12 in the environment's lib/, where the dynamic linker does
+    # not look; loaded here first, it satisfies numba's TBB pool. Without it numba falls back.
+    import ctypes
+    import os
+    import sys
+
+    for path in ("libtbb.so.12", os.path.join(sys.prefix, "lib", "libtbb.so.12")):
+        try:
+            ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
+            return
+        except OSError:
+            continue
 
 
 # At import, before any parallel kernel of the process can start numba's thread pool.
-prefer_workqueue_threads()
+prefer_threading_layer()
 
 
 @dataclass(frozen=True)
@@ -271,7 +293,7 @@ class Observer:
     """Preallocated buffers and the call into `observe` for a fixed set of observed agents."""
 
     def __init__(self, agents: np.ndarray):
-        prefer_workqueue_threads()
+        prefer_threading_layer()
         self.agents = np.ascontiguousarray(agents, np.int64)
         k = len(self.agents)
         self.buffer = np.zeros((k, OBS_DIM), np.float32)

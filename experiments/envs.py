@@ -80,6 +80,36 @@ class TrainingEnv:
             self.env.pool, self.env._road_cache = pool, cache
 
     def set_state(self, state: bytes) -> None:
+        loaded = pickle.loads(state)
+        missing = missing_attributes(state_schema(self.env), state_schema(loaded["env"]))
+        if missing:
+            raise SpicedError("the checkpoint's simulator state was written by another version "
+                              f"of the simulator (it lacks {', '.join(missing[:3])}); resume "
+                              "with the code that wrote it, or start a new run")
         pool = self.env.pool
-        self.__dict__.update(pickle.loads(state))
+        self.__dict__.update(loaded)
         self.env.pool = pool
+
+
+def missing_attributes(expected: dict, found: dict, prefix: str = "env") -> list[str]:
+    """Dotted names in schema `expected` (today's classes, after a reset) absent from `found`
+    (attributes created later, e.g. lazily during steps, may be in `found` only)."""
+    missing = []
+    for name, nested in expected.items():
+        if name not in found:
+            missing.append(f"{prefix}.{name}")
+        elif nested is not None and found[name] is not None:
+            missing += missing_attributes(nested, found[name], f"{prefix}.{name}")
+    return missing
+
+
+def state_schema(obj, depth: int = 3) -> dict:
+    """Attribute names of `obj` and, recursively, of the project objects it holds: what a
+    pickled state must match to be restored into today's classes."""
+    schema = {}
+    for name, value in vars(obj).items():
+        module = type(value).__module__
+        nested = (depth > 1 and hasattr(value, "__dict__")
+                  and module.split(".")[0] in ("sim", "experiments"))
+        schema[name] = state_schema(value, depth - 1) if nested else None
+    return schema

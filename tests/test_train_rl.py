@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -111,3 +112,25 @@ def test_bench_train_reports_rates_and_the_time_split(store, tmp_path):
     assert_clean_error(spiced("bench", "train", tmp_path / "nowhere"), "nowhere",
                        "does not exist")
     assert_clean_error(spiced("bench", "train", store, "--preset", "gpu"), "unknown PPO preset")
+
+
+def test_env_state_of_another_simulator_version_is_refused():
+    import pickle
+
+    from experiments.rl_run import make_training_env
+    from experiments.specs import ppo_preset
+    from sim.errors import SpicedError
+
+    scenes = [traffic_scene(seed=k, scenario_id=f"v-{k}") for k in range(2)]
+    env = make_training_env(scenes, ppo_preset("cpu", num_agents=8))
+    env.reset(0)
+    env.step(np.zeros((8, 3), np.int64))
+    state = env.get_state()
+    fresh = make_training_env(scenes, ppo_preset("cpu", num_agents=8))
+    fresh.reset(1)  # as the trainer does before restoring
+    fresh.set_state(state)
+    assert fresh.episodes == env.episodes
+    older = pickle.loads(state)
+    del older["env"].world.__dict__[next(iter(vars(older["env"].world)))]  # a renamed field
+    with pytest.raises(SpicedError, match="another version of the simulator .* lacks env.world"):
+        fresh.set_state(pickle.dumps(older))

@@ -196,12 +196,14 @@ def _partner_block(i, row, lo, hi, x, y, cos_h, sin_h, speed, length, width, pre
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)
-def _take_run(lo, hi, count, i, row, x, y, c, s, pack):
-    # Write the packed segments pack[lo:hi] (one run of cells) after the `count` already written.
-    base = len(EGO_FIELDS) + 7 * MAX_PARTNERS
-    for m in range(lo, min(hi, lo + MAX_ROADS - count)):
-        ex, ey = pack[m, 0] - x[i], pack[m, 1] - y[i]
-        o = base + 7 * count
+def _take_run(lo, hi, count, xi, yi, c, s, row, pack):
+    # Write the packed segments pack[lo:hi] (one run of cells) after the `count` already
+    # written; the agent at (xi, yi) heads along (c, s). Scalars, not arrays: no reloads of the
+    # agent's position after each store into `row`.
+    stop = min(hi, lo + MAX_ROADS - count)
+    o = len(EGO_FIELDS) + 7 * MAX_PARTNERS + 7 * count
+    for m in range(lo, stop):
+        ex, ey = pack[m, 0] - xi, pack[m, 1] - yi
         row[o] = (c * ex + s * ey) * 0.02
         row[o + 1] = (-s * ex + c * ey) * 0.02
         row[o + 2] = pack[m, 2]
@@ -209,8 +211,8 @@ def _take_run(lo, hi, count, i, row, x, y, c, s, pack):
         row[o + 4] = pack[m, 3] * c + pack[m, 4] * s
         row[o + 5] = pack[m, 4] * c - pack[m, 3] * s
         row[o + 6] = pack[m, 5]
-        count += 1
-    return count
+        o += 7
+    return count + max(stop - lo, 0)
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)
@@ -220,8 +222,9 @@ def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, ce
     # and top rows are one run of the row-major table each, the left and right columns a run
     # per cell. One table only: each segment of the window is read from one place in memory.
     nx, ny, cb = grid_nx[w], grid_ny[w], cell_base[w]
-    cix = int(math.floor((x[i] - grid_origin[w, 0]) / cell_m))
-    ciy = int(math.floor((y[i] - grid_origin[w, 1]) / cell_m))
+    xi, yi = x[i], y[i]
+    cix = int(math.floor((xi - grid_origin[w, 0]) / cell_m))
+    ciy = int(math.floor((yi - grid_origin[w, 1]) / cell_m))
     c, s = cos_h[i], sin_h[i]
     count = 0
     for r in range(ROAD_GRID_CELLS // 2 + 1):
@@ -229,7 +232,7 @@ def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, ce
         for iy in (ciy - r, ciy + r):
             if 0 <= iy < ny and x0 <= x1 and count < MAX_ROADS:
                 lo, hi = cell_start[cb + iy * nx + x0], cell_start[cb + iy * nx + x1 + 1]
-                count = _take_run(lo, hi, count, i, row, x, y, c, s, pack)
+                count = _take_run(lo, hi, count, xi, yi, c, s, row, pack)
             if r == 0:
                 break
         y0, y1 = max(ciy - r + 1, 0), min(ciy + r - 1, ny - 1)
@@ -240,8 +243,8 @@ def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, ce
                 if count >= MAX_ROADS:
                     break
                 cell = cb + iy * nx + ix
-                count = _take_run(cell_start[cell], cell_start[cell + 1], count, i, row, x, y,
-                                  c, s, pack)
+                count = _take_run(cell_start[cell], cell_start[cell + 1], count, xi, yi, c, s,
+                                  row, pack)
     base = len(EGO_FIELDS) + 7 * MAX_PARTNERS
     row[base + 7 * count:base + 7 * MAX_ROADS] = 0.0
 

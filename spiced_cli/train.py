@@ -70,6 +70,9 @@ def train_rl(
     = "self-play",
     train_scenarios: Annotated[int | None, typer.Option(
         "--train-scenarios", min=1, help="Use only the first N training scenarios.")] = None,
+    threads: Annotated[int | None, typer.Option(
+        "--threads", min=1, help="Torch CPU threads (default: the preset's; 1 per run when "
+                                 "several runs share the CPU).")] = None,
     seed: Seed = 0,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from the latest "
                                          "checkpoint in --out.")] = False,
@@ -88,6 +91,8 @@ def train_rl(
         overrides["total_steps"] = steps
     if agents is not None:
         overrides["num_agents"] = agents
+    if threads is not None:
+        overrides["torch_threads"] = threads
     spec = ppo_preset(preset, **overrides)
     with open_logger(tracking_uri, "ppo", run_name=out.name) as logger:
         summary = run_rl(store, out, spec, anchor_path=anchor, resume=resume, logger=logger,

@@ -53,7 +53,7 @@ def _train(store, out, *args):
 
 def test_tiny_run_then_resume(store, tmp_path):
     out = tmp_path / "run"
-    first = _train(store, out, "--steps", "300")
+    first = _train(store, out, "--steps", "300", "--threads", "1")
     assert first.returncode == 0, first.stderr
     summary = json.loads(first.stdout)
     # 8 slots x horizon 32 = at most 256 steps per update, so 300 steps take two updates.
@@ -61,7 +61,8 @@ def test_tiny_run_then_resume(store, tmp_path):
     assert {p.name for p in out.iterdir()} >= {"latest.pt", "spec.json", "summary.json"}
     for key in ("loss", "value_loss", "entropy", "clip_fraction", "steps_per_s", "env_s"):
         assert key in summary["final"], key
-    assert json.loads((out / "spec.json").read_text())["spec"]["num_agents"] == 8
+    written = json.loads((out / "spec.json").read_text())["spec"]
+    assert (written["num_agents"], written["torch_threads"]) == (8, 1)
 
     again = _train(store, out, "--steps", "300")
     assert_clean_error(again, "already holds a run", "--resume")

@@ -43,8 +43,8 @@ class IdmSettings:
 
 
 @njit(cache=True)
-def replay_log(agents, dt_s, log_x, log_y, log_heading, log_vx, log_vy, log_valid, x, y, heading,
-               vx, vy, speed, prev_dx, prev_dy, present):
+def replay_log(agents, dt_s, log_x, log_y, log_heading, log_vx, log_vy, log_speed, log_valid, x,
+               y, heading, vx, vy, speed, prev_dx, prev_dy, present):
     """Put agents [K] on their logged state of one step, given as log_*[k] [K] for agents[k]
     (see `log_rows`); absent where the log is invalid."""
     for k in range(agents.shape[0]):
@@ -55,16 +55,28 @@ def replay_log(agents, dt_s, log_x, log_y, log_heading, log_vx, log_vy, log_vali
             continue
         x[i], y[i], heading[i] = log_x[k], log_y[k], log_heading[k]
         vx[i], vy[i] = log_vx[k], log_vy[k]
-        c, s = math.cos(heading[i]), math.sin(heading[i])
-        speed[i] = c * vx[i] + s * vy[i]
+        speed[i] = log_speed[k]
         prev_dx[i], prev_dy[i] = speed[i] * dt_s, 0.0
 
 
+@njit(cache=True)
+def signed_speed(heading, vx, vy, out):
+    """Signed speed (m/s) along the heading of each element of [T, K] logs into out [T, K]."""
+    for t in range(heading.shape[0]):
+        for k in range(heading.shape[1]):
+            h = np.float64(heading[t, k])
+            out[t, k] = math.cos(h) * np.float64(vx[t, k]) + math.sin(h) * np.float64(vy[t, k])
+
+
 def log_rows(world, agents: np.ndarray) -> dict[str, np.ndarray]:
-    """The logs of agents [K] step-major ([T, K] each, keys x, y, heading, vx, vy, valid): a
-    step's row is one contiguous read for `replay_log`."""
-    return {name: np.ascontiguousarray(getattr(world, f"log_{name}")[agents].T)
+    """The logs of agents [K] step-major ([T, K] each, keys x, y, heading, vx, vy, valid, and
+    speed along the heading, computed once): a step's row is one contiguous read for
+    `replay_log`."""
+    rows = {name: np.ascontiguousarray(getattr(world, f"log_{name}")[agents].T)
             for name in ("x", "y", "heading", "vx", "vy", "valid")}
+    rows["speed"] = np.empty(rows["x"].shape, np.float64)
+    signed_speed(rows["heading"], rows["vx"], rows["vy"], rows["speed"])
+    return rows
 
 
 @njit(cache=True)

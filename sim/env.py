@@ -311,8 +311,8 @@ class VecEnv:
                 r = self._log_rows
                 replay_log(self.log_agents, d.dt_s, r["x"][t_log], r["y"][t_log],
                            r["heading"][t_log], r["vx"][t_log], r["vy"][t_log],
-                           r["valid"][t_log], w.x, w.y, w.heading, w.vx, w.vy, w.speed,
-                           w.prev_dx, w.prev_dy, w.present)
+                           r["speed"][t_log], r["valid"][t_log], w.x, w.y, w.heading, w.vx,
+                           w.vy, w.speed, w.prev_dx, w.prev_dy, w.present)
             else:
                 w.present[self.log_agents] = False
         if len(self.idm_agents):

@@ -315,7 +315,7 @@ def test_cli_replay_and_bench_json(tmp_path):
 # ----------------------------------------------------------------------------- control kernels
 
 
-def test_log_replay_kernel_matches_twin():
+def test_log_replay_kernels_match_twins():
     from sim.control import log_rows, replay_log
     from tests.sim_twins import replay_log_np
 
@@ -325,8 +325,12 @@ def test_log_replay_kernel_matches_twin():
     w.log_valid[::3, 2] = False
     agents = env.log_agents[::2]
     rows = log_rows(w, agents)
-    replay_log(agents, 0.1, *(rows[k][2] for k in ("x", "y", "heading", "vx", "vy", "valid")),
-               w.x, w.y, w.heading, w.vx, w.vy, w.speed, w.prev_dx, w.prev_dy, w.present)
+    h = rows["heading"].astype(np.float64)
+    np.testing.assert_allclose(rows["speed"], np.cos(h) * rows["vx"] + np.sin(h) * rows["vy"],
+                               atol=1e-9)
+    names = ("x", "y", "heading", "vx", "vy", "speed", "valid")
+    replay_log(agents, 0.1, *(rows[k][2] for k in names), w.x, w.y, w.heading, w.vx, w.vy,
+               w.speed, w.prev_dx, w.prev_dy, w.present)
     want = replay_log_np(w, agents, 2)
     ok = want["present"]
     assert ok.any() and not ok.all()

@@ -11,6 +11,7 @@ Actions are factorised: one categorical head per action axis (e.g. 51 x 51 x 127
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -234,10 +235,13 @@ class RecurrentActorCritic(nn.Module):
         self.encoders = Encoders(slices, sizes.encoder_width)
         self.shared = nn.Sequential(nn.Linear(self.encoders.out_dim, sizes.shared), nn.ReLU(),
                                     nn.Linear(sizes.shared, sizes.shared), nn.ReLU())
-        self.lstm = nn.LSTMCell(sizes.shared, sizes.lstm)
+        # One layer over [T, N, F]: whole segments run in torch's fused loop (3x faster
+        # forward + backward than stepping an LSTMCell from Python).
+        self.lstm = nn.LSTM(sizes.shared, sizes.lstm)
         self.actor = nn.ModuleList(nn.Linear(sizes.lstm, n) for n in action_bins)
         self.critic = nn.Linear(sizes.lstm, 1)
         self.lstm_size = sizes.lstm
+        self.register_load_state_dict_pre_hook(_rename_lstm_cell_keys)
 
     def initial_state(self, n: int, device: torch.device | str = "cpu"):
         zeros = torch.zeros(n, self.lstm_size, device=device)
@@ -257,28 +261,42 @@ class RecurrentActorCritic(nn.Module):
 
     def step(self, obs: torch.Tensor, state, episode_start: torch.Tensor):
         """One step for N agents: obs [N, D] -> (logits per head [N, K_h], value [N], state)."""
-        keep = (1.0 - episode_start)[:, None]
-        h, c = self.lstm(self.shared(self.encoders(obs)), (state[0] * keep, state[1] * keep))
-        logits, value = self.heads(h)
-        return logits, value, (h, c)
+        keep = (1.0 - episode_start)[None, :, None]
+        x = self.shared(self.encoders(obs))[None]
+        _, (h, c) = self.lstm(x, (state[0][None] * keep, state[1][None] * keep))
+        logits, value = self.heads(h[0])
+        return logits, value, (h[0], c[0])
 
     def unroll(self, obs: torch.Tensor, state, episode_starts: torch.Tensor):
         """A sequence: obs [T, N, D], starts [T, N] -> logits [T, N, K_h] per head, values [T, N].
 
-        The encoders and shared trunk run once over all T x N observations; only the LSTM cell
-        loops over time.
+        The encoders and shared trunk run once over all T x N observations; the LSTM runs over
+        segments between the steps where some agent's episode starts (its state is zeroed at
+        the segment's first step), so synchronous resets cost one or two fused calls.
         """
         steps, n = obs.shape[:2]
         x = self.shared(self.encoders(obs.reshape(steps * n, -1))).reshape(steps, n, -1)
-        h, c = state
+        h, c = state[0][None], state[1][None]
         keep = (1.0 - episode_starts)[..., None]
+        resets = (episode_starts[1:] != 0).any(dim=1).nonzero().squeeze(1) + 1
+        bounds = [0, *resets.tolist(), steps]
         outputs = []
-        for t in range(steps):
-            h, c = self.lstm(x[t], (h * keep[t], c * keep[t]))
-            outputs.append(h)
-        logits, values = self.heads(torch.stack(outputs).reshape(steps * n, -1))
+        for start, stop in itertools.pairwise(bounds):
+            out, (h, c) = self.lstm(x[start:stop], (h * keep[start], c * keep[start]))
+            outputs.append(out)
+        h, c = h[0], c[0]
+        logits, values = self.heads(torch.cat(outputs).reshape(steps * n, -1))
         return ([head.reshape(steps, n, -1) for head in logits], values.reshape(steps, n),
                 (h, c))
+
+
+def _rename_lstm_cell_keys(module, state_dict, prefix, *_) -> None:
+    """Checkpoints written when the recurrent core was an `nn.LSTMCell` (same weights, same
+    gate order) name its tensors `lstm.weight_ih`; `nn.LSTM` calls them `lstm.weight_ih_l0`."""
+    for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh"):
+        old = f"{prefix}lstm.{name}"
+        if old in state_dict:
+            state_dict[f"{old}_l0"] = state_dict.pop(old)
 
 
 def parameter_count(module: nn.Module) -> int:

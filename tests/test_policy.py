@@ -118,6 +118,7 @@ def test_unroll_equals_stepping_and_resets_at_episode_start():
     obs = torch.stack([_obs(n) + 0.1 * t for t in range(steps)])
     starts = torch.zeros(steps, n)
     starts[3, 1] = 1.0
+    starts[1, 2] = 1.0  # resets at two different steps: three LSTM segments
     state = (torch.randn(n, net.lstm_size), torch.randn(n, net.lstm_size))
     logits, values, final = net.unroll(obs, state, starts)
     s = state
@@ -148,3 +149,21 @@ def test_networks_accept_an_empty_batch():
     # A scene set with no policy agent (e.g. no SDC in human-replay) gives zero rows.
     net = BCNetwork(SLICES, BINS, width=16, hidden=32)
     assert [t.shape for t in net(torch.zeros(0, SLICES.obs_dim))] == [(0, 5), (0, 5), (0, 9)]
+
+
+def test_checkpoints_of_the_lstm_cell_core_still_load():
+    # Until the recurrent core became nn.LSTM it was an nn.LSTMCell with the same weights.
+    torch.manual_seed(2)
+    net = RecurrentActorCritic(SLICES, BINS, "cpu")
+    cell = torch.nn.LSTMCell(net.lstm.input_size, net.lstm.hidden_size)
+    old = {k: v for k, v in net.state_dict().items() if not k.startswith("lstm.")}
+    old |= {f"lstm.{k}": v for k, v in cell.state_dict().items()}
+    net.load_state_dict(old)
+    obs, start = _obs(4), torch.zeros(4)
+    state = (torch.randn(4, net.lstm_size), torch.randn(4, net.lstm_size))
+    _, _, (h, c) = net.step(obs, state, start)
+    with torch.no_grad():
+        x = net.shared(net.encoders(obs))
+        expected = cell(x, state)
+    torch.testing.assert_close(h, expected[0])
+    torch.testing.assert_close(c, expected[1])

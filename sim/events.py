@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit, prange
 
 from sim.errors import SpicedError
-from sim.geometry import box_edge_crosses_segment, boxes_overlap
+from sim.geometry import box_corner_points, boxes_overlap, corners_edge_crosses_segment
 
 EventBehaviour = Literal["continue", "stop", "remove"]
 RESTITUTION = 0.1
@@ -111,8 +111,11 @@ def _offroad_of(i, w, x, y, heading, box_length, box_width, grid_origin, grid_nx
                 grid_ny, cell_base, cell_m, edge_start, edge_pack):
     nx, ny = grid_nx[w], grid_ny[w]
     ox, oy = grid_origin[w, 0], grid_origin[w, 1]
-    # The box's axis-aligned bounding box: half extents along x and y.
-    ac, as_ = abs(math.cos(heading[i])), abs(math.sin(heading[i]))
+    # The box's corners, once for all its candidate segments, and its axis-aligned bounding box
+    # (half extents along x and y).
+    c, s = math.cos(heading[i]), math.sin(heading[i])
+    corners = box_corner_points(x[i], y[i], c, s, box_length[i], box_width[i])
+    ac, as_ = abs(c), abs(s)
     hl, hw = 0.5 * box_length[i], 0.5 * box_width[i]
     ex, ey = ac * hl + as_ * hw, as_ * hl + ac * hw
     ix0 = min(max(int(math.floor((x[i] - ex - ox) / cell_m)), 0), nx - 1)
@@ -121,17 +124,16 @@ def _offroad_of(i, w, x, y, heading, box_length, box_width, grid_origin, grid_nx
     iy1 = min(max(int(math.floor((y[i] + ey - oy) / cell_m)), 0), ny - 1)
     for iy in range(iy0, iy1 + 1):
         for ix in range(ix0, ix1 + 1):
-            c = cell_base[w] + iy * nx + ix
-            for k in range(edge_start[c], edge_start[c + 1]):
+            cell = cell_base[w] + iy * nx + ix
+            for k in range(edge_start[cell], edge_start[cell + 1]):
                 # Cheap exact rejection: segment and box bounding boxes apart.
                 if (max(edge_pack[k, 0], edge_pack[k, 2]) < x[i] - ex
                         or min(edge_pack[k, 0], edge_pack[k, 2]) > x[i] + ex
                         or max(edge_pack[k, 1], edge_pack[k, 3]) < y[i] - ey
                         or min(edge_pack[k, 1], edge_pack[k, 3]) > y[i] + ey):
                     continue
-                if box_edge_crosses_segment(x[i], y[i], heading[i], box_length[i], box_width[i],
-                                            edge_pack[k, 0], edge_pack[k, 1], edge_pack[k, 2],
-                                            edge_pack[k, 3]):
+                if corners_edge_crosses_segment(corners, edge_pack[k, 0], edge_pack[k, 1],
+                                                edge_pack[k, 2], edge_pack[k, 3]):
                     return True
     return False
 

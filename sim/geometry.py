@@ -91,19 +91,29 @@ def segments_intersect(ax, ay, bx, by, cx, cy, dx, dy):
 
 
 @njit(cache=True)
-def box_edge_crosses_segment(x, y, heading, length, width, sx0, sy0, sx1, sy1):
-    """Whether any of the 4 edges of a box meets segment S (a segment wholly inside does not)."""
-    c, s = math.cos(heading), math.sin(heading)
+def box_corner_points(x, y, c, s, length, width):
+    """Corners (x0, y0, ..., x3, y3) of a box heading along (c, s) = (cos, sin), counter-clockwise
+    from front-left, as in `box_corners`."""
     hl, hw = 0.5 * length, 0.5 * width
-    # Corners counter-clockwise from front-left, as in `box_corners`.
-    px0, py0 = x + c * hl - s * hw, y + s * hl + c * hw
-    px1, py1 = x - c * hl - s * hw, y - s * hl + c * hw
-    px2, py2 = x - c * hl + s * hw, y - s * hl - c * hw
-    px3, py3 = x + c * hl + s * hw, y + s * hl - c * hw
+    return (x + c * hl - s * hw, y + s * hl + c * hw, x - c * hl - s * hw, y - s * hl + c * hw,
+            x - c * hl + s * hw, y - s * hl - c * hw, x + c * hl + s * hw, y + s * hl - c * hw)
+
+
+@njit(cache=True)
+def corners_edge_crosses_segment(corners, sx0, sy0, sx1, sy1):
+    """Whether any edge of the box with `corners` (from `box_corner_points`) meets segment S."""
+    px0, py0, px1, py1, px2, py2, px3, py3 = corners
     return (segments_intersect(px0, py0, px1, py1, sx0, sy0, sx1, sy1)
             or segments_intersect(px1, py1, px2, py2, sx0, sy0, sx1, sy1)
             or segments_intersect(px2, py2, px3, py3, sx0, sy0, sx1, sy1)
             or segments_intersect(px3, py3, px0, py0, sx0, sy0, sx1, sy1))
+
+
+@njit(cache=True)
+def box_edge_crosses_segment(x, y, heading, length, width, sx0, sy0, sx1, sy1):
+    """Whether any of the 4 edges of a box meets segment S (a segment wholly inside does not)."""
+    corners = box_corner_points(x, y, math.cos(heading), math.sin(heading), length, width)
+    return corners_edge_crosses_segment(corners, sx0, sy0, sx1, sy1)
 
 
 @njit(cache=True)

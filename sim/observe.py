@@ -140,16 +140,16 @@ OBS_DIM = LAYOUT.dim
 @njit(cache=True, error_model="numpy", fastmath=True)
 def _insert_partner(j, d2, idx, dist, count):
     # Keep the MAX_PARTNERS nearest in ascending order; ties keep the lower index first.
-    n = count
-    if n == idx.shape[0] and d2 >= dist[n - 1]:
-        return n
-    pos = n if n < idx.shape[0] else n - 1
+    # When full, the last one drops out: it is the slot the shift starts from.
+    n = idx.shape[0]
+    if count == n and d2 >= dist[n - 1]:
+        return count
+    pos = count if count < n else n - 1
     while pos > 0 and dist[pos - 1] > d2:
-        if pos < idx.shape[0]:
-            idx[pos], dist[pos] = idx[pos - 1], dist[pos - 1]
+        idx[pos], dist[pos] = idx[pos - 1], dist[pos - 1]
         pos -= 1
     idx[pos], dist[pos] = j, d2
-    return min(n + 1, idx.shape[0])
+    return min(count + 1, n)
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)
@@ -172,17 +172,18 @@ def _partner_block(i, row, lo, hi, x, y, cos_h, sin_h, speed, length, width, pre
                    dist):
     count = 0
     r2 = PARTNER_RADIUS_M * PARTNER_RADIUS_M
+    xi, yi = x[i], y[i]
     for j in range(lo, hi):
         if j == i or not present[j]:
             continue
-        d2 = (x[j] - x[i]) ** 2 + (y[j] - y[i]) ** 2
+        d2 = (x[j] - xi) ** 2 + (y[j] - yi) ** 2
         if d2 < r2:
             count = _insert_partner(j, d2, idx, dist, count)
     c, s = cos_h[i], sin_h[i]
     base = len(EGO_FIELDS)
     for k in range(count):
         j = idx[k]
-        ex, ey = x[j] - x[i], y[j] - y[i]
+        ex, ey = x[j] - xi, y[j] - yi
         o = base + 7 * k
         row[o] = (c * ex + s * ey) * 0.02
         row[o + 1] = (-s * ex + c * ey) * 0.02

@@ -183,16 +183,19 @@ def _partner_block(i, row, lo, hi, x, y, cos_h, sin_h, speed, length, width, pre
     base = len(EGO_FIELDS)
     for k in range(count):
         j = idx[k]
+        # Loads before stores, as in `_take_run`.
         ex, ey = x[j] - xi, y[j] - yi
+        cos_j, sin_j = cos_h[j], sin_h[j]
+        width_j, length_j, speed_j = width[j], length[j], speed[j]
         o = base + 7 * k
         row[o] = (c * ex + s * ey) * 0.02
         row[o + 1] = (-s * ex + c * ey) * 0.02
-        row[o + 2] = width[j] / 15.0
-        row[o + 3] = length[j] / 30.0
+        row[o + 2] = width_j / 15.0
+        row[o + 3] = length_j / 30.0
         # cos and sin of heading_j - heading_i by the angle-difference identities.
-        row[o + 4] = cos_h[j] * c + sin_h[j] * s
-        row[o + 5] = sin_h[j] * c - cos_h[j] * s
-        row[o + 6] = speed[j] / 100.0
+        row[o + 4] = cos_j * c + sin_j * s
+        row[o + 5] = sin_j * c - cos_j * s
+        row[o + 6] = speed_j / 100.0
     row[base + 7 * count:base + 7 * MAX_PARTNERS] = 0.0
 
 
@@ -204,14 +207,17 @@ def _take_run(lo, hi, count, xi, yi, c, s, row, pack):
     stop = min(hi, lo + MAX_ROADS - count)
     o = len(EGO_FIELDS) + 7 * MAX_PARTNERS + 7 * count
     for m in range(lo, stop):
+        # Every load before the first store: a store into `row` may alias `pack` for all the
+        # compiler knows, and would force reloads.
         ex, ey = pack[m, 0] - xi, pack[m, 1] - yi
+        length, cos_g, sin_g, kind = pack[m, 2], pack[m, 3], pack[m, 4], pack[m, 5]
         row[o] = (c * ex + s * ey) * 0.02
         row[o + 1] = (-s * ex + c * ey) * 0.02
-        row[o + 2] = pack[m, 2]
+        row[o + 2] = length
         row[o + 3] = ROAD_SEGMENT_WIDTH_M / 100.0
-        row[o + 4] = pack[m, 3] * c + pack[m, 4] * s
-        row[o + 5] = pack[m, 4] * c - pack[m, 3] * s
-        row[o + 6] = pack[m, 5]
+        row[o + 4] = cos_g * c + sin_g * s
+        row[o + 5] = sin_g * c - cos_g * s
+        row[o + 6] = kind
         o += 7
     return count + max(stop - lo, 0)
 

@@ -35,6 +35,8 @@ PARTNER_RADIUS_M = 50.0
 ROAD_GRID_CELLS = 21
 # Polyline segments have no width; every observed segment gets this nominal line width.
 ROAD_SEGMENT_WIDTH_M = 0.1
+# A cell index no agent is ever in: marks a road window as not yet built.
+_NO_CELL = np.iinfo(np.int64).min
 
 
 def prefer_threading_layer() -> None:
@@ -200,13 +202,62 @@ def _partner_block(i, row, lo, hi, x, y, cos_h, sin_h, speed, length, width, pre
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)
-def _take_run(lo, hi, count, xi, yi, c, s, row, pack):
-    # Write the packed segments pack[lo:hi] (one run of cells) after the `count` already
-    # written; the agent at (xi, yi) heads along (c, s). Scalars, not arrays: no reloads of the
-    # agent's position after each store into `row`.
+def _take_items(lo, hi, count, window):
+    # Append the table positions lo..hi-1 (one run of cells) after the `count` already taken.
     stop = min(hi, lo + MAX_ROADS - count)
-    o = len(EGO_FIELDS) + 7 * MAX_PARTNERS + 7 * count
     for m in range(lo, stop):
+        window[count] = m
+        count += 1
+    return count
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
+def _window_segments(w, cix, ciy, grid_nx, grid_ny, cell_base, cell_start, window):
+    # Table positions of the first MAX_ROADS segments of the 21 x 21 cells around cell
+    # (cix, ciy) into window; -> their count. Square rings of cells, nearest ring first; in a
+    # ring the bottom and top rows are one run of the row-major table each, the left and right
+    # columns a run per cell.
+    nx, ny, cb = grid_nx[w], grid_ny[w], cell_base[w]
+    count = 0
+    for r in range(ROAD_GRID_CELLS // 2 + 1):
+        x0, x1 = max(cix - r, 0), min(cix + r, nx - 1)
+        for iy in (ciy - r, ciy + r):
+            if 0 <= iy < ny and x0 <= x1 and count < MAX_ROADS:
+                count = _take_items(cell_start[cb + iy * nx + x0],
+                                    cell_start[cb + iy * nx + x1 + 1], count, window)
+            if r == 0:
+                break
+        y0, y1 = max(ciy - r + 1, 0), min(ciy + r - 1, ny - 1)
+        for ix in (cix - r, cix + r):
+            if r == 0 or not 0 <= ix < nx:
+                continue
+            for iy in range(y0, y1 + 1):
+                if count >= MAX_ROADS:
+                    break
+                cell = cb + iy * nx + ix
+                count = _take_items(cell_start[cell], cell_start[cell + 1], count, window)
+    return count
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
+def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, cell_base, cell_m,
+                cell_start, pack, window, window_key):
+    # The segments seen from a cell are the same for every agent in it: the list is rebuilt
+    # only when the agent enters another cell (window_key: the cell it was built for, and its
+    # length). The ring walk is many short, unpredictable loops; the rows below are one.
+    xi, yi = x[i], y[i]
+    cix = int(math.floor((xi - grid_origin[w, 0]) / cell_m))
+    ciy = int(math.floor((yi - grid_origin[w, 1]) / cell_m))
+    if window_key[0] != cix or window_key[1] != ciy:
+        window_key[2] = _window_segments(w, cix, ciy, grid_nx, grid_ny, cell_base, cell_start,
+                                         window)
+        window_key[0], window_key[1] = cix, ciy
+    count = window_key[2]
+    c, s = cos_h[i], sin_h[i]
+    base = len(EGO_FIELDS) + 7 * MAX_PARTNERS
+    o = base
+    for q in range(count):
+        m = window[q]
         # Every load before the first store: a store into `row` may alias `pack` for all the
         # compiler knows, and would force reloads.
         ex, ey = pack[m, 0] - xi, pack[m, 1] - yi
@@ -219,55 +270,25 @@ def _take_run(lo, hi, count, xi, yi, c, s, row, pack):
         row[o + 5] = sin_g * c - cos_g * s
         row[o + 6] = kind
         o += 7
-    return count + max(stop - lo, 0)
-
-
-@njit(cache=True, error_model="numpy", fastmath=True)
-def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, cell_base, cell_m,
-                cell_start, pack):
-    # Square rings of cells around the agent's cell, nearest ring first; in a ring the bottom
-    # and top rows are one run of the row-major table each, the left and right columns a run
-    # per cell. One table only: each segment of the window is read from one place in memory.
-    nx, ny, cb = grid_nx[w], grid_ny[w], cell_base[w]
-    xi, yi = x[i], y[i]
-    cix = int(math.floor((xi - grid_origin[w, 0]) / cell_m))
-    ciy = int(math.floor((yi - grid_origin[w, 1]) / cell_m))
-    c, s = cos_h[i], sin_h[i]
-    count = 0
-    for r in range(ROAD_GRID_CELLS // 2 + 1):
-        x0, x1 = max(cix - r, 0), min(cix + r, nx - 1)
-        for iy in (ciy - r, ciy + r):
-            if 0 <= iy < ny and x0 <= x1 and count < MAX_ROADS:
-                lo, hi = cell_start[cb + iy * nx + x0], cell_start[cb + iy * nx + x1 + 1]
-                count = _take_run(lo, hi, count, xi, yi, c, s, row, pack)
-            if r == 0:
-                break
-        y0, y1 = max(ciy - r + 1, 0), min(ciy + r - 1, ny - 1)
-        for ix in (cix - r, cix + r):
-            if r == 0 or not 0 <= ix < nx:
-                continue
-            for iy in range(y0, y1 + 1):
-                if count >= MAX_ROADS:
-                    break
-                cell = cb + iy * nx + ix
-                count = _take_run(cell_start[cell], cell_start[cell + 1], count, xi, yi, c, s,
-                                  row, pack)
-    base = len(EGO_FIELDS) + 7 * MAX_PARTNERS
-    row[base + 7 * count:base + 7 * MAX_ROADS] = 0.0
+    row[o:base + 7 * MAX_ROADS] = 0.0
 
 
 @njit(cache=True, parallel=True, error_model="numpy", fastmath=True)
 def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, length, width,
             agent_type, goal, present, collided, kl_coef, w_collision, w_offroad, w_goal,
-            grid_origin, grid_nx, grid_ny, cell_base, cell_m, cell_start, pack, scratch_idx,
-            scratch_dist, cos_h, sin_h):
+            grid_origin, grid_nx, grid_ny, cell_base, cell_m, cell_start, pack, window,
+            window_key, scratch_idx, scratch_dist, cos_h, sin_h):
     """Observation rows out[k] of agents[k] (global indices); zeros where not observed[k].
 
     cell_start: the row-major CSR table of the observed segments; pack float64 [M, 6]: the
     segments of its items in table order (midpoint x, y, length / 100, cos and sin of the
     heading, type), so a run of cells reads contiguous memory (see `pack_segments`).
-    Scratch, overwritten: scratch_idx int64 [K, 31], scratch_dist float64 [K, 31], cos_h and
-    sin_h float64 [N] (set for present agents only: nobody else is read).
+    window int64 [K, 128] and window_key int64 [K, 3]: per observed agent, the table positions
+    of the segments it sees from cell (window_key[k, 0], window_key[k, 1]), window_key[k, 2]
+    of them; kept between calls for the same world, rebuilt where the agent's cell differs
+    (start with keys no cell has, see `Observer`). Scratch, overwritten: scratch_idx int64
+    [K, 31], scratch_dist float64 [K, 31], cos_h and sin_h float64 [N] (set for present agents
+    only: nobody else is read).
     """
     for i in prange(x.shape[0]):
         if present[i]:
@@ -284,7 +305,7 @@ def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, 
         _partner_block(i, row, agent_start[w], agent_start[w + 1], x, y, cos_h, sin_h, speed,
                        length, width, present, scratch_idx[k], scratch_dist[k])
         _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, cell_base,
-                    cell_m, cell_start, pack)
+                    cell_m, cell_start, pack, window[k], window_key[k])
 
 
 def pack_segments(world, items: np.ndarray) -> np.ndarray:
@@ -311,6 +332,8 @@ class Observer:
         self._dist = np.zeros((k, MAX_PARTNERS), np.float64)
         self._cos_h = self._sin_h = np.zeros(0)
         self._pack: tuple | None = None
+        self._window = np.zeros((k, MAX_ROADS), np.int64)
+        self._window_key = np.full((k, 3), _NO_CELL, np.int64)
 
     def __call__(self, world, observed: np.ndarray, collided: np.ndarray, kl_coef: np.ndarray,
                  w_collision: np.ndarray, w_offroad: np.ndarray, w_goal: np.ndarray
@@ -321,9 +344,11 @@ class Observer:
         # The roads of a world never change: pack them once per world.
         if self._pack is None or self._pack[0] is not world.obs_items:
             self._pack = (world.obs_items, pack_segments(world, world.obs_items))
+            self._window_key[:] = _NO_CELL
         observe(self.agents, observed, self.buffer, world.agent_start, world.world_of, world.x,
                 world.y, world.heading, world.speed, world.length, world.width, world.agent_type,
                 world.goal, world.present, collided, kl_coef, w_collision, w_offroad, w_goal,
                 world.grid_origin, world.grid_nx, world.grid_ny, world.cell_base, world.cell_m,
-                world.obs_start, self._pack[1], self._idx, self._dist, self._cos_h, self._sin_h)
+                world.obs_start, self._pack[1], self._window, self._window_key, self._idx,
+                self._dist, self._cos_h, self._sin_h)
         return self.buffer

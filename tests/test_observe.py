@@ -65,6 +65,32 @@ def test_observations_match_the_twin():
         assert set(np.unique(roads[..., 6])) <= {0.0, 1.0, 2.0}
 
 
+def test_one_observer_over_steps_and_worlds_matches_the_twin():
+    # The observer keeps each agent's road window between calls: agents that stay in their
+    # cell and agents that move to another one match the twin, and so do agents of a new world
+    # put in the cells (same grid indices) they had in the old one.
+    rng = np.random.default_rng(1)
+    world = _random_world(rng)
+    agents = np.arange(world.num_agents, dtype=np.int64)
+    observer = Observer(agents)
+    n = world.num_agents
+    for step in range(6):
+        if step == 4:
+            cells = np.floor((np.stack([world.x, world.y], 1) - world.grid_origin[0]) / 5.0)
+            world = _random_world(rng)
+            world.x, world.y = (world.grid_origin[0] + (cells + 0.5) * 5.0).T
+            world.present[:] = True
+        else:
+            moved = rng.random(n) < 0.5
+            world.x += np.where(moved, rng.normal(0, 4.0, n), 0.0)
+            world.y += np.where(moved, rng.normal(0, 4.0, n), 0.0)
+        world.heading += rng.normal(0, 0.2, n)
+        observed, collided = world.present.copy(), np.zeros(n, bool)
+        got = observer(world, observed, collided, *_weights(n))
+        want = tw.observe_np(world, agents, observed, collided, _weights(n), LAYOUT)
+        np.testing.assert_allclose(got, want, atol=2e-6)
+
+
 def test_partners_nearest_first_and_cut_at_50_m():
     dists = [49.9, 3.0, 50.1, 20.0, 7.0]
     tracks = [straight_track(0, 0, 0.3, 5.0, steps=3)]

@@ -54,9 +54,10 @@ def prefer_threading_layer() -> None:
 
     import numba
 
+    # Also when the user asked for tbb: without it that choice fails to load.
+    _preload_tbb()
     if "NUMBA_THREADING_LAYER" in os.environ:
         return
-    _preload_tbb()
     numba.config.THREADING_LAYER = "default"
     numba.config.THREADING_LAYER_PRIORITY = ["tbb", "workqueue", "omp"]
 

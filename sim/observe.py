@@ -171,17 +171,18 @@ def _ego_block(i, row, x, y, heading, speed, length, width, agent_type, goal, kl
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)
-def _partner_block(i, row, lo, hi, x, y, cos_h, sin_h, speed, length, width, present, idx,
-                   dist):
+def _partner_block(i, row, lo, hi, present_x, present_y, present_idx, x, y, cos_h, sin_h, speed,
+                   length, width, idx, dist):
+    # present_*[lo:hi]: position and index of the present agents of i's world, in index order.
     count = 0
     r2 = PARTNER_RADIUS_M * PARTNER_RADIUS_M
     xi, yi = x[i], y[i]
-    for j in range(lo, hi):
-        if j == i or not present[j]:
-            continue
-        d2 = (x[j] - xi) ** 2 + (y[j] - yi) ** 2
+    for q in range(lo, hi):
+        d2 = (present_x[q] - xi) ** 2 + (present_y[q] - yi) ** 2
         if d2 < r2:
-            count = _insert_partner(j, d2, idx, dist, count)
+            j = present_idx[q]
+            if j != i:
+                count = _insert_partner(j, d2, idx, dist, count)
     c, s = cos_h[i], sin_h[i]
     base = len(EGO_FIELDS)
     for k in range(count):
@@ -274,11 +275,26 @@ def _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, ce
     row[o:base + 7 * MAX_ROADS] = 0.0
 
 
+@njit(cache=True, error_model="numpy", fastmath=True)
+def _present_of_world(w, agent_start, present, x, y, heading, cos_h, sin_h, present_x, present_y,
+                      present_idx, present_end):
+    # The present agents of world w, compacted in index order from agent_start[w] on, so the
+    # partner search reads only them, contiguously; their heading's cos and sin.
+    n = agent_start[w]
+    for j in range(agent_start[w], agent_start[w + 1]):
+        if present[j]:
+            cos_h[j], sin_h[j] = math.cos(heading[j]), math.sin(heading[j])
+            present_x[n], present_y[n], present_idx[n] = x[j], y[j], j
+            n += 1
+    present_end[w] = n
+
+
 @njit(cache=True, parallel=True, error_model="numpy", fastmath=True)
 def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, length, width,
             agent_type, goal, present, collided, kl_coef, w_collision, w_offroad, w_goal,
             grid_origin, grid_nx, grid_ny, cell_base, cell_m, cell_start, pack, window,
-            window_key, scratch_idx, scratch_dist, cos_h, sin_h):
+            window_key, scratch_idx, scratch_dist, cos_h, sin_h, present_x, present_y,
+            present_idx, present_end):
     """Observation rows out[k] of agents[k] (global indices); zeros where not observed[k].
 
     cell_start: the row-major CSR table of the observed segments; pack float64 [M, 6]: the
@@ -288,12 +304,13 @@ def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, 
     of the segments it sees from cell (window_key[k, 0], window_key[k, 1]), window_key[k, 2]
     of them; kept between calls for the same world, rebuilt where the agent's cell differs
     (start with keys no cell has, see `Observer`). Scratch, overwritten: scratch_idx int64
-    [K, 31], scratch_dist float64 [K, 31], cos_h and sin_h float64 [N] (set for present agents
-    only: nobody else is read).
+    [K, 31], scratch_dist float64 [K, 31]; cos_h, sin_h, present_x, present_y float64 [N] and
+    present_idx int64 [N], present_end int64 [W] (the present agents of each world, see
+    `_present_of_world`; cos_h and sin_h are set for present agents only: nobody else is read).
     """
-    for i in prange(x.shape[0]):
-        if present[i]:
-            cos_h[i], sin_h[i] = math.cos(heading[i]), math.sin(heading[i])
+    for w in prange(agent_start.shape[0] - 1):
+        _present_of_world(w, agent_start, present, x, y, heading, cos_h, sin_h, present_x,
+                          present_y, present_idx, present_end)
     for k in prange(agents.shape[0]):
         row = out[k]
         if not observed[k]:
@@ -303,8 +320,9 @@ def observe(agents, observed, out, agent_start, world_of, x, y, heading, speed, 
         w = world_of[i]
         _ego_block(i, row, x, y, heading, speed, length, width, agent_type, goal, kl_coef,
                    w_collision, w_offroad, w_goal, collided)
-        _partner_block(i, row, agent_start[w], agent_start[w + 1], x, y, cos_h, sin_h, speed,
-                       length, width, present, scratch_idx[k], scratch_dist[k])
+        _partner_block(i, row, agent_start[w], present_end[w], present_x, present_y,
+                       present_idx, x, y, cos_h, sin_h, speed, length, width, scratch_idx[k],
+                       scratch_dist[k])
         _road_block(i, w, row, x, y, cos_h, sin_h, grid_origin, grid_nx, grid_ny, cell_base,
                     cell_m, cell_start, pack, window[k], window_key[k])
 
@@ -331,7 +349,8 @@ class Observer:
         self.buffer = np.zeros((k, OBS_DIM), np.float32)
         self._idx = np.zeros((k, MAX_PARTNERS), np.int64)
         self._dist = np.zeros((k, MAX_PARTNERS), np.float64)
-        self._cos_h = self._sin_h = np.zeros(0)
+        self._per_agent: tuple = ()
+        self._present_end = np.zeros(0, np.int64)
         self._pack: tuple | None = None
         self._window = np.zeros((k, MAX_ROADS), np.int64)
         self._window_key = np.full((k, 3), _NO_CELL, np.int64)
@@ -340,8 +359,12 @@ class Observer:
                  w_collision: np.ndarray, w_offroad: np.ndarray, w_goal: np.ndarray
                  ) -> np.ndarray:
         """Fill and return the buffer [K, 1124] (reused between calls)."""
-        if self._cos_h.shape[0] != world.num_agents:
-            self._cos_h, self._sin_h = np.zeros(world.num_agents), np.zeros(world.num_agents)
+        n = world.num_agents
+        if not self._per_agent or self._per_agent[0].shape[0] != n:
+            # cos_h, sin_h, present_x, present_y, present_idx
+            self._per_agent = (*(np.zeros(n) for _ in range(4)), np.zeros(n, np.int64))
+        if self._present_end.shape[0] != world.num_worlds:
+            self._present_end = np.zeros(world.num_worlds, np.int64)
         # The roads of a world never change: pack them once per world.
         if self._pack is None or self._pack[0] is not world.obs_items:
             self._pack = (world.obs_items, pack_segments(world, world.obs_items))
@@ -351,5 +374,5 @@ class Observer:
                 world.goal, world.present, collided, kl_coef, w_collision, w_offroad, w_goal,
                 world.grid_origin, world.grid_nx, world.grid_ny, world.cell_base, world.cell_m,
                 world.obs_start, self._pack[1], self._window, self._window_key, self._idx,
-                self._dist, self._cos_h, self._sin_h)
+                self._dist, *self._per_agent, self._present_end)
         return self.buffer

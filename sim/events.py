@@ -77,16 +77,32 @@ def pair_delta_v(m_i, m_j, vxi, vyi, vxj, vyj, nx, ny, restitution):
 
 
 @njit(cache=True)
-def _collisions_of(i, lo, hi, x, y, heading, vx, vy, box_length, box_width, radius, mass,
-                   present, restitution):
+def _present_of_world(w, agent_start, present, x, y, radius, present_x, present_y, present_r,
+                      present_idx, present_end):
+    # The present agents of world w, compacted in index order from agent_start[w] on, so the
+    # collision search reads only them, contiguously.
+    n = agent_start[w]
+    for j in range(agent_start[w], agent_start[w + 1]):
+        if present[j]:
+            present_x[n], present_y[n], present_r[n], present_idx[n] = x[j], y[j], radius[j], j
+            n += 1
+    present_end[w] = n
+
+
+@njit(cache=True)
+def _collisions_of(i, lo, hi, present_x, present_y, present_r, present_idx, x, y, heading, vx, vy,
+                   box_length, box_width, radius, mass, restitution):
+    # present_*[lo:hi]: the present agents of i's world (see `_present_of_world`).
     collided, at_fault, partner = False, False, -1
     dv_max, dv_fault = 0.0, 0.0
-    for j in range(lo, hi):
-        if j == i or not present[j]:
-            continue
-        ox, oy = x[j] - x[i], y[j] - y[i]
-        reach = radius[i] + radius[j]
+    xi, yi, ri = x[i], y[i], radius[i]
+    for q in range(lo, hi):
+        ox, oy = present_x[q] - xi, present_y[q] - yi
+        reach = ri + present_r[q]
         if ox * ox + oy * oy > reach * reach:
+            continue
+        j = present_idx[q]
+        if j == i:
             continue
         if not boxes_overlap(x[i], y[i], heading[i], box_length[i], box_width[i],
                              x[j], y[j], heading[j], box_length[j], box_width[j]):
@@ -142,13 +158,18 @@ def _offroad_of(i, w, x, y, heading, box_length, box_width, grid_origin, grid_nx
 def compute_events(tracked, agent_start, world_of, x, y, heading, vx, vy, box_length, box_width,
                    radius, mass, present, goal, goal_radius_m, offroad_check, grid_origin,
                    grid_nx, grid_ny, cell_base, cell_m, edge_start, edge_pack, restitution,
-                   collided, offroad, goal_reached, at_fault, delta_v, at_fault_delta_v, partner):
+                   collided, offroad, goal_reached, at_fault, delta_v, at_fault_delta_v, partner,
+                   present_x, present_y, present_r, present_idx, present_end):
     """Events of agents `tracked` [K] (global indices) into the per-agent output arrays [N].
 
     `radius` [N] is half the box diagonal (a cheap first rejection before separating axes);
     `edge_pack` the edge segments in the order of the grid table (`World.edge_pack`).
-    Absent tracked agents get no events.
+    Absent tracked agents get no events. Scratch, overwritten: present_x, present_y, present_r
+    float64 [N], present_idx int64 [N], present_end int64 [W] (see `_present_of_world`).
     """
+    for w in prange(agent_start.shape[0] - 1):
+        _present_of_world(w, agent_start, present, x, y, radius, present_x, present_y, present_r,
+                          present_idx, present_end)
     for k in prange(tracked.shape[0]):
         i = tracked[k]
         if not present[i]:
@@ -157,9 +178,9 @@ def compute_events(tracked, agent_start, world_of, x, y, heading, vx, vy, box_le
             partner[i] = -1
             continue
         w = world_of[i]
-        c, f, p, dv, dvf = _collisions_of(i, agent_start[w], agent_start[w + 1], x, y, heading,
-                                          vx, vy, box_length, box_width, radius, mass, present,
-                                          restitution)
+        c, f, p, dv, dvf = _collisions_of(i, agent_start[w], present_end[w], present_x,
+                                          present_y, present_r, present_idx, x, y, heading, vx,
+                                          vy, box_length, box_width, radius, mass, restitution)
         collided[i], at_fault[i], partner[i], delta_v[i], at_fault_delta_v[i] = c, f, p, dv, dvf
         offroad[i] = offroad_check[i] and _offroad_of(
             i, w, x, y, heading, box_length, box_width, grid_origin, grid_nx, grid_ny,
@@ -232,10 +253,13 @@ class Events:
 def world_events(world, tracked: np.ndarray, events: Events, settings: EventSettings,
                  radius: np.ndarray, offroad_check: np.ndarray) -> None:
     """Compute this step's events of agents `tracked` of a `sim.world.World` into `events`."""
+    n = world.num_agents
     compute_events(tracked, world.agent_start, world.world_of, world.x, world.y, world.heading,
                    world.vx, world.vy, world.box_length, world.box_width, radius, world.mass_kg,
                    world.present, world.goal, settings.goal_radius_m, offroad_check,
                    world.grid_origin, world.grid_nx, world.grid_ny, world.cell_base, world.cell_m,
                    world.edge_start, world.edge_pack, settings.restitution,
                    events.collided, events.offroad, events.goal_reached, events.at_fault,
-                   events.delta_v_mps, events.at_fault_delta_v_mps, events.partner)
+                   events.delta_v_mps, events.at_fault_delta_v_mps, events.partner,
+                   *(np.empty(n) for _ in range(3)), np.empty(n, np.int64),
+                   np.empty(world.num_worlds, np.int64))

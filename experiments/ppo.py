@@ -18,6 +18,7 @@ forward and action sampling), `rollout_other_s` (buffer copies, episode bookkeep
 
 from __future__ import annotations
 
+import collections
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -94,21 +95,32 @@ class Rollout:
 
 @dataclass
 class EpisodeTally:
-    """Per-slot outcome flags of the running episodes, and finished-episode totals."""
+    """Per-slot outcome flags of the running episodes, and finished-episode totals.
+
+    Totals cover the episodes that ended in the current update, and (the `_recent` rates) in
+    the last `window` updates: episodes of all slots end together at the episode length, so
+    one update's rates swing between a handful of early finishers and everyone.
+    """
 
     n: int
+    window: int = 8
     goal: np.ndarray = field(init=False)
     collision: np.ndarray = field(init=False)
     offroad: np.ndarray = field(init=False)
     finished: dict[str, float] = field(default_factory=dict)
+    earlier: collections.deque = field(init=False)
 
     def __post_init__(self) -> None:
         self.goal = np.zeros(self.n, bool)
         self.collision = np.zeros(self.n, bool)
         self.offroad = np.zeros(self.n, bool)
+        self.earlier = collections.deque(maxlen=self.window - 1)
         self.reset_totals()
 
     def reset_totals(self) -> None:
+        """Close the current update's totals (kept for the recent window) and start anew."""
+        if self.finished and self.window > 1:
+            self.earlier.append(self.finished)
         self.finished = {"episodes": 0.0, "goal": 0.0, "collision": 0.0, "offroad": 0.0,
                          "score": 0.0}
 
@@ -127,11 +139,17 @@ class EpisodeTally:
             self.goal[ended] = self.collision[ended] = self.offroad[ended] = False
 
     def rates(self) -> dict[str, float]:
-        n = self.finished["episodes"]
-        if n == 0:
-            return {}
-        return {f"{k}_rate" if k != "score" else "score": v / n
-                for k, v in self.finished.items() if k != "episodes"} | {"episodes": n}
+        recent = {k: sum(t[k] for t in self.earlier) + v for k, v in self.finished.items()}
+        return _rates(self.finished, "") | _rates(recent, "_recent")
+
+
+def _rates(totals: dict[str, float], suffix: str) -> dict[str, float]:
+    """Totals -> score, goal/collision/off-road rates and the episode count (none if 0)."""
+    n = totals["episodes"]
+    if n == 0:
+        return {}
+    return {(f"{k}_rate" if k != "score" else "score") + suffix: v / n
+            for k, v in totals.items() if k != "episodes"} | {f"episodes{suffix}": n}
 
 
 @dataclass

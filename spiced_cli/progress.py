@@ -48,8 +48,10 @@ def update_printer(total_steps: int) -> Callable[[dict], None]:
         done = 100.0 * row["global_step"] / total_steps
         parts = [f"{done:5.1f}%", f"step {row['global_step']:>10,}",
                  f"{row['steps_per_s']:7.0f} steps/s"]
-        for key, label in (("score", "score"), ("goal_rate", "goal"),
-                           ("collision_rate", "coll"), ("offroad_rate", "offroad"),
+        # Outcome rates over the recent updates' episodes (one update's swing with the phase
+        # of the synchronous episodes).
+        for key, label in (("score_recent", "score"), ("goal_rate_recent", "goal"),
+                           ("collision_rate_recent", "coll"), ("offroad_rate_recent", "offroad"),
                            ("kl_to_anchor", "KL"), ("entropy", "H"),
                            ("value_loss", "vloss"), ("clip_fraction", "clip")):
             if key in row:

@@ -102,6 +102,6 @@ def train_rl(
         return
     final = summary["final"]
     print(f"wrote {out}: {summary['global_step']} steps in {summary['updates']} updates; "
-          f"last update score {final.get('score', float('nan')):.3f}, "
-          f"goal {final.get('goal_rate', float('nan')):.3f}, "
-          f"collision {final.get('collision_rate', float('nan')):.3f}")
+          f"recent updates' score {final.get('score_recent', float('nan')):.3f}, "
+          f"goal {final.get('goal_rate_recent', float('nan')):.3f}, "
+          f"collision {final.get('collision_rate_recent', float('nan')):.3f}")

@@ -38,6 +38,26 @@ def test_only_active_transitions_count():
     assert tally.finished["episodes"] == 1 and tally.finished["score"] == 1
 
 
+def test_recent_rates_pool_the_last_updates_episodes():
+    tally = EpisodeTally(2, window=2)
+    none = np.zeros(2, bool)
+    hits = {"goal": np.array([1, 0], bool), "collision": none, "offroad": none}
+    tally.record(hits, ended=np.ones(2, bool), active=np.ones(2, bool))
+    assert tally.rates()["score"] == tally.rates()["score_recent"] == 0.5
+    tally.reset_totals()
+    # Nothing ended in this update yet; the window still holds the previous one.
+    assert "score" not in tally.rates() and tally.rates()["score_recent"] == 0.5
+    tally.record({"goal": np.array([1, 1], bool), "collision": none, "offroad": none},
+                 ended=np.ones(2, bool), active=np.ones(2, bool))
+    rates = tally.rates()
+    assert (rates["score"], rates["episodes"]) == (1.0, 2)
+    assert (rates["score_recent"], rates["episodes_recent"]) == (0.75, 4)
+    tally.reset_totals()
+    tally.reset_totals()  # two updates later the first update has left the window of 2
+    tally.record(hits, ended=np.ones(2, bool), active=np.ones(2, bool))
+    assert (tally.rates()["score_recent"], tally.rates()["episodes_recent"]) == (0.5, 2)
+
+
 def test_kl_coef_pulls_the_policy_toward_the_anchor():
     torch.manual_seed(5)
     anchor = BCNetwork(SLICES, BINS, width=16, hidden=32)

@@ -30,12 +30,12 @@ def bench_train(store, preset: str = "cpu", agents: int = 1024, repeats: int = 3
     from experiments import ppo
     from experiments.policy import ObsSlices, parameter_count
     from experiments.rl_run import make_training_env, training_scenarios
-    from experiments.specs import PPO_PRESETS, ppo_preset
+    from experiments.specs import ppo_preset
     from sim.observe import LAYOUT
 
-    threads = threads or PPO_PRESETS.get(preset, {}).get("torch_threads") or os.cpu_count()
     spec = ppo_preset(preset, num_agents=agents, minibatch_size=minibatch, total_steps=10**15,
                       device="cpu", seed=seed, torch_threads=threads)
+    threads = spec.torch_threads or os.cpu_count()
     torch.set_num_threads(threads)
     env = make_training_env(training_scenarios(store, None), spec)
     slices = ObsSlices.from_layout(LAYOUT)

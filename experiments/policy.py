@@ -55,8 +55,8 @@ class ObsSlices:
         ego = obs[:, : self.ego_dim]
         partners = obs[:, self.partners_start : self.roads_start]
         roads = obs[:, self.roads_start : self.obs_dim]
-        return (ego, partners.reshape(-1, self.num_partners, self.partner_dim),
-                roads.reshape(-1, self.num_roads, self.road_dim))
+        return (ego, partners.unflatten(1, (self.num_partners, self.partner_dim)),
+                roads.unflatten(1, (self.num_roads, self.road_dim)))
 
 
 def stream_mlp(in_dim: int, width: int) -> nn.Sequential:
@@ -65,19 +65,11 @@ def stream_mlp(in_dim: int, width: int) -> nn.Sequential:
                          nn.Linear(width, width))
 
 
-def masked_max(features: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-    """Max over rows [B, N, W] where `present` [B, N]; zeros when no row is present.
-
-    The dense reference of `pooled_encoding` (which only encodes the present rows).
-    """
-    filled = features.masked_fill(~present[..., None], float("-inf"))
-    pooled = filled.max(dim=1).values
-    return torch.where(torch.isfinite(pooled), pooled, torch.zeros_like(pooled))
-
-
-def run_stream(mlp: nn.Sequential, rows: torch.Tensor) -> torch.Tensor:
-    """`mlp(rows)` for [P, F] rows with the ReLU in place (one full-size buffer fewer)."""
+def run_stream(mlp: nn.Sequential, rows: torch.Tensor, prepare=None) -> torch.Tensor:
+    """`mlp(prepare(rows))` for [P, F] rows with the ReLU in place (one full-size buffer
+    fewer); `prepare` (e.g. `road_features`) turns raw rows into the MLP's input."""
     first, norm, _, last = mlp
+    rows = prepare(rows) if prepare is not None else rows
     h = nn.functional.linear(rows, first.weight, first.bias)
     h = nn.functional.layer_norm(h, norm.normalized_shape, norm.weight, norm.bias, norm.eps)
     return nn.functional.linear(h.relu_(), last.weight, last.bias)
@@ -93,11 +85,12 @@ CHUNK_ROWS = 16_384
 def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, prepare=None) -> torch.Tensor:
     """Max-pooled encoding [B, W] of B groups of N rows (`rows` [B, N, F], a view is fine).
 
-    Equal to `masked_max(mlp(rows), present)` where a row is present unless it is all zeros
-    (padding), computed in chunks of groups so that the activations stay in cache. Under
-    autograd, the max's gradient reaches only each group's winning row per channel, so the
-    chunks run without autograd to find the winners, and only the distinct winners (at most W
-    per group, typically far fewer than N) are run again with autograd. The output is the
+    Equal to the max over each group's present rows of `mlp(rows)` (a row is present unless
+    it is all zeros, i.e. padding; zeros for a group without any), computed in chunks of
+    groups so that the activations stay in cache. Under autograd, the max's gradient reaches
+    only each group's winning row per channel, so the chunks run without autograd to find the
+    winners, and only the distinct winners (at most W per group, typically far fewer than N)
+    are run again with autograd. The output is the
     winners' recomputed values: the same numbers up to float rounding, and the same gradient
     (ties between rows aside, which get the whole gradient on one of them).
     """
@@ -126,7 +119,7 @@ def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, prepare=None) -> tor
     group = torch.arange(batch, device=rows.device)[:, None].expand(-1, width)
     distinct, slot = torch.unique(group * per_group + winners, return_inverse=True)
     x = rows[distinct // per_group, distinct % per_group]                         # [U, F]
-    h = run_stream(mlp, prepare(x) if prepare is not None else x)                 # [U, W]
+    h = run_stream(mlp, x, prepare)                                               # [U, W]
     return torch.where(occupied, h.gather(0, slot), torch.zeros((), dtype=h.dtype,
                                                                 device=h.device))
 
@@ -144,10 +137,10 @@ def encode_rows(mlp: nn.Sequential, rows: torch.Tensor, absent: torch.Tensor,
     if absent_count > (1.0 - SPARSE_BELOW) * rows.shape[0]:
         keep = (~absent).nonzero().squeeze(1)
         x = rows.index_select(0, keep)
-        h = run_stream(mlp, prepare(x) if prepare is not None else x)
+        h = run_stream(mlp, x, prepare)
         out = torch.full((rows.shape[0], h.shape[1]), -torch.inf, dtype=h.dtype)
         return out.index_copy_(0, keep, h)
-    h = run_stream(mlp, prepare(rows) if prepare is not None else rows)
+    h = run_stream(mlp, rows, prepare)
     # Adding -inf to padded rows: ~8x faster here than a broadcast masked_fill_.
     return h.add_(torch.where(absent, -torch.inf, 0.0)[:, None])
 
@@ -174,12 +167,9 @@ class Encoders(nn.Module):
         self.out_dim = 3 * width
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        s = self.slices
-        partners = obs[:, s.partners_start : s.roads_start].unflatten(1, (s.num_partners,
-                                                                          s.partner_dim))
-        roads = obs[:, s.roads_start : s.obs_dim].unflatten(1, (s.num_roads, s.road_dim))
+        ego, partners, roads = self.slices.split(obs)
         return torch.cat([
-            run_stream(self.ego, obs[:, : s.ego_dim]),
+            run_stream(self.ego, ego),
             pooled_encoding(self.partner, partners),
             pooled_encoding(self.road, roads, prepare=road_features),
         ], dim=-1)

@@ -109,14 +109,13 @@ class PPOSpec(FrozenSpec):
 
 
 PPO_PRESETS: dict[str, dict] = {
-    # torch_threads None = one per core: on an idle 2-core CPU two threads train the cpu
-    # preset ~1.3x faster than one. Runs that share the CPU with other jobs (e.g. two at once)
-    # should pass 1 each (`--threads 1`): a busy core's idle thread stalls every matmul.
-    "cpu": {"network": "cpu", "num_agents": 512, "horizon": 32, "minibatch_size": 4096,
-            "torch_threads": None},
+    # Both keep torch_threads at its default, one per core: on an idle 2-core CPU two threads
+    # train the cpu preset ~1.3x faster than one. Runs that share the CPU with other jobs (e.g.
+    # two at once) should pass 1 each (`--threads 1`).
+    "cpu": {"network": "cpu", "num_agents": 512, "horizon": 32, "minibatch_size": 4096},
     # The paper's batch of 524,288 transitions at horizon 32 means 16,384 agents per update.
     "paper": {"network": "paper", "total_steps": 20_000_000_000, "num_agents": 16384,
-              "horizon": 32, "minibatch_size": 32768, "torch_threads": None},
+              "horizon": 32, "minibatch_size": 32768},
 }
 
 

@@ -12,7 +12,6 @@ from experiments.policy import (
     Encoders,
     ObsSlices,
     RecurrentActorCritic,
-    masked_max,
     parameter_count,
 )
 
@@ -30,6 +29,14 @@ def _obs(n: int, partners: int = 3, roads: int = 4) -> torch.Tensor:
     r[:, :roads, :6] = torch.randn(n, roads, 6)
     r[:, :roads, 6] = torch.randint(0, 3, (n, roads)).float()
     return obs
+
+
+def masked_max(features: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+    """The dense reference of the pooled encoders: max over rows [B, N, W] where `present`
+    [B, N]; zeros when no row is present."""
+    filled = features.masked_fill(~present[..., None], float("-inf"))
+    pooled = filled.max(dim=1).values
+    return torch.where(torch.isfinite(pooled), pooled, torch.zeros_like(pooled))
 
 
 def test_masked_max():

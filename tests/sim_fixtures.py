@@ -103,3 +103,13 @@ def traffic_scene(n_agents: int = 12, seed: int = 0, steps: int = 91,
     tracks = [straight_track(-40.0 + 9.0 * k + jitter[k], 2.0 if k % 2 else -2.0, 0.0,
                              8.0 if k % 2 else 6.0, steps=steps) for k in range(n_agents)]
     return make_scenario(tracks, straight_road(), sdc_index=0, scenario_id=scenario_id)
+
+
+def write_traffic_store(path, count: int, id_prefix: str,
+                        fractions: tuple[float, float, float] = (1.0, 0.0, 0.0)):
+    """A store of `count` `traffic_scene`s (seeds 0..count-1), all in train by default."""
+    from sim.store import write_store
+
+    write_store([traffic_scene(seed=k, scenario_id=f"{id_prefix}-{k:02d}") for k in range(count)],
+                path, fractions=fractions)
+    return path

@@ -6,17 +6,13 @@ import json
 
 import pytest
 
-from sim.store import write_store
 from tests.cli_helpers import assert_clean_error, spiced, tree_digest
-from tests.sim_fixtures import traffic_scene
+from tests.sim_fixtures import write_traffic_store
 
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
-    path = tmp_path_factory.mktemp("demos_cli") / "store"
-    write_store([traffic_scene(seed=k, scenario_id=f"d-{k}") for k in range(6)], path,
-                fractions=(1.0, 0.0, 0.0))
-    return path
+    return write_traffic_store(tmp_path_factory.mktemp("demos_cli") / "store", 6, "d")
 
 
 @pytest.fixture(scope="module")

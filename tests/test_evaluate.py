@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 
 from experiments.evaluate import RandomActor, evaluate, mean_se
-from sim.store import write_store
 from tests.cli_helpers import assert_clean_error, spiced
-from tests.sim_fixtures import traffic_scene
+from tests.sim_fixtures import traffic_scene, write_traffic_store
 
 
 @dataclass
@@ -58,8 +57,7 @@ def test_random_policy_is_deterministic_per_seed_and_rollouts_multiply_samples()
 
 
 def test_eval_cli_end_to_end(tmp_path):
-    write_store([traffic_scene(seed=k, scenario_id=f"cli-{k:02d}") for k in range(12)],
-                tmp_path / "store", fractions=(0.5, 0.0, 0.5))
+    write_traffic_store(tmp_path / "store", 12, "cli", fractions=(0.5, 0.0, 0.5))
     assert spiced("demos", "extract", tmp_path / "store", tmp_path / "demos",
                   "--scenarios", 6).returncode == 0
     proc = spiced("train", "bc", tmp_path / "demos", "--out", tmp_path / "bc.pt",

@@ -9,19 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from sim.store import write_store
 from tests.cli_helpers import assert_clean_error, spiced
-from tests.sim_fixtures import traffic_scene
+from tests.sim_fixtures import traffic_scene, write_traffic_store
 
 TINY = ("--agents", "8", "--seed", "3", "--json")
 
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
-    path = tmp_path_factory.mktemp("train_rl") / "store"
-    write_store([traffic_scene(seed=k, scenario_id=f"rl-{k}") for k in range(3)], path,
-                fractions=(1.0, 0.0, 0.0))
-    return path
+    return write_traffic_store(tmp_path_factory.mktemp("train_rl") / "store", 3, "rl")
 
 
 @pytest.fixture(scope="module")

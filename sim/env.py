@@ -45,7 +45,7 @@ from sim.errors import SpicedError
 from sim.events import BEHAVIOUR_CODE, Events, EventSettings, apply_rewards, box_radius
 from sim.events import world_events as compute_world_events
 from sim.metrics import Rollout, episode_metrics
-from sim.observe import OBS_DIM, Observer, prefer_threading_layer
+from sim.observe import OBS_DIM, Observer
 from sim.scenario import Scenario
 from sim.world import World, WorldSettings, build_world, choose_scenarios, controlled_candidates
 
@@ -132,7 +132,6 @@ class VecEnv:
     """Batched driving environment over a pool of scenarios (see the module docstring)."""
 
     def __init__(self, scenarios: Sequence[Scenario], settings: SimSettings | None = None):
-        prefer_threading_layer()
         if not scenarios:
             raise SpicedError("the scenario pool is empty")
         self.settings = settings or SimSettings()

@@ -343,7 +343,6 @@ class Observer:
     """Preallocated buffers and the call into `observe` for a fixed set of observed agents."""
 
     def __init__(self, agents: np.ndarray):
-        prefer_threading_layer()
         self.agents = np.ascontiguousarray(agents, np.int64)
         k = len(self.agents)
         self.buffer = np.zeros((k, OBS_DIM), np.float32)

@@ -70,6 +70,10 @@ def train_rl(
     = "self-play",
     train_scenarios: Annotated[int | None, typer.Option(
         "--train-scenarios", min=1, help="Use only the first N training scenarios.")] = None,
+    episode_steps: Annotated[int | None, typer.Option(
+        "--episode-steps", min=1,
+        help="Episode length in transitions (default 90, the whole log; self-play may run "
+             "longer, e.g. 150, after which logged co-players are gone).")] = None,
     threads: Annotated[int | None, typer.Option(
         "--threads", min=1, help="Torch CPU threads (default: the preset's; 1 per run when "
                                  "several runs share the CPU).")] = None,
@@ -93,6 +97,8 @@ def train_rl(
         overrides["num_agents"] = agents
     if threads is not None:
         overrides["torch_threads"] = threads
+    if episode_steps is not None:
+        overrides["episode_steps"] = episode_steps
     spec = ppo_preset(preset, **overrides)
     with open_logger(tracking_uri, "ppo", run_name=out.name) as logger:
         summary = run_rl(store, out, spec, anchor_path=anchor, resume=resume, logger=logger,

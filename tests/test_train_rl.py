@@ -49,7 +49,7 @@ def _train(store, out, *args):
 
 def test_tiny_run_then_resume(store, tmp_path):
     out = tmp_path / "run"
-    first = _train(store, out, "--steps", "300", "--threads", "1")
+    first = _train(store, out, "--steps", "300", "--threads", "1", "--episode-steps", "40")
     assert first.returncode == 0, first.stderr
     summary = json.loads(first.stdout)
     # 8 slots x horizon 32 = at most 256 steps per update, so 300 steps take two updates.
@@ -58,7 +58,7 @@ def test_tiny_run_then_resume(store, tmp_path):
     for key in ("loss", "value_loss", "entropy", "clip_fraction", "steps_per_s", "env_s"):
         assert key in summary["final"], key
     written = json.loads((out / "spec.json").read_text())["spec"]
-    assert (written["num_agents"], written["torch_threads"]) == (8, 1)
+    assert (written["num_agents"], written["torch_threads"], written["episode_steps"]) == (8, 1, 40)
 
     again = _train(store, out, "--steps", "300")
     assert_clean_error(again, "already holds a run", "--resume")

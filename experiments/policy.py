@@ -65,38 +65,80 @@ def stream_mlp(in_dim: int, width: int) -> nn.Sequential:
                          nn.Linear(width, width))
 
 
-def run_stream(mlp: nn.Sequential, rows: torch.Tensor, prepare=None) -> torch.Tensor:
-    """`mlp(prepare(rows))` for [P, F] rows with the ReLU in place (one full-size buffer
-    fewer); `prepare` (e.g. `road_features`) turns raw rows into the MLP's input."""
+def run_stream(mlp: nn.Sequential, rows: torch.Tensor, classes: int = 0) -> torch.Tensor:
+    """`mlp` on raw rows [P, F] with the ReLU in place (one full-size buffer fewer); with
+    `classes`, the last raw feature is a class index, one-hot encoded (`one_hot_last`)."""
     first, norm, _, last = mlp
-    rows = prepare(rows) if prepare is not None else rows
+    rows = one_hot_last(rows, classes) if classes else rows
     h = nn.functional.linear(rows, first.weight, first.bias)
     h = nn.functional.layer_norm(h, norm.normalized_shape, norm.weight, norm.bias, norm.eps)
     return nn.functional.linear(h.relu_(), last.weight, last.bias)
 
 
-# Rows per chunk of the pooled encoders: 16,384 rows of width 32 are 2 MiB of float32, so a
+def one_hot_last(rows: torch.Tensor, classes: int) -> torch.Tensor:
+    """Raw rows [P, F] -> [P, F - 1 + classes]: the last feature (a class index, rounded and
+    clamped to [0, classes - 1]) as a one-hot."""
+    features = rows.shape[1] - 1
+    out = torch.zeros(rows.shape[0], features + classes, dtype=rows.dtype, device=rows.device)
+    out[:, :features] = rows[:, :features]
+    row_class = rows[:, features:].round().long().clamp_(0, classes - 1)
+    return out.scatter_(1, row_class.add_(features), 1.0)
+
+
+# On CPU (float32) the autograd-free part runs in `experiments.pooled_kernel`; the torch
+# path below serves other devices and dtypes, and is the kernels' reference in the tests.
+FUSED_ON_CPU = True
+
+# Rows per chunk of the torch path: 16,384 rows of width 32 are 2 MiB of float32, so a
 # chunk's activations stay in cache through Linear - LayerNorm - ReLU - Linear - max. Whole
 # batches (up to 524,288 road rows in a minibatch) went through memory at every op and ran
 # 2-3x slower on this machine.
 CHUNK_ROWS = 16_384
 
 
-def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, prepare=None) -> torch.Tensor:
-    """Max-pooled encoding [B, W] of B groups of N rows (`rows` [B, N, F], a view is fine).
+def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, classes: int = 0) -> torch.Tensor:
+    """Max-pooled encoding [B, W] of B groups of N rows (`rows` [B, N, F], a view is fine;
+    with `classes`, each row's last feature is a class index, see `run_stream`).
 
     Equal to the max over each group's present rows of `mlp(rows)` (a row is present unless
-    it is all zeros, i.e. padding; zeros for a group without any), computed in chunks of
-    groups so that the activations stay in cache. Under autograd, the max's gradient reaches
-    only each group's winning row per channel, so the chunks run without autograd to find the
-    winners, and only the distinct winners (at most W per group, typically far fewer than N)
-    are run again with autograd. The output is the
-    winners' recomputed values: the same numbers up to float rounding, and the same gradient
-    (ties between rows aside, which get the whole gradient on one of them).
+    it is all zeros, i.e. padding; zeros for a group without any). Under autograd, the max's
+    gradient reaches only each group's winning row per channel, so the max and its winners
+    are found without autograd (fused CPU kernels, or torch in cache-sized chunks), and only
+    the distinct winners (at most W per group, typically far fewer than N) are run again
+    with autograd. The output is the winners' recomputed values: the same numbers up to float
+    rounding, and the same gradient (ties between rows aside, which get the whole gradient on
+    one of them).
     """
+    batch, per_group, _ = rows.shape
+    train = torch.is_grad_enabled() and mlp[0].weight.requires_grad
+    if FUSED_ON_CPU and rows.device.type == "cpu" and rows.dtype == torch.float32:
+        from experiments.pooled_kernel import fused_pooled_max, winner_rows
+
+        best, winners = fused_pooled_max(mlp, rows, classes)
+        occupied = best[:, :1] > -torch.inf
+        if not train:
+            return torch.where(occupied, best + mlp[-1].bias.detach(), 0.0)
+        x, slot = winner_rows(rows, winners)                                       # [U, F]
+    else:
+        pooled, winners, occupied = _chunked_max(mlp, rows, classes, train)
+        if not train:
+            return pooled
+        width = winners.shape[1]
+        group = torch.arange(batch, device=rows.device)[:, None].expand(-1, width)
+        distinct, slot = torch.unique(group * per_group + winners, return_inverse=True)
+        x = rows[distinct // per_group, distinct % per_group]                     # [U, F]
+    if batch == 0:
+        return torch.zeros(0, mlp[-1].out_features, dtype=rows.dtype, device=rows.device)
+    h = run_stream(mlp, x, classes)                                               # [U, W]
+    return torch.where(occupied, h.gather(0, slot), torch.zeros((), dtype=h.dtype,
+                                                                device=h.device))
+
+
+def _chunked_max(mlp: nn.Sequential, rows: torch.Tensor, classes: int, train: bool):
+    """The torch path of `pooled_encoding`'s search: (pooled [B, W] with zeros for empty
+    groups, winners [B, W] row indices or None when not `train`, occupied [B, 1])."""
     batch, per_group, features = rows.shape
     width = mlp[-1].out_features
-    train = torch.is_grad_enabled() and mlp[0].weight.requires_grad
     pooled = torch.zeros(batch, width, dtype=rows.dtype, device=rows.device)
     winners = torch.zeros(batch, width, dtype=torch.long, device=rows.device) if train else None
     occupied = torch.zeros(batch, 1, dtype=torch.bool, device=rows.device)
@@ -105,7 +147,7 @@ def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, prepare=None) -> tor
         for lo in range(0, batch, step):
             chunk = rows[lo : lo + step].reshape(-1, features)
             absent = chunk.abs().amax(dim=1) == 0
-            h = encode_rows(mlp, chunk, absent, prepare).view(-1, per_group, width)
+            h = encode_rows(mlp, chunk, absent, classes).view(-1, per_group, width)
             absent = absent.view(-1, per_group, 1)
             if train:
                 top, at = h.max(dim=1)
@@ -114,14 +156,7 @@ def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, prepare=None) -> tor
                 top = h.amax(dim=1)
             occupied[lo : lo + step] = ~absent.all(dim=1)
             pooled[lo : lo + step] = top.masked_fill_(~occupied[lo : lo + step], 0.0)
-    if not train or batch == 0:
-        return pooled
-    group = torch.arange(batch, device=rows.device)[:, None].expand(-1, width)
-    distinct, slot = torch.unique(group * per_group + winners, return_inverse=True)
-    x = rows[distinct // per_group, distinct % per_group]                         # [U, F]
-    h = run_stream(mlp, x, prepare)                                               # [U, W]
-    return torch.where(occupied, h.gather(0, slot), torch.zeros((), dtype=h.dtype,
-                                                                device=h.device))
+    return pooled, winners, occupied
 
 
 # On CPU, a chunk with fewer present rows than this share runs only its present rows through
@@ -131,28 +166,18 @@ SPARSE_BELOW = 0.5
 
 
 def encode_rows(mlp: nn.Sequential, rows: torch.Tensor, absent: torch.Tensor,
-                prepare=None) -> torch.Tensor:
+                classes: int = 0) -> torch.Tensor:
     """`mlp(rows)` [P, W] for rows [P, F], with -inf on the `absent` [P] rows."""
     absent_count = int(absent.sum()) if rows.device.type == "cpu" else 0
     if absent_count > (1.0 - SPARSE_BELOW) * rows.shape[0]:
         keep = (~absent).nonzero().squeeze(1)
         x = rows.index_select(0, keep)
-        h = run_stream(mlp, x, prepare)
+        h = run_stream(mlp, x, classes)
         out = torch.full((rows.shape[0], h.shape[1]), -torch.inf, dtype=h.dtype)
         return out.index_copy_(0, keep, h)
-    h = run_stream(mlp, rows, prepare)
+    h = run_stream(mlp, rows, classes)
     # Adding -inf to padded rows: ~8x faster here than a broadcast masked_fill_.
     return h.add_(torch.where(absent, -torch.inf, 0.0)[:, None])
-
-
-def road_features(roads: torch.Tensor) -> torch.Tensor:
-    """Raw road rows [P, F_r] -> [P, F_r - 1 + ROAD_CLASSES]: the class as a one-hot."""
-    features = roads.shape[1] - 1
-    out = torch.zeros(roads.shape[0], features + ROAD_CLASSES, dtype=roads.dtype,
-                      device=roads.device)
-    out[:, :features] = roads[:, :features]
-    road_class = roads[:, features:].round().long().clamp_(0, ROAD_CLASSES - 1)
-    return out.scatter_(1, road_class.add_(features), 1.0)
 
 
 class Encoders(nn.Module):
@@ -171,7 +196,7 @@ class Encoders(nn.Module):
         return torch.cat([
             run_stream(self.ego, ego),
             pooled_encoding(self.partner, partners),
-            pooled_encoding(self.road, roads, prepare=road_features),
+            pooled_encoding(self.road, roads, classes=ROAD_CLASSES),
         ], dim=-1)
 
 

@@ -85,6 +85,7 @@ def test_encoders_in_chunks_and_sparse_chunks_equal_the_dense_reference(monkeypa
     # Chunks of 7 rows hold one group of partners or roads each, so every group is its own
     # chunk (the empty one and the last included); sparse_below 1.0 sends every chunk with a
     # padded row down the present-rows-only path, 0.0 none.
+    monkeypatch.setattr(policy, "FUSED_ON_CPU", False)  # the torch path (CUDA's)
     monkeypatch.setattr(policy, "CHUNK_ROWS", chunk_rows)
     monkeypatch.setattr(policy, "SPARSE_BELOW", sparse_below)
     torch.manual_seed(4)

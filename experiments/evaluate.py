@@ -118,12 +118,14 @@ def load_actor(checkpoint, deterministic: bool = False) -> Actor:
     return RecurrentActor(net.eval(), deterministic, float(ckpt.spec["kl_coef"]))
 
 
-def rollout_batch(actor: Actor, scenarios, mode: EvalMode, seed: int):
-    """One episode of every scenario in `scenarios`; -> (sim.metrics.Rollout, policy mask)."""
+def rollout_batch(actor: Actor, scenarios, mode: EvalMode, seed: int,
+                  episode_steps: int | None = None):
+    """One episode of every scenario in `scenarios` (`episode_steps` long, None: to the end
+    of the logs); -> (sim.metrics.Rollout, policy mask)."""
     from sim.env import ROLE_POLICY, SimSettings, VecEnv
 
     env = VecEnv(scenarios, SimSettings(mode=mode, record=True, resample=False,
-                                        kl_coef=actor.kl_coef))
+                                        kl_coef=actor.kl_coef, episode_steps=episode_steps))
     obs = env.reset(seed)
     actor.start(env.num_policy_agents, seed)
     while True:
@@ -134,7 +136,7 @@ def rollout_batch(actor: Actor, scenarios, mode: EvalMode, seed: int):
 
 
 def evaluate(actor: Actor, scenarios, mode: EvalMode = "human-replay", rollouts: int = 1,
-             seed: int = 0) -> dict:
+             seed: int = 0, episode_steps: int | None = None) -> dict:
     """Mean and standard error of every reported metric over policy agents and rollouts."""
     from sim.metrics import episode_metrics
 
@@ -145,7 +147,7 @@ def evaluate(actor: Actor, scenarios, mode: EvalMode = "human-replay", rollouts:
     for k in range(rollouts):
         for lo in range(0, len(scenarios), BATCH_SCENARIOS):
             rollout, policy = rollout_batch(actor, scenarios[lo : lo + BATCH_SCENARIOS], mode,
-                                            seed + 1000 * k + lo)
+                                            seed + 1000 * k + lo, episode_steps)
             chosen = policy & rollout.present[0]
             metrics = episode_metrics(rollout, list(REPORTED) + ["at_fault_delta_v"])
             for name in REPORTED:
@@ -156,6 +158,7 @@ def evaluate(actor: Actor, scenarios, mode: EvalMode = "human-replay", rollouts:
     table = {name: mean_se(np.concatenate(v)) for name, v in values.items()}
     table["at_fault_delta_v_mps"] = mean_se(np.concatenate(delta_v))
     return {"mode": mode, "scenarios": len(scenarios), "rollouts": rollouts,
+            "episode_steps": episode_steps,
             "agents": int(np.concatenate(values["score"]).size), "metrics": table}
 
 
@@ -170,7 +173,8 @@ def mean_se(samples: np.ndarray) -> dict:
 
 def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
                         split: str = "test", rollouts: int = 1, limit: int | None = None,
-                        seed: int = 0, deterministic: bool = False) -> dict:
+                        seed: int = 0, deterministic: bool = False,
+                        episode_steps: int | None = None) -> dict:
     """Load a policy and a split of a store, evaluate; the `spiced eval` payload."""
     from sim.store import ScenarioStore
 
@@ -178,7 +182,7 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
     scenarios = ScenarioStore(store_path).read_split(split, limit)
     if not scenarios:
         raise SpicedError(f"split {split!r} of {store_path} is empty")
-    result = evaluate(actor, scenarios, mode, rollouts, seed)
+    result = evaluate(actor, scenarios, mode, rollouts, seed, episode_steps)
     result.update({"checkpoint": str(checkpoint), "store": str(store_path), "split": split,
                    "deterministic": deterministic})
     return result

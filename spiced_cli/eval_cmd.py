@@ -44,6 +44,11 @@ def eval_policy(
     deterministic: Annotated[bool, typer.Option(
         "--deterministic", help="Take the most likely bins instead of sampling.")] = False,
     seed: Annotated[int, typer.Option("--seed")] = 0,
+    episode_steps: Annotated[int | None, typer.Option(
+        "--episode-steps", min=1,
+        help="Steps per episode (default: to the end of the logs, 90 for WOMD); e.g. the "
+             "length a self-play policy was trained with (`train rl --episode-steps`).")]
+    = None,
     json_output: JsonFlag = False,
 ) -> None:
     """Roll a policy out closed-loop and report score, collisions, off-road, progress, ADE."""
@@ -52,7 +57,8 @@ def eval_policy(
     if checkpoint != "random":
         require_exists(Path(checkpoint), "checkpoint")
     result = evaluate_checkpoint(checkpoint, store, mode=mode, split=split, rollouts=rollouts,
-                                 limit=limit, seed=seed, deterministic=deterministic)
+                                 limit=limit, seed=seed, deterministic=deterministic,
+                                 episode_steps=episode_steps)
     if json_output:
         print_json(result)
         return

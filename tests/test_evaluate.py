@@ -64,12 +64,22 @@ def test_eval_cli_end_to_end(tmp_path):
                   "--max-epochs", 2, "--batch-size", 128, "--device", "cpu", "--json")
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["epochs_run"] == 2
-    proc = spiced("eval", tmp_path / "bc.pt", tmp_path / "store", "--json")
+    proc = spiced("eval", tmp_path / "bc.pt", tmp_path / "store", "--json",
+                  "--episode-steps", 40)
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout)
     assert result["mode"] == "human-replay" and result["agents"] >= 1
+    assert result["episode_steps"] == 40 and result["metrics"]["episode_length"]["mean"] <= 40
     assert set(result["metrics"]) >= {"score", "collision", "offroad", "route_progress", "ade"}
     assert_clean_error(spiced("eval", tmp_path / "missing.pt", tmp_path / "store"),
                        "missing.pt")
     assert_clean_error(spiced("train", "bc", tmp_path / "store", "--out", tmp_path / "x.pt"),
                        "not a spiced demonstrations manifest")
+
+
+def test_episode_steps_sets_the_episode_length():
+    still = ConstantActor((25, 25, 63))
+    full = evaluate(still, SCENES, "human-replay")["metrics"]["episode_length"]["mean"]
+    short = evaluate(still, SCENES, "human-replay", episode_steps=30)
+    assert short["episode_steps"] == 30
+    assert short["metrics"]["episode_length"]["mean"] == 30 < full

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from experiments.pooled_kernel import fused_pooled_max, winner_rows
+
 ROAD_CLASSES = 7
 
 
@@ -112,8 +114,6 @@ def pooled_encoding(mlp: nn.Sequential, rows: torch.Tensor, classes: int = 0) ->
     batch, per_group, _ = rows.shape
     train = torch.is_grad_enabled() and mlp[0].weight.requires_grad
     if FUSED_ON_CPU and rows.device.type == "cpu" and rows.dtype == torch.float32:
-        from experiments.pooled_kernel import fused_pooled_max, winner_rows
-
         best, winners = fused_pooled_max(mlp, rows, classes)
         occupied = best[:, :1] > -torch.inf
         if not train:

@@ -31,7 +31,9 @@ Conventions (B groups, N rows per group, F raw features, W width, C classes, P =
 
 from __future__ import annotations
 
+import numba
 import numpy as np
+import torch
 from numba import njit, prange
 
 
@@ -172,9 +174,6 @@ def fused_pooled_max(mlp, rows, classes: int = 0):
     present rows of the MLP's output *without Linear2's bias*, -inf for empty groups, and
     the row where each channel's max was taken.
     """
-    import numba
-    import torch
-
     first, norm, _, last = mlp
     groups, per_group, features = rows.shape
     width = last.out_features
@@ -214,8 +213,6 @@ def fused_pooled_max(mlp, rows, classes: int = 0):
 def winner_rows(rows, best_row):
     """The distinct winning rows of each group: (x [U, F] float32 tensor, slot [B, W] int64
     tensor with x[slot[g, j]] = rows[g, best_row[g, j]]) for `rows` [B, N, F] on the CPU."""
-    import torch
-
     counts = np.empty(best_row.shape[0], np.int64)
     best = best_row.numpy()
     count_winners(best, counts)

@@ -8,12 +8,13 @@ the per-channel max over the group's present rows of
 In torch the chain is a dozen passes over [P, W] activations (the road class's one-hot,
 bias copies, the matmuls, layer norm, ReLU, the padding mask, the max). Here it is three:
 1. `first_layer_norm_relu` (numba): per row, the presence test, Linear1 with the class's
-   one-hot column looked up instead of multiplied, LayerNorm and ReLU, in registers;
+   one-hot column looked up instead of multiplied, LayerNorm and ReLU, one row at a time;
 2. Linear2's matmul by torch (MKL), without its bias;
 3. `group_max` (numba): the max and its row over each group's present rows.
 Linear2's bias is added by the caller after the max (adding a constant commutes with max,
 exactly, in floating point too). The cpu preset's rollout forward was three quarters road
-encoder; this runs it ~1.6x faster (`spiced bench train` for the end-to-end figures).
+encoder; this runs that encoder ~1.6x faster at a rollout step of 1024 agents (`spiced
+bench train` for the end-to-end figures).
 
 It serves inference (the rollout) and the autograd-free winner search of
 `policy.pooled_encoding`; gradients still come from torch, which re-runs the winners.

@@ -102,6 +102,15 @@ def group_max(values, present, best, best_row):
                     best_row[g, j] = i
 
 
+@njit(cache=True, inline="always")
+def _earlier_channel_with_same_row(best_row, g, j):
+    """The first channel k < j whose winning row in group g is channel j's, or -1."""
+    for k in range(j):
+        if best_row[g, k] == best_row[g, j]:
+            return k
+    return -1
+
+
 @njit(cache=True, parallel=True)
 def count_winners(best_row, counts):
     """counts [B] = the number of distinct rows in each group's best_row [B, W]."""
@@ -109,12 +118,7 @@ def count_winners(best_row, counts):
     for g in prange(groups):
         n = 0
         for j in range(width):
-            first = True
-            for k in range(j):
-                if best_row[g, k] == best_row[g, j]:
-                    first = False
-                    break
-            if first:
+            if _earlier_channel_with_same_row(best_row, g, j) < 0:
                 n += 1
         counts[g] = n
 
@@ -129,11 +133,7 @@ def gather_winners(rows, best_row, offsets, out, slot):
     for g in prange(groups):
         n = 0
         for j in range(width):
-            first = -1
-            for k in range(j):
-                if best_row[g, k] == best_row[g, j]:
-                    first = k
-                    break
+            first = _earlier_channel_with_same_row(best_row, g, j)
             if first >= 0:
                 slot[g, j] = slot[g, first]
                 continue

@@ -1,18 +1,30 @@
-"""The `spiced` Typer application: command groups, shared error handling, entry point.
+"""The `spiced` Typer application: its command groups and the CLI's one error path.
 
-Command modules register themselves on the groups below. Heavy imports (numba kernels, torch,
-pyarrow, matplotlib) happen inside the commands so `spiced --help` stays fast.
+Each command module defines its own Typer group; this module only adds them, so no module
+imports this one back. Heavy imports (numba kernels, torch, pyarrow, matplotlib) happen inside
+the commands, so `spiced --help` stays fast.
 """
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 
 import typer
 
+# Typer 0.29 ships its own copy of click; its exceptions are the ones commands raise.
+from typer._click import exceptions as click_errors
+
 from sim.errors import SpicedError
+from spiced_cli.bench import bench_app
+from spiced_cli.data import data_app
+from spiced_cli.demos_cmd import demos_app
 from spiced_cli.eval_cmd import eval_app
+from spiced_cli.render_cmd import render_app
 from spiced_cli.report_cmd import report_app
+from spiced_cli.sim_cmd import sim_app
+from spiced_cli.sweep import sweep_app
+from spiced_cli.train import train_app
 
 app = typer.Typer(
     name="spiced",
@@ -22,50 +34,52 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-data_app = typer.Typer(help="Scenario stores: generate, import, inspect, render.",
-                       no_args_is_help=True)
-bench_app = typer.Typer(help="Benchmarks (JSON output with --json).", no_args_is_help=True)
-demos_app = typer.Typer(help="Human demonstrations: extract SDC trajectories for BC.",
-                        no_args_is_help=True)
-train_app = typer.Typer(help="Training: the BC anchor and self-play PPO.", no_args_is_help=True)
-app.add_typer(data_app, name="data")
-app.add_typer(demos_app, name="demos")
-app.add_typer(train_app, name="train")
-app.add_typer(bench_app, name="bench")
-app.add_typer(eval_app, name="eval")
-app.add_typer(report_app, name="report")
+for group, name in ((data_app, "data"), (demos_app, "demos"), (train_app, "train"),
+                    (bench_app, "bench"), (eval_app, "eval"), (report_app, "report"),
+                    (sim_app, "sim"), (sweep_app, "sweep"), (render_app, "render")):
+    app.add_typer(group, name=name)
+
+EXIT_ERROR = 1
+EXIT_INTERRUPTED = 130
 
 
-def _register_commands() -> None:
-    # Imported for their side effect of adding commands to the groups above.
-    from spiced_cli import (  # noqa: F401
-        bench,
-        bench_import,
-        bench_realism,
-        bench_train,
-        data,
-        data_import,
-        demos_cmd,
-        render_cmd,
-        sim_cmd,
-        train,
-    )
+def error_line(exc: BaseException) -> str:
+    """The one line an expected failure prints: what failed and the flag or path it concerns."""
+    if isinstance(exc, click_errors.UsageError):
+        where = f"{exc.ctx.command_path}: " if exc.ctx is not None else ""
+        return f"error: {where}{_one_line(exc.format_message())}"
+    if isinstance(exc, OSError):
+        path = f"{exc.filename}: " if exc.filename is not None else ""
+        return f"error: {path}{exc.strerror or exc}"
+    return f"error: {_one_line(str(exc))}"
 
-    app.add_typer(sim_cmd.sim_app, name="sim")
-    from spiced_cli.sweep import sweep_app
 
-    app.add_typer(sweep_app, name="sweep")
-    app.add_typer(render_cmd.render_app, name="render")
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
+
+
+def run(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI on `argv` (default: sys.argv) and return its exit code. Usage errors, domain
+    errors (SpicedError) and file-system errors print one `error:` line and give 1; Ctrl-C
+    gives 130. Anything else is a bug and keeps its traceback."""
+    try:
+        result = app(args=list(argv) if argv is not None else None, prog_name="spiced",
+                     standalone_mode=False)
+    except click_errors.NoArgsIsHelpError as exc:
+        exc.show()
+        return 0
+    except (click_errors.UsageError, SpicedError, OSError) as exc:
+        print(error_line(exc), file=sys.stderr)
+        return EXIT_ERROR
+    except click_errors.ClickException as exc:
+        print(f"error: {_one_line(exc.format_message())}", file=sys.stderr)
+        return EXIT_ERROR
+    except (typer.Abort, KeyboardInterrupt):
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return result if isinstance(result, int) else 0
 
 
 def main() -> None:
-    """Console entry point: domain errors become one line on stderr and exit code 1."""
-    _register_commands()
-    try:
-        app()
-    except SpicedError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(1)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        sys.exit(130)
+    """Console entry point."""
+    sys.exit(run())

@@ -6,8 +6,13 @@ from typing import Annotated
 
 import typer
 
-from spiced_cli.app import bench_app
+from spiced_cli.bench_import import bench_import_command
+from spiced_cli.bench_realism import bench_realism_command
+from spiced_cli.bench_train import bench_train_command
 from spiced_cli.options import JsonFlag, print_json
+from spiced_cli.sim_cmd import bench_sim_cmd
+
+bench_app = typer.Typer(help="Benchmarks (JSON output with --json).", no_args_is_help=True)
 
 
 @bench_app.command("generate")
@@ -25,3 +30,9 @@ def bench_generate(
     else:
         print(f"generator: {result['scenarios_per_s_median']:.1f} scenarios/s "
               f"(median of {repeats} x {n})")
+
+
+bench_app.command("import")(bench_import_command)
+bench_app.command("sim")(bench_sim_cmd)
+bench_app.command("realism")(bench_realism_command)
+bench_app.command("train")(bench_train_command)

@@ -6,11 +6,9 @@ from typing import Annotated
 
 import typer
 
-from spiced_cli.app import bench_app
 from spiced_cli.options import JsonFlag, print_json
 
 
-@bench_app.command("import")
 def bench_import_command(
     sources: Annotated[list[str], typer.Argument(help="Source files, directories or globs.")],
     fmt: Annotated[str, typer.Option("--format", help="auto, womd or gpudrive-json.")] = "auto",

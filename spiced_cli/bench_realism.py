@@ -7,12 +7,10 @@ from typing import Annotated
 
 import typer
 
-from spiced_cli.app import bench_app
 from spiced_cli.options import JsonFlag, print_json, require_exists
 
 
-@bench_app.command("realism")
-def bench_realism(
+def bench_realism_command(
     scenarios: Annotated[Path, typer.Option(
         "--scenarios", help="WOMD TFRecord file or scenario store; its first scene is used.")],
     submission: Annotated[Path | None, typer.Option(

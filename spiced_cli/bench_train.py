@@ -7,11 +7,9 @@ from typing import Annotated
 
 import typer
 
-from spiced_cli.app import bench_app
 from spiced_cli.options import JsonFlag, print_json, require_exists
 
 
-@bench_app.command("train")
 def bench_train_command(
     store: Annotated[Path, typer.Argument(help="Scenario store (its training split is used).")],
     preset: Annotated[str, typer.Option("--preset", help="cpu or paper.")] = "cpu",

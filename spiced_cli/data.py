@@ -7,8 +7,11 @@ from typing import Annotated
 
 import typer
 
-from spiced_cli.app import data_app
+from spiced_cli.data_import import import_command
 from spiced_cli.options import JsonFlag, Overwrite, Seed, StorePath, print_json
+
+data_app = typer.Typer(help="Scenario stores: generate, import, inspect, render.",
+                       no_args_is_help=True)
 
 
 @data_app.command("generate")
@@ -103,3 +106,6 @@ def filter_interactive_cmd(
         return
     print(f"wrote {result['written']} of {result['scanned']} scenes to {out} "
           f"({result['with_interaction']} have an interacting agent)")
+
+
+data_app.command("import")(import_command)

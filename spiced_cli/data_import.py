@@ -8,12 +8,10 @@ from typing import Annotated
 
 import typer
 
-from spiced_cli.app import data_app
 from spiced_cli.options import JsonFlag, Overwrite, print_json
 from spiced_cli.progress import progress_bar
 
 
-@data_app.command("import")
 def import_command(
     paths: Annotated[list[str], typer.Argument(
         help="Source files, directories or glob patterns, then the output store directory.",

@@ -7,8 +7,10 @@ from typing import Annotated
 
 import typer
 
-from spiced_cli.app import demos_app
 from spiced_cli.options import JsonFlag, Overwrite, StorePath, print_json
+
+demos_app = typer.Typer(help="Human demonstrations: extract SDC trajectories for BC.",
+                        no_args_is_help=True)
 
 
 @demos_app.command("extract")

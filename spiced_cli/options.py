@@ -1,21 +1,46 @@
-"""Option aliases shared by several commands, so the same flag means the same thing everywhere."""
+"""Options shared by several commands, so the same flag means the same thing everywhere, and the
+CLI's one rule for outputs.
+
+Output rule (every store, checkpoint, picture, video, report and run directory): an existing
+output is refused unless `--overwrite` is given; an output is never one of the command's inputs
+(nor a folder holding one); and an output whose folder cannot be written is refused before any
+long work starts.
+"""
 
 from __future__ import annotations
 
+import sys
+import tempfile
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal, TypeVar
 
 import typer
 from typer.core import TyperGroup
 
 from sim.errors import SpicedError
 
+T = TypeVar("T")
+
 StorePath = Annotated[Path, typer.Argument(help="Scenario store directory.")]
-JsonFlag = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")]
+JsonFlag = Annotated[bool, typer.Option("--json", metavar="", help="Print machine-readable JSON.")]
 Seed = Annotated[int, typer.Option("--seed", help="Random seed.")]
 InferenceThreads = Annotated[int, typer.Option(
-    "--threads", help="Torch CPU threads for the policy (1: best on a shared CPU).")]
-Overwrite = Annotated[bool, typer.Option("--overwrite", help="Replace an existing output.")]
+    "--threads", min=1, help="Torch CPU threads for the policy (1: best on a shared CPU).")]
+Overwrite = Annotated[bool, typer.Option(
+    "--overwrite", metavar="", help="Replace an existing output (never an input).")]
+
+SplitName = Literal["train", "val", "test"]
+DeviceName = Literal["auto", "cpu", "cuda"]
+PresetName = Literal["cpu", "paper"]
+CoPlayers = Literal["self-play", "human-replay"]
+DemoAgents = Literal["sdc", "vehicles"]
+
+LIMIT_HELP = "Use only the first N scenarios (of the split, in store order)."
+
+
+class OutputError(SpicedError):
+    """An output path the command must not or cannot write."""
 
 
 def require_exists(path: Path, what: str = "path") -> Path:
@@ -24,10 +49,59 @@ def require_exists(path: Path, what: str = "path") -> Path:
     return path
 
 
+def check_output(path: Path, *, overwrite: bool, flag: str,
+                 inputs: Iterable[Path | str] = ()) -> Path:
+    """Apply the output rule to `path` (given as `flag`, e.g. "--out" or "OUT"); -> `path`.
+
+    Checks, in order: not an input and not a folder holding one; absent unless `overwrite`;
+    its nearest existing folder is a folder and takes a new file (a real probe, so a read-only
+    mount fails here even for root)."""
+    target = path.resolve()
+    for source in inputs:
+        source = Path(source).resolve()
+        if target == source or source.is_relative_to(target):
+            raise OutputError(f"{flag} {path} is an input of this command; choose another "
+                              f"output")
+    if path.exists() and not overwrite:
+        raise OutputError(f"{flag} {path} exists (pass --overwrite to replace it)")
+    _check_writable(path, flag)
+    return path
+
+
+def _check_writable(path: Path, flag: str) -> None:
+    folder = path.resolve().parent
+    while not folder.exists():
+        folder = folder.parent
+    if not folder.is_dir():
+        raise OutputError(f"cannot write {flag} {path}: {folder} is not a directory")
+    try:
+        with tempfile.TemporaryFile(dir=folder, prefix=".spiced-write-probe-"):
+            pass
+    except OSError as exc:
+        raise OutputError(f"cannot write {flag} {path}: {folder}: "
+                          f"{exc.strerror or exc}") from exc
+
+
+def renamed_flag(new_value: T | None, old_value: T | None, new: str, old: str) -> T | None:
+    """The value of a flag that was renamed (`old` stays as a hidden alias for one release);
+    a note on stderr when the old spelling is used."""
+    if old_value is None:
+        return new_value
+    if new_value is not None:
+        raise SpicedError(f"give {new} only ({old} is its old name)")
+    print(f"note: {old} is now {new}", file=sys.stderr)
+    return old_value
+
+
 def print_json(payload: object) -> None:
     import json
 
     print(json.dumps(payload, indent=2, sort_keys=False))
+
+
+def plural(count: int, noun: str, plural_noun: str | None = None) -> str:
+    """'1 scenario', '3 scenarios'."""
+    return f"{count:,} {noun if count == 1 else plural_noun or noun + 's'}"
 
 
 def group_with_default(command: str) -> type[TyperGroup]:

@@ -20,22 +20,54 @@ def line_printer(line: Callable[[dict], str]) -> Callable[[dict], None]:
     return lambda row: console.print(line(row))
 
 
+def _bar_columns():
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        TaskProgressColumn,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return (TextColumn("{task.description}"), BarColumn(bar_width=30), TaskProgressColumn(),
+            MofNCompleteColumn(), TextColumn("elapsed"), TimeElapsedColumn(), TextColumn("ETA"),
+            TimeRemainingColumn())
+
+
 @contextlib.contextmanager
-def progress_bar(description: str, quiet: bool) -> Iterator[Callable[[int, int], None] | None]:
-    """A transient bar on stderr; yields `update(done, total)`, or None when quiet or stderr is
-    no terminal."""
+def progress_bar(description: str, quiet: bool = False,
+                 total: int | None = None) -> Iterator[Callable[[int, int], None] | None]:
+    """A transient bar on stderr with the count, elapsed time and ETA (fits 100 columns);
+    yields `update(done, total)`, or None when quiet or stderr is no terminal."""
     if quiet or not sys.stderr.isatty():
         yield None
         return
     from rich.progress import Progress
 
-    bar = Progress(console=_stderr_console(), transient=True)
+    bar = Progress(*_bar_columns(), console=_stderr_console(), transient=True)
     bar.start()
-    task = bar.add_task(description, total=None)
+    task = bar.add_task(description, total=total)
     try:
         yield lambda done, total: bar.update(task, completed=done, total=total)
     finally:
         bar.stop()
+
+
+@contextlib.contextmanager
+def status(message: str, quiet: bool = False) -> Iterator[None]:
+    """A spinner with elapsed time on stderr while a step of unknown length runs (reading a
+    store, compiling kernels); nothing when quiet or stderr is no terminal."""
+    if quiet or not sys.stderr.isatty():
+        yield
+        return
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    spinner = Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
+                       console=_stderr_console(), transient=True)
+    with spinner:
+        spinner.add_task(message, total=None)
+        yield
 
 
 def epoch_printer() -> Callable[[dict], None]:

@@ -7,7 +7,6 @@ from typing import Annotated, Literal
 
 import typer
 
-from spiced_cli.app import bench_app
 from spiced_cli.options import JsonFlag, StorePath, print_json, require_exists
 
 sim_app = typer.Typer(help="Simulator: replay scenes on logs or inferred expert actions.",
@@ -85,7 +84,6 @@ def replay(
           f"longitudinal {_m(report['longitudinal_deviation'])}")
 
 
-@bench_app.command("sim")
 def bench_sim_cmd(
     store: StorePath,
     agents: Annotated[int, typer.Option("--agents", min=1, help="Controlled agents.")] = 1024,

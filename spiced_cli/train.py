@@ -7,8 +7,9 @@ from typing import Annotated
 
 import typer
 
-from spiced_cli.app import train_app
 from spiced_cli.options import JsonFlag, Seed, print_json
+
+train_app = typer.Typer(help="Training: the BC anchor and self-play PPO.", no_args_is_help=True)
 
 DeviceOption = Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")]
 TrackingUri = Annotated[str | None, typer.Option(

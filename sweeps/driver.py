@@ -95,13 +95,16 @@ def check_budgets(plan: Plan, facts: StoreFacts, allow_short: bool) -> list[str]
     held_min = facts.train_with_sdc * SECONDS_PER_SCENARIO / 60.0
     for node in plan.stages.values():
         spec = node.spec
-        if node.kind == "demos":
+        # A vehicle budget in minutes counts driving time, which only reading the scenes
+        # tells; its demos stage records whether the budget was met (budget_met).
+        if node.kind == "demos" and (spec.agents == "sdc" or not spec.minutes):
             need = scenarios_for_minutes(spec.minutes) if spec.minutes else spec.scenarios
             have = facts.train_with_sdc if spec.agents == "sdc" else facts.train
             if need > have:
+                held = f" ({held_min:.1f} min of SDC driving)" if spec.agents == "sdc" else ""
                 notes.append(f"the {_budget(spec)} anchor needs {need} training scenarios with "
                              f"{'an SDC' if spec.agents == 'sdc' else 'vehicles'}; the store "
-                             f"holds {have} ({held_min:.1f} min of SDC driving)")
+                             f"holds {have}{held}")
         if node.kind == "ppo" and (spec.ppo.train_scenarios or 0) > facts.train:
             notes.append(f"{spec.ppo.train_scenarios} training scenarios asked; the store's "
                          f"training split holds {facts.train}")

@@ -124,3 +124,21 @@ def test_budget_sizes():
         budget_size(None, None)
     with pytest.raises(DemosError, match="at least one"):
         budget_size(None, 0)
+
+
+def test_vehicle_budget_in_minutes_counts_driving_not_scenes(tmp_path):
+    """A vehicle scene holds many trajectories: a minute budget counts their driving time, in
+    whole scenes of the budget order, so the 1-minute set is a prefix of the 3-minute set."""
+    from sim.demos.extract import extract_from_store
+    from sim.generator import generate_store
+
+    store = generate_store(tmp_path / "store", n=24, seed=3) and tmp_path / "store"
+    small = extract_from_store(store, tmp_path / "d1", minutes=1.0, agents="vehicles")
+    large = extract_from_store(store, tmp_path / "d3", minutes=3.0, agents="vehicles")
+    for manifest, minutes in ((small, 1.0), (large, 3.0)):
+        assert manifest["budget_met"]
+        assert manifest["minutes_covered"] >= minutes
+        # Whole scenes: dropping the last chosen scene would leave the budget unmet.
+        assert manifest["scenarios_used"] < 24
+    assert large["scenario_ids"][: len(small["scenario_ids"])] == small["scenario_ids"]
+    assert large["scenarios_used"] > small["scenarios_used"]

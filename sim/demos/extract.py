@@ -13,6 +13,7 @@ checks).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -23,7 +24,7 @@ from sim.core.dynamics import ActionGrid, default_grid, infer_log_actions
 from sim.core.events import Events, EventSettings, box_radius, world_events
 from sim.core.observe import LAYOUT, Observer
 from sim.core.world import World, WorldSettings, build_world
-from sim.data.scenario import AgentType, Scenario
+from sim.data.scenario import DT_S, AgentType, Scenario
 from sim.demos.store import Demonstrations, DemosError, budget_order, scenarios_for_minutes
 
 DemoAgents = Literal["sdc", "vehicles"]
@@ -67,6 +68,19 @@ def budget_size(minutes: float | None, n_scenarios: int | None) -> int:
     if n_scenarios is not None and n_scenarios < 1:
         raise DemosError(f"a budget must be at least one scenario, got {n_scenarios}")
     return scenarios_for_minutes(minutes) if minutes is not None else int(n_scenarios)
+
+
+def _first_scenes_reaching(part: Demonstrations, ids: list[str],
+                           rows_needed: int) -> tuple[Demonstrations, list[str]]:
+    """The rows of the first scenes (in `ids` order) whose rows together reach `rows_needed`
+    (whole scenes, so a smaller budget's scenes are a prefix of a larger one's)."""
+    per_scene = np.array([np.count_nonzero(part.scenario_id == sid) for sid in ids])
+    reached = np.flatnonzero(np.cumsum(per_scene) >= rows_needed)
+    keep = ids[: reached[0] + 1] if reached.size else ids
+    mask = np.isin(part.scenario_id, np.array(keep, dtype=object))
+    return Demonstrations(*(getattr(part, f)[mask] for f in
+                            ("obs", "action", "action_continuous", "scenario_id", "agent",
+                             "step"))), keep
 
 
 def extract_batch(scenarios: Sequence[Scenario], settings: DemoSettings) -> Demonstrations:
@@ -155,28 +169,38 @@ def extract_from_store(store_path, out, *, minutes: float | None = None,
         raise DemosError(f"{out} already exists (use --overwrite to replace it)")
     store = ScenarioStore(store_path)
     wanted = budget_size(minutes, n_scenarios)
-    chosen, parts, skipped = [], [], 0
+    # One SDC trajectory is one scene's ~9 s, so an SDC budget in minutes is a scene count; a
+    # vehicle scene holds many trajectories, so a vehicle budget in minutes counts driving rows.
+    wanted_rows = (math.ceil(round(minutes * 60.0 / DT_S, 6))
+                   if minutes is not None and settings.agents == "vehicles" else None)
+    chosen, parts, skipped, rows = [], [], 0, 0
     order = budget_order(store.ids(split))
     for start in range(0, len(order), BATCH_SCENARIOS):
         batch = store.read(order[start : start + BATCH_SCENARIOS])
         usable = [s for s in batch if demonstrators(s, settings.agents).size]
         skipped += len(batch) - len(usable)
-        usable = usable[: wanted - len(chosen)]
+        usable = usable[: wanted - len(chosen)] if wanted_rows is None else usable
         if usable:
-            parts.append(extract_batch(usable, settings))
-            chosen += [s.scenario_id for s in usable]
-        if len(chosen) >= wanted:
+            part = extract_batch(usable, settings)
+            ids = [s.scenario_id for s in usable]
+            if wanted_rows is not None:
+                part, ids = _first_scenes_reaching(part, ids, wanted_rows - rows)
+            parts.append(part)
+            chosen += ids
+            rows += len(part)
+        if len(chosen) >= wanted if wanted_rows is None else rows >= wanted_rows:
             break
     if not chosen:
         raise DemosError(f"no scenario of split {split!r} of {store_path} has a demonstrator "
                          f"({settings.agents})")
     demos = concatenate(parts)
     grid = settings.resolved_grid()
-    dt_s = 0.1
     manifest = {
-        "budget": {"minutes": minutes, "scenarios": wanted},
-        "scenarios_used": len(chosen), "budget_met": len(chosen) >= wanted,
-        "minutes_covered": round(len(demos) * dt_s / 60.0, 3),
+        "budget": {"minutes": minutes,
+                   "scenarios": wanted if wanted_rows is None else None},
+        "scenarios_used": len(chosen),
+        "budget_met": len(chosen) >= wanted if wanted_rows is None else rows >= wanted_rows,
+        "minutes_covered": round(len(demos) * DT_S / 60.0, 3),
         "source_store": str(Path(store_path).resolve()), "split": split,
         "agents": settings.agents, "skipped_without_demonstrator": skipped,
         "obs_layout": LAYOUT.describe(),

@@ -17,8 +17,11 @@ from sweeps.paper import build_plan, resolve_scale
 
 DEFAULT_ROOT = Path("runs") / "sweeps"
 SECONDS_PER_SCENARIO = 9.0
-# Rates assumed for the cost estimate until the sweep has finished PPO stages of its own.
-ASSUMED_TRAIN_RATE = {"cpu": 10_000.0, "paper": 390_000.0}  # agent steps/s (DESIGN section 9)
+# Rates assumed for the cost estimate until the sweep has finished PPO stages of its own, in
+# agent steps/s of one PPO stage. cpu: what the small-scale sweep's stages ran at on the 2-core
+# development machine, two stages at once (1,600 for lambda 0 under heavy load, 2,200-2,800 for
+# lambda 0.075); paper: DESIGN section 9's GPU figure.
+ASSUMED_TRAIN_RATE = {"cpu": 2_500.0, "paper": 390_000.0}
 ASSUMED_EVAL_RATE = 50_000.0  # agent steps/s of closed-loop evaluation
 
 

@@ -384,9 +384,10 @@ class PPOResult:
 
 @contextlib.contextmanager
 def deferred_interrupt() -> Iterator[Callable[[], bool]]:
-    """Within: a first Ctrl-C (SIGINT) only raises a flag, read by the loop between updates, so
-    training stops at a point a checkpoint can capture; a second one interrupts at once. Outside
-    the main thread (where signals cannot be caught) the flag never rises."""
+    """Within: a first Ctrl-C (SIGINT) or SIGTERM (a scheduler's preemption, `kill`) only raises
+    a flag, read by the loop between updates, so training stops at a point a checkpoint can
+    capture; a second one interrupts at once. Outside the main thread (where signals cannot be
+    caught) the flag never rises."""
     if threading.current_thread() is not threading.main_thread():
         yield lambda: False
         return
@@ -397,11 +398,12 @@ def deferred_interrupt() -> Iterator[Callable[[], bool]]:
         if len(hits) > 1:
             raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGINT, on_sigint)
+    previous = {sig: signal.signal(sig, on_sigint) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield lambda: bool(hits)
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def train_ppo(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bins: Sequence[int],

@@ -4,8 +4,11 @@ missing stages on Ray, and track the sweep in MLflow from the driver (the only w
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import statistics
-from collections.abc import Callable, Mapping
+import threading
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -256,6 +259,25 @@ class SweepCallbacks:
     on_line: Callable[[str], None] | None = None
 
 
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Within: SIGTERM (`kill`, a cluster's preemption) stops the driver as Ctrl-C does: the
+    running stages are cancelled, none is marked done, the parent MLflow run is closed KILLED,
+    and a later run of the same command resumes. No-op outside the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def run_sweep(request: SweepRequest, address: str | None = None, num_cpus: int | None = None,
               tracking_uri: str | None = None,
               callbacks: SweepCallbacks | None = None) -> dict:
@@ -284,9 +306,10 @@ def run_sweep(request: SweepRequest, address: str | None = None, num_cpus: int |
 
     status = "FAILED"
     try:
-        outcome = run_plan(plan, ledger, runner,
-                           ppo_cpus=plan.scale_spec.get("num_cpus_per_ppo", 1),
-                           on_poll=callbacks.on_poll, on_result=on_result)
+        with sigterm_as_interrupt():
+            outcome = run_plan(plan, ledger, runner,
+                               ppo_cpus=plan.scale_spec.get("num_cpus_per_ppo", 1),
+                               on_poll=callbacks.on_poll, on_result=on_result)
         status = "FINISHED" if not outcome.count("failed") else "FAILED"
     except KeyboardInterrupt:
         status = "KILLED"

@@ -1,6 +1,6 @@
 """Sweeps: grid expansion, stage keys, ledger status, plan checks (pure), then real Ray runs of a
-tiny sweep: end to end with MLflow, rerun, resume after SIGKILL of the driver, a two-node
-cluster through --address, and bad input."""
+tiny sweep: end to end with MLflow, rerun, resume after SIGKILL and SIGTERM of the driver, a
+two-node cluster through --address, and bad input."""
 
 from __future__ import annotations
 
@@ -264,15 +264,19 @@ def test_killed_driver_resumes_to_the_same_results(finished_sweep, sweep_inputs,
     args = [sys.executable, "-m", "spiced_cli", "sweep", "human-data-scaling", str(store),
             "--scale", str(scale), "--out", str(out), "--num-cpus", "2", "--tracking-uri",
             str(db), "--json"]
-    for done_before_kill in (1, 4):
+    for done_before_kill, sig in ((1, signal.SIGKILL), (4, signal.SIGTERM)):
         driver = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL,
                                   stderr=subprocess.DEVNULL)
         deadline = time.time() + 300
         while len(list(out.glob("stages/*/done.json"))) < done_before_kill:
             assert driver.poll() is None and time.time() < deadline
             time.sleep(0.2)
-        os.kill(driver.pid, signal.SIGKILL)
-        driver.wait()
+        os.kill(driver.pid, sig)
+        code = driver.wait(timeout=120)
+        if sig == signal.SIGTERM:  # stopped as Ctrl-C stops it, parent run closed KILLED
+            assert code == 130
+            assert {r.info.status for r in _mlflow_runs(db)
+                    if "spiced.stage_key" not in r.data.tags} == {"KILLED"}
     proc = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stderr[-2000:]
     plan = Ledger(out).load_plan()

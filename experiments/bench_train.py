@@ -17,14 +17,16 @@ from __future__ import annotations
 
 import os
 
-from sim.bench.harness import Stopwatch, machine, median
+from sim.bench.harness import Stopwatch, machine, median, tick
 
 PHASES = ("env_s", "rollout_forward_s", "rollout_other_s", "update_s")
 
 
 def bench_train(store, preset: str = "cpu", agents: int = 1024, repeats: int = 3,
                 warmup: int = 1, minibatch: int = 4096, threads: int | None = None,
-                seed: int = 0) -> dict:
+                seed: int = 0, on_progress=None) -> dict:
+    """The benchmark's JSON-ready result; `on_progress(done, total)` counts the updates
+    (warm-up ones first) and the network-alone repeats."""
     import torch
 
     from experiments import ppo
@@ -52,7 +54,11 @@ def bench_train(store, preset: str = "cpu", agents: int = 1024, repeats: int = 3
         row["cpu_s"] = watch.cpu_s
         if i >= warmup:
             rows.append(row)
-    net = [network_alone(state, buf, spec, generator, rows[-1]["steps"]) for _ in range(repeats)]
+        tick(on_progress, i + 1, warmup + 2 * repeats)
+    net = []
+    for r in range(repeats):
+        net.append(network_alone(state, buf, spec, generator, rows[-1]["steps"]))
+        tick(on_progress, warmup + repeats + r + 1, warmup + 2 * repeats)
     steps_per_s = median([r["steps_per_s"] for r in rows])
     net_limit = median([rate for rate, _ in net])
     split = {k: median([r[k] for r in rows]) for k in PHASES}

@@ -10,21 +10,26 @@ from spiced_cli.bench_import import bench_import_command
 from spiced_cli.bench_realism import bench_realism_command
 from spiced_cli.bench_train import bench_train_command
 from spiced_cli.options import JsonFlag, print_json
+from spiced_cli.progress import progress_bar
 from spiced_cli.sim_cmd import bench_sim_cmd
 
-bench_app = typer.Typer(help="Benchmarks (JSON output with --json).", no_args_is_help=True)
+bench_app = typer.Typer(help="Benchmarks (JSON output with --json; memory in MiB).",
+                        no_args_is_help=True)
 
 
 @bench_app.command("generate")
 def bench_generate(
-    n: Annotated[int, typer.Option("--n", min=1, help="Scenarios per repeat.")] = 200,
+    n: Annotated[int, typer.Option(
+        "--n", min=1, help="Scenarios to generate per repeat.")] = 200,
     repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed repeats.")] = 5,
     json_output: JsonFlag = False,
 ) -> None:
     """Procedural generator throughput (scenarios/s on one core), median over repeats."""
     from sim.bench.generator import bench_generator
 
-    result = bench_generator(n=n, repeats=repeats)
+    with progress_bar("warm-up, then repeats", quiet=json_output,
+                      total=repeats + 1) as on_progress:
+        result = bench_generator(n=n, repeats=repeats, on_progress=on_progress)
     if json_output:
         print_json(result)
     else:

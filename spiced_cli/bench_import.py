@@ -6,28 +6,34 @@ from typing import Annotated
 
 import typer
 
+from spiced_cli.data_import import FORMAT_HELP, SourceFormat
 from spiced_cli.options import JsonFlag, print_json
+from spiced_cli.progress import progress_bar
 
 
 def bench_import_command(
     sources: Annotated[list[str], typer.Argument(help="Source files, directories or globs.")],
-    fmt: Annotated[str, typer.Option("--format", help="auto, womd or gpudrive-json.")] = "auto",
+    fmt: Annotated[SourceFormat, typer.Option("--format", help=FORMAT_HELP)] = "auto",
     min_steps: Annotated[int, typer.Option(
-        "--min-steps", min=1, help="Skip scenarios with fewer steps.")] = 1,
-    workers: Annotated[int, typer.Option("--workers", min=1, help="Worker processes.")] = 1,
+        "--min-steps", min=1, help="Skip scenarios with fewer steps (WOMD has 91).")] = 91,
+    workers: Annotated[int, typer.Option(
+        "--workers", min=1, help="Worker processes converting files.")] = 1,
     repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed repeats.")] = 3,
     json_output: JsonFlag = False,
 ) -> None:
-    """Scenarios/s of `spiced data import` (into a temporary store) and peak memory."""
+    """Scenarios/s of `spiced data import` (into a temporary store) and peak memory (MiB)."""
     from sim.data.importer import bench_import
 
-    result = bench_import(sources, fmt=fmt, min_steps=min_steps, workers=workers,
-                          repeats=repeats)
+    with progress_bar("warm-up, then repeats", quiet=json_output,
+                      total=repeats + 1) as on_progress:
+        result = bench_import(sources, fmt=fmt, min_steps=min_steps, workers=workers,
+                              repeats=repeats, on_progress=on_progress)
     if json_output:
         print_json(result)
         return
     print(f"import: {result['scenarios_per_s_median']:.1f} scenarios/s with {workers} worker(s) "
           f"({result['scenarios_per_s_per_worker']:.1f} per worker, "
           f"{result['scenarios_per_cpu_s_median']:.1f} per CPU-second; median of {repeats} x "
-          f"{result['scenarios_per_repeat']}); peak RSS {result['peak_rss_mib']:.0f} MiB, "
-          f"largest worker {result['peak_worker_rss_mib']:.0f} MiB")
+          f"{result['scenarios_per_repeat']})")
+    print(f"  peak RSS {result['peak_rss_mib']:.0f} MiB, largest worker "
+          f"{result['peak_worker_rss_mib']:.0f} MiB")

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from spiced_cli.options import JsonFlag, print_json, require_exists
+from spiced_cli.progress import progress_bar
 
 
 def bench_realism_command(
@@ -22,7 +23,7 @@ def bench_realism_command(
     json_output: JsonFlag = False,
 ) -> None:
     """Median wall time of `realism_metrics` for one scene (after one warm-up call)."""
-    from sim.bench.harness import Stopwatch, machine, median
+    from sim.bench.harness import Stopwatch, machine, median, tick
     from sim.realism import constant_velocity_rollouts, realism_metrics
     from sim.realism.submission import (
         first_scenario,
@@ -43,12 +44,16 @@ def bench_realism_command(
     else:
         scene = first_scenario(scenarios)
         arrays = constant_velocity_rollouts(scene, rollouts, noise_m=0.05)
-    realism_metrics(scene, **arrays)
     times = []
-    for _ in range(repeats):
-        with Stopwatch() as watch:
-            realism_metrics(scene, **arrays)
-        times.append(watch.wall_s)
+    with progress_bar("warm-up, then repeats", quiet=json_output,
+                      total=repeats + 1) as on_progress:
+        realism_metrics(scene, **arrays)
+        tick(on_progress, 1, repeats + 1)
+        for r in range(repeats):
+            with Stopwatch() as watch:
+                realism_metrics(scene, **arrays)
+            times.append(watch.wall_s)
+            tick(on_progress, r + 2, repeats + 1)
     result = {"scenario_id": scene.scenario_id, "rollouts": int(arrays["x"].shape[0]),
               "agents": int(scene.num_agents), "repeats": repeats,
               "seconds_median": median(times), "seconds_min": float(min(times)), **machine()}

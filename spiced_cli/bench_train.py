@@ -7,12 +7,14 @@ from typing import Annotated
 
 import typer
 
-from spiced_cli.options import JsonFlag, print_json, require_exists
+from spiced_cli.options import JsonFlag, PresetName, print_json, require_exists
+from spiced_cli.progress import progress_bar
 
 
 def bench_train_command(
     store: Annotated[Path, typer.Argument(help="Scenario store (its training split is used).")],
-    preset: Annotated[str, typer.Option("--preset", help="cpu or paper.")] = "cpu",
+    preset: Annotated[PresetName, typer.Option(
+        "--preset", help="PPO preset whose network and horizon are timed.")] = "cpu",
     agents: Annotated[int, typer.Option("--agents", min=1,
                                         help="Controlled agents per step.")] = 1024,
     repeats: Annotated[int, typer.Option("--repeats", min=1,
@@ -25,18 +27,17 @@ def bench_train_command(
 ) -> None:
     """Self-play PPO throughput (agent steps/s) and steps/s of the network alone."""
     from experiments.bench_train import bench_train
-    from experiments.specs import PPO_PRESETS, SpecError
 
     require_exists(store, "store")
-    if preset not in PPO_PRESETS:
-        raise SpecError(f"unknown PPO preset {preset!r}; choose one of {', '.join(PPO_PRESETS)}")
-    result = bench_train(store, preset=preset, agents=agents, repeats=repeats,
-                         minibatch=minibatch, threads=threads)
+    with progress_bar("updates, then network alone", quiet=json_output,
+                      total=1 + 2 * repeats) as on_progress:
+        result = bench_train(store, preset=preset, agents=agents, repeats=repeats,
+                             minibatch=minibatch, threads=threads, on_progress=on_progress)
     if json_output:
         print_json(result)
         return
     split = "  ".join(f"{k.removesuffix('_s')} {v:.0%}" for k, v in result["time_share"].items())
     print(f"train ({preset}, {result['params']:,} params, {agents} agents, "
-          f"{result['torch_threads']} thread(s)): {result['steps_per_s']:,.0f} steps/s; network "
-          f"alone {result['net_limit_steps_per_s']:,.0f} steps/s "
+          f"{result['torch_threads']} thread(s)): {result['steps_per_s']:,.0f} steps/s")
+    print(f"  network alone {result['net_limit_steps_per_s']:,.0f} steps/s "
           f"(ratio {result['ratio_to_net_limit']:.2f}); time: {split}")

@@ -2,45 +2,98 @@
 
 from __future__ import annotations
 
+import time
+from enum import StrEnum
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import typer
 
 from spiced_cli.data_import import import_command
-from spiced_cli.options import JsonFlag, Overwrite, Seed, StorePath, print_json
+from spiced_cli.options import (
+    JsonFlag,
+    Overwrite,
+    SceneIdOpt,
+    SceneIndexOpt,
+    Seed,
+    StorePath,
+    check_output,
+    check_store_output,
+    one_scenario,
+    plural,
+    print_json,
+    require_exists,
+)
+from spiced_cli.progress import progress_bar
 
 data_app = typer.Typer(help="Scenario stores: generate, import, inspect, render.",
                        no_args_is_help=True)
 
 
+
+class Family(StrEnum):
+    """Scene families of the generator (a repeatable flag: Typer takes an Enum, not a Literal,
+    in a list)."""
+
+    straight = "straight"
+    four_way = "four_way"
+    t_junction = "t_junction"
+
+
 @data_app.command("generate")
 def generate(
-    out: Annotated[Path, typer.Argument(help="Output store directory (must not exist).")],
-    n: Annotated[int, typer.Option("--n", min=1, help="Number of scenarios.")] = 100,
+    out: Annotated[Path, typer.Argument(
+        help="Output store directory (refused if it exists, unless --overwrite).")],
+    n: Annotated[int, typer.Option("--n", min=1, help="Number of scenarios to generate.")] = 100,
     seed: Seed = 0,
-    family: Annotated[list[str] | None, typer.Option(
+    family: Annotated[list[Family] | None, typer.Option(
         "--family", help="Scene family (repeatable); default: all families.")] = None,
-    traffic_side: Annotated[str, typer.Option(
-        "--traffic-side", help="Driving convention of the generated traffic: right or left.")]
-    = "right",
+    traffic_side: Annotated[Literal["right", "left"], typer.Option(
+        "--traffic-side", help="Driving convention of the generated traffic.")] = "right",
     overwrite: Overwrite = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """Generate procedural scenarios (with rule-based human-like drivers) into a new store."""
     from sim.generator import generate_store
 
-    manifest = generate_store(out, n=n, seed=seed, families=family, traffic_side=traffic_side,
-                              overwrite=overwrite)
+    check_store_output(out, overwrite=overwrite, flag="OUT")
+    started = time.perf_counter()
+    with progress_bar("generating", quiet=json_output, total=n) as on_progress:
+        families = [f.value for f in family] if family else None
+        manifest = generate_store(out, n=n, seed=seed, families=families,
+                                  traffic_side=traffic_side, overwrite=overwrite,
+                                  on_progress=on_progress)
     c = manifest["counts"]
-    print(f"wrote {c['scenarios']} scenarios ({c['agents']} agents) to {out}")
+    splits = {name: len(split["ids"]) for name, split in manifest["splits"].items()}
+    if json_output:
+        print_json({"out": str(out), "scenarios": c["scenarios"], "agents": c["agents"],
+                    "splits": splits, "seed": seed,
+                    "families": manifest["metadata"]["generator"]["families"],
+                    "traffic_side": traffic_side,
+                    "seconds": time.perf_counter() - started})
+        return
+    print(f"wrote {plural(c['scenarios'], 'scenario')} ({plural(c['agents'], 'agent')}) to "
+          f"{out} in {time.perf_counter() - started:.1f} s")
 
 
 @data_app.command("info")
-def info(store: StorePath, json_output: JsonFlag = False) -> None:
-    """Counts of a store: scenarios, agents by type, road features, splits, sources."""
-    from sim.data.store import ScenarioStore, store_info
+def info(
+    store: StorePath,
+    check: Annotated[bool, typer.Option(
+        "--check", metavar="",
+        help="Also read every row group of every Parquet file and report damage (slow on big "
+             "stores); without it only the manifest is read (fast).")] = False,
+    json_output: JsonFlag = False,
+) -> None:
+    """Counts of a store: scenarios, agents by type, road features, splits, sources. Reads only
+    the manifest unless --check."""
+    from sim.data.store import ScenarioStore, check_store, store_info
 
-    payload = store_info(ScenarioStore(store))
+    handle = ScenarioStore(store)
+    payload = store_info(handle)
+    if check:
+        with progress_bar("checking", quiet=json_output) as on_progress:
+            payload["check"] = check_store(handle, on_progress=on_progress)
     if json_output:
         print_json(payload)
         return
@@ -51,60 +104,118 @@ def _print_info(payload: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"scenario store {payload['path']}", show_header=False)
-    for key, value in payload.items():
-        if key in ("path", "metadata"):
-            continue
-        if isinstance(value, dict):
-            value = ", ".join(f"{k}: {v}" for k, v in value.items())
-        table.add_row(key, str(value))
+    checked = payload.get("check")
+    caption = ("every row group read: healthy" if checked else
+               "counts from the manifest; --check reads every row group")
+    table = Table(title=f"scenario store {payload['path']}", show_header=False,
+                  caption=caption)
+    table.add_column(style="bold")
+    table.add_column(overflow="fold")
+    for key, value in _info_rows(payload):
+        table.add_row(key, value)
     Console().print(table)
+
+
+def _info_rows(payload: dict) -> list[tuple[str, str]]:
+    rows = [("scenarios", f"{payload['scenarios']:,}")]
+    steps = (str(payload["steps"]) if payload["steps"] == payload["steps_min"]
+             else f"{payload['steps_min']}-{payload['steps']}")
+    rows.append(("steps per scenario", steps))
+    skip = {"path", "metadata", "scenarios", "steps", "steps_min", "splits", "sources", "check"}
+    rows += [(key.replace("_", " "), f"{value:,}" if isinstance(value, int) else str(value))
+             for key, value in payload.items() if key not in skip]
+    rows.append(("splits", ", ".join(f"{k} {v:,}" for k, v in payload["splits"].items())))
+    rows.append(("sources", "; ".join(
+        f"{name}: {plural(c['scenarios'], 'scenario')}, {plural(c['agents'], 'agent')}"
+        for name, c in payload["sources"].items())))
+    made_by = _made_by(payload.get("metadata") or {})
+    if made_by:
+        rows.append(("made by", made_by))
+    if "check" in payload:
+        c = payload["check"]
+        rows.append(("check", f"read {plural(c['files'], 'file')}, "
+                              f"{plural(c['row_groups'], 'row group')}, "
+                              f"{plural(c['scenarios'], 'scenario')}"))
+    return rows
+
+
+def _made_by(metadata: dict) -> str:
+    """One line on how the store was made, from its manifest's metadata."""
+    if "generator" in metadata:
+        g = metadata["generator"]
+        return (f"generator v{g.get('version')}, seed {g.get('seed')}, traffic "
+                f"{g.get('traffic_side')}, families {', '.join(g.get('families', []))}")
+    if "importer" in metadata:
+        i = metadata["importer"]
+        return (f"import ({i.get('format')}, min steps {i.get('min_steps')}) of "
+                f"{', '.join(i.get('sources', []))}")
+    if "filtered_from" in metadata:
+        return f"filter-interactive of {metadata['filtered_from']} (top {metadata.get('top')})"
+    return ", ".join(metadata)
 
 
 @data_app.command("render")
 def render(
     store: StorePath,
     out: Annotated[Path, typer.Option("--out", help="Output picture (.png).")],
-    scenario: Annotated[str | None, typer.Option("--scenario", help="Scenario id.")] = None,
-    index: Annotated[int | None, typer.Option(
-        "--index", help="Scenario position in the store (train, val, test order).")] = None,
+    scenario: SceneIdOpt = None,
+    index: SceneIndexOpt = None,
     step: Annotated[int | None, typer.Option(
-        "--step", help="Step whose boxes are drawn (default: the current time index).")] = None,
+        "--step", min=0, help="Step whose boxes are drawn (default: the current time index).")]
+    = None,
+    overwrite: Overwrite = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """Top-down picture of one scenario: roads, every agent's box and logged path, the SDC."""
     from sim.data.store import ScenarioStore, select_one
+    from sim.errors import SpicedError
     from sim.render import render_scenario
 
-    s = select_one(ScenarioStore(store), scenario_id=scenario, index=index)
+    one_scenario(scenario, index)
+    check_output(out, overwrite=overwrite, flag="--out", inputs=[store])
+    if out.suffix.lower() != ".png":
+        raise SpicedError(f"--out {out}: pictures are written as .png")
+    s = select_one(ScenarioStore(require_exists(store, "store")), scenario_id=scenario,
+                   index=index)
+    if step is not None and step >= s.num_steps:
+        raise SpicedError(f"--step {step} outside the {s.num_steps} steps of {s.scenario_id}")
     render_scenario(s, out, step=step)
+    if json_output:
+        print_json({"out": str(out), "scenario_id": s.scenario_id,
+                    "step": s.current_time_index if step is None else step})
+        return
     print(f"wrote {out}")
 
 
 @data_app.command("filter-interactive")
 def filter_interactive_cmd(
     store: StorePath,
-    out: Annotated[Path, typer.Argument(help="Output store directory (must not exist).")],
-    top: Annotated[int, typer.Option("--top", help="Number of scenes to keep.")] = 200,
+    out: Annotated[Path, typer.Argument(
+        help="Output store directory (refused if it exists, unless --overwrite).")],
+    top: Annotated[int, typer.Option("--top", min=1, help="Number of scenes to keep.")] = 200,
     window_s: Annotated[float, typer.Option(
-        "--window-s", help="The two must pass the meeting point within this many seconds.")]
-    = 3.0,
+        "--window-s", min=0.0,
+        help="The two must pass the meeting point within this many seconds.")] = 3.0,
     min_angle_deg: Annotated[float, typer.Option(
-        "--min-angle-deg", help="Count only crossings at least this steep (0: any).")] = 15.0,
+        "--min-angle-deg", min=0.0, max=90.0,
+        help="Count only crossings at least this steep, 0-90 (0: any).")] = 15.0,
     overwrite: Overwrite = False,
     json_output: JsonFlag = False,
 ) -> None:
     """Keep the scenes whose SDC path most strongly crosses or merges with other agents' paths
-    (rule: sim/interactive.py)."""
+    (rule: sim/data/interactive.py)."""
     from sim.data.interactive import InteractionRule, filter_interactive
-    from spiced_cli.options import require_exists
 
     require_exists(store, "store")
+    check_store_output(out, overwrite=overwrite, flag="OUT", inputs=[store])
     rule = InteractionRule(window_s=window_s, min_angle_deg=min_angle_deg)
-    result = filter_interactive(store, out, top=top, rule=rule, overwrite=overwrite)
+    with progress_bar("scoring scenes", quiet=json_output) as on_progress:
+        result = filter_interactive(store, out, top=top, rule=rule, overwrite=overwrite,
+                                    on_progress=on_progress)
     if json_output:
         print_json(result)
         return
-    print(f"wrote {result['written']} of {result['scanned']} scenes to {out} "
+    print(f"wrote {result['written']} of {plural(result['scanned'], 'scene')} to {out} "
           f"({result['with_interaction']} have an interacting agent)")
 
 

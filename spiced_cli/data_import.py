@@ -2,40 +2,48 @@
 
 from __future__ import annotations
 
+import glob
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import typer
 
-from spiced_cli.options import JsonFlag, Overwrite, print_json
-from spiced_cli.progress import progress_bar
+from spiced_cli.options import JsonFlag, Overwrite, check_store_output, plural, print_json
+from spiced_cli.progress import progress_bar, status
+
+SourceFormat = Literal["auto", "womd", "gpudrive-json"]
+FORMAT_HELP = "Source format (auto: by file name, then content; gpudrive-json: both generations)."
 
 
 def import_command(
     paths: Annotated[list[str], typer.Argument(
-        help="Source files, directories or glob patterns, then the output store directory.",
+        help="Source files, directories or glob patterns, then the output store directory "
+             "(a new one, or an existing store with --overwrite).",
         metavar="SRC... OUT")],
-    fmt: Annotated[str, typer.Option(
-        "--format", help="Source format: auto, womd or gpudrive-json (both JSON generations).")]
-    = "auto",
+    fmt: Annotated[SourceFormat, typer.Option("--format", help=FORMAT_HELP)] = "auto",
     min_steps: Annotated[int, typer.Option(
         "--min-steps", min=1, help="Skip scenarios with fewer steps (WOMD has 91).")] = 91,
     strict: Annotated[bool, typer.Option(
-        "--strict", help="Any bad file or scenario is an error; nothing is written.")] = False,
+        "--strict", metavar="",
+        help="Any bad file or scenario is an error; nothing is written.")] = False,
     workers: Annotated[int, typer.Option(
         "--workers", min=1, help="Worker processes converting files.")] = 1,
     overwrite: Overwrite = False,
     json_output: JsonFlag = False,
 ) -> None:
     """Import real scenarios into a new store; bad inputs are reported and skipped."""
-    from sim.data.importer import import_scenarios
+    from sim.data.importer import find_sources, import_scenarios
     from sim.errors import SpicedError
 
     if len(paths) < 2:
         raise SpicedError("give at least one source and the output store: SRC... OUT")
     *sources, out = paths
-    with progress_bar("importing", quiet=json_output) as on_progress:
+    _check_out_name(out)
+    with status("finding sources", quiet=json_output):
+        files = [f for f in find_sources(sources) if Path(out).resolve() not in f.parents]
+    check_store_output(Path(out), overwrite=overwrite, flag="OUT", inputs=files)
+    with progress_bar("importing", quiet=json_output, total=len(files)) as on_progress:
         summary = import_scenarios(sources, Path(out), fmt=fmt, min_steps=min_steps,
                                    strict=strict, workers=workers, overwrite=overwrite,
                                    on_progress=on_progress)
@@ -45,11 +53,25 @@ def import_command(
     _print_summary(summary)
 
 
+def _check_out_name(out: str) -> None:
+    """OUT is a store directory: a pattern or a source-like file name there is most likely a
+    forgotten OUT (the last source taken for the output)."""
+    from sim.errors import SpicedError
+
+    if glob.has_magic(out):
+        raise SpicedError(f"OUT {out} is a pattern; the output store directory comes last: "
+                          f"SRC... OUT")
+    name = Path(out).name
+    if name.endswith(".json") or ".tfrecord" in name:
+        raise SpicedError(f"OUT {out} looks like a source file, not a store directory; the "
+                          f"output store comes last: SRC... OUT")
+
+
 def _print_summary(summary) -> None:
     for problem in summary.problems:
         print(f"skipped: {problem.message}", file=sys.stderr)
     sources = ", ".join(f"{k}: {v}" for k, v in summary.sources.items())
     skipped = ", ".join(f"{k}: {v}" for k, v in summary.skipped.items()) or "none"
-    print(f"read {summary.files} file(s); wrote {summary.scenarios_written} scenario(s) "
-          f"({sources}) to {summary.out} in {summary.seconds:.1f} s; "
-          f"skipped {len(summary.problems)} ({skipped})")
+    print(f"read {plural(summary.files, 'file')}; wrote "
+          f"{plural(summary.scenarios_written, 'scenario')} ({sources}) to {summary.out} in "
+          f"{summary.seconds:.1f} s; skipped {len(summary.problems)} ({skipped})")

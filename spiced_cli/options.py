@@ -115,3 +115,49 @@ def group_with_default(command: str) -> type[TyperGroup]:
             return super().parse_args(ctx, args)
 
     return DefaultCommandGroup
+
+
+def check_store_output(path: Path, *, overwrite: bool, flag: str,
+                       inputs: Iterable[Path | str] = ()) -> Path:
+    """The output rule for a scenario store: `check_output`, and with `--overwrite` an existing
+    `path` must be a store (or an empty folder), never a file or another folder (a forgotten
+    OUT makes the last source the output)."""
+    from sim.data.store import refuse_replacing_non_store
+
+    refuse_replacing_non_store(path, flag)
+    check_output(path, overwrite=overwrite, flag=flag, inputs=inputs)
+    if not path.resolve().parent.is_dir():
+        raise OutputError(f"{flag} {path}: folder {path.parent} does not exist")
+    return path
+
+
+def check_output_dir(path: Path, flag: str) -> Path:
+    """A directory the command creates or resumes (a sweep ledger): it may exist, but then as a
+    folder that takes new files; else its nearest existing folder must take one."""
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"{flag} {path} is a file, not a directory")
+    if not path.exists():
+        _check_writable(path, flag)
+        return path
+    try:
+        with tempfile.TemporaryFile(dir=path, prefix=".spiced-write-probe-"):
+            pass
+    except OSError as exc:
+        raise OutputError(f"cannot write {flag} {path}: {exc.strerror or exc}") from exc
+    return path
+
+
+def one_scenario(scenario: str | None, index: int | None) -> None:
+    """Commands that show one scenario need it named: by id or by position, not both."""
+    if (scenario is None) == (index is None):
+        raise SpicedError("give --scenario ID or --index N" if scenario is None
+                          else "give --scenario ID or --index N, not both")
+
+
+SceneIdOpt = Annotated[str | None, typer.Option(
+    "--scenario", help="Scenario id (or give --index).")]
+SceneIndexOpt = Annotated[int | None, typer.Option(
+    "--index", min=0, help="Scenario position in the store: train, val, then test order "
+                           "(or give --scenario).")]
+LimitOpt = Annotated[int | None, typer.Option("--limit", min=1, help=LIMIT_HELP)]
+OldLimitOpt = Annotated[int | None, typer.Option("--n", min=1, hidden=True)]

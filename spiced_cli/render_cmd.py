@@ -7,9 +7,25 @@ from typing import Annotated, Literal
 
 import typer
 
-from spiced_cli.options import InferenceThreads, StorePath, require_exists
+from spiced_cli.options import (
+    InferenceThreads,
+    JsonFlag,
+    Overwrite,
+    SceneIdOpt,
+    SceneIndexOpt,
+    StorePath,
+    check_output,
+    one_scenario,
+    print_json,
+    require_exists,
+)
+from spiced_cli.progress import progress_bar, status
 
 render_app = typer.Typer(help="Videos of simulated episodes.", no_args_is_help=True)
+
+MODE_HELP = ("Who the policy drives (ignored for 'log'). self-play: every agent; human-replay: "
+             "the SDC, the others replay the log; idm: the SDC, the others keep their logged "
+             "paths with IDM car-following speed control.")
 
 
 @render_app.command("rollout")
@@ -18,36 +34,43 @@ def render_rollout(
         help="BC or PPO checkpoint ('random': uniform bins), or 'log' to replay the log.")],
     store: StorePath,
     out: Annotated[Path, typer.Option("--out", help="Video file: .mp4 or .gif.")],
-    scenario: Annotated[str | None, typer.Option("--scenario", help="Scenario id.")] = None,
-    index: Annotated[int | None, typer.Option(
-        "--index", help="Scenario position in the store (train, val, test order).")] = None,
+    scenario: SceneIdOpt = None,
+    index: SceneIndexOpt = None,
     mode: Annotated[Literal["self-play", "human-replay", "idm"], typer.Option(
-        "--mode", help="Who the policy drives (ignored for 'log').")] = "self-play",
+        "--mode", help=MODE_HELP)] = "self-play",
     episode_steps: Annotated[int | None, typer.Option(
         "--episode-steps", min=1, help="Steps to simulate (default: to the end of the log).")]
     = None,
-    seed: Annotated[int, typer.Option("--seed")] = 0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the policy's action sampling.")]
+    = 0,
     deterministic: Annotated[bool, typer.Option(
-        "--deterministic", help="Most likely bins instead of sampling.")] = False,
+        "--deterministic", metavar="", help="Most likely bins instead of sampling.")] = False,
     threads: InferenceThreads = 1,
+    overwrite: Overwrite = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """Animate one episode: policy agents and co-players in distinct colours, collisions and
     off-road events highlighted, goals marked, a clock."""
-    from rich.progress import Progress
-
     from experiments.videos import video_episode
     from sim.data.store import ScenarioStore, select_one
     from sim.render_rollout import check_video_path, render_rollout_video
 
+    one_scenario(scenario, index)
+    inputs = [store] + ([Path(policy)] if policy not in ("log", "random") else [])
+    check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
     check_video_path(out)
     if policy not in ("log", "random"):
         require_exists(Path(policy), "checkpoint")
     s = select_one(ScenarioStore(require_exists(store, "store")), scenario_id=scenario,
                    index=index)
-    rollout, driven = video_episode(policy, s, mode, seed, episode_steps, deterministic,
-                                    threads)
-    with Progress(transient=True) as progress:
-        task = progress.add_task("rendering", total=rollout.steps + 1)
-        render_rollout_video(s, rollout, driven, out,
-                             on_frame=lambda done, total: progress.update(task, completed=done))
-    print(f"wrote {out} ({rollout.steps + 1} frames, {(rollout.steps + 1) / 10:.1f} s)")
+    with status(f"simulating {s.scenario_id}", quiet=json_output):
+        rollout, driven = video_episode(policy, s, mode, seed, episode_steps, deterministic,
+                                        threads)
+    frames = rollout.steps + 1
+    with progress_bar("rendering", quiet=json_output, total=frames) as on_frame:
+        render_rollout_video(s, rollout, driven, out, on_frame=on_frame)
+    if json_output:
+        print_json({"out": str(out), "scenario_id": s.scenario_id, "frames": frames,
+                    "seconds_simulated": frames / 10})
+        return
+    print(f"wrote {out} ({frames} frames, {frames / 10:.1f} s)")

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import typer
 
-from spiced_cli.options import Overwrite
+from spiced_cli.options import Overwrite, check_output
 
 report_app = typer.Typer(help="Reports: the paper's tables and figures from sweep directories.",
                          no_args_is_help=True)
@@ -25,10 +25,19 @@ def _study(sweep_dirs: list[Path]):
     return study
 
 
+def _check_outputs(paths: list[Path], overwrite: bool, sweep_dirs: list[Path]) -> None:
+    """The output rule for each file a report writes into --out, before the sweeps are read
+    (the sweep directories' own records are inputs, never replaced)."""
+    inputs = [d / name for d in sweep_dirs for name in ("sweep.json", "stages")]
+    for path in paths:
+        check_output(path, overwrite=overwrite, flag="--out", inputs=inputs)
+
+
 @report_app.command("tables")
 def tables(
     sweep_dirs: SweepDirs,
-    fmt: Annotated[str, typer.Option("--format", help="md, latex or csv.")] = "md",
+    fmt: Annotated[Literal["md", "latex", "csv"], typer.Option(
+        "--format", help="Markdown, LaTeX or CSV.")] = "md",
     out: Annotated[Path | None, typer.Option(
         "--out", help="Directory to write tables.md|tex|csv into (default: print).")] = None,
     overwrite: Overwrite = False,
@@ -41,7 +50,6 @@ def tables(
     from experiments.reports.report import (
         build_report,
         check_format,
-        refuse_existing,
         render_report,
         tables_path,
         write_text_atomic,
@@ -49,7 +57,7 @@ def tables(
 
     check_format(fmt)
     if out is not None:
-        refuse_existing([tables_path(out, fmt)], overwrite)
+        _check_outputs([tables_path(out, fmt)], overwrite, sweep_dirs)
     report = build_report(_study(sweep_dirs))
     text = render_report(report, fmt)
     if out is None:
@@ -72,10 +80,10 @@ def figures(
 
     Human-data and map scaling, delta-v ECDF and survival, anchor and PPO training curves.
     """
-    from experiments.reports.report import figure_paths, refuse_existing, write_figures
+    from experiments.reports.report import figure_paths, write_figures
 
     out = out if out is not None else sweep_dirs[0] / "report"
-    refuse_existing(figure_paths(out), overwrite)
+    _check_outputs(figure_paths(out), overwrite, sweep_dirs)
     study = _study(sweep_dirs)
     written, skipped = write_figures(study, out)
     for path in written:

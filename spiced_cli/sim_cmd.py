@@ -7,26 +7,40 @@ from typing import Annotated, Literal
 
 import typer
 
-from spiced_cli.options import JsonFlag, StorePath, print_json, require_exists
+from spiced_cli.options import (
+    JsonFlag,
+    LimitOpt,
+    OldLimitOpt,
+    SplitName,
+    StorePath,
+    plural,
+    print_json,
+    renamed_flag,
+    require_exists,
+)
+from spiced_cli.progress import progress_bar, status
 
 sim_app = typer.Typer(help="Simulator: replay scenes on logs or inferred expert actions.",
                       no_args_is_help=True)
 
 ReplayModeOpt = Annotated[Literal["log", "expert-discrete", "expert-continuous"], typer.Option(
-    "--mode", help="log: everyone on the log; expert-*: inferred actions through the dynamics.")]
+    "--mode", help="log: everyone on the log; expert-discrete / expert-continuous: actions "
+                   "inferred from the log, driven through the dynamics (discrete bins or "
+                   "continuous values).")]
 ReplayAgentsOpt = Annotated[Literal["sdc", "vehicles", "all"] | None, typer.Option(
     "--agents", help="Agents evaluated (and driven by the expert); default sdc for the expert "
                      "modes, all for log.")]
-SplitOpt = Annotated[str | None, typer.Option("--split", help="Only this split of the store.")]
-LimitOpt = Annotated[int | None, typer.Option("--n", min=1, help="At most this many scenarios.")]
+SplitOpt = Annotated[SplitName | None, typer.Option(
+    "--split", help="Only this split of the store (default: all, train first).")]
 
 
-def _scenarios(store: Path, split: str | None, n: int | None):
+def _scenarios(store: Path, split: str | None, limit: int | None, quiet: bool):
     from sim.data.store import ScenarioStore
 
     s = ScenarioStore(require_exists(store, "store"))
     ids = s.ids(split)
-    return s.read(ids[:n] if n else ids)
+    with status(f"reading {plural(len(ids[:limit]), 'scenario')}", quiet=quiet):
+        return s.read(ids[:limit] if limit else ids)
 
 
 def _pct(v: float | None) -> str:
@@ -65,19 +79,23 @@ def replay(
                                              help="Scale of collision boxes (GPUDrive: 0.7).")
                          ] = 1.0,
     split: SplitOpt = None,
-    n: LimitOpt = None,
+    limit: LimitOpt = None,
+    old_n: OldLimitOpt = None,
     json_output: JsonFlag = False,
 ) -> None:
     """Replay scenes and report route progress, collision, off-road, ADE, lateral/long. error."""
     from sim.demos.replay import replay_report
 
-    report = replay_report(_scenarios(store, split, n), mode=mode, agents=agents,
-                           box_scale=box_scale)
+    limit = renamed_flag(limit, old_n, "--limit", "--n")
+    scenarios = _scenarios(store, split, limit, json_output)
+    with status(f"replaying {plural(len(scenarios), 'scenario')}", quiet=json_output):
+        report = replay_report(scenarios, mode=mode, agents=agents, box_scale=box_scale)
     if json_output:
         print_json(eval_shaped(report))
         return
-    print(f"{report['mode']} replay of {report['scenarios']} scenarios, "
-          f"{report['agents']} agents ({report['agents_evaluated']}), box scale {box_scale}")
+    print(f"{report['mode']} replay of {plural(report['scenarios'], 'scenario')}, "
+          f"{plural(report['agents'], 'agent')} ({report['agents_evaluated']}), box scale "
+          f"{box_scale}")
     print(f"  route progress {_pct(report['route_progress'])}  collisions "
           f"{_pct(report['collision_rate'])}  off-road {_pct(report['offroad_rate'])}")
     print(f"  ADE {_m(report['ade'])}  lateral {_m(report['lateral_deviation'])}  "
@@ -86,24 +104,30 @@ def replay(
 
 def bench_sim_cmd(
     store: StorePath,
-    agents: Annotated[int, typer.Option("--agents", min=1, help="Controlled agents.")] = 1024,
+    agents: Annotated[int, typer.Option(
+        "--agents", min=1, help="Controlled agents (scenes are drawn until there are this many)."
+    )] = 1024,
     steps: Annotated[int, typer.Option("--steps", min=1, help="Steps per repeat.")] = 90,
     repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed repeats.")] = 3,
     split: SplitOpt = None,
-    n: LimitOpt = None,
+    limit: LimitOpt = None,
+    old_n: OldLimitOpt = None,
     json_output: JsonFlag = False,
 ) -> None:
     """Self-play stepping with random actions and observations: agent-steps/s (median)."""
     from sim.bench.stepping import bench_sim
 
+    limit = renamed_flag(limit, old_n, "--limit", "--n")
     require_exists(store, "store")
-    result = bench_sim(store, agents=agents, steps=steps, repeats=repeats, split=split,
-                       max_scenarios=n)
+    with progress_bar("warm-up, then repeats", quiet=json_output,
+                      total=repeats + 1) as on_progress:
+        result = bench_sim(store, agents=agents, steps=steps, repeats=repeats, split=split,
+                           max_scenarios=limit, on_progress=on_progress)
     if json_output:
         print_json(result)
         return
     split_ = result["time_split"]
     print(f"sim: {result['agent_steps_per_s']:,.0f} agent-steps/s ({result['agents']} agents in "
-          f"{result['worlds']} worlds, {result['threads']} threads, obs {result['obs_dim']}); "
-          f"dynamics {split_['dynamics']:.0%}, events {split_['events']:.0%}, observations "
-          f"{split_['observations']:.0%}; peak RSS {result['peak_rss_mb']:.0f} MB")
+          f"{result['worlds']} worlds, {result['threads']} threads, obs {result['obs_dim']})")
+    print(f"  dynamics {split_['dynamics']:.0%}, events {split_['events']:.0%}, observations "
+          f"{split_['observations']:.0%}; peak RSS {result['peak_rss_mib']:.0f} MiB")

@@ -7,11 +7,13 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import typer
 
-from spiced_cli.options import JsonFlag, group_with_default, print_json
+from spiced_cli.options import JsonFlag, check_output_dir, group_with_default, print_json
+
+GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef"]
 
 sweep_app = typer.Typer(cls=group_with_default("run"), no_args_is_help=True,
                         help="Sweeps: the paper's grids as stages on Ray (resumable, tracked).")
@@ -19,26 +21,29 @@ sweep_app = typer.Typer(cls=group_with_default("run"), no_args_is_help=True,
 
 @sweep_app.command("run")
 def sweep_run(
-    grid: Annotated[str, typer.Argument(
-        metavar="GRID", help="human-data-scaling, map-scaling, single-vs-multi or kl-coef.")],
+    grid: Annotated[GridName, typer.Argument(help="The paper's grid to run.")],
     store: Annotated[Path, typer.Argument(help="Scenario store the grid trains and tests on.")],
     scale: Annotated[str, typer.Option(
         "--scale", metavar="smoke|small|paper|FILE",
         help="smoke (minutes), small (hours on a CPU), paper (a GPU cluster), or a scale file "
              "(.toml/.yaml/.json of sweeps.paper.ScaleSpec fields).")] = "smoke",
-    seeds: Annotated[int, typer.Option("--seeds", help="Seeds per cell (0..N-1).")] = 1,
+    seeds: Annotated[int, typer.Option("--seeds", min=1, help="Seeds per cell (0..N-1).")] = 1,
     out: Annotated[Path | None, typer.Option(
-        "--out", help="Sweep directory (default runs/sweeps/GRID-SCALE).")] = None,
+        "--out", help="Sweep directory (default runs/sweeps/GRID-SCALE); an existing one is "
+                      "resumed (finished stages are skipped).")] = None,
     address: Annotated[str | None, typer.Option(
         "--address", help="Ray cluster to join (host:port); default: a local Ray.")] = None,
     num_cpus: Annotated[int | None, typer.Option(
-        "--num-cpus", help="CPUs of the local Ray (default: all).")] = None,
+        "--num-cpus", min=1, help="CPUs of the local Ray (default: all).")] = None,
     plan_only: Annotated[bool, typer.Option(
-        "--plan", help="Print cells, stages, status and cost; run nothing.")] = False,
+        "--plan", metavar="",
+        help="Print cells, stages, status and cost; run nothing.")] = False,
     allow_short: Annotated[bool, typer.Option(
-        "--allow-short", help="Take what the store holds where a budget exceeds it.")] = False,
+        "--allow-short", metavar="",
+        help="Take what the store holds where a budget exceeds it.")] = False,
     add: Annotated[bool, typer.Option(
-        "--add", help="Add this grid to a sweep directory that holds another grid.")] = False,
+        "--add", metavar="",
+        help="Add this grid to a sweep directory that holds another grid.")] = False,
     tracking_uri: Annotated[str | None, typer.Option(
         "--tracking-uri", help="MLflow tracking URI or SQLite file; default: no tracking.")]
     = None,
@@ -48,13 +53,12 @@ def sweep_run(
     from experiments.specs import SpecError
     from sweeps.driver import SweepCallbacks, SweepRequest, plan_sweep, run_sweep
 
-    if num_cpus is not None and num_cpus < 1:
-        raise SpecError(f"--num-cpus must be at least 1, got {num_cpus}")
     request = SweepRequest(grid, store, scale, seeds, out, allow_short, add)
     if plan_only:
         plan, ledger, notes = plan_sweep(request)
         _show_plan(plan, ledger, request, notes, json_output)
         return
+    check_output_dir(request.root if out is None else out, "--out")
     live = None if json_output or not sys.stderr.isatty() else _LiveStages()
     callbacks = SweepCallbacks(on_poll=live.update if live else None,
                                on_line=None if json_output else _print_line)

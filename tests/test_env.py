@@ -332,7 +332,7 @@ def test_cli_replay_and_bench_json(tmp_path):
     assert proc.returncode == 0, proc.stderr
     bench = json.loads(proc.stdout)
     assert bench["agents"] == 16 and bench["obs_dim"] == 1124 and bench["agent_steps_per_s"] > 0
-    assert bench["agent_steps_per_cpu_s"] > 0 and bench["peak_rss_mb"] > 0
+    assert bench["agent_steps_per_cpu_s"] > 0 and bench["peak_rss_mib"] > 0
     assert set(bench["time_split"]) == {"dynamics", "events", "observations"}
     assert_clean_error(spiced("sim", "replay", tmp_path / "missing"), "does not exist")
 

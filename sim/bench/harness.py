@@ -13,7 +13,7 @@ import platform
 import resource
 import statistics
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 
 def cpu_seconds(children: bool = False) -> float:
@@ -42,12 +42,19 @@ class Stopwatch:
         self.cpu_s += cpu_seconds(self.children) - self._cpu
 
 
+def tick(on_progress: Callable[[int, int], None] | None, done: int, total: int) -> None:
+    """Report progress `done` of `total` to a benchmark's optional callback."""
+    if on_progress is not None:
+        on_progress(done, total)
+
+
 def median(values: Sequence[float]) -> float:
     return float(statistics.median(values))
 
 
-def peak_rss_mb(children: bool = False) -> float:
-    """High-water resident memory (Linux ru_maxrss) of this process, or of its largest child."""
+def peak_rss_mib(children: bool = False) -> float:
+    """High-water resident memory in MiB (Linux ru_maxrss is in KiB) of this process, or of its
+    largest child."""
     who = resource.RUSAGE_CHILDREN if children else resource.RUSAGE_SELF
     return resource.getrusage(who).ru_maxrss / 1024.0
 

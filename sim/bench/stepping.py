@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.bench.harness import Stopwatch, machine, median, peak_rss_mb
+from sim.bench.harness import Stopwatch, machine, median, peak_rss_mib, tick
 
 
 def _threads() -> int:
@@ -25,14 +25,16 @@ def _threading_layer() -> str:
 
 
 def bench_sim(store_path: str | Path, agents: int = 1024, steps: int = 90, repeats: int = 3,
-              split: str | None = None, max_scenarios: int | None = None, seed: int = 0) -> dict:
+              split: str | None = None, max_scenarios: int | None = None, seed: int = 0,
+              on_progress=None) -> dict:
     """Agent-steps/s of self-play with random discrete actions, observations every step.
 
     Each repeat resets (new scenarios, drawn until `agents` controlled agents) and runs `steps`
     steps, or until the episode ends; only `env.step` is timed (not drawing the actions). The
     median over repeats is reported, with the split of the time between dynamics (incl.
     co-players), events (incl. rewards) and observations.
-    A warm-up episode (numba compilation or cache load) is excluded.
+    A warm-up episode (numba compilation or cache load) is excluded. `on_progress(done,
+    repeats + 1)` is called after the warm-up and after each repeat.
     """
     from sim.core.env import SimSettings, VecEnv
     from sim.data.store import ScenarioStore
@@ -45,6 +47,7 @@ def bench_sim(store_path: str | Path, agents: int = 1024, steps: int = 90, repea
     rng = np.random.default_rng(seed)
     bins = np.asarray(env.grid.bins)
     _run(env, rng, bins, seed=seed + 1000, steps=5)
+    tick(on_progress, 1, repeats + 1)
     rates, cpu_rates, splits, worlds, total = [], [], [], [], 0
     for r in range(repeats):
         count, elapsed, cpu = _run(env, rng, bins, seed=seed + r, steps=steps)
@@ -55,6 +58,7 @@ def bench_sim(store_path: str | Path, agents: int = 1024, steps: int = 90, repea
         splits.append((t.dynamics_s / spent, t.events_s / spent, t.observations_s / spent))
         worlds.append(env.world.num_worlds)
         total = env.world.num_agents
+        tick(on_progress, r + 2, repeats + 1)
     split_median = [median([s[k] for s in splits]) for k in range(3)]
     return {
         "benchmark": "sim", "store": str(store_path), "mode": "self-play",
@@ -68,7 +72,7 @@ def bench_sim(store_path: str | Path, agents: int = 1024, steps: int = 90, repea
         "agent_steps_per_cpu_s": median(cpu_rates),
         "time_split": {"dynamics": split_median[0], "events": split_median[1],
                        "observations": split_median[2]},
-        "peak_rss_mb": peak_rss_mb(),
+        "peak_rss_mib": peak_rss_mib(),
         **machine(),
     }
 

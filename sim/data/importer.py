@@ -320,19 +320,21 @@ def import_scenarios(
 # ----------------------------------------------------------------------------- benchmark
 
 
-def bench_import(sources: Sequence[str | Path], *, fmt: str = "auto", min_steps: int = 1,
-                 workers: int = 1, repeats: int = 3) -> dict:
+def bench_import(sources: Sequence[str | Path], *, fmt: str = "auto",
+                 min_steps: int = DEFAULT_MIN_STEPS, workers: int = 1, repeats: int = 3,
+                 on_progress: Callable[[int, int], None] | None = None) -> dict:
     """End-to-end import throughput (read, check, convert, validate, write the store).
 
     One untimed warm-up import, then `repeats` timed ones into a temporary folder; rates are
     scenarios written per second of wall time and per CPU-second. Peak memory is the high-water
     resident set of this process and of its largest worker (Linux `ru_maxrss`), which includes
-    the interpreter and the loaded libraries.
+    the interpreter and the loaded libraries. `on_progress(done, repeats + 1)` is called after
+    each import (the warm-up first).
     """
     import shutil
     import tempfile
 
-    from sim.bench.harness import Stopwatch, machine, median, peak_rss_mb
+    from sim.bench.harness import Stopwatch, machine, median, peak_rss_mib, tick
 
     rates, cpu_rates, summary = [], [], None
     with tempfile.TemporaryDirectory(prefix="spiced-bench-import-") as tmp:
@@ -346,6 +348,7 @@ def bench_import(sources: Sequence[str | Path], *, fmt: str = "auto", min_steps:
                 rates.append(summary.scenarios_written / summary.seconds)
                 cpu_rates.append(summary.scenarios_written / watch.cpu_s)
             shutil.rmtree(out)
+            tick(on_progress, r + 1, repeats + 1)
     rate = median(rates)
     return {
         "benchmark": "import",
@@ -362,7 +365,7 @@ def bench_import(sources: Sequence[str | Path], *, fmt: str = "auto", min_steps:
         # Scenarios per CPU-second over all processes: the per-core rate, which unlike wall
         # time does not depend on what else the machine is running.
         "scenarios_per_cpu_s_median": median(cpu_rates),
-        "peak_rss_mib": peak_rss_mb(),
-        "peak_worker_rss_mib": peak_rss_mb(children=True),
+        "peak_rss_mib": peak_rss_mib(),
+        "peak_worker_rss_mib": peak_rss_mib(children=True),
         **machine(),
     }

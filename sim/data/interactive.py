@@ -157,9 +157,11 @@ def rank_interactive(scores: list[InteractionScore], top: int) -> list[Interacti
 
 
 def filter_interactive(store_path, out, top: int = 200,
-                       rule: InteractionRule = InteractionRule(), overwrite: bool = False) -> dict:
+                       rule: InteractionRule = InteractionRule(), overwrite: bool = False,
+                       on_progress=None) -> dict:
     """Write a store of the `top` most interactive scenes of `store_path` (every split; each
-    scene keeps its split, as the split is a hash of the id with the same fractions)."""
+    scene keeps its split, as the split is a hash of the id with the same fractions).
+    `on_progress(scanned, total)` is called after each batch of scored scenes."""
     from pathlib import Path
 
     from sim.data.store import ScenarioStore, StoreError, write_store
@@ -174,6 +176,8 @@ def filter_interactive(store_path, out, top: int = 200,
     scores = []
     for lo in range(0, len(ids), 256):
         scores += [interaction_score(s, rule) for s in store.read(ids[lo:lo + 256])]
+        if on_progress is not None:
+            on_progress(len(scores), len(ids))
     chosen = rank_interactive(scores, top)
     if not chosen:
         raise SpicedError(f"no scene of {store_path} has an interacting agent under the rule")

@@ -23,7 +23,7 @@ import os
 import shutil
 import time
 import uuid
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -200,6 +200,7 @@ def write_store(
     fractions = _check_fractions(fractions)
     if path.exists() and not overwrite:
         raise StoreError(f"{path} already exists (use --overwrite to replace it)")
+    refuse_replacing_non_store(path)
     if not path.parent.exists():
         raise StoreError(f"parent directory {path.parent} does not exist")
     _remove_stale_temporaries(path)
@@ -252,6 +253,20 @@ def _write_into(scenarios: Iterable[Scenario], tmp: Path, fractions, metadata: d
 def _accumulate(into: dict[str, int], counts: dict[str, int]) -> None:
     for k, v in counts.items():
         into[k] = into.get(k, 0) + v
+
+
+def refuse_replacing_non_store(path: Path, flag: str = "") -> None:
+    """--overwrite replaces a store, never anything else: an existing `path` must be a store
+    directory (or an empty one), so a forgotten output argument cannot replace a source."""
+    if not path.exists() and not path.is_symlink():
+        return
+    where = f"{flag} {path}" if flag else str(path)
+    if not path.is_dir():
+        raise StoreError(f"{where} is a file, not a scenario store; refusing to replace it "
+                         f"(is it an input? the output store comes last)")
+    if not (path / MANIFEST).is_file() and any(path.iterdir()):
+        raise StoreError(f"{where} is a directory that is not a scenario store (no "
+                         f"{MANIFEST}); refusing to replace it")
 
 
 def replace_directory(tmp: Path, path: Path) -> None:
@@ -464,6 +479,59 @@ def _scenarios_from_table(table: pa.Table) -> list[Scenario]:
     return out
 
 
+def check_store(store: ScenarioStore,
+                on_progress: Callable[[int, int], None] | None = None) -> dict:
+    """Read every row group of every Parquet file the manifest lists, decode its scenarios and
+    check they are the ids the manifest lists there; -> {"files", "row_groups", "scenarios"}.
+    The first damaged file raises StoreError naming it. `on_progress(done, total)` counts
+    row groups."""
+    entries = [(name, entry) for name in SPLITS
+               for entry in store.manifest["splits"][name]["files"]]
+    total = sum(-(-int(e["scenarios"]) // ROW_GROUP_SCENARIOS) for _, e in entries)
+    done = scenarios = 0
+    for split, entry in entries:
+        target = store.path / entry["file"]
+        listed = _listed_ids(store, split, entry)
+        for group, table in _row_groups(target, entry):
+            found = [s.scenario_id for s in _decoded(target, group, table)]
+            expected = listed[group * ROW_GROUP_SCENARIOS:(group + 1) * ROW_GROUP_SCENARIOS]
+            if found != expected:
+                raise StoreError(f"{target}: row group {group} holds other scenarios than the "
+                                 f"manifest lists")
+            done, scenarios = done + 1, scenarios + len(found)
+            if on_progress is not None:
+                on_progress(done, total)
+    return {"files": len(entries), "row_groups": done, "scenarios": scenarios}
+
+
+def _listed_ids(store: ScenarioStore, split: str, entry: dict) -> list[str]:
+    start = 0
+    for other in store.manifest["splits"][split]["files"]:
+        if other is entry:
+            break
+        start += int(other["scenarios"])
+    return store.manifest["splits"][split]["ids"][start:start + int(entry["scenarios"])]
+
+
+def _row_groups(target: Path, entry: dict) -> Iterator[tuple[int, pa.Table]]:
+    try:
+        handle = pq.ParquetFile(target)
+        groups = handle.num_row_groups
+        if handle.metadata.num_rows != int(entry["scenarios"]):
+            raise StoreError(f"{target}: holds {handle.metadata.num_rows} scenarios, the "
+                             f"manifest lists {entry['scenarios']}")
+        for group in range(groups):
+            yield group, handle.read_row_group(group)
+    except (OSError, pa.ArrowException) as exc:
+        raise StoreError(f"{target} is damaged: {_one_line(exc)}") from exc
+
+
+def _decoded(target: Path, group: int, table: pa.Table) -> list[Scenario]:
+    try:
+        return _scenarios_from_table(table)
+    except (KeyError, ValueError, TypeError, ScenarioError, pa.ArrowException) as exc:
+        raise StoreError(f"{target}: row group {group} does not decode: {_one_line(exc)}"
+                         ) from exc
 
 
 def store_info(store: ScenarioStore) -> dict:

@@ -19,7 +19,7 @@ left-hand traffic with all geometry and rules intact.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -86,9 +86,11 @@ def generate_scenarios(n: int, seed: int = 0, families: Sequence[str] | None = N
 
 
 def generate_store(out, n: int, seed: int = 0, families=None, traffic_side: str = "right",
-                   overwrite: bool = False) -> dict:
+                   overwrite: bool = False,
+                   on_progress: Callable[[int, int], None] | None = None) -> dict:
     """Generate n scenes into a new store at `out`; returns its manifest. The manifest's
-    metadata records the generator settings."""
+    metadata records the generator settings. `on_progress(done, n)` is called after each
+    scene."""
     from sim.data.store import write_store
 
     chosen = check_settings(n, seed, families, traffic_side)
@@ -100,5 +102,13 @@ def generate_store(out, n: int, seed: int = 0, families=None, traffic_side: str 
                              "junction_main_road": list(scene.MAIN_LIMITS_MPH),
                              "junction_side_road": list(scene.SIDE_LIMITS_MPH)},
     }}
-    return write_store(generate_scenarios(n, seed, chosen, traffic_side), Path(out),
-                       overwrite=overwrite, metadata=metadata)
+    scenes = _counted(generate_scenarios(n, seed, chosen, traffic_side), n, on_progress)
+    return write_store(scenes, Path(out), overwrite=overwrite, metadata=metadata)
+
+
+def _counted(items: Iterator[Scenario], total: int,
+             on_progress: Callable[[int, int], None] | None) -> Iterator[Scenario]:
+    for done, item in enumerate(items, start=1):
+        yield item
+        if on_progress is not None:
+            on_progress(done, total)

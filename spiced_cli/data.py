@@ -20,6 +20,7 @@ from spiced_cli.options import (
     check_output,
     check_store_output,
     one_scenario,
+    pick_scenario,
     plural,
     print_json,
     require_exists,
@@ -167,7 +168,6 @@ def render(
     json_output: JsonFlag = False,
 ) -> None:
     """Top-down picture of one scenario: roads, every agent's box and logged path, the SDC."""
-    from sim.data.store import ScenarioStore, select_one
     from sim.errors import SpicedError
     from sim.render import render_scenario
 
@@ -175,8 +175,7 @@ def render(
     check_output(out, overwrite=overwrite, flag="--out", inputs=[store])
     if out.suffix.lower() != ".png":
         raise SpicedError(f"--out {out}: pictures are written as .png")
-    s = select_one(ScenarioStore(require_exists(store, "store")), scenario_id=scenario,
-                   index=index)
+    s = pick_scenario(store, scenario, index)
     if step is not None and step >= s.num_steps:
         raise SpicedError(f"--step {step} outside the {s.num_steps} steps of {s.scenario_id}")
     render_scenario(s, out, step=step)

@@ -154,6 +154,20 @@ def one_scenario(scenario: str | None, index: int | None) -> None:
                           else "give --scenario ID or --index N, not both")
 
 
+def pick_scenario(store: Path, scenario: str | None, index: int | None):
+    """The scenario named by --scenario or --index (see `one_scenario`) from a store."""
+    from sim.data.store import ScenarioStore
+
+    handle = ScenarioStore(require_exists(store, "store"))
+    ids = handle.ids()
+    if index is not None and index >= len(ids):
+        raise SpicedError(f"--index {index} is outside the {plural(len(ids), 'scenario')} of "
+                          f"{store} (0 to {len(ids) - 1})")
+    if scenario is not None and scenario not in ids:
+        raise SpicedError(f"--scenario {scenario} is not in store {store}")
+    return handle.read([scenario if scenario is not None else ids[index]])[0]
+
+
 SceneIdOpt = Annotated[str | None, typer.Option(
     "--scenario", help="Scenario id (or give --index).")]
 SceneIndexOpt = Annotated[int | None, typer.Option(

@@ -16,6 +16,7 @@ from spiced_cli.options import (
     StorePath,
     check_output,
     one_scenario,
+    pick_scenario,
     print_json,
     require_exists,
 )
@@ -52,7 +53,6 @@ def render_rollout(
     """Animate one episode: policy agents and co-players in distinct colours, collisions and
     off-road events highlighted, goals marked, a clock."""
     from experiments.videos import video_episode
-    from sim.data.store import ScenarioStore, select_one
     from sim.render_rollout import check_video_path, render_rollout_video
 
     one_scenario(scenario, index)
@@ -61,8 +61,7 @@ def render_rollout(
     check_video_path(out)
     if policy not in ("log", "random"):
         require_exists(Path(policy), "checkpoint")
-    s = select_one(ScenarioStore(require_exists(store, "store")), scenario_id=scenario,
-                   index=index)
+    s = pick_scenario(store, scenario, index)
     with status(f"simulating {s.scenario_id}", quiet=json_output):
         rollout, driven = video_episode(policy, s, mode, seed, episode_steps, deterministic,
                                         threads)

@@ -63,7 +63,7 @@ def _damaged_copy(store, tmp_path, damage):
 
 @pytest.mark.parametrize("command", ["info", "render"])
 def test_missing_path(command, tmp_path):
-    args = ["--out", tmp_path / "x.png"] if command == "render" else []
+    args = ["--out", tmp_path / "x.png", "--index", 0] if command == "render" else []
     assert_clean_error(spiced("data", command, tmp_path / "absent", *args), "absent",
                        "does not exist")
 
@@ -108,5 +108,6 @@ def test_unknown_scenario_id_and_index(store, tmp_path):
 def test_render_keeps_an_existing_picture_when_it_fails(store, tmp_path):
     out = tmp_path / "keep.png"
     out.write_bytes(b"old picture")
-    assert_clean_error(spiced("data", "render", store, "--step", 500, "--out", out), "step 500")
+    assert_clean_error(spiced("data", "render", store, "--index", 0, "--step", 500, "--out", out,
+                              "--overwrite"), "--step 500")
     assert out.read_bytes() == b"old picture"

@@ -46,7 +46,7 @@ def test_womd_glob_and_mixed_sources(tmp_path):
     out = tmp_path / "mixed"
     proc = spiced("data", "import", str(WOMD / "*.tfrecord"), NOCTURNE, NEW_JSON, out)
     assert proc.returncode == 0, proc.stderr
-    assert "wrote 7 scenario(s)" in proc.stdout
+    assert "wrote 7 scenarios" in proc.stdout
     info = _info(out)
     sources = {k: v["scenarios"] for k, v in info["sources"].items()}
     assert sources == {"womd": 2, "nocturne-json": 4, "gpudrive-json": 1}
@@ -175,7 +175,7 @@ def test_worker_processes_write_the_same_store(tmp_path):
 @pytest.mark.parametrize("args, fragment", [
     (["nowhere/*.tfrecord"], "matches no file"),
     (["nowhere.json"], "no such file"),
-    ([str(NOCTURNE), "--format", "csv"], "unknown format 'csv'"),
+    ([str(NOCTURNE), "--format", "csv"], "'csv' is not one of"),
 ])
 def test_bad_arguments_are_clean_errors(tmp_path, args, fragment):
     sources, options = args[:1], args[1:]

@@ -65,9 +65,9 @@ def test_filter_interactive_cli(tmp_path):
     assert json.loads(proc.stdout)["written"] == 1
     assert ScenarioStore(tmp_path / "inter").ids() == ["cross-a"]
     assert_clean_error(spiced("data", "filter-interactive", tmp_path / "store",
-                              tmp_path / "inter"), "already exists")
+                              tmp_path / "inter"), "exists", "--overwrite")
     assert_clean_error(spiced("data", "filter-interactive", tmp_path / "store",
-                              tmp_path / "x", "--top", 0), "--top must be >= 1")
+                              tmp_path / "x", "--top", 0), "--top")
     assert not (tmp_path / "x").exists()
 
 

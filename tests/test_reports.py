@@ -431,7 +431,7 @@ def test_cli_bad_input(tiny, tmp_path):
     assert_clean_error(spiced("report", "tables", tmp_path), "not a sweep directory")
     assert_clean_error(spiced("report", "tables", tmp_path / "nope"), "not a directory")
     assert_clean_error(spiced("report", "tables", tiny, "--format", "html"),
-                       "unknown format 'html'")
+                       "--format", "'html' is not one of")
     (tmp_path / "bad").mkdir()
     (tmp_path / "bad" / "sweep.json").write_text("{not json")
     assert_clean_error(spiced("report", "figures", tmp_path / "bad"), "not valid JSON")

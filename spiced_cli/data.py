@@ -55,9 +55,9 @@ def generate(
     json_output: JsonFlag = False,
 ) -> None:
     """Generate procedural scenarios (with rule-based human-like drivers) into a new store."""
+    check_store_output(out, overwrite=overwrite, flag="OUT")
     from sim.generator import generate_store
 
-    check_store_output(out, overwrite=overwrite, flag="OUT")
     started = time.perf_counter()
     with progress_bar("generating", quiet=json_output, total=n) as on_progress:
         families = [f.value for f in family] if family else None
@@ -169,12 +169,13 @@ def render(
 ) -> None:
     """Top-down picture of one scenario: roads, every agent's box and logged path, the SDC."""
     from sim.errors import SpicedError
-    from sim.render import render_scenario
 
     one_scenario(scenario, index)
     check_output(out, overwrite=overwrite, flag="--out", inputs=[store])
     if out.suffix.lower() != ".png":
         raise SpicedError(f"--out {out}: pictures are written as .png")
+    from sim.render import render_scenario
+
     s = pick_scenario(store, scenario, index)
     if step is not None and step >= s.num_steps:
         raise SpicedError(f"--step {step} outside the {s.num_steps} steps of {s.scenario_id}")
@@ -203,10 +204,10 @@ def filter_interactive_cmd(
 ) -> None:
     """Keep the scenes whose SDC path most strongly crosses or merges with other agents' paths
     (rule: sim/data/interactive.py)."""
-    from sim.data.interactive import InteractionRule, filter_interactive
-
     require_exists(store, "store")
     check_store_output(out, overwrite=overwrite, flag="OUT", inputs=[store])
+    from sim.data.interactive import InteractionRule, filter_interactive
+
     rule = InteractionRule(window_s=window_s, min_angle_deg=min_angle_deg)
     with progress_bar("scoring scenes", quiet=json_output) as on_progress:
         result = filter_interactive(store, out, top=top, rule=rule, overwrite=overwrite,

@@ -33,13 +33,14 @@ def import_command(
     json_output: JsonFlag = False,
 ) -> None:
     """Import real scenarios into a new store; bad inputs are reported and skipped."""
-    from sim.data.importer import find_sources, import_scenarios
     from sim.errors import SpicedError
 
     if len(paths) < 2:
         raise SpicedError("give at least one source and the output store: SRC... OUT")
     *sources, out = paths
     _check_out_name(out)
+    from sim.data.importer import find_sources, import_scenarios
+
     with status("finding sources", quiet=json_output):
         files = [f for f in find_sources(sources) if Path(out).resolve() not in f.parents]
     check_store_output(Path(out), overwrite=overwrite, flag="OUT", inputs=files)

@@ -52,12 +52,12 @@ def render_rollout(
 ) -> None:
     """Animate one episode: policy agents and co-players in distinct colours, collisions and
     off-road events highlighted, goals marked, a clock."""
-    from experiments.videos import video_episode
-    from sim.render_rollout import check_video_path, render_rollout_video
-
     one_scenario(scenario, index)
     inputs = [store] + ([Path(policy)] if policy not in ("log", "random") else [])
     check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
+    from experiments.videos import video_episode
+    from sim.render_rollout import check_video_path, render_rollout_video
+
     check_video_path(out)
     if policy not in ("log", "random"):
         require_exists(Path(policy), "checkpoint")

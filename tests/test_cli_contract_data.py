@@ -178,7 +178,7 @@ def test_generate_json_and_plural(generated, tmp_path):
     assert payload["agents"] == ScenarioStore(store).counts["agents"] and payload["seconds"] > 0
     proc = spiced("data", "generate", tmp_path / "one", "--n", 1)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.startswith(f"wrote 1 scenario (") and "scenarios" not in proc.stdout
+    assert proc.stdout.startswith("wrote 1 scenario (") and "scenarios" not in proc.stdout
 
 
 def test_render_json(generated, tmp_path):

@@ -7,7 +7,8 @@ from typing import Annotated, Literal
 
 import typer
 
-from spiced_cli.options import Overwrite, check_output
+from spiced_cli.options import JsonFlag, Overwrite, check_output, plural, print_json
+from spiced_cli.progress import status
 
 report_app = typer.Typer(help="Reports: the paper's tables and figures from sweep directories.",
                          no_args_is_help=True)
@@ -41,6 +42,7 @@ def tables(
     out: Annotated[Path | None, typer.Option(
         "--out", help="Directory to write tables.md|tex|csv into (default: print).")] = None,
     overwrite: Overwrite = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """The paper's tables from the sweeps' per-episode evaluation records.
 
@@ -58,15 +60,21 @@ def tables(
     check_format(fmt)
     if out is not None:
         _check_outputs([tables_path(out, fmt)], overwrite, sweep_dirs)
-    report = build_report(_study(sweep_dirs))
+    with status("reading the sweeps' records", quiet=json_output):
+        report = build_report(_study(sweep_dirs))
     text = render_report(report, fmt)
-    if out is None:
+    path = None if out is None else tables_path(out, fmt)
+    if path is not None:
+        write_text_atomic(path, text)
+    if json_output:
+        print_json({"out": None if path is None else str(path), "format": fmt,
+                    "tables": len(report.tables), "unfinished": len(report.unfinished),
+                    **({"text": text} if path is None else {})})
+    elif path is None:
         print(text, end="")
-        return
-    path = tables_path(out, fmt)
-    write_text_atomic(path, text)
-    print(f"wrote {path} ({len(report.tables)} tables, {len(report.unfinished)} unfinished "
-          "stages)")
+    else:
+        print(f"wrote {path} ({plural(len(report.tables), 'table')}, "
+              f"{plural(len(report.unfinished), 'unfinished stage')})")
 
 
 @report_app.command("figures")
@@ -75,6 +83,7 @@ def figures(
     out: Annotated[Path | None, typer.Option(
         "--out", help="Directory for the PNGs (default: FIRST_SWEEP_DIR/report).")] = None,
     overwrite: Overwrite = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """The paper's figures as PNG files.
 
@@ -84,13 +93,19 @@ def figures(
 
     out = out if out is not None else sweep_dirs[0] / "report"
     _check_outputs(figure_paths(out), overwrite, sweep_dirs)
-    study = _study(sweep_dirs)
-    written, skipped = write_figures(study, out)
+    with status("reading the sweeps' records", quiet=json_output):
+        study = _study(sweep_dirs)
+    with status("drawing figures", quiet=json_output):
+        written, skipped = write_figures(study, out)
+    unfinished = study.unfinished()
+    if json_output:
+        print_json({"out": str(out), "written": [str(p) for p in written], "no_data": skipped,
+                    "unfinished": len(unfinished)})
+        return
     for path in written:
         print(f"wrote {path}")
     if skipped:
         print(f"no data for: {', '.join(skipped)}")
-    unfinished = study.unfinished()
     if unfinished:
         print(f"{len(unfinished)} stages unfinished (named in `spiced report tables`); "
               "their cells are drawn from finished stages only and marked incomplete")

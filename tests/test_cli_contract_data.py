@@ -234,3 +234,19 @@ def test_generate_store_reports_progress_per_scene(tmp_path):
     generate_store(tmp_path / "g", n=3, seed=2, families=["straight"],
                    on_progress=lambda d, t: calls.append((d, t)))
     assert calls == [(1, 3), (2, 3), (3, 3)]
+
+
+def test_report_json(work, tmp_path):
+    proc = spiced("report", "tables", work / "sweep", "--json")
+    assert proc.returncode == 0, proc.stderr
+    payload = json.loads(proc.stdout)
+    assert payload["out"] is None and payload["tables"] > 0 and "| " in payload["text"]
+    out = tmp_path / "r"
+    proc = spiced("report", "tables", work / "sweep", "--format", "csv", "--out", out, "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["out"] == str(out / "tables.csv")
+    assert (out / "tables.csv").is_file()
+    proc = spiced("report", "figures", work / "sweep", "--out", out, "--json")
+    assert proc.returncode == 0, proc.stderr
+    written = json.loads(proc.stdout)["written"]
+    assert written and all(Path(p).read_bytes()[:4] == b"\x89PNG" for p in written)

@@ -250,3 +250,20 @@ def test_report_json(work, tmp_path):
     assert proc.returncode == 0, proc.stderr
     written = json.loads(proc.stdout)["written"]
     assert written and all(Path(p).read_bytes()[:4] == b"\x89PNG" for p in written)
+
+
+def test_info_check_finds_flipped_bytes_and_a_missing_file(tmp_path):
+    """Flipped bytes inside a page (which zstd's raw blocks pass on) fail the page CRC."""
+    from sim.data.store import check_store
+
+    store = tmp_path / "s"
+    write_store(random_scenarios(20, seed=9), store, fractions=(1.0, 0.0, 0.0))
+    check_store(ScenarioStore(store))
+    victim = store / "train-00000.parquet"
+    data = bytearray(victim.read_bytes())
+    middle = len(data) // 2
+    data[middle:middle + 32] = bytes(b ^ 0xFF for b in data[middle:middle + 32])
+    victim.write_bytes(bytes(data))
+    assert_clean_error(spiced("data", "info", store, "--check"), victim.name, "damaged")
+    victim.unlink()
+    assert_clean_error(spiced("data", "info", store, "--check"), victim.name, "missing")

@@ -34,7 +34,7 @@ from sim.errors import ScenarioError, SourceError, SpicedError
 FORMATS = ("auto", "womd", "gpudrive-json")
 DEFAULT_MIN_STEPS = STEPS_WOMD
 # WOMD records converted per worker task: large enough to amortise inter-process transfer,
-# small enough to keep memory bounded (a record is ~1 MB).
+# small enough to keep memory bounded (a record is ~1 MiB).
 RECORDS_PER_TASK = 8
 
 

@@ -2,7 +2,7 @@
 
 Layout of a store directory:
     manifest.json            format version, sources, counts, split fractions, per-split index
-    <split>-<k>.parquet      one row per scenario, list columns, zstd; row groups of
+    <split>-<k>.parquet      one row per scenario, list columns, zstd, page CRCs; row groups of
                              `ROW_GROUP_SCENARIOS` scenarios, so a partial read touches only the
                              row groups it needs
 
@@ -162,7 +162,9 @@ class _SplitWriter:
             return
         if self._writer is None:
             name = f"{self.split}-{len(self.files):05d}.parquet"
-            self._writer = pq.ParquetWriter(self.directory / name, SCHEMA, compression="zstd")
+            # Page CRCs let `check_store` find flipped bytes that zstd's raw blocks pass on.
+            self._writer = pq.ParquetWriter(self.directory / name, SCHEMA, compression="zstd",
+                                            write_page_checksum=True)
             self.files.append({"file": name, "scenarios": 0})
         self._writer.write_table(_table(self._buffer), row_group_size=len(self._buffer))
         self.files[-1]["scenarios"] += len(self._buffer)
@@ -481,8 +483,9 @@ def _scenarios_from_table(table: pa.Table) -> list[Scenario]:
 
 def check_store(store: ScenarioStore,
                 on_progress: Callable[[int, int], None] | None = None) -> dict:
-    """Read every row group of every Parquet file the manifest lists, decode its scenarios and
-    check they are the ids the manifest lists there; -> {"files", "row_groups", "scenarios"}.
+    """Read every row group of every Parquet file the manifest lists (verifying page CRCs where
+    the file has them: stores written since issue 17), decode its scenarios and check they are
+    the ids the manifest lists there; -> {"files", "row_groups", "scenarios"}.
     The first damaged file raises StoreError naming it. `on_progress(done, total)` counts
     row groups."""
     entries = [(name, entry) for name in SPLITS
@@ -514,8 +517,10 @@ def _listed_ids(store: ScenarioStore, split: str, entry: dict) -> list[str]:
 
 
 def _row_groups(target: Path, entry: dict) -> Iterator[tuple[int, pa.Table]]:
+    if not target.is_file():
+        raise StoreError(f"{target} is missing (the manifest lists it)")
     try:
-        handle = pq.ParquetFile(target)
+        handle = pq.ParquetFile(target, page_checksum_verification=True)
         groups = handle.num_row_groups
         if handle.metadata.num_rows != int(entry["scenarios"]):
             raise StoreError(f"{target}: holds {handle.metadata.num_rows} scenarios, the "

@@ -110,6 +110,8 @@ CASES = [
     # sim replay and bench sim
     ("replay-limit-0", ["sim", "replay", "{w}/store", "--limit", "0"], ["--limit"]),
     ("replay-old-n-0", ["sim", "replay", "{w}/store", "--n", "0"], ["--n"]),
+    ("replay-limit-and-n", ["sim", "replay", "{w}/store", "--limit", "2", "--n", "2"],
+     ["--limit", "--n"]),
     ("replay-mode", ["sim", "replay", "{w}/store", "--mode", "idm"], ["--mode", "log"]),
     ("replay-agents", ["sim", "replay", "{w}/store", "--agents", "cars"], ["--agents", "sdc"]),
     ("replay-split", ["sim", "replay", "{w}/store", "--split", "training"], ["--split", "val"]),
@@ -267,3 +269,10 @@ def test_info_check_finds_flipped_bytes_and_a_missing_file(tmp_path):
     assert_clean_error(spiced("data", "info", store, "--check"), victim.name, "damaged")
     victim.unlink()
     assert_clean_error(spiced("data", "info", store, "--check"), victim.name, "missing")
+
+
+def test_old_n_still_limits_with_a_note(work):
+    proc = spiced("sim", "replay", work / "store", "--mode", "log", "--n", 2, "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["scenarios"] == 2
+    assert proc.stderr.strip() == "note: --n is now --limit"

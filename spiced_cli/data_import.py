@@ -73,6 +73,6 @@ def _print_summary(summary) -> None:
         print(f"skipped: {problem.message}", file=sys.stderr)
     sources = ", ".join(f"{k}: {v}" for k, v in summary.sources.items())
     skipped = ", ".join(f"{k}: {v}" for k, v in summary.skipped.items()) or "none"
-    print(f"read {plural(summary.files, 'file')}; wrote "
-          f"{plural(summary.scenarios_written, 'scenario')} ({sources}) to {summary.out} in "
-          f"{summary.seconds:.1f} s; skipped {len(summary.problems)} ({skipped})")
+    print(f"wrote {plural(summary.scenarios_written, 'scenario')} ({sources}) to {summary.out}")
+    print(f"  read {plural(summary.files, 'file')} in {summary.seconds:.1f} s; skipped "
+          f"{len(summary.problems)} ({skipped})")

@@ -88,8 +88,9 @@ def replay(
 
     limit = renamed_flag(limit, old_n, "--limit", "--n")
     scenarios = _scenarios(store, split, limit, json_output)
-    with status(f"replaying {plural(len(scenarios), 'scenario')}", quiet=json_output):
-        report = replay_report(scenarios, mode=mode, agents=agents, box_scale=box_scale)
+    with progress_bar("replaying", quiet=json_output, total=len(scenarios)) as on_progress:
+        report = replay_report(scenarios, mode=mode, agents=agents, box_scale=box_scale,
+                               on_progress=on_progress)
     if json_output:
         print_json(eval_shaped(report))
         return

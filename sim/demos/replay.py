@@ -25,12 +25,13 @@ _REPORTED = ("collision", "offroad", "at_fault_collision", "goal_reached", "rout
 
 def replay_report(scenarios: Sequence[Scenario], mode: ReplayMode = "expert-discrete",
                   agents: ReplayAgents | None = None, box_scale: float = 1.0,
-                  batch_scenarios: int = 64) -> dict:
+                  batch_scenarios: int = 64, on_progress=None) -> dict:
     """Replay scenarios on their logs or their inferred expert actions; pooled and per-scenario
     events and displacement (the paper's inferred-expert-action table).
 
     agents: who is evaluated (expert mode: also who the expert drives); default the SDC for the
     expert modes and every agent for log replay. Agents count when present at the start step.
+    `on_progress(done, total)` counts replayed scenarios, after each batch.
     """
     agents = agents or ("all" if mode == "log" else "sdc")
     world = WorldSettings(box_scale=box_scale, max_controlled_per_world=1_000_000)
@@ -53,6 +54,8 @@ def replay_report(scenarios: Sequence[Scenario], mode: ReplayMode = "expert-disc
             values[name].append(v[chosen])
             valid[name].append(ok[chosen])
         per_scenario += _per_scenario(rollout, metrics, chosen)
+        if on_progress is not None:
+            on_progress(min(lo + batch_scenarios, len(scenarios)), len(scenarios))
     pooled_values = {}
     for name in _REPORTED:
         v, ok = np.concatenate(values[name]), np.concatenate(valid[name])

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 import typer
 
 # Typer 0.29 ships its own copy of click; its exceptions are the ones commands raise.
+from typer._click import core as click_core
 from typer._click import exceptions as click_errors
 
 from sim.errors import SpicedError
@@ -62,9 +63,11 @@ def run(argv: Sequence[str] | None = None) -> int:
     """Run the CLI on `argv` (default: sys.argv) and return its exit code. Usage errors, domain
     errors (SpicedError) and file-system errors print one `error:` line and give 1; Ctrl-C
     gives 130. Anything else is a bug and keeps its traceback."""
+    command = typer.main.get_command(app)
+    _blank_help_metavars(command)
     try:
-        result = app(args=list(argv) if argv is not None else None, prog_name="spiced",
-                     standalone_mode=False)
+        result = command.main(args=list(argv) if argv is not None else None,
+                              prog_name="spiced", standalone_mode=False)
     except click_errors.NoArgsIsHelpError as exc:
         exc.show()
         return 0
@@ -78,6 +81,16 @@ def run(argv: Sequence[str] | None = None) -> int:
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     return result if isinstance(result, int) else 0
+
+
+def _blank_help_metavars(command) -> None:
+    """Typer 0.29 prints its own `--help` flag with a `<bool>` type, as if it took a value;
+    blank it (as the commands' own flags do) in every command of the tree."""
+    option = command.get_help_option(click_core.Context(command))
+    if option is not None:
+        option.metavar = ""
+    for sub in getattr(command, "commands", {}).values():
+        _blank_help_metavars(sub)
 
 
 def main() -> None:

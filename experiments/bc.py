@@ -159,17 +159,29 @@ def grid_dict(grid) -> dict:
 
 
 def fit_anchor(demos_dir, out, spec: BCSpec, logger: Logger | None = None,
-               on_epoch: Callable[[dict[str, float]], None] | None = None) -> dict:
-    """Read demonstrations, train the anchor, save its checkpoint; return a summary dict."""
+               on_epoch: Callable[[dict[str, float]], None] | None = None,
+               on_phase: Callable[[str], None] | None = None) -> dict:
+    """Read demonstrations, train the anchor, save its checkpoint; return a summary dict.
+    A tracked run logs the resolved spec, absolute paths, and the checkpoint, spec and summary
+    as artifacts; `on_phase(text)` names the steps before the first epoch."""
+    from pathlib import Path
+
     from experiments.checkpoints import save_checkpoint
+    from experiments.specs import resolved_values
     from sim.core.observe import LAYOUT
     from sim.demos.store import read_demos
 
+    if on_phase:
+        on_phase("reading the demonstrations")
     demos, manifest = read_demos(demos_dir, obs_layout=LAYOUT.describe())
     grid = manifest["action_grid"]
     logger = logger or NoOpLogger()
-    logger.log_params({"bc": spec.model_dump(mode="json"), "demos": str(demos_dir),
+    params = resolved_values(spec) | {"torch_threads": torch.get_num_threads()}
+    logger.log_params({"bc": params, "demos": str(Path(demos_dir).resolve()),
+                       "out": str(Path(out).resolve()),
                        "minutes": manifest.get("minutes_covered")})
+    if on_phase:
+        on_phase(f"first epoch over {len(demos):,} rows")
     result = train_bc(demos, spec, ObsSlices.from_layout(LAYOUT), grid["bins"], logger,
                       on_epoch)
     summary = {
@@ -184,6 +196,9 @@ def fit_anchor(demos_dir, out, spec: BCSpec, logger: Logger | None = None,
                                              "demos_manifest": _plain(manifest)})
     logger.log_metrics({f"final_val_{k}": v for k, v in result.val_metrics.items()},
                        step=result.epochs_run)
+    logger.log_artifact(out)
+    logger.log_json("spec.json", {"spec": params, "demos": str(Path(demos_dir).resolve())})
+    logger.log_json("summary.json", _plain(summary))
     return summary
 
 

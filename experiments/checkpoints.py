@@ -56,15 +56,21 @@ def package_versions() -> dict[str, str]:
 
 def git_revision() -> str:
     """The project's current commit (with `-dirty` when the tree has changes), or 'unknown'."""
+    rev, dirty = git_state()
+    return rev + ("-dirty" if dirty else "")
+
+
+def git_state() -> tuple[str, bool]:
+    """(the project's current commit or 'unknown', whether tracked files differ from it)."""
     root = Path(__file__).resolve().parents[1]
     try:
         rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
                              text=True, timeout=5, check=True).stdout.strip()
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
                                cwd=root, capture_output=True, text=True, timeout=5).stdout
-        return rev + ("-dirty" if dirty.strip() else "")
+        return rev, bool(dirty.strip())
     except (OSError, subprocess.SubprocessError):
-        return "unknown"
+        return "unknown", False
 
 
 def save_checkpoint(path: str | Path, *, kind: str, state_dict: Mapping, spec: Mapping,

@@ -14,7 +14,7 @@ states. Summaries treat scenarios as clusters (`experiments.eval_stats`).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -216,9 +216,11 @@ def check_evaluable(scenarios, mode: EvalMode, rollouts: int) -> None:
 
 def collect_episodes(actor: Actor, scenarios, mode: EvalMode = "human-replay",
                      rollouts: int = 1, seed: int = 0, episode_steps: int | None = None,
-                     anchor: torch.nn.Module | None = None) -> EpisodeRecords:
+                     anchor: torch.nn.Module | None = None,
+                     on_progress: Callable[[int, int], None] | None = None) -> EpisodeRecords:
     """Roll every scenario out `rollouts` times; one record per policy-driven agent episode.
-    Batch b of rollout k runs with seed `seed + 1000 k + first scenario index of b`."""
+    Batch b of rollout k runs with seed `seed + 1000 k + first scenario index of b`.
+    `on_progress(done, total)` follows the scenario rollouts after each batch."""
     check_evaluable(scenarios, mode, rollouts)
     if anchor is not None and not hasattr(actor, "net"):
         raise SpicedError("KL to the anchor needs a policy network, not a fixed baseline")
@@ -231,6 +233,9 @@ def collect_episodes(actor: Actor, scenarios, mode: EvalMode = "human-replay",
             chosen = out.policy & out.rollout.present[0]
             parts.append(batch_records(out.rollout, chosen, out.kl_to_anchor, mode, batch_seed,
                                        k))
+            if on_progress:
+                done = k * len(scenarios) + min(lo + BATCH_SCENARIOS, len(scenarios))
+                on_progress(done, rollouts * len(scenarios))
     return EpisodeRecords.concat(parts)
 
 
@@ -264,13 +269,14 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
                         split: str = "test", rollouts: int = 1, limit: int | None = None,
                         seed: int = 0, deterministic: bool = False,
                         episode_steps: int | None = None, out_dir=None, anchor=None,
-                        threads: int | None = EVAL_THREADS) -> dict:
+                        threads: int | None = EVAL_THREADS,
+                        on_progress: Callable[[int, int], None] | None = None) -> dict:
     """Load a policy and a split of a store, evaluate; the `spiced eval` payload.
 
     `anchor`: a BC checkpoint; adds `kl_to_anchor` (mean KL(anchor || policy) over each policy
     agent's visited states) and needs a PPO policy. `out_dir`: also write episodes.parquet and
     summary.json there (the format of experiments.eval_records), atomically. `threads`: torch CPU
-    threads (`set_torch_threads`).
+    threads (`set_torch_threads`). `on_progress` as in `collect_episodes`.
     """
     from experiments.eval_records import check_out_dir, write_records
     from sim.data.store import ScenarioStore
@@ -290,7 +296,8 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
     scenarios = ScenarioStore(store_path).read_split(split, limit)
     if not scenarios:
         raise SpicedError(f"split {split!r} of {store_path} is empty")
-    records = collect_episodes(actor, scenarios, mode, rollouts, seed, episode_steps, kl_anchor)
+    records = collect_episodes(actor, scenarios, mode, rollouts, seed, episode_steps, kl_anchor,
+                               on_progress)
     result = _result(records, mode, len(scenarios), rollouts, episode_steps, anchor is not None)
     result.update({"split": split, "checkpoint": str(checkpoint), "store": str(store_path),
                    "deterministic": deterministic,

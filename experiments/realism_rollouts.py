@@ -106,12 +106,13 @@ def scene_rollouts(policy: str, actor, scenario: Scenario, n_rollouts: int,
 def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config: str = "2025",
                       out_dir=None, seed: int = 0, limit: int | None = None,
                       deterministic: bool = False, threads: int | None = 1,
-                      scenario_ids=None) -> dict:
+                      scenario_ids=None, on_progress=None) -> dict:
     """Roll `policy` out on the scenes of a WOMD TFRecord or store (the first `limit`), score
     them with the WOSAC metric; -> {'config', 'policy', 'rollouts', 'scenes': [per-scene
     results], 'mean': pooled over scenes, 'seconds': {'rollouts', 'metric'}}. With `out_dir`,
     also writes submission.binproto (the rollouts) and realism.json (this result) there.
-    `scenario_ids` restricts the scenes to those ids (e.g. one split of a store)."""
+    `scenario_ids` restricts the scenes to those ids (e.g. one split of a store);
+    `on_progress(done, total)` is called after each scene."""
     from experiments.eval_records import check_out_dir
     from experiments.evaluate import load_actor, set_torch_threads
     from sim.realism import SceneMaps, aggregate_results, get_config, realism_metrics
@@ -137,6 +138,8 @@ def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config:
         seconds["metric"] += time.perf_counter() - t1
         if out_dir is not None:
             protos.append(scenario_rollouts(scene, **arrays))
+        if on_progress:
+            on_progress(k + 1, len(scenes))
     result = {"config": config, "policy": str(policy), "rollouts": n_rollouts,
               "scenes": [r.to_dict() for r in results], "mean": aggregate_results(results),
               "seconds": seconds}

@@ -79,10 +79,11 @@ def stored_run(run_dir) -> dict | None:
     return stored
 
 
-def resumed_spec(run_dir, overrides: dict, preset: str | None = None) -> tuple[PPOSpec, dict]:
+def resumed_spec(run_dir, overrides: dict, preset: str | None = None,
+                 flags: dict | None = None) -> tuple[PPOSpec, dict]:
     """The spec to resume `run_dir` with: the stored one, with a preset's fields (when one is
-    named) and the given `overrides` on top. Returns (spec, stored run); `run_rl` refuses it
-    if it changes a field other than those that may change."""
+    named) and the given `overrides` on top (`flags` as in `build_spec`). Returns (spec,
+    stored run); `run_rl` refuses it if it changes a field other than those that may change."""
     stored = stored_run(run_dir)
     if stored is None:
         raise SpecError(f"{run_dir} holds no checkpoint to resume")
@@ -92,7 +93,7 @@ def resumed_spec(run_dir, overrides: dict, preset: str | None = None) -> tuple[P
             raise SpecError(f"unknown PPO preset {preset!r}; choose one of "
                             f"{', '.join(PPO_PRESETS)}")
         values |= PPO_PRESETS[preset]
-    return build_spec(PPOSpec, values | overrides), stored
+    return build_spec(PPOSpec, values | overrides, flags), stored
 
 
 def _check_resume(run_dir: Path, spec: PPOSpec, store_path, anchor_path, obs_layout,
@@ -142,36 +143,52 @@ class HistoryWriter:
             f.write(json.dumps(clean) + "\n")
 
 
+RUN_FILES = (LATEST, "spec.json", HISTORY, "summary.json", TRACKING)
+
+
 def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = False,
            logger: Logger | None = None,
-           on_update: Callable[[dict], None] | None = None) -> dict:
+           on_update: Callable[[dict], None] | None = None, overwrite: bool = False,
+           on_phase: Callable[[str], None] | None = None) -> dict:
     """Train PPO (+ KL to the anchor when given) on a store's training split; return a summary.
 
     With `resume` and a checkpoint in `run_dir`, continue it (after the checks above); with
-    `resume` and none, start fresh (the summary says which). A Ctrl-C ends training after the
-    update in progress with a checkpoint; the summary then has `interrupted` true.
+    `resume` and none, start fresh (the summary says which); with `overwrite`, a run already in
+    `run_dir` is replaced by a fresh one (its files go once the store is read). A Ctrl-C ends
+    training after the update in progress with a checkpoint; the summary then has
+    `interrupted` true. `on_phase(text)` names each start-up step (reading the store, building
+    the environments, the first update, which compiles the simulator's kernels).
     """
     from experiments.bc import grid_dict, load_anchor
     from sim.core.observe import LAYOUT
 
     run_dir = Path(run_dir)
-    has_checkpoint = (run_dir / LATEST).exists()
+    phase = on_phase or (lambda text: None)
+    has_checkpoint = (run_dir / LATEST).exists() and not overwrite
     if has_checkpoint and not resume:
         raise SpecError(f"{run_dir} already holds a run (use --resume to continue it)")
     if spec.kl_coef > 0 and anchor_path is None:
         raise SpecError("--kl-coef > 0 needs an anchor checkpoint (--anchor)")
-    anchor = load_anchor(anchor_path) if anchor_path is not None else None
-    env = make_training_env(training_scenarios(store_path, spec.train_scenarios), spec)
+    anchor = None
+    if anchor_path is not None:
+        phase("loading the anchor")
+        anchor = load_anchor(anchor_path)
+    phase("reading the store")
+    scenarios = training_scenarios(store_path, spec.train_scenarios)
+    phase(f"building {spec.num_agents:,} agents' environments from {len(scenarios):,} scenarios")
+    env = make_training_env(scenarios, spec)
     layout, grid = LAYOUT.describe(), grid_dict(env.env.grid)
     resumed_at = (_check_resume(run_dir, spec, store_path, anchor_path, layout, grid)
                   if has_checkpoint else None)
     logger = logger or NoOpLogger()
     if resumed_at is None:
-        logger.log_params({"ppo": spec.model_dump(mode="json"), "store": str(store_path),
-                           "anchor": str(anchor_path)})
+        logger.log_params(run_params(spec, store_path, anchor_path, run_dir))
     else:
         logger.set_tags({"resumed_at_update": str(resumed_at)})
     run_dir.mkdir(parents=True, exist_ok=True)
+    if overwrite:
+        for name in RUN_FILES:
+            (run_dir / name).unlink(missing_ok=True)
     write_json(run_dir / "spec.json", {"spec": spec.model_dump(mode="json"),
                                        "store": _path_text(store_path),
                                        "anchor": _path_text(anchor_path)})
@@ -185,6 +202,7 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
         if on_update:
             on_update(row)
 
+    phase("first update (the simulator's kernels compile on first use)")
     result = train_ppo(env, spec, ObsSlices.from_layout(LAYOUT), env.env.grid.bins,
                        run_dir=run_dir, anchor=anchor, resume=resumed_at is not None,
                        logger=logger, on_update=each_update, obs_layout=layout,
@@ -195,4 +213,16 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
                "resumed_from_update": resumed_at, "interrupted": result.interrupted,
                "final": last}
     write_json(run_dir / "summary.json", summary)
+    for name in (LATEST, "spec.json", "summary.json", HISTORY):
+        if (run_dir / name).exists():
+            logger.log_artifact(run_dir / name)
     return summary
+
+
+def run_params(spec: PPOSpec, store_path, anchor_path, run_dir) -> dict:
+    """What a tracked run logs as parameters: the resolved spec (the device and thread count
+    it runs with) and the absolute paths of its inputs and output."""
+    from experiments.specs import resolved_values
+
+    return {"ppo": resolved_values(spec), "store": _path_text(store_path),
+            "anchor": _path_text(anchor_path) or "none", "out": _path_text(run_dir)}

@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Literal, TypeVar
 
@@ -146,22 +147,28 @@ PPO_PRESETS: dict[str, dict] = {
 }
 
 
-def ppo_preset(name: str, **overrides) -> PPOSpec:
-    """A PPO spec from a named preset with field overrides (validated)."""
+def ppo_preset(name: str, flags: Mapping[str, str] | None = None, **overrides) -> PPOSpec:
+    """A PPO spec from a named preset with field overrides (validated; `flags` as in
+    `build_spec`)."""
     if name not in PPO_PRESETS:
         raise SpecError(f"unknown PPO preset {name!r}; choose one of {', '.join(PPO_PRESETS)}")
-    return build_spec(PPOSpec, {**PPO_PRESETS[name], **overrides})
+    return build_spec(PPOSpec, {**PPO_PRESETS[name], **overrides}, flags)
 
 
 SpecT = TypeVar("SpecT", bound=FrozenSpec)
 
 
-def build_spec(cls: type[SpecT], values: dict) -> SpecT:
-    """Validate a dict into a spec; pydantic errors become one clear line."""
+def build_spec(cls: type[SpecT], values: dict, flags: Mapping[str, str] | None = None) -> SpecT:
+    """Validate a dict into a spec; pydantic errors become one clear line. `flags` maps fields
+    to the command-line flags that set them, so a rejected value is named by its flag
+    (`--lr 0: Input should be greater than 0`) rather than by the spec's field."""
     try:
         return cls(**values)
     except ValidationError as exc:
         first = exc.errors()[0]
+        field = str(first["loc"][0]) if first["loc"] else ""
+        if flags and field in flags:
+            raise SpecError(f"{flags[field]} {values.get(field)}: {first['msg']}") from exc
         where = ".".join(str(p) for p in first["loc"]) or cls.__name__
         raise SpecError(f"{cls.__name__}: {where}: {first['msg']}") from exc
 
@@ -198,6 +205,19 @@ def spec_hash(spec: FrozenSpec) -> str:
     """Stable 16-hex digest of a spec's resolved fields (key order does not matter)."""
     payload = json.dumps(spec.model_dump(mode="json"), sort_keys=True)
     return hashlib.sha256(f"{type(spec).__name__}:{payload}".encode()).hexdigest()[:16]
+
+
+def resolved_values(spec: FrozenSpec) -> dict:
+    """The spec's fields as a run used them: the device it ran on ('auto' resolved) and, for
+    specs with `torch_threads`, the thread count (None resolved to torch's current setting)."""
+    import torch
+
+    values = spec.model_dump(mode="json")
+    if "device" in values:
+        values["device"] = resolve_device(values["device"])
+    if "torch_threads" in values and values["torch_threads"] is None:
+        values["torch_threads"] = torch.get_num_threads()
+    return values
 
 
 def resolve_device(device: Device) -> str:

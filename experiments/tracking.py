@@ -3,13 +3,22 @@
 Trainers take a `Logger` and never import mlflow; this is the only module that does. MLflow runs
 on a SQLite backend with an absolute URI (the file store is gone in MLflow 3); artifacts go to a
 folder beside the database.
+
+Opening fails fast and in one line: an HTTP server is first reached with a short socket timeout
+(MLflow itself would retry for minutes), a SQLite database's folder is probed for writing
+(SQLAlchemy would retry), and the first requests run with few retries and a short timeout.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
-from collections.abc import Mapping
+import shlex
+import socket
+import sys
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -31,6 +40,8 @@ class Logger(Protocol):
 
     def log_artifact(self, path: str | Path) -> None: ...
 
+    def log_json(self, name: str, payload: Any) -> None: ...
+
     def set_tags(self, tags: Mapping[str, str]) -> None: ...
 
     def close(self, status: str = "FINISHED") -> None: ...
@@ -46,6 +57,9 @@ class NoOpLogger:
         pass
 
     def log_artifact(self, path: str | Path) -> None:
+        pass
+
+    def log_json(self, name: str, payload: Any) -> None:
         pass
 
     def set_tags(self, tags: Mapping[str, str]) -> None:
@@ -66,10 +80,8 @@ def _import_mlflow():
 
 
 def sqlite_uri(db_path: str | Path) -> str:
-    """`sqlite:////abs/path.db` for a database file (created with its folder if absent)."""
-    db = Path(db_path).expanduser().resolve()
-    db.parent.mkdir(parents=True, exist_ok=True)
-    return f"sqlite:///{db}"
+    """`sqlite:////abs/path.db` for a database file (its folder is made when the run opens)."""
+    return f"sqlite:///{Path(db_path).expanduser().resolve()}"
 
 
 def resolve_tracking_uri(uri: str | None) -> str:
@@ -79,6 +91,81 @@ def resolve_tracking_uri(uri: str | None) -> str:
     if "://" in uri:
         return uri
     return sqlite_uri(uri)
+
+
+CONNECT_TIMEOUT_S = 3.0
+# MLflow's own defaults (7 retries with backoff, 120 s per request) make an unreachable or
+# silent server look like a hang; opening a run uses these unless the user set them.
+OPENING_HTTP_ENV = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1", "MLFLOW_HTTP_REQUEST_TIMEOUT": "10",
+                    "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1"}
+
+
+def check_reachable(uri: str) -> None:
+    """Refuse, in one line and within seconds, a tracking URI that cannot work: an HTTP(S)
+    server that does not accept a connection, or a SQLite database whose folder cannot be
+    made or written. Makes the database's folder when absent."""
+    from urllib.parse import urlparse
+
+    parsed = urlparse(uri)
+    if parsed.scheme in ("http", "https"):
+        try:
+            port = parsed.port or (443 if parsed.scheme == "https" else 80)
+            with socket.create_connection((parsed.hostname or "", port),
+                                          timeout=CONNECT_TIMEOUT_S):
+                pass
+        except (OSError, ValueError) as exc:
+            reason = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+            raise TrackingError(f"--tracking-uri {uri}: cannot reach the MLflow server "
+                                f"({reason})") from exc
+    elif parsed.scheme == "sqlite" and uri.startswith("sqlite:///"):
+        _check_database_folder(Path(uri.removeprefix("sqlite:///")))
+
+
+def _check_database_folder(db: Path) -> None:
+    if db.is_dir():
+        raise TrackingError(f"--tracking-uri {db} is a directory, not a SQLite file")
+    folder = db.parent
+    while not folder.exists():
+        folder = folder.parent
+    if not folder.is_dir():
+        raise TrackingError(f"--tracking-uri {db}: {folder} is not a directory")
+    try:
+        db.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=db.parent, prefix=".spiced-write-probe-"):
+            pass
+    except OSError as exc:
+        raise TrackingError(f"--tracking-uri {db}: cannot write in {db.parent} "
+                            f"({exc.strerror or exc})") from exc
+
+
+@contextlib.contextmanager
+def opening_timeouts() -> Iterator[None]:
+    """Few retries and a short timeout for MLflow's HTTP requests within (see OPENING_HTTP_ENV);
+    a value the user set in the environment is kept."""
+    added = {k: v for k, v in OPENING_HTTP_ENV.items() if k not in os.environ}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for key in added:
+            os.environ.pop(key, None)
+
+
+def open_client(uri: str):
+    """An MlflowClient for a resolved URI, after `check_reachable`."""
+    check_reachable(uri)
+    return _import_mlflow().MlflowClient(tracking_uri=uri)
+
+
+def run_tags(argv: Sequence[str] | None = None) -> dict[str, str]:
+    """Tags every tracked command sets: the code's git revision, whether its tracked files had
+    changes (`git_dirty` true/false) and the command line (`spiced ...`)."""
+    from experiments.checkpoints import git_state
+
+    rev, dirty = git_state()
+    args = list(sys.argv[1:] if argv is None else argv)
+    return {"git_revision": rev, "git_dirty": str(dirty).lower(),
+            "command": shlex.join(["spiced", *args])}
 
 
 def flatten_params(params: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
@@ -129,6 +216,15 @@ class RunLogger:
         else:
             self._client.log_artifact(self.run_id, os.fspath(path))
 
+    def log_json(self, name: str, payload: Any) -> None:
+        """`payload` as the JSON artifact `name` (e.g. "summary.json")."""
+        import json
+
+        with tempfile.TemporaryDirectory(prefix="spiced-artifact-") as folder:
+            path = Path(folder) / name
+            path.write_text(json.dumps(payload, indent=2, default=str))
+            self._client.log_artifact(self.run_id, os.fspath(path))
+
     def set_tags(self, tags: Mapping[str, str]) -> None:
         for key, value in tags.items():
             self._client.set_tag(self.run_id, key, str(value))
@@ -146,18 +242,22 @@ class MLflowLogger(RunLogger):
 
     def __init__(self, tracking_uri: str | None, experiment: str, run_name: str | None = None,
                  tags: Mapping[str, str] | None = None, run_id: str | None = None):
-        mlflow = _import_mlflow()
         uri = resolve_tracking_uri(tracking_uri)
+        client = open_client(uri)
         try:
-            client = mlflow.MlflowClient(tracking_uri=uri)
-            if run_id is not None:
-                client.update_run(run_id, status="RUNNING")
-            else:
-                experiment_id = _experiment_id(client, experiment, uri)
-                run_id = client.create_run(experiment_id, run_name=run_name,
-                                           tags=dict(tags or {})).info.run_id
+            with opening_timeouts():
+                if run_id is not None:
+                    client.update_run(run_id, status="RUNNING")
+                    for key, value in (tags or {}).items():
+                        client.set_tag(run_id, key, str(value))
+                else:
+                    experiment_id = _experiment_id(client, experiment, uri)
+                    run_id = client.create_run(experiment_id, run_name=run_name,
+                                               tags={k: str(v) for k, v in
+                                                     (tags or {}).items()}).info.run_id
         except Exception as exc:  # mlflow raises many types; the user needs the URI and reason
-            raise TrackingError(f"cannot open MLflow tracking at {uri}: {exc}") from exc
+            raise TrackingError(f"cannot open MLflow tracking at {uri}: "
+                                f"{_short(exc)}") from exc
         super().__init__(client, run_id, uri)
 
 
@@ -174,19 +274,19 @@ class SweepTracker:
     """
 
     def __init__(self, tracking_uri: str | None, sweep_dir: Path, tags: Mapping[str, str]):
-        mlflow = _import_mlflow()
         self.uri = resolve_tracking_uri(tracking_uri)
         self.sweep_dir = str(Path(sweep_dir).resolve())
+        self._client = open_client(self.uri)
         try:
-            self._client = mlflow.MlflowClient(tracking_uri=self.uri)
-            self._experiment = _experiment_id(self._client, SWEEP_EXPERIMENT, self.uri)
-            self.parent_id = self._open_parent(Path(sweep_dir).name, tags)
-            self._client.update_run(self.parent_id, status="RUNNING")
+            with opening_timeouts():
+                self._experiment = _experiment_id(self._client, SWEEP_EXPERIMENT, self.uri)
+                self.parent_id = self._open_parent(Path(sweep_dir).name, tags)
+                self._client.update_run(self.parent_id, status="RUNNING")
         except TrackingError:
             raise
         except Exception as exc:  # mlflow raises many types; the user needs the URI and reason
             raise TrackingError(f"cannot open MLflow tracking at {self.uri}: "
-                                f"{' '.join(str(exc).split())[:300]}") from exc
+                                f"{_short(exc)}") from exc
 
     def _open_parent(self, name: str, tags: Mapping[str, str]) -> str:
         found = self._client.search_runs(
@@ -242,6 +342,11 @@ class SweepTracker:
 
     def close(self, status: str = "FINISHED") -> None:
         self._client.set_terminated(self.parent_id, status=status)
+
+
+def _short(exc: Exception) -> str:
+    """An exception's message on one line, cut to 300 characters (MLflow's are pages long)."""
+    return " ".join(str(exc).split())[:300] or type(exc).__name__
 
 
 def _experiment_id(client, name: str, uri: str) -> str:

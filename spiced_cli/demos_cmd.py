@@ -7,7 +7,17 @@ from typing import Annotated
 
 import typer
 
-from spiced_cli.options import JsonFlag, Overwrite, StorePath, print_json
+from spiced_cli.options import (
+    DemoAgents,
+    JsonFlag,
+    Overwrite,
+    SplitName,
+    StorePath,
+    check_output,
+    plural,
+    print_json,
+    renamed_flag,
+)
 
 demos_app = typer.Typer(help="Human demonstrations: extract SDC trajectories for BC.",
                         no_args_is_help=True)
@@ -19,28 +29,43 @@ def extract(
     out: Annotated[Path, typer.Argument(help="Output demonstration set (directory).")],
     minutes: Annotated[float | None, typer.Option(
         "--minutes", help="Budget in minutes of human driving (10, 30, 180, 1800 ...).")] = None,
-    scenarios: Annotated[int | None, typer.Option(
-        "--scenarios", help="Budget as a number of scenarios instead of minutes.")] = None,
-    split: Annotated[str, typer.Option("--split", help="train, val or test.")] = "train",
-    agents: Annotated[str, typer.Option(
-        "--agents", help="sdc (one trajectory per scene) or vehicles (every fully valid "
-        "moving vehicle).")] = "sdc",
+    limit: Annotated[int | None, typer.Option(
+        "--limit", min=1, help="Budget as a number of scenarios instead of minutes: the first "
+                               "N with a demonstrator, in the nested budget order (so a "
+                               "smaller set is inside a larger one).")] = None,
+    scenarios: Annotated[int | None, typer.Option("--scenarios", min=1, hidden=True)] = None,
+    split: Annotated[SplitName, typer.Option("--split", help="Split of the store to use.")]
+    = "train",
+    agents: Annotated[DemoAgents, typer.Option(
+        "--agents", help="sdc: one trajectory per scene; vehicles: every fully valid "
+                         "moving vehicle.")] = "sdc",
     overwrite: Overwrite = False,
     json_output: JsonFlag = False,
 ) -> None:
     """Infer actions by inverse dynamics and record teleported observations (Parquet)."""
     from sim.demos.extract import extract_from_store
-    from sim.demos.store import DemosError
+    from sim.errors import SpicedError
+    from spiced_cli.options import require_exists
+    from spiced_cli.progress import progress_bar
 
-    if agents not in ("sdc", "vehicles"):
-        raise DemosError(f"--agents must be sdc or vehicles, got {agents!r}")
-    manifest = extract_from_store(store, out, minutes=minutes, n_scenarios=scenarios,
-                                  split=split, agents=agents, overwrite=overwrite)
+    limit = renamed_flag(limit, scenarios, "--limit", "--scenarios")
+    if minutes is not None and not minutes > 0:
+        raise SpicedError(f"--minutes: a budget must be a positive number of minutes, got "
+                          f"{minutes}")
+    if (minutes is None) == (limit is None):
+        raise SpicedError("give exactly one budget: --minutes M or --limit N")
+    require_exists(store, "store")
+    check_output(out, overwrite=overwrite, flag="OUT", inputs=[store])
+    with progress_bar("extracting scenarios", json_output) as update:
+        manifest = extract_from_store(store, out, minutes=minutes, n_scenarios=limit,
+                                      split=split, agents=agents, overwrite=overwrite,
+                                      on_progress=update)
     summary = {k: manifest[k] for k in ("rows", "scenarios_used", "budget", "budget_met",
                                         "minutes_covered", "skipped_without_demonstrator")}
     if json_output:
         print_json(summary)
         return
     note = "" if manifest["budget_met"] else " (the split has fewer scenarios than the budget)"
-    print(f"wrote {out}: {manifest['rows']} rows from {manifest['scenarios_used']} scenarios, "
+    print(f"wrote {out}: {plural(manifest['rows'], 'row')} from "
+          f"{plural(manifest['scenarios_used'], 'scenario')}, "
           f"{manifest['minutes_covered']:.1f} min of driving{note}")

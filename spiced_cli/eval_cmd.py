@@ -11,8 +11,12 @@ from typing import Annotated, Literal
 import typer
 
 from spiced_cli.options import (
+    LIMIT_HELP,
     InferenceThreads,
     JsonFlag,
+    Overwrite,
+    SplitName,
+    check_output,
     group_with_default,
     print_json,
     require_exists,
@@ -24,21 +28,33 @@ eval_app = typer.Typer(cls=group_with_default("policy"), no_args_is_help=True,
 EvalModeName = Literal["self-play", "human-replay", "idm"]
 
 
+MODE_HELP = ("Who drives. self-play: the policy drives every controllable agent. human-replay: "
+             "the policy drives the SDC, every other agent replays its log. idm: the policy "
+             "drives the SDC, every other agent follows its own logged path with IDM speed "
+             "control (desired speed: its fastest logged speed; it brakes for the nearest "
+             "agent ahead on its path, the SDC included).")
+TrackingUri = Annotated[str | None, typer.Option(
+    "--tracking-uri", help="MLflow tracking URI (http://host:port) or SQLite file: log the "
+                           "evaluation as a run; default: no tracking.")]
+
+
 @eval_app.command("policy")
 def eval_policy(
     checkpoint: Annotated[str, typer.Argument(
         help="BC or PPO checkpoint, or 'random' for the uniform-random baseline.")],
     store: Annotated[Path, typer.Argument(help="Scenario store.")],
-    mode: Annotated[EvalModeName, typer.Option("--mode", help="Who the policy drives.")]
-    = "human-replay",
-    split: Annotated[str, typer.Option("--split", help="train, val or test.")] = "test",
-    rollouts: Annotated[int, typer.Option("--rollouts", help="Rollouts per scenario (>= 1).")]
-    = 1,
-    limit: Annotated[int | None, typer.Option("--limit", min=1,
-                                              help="First N scenarios of the split.")] = None,
+    mode: Annotated[EvalModeName, typer.Option("--mode", help=MODE_HELP)] = "human-replay",
+    split: Annotated[SplitName, typer.Option("--split", help="Split of the store to use.")]
+    = "test",
+    rollouts: Annotated[int, typer.Option("--rollouts", min=1,
+                                          help="Rollouts per scenario.")] = 1,
+    limit: Annotated[int | None, typer.Option("--limit", min=1, help=LIMIT_HELP)] = None,
     deterministic: Annotated[bool, typer.Option(
-        "--deterministic", help="Take the most likely bins instead of sampling.")] = False,
-    seed: Annotated[int, typer.Option("--seed")] = 0,
+        "--deterministic", metavar="", help="Take the most likely bins instead of sampling.")]
+    = False,
+    seed: Annotated[int, typer.Option(
+        "--seed", help="Seed of the rollouts (rollout k of a batch starting at scenario i "
+                       "uses seed + 1000 k + i).")] = 0,
     episode_steps: Annotated[int | None, typer.Option(
         "--episode-steps", min=1,
         help="Steps per episode (default: to the end of the logs, 90 for WOMD); e.g. the "
@@ -51,25 +67,68 @@ def eval_policy(
         "--out", help="Directory to write episodes.parquet (one row per scenario, rollout "
                       "and policy agent) and summary.json into.")] = None,
     threads: InferenceThreads = 1,
+    tracking_uri: TrackingUri = None,
+    overwrite: Overwrite = False,
     json_output: JsonFlag = False,
 ) -> None:
     """Roll a policy out closed-loop and report score, collisions, off-road, progress, ADE,
     collision severity (and the KL to an anchor), clustered by scenario."""
     from experiments.evaluate import evaluate_checkpoint
+    from spiced_cli.progress import open_logger, progress_bar
 
+    inputs = [store] + ([anchor] if anchor is not None else [])
     if checkpoint != "random":
-        require_exists(Path(checkpoint), "checkpoint")
+        inputs.append(require_exists(Path(checkpoint), "checkpoint"))
     require_exists(store, "store")
     if anchor is not None:
         require_exists(anchor, "anchor")
-    result = evaluate_checkpoint(checkpoint, store, mode=mode, split=split, rollouts=rollouts,
-                                 limit=limit, seed=seed, deterministic=deterministic,
-                                 episode_steps=episode_steps, out_dir=out, anchor=anchor,
-                                 threads=threads)
+    if out is not None:
+        check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
+    params = {"checkpoint": _absolute(checkpoint), "store": _absolute(store),
+              "anchor": _absolute(anchor), "out": _absolute(out), "mode": mode, "split": split,
+              "rollouts": rollouts, "limit": limit, "seed": seed, "deterministic": deterministic,
+              "episode_steps": episode_steps, "threads": threads, "device": "cpu"}
+    run_name = f"{Path(checkpoint).stem}-{mode}"
+    with open_logger(tracking_uri, "eval", run_name=run_name) as logger, \
+            progress_bar("rolling out scenarios", json_output) as update:
+        logger.log_params(params)
+        result = evaluate_checkpoint(checkpoint, store, mode=mode, split=split,
+                                     rollouts=rollouts, limit=limit, seed=seed,
+                                     deterministic=deterministic, episode_steps=episode_steps,
+                                     out_dir=out, anchor=anchor, threads=threads,
+                                     on_progress=update)
+        _log_result(logger, result, out)
     if json_output:
         print_json(result)
         return
     _print_metrics(result)
+
+
+def _absolute(path) -> str:
+    """A path as tracking logs it (absolute); 'none' / 'random' kept as words."""
+    if path is None:
+        return "none"
+    return str(path) if str(path) == "random" else str(Path(path).resolve())
+
+
+def _log_result(logger, result: dict, out: Path | None) -> None:
+    """An evaluation's metrics (mean and s.e. of each), severity, and its records and summary
+    as artifacts (the summary alone without --out)."""
+    from experiments.eval_records import EPISODES_FILE, SUMMARY_FILE
+
+    metrics = {}
+    for name, m in result["metrics"].items():
+        metrics[name] = m["mean"]
+        metrics[f"{name}_se"] = m["se"]
+    for name, value in result["severity"].items():
+        if isinstance(value, int | float):
+            metrics[f"severity_{name}"] = value
+    logger.log_metrics(metrics, step=0)
+    if out is None:
+        logger.log_json(SUMMARY_FILE, result)
+        return
+    for name in (EPISODES_FILE, SUMMARY_FILE):
+        logger.log_artifact(out / name)
 
 
 def _fmt(v: float | None, digits: int = 4) -> str:
@@ -113,19 +172,21 @@ def eval_realism(
                          "bins), or the 'log' or 'constant-velocity' baseline (WOSAC "
                          "protocol).")] = None,
     rollouts: Annotated[int, typer.Option(
-        "--rollouts", help="Rollouts per scene (the challenge: 32; with --submission, the "
-                           "number it must hold).")] = 32,
+        "--rollouts", min=1, help="Rollouts per scene (the challenge: 32; with --submission, "
+                                  "the number it must hold).")] = 32,
     config: Annotated[ConfigName, typer.Option("--config", help="Challenge config.")] = "2025",
     out: Annotated[Path | None, typer.Option(
         "--out", help="With --policy: directory for submission.binproto and realism.json.")]
     = None,
     limit: Annotated[int | None, typer.Option(
         "--limit", min=1, help="With --policy: only the first N scenes.")] = None,
-    seed: Annotated[int, typer.Option("--seed")] = 0,
+    seed: Annotated[int, typer.Option(
+        "--seed", help="With --policy: seed of the rollouts (scene k uses seed + k).")] = 0,
     deterministic: Annotated[bool, typer.Option(
-        "--deterministic", help="Most likely bins instead of sampling (all rollouts equal).")]
-    = False,
+        "--deterministic", metavar="",
+        help="Most likely bins instead of sampling (all rollouts equal).")] = False,
     threads: InferenceThreads = 1,
+    overwrite: Overwrite = False,
     json_output: JsonFlag = False,
 ) -> None:
     """WOSAC sim-agents realism of a submission, or of a policy's own rollouts (written as a
@@ -136,17 +197,23 @@ def eval_realism(
     if (submission is None) == (policy is None):
         raise SpicedError("give exactly one of --submission FILE and --policy CKPT|log|"
                           "constant-velocity")
-    if rollouts < 1:
-        raise SpicedError(f"--rollouts must be >= 1, got {rollouts}")
+    if out is not None and policy is None:
+        raise SpicedError("--out is for --policy (a --submission is scored, not written)")
     if submission is not None:
         payload = _score_submission(scenarios, submission, config, rollouts)
     else:
         from experiments.realism_rollouts import BASELINES, realism_of_policy
+        from spiced_cli.progress import progress_bar
 
+        inputs = [scenarios]
         if policy not in (*BASELINES, "random"):
-            require_exists(Path(policy), "checkpoint")
-        payload = realism_of_policy(policy, scenarios, rollouts, config, out_dir=out, seed=seed,
-                                    limit=limit, deterministic=deterministic, threads=threads)
+            inputs.append(require_exists(Path(policy), "checkpoint"))
+        if out is not None:
+            check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
+        with progress_bar("scoring scenes", json_output) as update:
+            payload = realism_of_policy(policy, scenarios, rollouts, config, out_dir=out,
+                                        seed=seed, limit=limit, deterministic=deterministic,
+                                        threads=threads, on_progress=update)
     if json_output:
         print_json(payload)
         return

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import time
 from collections.abc import Callable, Iterator
 
 
@@ -70,26 +71,87 @@ def status(message: str, quiet: bool = False) -> Iterator[None]:
         yield
 
 
-def epoch_printer() -> Callable[[dict], None]:
-    """A compact per-epoch line (the BC trainer's progress)."""
+class Stage:
+    """A spinner with elapsed time whose text names the current step of a start-up (reading a
+    store, building environments, compiling kernels); `done()` removes it before the first
+    progress line is printed. Silent when quiet or stderr is no terminal."""
+
+    def __init__(self, message: str, quiet: bool = False):
+        self._spinner = self._task = None
+        self.quiet = quiet
+        if quiet or not sys.stderr.isatty():
+            return
+        from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+        self._spinner = Progress(SpinnerColumn(), TextColumn("{task.description}"),
+                                 TimeElapsedColumn(), console=_stderr_console(), transient=True)
+        self._spinner.start()
+        self._task = self._spinner.add_task(message, total=None)
+
+    def set(self, message: str) -> None:
+        if self._spinner is not None:
+            self._spinner.update(self._task, description=message)
+
+    def note(self, text: str) -> None:
+        """A line on stderr above the spinner (printed even when quiet, like a warning)."""
+        if self._spinner is not None:
+            self._spinner.console.print(text, highlight=False, soft_wrap=True)
+        else:
+            print(text, file=sys.stderr)
+
+    def done(self) -> None:
+        if self._spinner is not None:
+            self._spinner.stop()
+            self._spinner = None
+
+
+@contextlib.contextmanager
+def stage(message: str, quiet: bool = False) -> Iterator[Stage]:
+    """A `Stage` spinner, removed at the end of the block at the latest."""
+    current = Stage(message, quiet)
+    try:
+        yield current
+    finally:
+        current.done()
+
+
+def clock(seconds: float | None) -> str:
+    """'0:05:01', '2d 03:45' past a day; '-' when unknown."""
+    if seconds is None or seconds != seconds or seconds < 0 or seconds == float("inf"):
+        return "-"
+    whole = int(seconds)
+    days, rest = divmod(whole, 86400)
+    hours, rest = divmod(rest, 3600)
+    minutes, secs = divmod(rest, 60)
+    if days:
+        return f"{days}d {hours:02d}:{minutes:02d}"
+    return f"{hours}:{minutes:02d}:{secs:02d}"
+
+
+def epoch_printer(max_epochs: int | None = None) -> Callable[[dict], None]:
+    """A compact per-epoch line with the elapsed time (the BC trainer's progress)."""
+    start = time.monotonic()
+    of = f"/{max_epochs}" if max_epochs else ""
     return line_printer(lambda row: (
-        f"epoch {row['epoch']:4d}  train NLL {row['train_nll']:.4f}  "
+        f"epoch {row['epoch']:4d}{of}  train NLL {row['train_nll']:.4f}  "
         f"val NLL {row['val_nll']:.4f}  top-1 {row['val_top1']:.3f}  "
-        f"within-5 {row['val_within5']:.3f}"))
+        f"within-5 {row['val_within5']:.3f}  {clock(time.monotonic() - start)}"))
 
 
 @contextlib.contextmanager
 def open_logger(tracking_uri: str | None, experiment: str, run_name: str | None = None,
                 run_id: str | None = None) -> Iterator:
-    """An MLflow logger when a tracking URI is given, else a no-op. The run is closed FAILED
-    on an error, KILLED on Ctrl-C, FINISHED otherwise (unless the body closed it already);
-    `run_id` continues an existing run (a resumed training)."""
-    from experiments.tracking import MLflowLogger, NoOpLogger
+    """An MLflow logger when a tracking URI is given, else a no-op. The run carries the tags of
+    `experiments.tracking.run_tags` (git revision, dirty tree, command line). It is closed
+    FAILED on an error, KILLED on Ctrl-C, FINISHED otherwise (unless the body closed it
+    already); `run_id` continues an existing run (a resumed training)."""
+    from experiments.tracking import MLflowLogger, NoOpLogger, run_tags
 
     if tracking_uri is None:
         yield NoOpLogger()
         return
-    logger = MLflowLogger(tracking_uri, experiment=experiment, run_name=run_name, run_id=run_id)
+    logger = MLflowLogger(tracking_uri, experiment=experiment, run_name=run_name,
+                          tags=run_tags(), run_id=run_id)
     try:
         yield logger
     except KeyboardInterrupt:
@@ -101,26 +163,63 @@ def open_logger(tracking_uri: str | None, experiment: str, run_name: str | None 
     logger.close()
 
 
-def update_printer(total_steps: int) -> Callable[[dict], None]:
-    """A per-update line with the training signals (PPO's progress)."""
+def compact(count: float) -> str:
+    """999 -> '999', 12,345 -> '12.3k', 2,000,000 -> '2.00M', 2e10 -> '20.0B'."""
+    for limit, suffix in ((1e9, "B"), (1e6, "M"), (1e3, "k")):
+        if abs(count) >= limit:
+            value = count / limit
+            return f"{value:.3g}{suffix}" if value < 1000 else f"{value:.0f}{suffix}"
+    return f"{count:.0f}"
 
-    def line(row: dict) -> str:
-        done = 100.0 * min(row["global_step"], total_steps) / total_steps
-        parts = [f"{done:5.1f}%", f"step {row['global_step']:>10,} of {total_steps:,}",
-                 f"{row['steps_per_s']:7.0f} steps/s"]
-        # Outcome rates over the recent updates' episodes (one update's swing with the phase
-        # of the synchronous episodes).
-        for key, label in (("score_recent", "score"), ("goal_rate_recent", "goal"),
-                           ("collision_rate_recent", "coll"), ("offroad_rate_recent", "offroad"),
-                           ("kl_to_anchor", "KL"), ("entropy", "H"),
-                           ("value_loss", "vloss"), ("clip_fraction", "clip")):
-            if key in row:
-                parts.append(f"{label} {row[key]:.3f}")
-        phases = {"env": row.get("env_s", 0.0), "fwd": row.get("rollout_forward_s", 0.0),
-                  "upd": row.get("update_s", 0.0)}
-        total = sum(phases.values()) + row.get("rollout_other_s", 0.0)
-        if total > 0:
-            parts.append("time " + " ".join(f"{k} {v / total:.0%}" for k, v in phases.items()))
-        return "  ".join(parts)
 
-    return line_printer(line)
+UPDATE_SIGNALS = (("score_recent", "score"), ("goal_rate_recent", "goal"),
+                  ("collision_rate_recent", "coll"), ("kl_to_anchor", "KL"), ("entropy", "H"))
+
+
+def update_line(row: dict, total_steps: int, elapsed_s: float, eta_s: float | None) -> str:
+    """One update in at most 100 columns: share done, steps, steps/s, elapsed time, ETA, and
+    the recent updates' score, goal and collision rates, the KL to the anchor and the entropy
+    (history.jsonl and MLflow hold the rest)."""
+    step = row["global_step"]
+    done = 100.0 * min(step, total_steps) / total_steps
+    parts = [f"{done:5.1f}%", f"{compact(step)}/{compact(total_steps)}",
+             f"{compact(row['steps_per_s'])}/s", clock(elapsed_s), f"ETA {clock(eta_s)}"]
+    # Outcome rates over the recent updates' episodes (one update's swing with the phase of
+    # the synchronous episodes); '-' before the first episodes end and without an anchor.
+    for key, label in UPDATE_SIGNALS:
+        parts.append(f"{label} {_signal(row.get(key))}")
+    return " ".join(parts)
+
+
+def _signal(value: float | None) -> str:
+    """At most 5 characters for a non-negative signal below 100,000 (rates, KL, entropy)."""
+    if value is None:
+        return "-"
+    size = abs(value)
+    return f"{value:.0f}" if size >= 100 else f"{value:.1f}" if size >= 10 else f"{value:.3f}"
+
+
+def update_printer(total_steps: int,
+                   on_first: Callable[[], None] | None = None) -> Callable[[dict], None]:
+    """A per-update line (PPO's progress) with elapsed time since the printer was made and an
+    ETA from the steps per second since the first update (which compiles kernels and would
+    skew it); `on_first` runs before the first line (e.g. to remove a start-up spinner)."""
+    console = _stderr_console()
+    start = time.monotonic()
+    first: list[tuple[float, int]] = []
+
+    def show(row: dict) -> None:
+        now, step = time.monotonic(), row["global_step"]
+        if not first:
+            if on_first:
+                on_first()
+            first.append((now, step))
+            rate = row.get("steps_per_s") or 0.0
+        else:
+            t0, s0 = first[0]
+            rate = (step - s0) / (now - t0) if now > t0 and step > s0 else 0.0
+        eta = max(0, total_steps - step) / rate if rate > 0 else None
+        console.print(update_line(row, total_steps, now - start, eta), highlight=False,
+                      soft_wrap=True)
+
+    return show

@@ -3,43 +3,68 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import typer
 
-from spiced_cli.options import JsonFlag, Seed, print_json
+from spiced_cli.options import (
+    CoPlayers,
+    DeviceName,
+    JsonFlag,
+    Overwrite,
+    PresetName,
+    check_output,
+    print_json,
+    renamed_flag,
+)
 
 train_app = typer.Typer(help="Training: the BC anchor and self-play PPO.", no_args_is_help=True)
 
-DeviceOption = Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")]
 TrackingUri = Annotated[str | None, typer.Option(
-    "--tracking-uri", help="MLflow tracking URI or SQLite file; default: no tracking.")]
+    "--tracking-uri", help="MLflow tracking URI (http://host:port) or SQLite file; default: no "
+                           "tracking.")]
+EventChoice = Literal["continue", "stop", "remove"]
+
+# Spec fields -> the flags that set them, so a rejected value is named by its flag.
+BC_FLAGS = {"max_epochs": "--max-epochs", "patience": "--patience", "seed": "--seed",
+            "batch_size": "--batch-size", "learning_rate": "--lr", "device": "--device"}
+RL_FLAGS = {"kl_coef": "--kl-coef", "kl_sample_fraction": "--kl-sample", "seed": "--seed",
+            "device": "--device", "co_players": "--co-players", "train_scenarios": "--limit",
+            "total_steps": "--steps", "num_agents": "--agents", "torch_threads": "--threads",
+            "episode_steps": "--episode-steps", "episode_phases": "--episode-phases",
+            "collision_behaviour": "--collision", "offroad_behaviour": "--offroad",
+            "checkpoint_every": "--checkpoint-every"}
 
 
 @train_app.command("bc")
 def train_bc(
     demos: Annotated[Path, typer.Argument(help="Demonstration set (spiced demos extract).")],
     out: Annotated[Path, typer.Option("--out", help="Checkpoint file to write.")],
-    max_epochs: Annotated[int, typer.Option("--max-epochs", min=1)] = 200,
-    patience: Annotated[int, typer.Option("--patience", min=1)] = 10,
-    batch_size: Annotated[int, typer.Option("--batch-size", min=1)] = 2048,
-    learning_rate: Annotated[float, typer.Option("--lr", min=0.0)] = 1e-4,
-    seed: Seed = 0,
-    device: DeviceOption = "auto",
+    max_epochs: Annotated[int, typer.Option(
+        "--max-epochs", min=1, help="Upper bound on passes over the training part.")] = 200,
+    patience: Annotated[int, typer.Option(
+        "--patience", min=1, help="Stop after this many epochs without a better validation "
+                                  "NLL (the best epoch's weights are kept).")] = 10,
+    batch_size: Annotated[int, typer.Option(
+        "--batch-size", min=1, help="Demonstration rows per gradient step.")] = 2048,
+    learning_rate: Annotated[float, typer.Option("--lr", help="Adam learning rate (> 0).")]
+    = 1e-4,
+    seed: Annotated[int, typer.Option(
+        "--seed", help="Seed of initialisation, the validation split and batching.")] = 0,
+    device: Annotated[DeviceName, typer.Option(
+        "--device", help="auto: CUDA when present, else CPU.")] = "auto",
     tracking_uri: TrackingUri = None,
+    overwrite: Overwrite = False,
     json_output: JsonFlag = False,
 ) -> None:
     """Fit the behavioural-cloning anchor to demonstrations (early stopping on validation)."""
-    from experiments.bc import fit_anchor
     from experiments.specs import BCSpec, build_spec
-    from spiced_cli.progress import epoch_printer, open_logger
 
     spec = build_spec(BCSpec, {"max_epochs": max_epochs, "patience": patience, "seed": seed,
                                "batch_size": batch_size, "learning_rate": learning_rate,
-                               "device": device})
-    with open_logger(tracking_uri, "bc", run_name=out.stem) as logger:
-        summary = fit_anchor(demos, out, spec, logger=logger,
-                             on_epoch=None if json_output else epoch_printer())
+                               "device": device}, BC_FLAGS)
+    check_output(out, overwrite=overwrite, flag="--out", inputs=[demos])
+    summary = _fit_anchor(demos, out, spec, tracking_uri, json_output)
     if json_output:
         print_json(summary)
         return
@@ -47,6 +72,22 @@ def train_bc(
     print(f"wrote {out}: best epoch {summary['best_epoch']} of {summary['epochs_run']}, "
           f"validation top-1 {val['top1']:.3f}, within-5-bins {val['within5']:.3f}, "
           f"NLL {val['nll']:.3f} ({summary['rows']} rows, {summary['scenarios']} scenarios)")
+
+
+def _fit_anchor(demos: Path, out: Path, spec, tracking_uri: str | None, quiet: bool) -> dict:
+    from experiments.bc import fit_anchor
+    from spiced_cli.progress import epoch_printer, open_logger, stage
+
+    with open_logger(tracking_uri, "bc", run_name=out.stem) as logger, \
+            stage("reading the demonstrations", quiet) as startup:
+        printer = epoch_printer(spec.max_epochs)
+
+        def on_epoch(row: dict) -> None:
+            startup.done()
+            printer(row)
+
+        return fit_anchor(demos, out, spec, logger=logger, on_epoch=None if quiet else on_epoch,
+                          on_phase=startup.set)
 
 
 @train_app.command("rl")
@@ -61,20 +102,24 @@ def train_rl(
                                    "(default 0).")] = None,
     kl_sample: Annotated[float | None, typer.Option(
         "--kl-sample", max=1.0,
-        help="Share of each minibatch's transitions the anchor is run on for the KL "
+        help="Share (> 0) of each minibatch's transitions the anchor is run on for the KL "
              "(uniform draw; default 1 = all).")] = None,
-    preset: Annotated[str | None, typer.Option("--preset", help="cpu (default) or paper.")]
-    = None,
+    preset: Annotated[PresetName | None, typer.Option(
+        "--preset", help="Hyperparameter preset (default cpu: batch 16,384; paper: the "
+                         "paper's GPU settings).")] = None,
     steps: Annotated[int | None, typer.Option(
         "--steps", min=1, help="Agent transitions to train on (default: the preset's); "
                                "training stops at the env step that reaches it.")] = None,
     agents: Annotated[int | None, typer.Option(
         "--agents", min=1, help="Controlled agents per step (default: the preset's).")] = None,
-    co_players: Annotated[str | None, typer.Option(
-        "--co-players", help="self-play (all agents; default) or human-replay (SDC vs "
-                             "logs).")] = None,
+    co_players: Annotated[CoPlayers | None, typer.Option(
+        "--co-players", help="self-play: the policy drives all agents (default); "
+                             "human-replay: the SDC only, others follow their logs.")] = None,
+    limit: Annotated[int | None, typer.Option(
+        "--limit", min=1, help="Use only the first N training scenarios (in store "
+                               "order).")] = None,
     train_scenarios: Annotated[int | None, typer.Option(
-        "--train-scenarios", min=1, help="Use only the first N training scenarios.")] = None,
+        "--train-scenarios", min=1, hidden=True)] = None,
     episode_steps: Annotated[int | None, typer.Option(
         "--episode-steps", min=1,
         help="Episode length in transitions (default 90, the whole log; self-play may run "
@@ -83,51 +128,84 @@ def train_rl(
         "--episode-phases", min=1,
         help="Groups of worlds whose episodes run at spread phases (default 4); 1 = "
              "lock-step resets, as older runs.")] = None,
-    collision: Annotated[str | None, typer.Option(
-        "--collision", help="After a collision: continue, stop or remove (default remove); "
-                            "the penalty is paid once per event.")] = None,
-    offroad: Annotated[str | None, typer.Option(
-        "--offroad", help="After going off-road: continue, stop or remove (default "
-                          "remove).")] = None,
+    collision: Annotated[EventChoice | None, typer.Option(
+        "--collision", help="After a collision: drive on, stop in place, or leave the scene "
+                            "(default remove); the penalty is paid once per event.")] = None,
+    offroad: Annotated[EventChoice | None, typer.Option(
+        "--offroad", help="After going off-road, as for --collision (default remove).")]
+    = None,
     checkpoint_every: Annotated[int | None, typer.Option(
         "--checkpoint-every", min=1, help="Updates between checkpoints (default 50); one is "
                                           "also written at the end and on Ctrl-C.")] = None,
     threads: Annotated[int | None, typer.Option(
-        "--threads", min=1, help="Torch CPU threads (default: the preset's; 1 per run when "
+        "--threads", min=1, help="Torch CPU threads (default: one per core; 1 per run when "
                                  "several runs share the CPU).")] = None,
     seed: Annotated[int | None, typer.Option("--seed", help="Random seed (default 0).")] = None,
     resume: Annotated[bool, typer.Option(
-        "--resume", help="Continue from the latest checkpoint in --out; options not given "
-                         "keep the run's stored values.")] = False,
-    device: Annotated[str | None, typer.Option("--device", help="auto (default), cpu or "
-                                                                "cuda.")] = None,
+        "--resume", metavar="", help="Continue from the latest checkpoint in --out; options "
+                                     "not given keep the run's stored values.")] = False,
+    overwrite: Annotated[bool, typer.Option(
+        "--overwrite", metavar="", help="Replace a run already in --out by a fresh one.")]
+    = False,
+    device: Annotated[DeviceName | None, typer.Option(
+        "--device", help="auto (default): CUDA when present, else CPU.")] = None,
     tracking_uri: TrackingUri = None,
     json_output: JsonFlag = False,
 ) -> None:
     """Self-play PPO, optionally regularised toward a frozen BC anchor."""
-    import sys
+    from spiced_cli.progress import stage
 
-    from experiments.ppo import LATEST
-    from experiments.rl_run import resumed_spec
-    from experiments.specs import ppo_preset
-
+    limit = renamed_flag(limit, train_scenarios, "--limit", "--train-scenarios")
     given = {"kl_coef": kl_coef, "kl_sample_fraction": kl_sample, "seed": seed,
-             "device": device, "co_players": co_players, "train_scenarios": train_scenarios,
+             "device": device, "co_players": co_players, "train_scenarios": limit,
              "total_steps": steps, "num_agents": agents, "torch_threads": threads,
              "episode_steps": episode_steps, "episode_phases": episode_phases,
              "collision_behaviour": collision, "offroad_behaviour": offroad,
              "checkpoint_every": checkpoint_every}
     given = {k: v for k, v in given.items() if v is not None}
-    run_id = None
-    if resume and (out / LATEST).exists():
-        spec, stored = resumed_spec(out, given, preset)
-        anchor = anchor if anchor is not None else stored.get("anchor")
-        run_id = _stored_run_id(out, tracking_uri)
-    else:
-        if resume:
-            print(f"no checkpoint in {out}: starting a fresh run", file=sys.stderr)
-        spec = ppo_preset(preset or "cpu", **given)
-    _train_and_report(store, out, spec, anchor, resume, tracking_uri, run_id, json_output)
+    # The spinner covers the start-up from the first import on (torch, MLflow, the store,
+    # the environments, the first update's kernel compilation: 15-30 s on a small CPU).
+    with stage("loading torch and the simulator", json_output) as startup:
+        from experiments.ppo import LATEST
+        from experiments.rl_run import resumed_spec
+        from experiments.specs import ppo_preset
+
+        _check_run_dir(out, store, anchor, resume, overwrite)
+        run_id = None
+        if resume and (out / LATEST).exists():
+            spec, stored = resumed_spec(out, given, preset, RL_FLAGS)
+            anchor = anchor if anchor is not None else stored.get("anchor")
+            run_id = _stored_run_id(out, tracking_uri)
+        else:
+            if resume:
+                startup.note(f"no checkpoint in {out}: starting a fresh run")
+            spec = ppo_preset(preset or "cpu", RL_FLAGS, **given)
+        summary = _train(store, out, spec, anchor, (resume, overwrite), (tracking_uri, run_id),
+                         startup)
+    _report(out, summary, json_output)
+
+
+def _check_run_dir(out: Path, store: Path, anchor: Path | None, resume: bool,
+                   overwrite: bool) -> None:
+    """The output rule for a run directory, before anything is read: not an input, a folder
+    that can be written, and an existing run only with --resume or --overwrite."""
+    from experiments.ppo import LATEST
+    from sim.errors import SpicedError
+    from spiced_cli.options import OutputError, require_exists
+
+    if resume and overwrite:
+        raise SpicedError("give --resume (continue the run in --out) or --overwrite (replace "
+                          "it), not both")
+    require_exists(store, "store")
+    if anchor is not None:
+        require_exists(anchor, "--anchor")
+    inputs = [store] if anchor is None else [store, anchor]
+    check_output(out, overwrite=True, flag="--out", inputs=inputs)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"--out {out} exists and is not a directory")
+    if (out / LATEST).exists() and not (resume or overwrite):
+        raise OutputError(f"--out {out} already holds a run (pass --resume to continue it or "
+                          f"--overwrite to start afresh)")
 
 
 def _stored_run_id(out: Path, tracking_uri: str | None) -> str | None:
@@ -146,18 +224,25 @@ def _stored_run_id(out: Path, tracking_uri: str | None) -> str | None:
     return stored.get("run_id") if same else None
 
 
-def _train_and_report(store, out, spec, anchor, resume, tracking_uri, run_id,
-                      json_output) -> None:
-    import sys
-
+def _train(store, out, spec, anchor, modes, tracking, startup) -> dict:
     from experiments.rl_run import run_rl
     from spiced_cli.progress import open_logger, update_printer
 
+    (resume, overwrite), (tracking_uri, run_id) = modes, tracking
+    if tracking_uri is not None:
+        startup.set("opening MLflow tracking")
     with open_logger(tracking_uri, "ppo", run_name=out.name, run_id=run_id) as logger:
+        printer = None if startup.quiet else update_printer(spec.total_steps, startup.done)
         summary = run_rl(store, out, spec, anchor_path=anchor, resume=resume, logger=logger,
-                         on_update=None if json_output else update_printer(spec.total_steps))
+                         on_update=printer, overwrite=overwrite, on_phase=startup.set)
         if summary["interrupted"]:
             logger.close("KILLED")
+    return summary
+
+
+def _report(out: Path, summary: dict, json_output: bool) -> None:
+    import sys
+
     if json_output:
         print_json(summary)
     else:

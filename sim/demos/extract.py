@@ -13,7 +13,7 @@ checks).
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -138,11 +138,14 @@ def extract(scenarios: Sequence[Scenario], settings: DemoSettings) -> Demonstrat
 def extract_from_store(store_path, out, *, minutes: float | None = None,
                        n_scenarios: int | None = None, split: str = "train",
                        agents: DemoAgents = "sdc", overwrite: bool = False,
-                       settings: DemoSettings | None = None) -> dict:
+                       settings: DemoSettings | None = None,
+                       on_progress: Callable[[int, int], None] | None = None) -> dict:
     """Extract a budget of demonstrations from a store's split and write them; -> manifest.
 
     Scenarios are visited in the nested `budget_order`; those without a demonstrator (no SDC)
-    are skipped, so the 10-minute set is always inside the 30-minute set.
+    are skipped, so the 10-minute set is always inside the 30-minute set. `on_progress(done,
+    total)` is called after each batch with the scenarios extracted and the budget (at most
+    the split's size).
     """
     from pathlib import Path
 
@@ -165,6 +168,8 @@ def extract_from_store(store_path, out, *, minutes: float | None = None,
         if usable:
             parts.append(extract_batch(usable, settings))
             chosen += [s.scenario_id for s in usable]
+        if on_progress:
+            on_progress(len(chosen), min(wanted, len(order) - skipped))
         if len(chosen) >= wanted:
             break
     if not chosen:

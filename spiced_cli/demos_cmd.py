@@ -43,7 +43,6 @@ def extract(
     json_output: JsonFlag = False,
 ) -> None:
     """Infer actions by inverse dynamics and record teleported observations (Parquet)."""
-    from sim.demos.extract import extract_from_store
     from sim.errors import SpicedError
     from spiced_cli.options import require_exists
     from spiced_cli.progress import progress_bar
@@ -57,6 +56,8 @@ def extract(
     require_exists(store, "store")
     check_output(out, overwrite=overwrite, flag="OUT", inputs=[store])
     with progress_bar("extracting scenarios", json_output) as update:
+        from sim.demos.extract import extract_from_store
+
         manifest = extract_from_store(store, out, minutes=minutes, n_scenarios=limit,
                                       split=split, agents=agents, overwrite=overwrite,
                                       on_progress=update)

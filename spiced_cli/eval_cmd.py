@@ -73,7 +73,6 @@ def eval_policy(
 ) -> None:
     """Roll a policy out closed-loop and report score, collisions, off-road, progress, ADE,
     collision severity (and the KL to an anchor), clustered by scenario."""
-    from experiments.evaluate import evaluate_checkpoint
     from spiced_cli.progress import open_logger, progress_bar
 
     inputs = [store] + ([anchor] if anchor is not None else [])
@@ -91,6 +90,8 @@ def eval_policy(
     run_name = f"{Path(checkpoint).stem}-{mode}"
     with open_logger(tracking_uri, "eval", run_name=run_name) as logger, \
             progress_bar("rolling out scenarios", json_output) as update:
+        from experiments.evaluate import evaluate_checkpoint
+
         logger.log_params(params)
         result = evaluate_checkpoint(checkpoint, store, mode=mode, split=split,
                                      rollouts=rollouts, limit=limit, seed=seed,

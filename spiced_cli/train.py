@@ -24,6 +24,8 @@ TrackingUri = Annotated[str | None, typer.Option(
     "--tracking-uri", help="MLflow tracking URI (http://host:port) or SQLite file; default: no "
                            "tracking.")]
 EventChoice = Literal["continue", "stop", "remove"]
+# experiments.ppo.LATEST, spelled here so the output checks run before torch is imported.
+RUN_CHECKPOINT = "latest.pt"
 
 # Spec fields -> the flags that set them, so a rejected value is named by its flag.
 BC_FLAGS = {"max_epochs": "--max-epochs", "patience": "--patience", "seed": "--seed",
@@ -75,11 +77,12 @@ def train_bc(
 
 
 def _fit_anchor(demos: Path, out: Path, spec, tracking_uri: str | None, quiet: bool) -> dict:
-    from experiments.bc import fit_anchor
     from spiced_cli.progress import epoch_printer, open_logger, stage
 
     with open_logger(tracking_uri, "bc", run_name=out.stem) as logger, \
-            stage("reading the demonstrations", quiet) as startup:
+            stage("loading torch", quiet) as startup:
+        from experiments.bc import fit_anchor
+
         printer = epoch_printer(spec.max_epochs)
 
         def on_epoch(row: dict) -> None:
@@ -165,14 +168,14 @@ def train_rl(
     given = {k: v for k, v in given.items() if v is not None}
     # The spinner covers the start-up from the first import on (torch, MLflow, the store,
     # the environments, the first update's kernel compilation: 15-30 s on a small CPU).
-    with stage("loading torch and the simulator", json_output) as startup:
-        from experiments.ppo import LATEST
-        from experiments.rl_run import resumed_spec
+    with stage("checking the inputs", json_output) as startup:
         from experiments.specs import ppo_preset
 
         _check_run_dir(out, store, anchor, resume, overwrite)
         run_id = None
-        if resume and (out / LATEST).exists():
+        if resume and (out / RUN_CHECKPOINT).exists():
+            from experiments.rl_run import resumed_spec
+
             spec, stored = resumed_spec(out, given, preset, RL_FLAGS)
             anchor = anchor if anchor is not None else stored.get("anchor")
             run_id = _stored_run_id(out, tracking_uri)
@@ -189,7 +192,6 @@ def _check_run_dir(out: Path, store: Path, anchor: Path | None, resume: bool,
                    overwrite: bool) -> None:
     """The output rule for a run directory, before anything is read: not an input, a folder
     that can be written, and an existing run only with --resume or --overwrite."""
-    from experiments.ppo import LATEST
     from sim.errors import SpicedError
     from spiced_cli.options import OutputError, require_exists
 
@@ -203,7 +205,7 @@ def _check_run_dir(out: Path, store: Path, anchor: Path | None, resume: bool,
     check_output(out, overwrite=True, flag="--out", inputs=inputs)
     if out.exists() and not out.is_dir():
         raise OutputError(f"--out {out} exists and is not a directory")
-    if (out / LATEST).exists() and not (resume or overwrite):
+    if (out / RUN_CHECKPOINT).exists() and not (resume or overwrite):
         raise OutputError(f"--out {out} already holds a run (pass --resume to continue it or "
                           f"--overwrite to start afresh)")
 
@@ -225,13 +227,15 @@ def _stored_run_id(out: Path, tracking_uri: str | None) -> str | None:
 
 
 def _train(store, out, spec, anchor, modes, tracking, startup) -> dict:
-    from experiments.rl_run import run_rl
     from spiced_cli.progress import open_logger, update_printer
 
     (resume, overwrite), (tracking_uri, run_id) = modes, tracking
     if tracking_uri is not None:
         startup.set("opening MLflow tracking")
     with open_logger(tracking_uri, "ppo", run_name=out.name, run_id=run_id) as logger:
+        startup.set("loading torch and the simulator")
+        from experiments.rl_run import run_rl
+
         printer = None if startup.quiet else update_printer(spec.total_steps, startup.done)
         summary = run_rl(store, out, spec, anchor_path=anchor, resume=resume, logger=logger,
                          on_update=printer, overwrite=overwrite, on_phase=startup.set)

@@ -13,8 +13,10 @@ states. Summaries treat scenarios as clusters (`experiments.eval_stats`).
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextvars import ContextVar
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -199,6 +201,21 @@ def rollout_batch(actor: Actor, scenarios, mode: EvalMode, seed: int,
     return BatchRollout(env.rollout(), env.role == ROLE_POLICY, kl)
 
 
+_PROGRESS: ContextVar[Callable[[int, int], None] | None] = ContextVar("eval_progress",
+                                                                      default=None)
+
+
+@contextlib.contextmanager
+def reporting_to(on_progress: Callable[[int, int], None] | None) -> Iterator[None]:
+    """Within, evaluations report `on_progress(done, total)` scenario rollouts (a progress bar
+    reaches the loop without every caller threading a callback through)."""
+    token = _PROGRESS.set(on_progress)
+    try:
+        yield
+    finally:
+        _PROGRESS.reset(token)
+
+
 def check_evaluable(scenarios, mode: EvalMode, rollouts: int) -> None:
     """Refuse what cannot give a meaningful evaluation, before any rollout."""
     if not scenarios:
@@ -220,7 +237,9 @@ def collect_episodes(actor: Actor, scenarios, mode: EvalMode = "human-replay",
                      on_progress: Callable[[int, int], None] | None = None) -> EpisodeRecords:
     """Roll every scenario out `rollouts` times; one record per policy-driven agent episode.
     Batch b of rollout k runs with seed `seed + 1000 k + first scenario index of b`.
-    `on_progress(done, total)` follows the scenario rollouts after each batch."""
+    `on_progress(done, total)` (default: the callback of `reporting_to`) follows the scenario
+    rollouts after each batch."""
+    on_progress = on_progress or _PROGRESS.get()
     check_evaluable(scenarios, mode, rollouts)
     if anchor is not None and not hasattr(actor, "net"):
         raise SpicedError("KL to the anchor needs a policy network, not a fixed baseline")
@@ -269,14 +288,13 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
                         split: str = "test", rollouts: int = 1, limit: int | None = None,
                         seed: int = 0, deterministic: bool = False,
                         episode_steps: int | None = None, out_dir=None, anchor=None,
-                        threads: int | None = EVAL_THREADS,
-                        on_progress: Callable[[int, int], None] | None = None) -> dict:
+                        threads: int | None = EVAL_THREADS) -> dict:
     """Load a policy and a split of a store, evaluate; the `spiced eval` payload.
 
     `anchor`: a BC checkpoint; adds `kl_to_anchor` (mean KL(anchor || policy) over each policy
     agent's visited states) and needs a PPO policy. `out_dir`: also write episodes.parquet and
     summary.json there (the format of experiments.eval_records), atomically. `threads`: torch CPU
-    threads (`set_torch_threads`). `on_progress` as in `collect_episodes`.
+    threads (`set_torch_threads`). Progress goes to the callback of `reporting_to`.
     """
     from experiments.eval_records import check_out_dir, write_records
     from sim.data.store import ScenarioStore
@@ -296,8 +314,7 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
     scenarios = ScenarioStore(store_path).read_split(split, limit)
     if not scenarios:
         raise SpicedError(f"split {split!r} of {store_path} is empty")
-    records = collect_episodes(actor, scenarios, mode, rollouts, seed, episode_steps, kl_anchor,
-                               on_progress)
+    records = collect_episodes(actor, scenarios, mode, rollouts, seed, episode_steps, kl_anchor)
     result = _result(records, mode, len(scenarios), rollouts, episode_steps, anchor is not None)
     result.update({"split": split, "checkpoint": str(checkpoint), "store": str(store_path),
                    "deterministic": deterministic,

@@ -90,14 +90,15 @@ def eval_policy(
     run_name = f"{Path(checkpoint).stem}-{mode}"
     with open_logger(tracking_uri, "eval", run_name=run_name) as logger, \
             progress_bar("rolling out scenarios", json_output) as update:
-        from experiments.evaluate import evaluate_checkpoint
+        from experiments.evaluate import evaluate_checkpoint, reporting_to
 
         logger.log_params(params)
-        result = evaluate_checkpoint(checkpoint, store, mode=mode, split=split,
-                                     rollouts=rollouts, limit=limit, seed=seed,
-                                     deterministic=deterministic, episode_steps=episode_steps,
-                                     out_dir=out, anchor=anchor, threads=threads,
-                                     on_progress=update)
+        with reporting_to(update):
+            result = evaluate_checkpoint(checkpoint, store, mode=mode, split=split,
+                                         rollouts=rollouts, limit=limit, seed=seed,
+                                         deterministic=deterministic,
+                                         episode_steps=episode_steps, out_dir=out,
+                                         anchor=anchor, threads=threads)
         _log_result(logger, result, out)
     if json_output:
         print_json(result)

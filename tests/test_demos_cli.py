@@ -27,8 +27,8 @@ def demos(store, tmp_path_factory):
 def test_empty_budget(store, tmp_path):
     assert_clean_error(spiced("demos", "extract", store, tmp_path / "o", "--minutes", 0),
                        "positive number of minutes")
-    assert_clean_error(spiced("demos", "extract", store, tmp_path / "o", "--scenarios", 0),
-                       "at least one scenario")
+    assert_clean_error(spiced("demos", "extract", store, tmp_path / "o", "--limit", 0),
+                       "--limit", "greater than or equal to 1")
     assert_clean_error(spiced("demos", "extract", store, tmp_path / "o"), "exactly one budget")
     assert not (tmp_path / "o").exists()
 

@@ -150,7 +150,7 @@ def test_eval_bad_input_is_one_line_and_writes_nothing(tmp_path):
     before = tree_digest(tmp_path)
     out = tmp_path / "eval"
     assert_clean_error(spiced("eval", "random", store, "--rollouts", 0, "--out", out),
-                       "--rollouts must be >= 1")
+                       "--rollouts", "greater than or equal to 1")
     assert_clean_error(spiced("eval", ppo, store, "--anchor", ppo, "--out", out),
                        "'ppo' checkpoint", "BC anchor")
     assert_clean_error(spiced("eval", bc, store, "--anchor", bc, "--out", out),
@@ -159,6 +159,6 @@ def test_eval_bad_input_is_one_line_and_writes_nothing(tmp_path):
                        "no SDC", "nosdc-0")
     (tmp_path / "file").write_text("x")
     assert_clean_error(spiced("eval", "random", store, "--out", tmp_path / "file"),
-                       "not a directory")
+                       "--out", "exists")
     assert tree_digest(tmp_path) == {**before, "file": tree_digest(tmp_path)["file"]}
     assert not out.exists()

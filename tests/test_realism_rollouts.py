@@ -81,7 +81,7 @@ def test_bad_realism_input(tmp_path):
     before = tree_digest(tmp_path)
     base = ("eval", "realism", "--scenarios", tmp_path / "store")
     assert_clean_error(spiced(*base, "--policy", "log", "--rollouts", 0,
-                              "--out", tmp_path / "o"), "--rollouts must be >= 1")
+                              "--out", tmp_path / "o"), "--rollouts", "greater than or equal to 1")
     assert_clean_error(spiced(*base), "exactly one of --submission")
     assert_clean_error(spiced(*base, "--policy", tmp_path / "none.pt"), "none.pt")
     assert tree_digest(tmp_path) == before and not (tmp_path / "o").exists()

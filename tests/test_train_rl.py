@@ -152,8 +152,8 @@ def test_bad_input(store, tmp_path):
     assert_clean_error(_train(store, out, "--anchor", tmp_path / "missing.pt", "--kl-coef",
                               "0.075"), "missing.pt", "does not exist")
     assert_clean_error(_train(store, out, "--kl-coef", "0.075"), "needs an anchor")
-    assert_clean_error(_train(store, out, "--preset", "gpu"), "unknown PPO preset")
-    assert_clean_error(_train(store, out, "--kl-sample", "0"), "kl_sample_fraction")
+    assert_clean_error(_train(store, out, "--preset", "gpu"), "--preset", "'gpu'")
+    assert_clean_error(_train(store, out, "--kl-sample", "0"), "--kl-sample", "greater than 0")
     assert_clean_error(_train(tmp_path / "no_store", out), "no_store")
     assert not out.exists()
 

@@ -135,7 +135,7 @@ def epoch_printer(max_epochs: int | None = None) -> Callable[[dict], None]:
     return line_printer(lambda row: (
         f"epoch {row['epoch']:4d}{of}  train NLL {row['train_nll']:.4f}  "
         f"val NLL {row['val_nll']:.4f}  top-1 {row['val_top1']:.3f}  "
-        f"within-5 {row['val_within5']:.3f}  {clock(time.monotonic() - start)}"))
+        f"within-5 {row['val_within5']:.3f}  elapsed {clock(time.monotonic() - start)}"))
 
 
 @contextlib.contextmanager

@@ -79,6 +79,7 @@ class Stage:
     def __init__(self, message: str, quiet: bool = False):
         self._spinner = self._task = None
         self.quiet = quiet
+        self.started = time.monotonic()
         if quiet or not sys.stderr.isatty():
             return
         from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
@@ -128,9 +129,11 @@ def clock(seconds: float | None) -> str:
     return f"{hours}:{minutes:02d}:{secs:02d}"
 
 
-def epoch_printer(max_epochs: int | None = None) -> Callable[[dict], None]:
-    """A compact per-epoch line with the elapsed time (the BC trainer's progress)."""
-    start = time.monotonic()
+def epoch_printer(max_epochs: int | None = None,
+                  started: float | None = None) -> Callable[[dict], None]:
+    """A compact per-epoch line with the elapsed time since `started` (a `time.monotonic()`;
+    default: now): the BC trainer's progress."""
+    start = time.monotonic() if started is None else started
     of = f"/{max_epochs}" if max_epochs else ""
     return line_printer(lambda row: (
         f"epoch {row['epoch']:4d}{of}  train NLL {row['train_nll']:.4f}  "
@@ -199,13 +202,14 @@ def _signal(value: float | None) -> str:
     return f"{value:.0f}" if size >= 100 else f"{value:.1f}" if size >= 10 else f"{value:.3f}"
 
 
-def update_printer(total_steps: int,
-                   on_first: Callable[[], None] | None = None) -> Callable[[dict], None]:
-    """A per-update line (PPO's progress) with elapsed time since the printer was made and an
-    ETA from the steps per second since the first update (which compiles kernels and would
-    skew it); `on_first` runs before the first line (e.g. to remove a start-up spinner)."""
+def update_printer(total_steps: int, on_first: Callable[[], None] | None = None,
+                   started: float | None = None) -> Callable[[dict], None]:
+    """A per-update line (PPO's progress) with the elapsed time since `started` (a
+    `time.monotonic()`; default: now) and an ETA from the steps per second since the first
+    update (which compiles kernels and would skew it); `on_first` runs before the first line
+    (e.g. to remove a start-up spinner)."""
     console = _stderr_console()
-    start = time.monotonic()
+    start = time.monotonic() if started is None else started
     first: list[tuple[float, int]] = []
 
     def show(row: dict) -> None:

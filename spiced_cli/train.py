@@ -83,7 +83,7 @@ def _fit_anchor(demos: Path, out: Path, spec, tracking_uri: str | None, quiet: b
             stage("loading torch", quiet) as startup:
         from experiments.bc import fit_anchor
 
-        printer = epoch_printer(spec.max_epochs)
+        printer = epoch_printer(spec.max_epochs, startup.started)
 
         def on_epoch(row: dict) -> None:
             startup.done()
@@ -236,7 +236,8 @@ def _train(store, out, spec, anchor, modes, tracking, startup) -> dict:
         startup.set("loading torch and the simulator")
         from experiments.rl_run import run_rl
 
-        printer = None if startup.quiet else update_printer(spec.total_steps, startup.done)
+        printer = None if startup.quiet else update_printer(spec.total_steps, startup.done,
+                                                               startup.started)
         summary = run_rl(store, out, spec, anchor_path=anchor, resume=resume, logger=logger,
                          on_update=printer, overwrite=overwrite, on_phase=startup.set)
         if summary["interrupted"]:

@@ -96,3 +96,25 @@ def test_a_tracked_evaluation_holds_its_records_summary_tags_and_params(tracked)
     assert (params["threads"], params["device"], params["split"]) == ("1", "cpu", "train")
     summary = json.loads((root / "eval" / "summary.json").read_text())
     assert run.data.metrics["score"] == pytest.approx(summary["metrics"]["score"]["mean"])
+
+
+def test_overwrite_replaces_a_tracked_run_by_a_fresh_untracked_one(tracked, tmp_path):
+    import shutil
+
+    root, _ = tracked
+    run = tmp_path / "run"
+    shutil.copytree(root / "run", run)
+    old_steps = [json.loads(line)["global_step"]
+                 for line in (run / "history.jsonl").read_text().splitlines()]
+    assert min(old_steps) >= 100
+    proc = spiced("train", "rl", root / "store", "--out", run, "--agents", "8", "--steps", "40",
+                  "--episode-steps", "30", "--threads", "1", "--overwrite", "--json")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["resumed_from_update"] is None and 40 <= summary["global_step"] < 48
+    # The old run's MLflow id is gone (a later --resume must not continue that run) and the
+    # history holds the new run's one update only.
+    assert not (run / "tracking.json").exists()
+    history = [json.loads(line) for line in (run / "history.jsonl").read_text().splitlines()]
+    assert [row["global_step"] for row in history] == [summary["global_step"]]
+    assert json.loads((run / "spec.json").read_text())["spec"]["total_steps"] == 40

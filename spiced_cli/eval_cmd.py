@@ -188,12 +188,14 @@ def eval_realism(
         "--deterministic", metavar="",
         help="Most likely bins instead of sampling (all rollouts equal).")] = False,
     threads: InferenceThreads = 1,
+    tracking_uri: TrackingUri = None,
     overwrite: Overwrite = False,
     json_output: JsonFlag = False,
 ) -> None:
     """WOSAC sim-agents realism of a submission, or of a policy's own rollouts (written as a
     submission with --out): per-scene metrics and their mean."""
     from sim.errors import SpicedError
+    from spiced_cli.progress import open_logger
 
     require_exists(scenarios, "scenarios")
     if (submission is None) == (policy is None):
@@ -201,8 +203,15 @@ def eval_realism(
                           "constant-velocity")
     if out is not None and policy is None:
         raise SpicedError("--out is for --policy (a --submission is scored, not written)")
+    params = {"scenarios": _absolute(scenarios), "submission": _absolute(submission),
+              "policy": _policy_text(policy), "out": _absolute(out), "rollouts": rollouts,
+              "config": config, "limit": limit, "seed": seed, "deterministic": deterministic,
+              "threads": threads, "device": "cpu"}
     if submission is not None:
-        payload = _score_submission(scenarios, submission, config, rollouts)
+        with open_logger(tracking_uri, "realism", run_name=submission.stem) as logger:
+            logger.log_params(params)
+            payload = _score_submission(scenarios, submission, config, rollouts)
+            _log_realism(logger, payload, None)
     else:
         from experiments.realism_rollouts import BASELINES, realism_of_policy
         from spiced_cli.progress import progress_bar
@@ -212,14 +221,38 @@ def eval_realism(
             inputs.append(require_exists(Path(policy), "checkpoint"))
         if out is not None:
             check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
-        with progress_bar("scoring scenes", json_output) as update:
+        with open_logger(tracking_uri, "realism", run_name=Path(policy).stem) as logger, \
+                progress_bar("scoring scenes", json_output) as update:
+            logger.log_params(params)
             payload = realism_of_policy(policy, scenarios, rollouts, config, out_dir=out,
                                         seed=seed, limit=limit, deterministic=deterministic,
                                         threads=threads, on_progress=update)
+            _log_realism(logger, payload, out)
     if json_output:
         print_json(payload)
         return
     _print_realism(payload)
+
+
+def _policy_text(policy: str | None) -> str:
+    """A --policy as tracking logs it: a baseline's name, or the checkpoint's absolute path."""
+    from experiments.realism_rollouts import BASELINES
+
+    if policy is None or policy in (*BASELINES, "random"):
+        return str(policy).lower()
+    return _absolute(policy)
+
+
+def _log_realism(logger, payload: dict, out: Path | None) -> None:
+    """The mean realism metrics, and the submission and results (or the results alone)."""
+    from experiments.realism_rollouts import RESULTS_FILE, SUBMISSION_FILE
+
+    logger.log_metrics(payload["mean"], step=0)
+    if out is None:
+        logger.log_json(RESULTS_FILE, payload)
+        return
+    for name in (SUBMISSION_FILE, RESULTS_FILE):
+        logger.log_artifact(out / name)
 
 
 def _score_submission(scenarios: Path, submission: Path, config: str, rollouts: int) -> dict:

@@ -88,11 +88,15 @@ def _cases():
          ("--tracking-uri", DEAD_SERVER)),
         ("eval-dead-server", (*ev, "--tracking-uri", DEAD_SERVER),
          ("--tracking-uri", DEAD_SERVER)),
+        ("realism-dead-server", (*re, "--tracking-uri", DEAD_SERVER),
+         ("--tracking-uri", DEAD_SERVER)),
         ("bc-sqlite-below-file", (*bc, "--out", "{root}/new.pt", "--tracking-uri", f"{B}/m.db"),
          ("--tracking-uri", not_dir)),
         ("rl-sqlite-below-file", (*rl, "--out", "{root}/new", "--tracking-uri", f"{B}/m.db"),
          ("--tracking-uri", not_dir)),
         ("eval-sqlite-below-file", (*ev, "--tracking-uri", f"{B}/m.db"),
+         ("--tracking-uri", not_dir)),
+        ("realism-sqlite-below-file", (*re, "--tracking-uri", f"{B}/m.db"),
          ("--tracking-uri", not_dir)),
         # an output that is one of the inputs, even with --overwrite
         ("bc-out-is-input", (*bc, "--out", "{root}/demos", "--overwrite"), ("is an input",)),
@@ -151,7 +155,7 @@ HELP = {("train", "rl"): (("<cpu|paper>", "<self-play|human-replay>", "<auto|cpu
                                ("--scenarios",)),
         ("eval", "policy"): (("<train|val|test>", "IDM speed control", "--tracking-uri",
                               "--overwrite"), ()),
-        ("eval", "realism"): (("--overwrite",), ())}
+        ("eval", "realism"): (("--overwrite", "--tracking-uri"), ())}
 
 
 @pytest.mark.parametrize("command", list(HELP), ids=" ".join)

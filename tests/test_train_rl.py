@@ -172,4 +172,4 @@ def test_bench_train_reports_rates_and_the_time_split(store, tmp_path):
     assert sum(result["time_share"].values()) == pytest.approx(1.0)
     assert_clean_error(spiced("bench", "train", tmp_path / "nowhere"), "nowhere",
                        "does not exist")
-    assert_clean_error(spiced("bench", "train", store, "--preset", "gpu"), "unknown PPO preset")
+    assert_clean_error(spiced("bench", "train", store, "--preset", "gpu"), "--preset", "gpu")

@@ -64,6 +64,19 @@ def _draw_series(ax, xs, points, label: str, **style) -> None:
             ax.plot([xi], [yi], "o", mfc="white", mec=bars[0].get_color(), zorder=3)
 
 
+def _log_axis(ax, values: list[float]) -> None:
+    """A log x axis ticked at the grid's own values, labelled as plain numbers (10, 30, 180),
+    not matplotlib's 2x10^1 between decades."""
+    from matplotlib.ticker import FixedLocator, NullLocator
+
+    ax.set_xscale("log")
+    ticks = sorted({v for v in values if v > 0 and math.isfinite(v)})
+    if ticks:
+        ax.xaxis.set_major_locator(FixedLocator(ticks))
+        ax.xaxis.set_minor_locator(NullLocator())
+        ax.set_xticklabels([f"{v:g}" for v in ticks])
+
+
 def human_data_figure(study: Study):
     """Metric vs human-data minutes (semi-log x), one series per lambda > 0; lambda 0 as a
     horizontal line with its standard-error band."""
@@ -88,7 +101,7 @@ def human_data_figure(study: Study):
             label = "λ=0 (no anchor)" + (" (incomplete)" if base[2] else "")
             ax.axhline(base[0], color="black", linestyle="--", label=label)
             ax.axhspan(base[0] - base[1], base[0] + base[1], color="black", alpha=0.1)
-        ax.set_xscale("log")
+        _log_axis(ax, [float(c.params["anchor_minutes"]) for c in anchored])
         ax.set_xlabel("human data (minutes)")
         ax.set_ylabel(title)
         ax.legend(fontsize=8)
@@ -126,8 +139,10 @@ def map_scaling_figure(study: Study):
             _draw_series(ax, xs, [_point(study, g[1], role, metric) for g in groups], label)
         _draw_series(axes[2], xs, [_gap_point(study, g[1]) for g in groups], label)
     titles = [t for _, _, t in MAP_PANELS] + ["human-replay − self-play at-fault (pp)"]
+    scenes = [float(c.params["train_scenarios"]) for c in cells
+              if c.params.get("train_scenarios") is not None]
     for ax, title in zip(axes, titles, strict=True):
-        ax.set_xscale("log")
+        _log_axis(ax, scenes)
         ax.set_xlabel("training scenes")
         ax.set_ylabel(title)
         ax.legend(fontsize=8)

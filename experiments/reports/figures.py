@@ -125,8 +125,8 @@ def map_scaling_figure(study: Study):
     """Three panels over training scenes (log x): self-play collision, self-play at-fault and
     the human-replay minus self-play at-fault gap; one series per anchor setting."""
     cells = study.grid("map-scaling")
-    if not cells:
-        return None
+    if not any(_point(study, [c], SP, "collision") is not None for c in cells):
+        return None  # no finished self-play evaluation: an empty figure says nothing
     plt = _pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13, 4), constrained_layout=True)
     settings: dict[str, list] = {}

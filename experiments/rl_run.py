@@ -93,7 +93,26 @@ def resumed_spec(run_dir, overrides: dict, preset: str | None = None,
             raise SpecError(f"unknown PPO preset {preset!r}; choose one of "
                             f"{', '.join(PPO_PRESETS)}")
         values |= PPO_PRESETS[preset]
-    return build_spec(PPOSpec, values | overrides, flags), stored
+    spec = build_spec(PPOSpec, values | overrides, flags)
+    _refuse_changes(run_dir, stored["spec"], spec, flags or {})
+    return spec, stored
+
+
+def _refuse_changes(run_dir, stored_spec: dict, spec: PPOSpec, flags: dict) -> None:
+    """`run_rl`'s refusal of a resume that changes the mathematics of the run, raised earlier
+    and in the user's words: each changed field by its flag (a preset's fields, which no flag
+    sets, by name)."""
+    from experiments.ppo_state import MAY_CHANGE_ON_RESUME, spec_differences
+
+    changed = spec_differences(stored_spec, spec)
+    if not changed:
+        return
+    new = spec.model_dump(mode="json")
+    shown = ", ".join(f"{flags.get(k, k)} ({stored_spec.get(k)!r} -> {new.get(k)!r})"
+                      for k in changed[:6])
+    may = ", ".join(flags.get(k, k) for k in MAY_CHANGE_ON_RESUME)
+    raise SpecError(f"cannot resume {run_dir}: the run was trained with other values of "
+                    f"{shown}; only {may} may change (or start afresh with --overwrite)")
 
 
 def _check_resume(run_dir: Path, spec: PPOSpec, store_path, anchor_path, obs_layout,

@@ -93,9 +93,9 @@ def test_resume_refuses_another_spec_and_writes_nothing(store, tmp_path):
     assert_clean_error(_train(store, out, "--resume", "--kl-coef", "0.5", "--anchor",
                               tmp_path / "nope.pt"), "nope.pt")
     assert_clean_error(_train(store, out, "--resume", "--episode-steps", "50"), "cannot resume",
-                       "episode_steps (30 -> 50)")
+                       "--episode-steps (30 -> 50)", "only --steps, --checkpoint-every, --threads")
     assert_clean_error(spiced("train", "rl", store, "--out", out, "--resume", "--agents", "16",
-                              "--collision", "stop"), "num_agents", "collision_behaviour")
+                              "--collision", "stop"), "--agents", "--collision")
     assert_clean_error(spiced("train", "rl", store, "--out", out, "--resume", "--preset",
                               "paper"), "cannot resume", "network")
     other = write_traffic_store(tmp_path / "other_store", 3, "rl2")

@@ -333,6 +333,16 @@ def test_map_scaling_figure_has_three_log_panels(tmp_path):
     (gap,) = fig.axes[2].containers
     assert gap.lines[0].get_xdata().tolist() == [10.0, 100.0]
     assert gap.lines[0].get_ydata().tolist() == pytest.approx([25.0, 25.0])
+    assert [label.get_text() for label in fig.axes[0].get_xticklabels()] == ["10", "100"]
+
+
+def test_no_map_scaling_figure_before_a_self_play_evaluation_finishes(tmp_path):
+    from experiments.reports.figures import map_scaling_figure
+
+    root = write_map_sweep(tmp_path / "map")
+    for cell in load_study([root]).cells:
+        (root / "stages" / cell.stage("eval/self-play").key / "done.json").unlink()
+    assert map_scaling_figure(load_study([root])) is None
 
 
 def test_delta_v_figure_ecdf_and_survival(tiny):

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from sim.errors import SpicedError
+from sim.files import nearest_existing, probe_writable
 
 DEFAULT_TRACKING_DB = Path("runs") / "mlflow.db"
 
@@ -124,15 +125,12 @@ def check_reachable(uri: str) -> None:
 def _check_database_folder(db: Path) -> None:
     if db.is_dir():
         raise TrackingError(f"--tracking-uri {db} is a directory, not a SQLite file")
-    folder = db.parent
-    while not folder.exists():
-        folder = folder.parent
+    folder = nearest_existing(db.parent)
     if not folder.is_dir():
         raise TrackingError(f"--tracking-uri {db}: {folder} is not a directory")
     try:
         db.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=db.parent, prefix=".spiced-write-probe-"):
-            pass
+        probe_writable(db.parent)
     except OSError as exc:
         raise TrackingError(f"--tracking-uri {db}: cannot write in {db.parent} "
                             f"({exc.strerror or exc})") from exc

@@ -1,5 +1,5 @@
-"""Files: atomic replacement (write under a temporary name in the same folder, then rename) and
-streamed hashing.
+"""Files: atomic replacement (write under a temporary name in the same folder, then rename),
+streamed hashing, and write probes of output folders.
 
 A killed or failed write never leaves a half-written file in place of an older good one, and
 never leaves its temporary behind when the writer fails with an exception.
@@ -8,10 +8,27 @@ never leaves its temporary behind when the writer fails with an exception.
 from __future__ import annotations
 
 import os
+import tempfile
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+
+
+def nearest_existing(path: str | Path) -> Path:
+    """`path` (made absolute) or its closest ancestor that exists: where creating `path` and
+    its missing folders would first write."""
+    path = Path(path).resolve()
+    while not path.exists():
+        path = path.parent
+    return path
+
+
+def probe_writable(folder: str | Path) -> None:
+    """Create and remove a temporary file in `folder`; raises OSError when that fails. A real
+    write, because `os.access` says yes to root even on a read-only mount."""
+    with tempfile.TemporaryFile(dir=folder, prefix=".spiced-write-probe-"):
+        pass
 
 
 def hash_file(path: str | Path, digest):

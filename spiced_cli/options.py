@@ -10,7 +10,6 @@ long work starts.
 from __future__ import annotations
 
 import sys
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Annotated, Literal, TypeVar
@@ -19,6 +18,7 @@ import typer
 from typer.core import TyperGroup
 
 from sim.errors import SpicedError
+from sim.files import nearest_existing, probe_writable
 
 T = TypeVar("T")
 
@@ -69,14 +69,11 @@ def check_output(path: Path, *, overwrite: bool, flag: str,
 
 
 def _check_writable(path: Path, flag: str) -> None:
-    folder = path.resolve().parent
-    while not folder.exists():
-        folder = folder.parent
+    folder = nearest_existing(path.resolve().parent)
     if not folder.is_dir():
         raise OutputError(f"cannot write {flag} {path}: {folder} is not a directory")
     try:
-        with tempfile.TemporaryFile(dir=folder, prefix=".spiced-write-probe-"):
-            pass
+        probe_writable(folder)
     except OSError as exc:
         raise OutputError(f"cannot write {flag} {path}: {folder}: "
                           f"{exc.strerror or exc}") from exc
@@ -140,8 +137,7 @@ def check_output_dir(path: Path, flag: str) -> Path:
         _check_writable(path, flag)
         return path
     try:
-        with tempfile.TemporaryFile(dir=path, prefix=".spiced-write-probe-"):
-            pass
+        probe_writable(path)
     except OSError as exc:
         raise OutputError(f"cannot write {flag} {path}: {exc.strerror or exc}") from exc
     return path

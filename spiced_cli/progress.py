@@ -59,15 +59,7 @@ def progress_bar(description: str, quiet: bool = False,
 def status(message: str, quiet: bool = False) -> Iterator[None]:
     """A spinner with elapsed time on stderr while a step of unknown length runs (reading a
     store, compiling kernels); nothing when quiet or stderr is no terminal."""
-    if quiet or not sys.stderr.isatty():
-        yield
-        return
-    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
-
-    spinner = Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
-                       console=_stderr_console(), transient=True)
-    with spinner:
-        spinner.add_task(message, total=None)
+    with stage(message, quiet):
         yield
 
 

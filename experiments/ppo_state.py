@@ -13,6 +13,7 @@ except those in `MAY_CHANGE_ON_RESUME`.
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -31,15 +32,20 @@ def spec_differences(stored: dict, spec: PPOSpec) -> list[str]:
     return [k for k in names if k not in MAY_CHANGE_ON_RESUME and stored.get(k) != new.get(k)]
 
 
-def check_same_run(path: Path, stored: dict, spec: PPOSpec) -> None:
-    """Refuse, naming the fields, a resume whose spec changes the mathematics of the run."""
+def check_same_run(path: Path, stored: dict, spec: PPOSpec,
+                   flags: Mapping[str, str] | None = None) -> None:
+    """Refuse a resume whose spec changes the mathematics of the run, naming each changed field
+    by its flag in `flags` (as in `build_spec`) or, without one, by its name."""
     diff = spec_differences(stored, spec)
-    if diff:
-        shown = ", ".join(f"{k} ({stored.get(k)!r} -> {spec.model_dump(mode='json').get(k)!r})"
-                          for k in diff[:6])
-        raise CheckpointError(f"cannot resume {path}: the run was trained with other values of "
-                              f"{shown}; only {', '.join(MAY_CHANGE_ON_RESUME)} may change "
-                              "(start a new run in another directory instead)")
+    if not diff:
+        return
+    names, new = flags or {}, spec.model_dump(mode="json")
+    shown = ", ".join(f"{names.get(k, k)} ({stored.get(k)!r} -> {new.get(k)!r})"
+                      for k in diff[:6])
+    may = ", ".join(names.get(k, k) for k in MAY_CHANGE_ON_RESUME)
+    raise CheckpointError(f"cannot resume {path}: the run was trained with other values of "
+                          f"{shown}; only {may} may change (start afresh with --overwrite, or "
+                          "in another directory)")
 
 
 def load_ppo_checkpoint(path: Path, obs_layout=None, action_grid=None):

@@ -83,7 +83,10 @@ def resumed_spec(run_dir, overrides: dict, preset: str | None = None,
                  flags: dict | None = None) -> tuple[PPOSpec, dict]:
     """The spec to resume `run_dir` with: the stored one, with a preset's fields (when one is
     named) and the given `overrides` on top (`flags` as in `build_spec`). Returns (spec,
-    stored run); `run_rl` refuses it if it changes a field other than those that may change."""
+    stored run). A spec that changes a field other than those that may change is refused here,
+    before the store is read, naming the flags (`run_rl` checks the checkpoint again)."""
+    from experiments.ppo_state import check_same_run
+
     stored = stored_run(run_dir)
     if stored is None:
         raise SpecError(f"{run_dir} holds no checkpoint to resume")
@@ -94,25 +97,8 @@ def resumed_spec(run_dir, overrides: dict, preset: str | None = None,
                             f"{', '.join(PPO_PRESETS)}")
         values |= PPO_PRESETS[preset]
     spec = build_spec(PPOSpec, values | overrides, flags)
-    _refuse_changes(run_dir, stored["spec"], spec, flags or {})
+    check_same_run(run_dir, stored["spec"], spec, flags)
     return spec, stored
-
-
-def _refuse_changes(run_dir, stored_spec: dict, spec: PPOSpec, flags: dict) -> None:
-    """`run_rl`'s refusal of a resume that changes the mathematics of the run, raised earlier
-    and in the user's words: each changed field by its flag (a preset's fields, which no flag
-    sets, by name)."""
-    from experiments.ppo_state import MAY_CHANGE_ON_RESUME, spec_differences
-
-    changed = spec_differences(stored_spec, spec)
-    if not changed:
-        return
-    new = spec.model_dump(mode="json")
-    shown = ", ".join(f"{flags.get(k, k)} ({stored_spec.get(k)!r} -> {new.get(k)!r})"
-                      for k in changed[:6])
-    may = ", ".join(flags.get(k, k) for k in MAY_CHANGE_ON_RESUME)
-    raise SpecError(f"cannot resume {run_dir}: the run was trained with other values of "
-                    f"{shown}; only {may} may change (or start afresh with --overwrite)")
 
 
 def _check_resume(run_dir: Path, spec: PPOSpec, store_path, anchor_path, obs_layout,

@@ -54,12 +54,6 @@ def write_text_atomic(path: Path, text: str) -> None:
         raise SpicedError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
-def refuse_existing(paths: list[Path], overwrite: bool) -> None:
-    existing = [p for p in paths if p.exists()]
-    if existing and not overwrite:
-        raise SpicedError(f"{existing[0]} exists (use --overwrite to replace it)")
-
-
 def figure_paths(out_dir: Path) -> list[Path]:
     from experiments.reports.figures import FIGURES
 

@@ -552,17 +552,3 @@ def store_info(store: ScenarioStore) -> dict:
                        for name, c in store.manifest["sources"].items()}
     info["metadata"] = store.manifest.get("metadata", {})
     return info
-
-
-def select_one(store: ScenarioStore, scenario_id: str | None = None,
-               index: int | None = None) -> Scenario:
-    """One scenario by id or by position in `store.ids()`; the first one when neither is given."""
-    if scenario_id is not None and index is not None:
-        raise StoreError("give either a scenario id or an index, not both")
-    if scenario_id is None:
-        ids = store.ids()
-        position = 0 if index is None else index
-        if not 0 <= position < len(ids):
-            raise StoreError(f"index {position} outside the {len(ids)} scenarios of {store.path}")
-        scenario_id = ids[position]
-    return store.read([scenario_id])[0]

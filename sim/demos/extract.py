@@ -77,10 +77,7 @@ def _first_scenes_reaching(part: Demonstrations, ids: list[str],
     per_scene = np.array([np.count_nonzero(part.scenario_id == sid) for sid in ids])
     reached = np.flatnonzero(np.cumsum(per_scene) >= rows_needed)
     keep = ids[: reached[0] + 1] if reached.size else ids
-    mask = np.isin(part.scenario_id, np.array(keep, dtype=object))
-    return Demonstrations(*(getattr(part, f)[mask] for f in
-                            ("obs", "action", "action_continuous", "scenario_id", "agent",
-                             "step"))), keep
+    return part.select(np.isin(part.scenario_id, np.array(keep, dtype=object))), keep
 
 
 def extract_batch(scenarios: Sequence[Scenario], settings: DemoSettings) -> Demonstrations:

@@ -4,8 +4,8 @@ Trainers take a `Logger` and never import mlflow; this is the only module that d
 on a SQLite backend with an absolute URI (the file store is gone in MLflow 3); artifacts go to a
 folder beside the database.
 
-Opening fails fast and in one line: an HTTP server is first reached with a short socket timeout
-(MLflow itself would retry for minutes), a SQLite database's folder is probed for writing
+Opening fails fast and in one line: an HTTP server must first answer one request within a few
+seconds (MLflow itself would retry for minutes), a SQLite database's folder is probed for writing
 (SQLAlchemy would retry), and the first requests run with few retries and a short timeout.
 """
 
@@ -15,7 +15,6 @@ import contextlib
 import math
 import os
 import shlex
-import socket
 import sys
 import tempfile
 from collections.abc import Iterator, Mapping, Sequence
@@ -103,23 +102,40 @@ OPENING_HTTP_ENV = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1", "MLFLOW_HTTP_REQUEST
 
 def check_reachable(uri: str) -> None:
     """Refuse, in one line and within seconds, a tracking URI that cannot work: an HTTP(S)
-    server that does not accept a connection, or a SQLite database whose folder cannot be
-    made or written. Makes the database's folder when absent."""
+    server that does not accept a connection or does not answer, or a SQLite database whose
+    folder cannot be made or written. Makes the database's folder when absent."""
     from urllib.parse import urlparse
 
     parsed = urlparse(uri)
     if parsed.scheme in ("http", "https"):
-        try:
-            port = parsed.port or (443 if parsed.scheme == "https" else 80)
-            with socket.create_connection((parsed.hostname or "", port),
-                                          timeout=CONNECT_TIMEOUT_S):
-                pass
-        except (OSError, ValueError) as exc:
-            reason = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
-            raise TrackingError(f"--tracking-uri {uri}: cannot reach the MLflow server "
-                                f"({reason})") from exc
+        _check_server_answers(uri)
     elif parsed.scheme == "sqlite" and uri.startswith("sqlite:///"):
         _check_database_folder(Path(uri.removeprefix("sqlite:///")))
+
+
+def _check_server_answers(uri: str) -> None:
+    """One GET of the server's /health within CONNECT_TIMEOUT_S. Any HTTP answer passes (an
+    auth proxy's 401 or a 404 included: the server is there, and MLflow reports what it
+    says); refused are a server that cannot be reached and one that accepts but never answers,
+    which MLflow's client would wait on for OPENING_HTTP_ENV's timeout per retry."""
+    import ssl
+    import urllib.error
+    import urllib.request
+
+    try:
+        urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=CONNECT_TIMEOUT_S).close()
+    except urllib.error.HTTPError:
+        return
+    except (OSError, ValueError) as exc:
+        cause = getattr(exc, "reason", exc)
+        if isinstance(cause, ssl.SSLError):
+            return  # it answered; MLflow's own TLS settings decide (MLFLOW_TRACKING_INSECURE_TLS)
+        if isinstance(cause, TimeoutError):
+            raise TrackingError(f"--tracking-uri {uri}: the MLflow server did not answer "
+                                f"within {CONNECT_TIMEOUT_S:g} s") from exc
+        reason = getattr(cause, "strerror", None) or str(cause) or type(cause).__name__
+        raise TrackingError(f"--tracking-uri {uri}: cannot reach the MLflow server "
+                            f"({reason})") from exc
 
 
 def _check_database_folder(db: Path) -> None:

@@ -88,3 +88,51 @@ def test_noop_logger_accepts_everything(tmp_path):
     logger.set_tags({"c": "d"})
     logger.log_artifact(tmp_path)
     logger.close()
+
+
+@pytest.fixture
+def listening_socket():
+    """A TCP port that accepts connections (the kernel's backlog does) and never answers."""
+    import socket
+
+    with socket.create_server(("127.0.0.1", 0)) as server:
+        yield f"http://127.0.0.1:{server.getsockname()[1]}"
+
+
+def test_tracking_server_that_never_answers_is_refused_in_seconds(listening_socket, monkeypatch):
+    import time
+
+    import experiments.tracking as tracking
+
+    monkeypatch.setattr(tracking, "CONNECT_TIMEOUT_S", 0.5)
+    start = time.perf_counter()
+    with pytest.raises(tracking.TrackingError, match="did not answer within 0.5 s"):
+        tracking.check_reachable(listening_socket)
+    assert time.perf_counter() - start < 5
+
+
+def test_tracking_server_answering_any_status_passes_and_a_closed_port_is_refused():
+    import http.server
+    import socket
+    import threading
+
+    import experiments.tracking as tracking
+
+    class NotFound(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):
+            self.send_error(404)
+
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), NotFound)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        tracking.check_reachable(f"http://127.0.0.1:{server.server_address[1]}/")
+    finally:
+        server.shutdown()
+        server.server_close()
+    with socket.create_server(("127.0.0.1", 0)) as probe:
+        closed = probe.getsockname()[1]
+    with pytest.raises(tracking.TrackingError, match=r"cannot reach the MLflow server \(Conn"):
+        tracking.check_reachable(f"http://127.0.0.1:{closed}")

@@ -374,8 +374,14 @@ def test_anchor_and_training_curves(tiny):
     assert score_ax.get_xlabel() == "agent steps" and kl_ax.get_ylabel().startswith("KL")
     assert sorted(ln.get_label() for ln in score_ax.lines) == sorted(
         ["human-data/kl=0/seed=0", ANCHORED])
-    # The lambda-0 run logs no KL: only the anchored run has a KL curve.
+    # The lambda-0 run logs no KL: only the anchored run has a KL curve, in its score colour.
     assert [ln.get_label() for ln in kl_ax.lines] == [ANCHORED]
+    (anchored,) = [ln for ln in score_ax.lines if ln.get_label() == ANCHORED]
+    assert kl_ax.lines[0].get_color() == anchored.get_color()
+    assert len({ln.get_color() for ln in score_ax.lines}) == 2
+    (legend,) = fig.legends
+    assert sorted(t.get_text() for t in legend.get_texts()) == sorted(
+        ["human-data/kl=0/seed=0", ANCHORED])
 
 
 def test_curves_from_todays_trainer_histories(tmp_path):

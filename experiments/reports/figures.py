@@ -6,6 +6,7 @@ incomplete groups (a seed's stage missing or failed) are drawn hollow and their 
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -218,12 +219,12 @@ def _kl(row: dict) -> float:
     return math.nan if value is None else float(value)
 
 
-def _plot_finite(ax, xs: list[float], ys: list[float], label: str) -> None:
+def _plot_finite(ax, xs: list[float], ys: list[float], label: str, color=None) -> None:
     # Updates in which no episode ended log no score: plot the updates that have one, joined,
     # instead of a line broken at every gap.
     keep = [(x, y) for x, y in zip(xs, ys, strict=True) if math.isfinite(x) and math.isfinite(y)]
     if keep:
-        ax.plot([k[0] for k in keep], [k[1] for k in keep], label=label)
+        ax.plot([k[0] for k in keep], [k[1] for k in keep], label=label, color=color)
 
 
 def training_curves_figure(study: Study):
@@ -237,17 +238,24 @@ def training_curves_figure(study: Study):
     if not curves:
         return None
     plt = _pyplot()
-    fig, (score_ax, kl_ax) = plt.subplots(1, 2, figsize=(12, 4.2), constrained_layout=True)
-    for name, rows in curves:
+    fig, (score_ax, kl_ax) = plt.subplots(1, 2, figsize=(12, 4.2 + 0.2 * len(curves)),
+                                          constrained_layout=True)
+    # One colour per cell in both panels (the KL panel lacks the lambda-0 cells, so the default
+    # colour cycle would give one cell two colours), and one legend below them both.
+    palette = plt.get_cmap("tab10" if len(curves) <= 10 else "tab20").colors
+    for (name, rows), color in zip(curves, itertools.cycle(palette)):
         steps = [float(r.get("global_step", math.nan)) for r in rows]
         scores = [float(r.get("score", math.nan)) for r in rows]
-        _plot_finite(score_ax, steps, scores, name)
-        _plot_finite(kl_ax, steps, [_kl(r) for r in rows], name)
+        _plot_finite(score_ax, steps, scores, name, color)
+        _plot_finite(kl_ax, steps, [_kl(r) for r in rows], name, color)
     score_ax.set_ylabel("training score")
     kl_ax.set_ylabel("KL(anchor || policy)")
     for ax in (score_ax, kl_ax):
         ax.set_xlabel("agent steps")
-        ax.legend(fontsize=7)
+    handles = {ln.get_label(): ln for ax in (kl_ax, score_ax) for ln in ax.lines}
+    fig.legend([handles[n] for n, _ in curves if n in handles],
+               [n for n, _ in curves if n in handles], loc="outside lower center", ncol=2,
+               fontsize=8)
     fig.suptitle("PPO training curves")
     return fig
 

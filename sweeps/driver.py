@@ -21,10 +21,13 @@ from sweeps.paper import build_plan, resolve_scale
 DEFAULT_ROOT = Path("runs") / "sweeps"
 SECONDS_PER_SCENARIO = 9.0
 # Rates assumed for the cost estimate until the sweep has finished PPO stages of its own, in
-# agent steps/s of one PPO stage. cpu: what the small-scale sweep's stages ran at on the 2-core
-# development machine, two stages at once (1,600 for lambda 0 under heavy load, 2,200-2,800 for
-# lambda 0.075); paper: DESIGN section 9's GPU figure.
-ASSUMED_TRAIN_RATE = {"cpu": 2_500.0, "paper": 390_000.0}
+# agent steps/s of one PPO stage, for lambda 0 and for anchored stages (the KL term runs the
+# anchor on every sampled transition, which on CPU is most of an anchored stage's cost). cpu:
+# what the small-scale sweep's stages ran at on the 2-core development machine, two stages at
+# once at load 2-4 (lambda 0 6,000-8,500; anchored with kl_sample_fraction 1: 2,800-3,300;
+# both fall to about half under heavy load); paper: DESIGN section 9's GPU figure for both.
+ASSUMED_TRAIN_RATE = {"cpu": {"lambda 0": 6_000.0, "anchored": 2_800.0},
+                      "paper": {"lambda 0": 390_000.0, "anchored": 390_000.0}}
 ASSUMED_EVAL_RATE = 50_000.0  # agent steps/s of closed-loop evaluation
 
 
@@ -133,17 +136,22 @@ def stage_statuses(plan: Plan, ledger: Ledger) -> dict[str, str]:
 
 
 def plan_cost(plan: Plan, ledger: Ledger, facts_test: int, agents_per_scenario: float) -> dict:
-    """Agent steps of the stages not yet done, and hours at the measured (else assumed) rates."""
+    """Agent steps of the stages not yet done, and hours at the measured (else assumed) rates:
+    PPO stages at the rate of their kind (lambda 0 or anchored), evaluations at one rate."""
     statuses = stage_statuses(plan, ledger)
     todo = [plan.stages[k] for k, s in statuses.items() if s != "done"]
-    train_steps = sum(n.spec.ppo.total_steps for n in todo if n.kind == "ppo")
+    ppo = [n for n in todo if n.kind == "ppo"]
     eval_steps = sum(_eval_steps(n, facts_test, agents_per_scenario) for n in todo
                      if n.kind == "eval")
-    rate, measured = train_rate(plan, ledger)
-    hours = (train_steps / rate + eval_steps / ASSUMED_EVAL_RATE) / 3600.0
-    return {"stages": len(statuses), "to_run": len(todo), "train_agent_steps": train_steps,
-            "eval_agent_steps": int(eval_steps), "train_steps_per_s": round(rate),
-            "rate_source": "measured in this sweep" if measured else "assumed",
+    rates = train_rates(plan, ledger)
+    train_s = sum(n.spec.ppo.total_steps / rates[ppo_kind(n)][0] for n in ppo)
+    hours = (train_s + eval_steps / ASSUMED_EVAL_RATE) / 3600.0
+    return {"stages": len(statuses), "to_run": len(todo),
+            "train_agent_steps": sum(n.spec.ppo.total_steps for n in ppo),
+            "eval_agent_steps": int(eval_steps),
+            "train_steps_per_s": {kind: round(rate) for kind, (rate, _) in rates.items()},
+            "rate_source": {kind: "measured in this sweep" if measured else "assumed"
+                            for kind, (_, measured) in rates.items()},
             "hours_serial": round(hours, 3)}
 
 
@@ -153,20 +161,37 @@ def _eval_steps(node: StageNode, test: int, agents_per_scenario: float) -> float
     return scenes * spec.rollouts * (spec.episode_steps or 90) * agents_per_scenario
 
 
-def train_rate(plan: Plan, ledger: Ledger) -> tuple[float, bool]:
-    """Median steps/s of this sweep's finished PPO stages, else the preset's assumed rate."""
-    rates, presets = [], []
+def ppo_kind(node: StageNode) -> str:
+    """"anchored" for a PPO stage with a KL term, else "lambda 0" (the two run at very
+    different rates on CPU)."""
+    return "anchored" if node.spec.ppo.kl_coef > 0 else "lambda 0"
+
+
+def train_rates(plan: Plan, ledger: Ledger) -> dict[str, tuple[float, bool]]:
+    """Per PPO kind: (steps/s, measured): the median of this sweep's finished PPO stages of
+    that kind, else the preset's assumed rate."""
+    measured: dict[str, list[float]] = {"lambda 0": [], "anchored": []}
+    preset = "cpu"
     for key, node in plan.stages.items():
         if node.kind != "ppo":
             continue
-        presets.append(node.spec.ppo.network)
+        preset = node.spec.ppo.network
         record = ledger.done_record(key)
-        if record and record.get("duration_s"):
-            rates.append(record["metrics"].get("global_step", 0) / record["duration_s"])
-    if rates:
-        return statistics.median(rates), True
-    preset = presets[0] if presets else "cpu"
-    return ASSUMED_TRAIN_RATE.get(preset, ASSUMED_TRAIN_RATE["cpu"]), False
+        steps = _steps_this_attempt(record["metrics"]) if record else 0.0
+        if steps > 0 and record.get("duration_s"):
+            measured[ppo_kind(node)].append(steps / record["duration_s"])
+    assumed = ASSUMED_TRAIN_RATE.get(preset, ASSUMED_TRAIN_RATE["cpu"])
+    return {kind: (statistics.median(rates), True) if rates else (assumed[kind], False)
+            for kind, rates in measured.items()}
+
+
+def _steps_this_attempt(summary: Mapping) -> float:
+    """Steps a finished PPO stage trained in its last attempt, the one `duration_s` timed: a
+    stage resumed at update u of U trained (U - u) / U of its steps then (updates hold the same
+    number of agent slots)."""
+    steps, updates = summary.get("global_step", 0), summary.get("updates") or 0
+    resumed = summary.get("resumed_from_update") or 0
+    return steps * (updates - resumed) / updates if updates > resumed else 0.0
 
 
 # ---------------------------------------------------------------------------- tracking

@@ -332,3 +332,31 @@ def test_bad_input_is_one_line_and_marks_nothing_done(sweep_inputs, tmp_path):
     assert_clean_error(spiced("sweep", "human-data-scaling", store, "--scale", scale, "--out",
                               other), "holds a sweep of kl-coef", "--add")
     assert tree_digest(other) == before
+
+
+def test_cost_estimate_rates_per_ppo_kind_count_only_the_last_attempt_of_a_resumed_stage():
+    """The measured rates behind `--plan`'s hours: lambda 0 and anchored stages apart (they
+    differ 2-3x on CPU), a resumed stage timed on the steps of its last attempt only, and the
+    assumed rate for a kind with no finished stage."""
+    from types import SimpleNamespace
+
+    from sweeps.driver import ASSUMED_TRAIN_RATE, train_rates
+
+    def ppo(kl_coef):
+        return SimpleNamespace(kind="ppo", spec=SimpleNamespace(
+            ppo=SimpleNamespace(kl_coef=kl_coef, network="cpu")))
+
+    def done(steps, updates, resumed, seconds):
+        return {"duration_s": seconds, "metrics": {"global_step": steps, "updates": updates,
+                                                   "resumed_from_update": resumed}}
+
+    stages = {"a": ppo(0.0), "b": ppo(0.0), "c": ppo(0.0), "d": ppo(0.075)}
+    records = {"a": done(1000, 10, None, 10.0),     # 100 steps/s
+               "b": done(1000, 10, 5, 1.0),         # resumed at 5 of 10: 500 steps in 1 s
+               "c": done(1000, 10, 10, 0.5),        # resumed after its last update: no rate
+               "d": None}                           # not finished
+    plan = SimpleNamespace(stages=stages)
+    ledger = SimpleNamespace(done_record=records.get)
+    rates = train_rates(plan, ledger)
+    assert rates["lambda 0"] == (pytest.approx(300.0), True)   # median of 100 and 500
+    assert rates["anchored"] == (ASSUMED_TRAIN_RATE["cpu"]["anchored"], False)

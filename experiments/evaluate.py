@@ -216,15 +216,22 @@ def reporting_to(on_progress: Callable[[int, int], None] | None) -> Iterator[Non
         _PROGRESS.reset(token)
 
 
+SDC_MODES = ("human-replay", "idm")  # the modes in which the policy drives the SDC
+
+
+def has_valid_sdc(scenario) -> bool:
+    """Whether the scenario flags an SDC that is valid at the first step."""
+    return scenario.sdc_index >= 0 and bool(scenario.valid[scenario.sdc_index, 0])
+
+
 def check_evaluable(scenarios, mode: EvalMode, rollouts: int) -> None:
     """Refuse what cannot give a meaningful evaluation, before any rollout."""
     if not scenarios:
         raise SpicedError("no scenarios to evaluate")
     if rollouts < 1:
         raise SpicedError(f"--rollouts must be >= 1, got {rollouts}")
-    if mode in ("human-replay", "idm"):
-        missing = [s.scenario_id for s in scenarios
-                   if s.sdc_index < 0 or not s.valid[s.sdc_index, 0]]
+    if mode in SDC_MODES:
+        missing = [s.scenario_id for s in scenarios if not has_valid_sdc(s)]
         if missing:
             raise SpicedError(f"{len(missing)} of {len(scenarios)} scenarios have no SDC valid at "
                               f"the start (first: {missing[0]!r}); mode {mode} drives the SDC, "
@@ -288,8 +295,13 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
                         split: str = "test", rollouts: int = 1, limit: int | None = None,
                         seed: int = 0, deterministic: bool = False,
                         episode_steps: int | None = None, out_dir=None, anchor=None,
-                        threads: int | None = EVAL_THREADS) -> dict:
+                        threads: int | None = EVAL_THREADS, sdc_scenes_only: bool = False) -> dict:
     """Load a policy and a split of a store, evaluate; the `spiced eval` payload.
+
+    `sdc_scenes_only`: in the modes that drive the SDC, evaluate only the scenarios (of the
+    first `limit`) whose SDC is valid at the start, counting the others in
+    `skipped_without_sdc`, instead of refusing the evaluation (old GPUDrive/Nocturne JSON
+    scenes flag no SDC).
 
     `anchor`: a BC checkpoint; adds `kl_to_anchor` (mean KL(anchor || policy) over each policy
     agent's visited states) and needs a PPO policy. `out_dir`: also write episodes.parquet and
@@ -314,9 +326,16 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
     scenarios = ScenarioStore(store_path).read_split(split, limit)
     if not scenarios:
         raise SpicedError(f"split {split!r} of {store_path} is empty")
+    read = len(scenarios)
+    if sdc_scenes_only and mode in SDC_MODES:
+        scenarios = [s for s in scenarios if has_valid_sdc(s)]
+        if not scenarios:
+            raise SpicedError(f"none of the {read} scenarios of split {split!r} of {store_path} "
+                              f"has an SDC valid at the start; mode {mode} drives the SDC")
     records = collect_episodes(actor, scenarios, mode, rollouts, seed, episode_steps, kl_anchor)
     result = _result(records, mode, len(scenarios), rollouts, episode_steps, anchor is not None)
-    result.update({"split": split, "checkpoint": str(checkpoint), "store": str(store_path),
+    result.update({"skipped_without_sdc": read - len(scenarios),
+                   "split": split, "checkpoint": str(checkpoint), "store": str(store_path),
                    "deterministic": deterministic,
                    "anchor": None if anchor is None else str(anchor)})
     if out_dir is not None:

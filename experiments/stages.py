@@ -63,7 +63,10 @@ class PPOStage(FrozenSpec):
 
 
 class EvalStage(FrozenSpec):
-    """Closed-loop evaluation of a policy stage's checkpoint (DESIGN section 7)."""
+    """Closed-loop evaluation of a policy stage's checkpoint (DESIGN section 7). In the modes
+    that drive the SDC (human-replay, IDM), scenes without an SDC valid at the start are
+    skipped and counted (`skipped_without_sdc`): a store of real scenes mixes WOMD scenes with
+    GPUDrive/Nocturne JSON ones that flag none."""
 
     kind: Literal["eval"] = Field("eval", description="Stage kind (discriminator).")
     mode: EvalModeName = Field(description="Who the policy drives.")
@@ -216,9 +219,10 @@ def _run_eval(spec: EvalStage, ctx: StageContext) -> dict:
                                  split=spec.split, rollouts=spec.rollouts, limit=spec.limit,
                                  seed=spec.seed, deterministic=spec.deterministic,
                                  episode_steps=spec.episode_steps, out_dir=ctx.out / "eval",
-                                 anchor=anchor, threads=ctx.num_cpus)
+                                 anchor=anchor, threads=ctx.num_cpus, sdc_scenes_only=True)
     return _plain({"metrics": result["metrics"], "severity": result.get("severity"),
-                   "agents": result["agents"], "scenarios": result["scenarios"]})
+                   "agents": result["agents"], "scenarios": result["scenarios"],
+                   "skipped_without_sdc": result["skipped_without_sdc"]})
 
 
 def _run_interactive(spec: InteractiveStage, ctx: StageContext) -> dict:

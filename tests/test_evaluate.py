@@ -162,3 +162,28 @@ def test_eval_bad_input_is_one_line_and_writes_nothing(tmp_path):
                        "--out", "exists")
     assert tree_digest(tmp_path) == {**before, "file": tree_digest(tmp_path)["file"]}
     assert not out.exists()
+
+
+def test_sdc_scenes_only_skips_and_counts_the_scenes_without_an_sdc(tmp_path):
+    """What a sweep's eval stage does on a store mixing scenes with and without an SDC (real
+    WOMD and GPUDrive/Nocturne JSON scenes): the modes that drive the SDC evaluate the scenes
+    that have one and count the rest; `spiced eval` itself still refuses the mix."""
+    from experiments.evaluate import evaluate_checkpoint
+    from sim.data.store import write_store
+    from sim.errors import SpicedError
+
+    scenes = [traffic_scene(seed=k, scenario_id=f"mix-{k}") for k in range(3)]
+    scenes[1] = dataclasses.replace(scenes[1], sdc_index=-1)
+    write_store(scenes, tmp_path / "mix", fractions=(0.0, 0.0, 1.0))
+    with pytest.raises(SpicedError, match="1 of 3 scenarios have no SDC.*'mix-1'"):
+        evaluate_checkpoint("random", tmp_path / "mix", mode="human-replay")
+    for mode in ("human-replay", "idm"):
+        result = evaluate_checkpoint("random", tmp_path / "mix", mode=mode, sdc_scenes_only=True)
+        assert (result["scenarios"], result["skipped_without_sdc"]) == (2, 1)
+        assert result["metrics"]["score"]["n_scenarios"] == 2
+    result = evaluate_checkpoint("random", tmp_path / "mix", mode="self-play",
+                                 sdc_scenes_only=True)
+    assert (result["scenarios"], result["skipped_without_sdc"]) == (3, 0)
+    write_store([scenes[1]], tmp_path / "none", fractions=(0.0, 0.0, 1.0))
+    with pytest.raises(SpicedError, match="none of the 1 scenarios"):
+        evaluate_checkpoint("random", tmp_path / "none", mode="idm", sdc_scenes_only=True)

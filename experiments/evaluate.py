@@ -104,13 +104,11 @@ class RandomActor:
         return np.stack([self.rng.integers(0, b, obs.shape[0]) for b in self.bins], -1)
 
 
-EVAL_THREADS = 1
-
-
 def set_torch_threads(threads: int | None) -> None:
     """Torch CPU threads for policy inference (None: leave torch's setting). Evaluation runs
     small matmuls step by step; on a shared 2-core CPU two threads spent 10x the CPU time of
-    one on the same rollouts (spinning while waiting for each other), so one is the default."""
+    one on the same rollouts (spinning while waiting for each other), so `spiced eval` and the
+    sweep's eval stages (one CPU each) run with one."""
     if threads is not None:
         if threads < 1:
             raise SpicedError(f"--threads must be >= 1, got {threads}")
@@ -295,7 +293,7 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
                         split: str = "test", rollouts: int = 1, limit: int | None = None,
                         seed: int = 0, deterministic: bool = False,
                         episode_steps: int | None = None, out_dir=None, anchor=None,
-                        threads: int | None = EVAL_THREADS, sdc_scenes_only: bool = False) -> dict:
+                        sdc_scenes_only: bool = False) -> dict:
     """Load a policy and a split of a store, evaluate; the `spiced eval` payload.
 
     `sdc_scenes_only`: in the modes that drive the SDC, evaluate only the scenarios (of the
@@ -305,8 +303,9 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
 
     `anchor`: a BC checkpoint; adds `kl_to_anchor` (mean KL(anchor || policy) over each policy
     agent's visited states) and needs a PPO policy. `out_dir`: also write episodes.parquet and
-    summary.json there (the format of experiments.eval_records), atomically. `threads`: torch CPU
-    threads (`set_torch_threads`). Progress goes to the callback of `reporting_to`.
+    summary.json there (the format of experiments.eval_records), atomically. Torch runs with the
+    threads the caller set (`set_torch_threads`). Progress goes to the callback of
+    `reporting_to`.
     """
     from experiments.eval_records import check_out_dir, write_records
     from sim.data.store import ScenarioStore
@@ -315,7 +314,6 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
         check_out_dir(out_dir)
     if rollouts < 1:
         raise SpicedError(f"--rollouts must be >= 1, got {rollouts}")
-    set_torch_threads(threads)
     actor = load_actor(checkpoint, deterministic)
     kl_anchor = None
     if anchor is not None:

@@ -209,9 +209,10 @@ def _run_ppo(spec: PPOStage, ctx: StageContext) -> dict:
 
 
 def _run_eval(spec: EvalStage, ctx: StageContext) -> dict:
-    from experiments.evaluate import evaluate_checkpoint
+    from experiments.evaluate import evaluate_checkpoint, set_torch_threads
 
     ctx.progress({"done": 0, "total": spec.rollouts, "unit": "rollouts"})
+    set_torch_threads(ctx.num_cpus)
     anchor = ctx.inputs["anchor"] / "anchor.pt" if "anchor" in ctx.inputs else None
     store = ctx.inputs["store"] / "store" if "store" in ctx.inputs else ctx.store
     result = evaluate_checkpoint(policy_checkpoint(ctx.inputs["policy"]), store,
@@ -219,7 +220,7 @@ def _run_eval(spec: EvalStage, ctx: StageContext) -> dict:
                                  split=spec.split, rollouts=spec.rollouts, limit=spec.limit,
                                  seed=spec.seed, deterministic=spec.deterministic,
                                  episode_steps=spec.episode_steps, out_dir=ctx.out / "eval",
-                                 anchor=anchor, threads=ctx.num_cpus, sdc_scenes_only=True)
+                                 anchor=anchor, sdc_scenes_only=True)
     return _plain({"metrics": result["metrics"], "severity": result.get("severity"),
                    "agents": result["agents"], "scenarios": result["scenarios"],
                    "skipped_without_sdc": result["skipped_without_sdc"]})

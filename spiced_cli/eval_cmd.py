@@ -90,15 +90,16 @@ def eval_policy(
     run_name = f"{Path(checkpoint).stem}-{mode}"
     with open_logger(tracking_uri, "eval", run_name=run_name) as logger, \
             progress_bar("rolling out scenarios", json_output) as update:
-        from experiments.evaluate import evaluate_checkpoint, reporting_to
+        from experiments.evaluate import evaluate_checkpoint, reporting_to, set_torch_threads
 
         logger.log_params(params)
+        set_torch_threads(threads)
         with reporting_to(update):
             result = evaluate_checkpoint(checkpoint, store, mode=mode, split=split,
                                          rollouts=rollouts, limit=limit, seed=seed,
                                          deterministic=deterministic,
                                          episode_steps=episode_steps, out_dir=out,
-                                         anchor=anchor, threads=threads)
+                                         anchor=anchor)
         _log_result(logger, result, out)
     if json_output:
         print_json(result)

@@ -127,7 +127,9 @@ def _check_server_answers(uri: str) -> None:
     except urllib.error.HTTPError:
         return
     except (OSError, ValueError) as exc:
-        cause = getattr(exc, "reason", exc)
+        # urllib wraps connection errors in URLError(reason=...); a read fails bare (and a bare
+        # SSLError's `reason` is a string, not an exception).
+        cause = exc.reason if isinstance(exc, urllib.error.URLError) else exc
         if isinstance(cause, ssl.SSLError):
             return  # it answered; MLflow's own TLS settings decide (MLFLOW_TRACKING_INSECURE_TLS)
         if isinstance(cause, TimeoutError):

@@ -253,8 +253,8 @@ def training_curves_figure(study: Study):
     for ax in (score_ax, kl_ax):
         ax.set_xlabel("agent steps")
     handles = {ln.get_label(): ln for ax in (kl_ax, score_ax) for ln in ax.lines}
-    fig.legend([handles[n] for n, _ in curves if n in handles],
-               [n for n, _ in curves if n in handles], loc="outside lower center", ncol=2,
+    shown = [name for name, _ in curves if name in handles]
+    fig.legend([handles[n] for n in shown], shown, loc="outside lower center", ncol=2,
                fontsize=8)
     fig.suptitle("PPO training curves")
     return fig

@@ -24,8 +24,10 @@ from tests.cli_helpers import assert_clean_error, spiced, tree_digest
 from tests.sweep_factory import (
     ANCHORED,
     SweepWriter,
+    column_rows,
     episodes,
     fit_summary,
+    ppo_history,
     tiny_episodes,
     write_map_sweep,
     write_tiny_sweep,
@@ -149,6 +151,8 @@ EXPECTED_MARKDOWN = """\
 | 30 min · λ=0.075 | 1 | **25.0 ± 25.0** | 25.0 ± 25.0 | **85.0 ± 15.0** | **75.0 ± 25.0** \
 | **25.0 ± 25.0** | **25.0 ± 25.0** | **0.0 ± 0.0** | **87.5 ± 12.5** |
 
+Sample per cell: eval/self-play 2 scenes × 1 rollout; eval/human-replay 2 scenes × 2 rollouts.
+
 The paper's numbers for this table are not quoted in DESIGN.md sections 4-7, so no paper \
 column is shown.
 """
@@ -207,6 +211,30 @@ def test_anchor_closed_loop_score_from_an_eval_of_the_anchor_itself(tmp_path):
 
 
 # ------------------------------------------------------------------ completeness
+
+
+def _eval_rows(scenes: int, rollouts: int) -> list[dict]:
+    return [r for i in range(scenes)
+            for r in column_rows(f"s{i}", rollouts=rollouts, collision=[0] * rollouts)]
+
+
+def test_tables_say_what_each_evaluation_rests_on(tmp_path):
+    # Real stores mix scenes with and without an SDC: human-replay evaluates fewer scenes than
+    # self-play, and the note says so per role, as a range where the cells differ.
+    w = SweepWriter(tmp_path / "sweep", grids=("map-scaling",))
+    for train, hr_scenes, skipped in ((10, 3, 7), (30, 1, 9)):
+        ppo = w.stage("ppo", {"train_scenarios": train})
+        w.history_done(ppo, "run/history.jsonl", ppo_history(kl=False))
+        sp = w.stage("eval", {"mode": "self-play", "train": train}, {"policy": ppo})
+        w.eval_done(sp, episodes("self-play", _eval_rows(10, 4)))
+        hr = w.stage("eval", {"mode": "human-replay", "train": train}, {"policy": ppo})
+        w.eval_done(hr, episodes("human-replay", _eval_rows(hr_scenes, 4)), skipped)
+        w.cell(f"map/scenes={train}/kl=0/seed=0", "map-scaling", {"train_scenarios": train},
+               {"ppo": ppo, "eval/self-play": sp, "eval/human-replay": hr})
+    table = map_scaling(load_study([w.write_plan()]))
+    assert table.notes[0] == ("Sample per cell: eval/self-play 10 scenes × 4 rollouts; "
+                              "eval/human-replay 1–3 scenes × 4 rollouts (7–9 scenes without "
+                              "an SDC skipped).")
 
 
 def test_a_sweep_with_a_missing_and_a_failed_cell_is_reported_incomplete(tmp_path):
@@ -520,7 +548,7 @@ def test_displacement_reads_the_interactive_subset_when_planned(tiny):
         cell["stages"][INTERACTIVE] = cell["stages"]["eval/human-replay"]
     (tiny / "sweep.json").write_text(json.dumps(plan))
     table = displacement(load_study([tiny]))
-    assert "the interactive subset" in table.notes[0]
+    assert table.notes[1].startswith("Scenes: the interactive subset")
     assert _row(table, "λ=0 (no anchor)").values["at_fault"].estimate.mean == 0.25
 
 

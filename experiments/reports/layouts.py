@@ -18,6 +18,7 @@ from experiments.reports.tables import (
     Table,
     Value,
     metric_rows,
+    sample_note,
     seed_groups,
 )
 
@@ -73,7 +74,14 @@ def _table(study: Study, key: str, title: str, grid: str | None, specs, notes=()
     cells = study.grid(grid) if grid else list(study.cells)
     groups = seed_groups(cells, cell_label, cell_order)
     return Table(key, title, tuple(s.column for s in specs), metric_rows(study, groups, specs),
-                 tuple(notes))
+                 _with_sample(study, cells, specs, notes))
+
+
+def _with_sample(study: Study, cells, specs, notes) -> tuple[str, ...]:
+    """The notes led by what each evaluation role of the table rests on."""
+    roles = tuple(dict.fromkeys(r for spec in specs for r in spec.roles))
+    sample = sample_note(study, cells, roles)
+    return (sample, *notes) if sample else tuple(notes)
 
 
 def _human_data_specs() -> list[ColumnSpec]:
@@ -175,7 +183,7 @@ def idm_mode(study: Study) -> Table:
                          lambda c: (c.grid, *cell_order(c)))
     return Table("idm", "IDM co-players (the SDC is the policy, others follow their paths "
                  "with IDM)", tuple(s.column for s in specs), metric_rows(study, groups, specs),
-                 (paper.NOT_IN_DESIGN,))
+                 _with_sample(study, cells, specs, [paper.NOT_IN_DESIGN]))
 
 
 def _head_value(metrics: dict, name: str) -> float | None:

@@ -71,7 +71,7 @@ def markdown_table(table: Table) -> str:
                  for t, bold, dagger in entries]
         out.append("| " + " | ".join(s.replace("|", "\\|") for s in shown) + " |")
     out.append("")
-    out += [f"{note}" for note in table.notes]
+    out.append("\n\n".join(table.notes))
     missing = _missing_lines(table)
     if missing:
         out += ["", DAGGER_NOTE, *[f"- {line}" for line in missing]]
@@ -101,7 +101,7 @@ LATEX_ESCAPES = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", 
                  "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
                  "^": r"\textasciicircum{}", "±": r"$\pm$", "λ": r"$\lambda$", "Δ": r"$\Delta$",
                  "·": r"$\cdot$", "—": "--", "−": "$-$", "†": r"$^\dagger$", ">": r"$>$",
-                 "<": r"$<$"}
+                 "<": r"$<$", "×": r"$\times$", "–": "--"}
 
 
 def latex_escape(text: str) -> str:

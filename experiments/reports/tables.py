@@ -153,6 +153,35 @@ def metric_rows(study: Study, groups: list[tuple[str, list[CellRecord]]],
     return tuple(rows)
 
 
+def _count(values: set[int], noun: str) -> str:
+    """{3} -> `3 scenes`, {1} -> `1 scene`, {3, 10} -> `3–10 scenes`."""
+    low, high = min(values), max(values)
+    amount = f"{low}" if low == high else f"{low}–{high}"
+    return f"{amount} {noun}" + ("" if high == 1 else "s")
+
+
+def sample_note(study: Study, cells: Sequence[CellRecord], roles: Sequence[str]) -> str | None:
+    """What one cell's evaluation of each role rests on, e.g. `Sample per cell: eval/self-play
+    10 scenes × 4 rollouts; eval/human-replay 3 scenes × 4 rollouts (7 scenes without an SDC
+    skipped)`; ranges where the cells differ. None when no stage of these roles is done."""
+    parts = []
+    for role in roles:
+        stages = {s.key: s for c in cells if (s := c.stage(role)) is not None and s.done}
+        if not stages:
+            continue
+        scenes, rollouts, skipped = set(), set(), set()
+        for stage in stages.values():
+            frame = study.reader.episodes(stage)
+            scenes.add(int(frame["scenario_id"].nunique()))
+            rollouts.add(int(frame["rollout"].nunique()))
+            skipped.add(int(study.reader.metrics(stage).get("skipped_without_sdc") or 0))
+        text = f"{role} {_count(scenes, 'scene')} × {_count(rollouts, 'rollout')}"
+        if max(skipped) > 0:
+            text += f" ({_count(skipped, 'scene')} without an SDC skipped)"
+        parts.append(text)
+    return "Sample per cell: " + "; ".join(parts) + "." if parts else None
+
+
 def stage_lines(unfinished: list[tuple[StageRecord, list[str]]]) -> list[str]:
     """A line per unfinished stage: what, why, where the log is, which cells it holds up."""
     lines = []

@@ -11,6 +11,7 @@ import threading
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal, get_args
 
 from experiments.specs import FrozenSpec, SpecError
 from experiments.stages import JsonLines
@@ -26,6 +27,8 @@ SECONDS_PER_SCENARIO = 9.0
 # what the small-scale sweep's stages ran at on the 2-core development machine, two stages at
 # once at load 2-4 (lambda 0 6,000-8,500; anchored with kl_sample_fraction 1: 2,800-3,300;
 # both fall to about half under heavy load); paper: DESIGN section 9's GPU figure for both.
+PpoKind = Literal["lambda 0", "anchored"]
+PPO_KINDS: tuple[PpoKind, ...] = get_args(PpoKind)
 ASSUMED_TRAIN_RATE = {"cpu": {"lambda 0": 6_000.0, "anchored": 2_800.0},
                       "paper": {"lambda 0": 390_000.0, "anchored": 390_000.0}}
 ASSUMED_EVAL_RATE = 50_000.0  # agent steps/s of closed-loop evaluation
@@ -161,16 +164,16 @@ def _eval_steps(node: StageNode, test: int, agents_per_scenario: float) -> float
     return scenes * spec.rollouts * (spec.episode_steps or 90) * agents_per_scenario
 
 
-def ppo_kind(node: StageNode) -> str:
+def ppo_kind(node: StageNode) -> PpoKind:
     """"anchored" for a PPO stage with a KL term, else "lambda 0" (the two run at very
     different rates on CPU)."""
     return "anchored" if node.spec.ppo.kl_coef > 0 else "lambda 0"
 
 
-def train_rates(plan: Plan, ledger: Ledger) -> dict[str, tuple[float, bool]]:
+def train_rates(plan: Plan, ledger: Ledger) -> dict[PpoKind, tuple[float, bool]]:
     """Per PPO kind: (steps/s, measured): the median of this sweep's finished PPO stages of
     that kind, else the preset's assumed rate."""
-    measured: dict[str, list[float]] = {"lambda 0": [], "anchored": []}
+    measured: dict[PpoKind, list[float]] = {kind: [] for kind in PPO_KINDS}
     preset = "cpu"
     for key, node in plan.stages.items():
         if node.kind != "ppo":

@@ -32,6 +32,12 @@ PPO_KINDS: tuple[PpoKind, ...] = get_args(PpoKind)
 ASSUMED_TRAIN_RATE = {"cpu": {"lambda 0": 6_000.0, "anchored": 2_800.0},
                       "paper": {"lambda 0": 390_000.0, "anchored": 390_000.0}}
 ASSUMED_EVAL_RATE = 50_000.0  # agent steps/s of closed-loop evaluation
+# A BC stage on CPU: a fixed cost (loading, validation, the fit summary) plus demonstration rows
+# x epochs at a rate; the small-scale sweep's 10-, 30- and 180-minute anchors (78k, 360k and
+# 2.16M row-epochs in 233, 415 and 1,532 s) fit 184 s + 1,600 row-epochs/s.
+ASSUMED_BC_FIXED_S = 180.0
+ASSUMED_BC_RATE = 1_600.0
+ROWS_PER_DEMO_MINUTE = 600  # 10 Hz
 
 
 @dataclass(frozen=True)
@@ -148,10 +154,11 @@ def plan_cost(plan: Plan, ledger: Ledger, facts_test: int, agents_per_scenario: 
                      if n.kind == "eval")
     rates = train_rates(plan, ledger)
     train_s = sum(n.spec.ppo.total_steps / rates[ppo_kind(n)][0] for n in ppo)
-    hours = (train_s + eval_steps / ASSUMED_EVAL_RATE) / 3600.0
+    bc_s = sum(_bc_seconds(plan, n) for n in todo if n.kind == "bc")
+    hours = (train_s + bc_s + eval_steps / ASSUMED_EVAL_RATE) / 3600.0
     return {"stages": len(statuses), "to_run": len(todo),
             "train_agent_steps": sum(n.spec.ppo.total_steps for n in ppo),
-            "eval_agent_steps": int(eval_steps),
+            "eval_agent_steps": int(eval_steps), "bc_hours": round(bc_s / 3600.0, 3),
             "train_steps_per_s": {kind: round(rate) for kind, (rate, _) in rates.items()},
             "rate_source": {kind: "measured in this sweep" if measured else "assumed"
                             for kind, (_, measured) in rates.items()},
@@ -162,6 +169,15 @@ def _eval_steps(node: StageNode, test: int, agents_per_scenario: float) -> float
     spec = node.spec
     scenes = min(spec.limit or test, test)
     return scenes * spec.rollouts * (spec.episode_steps or 90) * agents_per_scenario
+
+
+def _bc_seconds(plan: Plan, node: StageNode) -> float:
+    """A BC stage at its epoch limit (early stopping only shortens it) on its demonstrations:
+    the minutes budget at 10 Hz, or 90 rows per scenario of a scenario budget."""
+    demos = plan.stages[node.inputs["demos"]].spec
+    rows = (demos.minutes * ROWS_PER_DEMO_MINUTE if demos.minutes
+            else (demos.scenarios or 0) * SECONDS_PER_SCENARIO * 10)
+    return ASSUMED_BC_FIXED_S + rows * node.spec.bc.max_epochs / ASSUMED_BC_RATE
 
 
 def ppo_kind(node: StageNode) -> PpoKind:

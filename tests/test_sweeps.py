@@ -360,3 +360,21 @@ def test_cost_estimate_rates_per_ppo_kind_count_only_the_last_attempt_of_a_resum
     rates = train_rates(plan, ledger)
     assert rates["lambda 0"] == (pytest.approx(300.0), True)   # median of 100 and 500
     assert rates["anchored"] == (ASSUMED_TRAIN_RATE["cpu"]["anchored"], False)
+
+
+def test_cost_estimate_of_a_bc_stage_from_its_demonstrations_budget():
+    """A BC stage costs 180 s plus rows x max_epochs at 1,600 row-epochs/s; rows are 600 per
+    minute (10 Hz) or 90 per scenario of a scenario budget."""
+    from types import SimpleNamespace
+
+    from sweeps.driver import _bc_seconds
+
+    def node(spec, inputs=None):
+        return SimpleNamespace(spec=spec, inputs=inputs or {})
+
+    plan = SimpleNamespace(stages={
+        "m30": node(SimpleNamespace(minutes=30.0, scenarios=None)),
+        "s10": node(SimpleNamespace(minutes=None, scenarios=10))})
+    bc = SimpleNamespace(bc=SimpleNamespace(max_epochs=20))
+    assert _bc_seconds(plan, node(bc, {"demos": "m30"})) == pytest.approx(180 + 18_000 * 20 / 1600)
+    assert _bc_seconds(plan, node(bc, {"demos": "s10"})) == pytest.approx(180 + 900 * 20 / 1600)

@@ -135,7 +135,7 @@ def _show_plan(plan, ledger, request, notes, json_output: bool) -> None:
     console.print(f"to run: {cost['to_run']} of {cost['stages']} stages; "
                   f"{cost['train_agent_steps']:,} training + {cost['eval_agent_steps']:,} "
                   f"evaluation agent steps; ~{cost['hours_serial']:.2f} h on one worker "
-                  f"(BC {cost['bc_hours']:.2f} h) at "
+                  f"(BC {cost['bc_hours']:.2f} h, realism {cost['realism_hours']:.2f} h) at "
                   + ", ".join(f"{rate:,} training steps/s {kind} ({cost['rate_source'][kind]})"
                               for kind, rate in cost["train_steps_per_s"].items()))
     console.print(f"sweep directory: {ledger.root}")

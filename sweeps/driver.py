@@ -38,6 +38,9 @@ ASSUMED_EVAL_RATE = 50_000.0  # agent steps/s of closed-loop evaluation
 ASSUMED_BC_FIXED_S = 180.0
 ASSUMED_BC_RATE = 1_600.0
 ROWS_PER_DEMO_MINUTE = 600  # 10 Hz
+# A realism stage per scene and rollout (rollouts and the WOSAC metric together): the small
+# sweep's realism stages, 50 scenes x 32 rollouts, took 95-130 s at load 2-4 (up to 358 s loaded).
+ASSUMED_REALISM_S_PER_ROLLOUT = 0.0625
 
 
 @dataclass(frozen=True)
@@ -146,7 +149,8 @@ def stage_statuses(plan: Plan, ledger: Ledger) -> dict[str, str]:
 
 def plan_cost(plan: Plan, ledger: Ledger, facts_test: int, agents_per_scenario: float) -> dict:
     """Agent steps of the stages not yet done, and hours at the measured (else assumed) rates:
-    PPO stages at the rate of their kind (lambda 0 or anchored), evaluations at one rate."""
+    PPO stages at the rate of their kind (lambda 0 or anchored), evaluations at one rate, BC
+    and realism stages at assumed CPU costs."""
     statuses = stage_statuses(plan, ledger)
     todo = [plan.stages[k] for k, s in statuses.items() if s != "done"]
     ppo = [n for n in todo if n.kind == "ppo"]
@@ -155,10 +159,13 @@ def plan_cost(plan: Plan, ledger: Ledger, facts_test: int, agents_per_scenario: 
     rates = train_rates(plan, ledger)
     train_s = sum(n.spec.ppo.total_steps / rates[ppo_kind(n)][0] for n in ppo)
     bc_s = sum(_bc_seconds(plan, n) for n in todo if n.kind == "bc")
-    hours = (train_s + bc_s + eval_steps / ASSUMED_EVAL_RATE) / 3600.0
+    realism_s = sum(min(n.spec.limit or facts_test, facts_test) * n.spec.rollouts
+                    for n in todo if n.kind == "realism") * ASSUMED_REALISM_S_PER_ROLLOUT
+    hours = (train_s + bc_s + realism_s + eval_steps / ASSUMED_EVAL_RATE) / 3600.0
     return {"stages": len(statuses), "to_run": len(todo),
             "train_agent_steps": sum(n.spec.ppo.total_steps for n in ppo),
             "eval_agent_steps": int(eval_steps), "bc_hours": round(bc_s / 3600.0, 3),
+            "realism_hours": round(realism_s / 3600.0, 3),
             "train_steps_per_s": {kind: round(rate) for kind, (rate, _) in rates.items()},
             "rate_source": {kind: "measured in this sweep" if measured else "assumed"
                             for kind, (_, measured) in rates.items()},

@@ -378,3 +378,29 @@ def test_cost_estimate_of_a_bc_stage_from_its_demonstrations_budget():
     bc = SimpleNamespace(bc=SimpleNamespace(max_epochs=20))
     assert _bc_seconds(plan, node(bc, {"demos": "m30"})) == pytest.approx(180 + 18_000 * 20 / 1600)
     assert _bc_seconds(plan, node(bc, {"demos": "s10"})) == pytest.approx(180 + 900 * 20 / 1600)
+
+
+def test_cost_estimate_counts_bc_and_realism_stages_not_yet_done():
+    """Hours by hand: a BC stage on 10 minutes (180 + 6,000 x 20 / 1,600 = 255 s) and a
+    realism stage of 10 scenes x 32 rollouts (320 x 0.0625 = 20 s) still to run; the done
+    realism stage costs nothing."""
+    from types import SimpleNamespace
+
+    from sweeps.driver import plan_cost
+
+    def node(kind, spec, inputs=None):
+        return SimpleNamespace(kind=kind, spec=spec, inputs=inputs or {})
+
+    realism = SimpleNamespace(limit=10, rollouts=32)
+    stages = {"demos": node("demos", SimpleNamespace(minutes=10.0, scenarios=None)),
+              "bc": node("bc", SimpleNamespace(bc=SimpleNamespace(max_epochs=20)),
+                         {"demos": "demos"}),
+              "realism": node("realism", realism), "realism-done": node("realism", realism)}
+    plan = SimpleNamespace(stages=stages, order=lambda: list(stages))
+    ledger = SimpleNamespace(status=lambda k: "done" if k in ("demos", "realism-done")
+                             else "missing", done_record=lambda k: None)
+    cost = plan_cost(plan, ledger, facts_test=50, agents_per_scenario=10.0)
+    assert cost["to_run"] == 2
+    assert cost["bc_hours"] == round(255 / 3600, 3)
+    assert cost["realism_hours"] == round(20 / 3600, 3)
+    assert cost["hours_serial"] == round(275 / 3600, 3)

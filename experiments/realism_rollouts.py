@@ -106,16 +106,21 @@ def scene_rollouts(policy: str, actor, scenario: Scenario, n_rollouts: int,
 def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config: str = "2025",
                       out_dir=None, seed: int = 0, limit: int | None = None,
                       deterministic: bool = False, threads: int | None = 1,
-                      scenario_ids=None, on_progress=None) -> dict:
+                      scenario_ids=None, on_progress=None,
+                      skip_without_targets: bool = False) -> dict:
     """Roll `policy` out on the scenes of a WOMD TFRecord or store (the first `limit`), score
     them with the WOSAC metric; -> {'config', 'policy', 'rollouts', 'scenes': [per-scene
     results], 'mean': pooled over scenes, 'seconds': {'rollouts', 'metric'}}. With `out_dir`,
     also writes submission.binproto (the rollouts) and realism.json (this result) there.
     `scenario_ids` restricts the scenes to those ids (e.g. one split of a store);
-    `on_progress(done, total)` is called after each scene."""
+    `on_progress(done, total)` is called after each scene. `skip_without_targets` leaves out
+    the scenes with no SDC and no tracks_to_predict (old GPUDrive/Nocturne JSON), which the
+    metric cannot score, and counts them in 'skipped_without_targets'; without it such a scene
+    is refused."""
     from experiments.eval_records import check_out_dir
     from experiments.evaluate import load_actor, set_torch_threads
     from sim.realism import SceneMaps, aggregate_results, get_config, realism_metrics
+    from sim.realism.metric import evaluated_agent_indices
     from sim.realism.submission import load_scenarios, scenario_rollouts
 
     if n_rollouts < 1:
@@ -128,6 +133,12 @@ def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config:
     scenes = list(load_scenarios(scenarios_path, scenario_ids).values())[:limit]
     if not scenes:
         raise SpicedError(f"{scenarios_path} holds no scenario")
+    read = len(scenes)
+    if skip_without_targets:
+        scenes = [s for s in scenes if evaluated_agent_indices(s).size > 0]
+        if not scenes:
+            raise SpicedError(f"none of the {read} scenes of {scenarios_path} has an SDC or "
+                              "tracks_to_predict to score")
     results, protos, seconds = [], [], {"rollouts": 0.0, "metric": 0.0}
     for k, scene in enumerate(scenes):
         t0 = time.perf_counter()
@@ -142,7 +153,7 @@ def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config:
             on_progress(k + 1, len(scenes))
     result = {"config": config, "policy": str(policy), "rollouts": n_rollouts,
               "scenes": [r.to_dict() for r in results], "mean": aggregate_results(results),
-              "seconds": seconds}
+              "seconds": seconds, "skipped_without_targets": read - len(scenes)}
     if out_dir is not None:
         _write_outputs(Path(out_dir), protos, result, str(policy))
     return result

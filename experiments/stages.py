@@ -91,7 +91,8 @@ class InteractiveStage(FrozenSpec):
 
 
 class RealismStage(FrozenSpec):
-    """WOSAC realism of a policy's own rollouts on a split (experiments.realism_rollouts)."""
+    """WOSAC realism of a policy's own rollouts on a split (experiments.realism_rollouts); scenes
+    with no SDC and no tracks_to_predict, which the metric cannot score, are skipped and counted."""
 
     kind: Literal["realism"] = Field("realism", description="Stage kind (discriminator).")
     split: Split = Field("test", description="Split whose scenes are rolled out.")
@@ -242,8 +243,10 @@ def _run_realism(spec: RealismStage, ctx: StageContext) -> dict:
     ids = ScenarioStore(ctx.store).ids(spec.split)[: spec.limit]
     result = realism_of_policy(str(policy_checkpoint(ctx.inputs["policy"])), ctx.store,
                                n_rollouts=spec.rollouts, config=spec.config, out_dir=ctx.out,
-                               seed=spec.seed, scenario_ids=ids, threads=ctx.num_cpus)
-    return _plain({"mean": result["mean"], "scenes": len(result["scenes"])})
+                               seed=spec.seed, scenario_ids=ids, threads=ctx.num_cpus,
+                               skip_without_targets=True)
+    return _plain({"mean": result["mean"], "scenes": len(result["scenes"]),
+                   "skipped_without_targets": result["skipped_without_targets"]})
 
 
 def policy_checkpoint(stage_out: Path) -> Path:

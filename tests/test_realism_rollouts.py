@@ -95,3 +95,26 @@ def test_log_baseline_on_the_shared_scene(tmp_path):
     # Issue 13: log replay as stored scores 0.827 on this scene.
     assert result["scenes"][0]["metametric"] == pytest.approx(0.827, abs=5e-4)
     assert result["scenes"][0]["min_average_displacement_error"] == 0.0
+
+
+def test_scenes_without_targets_are_skipped_and_counted_when_asked(tmp_path):
+    """A sweep's realism stage on real stores mixing WOMD and old JSON scenes: a scene with no
+    SDC and no tracks_to_predict cannot be scored, so it is left out and counted; asked plainly,
+    such a scene is refused."""
+    import dataclasses
+
+    from experiments.realism_rollouts import realism_of_policy
+    from sim.errors import SpicedError
+
+    scored = short_log_scene("scored")
+    blank = dataclasses.replace(short_log_scene("blank"), sdc_index=-1,
+                                tracks_to_predict=np.zeros(0, np.int32))
+    write_store([scored, blank], tmp_path / "mix", fractions=(0.0, 0.0, 1.0))
+    with pytest.raises(SpicedError, match="'blank': no SDC and no tracks_to_predict"):
+        realism_of_policy("log", tmp_path / "mix", 2)
+    result = realism_of_policy("log", tmp_path / "mix", 2, skip_without_targets=True)
+    assert [s["scenario_id"] for s in result["scenes"]] == ["scored"]
+    assert result["skipped_without_targets"] == 1
+    write_store([blank], tmp_path / "none", fractions=(0.0, 0.0, 1.0))
+    with pytest.raises(SpicedError, match="none of the 1 scenes"):
+        realism_of_policy("log", tmp_path / "none", 2, skip_without_targets=True)

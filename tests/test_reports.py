@@ -521,8 +521,10 @@ def test_realism_single_vs_multi_and_interactive_tables(tmp_path):
                    "interactive_metrics": 0.8, "map_based_metrics": 0.9},
                   {"scenario_id": "s1", "metametric": 0.5, "kinematic_metrics": 0.4,
                    "interactive_metrics": 0.6, "map_based_metrics": 0.9}]
-        (w.out(real) / "realism.json").write_text(json.dumps({"config": "2025",
-                                                              "scenes": scenes}))
+        skipped = 7 if co_players == "self-play" else 0
+        (w.out(real) / "realism.json").write_text(json.dumps(
+            {"config": "2025", "scenes": scenes, "rollouts": 32,
+             "skipped_without_targets": skipped}))
         w.done(real)
         w.cell(f"single-vs-multi/{co_players}/kl=0/seed=0", "single-vs-multi",
                {"co_players": co_players},
@@ -532,6 +534,8 @@ def test_realism_single_vs_multi_and_interactive_tables(tmp_path):
     assert labels == ["single-agent (vs logs) · λ=0 (no anchor)",
                       "multi-agent (self-play) · λ=0 (no anchor)"]
     row = realism(study).rows[0]
+    assert realism(study).notes[0] == ("Sample per cell: 2 scenes × 32 rollouts (0–7 scenes "
+                                       "without an SDC or tracks_to_predict skipped).")
     assert row.values["metametric"].estimate.mean == pytest.approx(0.6)
     assert row.values["metametric"].estimate.se == pytest.approx(0.1)
     assert row.values["map_based_metrics"].estimate.mean == pytest.approx(0.9)

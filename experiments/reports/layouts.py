@@ -17,6 +17,7 @@ from experiments.reports.tables import (
     Row,
     Table,
     Value,
+    count_span,
     metric_rows,
     sample_note,
     seed_groups,
@@ -253,11 +254,31 @@ def realism(study: Study) -> Table:
                          lambda c: (c.grid, *cell_order(c)))
     rows = tuple(_realism_row(study, label, group, cols) for label, group in groups)
     notes = ["WOSAC-style realism of the policy's own rollouts; standard errors over scenes."]
+    sample = _realism_sample(study, cells)
+    if sample:
+        notes.insert(0, sample)
     if not cells:
         notes.append(f"No cell of these sweeps has an `{REALISM}` stage (planned before "
                      "realism stages existed), so there is nothing to show.")
     return Table("realism", "Realism (meta-metric and its groups)", cols, rows,
                  (*notes, paper.NOT_IN_DESIGN))
+
+
+def _realism_sample(study: Study, cells: list[CellRecord]) -> str | None:
+    """e.g. `Sample per cell: 10 scenes × 32 rollouts (7 scenes without an SDC or
+    tracks_to_predict skipped)`, ranges where the cells differ."""
+    payloads = [study.reader.realism(s) for s in {c.stage(REALISM).key: c.stage(REALISM)
+                                                  for c in cells}.values() if s.done]
+    payloads = [p for p in payloads if p]
+    if not payloads:
+        return None
+    scenes = {len(p.get("scenes") or []) for p in payloads}
+    rollouts = {int(p.get("rollouts") or 0) for p in payloads}
+    skipped = {int(p.get("skipped_without_targets") or 0) for p in payloads}
+    text = f"Sample per cell: {count_span(scenes, 'scene')} × {count_span(rollouts, 'rollout')}"
+    if max(skipped) > 0:
+        text += f" ({count_span(skipped, 'scene')} without an SDC or tracks_to_predict skipped)"
+    return text + "."
 
 
 def _realism_row(study: Study, label: str, cells: list[CellRecord], cols) -> Row:

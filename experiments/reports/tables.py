@@ -153,7 +153,7 @@ def metric_rows(study: Study, groups: list[tuple[str, list[CellRecord]]],
     return tuple(rows)
 
 
-def _count(values: set[int], noun: str) -> str:
+def count_span(values: set[int], noun: str) -> str:
     """{3} -> `3 scenes`, {1} -> `1 scene`, {3, 10} -> `3–10 scenes`."""
     low, high = min(values), max(values)
     amount = f"{low}" if low == high else f"{low}–{high}"
@@ -175,9 +175,9 @@ def sample_note(study: Study, cells: Sequence[CellRecord], roles: Sequence[str])
             scenes.add(int(frame["scenario_id"].nunique()))
             rollouts.add(int(frame["rollout"].nunique()))
             skipped.add(int(study.reader.metrics(stage).get("skipped_without_sdc") or 0))
-        text = f"{role} {_count(scenes, 'scene')} × {_count(rollouts, 'rollout')}"
+        text = f"{role} {count_span(scenes, 'scene')} × {count_span(rollouts, 'rollout')}"
         if max(skipped) > 0:
-            text += f" ({_count(skipped, 'scene')} without an SDC skipped)"
+            text += f" ({count_span(skipped, 'scene')} without an SDC skipped)"
         parts.append(text)
     return "Sample per cell: " + "; ".join(parts) + "." if parts else None
 

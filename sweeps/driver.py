@@ -159,7 +159,7 @@ def plan_cost(plan: Plan, ledger: Ledger, facts_test: int, agents_per_scenario: 
     rates = train_rates(plan, ledger)
     train_s = sum(n.spec.ppo.total_steps / rates[ppo_kind(n)][0] for n in ppo)
     bc_s = sum(_bc_seconds(plan, n) for n in todo if n.kind == "bc")
-    realism_s = sum(min(n.spec.limit or facts_test, facts_test) * n.spec.rollouts
+    realism_s = sum(_scenes(n.spec, facts_test) * n.spec.rollouts
                     for n in todo if n.kind == "realism") * ASSUMED_REALISM_S_PER_ROLLOUT
     hours = (train_s + bc_s + realism_s + eval_steps / ASSUMED_EVAL_RATE) / 3600.0
     return {"stages": len(statuses), "to_run": len(todo),
@@ -172,10 +172,14 @@ def plan_cost(plan: Plan, ledger: Ledger, facts_test: int, agents_per_scenario: 
             "hours_serial": round(hours, 3)}
 
 
+def _scenes(spec, test: int) -> int:
+    """Test scenes an eval or realism stage rolls out: its limit, at most the split."""
+    return min(spec.limit or test, test)
+
+
 def _eval_steps(node: StageNode, test: int, agents_per_scenario: float) -> float:
     spec = node.spec
-    scenes = min(spec.limit or test, test)
-    return scenes * spec.rollouts * (spec.episode_steps or 90) * agents_per_scenario
+    return _scenes(spec, test) * spec.rollouts * (spec.episode_steps or 90) * agents_per_scenario
 
 
 def _bc_seconds(plan: Plan, node: StageNode) -> float:
@@ -183,7 +187,7 @@ def _bc_seconds(plan: Plan, node: StageNode) -> float:
     the minutes budget at 10 Hz, or 90 rows per scenario of a scenario budget."""
     demos = plan.stages[node.inputs["demos"]].spec
     rows = (demos.minutes * ROWS_PER_DEMO_MINUTE if demos.minutes
-            else (demos.scenarios or 0) * SECONDS_PER_SCENARIO * 10)
+            else (demos.scenarios or 0) * SECONDS_PER_SCENARIO * ROWS_PER_DEMO_MINUTE / 60.0)
     return ASSUMED_BC_FIXED_S + rows * node.spec.bc.max_epochs / ASSUMED_BC_RATE
 
 

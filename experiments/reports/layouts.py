@@ -17,9 +17,9 @@ from experiments.reports.tables import (
     Row,
     Table,
     Value,
-    count_span,
     metric_rows,
     sample_note,
+    sample_text,
     seed_groups,
 )
 
@@ -275,10 +275,8 @@ def _realism_sample(study: Study, cells: list[CellRecord]) -> str | None:
     scenes = {len(p.get("scenes") or []) for p in payloads}
     rollouts = {int(p.get("rollouts") or 0) for p in payloads}
     skipped = {int(p.get("skipped_without_targets") or 0) for p in payloads}
-    text = f"Sample per cell: {count_span(scenes, 'scene')} × {count_span(rollouts, 'rollout')}"
-    if max(skipped) > 0:
-        text += f" ({count_span(skipped, 'scene')} without an SDC or tracks_to_predict skipped)"
-    return text + "."
+    return (f"Sample per cell: "
+            f"{sample_text(scenes, rollouts, skipped, 'an SDC or tracks_to_predict')}.")
 
 
 def _realism_row(study: Study, label: str, cells: list[CellRecord], cols) -> Row:

@@ -160,6 +160,14 @@ def count_span(values: set[int], noun: str) -> str:
     return f"{amount} {noun}" + ("" if high == 1 else "s")
 
 
+def sample_text(scenes: set[int], rollouts: set[int], skipped: set[int], lacking: str) -> str:
+    """`10 scenes × 4 rollouts`, with `(7 scenes without <lacking> skipped)` when any were."""
+    text = f"{count_span(scenes, 'scene')} × {count_span(rollouts, 'rollout')}"
+    if max(skipped) > 0:
+        text += f" ({count_span(skipped, 'scene')} without {lacking} skipped)"
+    return text
+
+
 def sample_note(study: Study, cells: Sequence[CellRecord], roles: Sequence[str]) -> str | None:
     """What one cell's evaluation of each role rests on, e.g. `Sample per cell: eval/self-play
     10 scenes × 4 rollouts; eval/human-replay 3 scenes × 4 rollouts (7 scenes without an SDC
@@ -175,10 +183,7 @@ def sample_note(study: Study, cells: Sequence[CellRecord], roles: Sequence[str])
             scenes.add(int(frame["scenario_id"].nunique()))
             rollouts.add(int(frame["rollout"].nunique()))
             skipped.add(int(study.reader.metrics(stage).get("skipped_without_sdc") or 0))
-        text = f"{role} {count_span(scenes, 'scene')} × {count_span(rollouts, 'rollout')}"
-        if max(skipped) > 0:
-            text += f" ({count_span(skipped, 'scene')} without an SDC skipped)"
-        parts.append(text)
+        parts.append(f"{role} {sample_text(scenes, rollouts, skipped, 'an SDC')}")
     return "Sample per cell: " + "; ".join(parts) + "." if parts else None
 
 

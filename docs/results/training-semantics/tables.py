@@ -49,6 +49,8 @@ def curve_table(run: Path) -> list[str]:
     pass the requested steps by part of an env step, stays in the last bin."""
     rows = [json.loads(line) for line in (run / "history.jsonl").open() if line.strip()]
     rows = [r for r in rows if "score" in r]
+    if not rows:
+        return ["No episode has ended yet."]
     requested = json.loads((run / "spec.json").read_text())["spec"]["total_steps"]
     bins: dict[int, list[dict]] = {}
     for row in rows:
@@ -92,5 +94,8 @@ def main(root: Path) -> None:
 
 if __name__ == "__main__":
     if len(sys.argv) != 2 or not Path(sys.argv[1]).is_dir():
-        sys.exit("usage: tables.py ROOT (the directory run.sh wrote)")
-    main(Path(sys.argv[1]))
+        sys.exit("error: give one directory, the ROOT that run.sh wrote (usage: tables.py ROOT)")
+    try:
+        main(Path(sys.argv[1]))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        sys.exit(f"error: {sys.argv[1]}: unreadable run output ({type(exc).__name__}: {exc})")

@@ -8,10 +8,11 @@
 # 2-core machine; two lanes run at once). Every step is skipped, or resumed from its checkpoint,
 # when its output exists, so rerunning it continues. tables.py ROOT prints the tables.
 set -uo pipefail
-ROOT=${1:?usage: run.sh ROOT}
+[ $# -eq 1 ] || { echo "error: give one output directory (usage: run.sh ROOT)" >&2; exit 1; }
+ROOT=$1
 S=${SPICED:-spiced}
 export NUMBA_NUM_THREADS=1
-mkdir -p "$ROOT"
+mkdir -p "$ROOT" 2> /dev/null && [ -w "$ROOT" ] || { echo "error: $ROOT: cannot write there" >&2; exit 1; }
 [ -d "$ROOT/gen120" ] || $S data generate "$ROOT/gen120" --n 120 --seed 0 || exit 1
 # The 30-minute anchor: SDC driving of 200 training scenes of another generated store (seed 7).
 [ -d "$ROOT/anchor-src" ] || $S data generate "$ROOT/anchor-src" --n 260 --seed 7 || exit 1

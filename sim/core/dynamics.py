@@ -24,6 +24,7 @@ from typing import Literal, get_args
 import numpy as np
 from numba import njit, prange
 
+from sim import portable_math as pm
 from sim.core.geometry import wrap_angle
 from sim.errors import SpicedError
 
@@ -263,7 +264,7 @@ def infer_log_actions(x: np.ndarray, y: np.ndarray, heading: np.ndarray, vx: np.
         infer_delta_local(_now(x), _now(y), _now(heading), _next(x), _next(y), _next(heading),
                           ok, low, high, out)
     else:
-        c, s = np.cos(heading), np.sin(heading)
+        c, s = pm.cos(heading), pm.sin(heading)
         speed = c * vx + s * vy
         infer_bicycle(_now(speed), _now(heading), _next(speed), _next(heading), ok, low, high,
                       dt_s, out)

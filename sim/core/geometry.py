@@ -18,6 +18,8 @@ import numpy as np
 from numba import njit
 from numba.extending import register_jitable
 
+from sim import portable_math as pm
+
 
 @register_jitable
 def wrap_angle(a):
@@ -31,7 +33,7 @@ def box_corners(x, y, heading, length, width) -> np.ndarray:
     from front-left: `box_corner_points` on arrays."""
     x, y, heading, length, width = np.broadcast_arrays(
         *(np.asarray(v, np.float64) for v in (x, y, heading, length, width)))
-    p = box_corner_points(x, y, np.cos(heading), np.sin(heading), length, width)
+    p = box_corner_points(x, y, pm.cos(heading), pm.sin(heading), length, width)
     return np.stack([np.stack(p[0::2], -1), np.stack(p[1::2], -1)], -1)
 
 

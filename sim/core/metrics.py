@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim import portable_math as pm
+
 
 @dataclass
 class Rollout:
@@ -105,7 +107,7 @@ def ade(r: Rollout) -> Metric:
 
 def _frame_errors(r: Rollout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ex, ey = r.x - r.log_x, r.y - r.log_y
-    c, s = np.cos(r.log_heading), np.sin(r.log_heading)
+    c, s = pm.cos(r.log_heading), pm.sin(r.log_heading)
     both = _both(r)
     both[0] = False
     return c * ex + s * ey, -s * ex + c * ey, both

@@ -26,6 +26,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from sim import portable_math as pm
 from sim.core.arrays import RoadGrid, agent_state, present_scratch, world_index
 
 EGO_FIELDS = ("kl_coef", "collision_weight", "offroad_weight", "goal_weight", "goal_dx",
@@ -380,7 +381,7 @@ def pack_segments(world, items: np.ndarray) -> np.ndarray:
     pack[:, :2] = world.obs_mid[items]
     pack[:, 2] = world.obs_len[items] / 100.0
     heading = world.obs_heading[items]
-    pack[:, 3], pack[:, 4] = np.cos(heading), np.sin(heading)
+    pack[:, 3], pack[:, 4] = pm.cos(heading), pm.sin(heading)
     pack[:, 5] = world.obs_type[items]
     return pack
 

@@ -33,6 +33,7 @@ from typing import Literal, get_args
 
 import numpy as np
 
+from sim import portable_math as pm
 from sim.core.arrays import RoadGrid
 from sim.core.geometry import build_grid, decimate_polyline
 from sim.data.scenario import AgentType, RoadType, Scenario
@@ -274,7 +275,7 @@ class World:
         self.x[idx], self.y[idx] = self.log_x[idx, t], self.log_y[idx, t]
         self.heading[idx] = self.log_heading[idx, t]
         self.vx[idx], self.vy[idx] = self.log_vx[idx, t], self.log_vy[idx, t]
-        c, s = np.cos(self.heading[idx]), np.sin(self.heading[idx])
+        c, s = pm.cos(self.heading[idx]), pm.sin(self.heading[idx])
         self.speed[idx] = c * self.vx[idx] + s * self.vy[idx]
         self.prev_dx[idx] = self.speed[idx] * dt_s if t == 0 else self._log_dx(idx, t, dt_s)
         self.prev_dy[idx] = 0.0
@@ -284,7 +285,7 @@ class World:
         ex = self.log_x[idx, t] - self.log_x[idx, t - 1]
         ey = self.log_y[idx, t] - self.log_y[idx, t - 1]
         h = self.log_heading[idx, t - 1]
-        dx = np.cos(h) * ex + np.sin(h) * ey
+        dx = pm.cos(h) * ex + pm.sin(h) * ey
         ok = self.log_valid[idx, t] & self.log_valid[idx, t - 1]
         return np.where(ok, dx, self.speed[idx] * dt_s)
 
@@ -389,5 +390,5 @@ def _road_arrays(roads: list[RoadData]) -> dict:
     out["obs_type"] = np.concatenate([rd.obs_type for rd in roads])
     out["obs_mid"] = 0.5 * (seg[:, :2] + seg[:, 2:])
     out["obs_len"] = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
-    out["obs_heading"] = np.arctan2(seg[:, 3] - seg[:, 1], seg[:, 2] - seg[:, 0])
+    out["obs_heading"] = pm.arctan2(seg[:, 3] - seg[:, 1], seg[:, 2] - seg[:, 0])
     return out

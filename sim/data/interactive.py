@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim import portable_math as pm
 from sim.data.scenario import Scenario
 from sim.errors import SpicedError
 
@@ -89,7 +90,7 @@ def interaction_score(s: Scenario, rule: InteractionRule = InteractionRule()) ->
         return InteractionScore(s.scenario_id, 0, 0, 0, 0)
     sdc, t_sdc = _path(s, s.sdc_index)
     window = rule.window_s / s.dt_s
-    cos_min = np.cos(np.radians(rule.min_angle_deg))
+    cos_min = pm.cos(np.radians(rule.min_angle_deg))
     crossing_agents = merging_agents = crossings = 0
     for a in range(s.num_agents):
         if a == s.sdc_index:

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from sim import portable_math as pm
+
 PATH_SPACING_M = 0.25
 
 
 def unit(angle: float) -> np.ndarray:
-    return np.array([np.cos(angle), np.sin(angle)])
+    return np.array([pm.cos(angle), pm.sin(angle)])
 
 
 def left_normal(d: np.ndarray) -> np.ndarray:
@@ -29,7 +31,7 @@ def line_piece(p0: np.ndarray, p1: np.ndarray, spacing: float = PATH_SPACING_M) 
     n = max(2, int(np.ceil(length / spacing)) + 1)
     t = np.linspace(0.0, 1.0, n)[:, None]
     xy = p0 + t * (p1 - p0)
-    heading = np.arctan2(p1[1] - p0[1], p1[0] - p0[0])
+    heading = pm.arctan2(p1[1] - p0[1], p1[0] - p0[0])
     return np.column_stack([xy, np.full(n, heading), np.zeros(n)])
 
 
@@ -39,7 +41,7 @@ def arc_piece(center: np.ndarray, radius: float, start_angle: float, sweep: floa
     n = max(2, int(np.ceil(abs(sweep) * radius / spacing)) + 1)
     a = start_angle + np.linspace(0.0, sweep, n)
     side = np.sign(sweep)
-    xy = center + radius * np.column_stack([np.cos(a), np.sin(a)])
+    xy = center + radius * np.column_stack([pm.cos(a), pm.sin(a)])
     return np.column_stack([xy, a + side * np.pi / 2, np.full(n, side / radius)])
 
 
@@ -49,14 +51,18 @@ def lane_change_piece(p0: np.ndarray, heading: float, length: float, shift: floa
     curvature at both ends (a smooth lane change)."""
     n = max(2, int(np.ceil(length / spacing)) + 1)
     tau = np.linspace(0.0, 1.0, n)
-    q = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
-    dq = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / length
-    ddq = (60 * tau - 180 * tau**2 + 120 * tau**3) / length**2
+    # Powers as products: `np.power` runs CPU-dependent code (see `sim.portable_math`).
+    tau2 = tau * tau
+    tau3 = tau2 * tau
+    q = tau3 * (10 - 15 * tau + 6 * tau2)
+    dq = 30 * tau2 * (1 - 2 * tau + tau2) / length
+    ddq = 60 * tau * (1 - 3 * tau + 2 * tau2) / (length * length)
     slope, bend = shift * dq, shift * ddq
     d, nrm = unit(heading), left_normal(unit(heading))
     xy = p0 + np.outer(tau * length, d) + np.outer(shift * q, nrm)
-    kappa = bend / (1 + slope**2) ** 1.5
-    return np.column_stack([xy, heading + np.arctan(slope), kappa])
+    grade = 1 + slope * slope
+    kappa = bend / (grade * np.sqrt(grade))
+    return np.column_stack([xy, heading + pm.arctan(slope), kappa])
 
 
 def turn_pieces(p0: np.ndarray, h0: np.ndarray, p1: np.ndarray, h1: np.ndarray,
@@ -67,17 +73,17 @@ def turn_pieces(p0: np.ndarray, h0: np.ndarray, p1: np.ndarray, h1: np.ndarray,
     if abs(cross) < 1e-9:
         return [line_piece(p0, p1)]
     # p0 + t h0 = p1 - r h1
-    t, r = np.linalg.solve(np.column_stack([h0, h1]), p1 - p0)
+    t, r = pm.solve2(np.column_stack([h0, h1]), p1 - p0)
     if t <= 0 or r <= 0:
         raise ValueError("turn lines do not meet ahead of both ends")
-    theta = float(np.arctan2(cross, h0 @ h1))
-    tangent = min(t, r) if radius is None else min(t, r, radius * np.tan(abs(theta) / 2))
-    radius = tangent / np.tan(abs(theta) / 2)
+    theta = float(pm.arctan2(cross, pm.dot2(h0, h1)))
+    tangent = min(t, r) if radius is None else min(t, r, radius * pm.tan(abs(theta) / 2))
+    radius = tangent / pm.tan(abs(theta) / 2)
     x = p0 + t * h0
     a0, a1 = x - tangent * h0, x + tangent * h1
     side = np.sign(theta)
     center = a0 + side * radius * left_normal(h0)
-    start = float(np.arctan2(*(a0 - center)[::-1]))
+    start = float(pm.arctan2(*(a0 - center)[::-1]))
     pieces = []
     if t - tangent > 1e-6:
         pieces.append(line_piece(p0, a0))
@@ -104,7 +110,7 @@ def coarsen(points: np.ndarray, max_spacing: float = 2.0) -> np.ndarray:
     keep = np.zeros(len(points), bool)
     keep[[0, -1]] = True
     keep[np.unique(np.searchsorted(s, np.arange(0.0, s[-1], max_spacing)))] = True
-    heading = np.unwrap(np.arctan2(*np.diff(points, axis=0).T[::-1]))
+    heading = np.unwrap(pm.arctan2(*np.diff(points, axis=0).T[::-1]))
     turn = np.concatenate([[0.0], np.abs(np.diff(heading)), [0.0]])
     # Keep about one point per 5 degrees of turning.
     step = np.floor(np.cumsum(turn) / np.deg2rad(5.0))
@@ -121,11 +127,16 @@ def _edge_normals(poly: np.ndarray) -> np.ndarray:
     return np.stack([e[..., 1], -e[..., 0]], -1)
 
 
+def _project(axes: np.ndarray, points: np.ndarray) -> np.ndarray:
+    # axes [..., k, 2] . points [..., j, 2] -> [..., k, j], written out (no einsum or BLAS).
+    return pm.dot2(axes[..., :, None, :], points[..., None, :, :])
+
+
 def convex_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Whether convex polygons a [..., k, 2] and b [..., m, 2] overlap (separating axes;
     touching counts as overlap)."""
     axes = np.concatenate([_edge_normals(a), _edge_normals(b)], axis=-2)
-    pa = np.einsum("...kd,...jd->...kj", axes, a)
-    pb = np.einsum("...kd,...jd->...kj", axes, b)
+    pa = _project(axes, a)
+    pb = _project(axes, b)
     separated = (pa.max(-1) < pb.min(-1)) | (pb.max(-1) < pa.min(-1))
     return ~separated.any(-1)

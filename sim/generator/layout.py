@@ -26,6 +26,7 @@ from functools import lru_cache
 import numpy as np
 import shapely
 
+from sim import portable_math as pm
 from sim.core.geometry import box_corners, wrap_angle
 from sim.data.scenario import LaneSubtype, RoadEdgeSubtype, RoadLineSubtype, RoadType
 from sim.generator import geometry as g
@@ -281,8 +282,8 @@ def junction_layout(spec: JunctionSpec) -> Layout:
 def _junction_layout(spec: JunctionSpec, extra_setback: float) -> Layout:
     m, w, rc = len(spec.arm_deg), spec.lane_width_m, spec.corner_radius_m
     phi = np.deg2rad(np.array(spec.arm_deg))
-    d = np.stack([np.cos(phi), np.sin(phi)], 1)
-    n = np.stack([-np.sin(phi), np.cos(phi)], 1)
+    d = np.stack([pm.cos(phi), pm.sin(phi)], 1)
+    n = np.stack([-pm.sin(phi), pm.cos(phi)], 1)
     w_in = np.array(spec.lanes_in) * w
     w_out = np.array(spec.lanes_out) * w
     far = spec.arm_length_m
@@ -381,11 +382,11 @@ def _corner(b: _Builder, d, n, w_in, w_out, a: int, c: int, alpha: float, rc: fl
         b.blocks.append((_ccw(poly), 0.0))
         return None
     rhs = np.array([w_in[a] + rc, -(w_out[c] + rc)])
-    centre = np.linalg.solve(np.stack([n[a], n[c]]), rhs)
+    centre = pm.solve2(np.stack([n[a], n[c]]), rhs)
     ta, tc = centre - rc * n[a], centre + rc * n[c]
-    tangent_u[a] = max(tangent_u[a], ta @ d[a])
-    tangent_u[c] = max(tangent_u[c], tc @ d[c])
-    start = float(np.arctan2(-n[a][1], -n[a][0]))
+    tangent_u[a] = max(tangent_u[a], pm.dot2(ta, d[a]))
+    tangent_u[c] = max(tangent_u[c], pm.dot2(tc, d[c]))
+    start = float(pm.arctan2(-n[a][1], -n[a][0]))
     sweep = -np.deg2rad(180.0 - alpha)
     edge = np.concatenate([
         g.line_piece(end * d[a] + w_in[a] * n[a], ta, spacing=2.0)[:-1, :2],

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from sim import portable_math as pm
 from sim.core.geometry import box_corners
 from sim.generator import geometry as g
 
@@ -45,8 +46,8 @@ def accel_violators(x, y, heading, valid, dt_s: float) -> np.ndarray:
     acc = np.stack([x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2],
                     y[:, 2:] - 2 * y[:, 1:-1] + y[:, :-2]], -1) / dt_s**2
     h = heading[:, 1:-1]
-    lon = acc[..., 0] * np.cos(h) + acc[..., 1] * np.sin(h)
-    lat = -acc[..., 0] * np.sin(h) + acc[..., 1] * np.cos(h)
+    lon = acc[..., 0] * pm.cos(h) + acc[..., 1] * pm.sin(h)
+    lat = -acc[..., 0] * pm.sin(h) + acc[..., 1] * pm.cos(h)
     ok = valid[:, 2:] & valid[:, 1:-1] & valid[:, :-2]
     bad = (np.maximum(np.abs(lon), np.abs(lat)) > MAX_ACCEL_MPS2 - ACCEL_MARGIN_MPS2) & ok
     return bad.any(1)

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim import portable_math as pm
 from sim.core.geometry import wrap_angle
 from sim.data.scenario import (
     CURRENT_TIME_INDEX,
@@ -346,7 +347,7 @@ def _place(x, y, h, theta: float, offset: np.ndarray, mirror: bool):
     theta, translation by offset."""
     if mirror:
         y, h = -y, -h
-    c, s = np.cos(theta), np.sin(theta)
+    c, s = pm.cos(theta), pm.sin(theta)
     return c * x - s * y + offset[0], s * x + c * y + offset[1], h + theta
 
 

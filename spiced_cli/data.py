@@ -82,19 +82,21 @@ def info(
     store: StorePath,
     check: Annotated[bool, typer.Option(
         "--check", metavar="",
-        help="Also read every row group of every Parquet file and report damage (slow on big "
-             "stores); without it only the manifest is read (fast).")] = False,
+        help="Also check every row group of every Parquet file (page checksums, decoding) "
+             "and report damage (slow on big stores).")] = False,
     json_output: JsonFlag = False,
 ) -> None:
-    """Counts of a store: scenarios, agents by type, road features, splits, sources. Reads only
-    the manifest unless --check."""
+    """Counts of a store (scenarios, agents by type, road features, splits, sources) from its
+    manifest, and its content digest (what sweeps key stages by), which reads the scenarios."""
     from sim.data.store import ScenarioStore, check_store, store_info
 
     handle = ScenarioStore(store)
     payload = store_info(handle)
-    if check:
+    if check:  # first, so that damage is reported as such
         with progress_bar("checking", quiet=json_output) as on_progress:
             payload["check"] = check_store(handle, on_progress=on_progress)
+    with progress_bar("digest", quiet=json_output) as on_progress:
+        payload["content_digest"] = handle.content_digest(on_progress)
     if json_output:
         print_json(payload)
         return
@@ -106,8 +108,8 @@ def _print_info(payload: dict) -> None:
     from rich.table import Table
 
     checked = payload.get("check")
-    caption = ("every row group read: healthy" if checked else
-               "counts from the manifest; --check reads every row group")
+    caption = ("every row group checked: healthy" if checked else
+               "counts from the manifest; --check checks every row group")
     table = Table(title=f"scenario store {payload['path']}", show_header=False,
                   caption=caption)
     table.add_column(style="bold")

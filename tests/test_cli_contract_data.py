@@ -211,8 +211,8 @@ def test_info_check_passes_a_healthy_store_and_flags_a_truncated_file(generated,
     victim = sorted(copy.glob("*.parquet"))[0]
     victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
     before = tree_digest(copy)
-    quick = spiced("data", "info", copy)
-    assert quick.returncode == 0 and "--check reads every row group" in quick.stdout
+    # Without --check the content digest still reads every row group: no digest of damage.
+    assert_clean_error(spiced("data", "info", copy), victim.name, "damaged")
     assert_clean_error(spiced("data", "info", copy, "--check"), victim.name, "damaged")
     assert tree_digest(copy) == before
 

@@ -17,6 +17,7 @@ which is renamed into place only when complete. A killed write leaves no store (
 
 from __future__ import annotations
 
+import bisect
 import hashlib
 import json
 import os
@@ -33,7 +34,6 @@ import pyarrow.parquet as pq
 
 from sim.data.scenario import AgentType, RoadType, Scenario
 from sim.errors import ScenarioError, StoreError
-from sim.files import hash_file
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
@@ -309,7 +309,8 @@ class ScenarioStore:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         self.manifest = _read_manifest(self.path)
-        self._locations: dict[str, tuple[str, int, int]] | None = None
+        self._locations: dict[str, tuple[str, int]] | None = None
+        self._group_starts: dict[str, list[int]] = {}
 
     @property
     def counts(self) -> dict[str, int]:
@@ -338,8 +339,9 @@ class ScenarioStore:
             raise StoreError(f"scenario {missing[0]!r} is not in store {self.path}")
         wanted: dict[tuple[str, int], list[int]] = {}
         for i in ids:
-            file, group, row = locations[i]
-            wanted.setdefault((file, group), []).append(row)
+            file, row = locations[i]
+            group, in_group = self._row_group_of(file, row)
+            wanted.setdefault((file, group), []).append(in_group)
         by_id: dict[str, Scenario] = {}
         for file, groups in _group_by_file(wanted):
             table = self._read_row_groups(file, groups)
@@ -366,35 +368,47 @@ class ScenarioStore:
                                  f"{_one_line(exc)}") from exc
         return np.concatenate(parts) if parts else np.zeros(0)
 
-    def content_digest(self) -> str:
-        """SHA-256 of what the store holds: its manifest (less the creation time) and the bytes
-        of every Parquet file. Two stores with this digest give the same scenarios."""
-        manifest = {k: v for k, v in self.manifest.items() if k != "created_unix_s"}
-        digest = hashlib.sha256(json.dumps(manifest, sort_keys=True).encode())
-        for name in SPLITS:
-            for entry in self.manifest["splits"][name]["files"]:
-                target = self.path / entry["file"]
-                try:
-                    hash_file(target, digest)
-                except OSError as exc:
-                    raise StoreError(f"cannot read {target}: {_one_line(exc)}") from exc
-        return digest.hexdigest()
+    def content_digest(self, on_progress: Callable[[int, int], None] | None = None) -> str:
+        """SHA-256 of what the store means (`content_digest` has the rule); reads every row
+        group once, a batch at a time. `on_progress(done, total)` counts scenarios."""
+        from sim.data.digest import content_digest
+
+        return content_digest(self, on_progress)
 
     def _check_split(self, split: str) -> None:
         if split not in SPLITS:
             raise StoreError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
 
-    def _locate(self) -> dict[str, tuple[str, int, int]]:
+    def _locate(self) -> dict[str, tuple[str, int]]:
+        """id -> (file, row in the file), from the manifest alone."""
         if self._locations is None:
             loc = {}
             for name in SPLITS:
                 ids = iter(self.manifest["splits"][name]["ids"])
                 for entry in self.manifest["splits"][name]["files"]:
                     for k in range(entry["scenarios"]):
-                        loc[next(ids)] = (entry["file"], k // ROW_GROUP_SCENARIOS,
-                                          k % ROW_GROUP_SCENARIOS)
+                        loc[next(ids)] = (entry["file"], k)
             self._locations = loc
         return self._locations
+
+    def _row_group_of(self, file: str, row: int) -> tuple[int, int]:
+        """(row group, row in it) of a file's row, from the file's own row-group sizes (a
+        store rewritten with other row groups holds the same scenarios); footers are read once,
+        only of the files a read needs."""
+        if file not in self._group_starts:
+            target = self.path / file
+            try:
+                meta = pq.ParquetFile(target).metadata
+            except (OSError, pa.ArrowException) as exc:
+                raise StoreError(f"cannot read {target}: {_one_line(exc)}") from exc
+            sizes = [meta.row_group(g).num_rows for g in range(meta.num_row_groups)]
+            self._group_starts[file] = np.cumsum([0, *sizes]).tolist()
+        starts = self._group_starts[file]
+        group = bisect.bisect_right(starts, row) - 1
+        if group >= len(starts) - 1:
+            raise StoreError(f"{self.path / file}: holds {starts[-1]} scenarios, fewer than the "
+                             f"manifest lists")
+        return group, row - starts[group]
 
     def _read_row_groups(self, file: str, groups: list[int]) -> pa.Table:
         target = self.path / file
@@ -495,15 +509,16 @@ def check_store(store: ScenarioStore,
     for split, entry in entries:
         target = store.path / entry["file"]
         listed = _listed_ids(store, split, entry)
+        start = 0
         for group, table in _row_groups(target, entry):
             found = [s.scenario_id for s in _decoded(target, group, table)]
-            expected = listed[group * ROW_GROUP_SCENARIOS:(group + 1) * ROW_GROUP_SCENARIOS]
-            if found != expected:
+            if found != listed[start:start + len(found)]:
                 raise StoreError(f"{target}: row group {group} holds other scenarios than the "
                                  f"manifest lists")
+            start += len(found)
             done, scenarios = done + 1, scenarios + len(found)
             if on_progress is not None:
-                on_progress(done, total)
+                on_progress(done, max(done, total))
     return {"files": len(entries), "row_groups": done, "scenarios": scenarios}
 
 

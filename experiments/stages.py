@@ -33,12 +33,36 @@ from experiments.specs import BCSpec, FrozenSpec, PPOSpec, SpecError
 Split = Literal["train", "val", "test"]
 EvalModeName = Literal["self-play", "human-replay", "idm"]
 Progress = Callable[[dict], None]
+StageKind = Literal["demos", "bc", "ppo", "eval", "interactive", "realism"]
+
+# The version of the code behind the numbers of each stage kind, part of every stage's key.
+# The rule: a commit that changes the numbers a kind produces for the same spec and inputs (a
+# fixed bug, a new default that the spec does not hold, a changed kernel or metric) bumps that
+# kind's entry, so every sweep keys those stages anew and reruns them, and with them everything
+# downstream (their keys are inputs of their dependents' keys). What each kind's numbers come
+# from: demos sim.demos (teleporting the SDC, observations) and sim.core; bc experiments.bc,
+# policy, losses; ppo experiments.ppo, rl_run, envs, policy, losses and sim.core; eval
+# experiments.evaluate and sim.core (events, metrics, control); interactive
+# sim.data.interactive; realism experiments.realism_rollouts and sim.realism. A change to the
+# store's content needs no bump (the store's content digest is in the keys), nor does one that
+# changes only speed, logging or messages.
+CODE_VERSIONS: dict[str, int] = {"demos": 1, "bc": 1, "ppo": 1, "eval": 1, "interactive": 1,
+                                 "realism": 1}
+
+
+def code_version_field(kind: str):
+    """The `code_version` field of a kind's spec: the current version (CODE_VERSIONS) unless
+    the spec (a stored plan) says which version its stage was planned at."""
+    return Field(default_factory=lambda: CODE_VERSIONS[kind], ge=1,
+                 description=f"Version of the code behind {kind} stages' numbers "
+                             f"(experiments.stages.CODE_VERSIONS; part of the key).")
 
 
 class DemosStage(FrozenSpec):
     """Human demonstrations extracted from a store's split (DESIGN section 5)."""
 
     kind: Literal["demos"] = Field("demos", description="Stage kind (discriminator).")
+    code_version: int = code_version_field("demos")
     split: Split = Field("train", description="Split of the store the demonstrations come from.")
     agents: Literal["sdc", "vehicles"] = Field(
         "sdc", description="sdc: one trajectory per scene; vehicles: every fully valid moving "
@@ -52,6 +76,7 @@ class BCStage(FrozenSpec):
     """The BC anchor fitted to a demonstrations stage's output."""
 
     kind: Literal["bc"] = Field("bc", description="Stage kind (discriminator).")
+    code_version: int = code_version_field("bc")
     bc: BCSpec = Field(description="The BC trainer's spec.")
 
 
@@ -59,6 +84,7 @@ class PPOStage(FrozenSpec):
     """Self-play PPO on the store's training split, with the KL to an anchor stage when given."""
 
     kind: Literal["ppo"] = Field("ppo", description="Stage kind (discriminator).")
+    code_version: int = code_version_field("ppo")
     ppo: PPOSpec = Field(description="The PPO trainer's spec.")
 
 
@@ -69,6 +95,7 @@ class EvalStage(FrozenSpec):
     GPUDrive/Nocturne JSON ones that flag none."""
 
     kind: Literal["eval"] = Field("eval", description="Stage kind (discriminator).")
+    code_version: int = code_version_field("eval")
     mode: EvalModeName = Field(description="Who the policy drives.")
     split: Split = Field("test", description="Split of the store evaluated on.")
     limit: int | None = Field(None, ge=1, description="First N scenarios of the split; None = all.")
@@ -84,6 +111,7 @@ class InteractiveStage(FrozenSpec):
     keeps its scenes; `sim.data.interactive` has the rule and where it comes from)."""
 
     kind: Literal["interactive"] = Field("interactive", description="Stage kind (discriminator).")
+    code_version: int = code_version_field("interactive")
     top: int = Field(ge=1, description="Scenes kept, the most interactive first (all splits).")
     window_s: float = Field(3.0, ge=0, description="Time window of a crossing or merge (s).")
     min_angle_deg: float = Field(0.0, ge=0, le=90,
@@ -95,6 +123,7 @@ class RealismStage(FrozenSpec):
     with no SDC and no tracks_to_predict, which the metric cannot score, are skipped and counted."""
 
     kind: Literal["realism"] = Field("realism", description="Stage kind (discriminator).")
+    code_version: int = code_version_field("realism")
     split: Split = Field("test", description="Split whose scenes are rolled out.")
     limit: int | None = Field(None, ge=1, description="First N scenes of the split; None = all.")
     rollouts: int = Field(32, ge=1, description="Rollouts per scene (the challenge: 32).")

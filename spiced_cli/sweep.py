@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import sys
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -14,6 +15,20 @@ import typer
 from spiced_cli.options import JsonFlag, check_output_dir, group_with_default, print_json
 
 GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef"]
+
+
+class StageKind(StrEnum):
+    """Stage kinds, for the repeatable --rerun (Typer takes an Enum, not a Literal, in a list;
+    experiments.stages.StageKind repeated so the CLI starts without importing torch, and
+    tests/test_sweep_keys.py checks the two agree)."""
+
+    demos = "demos"
+    bc = "bc"
+    ppo = "ppo"
+    eval = "eval"
+    interactive = "interactive"
+    realism = "realism"
+
 
 sweep_app = typer.Typer(cls=group_with_default("run"), no_args_is_help=True,
                         help="Sweeps: the paper's grids as stages on Ray (resumable, tracked).")
@@ -44,6 +59,11 @@ def sweep_run(
     add: Annotated[bool, typer.Option(
         "--add", metavar="",
         help="Add this grid to a sweep directory that holds another grid.")] = False,
+    rerun: Annotated[list[StageKind] | None, typer.Option(
+        "--rerun",
+        help="Run every stage of this kind again, once, and the stages downstream of them "
+             "(repeatable; an interrupted rerun asked for again continues, never restarts).")]
+    = None,
     tracking_uri: Annotated[str | None, typer.Option(
         "--tracking-uri", help="MLflow tracking URI or SQLite file; default: no tracking.")]
     = None,
@@ -53,7 +73,8 @@ def sweep_run(
     from experiments.specs import SpecError
     from sweeps.driver import SweepCallbacks, SweepRequest, plan_sweep, run_sweep
 
-    request = SweepRequest(grid, store, scale, seeds, out, allow_short, add)
+    request = SweepRequest(grid, store, scale, seeds, out, allow_short, add,
+                           tuple(k.value for k in rerun or ()))
     if plan_only:
         plan, ledger, notes = plan_sweep(request)
         _show_plan(plan, ledger, request, notes, json_output)
@@ -115,13 +136,17 @@ def _cell_states(plan, statuses) -> dict[str, str]:
 
 def _show_plan(plan, ledger, request, notes, json_output: bool) -> None:
     from sweeps.driver import plan_cost, stage_statuses, store_facts
+    from sweeps.rerun import planned_reruns
 
     facts = store_facts(request.store)
-    statuses = stage_statuses(plan, ledger)
-    cost = plan_cost(plan, ledger, facts.test, facts.agents_per_scenario)
+    reruns = planned_reruns(plan, ledger, request.rerun)
+    forgotten = frozenset(k for keys in reruns.values() for k in keys)
+    statuses = {k: "rerun" if k in forgotten else s
+                for k, s in stage_statuses(plan, ledger).items()}
+    cost = plan_cost(plan, ledger, facts.test, facts.agents_per_scenario, forgotten)
     if json_output:
         print_json({"sweep_dir": str(ledger.root), "plan": plan.to_json(), "status": statuses,
-                    "cost": cost, "notes": notes})
+                    "cost": cost, "notes": notes, "rerun": reruns})
         return
     from rich.console import Console
 

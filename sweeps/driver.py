@@ -54,6 +54,7 @@ class SweepRequest:
     out: Path | None = None
     allow_short: bool = False
     add: bool = False
+    rerun: tuple[str, ...] = ()  # stage kinds to run again (sweeps.rerun)
 
     @property
     def root(self) -> Path:
@@ -73,6 +74,9 @@ class StoreFacts:
     agents_per_scenario: float
 
 
+_DIGESTS: dict[tuple, str] = {}
+
+
 def store_facts(path: Path) -> StoreFacts:
     from sim.data.store import ScenarioStore
 
@@ -81,9 +85,19 @@ def store_facts(path: Path) -> StoreFacts:
     store = ScenarioStore(path)
     sdc = store.scalar_column("train", "sdc_index")
     counts = store.counts
-    return StoreFacts(Path(path).resolve(), store.content_digest(), len(store.ids("train")),
+    return StoreFacts(Path(path).resolve(), _content_digest(store), len(store.ids("train")),
                       int((sdc >= 0).sum()), len(store.ids("test")),
                       counts.get("agents", 0) / max(1, counts.get("scenarios", 1)))
+
+
+def _content_digest(store) -> str:
+    """The store's content digest, computed once per process for files that have not changed
+    since (`--plan` asks twice; a digest reads every row group)."""
+    files = sorted(p for p in store.path.resolve().iterdir() if p.is_file())
+    stamp = tuple((p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in files)
+    if stamp not in _DIGESTS:
+        _DIGESTS[stamp] = store.content_digest()
+    return _DIGESTS[stamp]
 
 
 def plan_sweep(request: SweepRequest) -> tuple[Plan, Ledger, list[str]]:
@@ -104,7 +118,7 @@ def plan_sweep(request: SweepRequest) -> tuple[Plan, Ledger, list[str]]:
     if request.grid not in stored.grids and not request.add:
         raise SpecError(f"{ledger.root} holds a sweep of {', '.join(stored.grids)}; pass --add "
                         f"to add {request.grid} to it, or choose another --out")
-    return stored.merged(plan), ledger, notes
+    return stored.with_current_code().merged(plan), ledger, notes
 
 
 def check_budgets(plan: Plan, facts: StoreFacts, allow_short: bool) -> list[str]:
@@ -147,12 +161,13 @@ def stage_statuses(plan: Plan, ledger: Ledger) -> dict[str, str]:
     return {key: ledger.status(key) for key in plan.order()}
 
 
-def plan_cost(plan: Plan, ledger: Ledger, facts_test: int, agents_per_scenario: float) -> dict:
-    """Agent steps of the stages not yet done, and hours at the measured (else assumed) rates:
-    PPO stages at the rate of their kind (lambda 0 or anchored), evaluations at one rate, BC
-    and realism stages at assumed CPU costs."""
+def plan_cost(plan: Plan, ledger: Ledger, facts_test: int, agents_per_scenario: float,
+              rerun: frozenset[str] = frozenset()) -> dict:
+    """Agent steps of the stages not yet done (or to `rerun`), and hours at the measured (else
+    assumed) rates: PPO stages at the rate of their kind (lambda 0 or anchored), evaluations at
+    one rate, BC and realism stages at assumed CPU costs."""
     statuses = stage_statuses(plan, ledger)
-    todo = [plan.stages[k] for k, s in statuses.items() if s != "done"]
+    todo = [plan.stages[k] for k, s in statuses.items() if s != "done" or k in rerun]
     ppo = [n for n in todo if n.kind == "ppo"]
     eval_steps = sum(_eval_steps(n, facts_test, agents_per_scenario) for n in todo
                      if n.kind == "eval")
@@ -286,6 +301,17 @@ class SweepTracking:
     def logged(self) -> int:
         return len(self.logged_now)
 
+    def forget_runs_before_reruns(self) -> None:
+        """A stage rerun by an open `--rerun` request gets a child run of its own: the runs
+        of its key that started before the request no longer count as its run."""
+        from sweeps.rerun import open_requests
+
+        for request in open_requests(self.ledger).values():
+            since_ms = 1000 * request.get("requested_unix_s", 0)
+            for key in request["keys"]:
+                self.runs[key] = [r for r in self.runs.get(key, [])
+                                  if r.info.start_time >= since_ms]
+
     def log(self, key: str) -> None:
         node, record = self.plan.stages[key], self.ledger.done_record(key)
         if record is None or key in self.logged_now:
@@ -337,16 +363,20 @@ def run_sweep(request: SweepRequest, address: str | None = None, num_cpus: int |
               tracking_uri: str | None = None,
               callbacks: SweepCallbacks | None = None) -> dict:
     """Plan, then run what is missing; -> the summary (stage counts, failures with logs)."""
+    from sweeps.rerun import finish_reruns, start_reruns
     from sweeps.scheduler import RayRunner, run_plan
 
     callbacks = callbacks or SweepCallbacks()
     plan, ledger, notes = plan_sweep(request)
     ledger.save_plan(plan)
+    notes += start_reruns(plan, ledger, request.rerun)
     for key in plan.order():  # progress of an attempt killed earlier is not "running" now
         if ledger.status(key) != "done":
             (ledger.stage_dir(key) / "progress.json").unlink(missing_ok=True)
     statuses = {key: ledger.status(key) for key in plan.order()}
     tracking = SweepTracking(tracking_uri, plan, ledger) if tracking_uri else None
+    if tracking:
+        tracking.forget_runs_before_reruns()
     for key, state in statuses.items():
         if tracking and state == "done":
             tracking.log(key)  # finished while an earlier driver was being killed
@@ -365,6 +395,7 @@ def run_sweep(request: SweepRequest, address: str | None = None, num_cpus: int |
             outcome = run_plan(plan, ledger, runner,
                                ppo_cpus=plan.scale_spec.get("num_cpus_per_ppo", 1),
                                on_poll=callbacks.on_poll, on_result=on_result)
+        finish_reruns(plan, ledger)
         status = "FINISHED" if not outcome.count("failed") else "FAILED"
     except KeyboardInterrupt:
         status = "KILLED"

@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from experiments.specs import FrozenSpec, SpecError
-from experiments.stages import parse_stage, stage_key
+from experiments.stages import CODE_VERSIONS, parse_stage, stage_key
 
 PLAN_FORMAT = 1
 
@@ -93,8 +93,27 @@ class Plan:
         stages = {**self.stages, **other.stages}
         used = {key for c in cells for key in c.stages.values()}
         grids = self.grids + [g for g in other.grids if g not in self.grids]
-        return Plan(grids, self.scale, self.store, self.store_digest, other.scale_spec, cells,
+        # The store as given now: the same content (digest) may have moved or been rebuilt.
+        return Plan(grids, self.scale, other.store, self.store_digest, other.scale_spec, cells,
                     {k: n for k, n in stages.items() if k in used})
+
+    def with_current_code(self) -> Plan:
+        """This plan with every stage at the current code version of its kind
+        (`experiments.stages.CODE_VERSIONS`), its key and its dependents' keys computed anew;
+        cells keep their names. A stored plan's cells that the request at hand does not
+        rebuild (other seeds, other grids) so follow a bumped kind too."""
+        renamed: dict[str, str] = {}
+        stages: dict[str, StageNode] = {}
+        for key in self.order():
+            node = self.stages[key]
+            spec = node.spec.model_copy(update={"code_version": CODE_VERSIONS[node.kind]})
+            inputs = {role: renamed[k] for role, k in node.inputs.items()}
+            renamed[key] = stage_key(spec, inputs, self.store_digest)
+            stages[renamed[key]] = StageNode(renamed[key], spec, inputs)
+        cells = [Cell(c.name, c.grid, c.params, {r: renamed[k] for r, k in c.stages.items()})
+                 for c in self.cells]
+        return Plan(self.grids, self.scale, self.store, self.store_digest, self.scale_spec,
+                    cells, stages)
 
     def order(self) -> list[str]:
         """Stage keys with every stage after its inputs (deterministic)."""

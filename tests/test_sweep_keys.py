@@ -1,0 +1,165 @@
+"""How stage keys are formed (spec with its kind's code_version, inputs' keys, the store's content
+digest) and `--rerun KIND`: pure checks of the keys and the rerun requests, and `--plan --json`
+on a store and its rewritten copy. The runs on a real local Ray (a rerun kind and a bumped
+code_version rerun, the rest stays done) are in tests/test_sweeps.py, beside its finished
+tiny sweep."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import get_args
+
+import pytest
+
+import experiments.stages as stages_mod
+from experiments.stages import StageKind, parse_stage, stage_key
+from sweeps.grids import Plan
+from sweeps.ledger import Ledger
+from sweeps.paper import SCALES, build_plan
+from sweeps.rerun import RERUN_FILE, covered, finish_reruns, open_requests, start_reruns
+from tests.cli_helpers import spiced
+from tests.test_store_digest import rewrite
+from tests.test_sweeps import TINY_SCALE, _scenes_with_crossings
+
+
+def _plan(grid: str = "human-data-scaling", seeds: int = 1) -> Plan:
+    return build_plan(grid, SCALES["smoke"], range(seeds), "/data/store", "digest-0")
+
+
+# ------------------------------------------------------------------------------- pure
+
+
+def test_every_stage_kind_has_a_code_version_in_its_spec_and_its_key():
+    from spiced_cli.sweep import StageKind as CliStageKind
+
+    union = get_args(get_args(stages_mod.StageSpec)[0])  # Annotated[A | B | ..., Field]
+    kinds = [get_args(model.model_fields["kind"].annotation)[0] for model in union]
+    assert sorted(kinds) == sorted(get_args(StageKind)) == sorted(stages_mod.CODE_VERSIONS)
+    assert sorted(k.value for k in CliStageKind) == sorted(kinds)
+    for node in _plan().stages.values():
+        spec = node.spec
+        assert spec.code_version == stages_mod.CODE_VERSIONS[node.kind]
+        bumped = spec.model_copy(update={"code_version": spec.code_version + 1})
+        assert stage_key(bumped, node.inputs, "digest-0") != node.key
+        assert stage_key(spec, node.inputs, "digest-0") == node.key
+
+
+def test_a_stored_spec_keeps_the_code_version_it_was_planned_at(monkeypatch):
+    node = next(n for n in _plan().stages.values() if n.kind == "eval")
+    monkeypatch.setitem(stages_mod.CODE_VERSIONS, "eval", 5)
+    assert parse_stage(node.spec.model_dump(mode="json")).code_version == 1
+    assert parse_stage({"kind": "eval", "mode": "idm"}).code_version == 5
+
+
+def test_a_bumped_kind_rekeys_its_stages_and_their_dependents_only(monkeypatch):
+    plan = _plan(seeds=2)
+    downstream = set(covered(plan, "bc"))
+    assert {plan.stages[k].kind for k in downstream} == {"bc", "ppo", "eval", "realism"}
+    assert any(plan.stages[k].kind == "ppo" and k not in downstream for k in plan.stages)
+    monkeypatch.setitem(stages_mod.CODE_VERSIONS, "bc", 2)
+    rekeyed = plan.with_current_code()
+    assert [c.name for c in rekeyed.cells] == [c.name for c in plan.cells]
+    for old, new in zip(plan.cells, rekeyed.cells, strict=True):
+        for role, key in old.stages.items():
+            assert (new.stages[role] != key) == (key in downstream), (old.name, role)
+    assert all(n.spec.code_version == 2 for n in rekeyed.stages.values() if n.kind == "bc")
+    # The same as planning afresh with the new code.
+    fresh = build_plan("human-data-scaling", SCALES["smoke"], range(2), "/data/store",
+                       "digest-0")
+    assert rekeyed.to_json()["cells"] == fresh.to_json()["cells"]
+    monkeypatch.setitem(stages_mod.CODE_VERSIONS, "bc", 1)
+    assert plan.with_current_code().to_json() == plan.to_json()
+
+
+def _done(ledger: Ledger, plan: Plan, key: str, payload: bytes = b"x") -> None:
+    node = plan.stages[key]
+    out = ledger.prepare(node)
+    (out / "result.bin").write_bytes(payload)
+    ledger.mark_done(node, {}, 1.0, {"git_revision": "test"})
+
+
+def test_a_rerun_forgets_its_kind_and_downstream_once(tmp_path):
+    plan = _plan()
+    ledger = Ledger(tmp_path / "sweep")
+    ledger.save_plan(plan)
+    for key in plan.order():
+        _done(ledger, plan, key)
+    ppo = next(k for k in covered(plan, "bc") if plan.stages[k].kind == "ppo")
+    (ledger.out_dir(ppo) / "run").mkdir()
+    (ledger.out_dir(ppo) / "run" / "latest.pt").write_bytes(b"final checkpoint")
+    hit = covered(plan, "bc")
+    notes = start_reruns(plan, ledger, ["bc"])
+    bc_count = sum(plan.stages[k].kind == "bc" for k in hit)
+    assert notes == [f"rerun: {bc_count} bc stage(s) and {len(hit) - bc_count} downstream of "
+                     f"them"]
+    assert {ledger.status(k) for k in hit} == {"missing"}
+    assert not (ledger.out_dir(ppo) / "run").exists()  # trains from the start, not the end
+    assert all(ledger.status(k) == "done" for k in plan.stages if k not in hit)
+    assert open_requests(ledger)["bc"]["keys"] == hit
+
+    # Interrupted after redoing one stage, asked again: continued, the redone one stays done.
+    _done(ledger, plan, hit[0], b"redone")
+    notes = start_reruns(plan, ledger, ["bc"])
+    assert notes[0].startswith("rerun: continuing the bc rerun asked at")
+    assert ledger.status(hit[0]) == "done" and ledger.status(hit[1]) == "missing"
+    finish_reruns(plan, ledger)
+    assert "bc" in open_requests(ledger)  # not all redone yet
+    for key in hit[1:]:
+        _done(ledger, plan, key, b"redone")
+    finish_reruns(plan, ledger)
+    assert not (ledger.root / RERUN_FILE).exists()
+    # Without --rerun nothing is forgotten; asked again after completion, a new rerun starts.
+    assert start_reruns(plan, ledger, []) == []
+    assert all(ledger.status(k) == "done" for k in plan.stages)
+    start_reruns(plan, ledger, ["bc"])
+    assert {ledger.status(k) for k in hit} == {"missing"}
+
+
+def test_a_rerun_killed_while_forgetting_is_completed_by_the_next_run(tmp_path):
+    plan = _plan()
+    ledger = Ledger(tmp_path / "sweep")
+    ledger.save_plan(plan)
+    for key in plan.order():
+        _done(ledger, plan, key)
+    hit = covered(plan, "eval")
+    (ledger.root / RERUN_FILE).write_text(json.dumps({"requests": {"eval": {
+        "requested_at": "2026-01-01T00:00:00Z", "requested_unix_s": 0.0, "keys": hit,
+        "state": "forgetting"}}}))
+    start_reruns(plan, ledger, [])  # a run without --rerun
+    assert {ledger.status(k) for k in hit} == {"missing"}
+    assert open_requests(ledger)["eval"]["state"] == "open"
+
+
+# ------------------------------------------------------------------------------- CLI, no Ray
+
+
+@pytest.fixture(scope="module")
+def tiny_inputs(tmp_path_factory):
+    from sim.data.store import write_store
+
+    root = tmp_path_factory.mktemp("keys")
+    fractions = (0.67, 0.0, 0.33)
+    store = root / "store"
+    write_store(_scenes_with_crossings(fractions), store, fractions=fractions)
+    scale = root / "tiny.toml"
+    scale.write_text(TINY_SCALE)
+    return store, scale
+
+
+def _plan_json(store: Path, scale: Path, out: Path, *args) -> dict:
+    proc = spiced("sweep", "human-data-scaling", store, "--scale", scale, "--out", out,
+                  "--plan", "--json", *args)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout)
+
+
+def test_plan_has_the_same_stage_keys_on_a_rewritten_copy_of_the_store(tiny_inputs, tmp_path):
+    store, scale = tiny_inputs
+    copy = rewrite(store, tmp_path / "rewritten", compression="snappy", row_group_size=5,
+                   write_page_checksum=False)
+    a = _plan_json(store, scale, tmp_path / "a")["plan"]
+    b = _plan_json(copy, scale, tmp_path / "b")["plan"]
+    assert a["store"] != b["store"] and a["store_digest"] == b["store_digest"]
+    assert sorted(a["stages"]) == sorted(b["stages"]) and a["cells"] == b["cells"]
+    assert len(a["stages"]) == 16

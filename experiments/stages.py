@@ -1,10 +1,12 @@
 """Pipeline stages as frozen specs with content keys, and the function that runs one stage.
 
 A sweep is a graph of stages: demonstrations -> BC anchor -> PPO -> evaluations. Each stage is a
-frozen spec of what it computes; its **key** digests that spec, the keys of its inputs and the
-content digest of the scenario store it reads, so the same key means the same work. The key
-leaves out the git revision on purpose (a stage done at an older commit stays done; the revision
-is recorded beside it in the ledger) and leaves out where the work runs (threads, device).
+frozen spec of what it computes; its **key** digests that spec (with its kind's `code_version`),
+the keys of its inputs and the content digest of the scenario store it reads (what the scenes
+mean, not the store's bytes or path), so the same key means the same work. The key leaves out
+the git revision on purpose (a stage done at an older commit stays done unless the commit bumped
+its kind's code version, see CODE_VERSIONS; the revision is recorded beside it in the ledger)
+and leaves out where the work runs (threads, device).
 
 `run_stage` computes one stage into an output folder, given the output folders of its inputs.
 Layout of that folder by kind (read by `sweeps.results` and the reports):

@@ -85,7 +85,11 @@ class Plan:
         added, and a cell of the same name takes the other's stages (the current grid code
         decides what a cell is); stages no cell uses leave the plan (their folders stay)."""
         if other.store_digest != self.store_digest:
-            raise SpecError("the sweep directory was planned on a different scenario store")
+            raise SpecError(f"the sweep directory was planned on a different scenario store "
+                            f"(content digest {self.store_digest[:12]}, this store's "
+                            f"{other.store_digest[:12]}; directories planned before the "
+                            f"content digest of issue 24 hold a digest of the store's bytes: "
+                            f"give a new --out)")
         if other.scale != self.scale:
             raise SpecError(f"the sweep directory holds scale {self.scale!r}, not {other.scale!r}")
         replaced = {c.name: c for c in other.cells}

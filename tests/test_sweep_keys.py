@@ -13,6 +13,7 @@ from typing import get_args
 import pytest
 
 import experiments.stages as stages_mod
+from experiments.specs import SpecError
 from experiments.stages import StageKind, parse_stage, stage_key
 from sweeps.grids import Plan
 from sweeps.ledger import Ledger
@@ -163,3 +164,22 @@ def test_plan_has_the_same_stage_keys_on_a_rewritten_copy_of_the_store(tiny_inpu
     assert a["store"] != b["store"] and a["store_digest"] == b["store_digest"]
     assert sorted(a["stages"]) == sorted(b["stages"]) and a["cells"] == b["cells"]
     assert len(a["stages"]) == 16
+
+
+def test_a_sweep_directory_finds_its_stages_on_a_moved_rewritten_copy(tiny_inputs, tmp_path):
+    from sim.data.store import write_store
+    from sweeps.driver import SweepRequest, plan_sweep
+
+    store, scale = tiny_inputs
+    out = tmp_path / "sweep"
+    plan, ledger, _ = plan_sweep(SweepRequest("human-data-scaling", store, str(scale), 1, out))
+    ledger.save_plan(plan)
+    moved = rewrite(store, tmp_path / "moved", compression="gzip", row_group_size=3)
+    again, _, _ = plan_sweep(SweepRequest("human-data-scaling", moved, str(scale), 1, out))
+    assert sorted(again.stages) == sorted(plan.stages)
+    assert again.store == str(moved.resolve())  # the path given now
+    other = tmp_path / "other"
+    write_store(_scenes_with_crossings((0.67, 0.0, 0.33))[1:], other,
+                fractions=(0.67, 0.0, 0.33))
+    with pytest.raises(SpecError, match="different scenario store"):
+        plan_sweep(SweepRequest("human-data-scaling", other, str(scale), 1, out))

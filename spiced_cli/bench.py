@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -35,6 +36,27 @@ def bench_generate(
     else:
         print(f"generator: {result['scenarios_per_s_median']:.1f} scenarios/s "
               f"(median of {repeats} x {n})")
+
+
+@bench_app.command("digest")
+def bench_digest(
+    store: Annotated[Path, typer.Argument(help="Scenario store to digest.")],
+    repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed repeats.")] = 3,
+    json_output: JsonFlag = False,
+) -> None:
+    """Seconds to compute a store's content digest (every row group read and hashed), median
+    over repeats after a warm-up."""
+    from sim.bench.digest import bench_digest as run
+
+    with progress_bar("warm-up, then repeats", quiet=json_output,
+                      total=repeats + 1) as on_progress:
+        result = run(store, repeats=repeats, on_progress=on_progress)
+    if json_output:
+        print_json(result)
+    else:
+        print(f"content digest of {result['scenarios']:,} scenarios: "
+              f"{result['seconds_median']:.2f} s (median of {repeats}; "
+              f"{result['cpu_seconds_median']:.2f} CPU s)")
 
 
 bench_app.command("import")(bench_import_command)

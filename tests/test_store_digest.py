@@ -129,6 +129,15 @@ def test_data_info_json_prints_the_content_digest(base):
     assert digest == ScenarioStore(base).content_digest() and len(digest) == 64
 
 
+def test_bench_digest_reports_seconds_and_the_digest(base):
+    proc = spiced("bench", "digest", base, "--repeats", 2, "--json")
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    assert result["content_digest"] == ScenarioStore(base).content_digest()
+    assert result["scenarios"] == 40 and len(result["seconds_all"]) == 2
+    assert result["seconds_median"] > 0 and result["cpu_seconds_median"] > 0
+
+
 @pytest.mark.shared_data
 @pytest.mark.skipif(not GPUDRIVE.is_dir(), reason="../shared/data is absent")
 def test_the_same_files_imported_from_two_folders_have_one_digest(tmp_path):

@@ -415,11 +415,19 @@ def _records(sweep_dir: Path) -> dict[str, str]:
 
 
 def _copy_of_finished(finished_sweep, tmp_path) -> tuple[Path, Path]:
+    """A copy of the finished sweep and of its MLflow database, its parent run moved with it
+    (the parent is found by the sweep directory's path)."""
     import shutil
+
+    import mlflow
 
     out, db, _ = finished_sweep
     shutil.copytree(out, tmp_path / "sweep")
     shutil.copy(db, tmp_path / "mlflow.db")
+    client = mlflow.MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    for run in _mlflow_runs(tmp_path / "mlflow.db"):
+        if run.data.tags.get("spiced.role") == "sweep":
+            client.set_tag(run.info.run_id, "spiced.sweep_dir", str(tmp_path / "sweep"))
     return tmp_path / "sweep", tmp_path / "mlflow.db"
 
 
@@ -472,8 +480,10 @@ def test_rerun_kind_and_bumped_code_version_rerun_once_and_the_rest_stays_done(
     assert all(after[k] != before[k] for k in rerun)
     assert all(after[k] == v for k, v in before.items() if k not in rerun)
     assert not (out / RERUN_FILE).exists()  # the rerun is complete
+    runs = _mlflow_runs(db)
+    assert [r.data.tags.get("spiced.role") for r in runs].count("sweep") == 1
     children: dict[str, int] = {}
-    for run in _mlflow_runs(db):
+    for run in runs:
         key = run.data.tags.get("spiced.stage_key")
         children[key] = children.get(key, 0) + 1
     assert all(children[k] == 2 for k in rerun)

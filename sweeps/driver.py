@@ -93,8 +93,9 @@ def store_facts(path: Path) -> StoreFacts:
 def _content_digest(store) -> str:
     """The store's content digest, computed once per process for files that have not changed
     since (`--plan` asks twice; a digest reads every row group)."""
-    files = sorted(p for p in store.path.resolve().iterdir() if p.is_file())
-    stamp = tuple((p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in files)
+    folder = store.path.resolve()
+    files = sorted(p for p in folder.iterdir() if p.is_file())
+    stamp = (str(folder), *((p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in files))
     if stamp not in _DIGESTS:
         _DIGESTS[stamp] = store.content_digest()
     return _DIGESTS[stamp]

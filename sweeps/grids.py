@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from experiments.specs import FrozenSpec, SpecError
-from experiments.stages import parse_stage, stage_key
+from experiments.stages import CODE_VERSIONS, parse_stage, stage_key
 
 PLAN_FORMAT = 1
 
@@ -85,7 +85,11 @@ class Plan:
         added, and a cell of the same name takes the other's stages (the current grid code
         decides what a cell is); stages no cell uses leave the plan (their folders stay)."""
         if other.store_digest != self.store_digest:
-            raise SpecError("the sweep directory was planned on a different scenario store")
+            raise SpecError(f"the sweep directory was planned on a different scenario store "
+                            f"(content digest {self.store_digest[:12]}, this store's "
+                            f"{other.store_digest[:12]}; directories planned before the "
+                            f"content digest of issue 24 hold a digest of the store's bytes: "
+                            f"give a new --out)")
         if other.scale != self.scale:
             raise SpecError(f"the sweep directory holds scale {self.scale!r}, not {other.scale!r}")
         replaced = {c.name: c for c in other.cells}
@@ -93,8 +97,27 @@ class Plan:
         stages = {**self.stages, **other.stages}
         used = {key for c in cells for key in c.stages.values()}
         grids = self.grids + [g for g in other.grids if g not in self.grids]
-        return Plan(grids, self.scale, self.store, self.store_digest, other.scale_spec, cells,
+        # The store as given now: the same content (digest) may have moved or been rebuilt.
+        return Plan(grids, self.scale, other.store, self.store_digest, other.scale_spec, cells,
                     {k: n for k, n in stages.items() if k in used})
+
+    def with_current_code(self) -> Plan:
+        """This plan with every stage at the current code version of its kind
+        (`experiments.stages.CODE_VERSIONS`), its key and its dependents' keys computed anew;
+        cells keep their names. A stored plan's cells that the request at hand does not
+        rebuild (other seeds, other grids) so follow a bumped kind too."""
+        renamed: dict[str, str] = {}
+        stages: dict[str, StageNode] = {}
+        for key in self.order():
+            node = self.stages[key]
+            spec = node.spec.model_copy(update={"code_version": CODE_VERSIONS[node.kind]})
+            inputs = {role: renamed[k] for role, k in node.inputs.items()}
+            renamed[key] = stage_key(spec, inputs, self.store_digest)
+            stages[renamed[key]] = StageNode(renamed[key], spec, inputs)
+        cells = [Cell(c.name, c.grid, c.params, {r: renamed[k] for r, k in c.stages.items()})
+                 for c in self.cells]
+        return Plan(self.grids, self.scale, self.store, self.store_digest, self.scale_spec,
+                    cells, stages)
 
     def order(self) -> list[str]:
         """Stage keys with every stage after its inputs (deterministic)."""

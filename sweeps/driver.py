@@ -250,7 +250,7 @@ STAGE_ARTIFACTS = {"demos": ("demos/manifest.json",), "bc": ("anchor.pt", "histo
                    "ppo": ("run/latest.pt", "run/spec.json", "run/summary.json",
                            "run/history.jsonl"),
                    "eval": ("eval/episodes.parquet", "eval/summary.json"),
-                   "interactive": ("store/manifest.json",),
+                   "interactive": ("store/_manifest.json",),
                    "realism": ("realism.json", "submission.binproto")}
 
 

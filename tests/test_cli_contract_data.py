@@ -73,7 +73,7 @@ CASES = [
                                 "--overwrite"], ["{w}/scenes.bin", "not a scenario store"]),
     ("import-forgot-out-dir", ["data", "import", "{w}/a.tfrecord", "{w}/srcdir", "--overwrite"],
      ["{w}/srcdir", "not a scenario store"]),
-    ("import-out-holds-source", ["data", "import", "{w}/store/manifest.json", "{w}/store",
+    ("import-out-holds-source", ["data", "import", "{w}/store/_manifest.json", "{w}/store",
                                  "--overwrite"], ["{w}/store", "outside the output store"]),
     ("import-min-steps-0", ["data", "import", "{w}/a.tfrecord", "{w}/new", "--min-steps", "0"],
      ["--min-steps"]),

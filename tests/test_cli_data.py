@@ -76,9 +76,9 @@ def test_directory_that_is_not_a_store(tmp_path):
 
 
 def test_corrupted_manifest(store, tmp_path):
-    copy = _damaged_copy(store, tmp_path, lambda p: (p / "manifest.json").write_text("{oops"))
+    copy = _damaged_copy(store, tmp_path, lambda p: (p / "_manifest.json").write_text("{oops"))
     before = tree_digest(copy)
-    assert_clean_error(spiced("data", "info", copy), "corrupted manifest", "manifest.json")
+    assert_clean_error(spiced("data", "info", copy), "corrupted manifest", "_manifest.json")
     assert tree_digest(copy) == before
 
 

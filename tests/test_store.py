@@ -185,9 +185,9 @@ def test_killed_write_leaves_no_store(tmp_path):
 
 
 @pytest.mark.parametrize("damage, message", [
-    (lambda p: (p / "manifest.json").write_text("{not json"), "corrupted manifest"),
-    (lambda p: (p / "manifest.json").unlink(), "not a scenario store"),
-    (lambda p: (p / "manifest.json").write_text(json.dumps({"format": "x"})), "not a spiced"),
+    (lambda p: (p / "_manifest.json").write_text("{not json"), "corrupted manifest"),
+    (lambda p: (p / "_manifest.json").unlink(), "not a scenario store"),
+    (lambda p: (p / "_manifest.json").write_text(json.dumps({"format": "x"})), "not a spiced"),
     (lambda p: _edit_manifest(p, format_version=99), "format version 99"),
     (lambda p: _edit_manifest(p, splits={}), "corrupted manifest"),
 ])
@@ -200,9 +200,9 @@ def test_damaged_manifest_is_a_clear_error(tmp_path, scenes, damage, message):
 
 
 def _edit_manifest(path: Path, **changes) -> None:
-    manifest = json.loads((path / "manifest.json").read_text())
+    manifest = json.loads((path / "_manifest.json").read_text())
     manifest.update(changes)
-    (path / "manifest.json").write_text(json.dumps(manifest))
+    (path / "_manifest.json").write_text(json.dumps(manifest))
 
 
 def test_missing_and_non_directory_paths(tmp_path):

@@ -1,10 +1,14 @@
 """The scenario store: a directory holding a Parquet dataset of scenarios and a JSON manifest.
 
 Layout of a store directory:
-    manifest.json            format version, sources, counts, split fractions, per-split index
+    _manifest.json           format version, sources, counts, split fractions, per-split index
     <split>-<k>.parquet      one row per scenario, list columns, zstd, page CRCs; row groups of
                              `ROW_GROUP_SCENARIOS` scenarios, so a partial read touches only the
                              row groups it needs
+
+The manifest's name starts with an underscore so that Parquet dataset readers (pandas,
+pyarrow.dataset, polars, duckdb) skip it and read the folder as one table; stores written before
+that (`manifest.json`) still open.
 
 Each scenario goes to a split by a stable hash of its id (`split_of`), so the same scene lands in
 the same split in every store, whatever else the store holds. The manifest lists, per split, the
@@ -36,7 +40,8 @@ from sim.errors import ScenarioError, StoreError
 from sim.files import hash_file
 
 FORMAT_VERSION = 1
-MANIFEST = "manifest.json"
+MANIFEST = "_manifest.json"
+OLD_MANIFEST = "manifest.json"
 SPLITS = ("train", "val", "test")
 DEFAULT_FRACTIONS = (0.8, 0.1, 0.1)
 ROW_GROUP_SCENARIOS = 16
@@ -266,7 +271,7 @@ def refuse_replacing_non_store(path: Path, flag: str = "") -> None:
     if not path.is_dir():
         raise StoreError(f"{where} is a file, not a scenario store; refusing to replace it "
                          f"(is it an input? the output store comes last)")
-    if not (path / MANIFEST).is_file() and any(path.iterdir()):
+    if manifest_path(path) is None and any(path.iterdir()):
         raise StoreError(f"{where} is a directory that is not a scenario store (no "
                          f"{MANIFEST}); refusing to replace it")
 
@@ -415,13 +420,21 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
+def manifest_path(path: Path) -> Path | None:
+    """The manifest file of a store directory (the old name `manifest.json` too), or None."""
+    for name in (MANIFEST, OLD_MANIFEST):
+        if (path / name).is_file():
+            return path / name
+    return None
+
+
 def _read_manifest(path: Path) -> dict:
     if not path.exists():
         raise StoreError(f"{path} does not exist")
     if not path.is_dir():
         raise StoreError(f"{path} is not a scenario store (not a directory)")
-    mpath = path / MANIFEST
-    if not mpath.exists():
+    mpath = manifest_path(path)
+    if mpath is None:
         raise StoreError(f"{path} is not a scenario store (no {MANIFEST})")
     try:
         manifest = json.loads(mpath.read_text())

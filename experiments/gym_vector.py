@@ -1,0 +1,99 @@
+"""The training environment as a Gymnasium 1.x vector env (optional group `[gym]`).
+
+`SpicedVectorEnv` is a thin layer over `experiments.envs.TrainingEnv`: one sub-environment per
+agent slot (`num_envs` = slots), each slot's observation a Box(1124,) float32 row and its action
+a MultiDiscrete over the action grid's bins. Autoreset is `AutoresetMode.SAME_STEP`, as
+Gymnasium documents it: on the step where a slot's episode ends (`terminated` or `truncated`)
+its last observation is `infos["final_obs"][i]` with `infos["_final_obs"][i]` set, and the
+returned row is already the next episode's first observation once its world has restarted.
+
+Slots are agents of shared worlds, so an agent that ends early (goal, or removed after a
+collision / off-road crossing) cannot restart alone: its slot is not live until its world's
+next episode. `infos["live"][i]` says whether row i of the returned observations belongs to an
+agent that will act on it; rows that are not live are zeros, their actions are ignored and their
+rewards are 0. A trainer masks them out of its loss (examples/cleanrl_ppo.py does). A terminated
+slot's `final_obs` row is zeros (its agent has left the scene; nothing bootstraps from it).
+
+The adapter lives in experiments/ because the training env does; it imports neither torch nor
+anything beyond gymnasium, so a trainer of any framework can use it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+from experiments.envs import TrainingEnv
+from sim.core.env import SimSettings
+from sim.data.scenario import Scenario
+from sim.errors import SpicedError
+
+EVENT_KEYS = ("goal", "collision", "offroad", "at_fault")
+
+
+def observation_space(obs_dim: int) -> gym.spaces.Box:
+    """One agent's observation: any finite float32 (the goal offsets grow with the distance, so
+    no tighter bound holds for every scene; finite bounds, as Gymnasium's checker asks)."""
+    limit = np.finfo(np.float32).max
+    return gym.spaces.Box(-limit, limit, (obs_dim,), np.float32)
+
+
+def action_space(bins: Sequence[int]) -> gym.spaces.MultiDiscrete:
+    """One agent's action: a bin index per axis of the action grid."""
+    return gym.spaces.MultiDiscrete(np.asarray(bins, np.int64))
+
+
+class SpicedVectorEnv(gym.vector.VectorEnv):
+    """`num_envs` agent slots of self-play (or the co-players of `settings.mode`)."""
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(self, scenarios: Sequence[Scenario], num_envs: int,
+                 settings: SimSettings | None = None, phases: int = 1, copy: bool = True):
+        self.training = TrainingEnv(scenarios, settings or SimSettings(), num_envs, phases)
+        self.num_envs = num_envs
+        self.copy = copy
+        self.single_observation_space = observation_space(self.training.obs_dim)
+        self.single_action_space = action_space(self.training.env.grid.bins)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._live = np.zeros(num_envs, bool)
+        self._seed_rng = np.random.default_rng()
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start every slot's world; -> (obs [num_envs, 1124], {"live": all True})."""
+        if seed is not None and not isinstance(seed, int | np.integer):
+            raise SpicedError("SpicedVectorEnv.reset takes one int seed (the slots share "
+                              f"worlds, and one generator draws them), got {seed!r}")
+        super().reset(seed=None if seed is None else int(seed))
+        if seed is not None:
+            self._seed_rng = np.random.default_rng(int(seed))
+        obs = self.training.reset(int(self._seed_rng.integers(2**31)))
+        self._live[:] = True
+        return self._out(obs), {"live": self._live.copy()}
+
+    def step(self, actions):
+        """One step of every world; -> obs, reward, terminated, truncated, infos (module doc)."""
+        actions = np.asarray(actions)
+        if actions.shape != self.action_space.shape:
+            raise SpicedError(f"actions must have shape {self.action_space.shape}, "
+                              f"got {actions.shape}")
+        obs, reward, terminated, truncated, out = self.training.step(actions)
+        ended = terminated | truncated
+        restarted = out["episode_start"]
+        # Live next step: still driving, or the world has just started a new episode.
+        self._live[:] = (self._live & ~terminated) | restarted
+        infos = {"live": self._live.copy(), "episode_start": restarted.copy()}
+        infos |= {name: out[name].copy() for name in EVENT_KEYS if name in out}
+        if ended.any():
+            # Truncated rows: the training env's kept last observation; terminated rows: zeros.
+            final = np.where(truncated[:, None], out["final_obs"], 0.0).astype(np.float32)
+            infos["final_obs"], infos["_final_obs"] = final, ended.copy()
+        return self._out(obs), reward.copy(), terminated.copy(), truncated.copy(), infos
+
+    def _out(self, obs: np.ndarray) -> np.ndarray:
+        return obs.copy() if self.copy else obs

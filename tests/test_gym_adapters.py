@@ -1,0 +1,145 @@
+"""Gymnasium / PettingZoo adapters (issue 29): the libraries' own checkers, and the vector env
+stepped beside the native training env it wraps."""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from gymnasium.vector import AutoresetMode
+from pettingzoo.test import parallel_api_test
+
+from experiments.envs import TrainingEnv
+from experiments.gym_scene import SceneParallelEnv, SdcEnv
+from experiments.gym_vector import SpicedVectorEnv
+from sim.core.env import SimSettings
+from sim.core.events import EventSettings
+from sim.errors import SpicedError
+from tests.sim_fixtures import traffic_scene
+
+# Short episodes and removal on collision: slots go dead, and worlds restart, within a few steps.
+SETTINGS = SimSettings(episode_steps=12,
+                       events=EventSettings(collision_behaviour="remove",
+                                            offroad_behaviour="remove"))
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return [traffic_scene(n_agents=6, seed=k, scenario_id=f"traffic-{k}") for k in range(4)]
+
+
+def test_parallel_env_passes_pettingzoo_api_test(scenes):
+    env = SceneParallelEnv(scenes[0], SETTINGS)
+    assert env.possible_agents == [f"agent_{i}" for i in scenes[0].agent_id]
+    with warnings.catch_warnings():
+        # The test's complaints (a dead agent given a reward, an agent missing) are warnings.
+        warnings.simplefilter("error")
+        parallel_api_test(env, num_cycles=100)
+
+
+def test_parallel_env_agents_leave_when_done(scenes):
+    env = SceneParallelEnv(scenes[1], SETTINGS)
+    obs, _ = env.reset(seed=3)
+    seen_done, steps = set(), 0
+    while env.agents:
+        # Hard left at full throttle: agents leave the road or hit each other.
+        actions = {a: np.array([50, 25, 126]) for a in env.agents}
+        obs, rewards, term, trunc, infos = env.step(actions)
+        assert set(obs) == set(rewards) == set(term) == set(actions)
+        for agent in obs:
+            if term[agent] or trunc[agent]:
+                seen_done.add(agent)
+                assert agent not in env.agents
+        steps += 1
+    assert seen_done == set(env.possible_agents)
+    assert steps <= SETTINGS.episode_steps
+
+
+@pytest.mark.parametrize("co_players", ["log", "idm"])
+def test_single_agent_env_passes_gymnasium_check_env(scenes, co_players):
+    env = SdcEnv(scenes, co_players, SETTINGS)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # No render modes: the render check needs an env made by gymnasium.make.
+        check_env(env, skip_render_check=True)
+    obs, info = env.reset(seed=1)
+    assert obs.shape == (1124,) and info["scenario_id"] in {s.scenario_id for s in scenes}
+
+
+def test_vector_env_spaces_and_autoreset_mode(scenes):
+    env = SpicedVectorEnv(scenes, 10, SETTINGS, phases=2)
+    assert env.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    assert env.single_observation_space.shape == (1124,)
+    assert env.single_observation_space.dtype == np.float32
+    assert isinstance(env.single_action_space, gym.spaces.MultiDiscrete)
+    assert env.single_action_space.nvec.tolist() == list(SETTINGS.resolved_grid().bins)
+    assert env.action_space.shape == (10, 3)
+    obs, info = env.reset(seed=0)
+    assert obs in env.observation_space and info["live"].all()
+    with pytest.raises(SpicedError, match="one int seed"):
+        env.reset(seed=[0, 1])
+    with pytest.raises(SpicedError, match="shape"):
+        env.step(np.zeros((9, 3), np.int64))
+
+
+def test_vector_env_steps_as_the_training_env_it_wraps(scenes):
+    """Same seed, same actions: the adapter's rows are the native env's, with SAME_STEP's
+    final_obs for ended episodes and the live mask of the native `done` flags."""
+    num_envs, seed = 10, 5
+    env = SpicedVectorEnv(scenes, num_envs, SETTINGS, phases=2)
+    native = TrainingEnv(scenes, SETTINGS, num_envs, 2)
+    obs, _ = env.reset(seed=seed)
+    native_obs = native.reset(int(np.random.default_rng(seed).integers(2**31)))
+    np.testing.assert_array_equal(obs, native_obs)
+    env.action_space.seed(0)
+    counts = {"terminated": 0, "truncated": 0, "dead_rows": 0, "restarts": 0}
+    for _ in range(40):
+        actions = env.action_space.sample()
+        obs, reward, term, trunc, infos = env.step(actions)
+        n_obs, n_reward, n_term, n_trunc, out = native.step(actions)
+        np.testing.assert_array_equal(obs, n_obs)
+        np.testing.assert_array_equal(reward, n_reward)
+        np.testing.assert_array_equal(term, n_term)
+        np.testing.assert_array_equal(trunc, n_trunc)
+        np.testing.assert_array_equal(infos["live"], ~native.done)
+        ended = term | trunc
+        if ended.any():
+            np.testing.assert_array_equal(infos["_final_obs"], ended)
+            np.testing.assert_array_equal(infos["final_obs"][trunc], out["final_obs"][trunc])
+            assert not infos["final_obs"][term].any()
+        else:
+            assert "final_obs" not in infos
+        dead = ~infos["live"]
+        assert not obs[dead].any() and not reward[dead & ~term].any()
+        counts["terminated"] += int(term.sum())
+        counts["truncated"] += int(trunc.sum())
+        counts["dead_rows"] += int(dead.sum())
+        counts["restarts"] += int(infos["episode_start"].sum())
+    # The run exercised every case it checks.
+    assert all(v > 0 for v in counts.values()), counts
+
+
+def test_vector_env_slot_is_dead_until_its_world_restarts(scenes):
+    env = SpicedVectorEnv(scenes, 6, SETTINGS, phases=1)
+    env.reset(seed=2)
+    live_before = np.ones(6, bool)
+    revived = 0
+    for _ in range(30):
+        _, _, term, trunc, infos = env.step(np.tile([50, 25, 126], (6, 1)))
+        live = infos["live"]
+        # A slot comes back to life only on its world's restart, and dies only by terminating.
+        assert not (live & ~live_before & ~infos["episode_start"]).any()
+        assert not (~live & live_before & ~term).any()
+        revived += int((live & ~live_before).sum())
+        live_before = live
+    assert revived > 0
+
+
+def test_vector_env_copy_false_hands_out_the_native_buffer(scenes):
+    env = SpicedVectorEnv(scenes, 4, dataclasses.replace(SETTINGS), copy=False)
+    obs, _ = env.reset(seed=0)
+    assert obs is env.training.step(np.zeros((4, 3), np.int64))[0]

@@ -33,8 +33,8 @@ MODE_OF_CO_PLAYERS = {"log": "human-replay", "idm": "idm"}
 
 
 def _agent_info(info: dict, row: int) -> dict:
-    return {"goal_reached": bool(info["goal_reached"][row]), "collided": bool(info["collided"][row]),
-            "offroad": bool(info["offroad"][row]), "at_fault": bool(info["at_fault"][row])}
+    return {key: bool(info[key][row]) for key in ("goal_reached", "collided", "offroad",
+                                                  "at_fault")}
 
 
 class SceneParallelEnv(ParallelEnv):

@@ -12,10 +12,12 @@ import typer
 from spiced_cli.data_import import import_command
 from spiced_cli.options import (
     JsonFlag,
+    LimitOpt,
     Overwrite,
     SceneIdOpt,
     SceneIndexOpt,
     Seed,
+    SplitName,
     StorePath,
     check_output,
     check_store_output,
@@ -217,6 +219,35 @@ def filter_interactive_cmd(
         return
     print(f"wrote {result['written']} of {plural(result['scanned'], 'scene')} to {out} "
           f"({result['with_interaction']} have an interacting agent)")
+
+
+@data_app.command("export")
+def export_cmd(
+    store: StorePath,
+    out: Annotated[Path, typer.Argument(
+        help="Output directory, one JSON file per scene (refused if it exists, unless "
+             "--overwrite).")],
+    fmt: Annotated[Literal["gpudrive-json"], typer.Option(
+        "--format", help="Output format: GPUDrive JSON, the newer schema (GPUDrive, "
+                         "PufferDrive).")] = "gpudrive-json",
+    split: Annotated[SplitName | None, typer.Option(
+        "--split", help="Only this split of the store (default: all, train first).")] = None,
+    limit: LimitOpt = None,
+    overwrite: Overwrite = False,
+    json_output: JsonFlag = False,
+) -> None:
+    """Write a store's scenes as files other simulators read (GPUDrive JSON)."""
+    require_exists(store, "store")
+    check_output(out, overwrite=overwrite, flag="OUT", inputs=[store])
+    from sim.data.gpudrive_export import export_store
+
+    with progress_bar("exporting", quiet=json_output) as on_progress:
+        result = export_store(store, out, split=split, limit=limit, overwrite=overwrite,
+                              on_progress=on_progress)
+    if json_output:
+        print_json(result | {"format": fmt})
+        return
+    print(f"wrote {plural(result['files'], 'GPUDrive JSON file')} to {out}")
 
 
 data_app.command("import")(import_command)

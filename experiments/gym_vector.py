@@ -87,13 +87,17 @@ class SpicedVectorEnv(gym.vector.VectorEnv):
         restarted = out["episode_start"]
         # Live next step: still driving, or the world has just started a new episode.
         self._live[:] = (self._live & ~terminated) | restarted
-        infos = {"live": self._live.copy(), "episode_start": restarted.copy()}
-        infos |= {name: out[name].copy() for name in EVENT_KEYS if name in out}
+        # The training env builds these arrays anew every step (only its observation buffers
+        # are reused): they are handed out without a copy.
+        infos = {"live": self._live.copy(), "episode_start": restarted}
+        infos |= {name: out[name] for name in EVENT_KEYS if name in out}
         if ended.any():
-            # Truncated rows: the training env's kept last observation; terminated rows: zeros.
-            final = np.where(truncated[:, None], out["final_obs"], 0.0).astype(np.float32)
-            infos["final_obs"], infos["_final_obs"] = final, ended.copy()
-        return self._out(obs), reward.copy(), terminated.copy(), truncated.copy(), infos
+            # Truncated rows: the training env's kept last observation; terminated rows: zeros
+            # (np.zeros maps untouched pages lazily: only the copied rows cost anything).
+            final = np.zeros_like(out["final_obs"])
+            final[truncated] = out["final_obs"][truncated]
+            infos["final_obs"], infos["_final_obs"] = final, ended
+        return self._out(obs), reward, terminated, truncated, infos
 
     def _out(self, obs: np.ndarray) -> np.ndarray:
         return obs.copy() if self.copy else obs

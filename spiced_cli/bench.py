@@ -9,7 +9,7 @@ import typer
 from spiced_cli.bench_import import bench_import_command
 from spiced_cli.bench_realism import bench_realism_command
 from spiced_cli.bench_train import bench_train_command
-from spiced_cli.options import JsonFlag, print_json
+from spiced_cli.options import JsonFlag, LimitOpt, StorePath, print_json, require_exists
 from spiced_cli.progress import progress_bar
 from spiced_cli.sim_cmd import bench_sim_cmd
 
@@ -35,6 +35,33 @@ def bench_generate(
     else:
         print(f"generator: {result['scenarios_per_s_median']:.1f} scenarios/s "
               f"(median of {repeats} x {n})")
+
+
+@bench_app.command("gym")
+def bench_gym_cmd(
+    store: StorePath,
+    agents: Annotated[int, typer.Option("--agents", min=1, help="Agent slots (num_envs).")] = 1024,
+    steps: Annotated[int, typer.Option("--steps", min=1, help="Steps per repeat.")] = 90,
+    repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed repeats.")] = 3,
+    phases: Annotated[int, typer.Option("--phases", min=1,
+                                        help="Episode phases of the training env.")] = 1,
+    limit: LimitOpt = None,
+    json_output: JsonFlag = False,
+) -> None:
+    """Gymnasium vector env against the training env it wraps: agent-steps/s and cost ratio."""
+    from experiments.bench_gym import bench_gym
+
+    require_exists(store, "store")
+    with progress_bar("warm-up, then repeats", quiet=json_output,
+                      total=repeats + 1) as on_progress:
+        result = bench_gym(store, agents=agents, steps=steps, repeats=repeats, phases=phases,
+                           max_scenarios=limit, on_progress=on_progress)
+    if json_output:
+        print_json(result)
+        return
+    print(f"gym: native {result['native_agent_steps_per_s']:,.0f}, adapter "
+          f"{result['adapter_agent_steps_per_s']:,.0f} agent-steps/s; cost ratio "
+          f"{result['cost_ratio']:.3f} (CPU time {result['cost_ratio_cpu']:.3f})")
 
 
 bench_app.command("import")(bench_import_command)

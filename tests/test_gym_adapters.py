@@ -143,3 +143,19 @@ def test_vector_env_copy_false_hands_out_the_native_buffer(scenes):
     env = SpicedVectorEnv(scenes, 4, dataclasses.replace(SETTINGS), copy=False)
     obs, _ = env.reset(seed=0)
     assert obs is env.training.step(np.zeros((4, 3), np.int64))[0]
+
+
+def test_vector_env_step_results_are_not_overwritten_by_the_next_step(scenes):
+    """With copy=True (the default) nothing handed out aliases a buffer the next step reuses."""
+    env = SpicedVectorEnv(scenes, 6, SETTINGS)
+    env.reset(seed=1)
+    env.action_space.seed(1)
+    for _ in range(15):
+        result = env.step(env.action_space.sample())
+        kept = [np.array(x, copy=True) for x in result[:4]]
+        kept_infos = {k: np.array(v, copy=True) for k, v in result[4].items()}
+        env.step(env.action_space.sample())
+        for before, now in zip(kept, result[:4], strict=True):
+            np.testing.assert_array_equal(before, now)
+        for k, v in result[4].items():
+            np.testing.assert_array_equal(kept_infos[k], v)

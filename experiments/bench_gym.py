@@ -1,10 +1,12 @@
 """`spiced bench gym`: the Gymnasium vector env's stepping cost against the training env it wraps.
 
-Both run the same self-play worlds (same store, seeds and actions, so the same trajectories),
-interleaved repeat by repeat with the order alternating, so a change in machine load reaches
-both alike. Only `step` is timed; agent-steps count the slots live before each step, as
-`bench sim` counts agents still running. `cost_ratio` = native agent-steps/s over the adapter's
-(1.0: free; the issue's target is <= 1.15), from wall time and from CPU time.
+The training env and the adapter (copying observations, the default, and `copy=False`) run the
+same self-play worlds (same store, seeds and actions, so the same trajectories) in lock-step:
+each step of the repeat steps all three, in an order that rotates from step to step, so a change
+in machine load reaches them alike. Only `step` is timed; agent-steps count the slots live before
+each step, as `bench sim` counts agents still running. `cost_ratio` = the training env's
+agent-steps/s over the adapter's (1.0: free; the issue's target is <= 1.15), from wall time and
+from CPU time.
 """
 
 from __future__ import annotations
@@ -15,27 +17,32 @@ import numpy as np
 
 from sim.bench.harness import Stopwatch, machine, median, peak_rss_mib, tick
 
-
-def _native_run(env, actions: np.ndarray, seed: int) -> tuple[int, float, float]:
-    env.reset(seed)
-    count, watch = 0, Stopwatch()
-    for a in actions:
-        count += int((~env.done).sum())
-        with watch:
-            env.step(a)
-    return count, watch.wall_s, watch.cpu_s
+NAMES = ("native", "adapter", "adapter_no_copy")
 
 
-def _adapter_run(env, actions: np.ndarray, seed: int) -> tuple[int, float, float]:
-    _, infos = env.reset(seed=seed)
-    live = infos["live"]
-    count, watch = 0, Stopwatch()
-    for a in actions:
-        count += int(live.sum())
-        with watch:
-            infos = env.step(a)[4]
-        live = infos["live"]
-    return count, watch.wall_s, watch.cpu_s
+def _live(name: str, env, result) -> np.ndarray:
+    return ~env.done if name == "native" else result[4]["live"]
+
+
+def _repeat(envs: dict, actions: np.ndarray, seed: int) -> dict[str, tuple[int, float, float]]:
+    training_seed = int(np.random.default_rng(seed).integers(2**31))
+    live = {}
+    for name, env in envs.items():
+        # The adapter's reset(seed=s) seeds the training env with the first draw of rng(s).
+        if name == "native":
+            env.reset(training_seed)
+            live[name] = ~env.done
+        else:
+            live[name] = env.reset(seed=seed)[1]["live"]
+    counts = dict.fromkeys(envs, 0)
+    watches = {name: Stopwatch() for name in envs}
+    for k, a in enumerate(actions):
+        for name in NAMES[k % 3:] + NAMES[:k % 3]:
+            counts[name] += int(live[name].sum())
+            with watches[name]:
+                result = envs[name].step(a)
+            live[name] = _live(name, envs[name], result)
+    return {name: (counts[name], watches[name].wall_s, watches[name].cpu_s) for name in envs}
 
 
 def bench_gym(store_path: str | Path, agents: int = 1024, steps: int = 90, repeats: int = 3,
@@ -51,40 +58,31 @@ def bench_gym(store_path: str | Path, agents: int = 1024, steps: int = 90, repea
     ids = store.ids()
     scenarios = store.read(ids[:max_scenarios] if max_scenarios else ids)
     settings = SimSettings(mode="self-play")
-    native = TrainingEnv(scenarios, settings, agents, phases)
-    adapter = SpicedVectorEnv(scenarios, agents, settings, phases)
-    bins = np.asarray(native.env.grid.bins)
+    envs = {"native": TrainingEnv(scenarios, settings, agents, phases),
+            "adapter": SpicedVectorEnv(scenarios, agents, settings, phases),
+            "adapter_no_copy": SpicedVectorEnv(scenarios, agents, settings, phases, copy=False)}
+    bins = np.asarray(envs["native"].env.grid.bins)
     rng = np.random.default_rng(seed)
 
     def draw(n: int) -> np.ndarray:
         return np.stack([rng.integers(0, b, (n, agents)) for b in bins], axis=-1)
 
-    # Warm-up: numba compilation or cache load, for both.
-    warm = draw(5)
-    _native_run(native, warm, seed)
-    _adapter_run(adapter, warm, int(np.random.default_rng(seed).integers(2**31)))
+    _repeat(envs, draw(5), seed)  # warm-up: numba compilation or cache load
     tick(on_progress, 1, repeats + 1)
-    rates = {"native": [], "adapter": []}
-    cpu_rates = {"native": [], "adapter": []}
+    rates = {name: [] for name in envs}
+    cpu_rates = {name: [] for name in envs}
     for r in range(repeats):
-        actions = draw(steps)
-        # The adapter's reset(seed=s) seeds the training env with the first draw of rng(s).
-        runs = {"native": lambda a=actions, s=seed + r: _native_run(
-                    native, a, int(np.random.default_rng(s).integers(2**31))),
-                "adapter": lambda a=actions, s=seed + r: _adapter_run(adapter, a, s)}
-        for name in (("native", "adapter") if r % 2 == 0 else ("adapter", "native")):
-            count, wall, cpu = runs[name]()
+        for name, (count, wall, cpu) in _repeat(envs, draw(steps), seed + r).items():
             rates[name].append(count / wall)
             cpu_rates[name].append(count / cpu)
         tick(on_progress, r + 2, repeats + 1)
-    native_rate, adapter_rate = median(rates["native"]), median(rates["adapter"])
-    return {
-        "benchmark": "gym", "store": str(store_path), "mode": "self-play", "agents": agents,
-        "phases": phases, "steps": steps, "repeats": repeats,
-        "native_agent_steps_per_s": native_rate, "adapter_agent_steps_per_s": adapter_rate,
-        "native_agent_steps_per_s_all": rates["native"],
-        "adapter_agent_steps_per_s_all": rates["adapter"],
-        "cost_ratio": native_rate / adapter_rate,
-        "cost_ratio_cpu": median(cpu_rates["native"]) / median(cpu_rates["adapter"]),
-        "peak_rss_mib": peak_rss_mib(), **machine(),
-    }
+    out = {"benchmark": "gym", "store": str(store_path), "mode": "self-play", "agents": agents,
+           "phases": phases, "steps": steps, "repeats": repeats}
+    for name in envs:
+        out[f"{name}_agent_steps_per_s"] = median(rates[name])
+        out[f"{name}_agent_steps_per_s_all"] = rates[name]
+    for name in ("adapter", "adapter_no_copy"):
+        suffix = "" if name == "adapter" else "_no_copy"
+        out[f"cost_ratio{suffix}"] = median(rates["native"]) / median(rates[name])
+        out[f"cost_ratio{suffix}_cpu"] = median(cpu_rates["native"]) / median(cpu_rates[name])
+    return out | {"peak_rss_mib": peak_rss_mib(), **machine()}

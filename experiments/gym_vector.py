@@ -62,6 +62,7 @@ class SpicedVectorEnv(gym.vector.VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._live = np.zeros(num_envs, bool)
+        self._final_buffer = np.zeros((num_envs, self.training.obs_dim), np.float32)
         self._seed_rng = np.random.default_rng()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -92,12 +93,20 @@ class SpicedVectorEnv(gym.vector.VectorEnv):
         infos = {"live": self._live.copy(), "episode_start": restarted}
         infos |= {name: out[name] for name in EVENT_KEYS if name in out}
         if ended.any():
-            # Truncated rows: the training env's kept last observation; terminated rows: zeros
-            # (np.zeros maps untouched pages lazily: only the copied rows cost anything).
-            final = np.zeros_like(out["final_obs"])
-            final[truncated] = out["final_obs"][truncated]
-            infos["final_obs"], infos["_final_obs"] = final, ended
+            infos["final_obs"], infos["_final_obs"] = self._final_obs(out, ended, truncated), ended
         return self._out(obs), reward, terminated, truncated, infos
+
+    def _final_obs(self, out: dict, ended: np.ndarray, truncated: np.ndarray) -> np.ndarray:
+        """Truncated rows: the training env's kept last observation; terminated rows: zeros.
+        With `copy` a new array (np.zeros maps its pages lazily: only written rows cost);
+        without, one buffer of the adapter's, rewritten at the ended rows only."""
+        if self.copy:
+            final = np.zeros(out["final_obs"].shape, np.float32)
+        else:
+            final = self._final_buffer
+            final[ended] = 0.0
+        final[truncated] = out["final_obs"][truncated]
+        return final
 
     def _out(self, obs: np.ndarray) -> np.ndarray:
         return obs.copy() if self.copy else obs

@@ -61,7 +61,8 @@ def bench_gym_cmd(
         return
     print(f"gym: native {result['native_agent_steps_per_s']:,.0f}, adapter "
           f"{result['adapter_agent_steps_per_s']:,.0f} agent-steps/s; cost ratio "
-          f"{result['cost_ratio']:.3f} (CPU time {result['cost_ratio_cpu']:.3f})")
+          f"{result['cost_ratio']:.3f} (CPU time {result['cost_ratio_cpu']:.3f}; copy=False "
+          f"{result['cost_ratio_no_copy']:.3f})")
 
 
 bench_app.command("import")(bench_import_command)

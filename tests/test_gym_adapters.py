@@ -86,11 +86,12 @@ def test_vector_env_spaces_and_autoreset_mode(scenes):
         env.step(np.zeros((9, 3), np.int64))
 
 
-def test_vector_env_steps_as_the_training_env_it_wraps(scenes):
+@pytest.mark.parametrize("copy", [True, False])
+def test_vector_env_steps_as_the_training_env_it_wraps(scenes, copy):
     """Same seed, same actions: the adapter's rows are the native env's, with SAME_STEP's
     final_obs for ended episodes and the live mask of the native `done` flags."""
     num_envs, seed = 10, 5
-    env = SpicedVectorEnv(scenes, num_envs, SETTINGS, phases=2)
+    env = SpicedVectorEnv(scenes, num_envs, SETTINGS, phases=2, copy=copy)
     native = TrainingEnv(scenes, SETTINGS, num_envs, 2)
     obs, _ = env.reset(seed=seed)
     native_obs = native.reset(int(np.random.default_rng(seed).integers(2**31)))

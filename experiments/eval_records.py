@@ -17,14 +17,14 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.eval_stats import summarise
+from experiments.eval_stats import DEFAULT_WEIGHTING, Weighting, summarise
 from sim.core.metrics import Rollout, episode_metrics
 from sim.core.severity import at_fault_delta_v_events, severity_summary
 from sim.errors import SpicedError
 from sim.files import atomic_path
 
-REPORTED = ("score", "goal_reached", "collision", "at_fault_collision", "offroad",
-            "route_progress", "ade", "lateral_deviation", "longitudinal_deviation",
+REPORTED = ("score", "goal_reached", "safe_task_completion", "collision", "at_fault_collision",
+            "offroad", "route_progress", "ade", "lateral_deviation", "longitudinal_deviation",
             "episode_length")
 ID_COLUMNS = {"scenario_id": object, "rollout": np.int32, "agent": np.int32, "is_sdc": np.bool_,
               "agent_type": np.int8, "mode": object, "seed": np.int64}
@@ -76,16 +76,20 @@ def batch_records(r: Rollout, chosen: np.ndarray, kl_to_anchor: np.ndarray | Non
     return EpisodeRecords(columns, [events[i] for i in idx])
 
 
-def summarise_records(records: EpisodeRecords, with_kl: bool) -> dict:
-    """{'agents', 'metrics': {name: summary}, 'severity'} from the records (clustered by
-    scenario, `experiments.eval_stats`). `at_fault_delta_v_mps` in metrics is over events."""
+def summarise_records(records: EpisodeRecords, with_kl: bool,
+                      weighting: Weighting = DEFAULT_WEIGHTING) -> dict:
+    """{'agents', 'weighting', 'metrics': {name: summary}, 'severity'} from the records
+    (clustered by scenario under `weighting`, `experiments.eval_stats`).
+    `at_fault_delta_v_mps` in metrics is over events (pooled under `agents`)."""
     c = records.columns
     names = list(REPORTED) + (["kl_to_anchor"] if with_kl else [])
-    metrics = {name: summarise(c[name], c["scenario_id"]) for name in names}
+    metrics = {name: summarise(c[name], c["scenario_id"], weighting) for name in names}
     counts = np.array([v.size for v in records.at_fault_delta_v_mps], np.int64)
     delta_v = (np.concatenate(records.at_fault_delta_v_mps) if records.rows else np.zeros(0))
-    metrics["at_fault_delta_v_mps"] = summarise(delta_v, np.repeat(c["scenario_id"], counts))
-    return {"agents": records.rows, "metrics": metrics, "severity": severity_summary(delta_v)}
+    metrics["at_fault_delta_v_mps"] = summarise(delta_v, np.repeat(c["scenario_id"], counts),
+                                                weighting)
+    return {"agents": records.rows, "weighting": weighting, "metrics": metrics,
+            "severity": severity_summary(delta_v)}
 
 
 def records_table(records: EpisodeRecords):

@@ -4,11 +4,15 @@ One rollout loop for every policy (BC anchor, PPO policy, uniform random) and ev
   self-play     the policy drives every controllable agent of each scene
   human-replay  the policy drives the SDC, everyone else follows the log
   idm           the policy drives the SDC, everyone else follows its logged path with IDM
-Each scenario is rolled out `rollouts` times with different seeds. Every (scenario, rollout,
+Each scenario is rolled out `rollouts` times with different seeds. At its first collision
+(off-road event) a policy agent is removed from the scene by default (`collision`, `offroad`:
+remove, stop or continue, as in training), so an agent episode holds at most one of each and
+severity counts one event per at-fault collision episode. Every (scenario, rollout,
 policy-driven agent) episode gives one record (`experiments.eval_records`): the simulator's
 per-agent episode metrics (`sim.core.metrics`), the delta-v of each at-fault collision event
 (`sim.core.severity`) and, with an anchor, the mean KL(anchor || policy) over the agent's visited
-states. Summaries treat scenarios as clusters (`experiments.eval_stats`).
+states. Summaries pool agent episodes (or average scene means) with scenarios as clusters
+(`experiments.eval_stats`).
 """
 
 from __future__ import annotations
@@ -25,9 +29,12 @@ import torch
 
 from experiments.eval_records import REPORTED as REPORTED
 from experiments.eval_records import EpisodeRecords, batch_records, summarise_records
+from experiments.eval_stats import DEFAULT_WEIGHTING, Weighting, check_weighting
+from sim.core.events import EventBehaviour
 from sim.errors import SpicedError
 
 EvalMode = Literal["self-play", "human-replay", "idm"]
+DEFAULT_EVENT_BEHAVIOUR: EventBehaviour = "remove"
 BATCH_SCENARIOS = 64
 
 
@@ -170,13 +177,19 @@ def _head_kl(anchor: torch.nn.Module, obs: np.ndarray, logits) -> np.ndarray:
 
 def rollout_batch(actor: Actor, scenarios, mode: EvalMode, seed: int,
                   episode_steps: int | None = None,
-                  anchor: torch.nn.Module | None = None) -> BatchRollout:
+                  anchor: torch.nn.Module | None = None,
+                  collision: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR,
+                  offroad: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR) -> BatchRollout:
     """One episode of every scenario in `scenarios` (`episode_steps` long, None: to the end
-    of the logs); with an `anchor`, the KL on the states each policy agent visits."""
+    of the logs), policy agents treated at collisions and off-road events as `collision` and
+    `offroad` say; with an `anchor`, the KL on the states each policy agent visits."""
     from sim.core.env import ROLE_POLICY, SimSettings, VecEnv
+    from sim.core.events import EventSettings
 
+    events = EventSettings(collision_behaviour=collision, offroad_behaviour=offroad)
     env = VecEnv(scenarios, SimSettings(mode=mode, record=True, resample=False,
-                                        kl_coef=actor.kl_coef, episode_steps=episode_steps))
+                                        kl_coef=actor.kl_coef, episode_steps=episode_steps,
+                                        events=events))
     obs = env.reset(seed)
     actor.start(env.num_policy_agents, seed)
     kl_sum = np.zeros(env.num_policy_agents)
@@ -239,7 +252,9 @@ def check_evaluable(scenarios, mode: EvalMode, rollouts: int) -> None:
 def collect_episodes(actor: Actor, scenarios, mode: EvalMode = "human-replay",
                      rollouts: int = 1, seed: int = 0, episode_steps: int | None = None,
                      anchor: torch.nn.Module | None = None,
-                     on_progress: Callable[[int, int], None] | None = None) -> EpisodeRecords:
+                     on_progress: Callable[[int, int], None] | None = None,
+                     collision: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR,
+                     offroad: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR) -> EpisodeRecords:
     """Roll every scenario out `rollouts` times; one record per policy-driven agent episode.
     Batch b of rollout k runs with seed `seed + 1000 k + first scenario index of b`.
     `on_progress(done, total)` (default: the callback of `reporting_to`) follows the scenario
@@ -253,7 +268,7 @@ def collect_episodes(actor: Actor, scenarios, mode: EvalMode = "human-replay",
         for lo in range(0, len(scenarios), BATCH_SCENARIOS):
             batch_seed = seed + 1000 * k + lo
             out = rollout_batch(actor, scenarios[lo : lo + BATCH_SCENARIOS], mode, batch_seed,
-                                episode_steps, anchor)
+                                episode_steps, anchor, collision, offroad)
             chosen = out.policy & out.rollout.present[0]
             parts.append(batch_records(out.rollout, chosen, out.kl_to_anchor, mode, batch_seed,
                                        k))
@@ -265,18 +280,27 @@ def collect_episodes(actor: Actor, scenarios, mode: EvalMode = "human-replay",
 
 def evaluate(actor: Actor, scenarios, mode: EvalMode = "human-replay", rollouts: int = 1,
              seed: int = 0, episode_steps: int | None = None,
-             anchor: torch.nn.Module | None = None) -> dict:
-    """Every reported metric over policy agents and rollouts, clustered by scenario
-    (`experiments.eval_stats`), and the at-fault collision severity summary."""
-    records = collect_episodes(actor, scenarios, mode, rollouts, seed, episode_steps, anchor)
-    return _result(records, mode, len(scenarios), rollouts, episode_steps, anchor is not None)
+             anchor: torch.nn.Module | None = None, weighting: Weighting = DEFAULT_WEIGHTING,
+             collision: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR,
+             offroad: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR) -> dict:
+    """Every reported metric over policy agents and rollouts under `weighting`, clustered by
+    scenario (`experiments.eval_stats`), and the at-fault collision severity summary."""
+    check_weighting(weighting)
+    records = collect_episodes(actor, scenarios, mode, rollouts, seed, episode_steps, anchor,
+                               collision=collision, offroad=offroad)
+    return _result(records, mode, scenarios, rollouts, episode_steps, anchor is not None,
+                   weighting, (collision, offroad))
 
 
-def _result(records: EpisodeRecords, mode: str, scenarios: int, rollouts: int,
-            episode_steps: int | None, with_kl: bool) -> dict:
-    summary = summarise_records(records, with_kl)
-    return {"mode": mode, "scenarios": scenarios, "rollouts": rollouts,
-            "episode_steps": episode_steps, **summary}
+def _result(records: EpisodeRecords, mode: str, scenarios, rollouts: int,
+            episode_steps: int | None, with_kl: bool, weighting: Weighting,
+            behaviours: tuple[str, str]) -> dict:
+    summary = summarise_records(records, with_kl, weighting)
+    stand_ins = sum(s.sdc_source == "stand-in" for s in scenarios) if mode in SDC_MODES else 0
+    return {"mode": mode, "scenarios": len(scenarios), "rollouts": rollouts,
+            "episode_steps": episode_steps, "collision_behaviour": behaviours[0],
+            "offroad_behaviour": behaviours[1], "stand_in_sdc_scenes": int(stand_ins),
+            **summary}
 
 
 def mean_se(samples: np.ndarray) -> dict:
@@ -293,8 +317,16 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
                         split: str = "test", rollouts: int = 1, limit: int | None = None,
                         seed: int = 0, deterministic: bool = False,
                         episode_steps: int | None = None, out_dir=None, anchor=None,
-                        sdc_scenes_only: bool = False) -> dict:
+                        sdc_scenes_only: bool = False,
+                        weighting: Weighting = DEFAULT_WEIGHTING,
+                        collision: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR,
+                        offroad: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR) -> dict:
     """Load a policy and a split of a store, evaluate; the `spiced eval` payload.
+
+    `weighting`: agents (pooled over agent episodes, the paper's) or scenes (mean of scene
+    means); `collision`, `offroad`: what happens to a policy agent at such an event (remove,
+    stop, continue). `stand_in_sdc_scenes` counts the evaluated scenes whose SDC is a stand-in
+    ego (`sim.data.stand_in`) in the modes that drive it.
 
     `sdc_scenes_only`: in the modes that drive the SDC, evaluate only the scenarios (of the
     first `limit`) whose SDC is valid at the start, counting the others in
@@ -314,6 +346,7 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
         check_out_dir(out_dir)
     if rollouts < 1:
         raise SpicedError(f"--rollouts must be >= 1, got {rollouts}")
+    check_weighting(weighting)
     actor = load_actor(checkpoint, deterministic)
     kl_anchor = None
     if anchor is not None:
@@ -330,8 +363,10 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
         if not scenarios:
             raise SpicedError(f"none of the {read} scenarios of split {split!r} of {store_path} "
                               f"has an SDC valid at the start; mode {mode} drives the SDC")
-    records = collect_episodes(actor, scenarios, mode, rollouts, seed, episode_steps, kl_anchor)
-    result = _result(records, mode, len(scenarios), rollouts, episode_steps, anchor is not None)
+    records = collect_episodes(actor, scenarios, mode, rollouts, seed, episode_steps, kl_anchor,
+                               collision=collision, offroad=offroad)
+    result = _result(records, mode, scenarios, rollouts, episode_steps, anchor is not None,
+                     weighting, (collision, offroad))
     result.update({"skipped_without_sdc": read - len(scenarios),
                    "split": split, "checkpoint": str(checkpoint), "store": str(store_path),
                    "deterministic": deterministic,

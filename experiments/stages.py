@@ -77,6 +77,11 @@ class EvalStage(FrozenSpec):
                                       description="Steps per episode; None = to the log's end.")
     seed: int = Field(0, description="Seed of the first rollout batch.")
     deterministic: bool = Field(False, description="Most likely bins instead of sampling.")
+    collision: Literal["remove", "stop", "continue"] = Field(
+        "remove", description="A policy agent at its first collision: removed (one event per "
+                              "at-fault collision episode), stopped, or driving on.")
+    offroad: Literal["remove", "stop", "continue"] = Field(
+        "remove", description="A policy agent at its first off-road event, as above.")
 
 
 class InteractiveStage(FrozenSpec):
@@ -221,10 +226,11 @@ def _run_eval(spec: EvalStage, ctx: StageContext) -> dict:
                                  split=spec.split, rollouts=spec.rollouts, limit=spec.limit,
                                  seed=spec.seed, deterministic=spec.deterministic,
                                  episode_steps=spec.episode_steps, out_dir=ctx.out / "eval",
-                                 anchor=anchor, sdc_scenes_only=True)
-    return _plain({"metrics": result["metrics"], "severity": result.get("severity"),
-                   "agents": result["agents"], "scenarios": result["scenarios"],
-                   "skipped_without_sdc": result["skipped_without_sdc"]})
+                                 anchor=anchor, sdc_scenes_only=True,
+                                 collision=spec.collision, offroad=spec.offroad)
+    keep = ("metrics", "severity", "agents", "scenarios", "skipped_without_sdc", "weighting",
+            "stand_in_sdc_scenes", "collision_behaviour", "offroad_behaviour")
+    return _plain({k: result.get(k) for k in keep})
 
 
 def _run_interactive(spec: InteractiveStage, ctx: StageContext) -> dict:

@@ -19,7 +19,10 @@ def video_episode(policy: str, scenario, mode: str = "self-play", seed: int = 0,
         return _log_episode(scenario, episode_steps)
     check_evaluable([scenario], mode, 1)
     set_torch_threads(threads)
-    out = rollout_batch(load_actor(policy, deterministic), [scenario], mode, seed, episode_steps)
+    # Videos show what happens after a collision (the box stays, outlined red), so agents drive
+    # on through events instead of evaluation's default removal.
+    out = rollout_batch(load_actor(policy, deterministic), [scenario], mode, seed, episode_steps,
+                        collision="continue", offroad="continue")
     return out.rollout, out.policy
 
 

@@ -11,7 +11,9 @@ from typing import Annotated, Literal
 import typer
 
 from spiced_cli.options import (
+    EVENT_HELP,
     LIMIT_HELP,
+    WEIGHTING_HELP,
     InferenceThreads,
     JsonFlag,
     Overwrite,
@@ -26,6 +28,8 @@ eval_app = typer.Typer(cls=group_with_default("policy"), no_args_is_help=True,
                        help="Evaluation: closed-loop policy metrics (`spiced eval CKPT STORE`) "
                             "and WOSAC realism of submissions.")
 EvalModeName = Literal["self-play", "human-replay", "idm"]
+EventName = Literal["remove", "stop", "continue"]
+WeightingName = Literal["agents", "scenes"]
 
 
 MODE_HELP = ("Who drives. self-play: the policy drives every controllable agent. human-replay: "
@@ -66,13 +70,20 @@ def eval_policy(
     out: Annotated[Path | None, typer.Option(
         "--out", help="Directory to write episodes.parquet (one row per scenario, rollout "
                       "and policy agent) and summary.json into.")] = None,
+    weighting: Annotated[WeightingName, typer.Option("--weighting", help=WEIGHTING_HELP)]
+    = "agents",
+    collision: Annotated[EventName, typer.Option(
+        "--collision", help=EVENT_HELP.format(event="collision"))] = "remove",
+    offroad: Annotated[EventName, typer.Option(
+        "--offroad", help=EVENT_HELP.format(event="off-road event"))] = "remove",
     threads: InferenceThreads = 1,
     tracking_uri: TrackingUri = None,
     overwrite: Overwrite = False,
     json_output: JsonFlag = False,
 ) -> None:
-    """Roll a policy out closed-loop and report score, collisions, off-road, progress, ADE,
-    collision severity (and the KL to an anchor), clustered by scenario."""
+    """Roll a policy out closed-loop and report score, completion, safe task completion,
+    collisions, off-road, progress, ADE, collision severity (and the KL to an anchor), pooled
+    over agent episodes (or scene-weighted) with s.e. clustered by scenario."""
     from spiced_cli.progress import open_logger, progress_bar
 
     inputs = [store] + ([anchor] if anchor is not None else [])
@@ -86,7 +97,8 @@ def eval_policy(
     params = {"checkpoint": _absolute(checkpoint), "store": _absolute(store),
               "anchor": _absolute(anchor), "out": _absolute(out), "mode": mode, "split": split,
               "rollouts": rollouts, "limit": limit, "seed": seed, "deterministic": deterministic,
-              "episode_steps": episode_steps, "threads": threads, "device": "cpu"}
+              "episode_steps": episode_steps, "weighting": weighting, "collision": collision,
+              "offroad": offroad, "threads": threads, "device": "cpu"}
     run_name = f"{Path(checkpoint).stem}-{mode}"
     with open_logger(tracking_uri, "eval", run_name=run_name) as logger, \
             progress_bar("rolling out scenarios", json_output) as update:
@@ -99,7 +111,8 @@ def eval_policy(
                                          rollouts=rollouts, limit=limit, seed=seed,
                                          deterministic=deterministic,
                                          episode_steps=episode_steps, out_dir=out,
-                                         anchor=anchor)
+                                         anchor=anchor, weighting=weighting,
+                                         collision=collision, offroad=offroad)
         _log_result(logger, result, out)
     if json_output:
         print_json(result)
@@ -134,6 +147,10 @@ def _log_result(logger, result: dict, out: Path | None) -> None:
         logger.log_artifact(out / name)
 
 
+def _weighting_words(weighting: str) -> str:
+    return ("pooled over agent episodes" if weighting == "agents" else "mean of scene means")
+
+
 def _fmt(v: float | None, digits: int = 4) -> str:
     return "-" if v is None else f"{v:.{digits}f}"
 
@@ -145,8 +162,11 @@ def _print_metrics(result: dict) -> None:
     console = Console()
     table = Table(title=f"{result['checkpoint']} on {result['split']} of {result['store']}, "
                         f"{result['mode']}: {result['scenarios']} scenarios x "
-                        f"{result['rollouts']} rollouts, {result['agents']} agent episodes "
-                        "(s.e. clustered by scenario, stratified bootstrap 95 % CI)")
+                        f"{result['rollouts']} rollouts, {result['agents']} agent episodes; "
+                        f"{_weighting_words(result['weighting'])}, s.e. clustered by scenario, "
+                        "stratified bootstrap 95 % CI; at collision "
+                        f"{result['collision_behaviour']}, at off-road "
+                        f"{result['offroad_behaviour']}")
     for column in ("metric", "mean", "s.e.", "95 % CI", "n"):
         table.add_column(column)
     for name, m in result["metrics"].items():
@@ -157,7 +177,12 @@ def _print_metrics(result: dict) -> None:
     console.print(f"at-fault collision severity: {s['events']} events, mean delta-v "
                   f"{_fmt(s['mean_mps'], 2)} m/s, max {_fmt(s['max_mps'], 2)} m/s; share above "
                   f"1 mph {_fmt(s['share_above_1mph'], 3)}, 5 mph {_fmt(s['share_above_5mph'], 3)}"
-                  f", 15 mph {_fmt(s['share_above_15mph'], 3)}")
+                  f", 15 mph {_fmt(s['share_above_15mph'], 3)}"
+                  + (" (one per at-fault collision episode: agents are removed at a collision)"
+                     if result["collision_behaviour"] == "remove" else ""))
+    if result.get("stand_in_sdc_scenes"):
+        console.print(f"{result['stand_in_sdc_scenes']} of {result['scenarios']} scenes drive a "
+                      "stand-in ego (no SDC flagged by the source; sim.data.stand_in)")
     if result.get("out_dir"):
         console.print(f"wrote {result['out_dir']}/episodes.parquet and summary.json")
 

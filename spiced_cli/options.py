@@ -37,6 +37,12 @@ CoPlayers = Literal["self-play", "human-replay"]
 DemoAgents = Literal["sdc", "vehicles"]
 
 LIMIT_HELP = "Use only the first N scenarios (of the split, in store order)."
+WEIGHTING_HELP = ("agents: pool every metric over agent episodes (the paper's estimand); "
+                  "scenes: mean of scene means (every scene counts once). Standard errors are "
+                  "clustered by scenario either way.")
+EVENT_HELP = ("What happens to a policy agent at its first {event}: remove it from the scene "
+              "(done), stop it in place (done, an obstacle) or continue driving (the "
+              "evaluation default before issue 26).")
 
 
 class OutputError(SpicedError):

@@ -7,7 +7,14 @@ from typing import Annotated, Literal
 
 import typer
 
-from spiced_cli.options import JsonFlag, Overwrite, check_output, plural, print_json
+from spiced_cli.options import (
+    WEIGHTING_HELP,
+    JsonFlag,
+    Overwrite,
+    check_output,
+    plural,
+    print_json,
+)
 from spiced_cli.progress import status
 
 report_app = typer.Typer(help="Reports: the paper's tables and figures from sweep directories.",
@@ -41,13 +48,15 @@ def tables(
         "--format", help="Markdown, LaTeX or CSV.")] = "md",
     out: Annotated[Path | None, typer.Option(
         "--out", help="Directory to write tables.md|tex|csv into (default: print).")] = None,
+    weighting: Annotated[Literal["agents", "scenes"], typer.Option(
+        "--weighting", help=WEIGHTING_HELP)] = "agents",
     overwrite: Overwrite = False,
     json_output: JsonFlag = False,
 ) -> None:
     """The paper's tables from the sweeps' per-episode evaluation records.
 
-    Mean ± s.e. clustered by scenario, the best per column in bold, the paper's numbers beside
-    ours, every unfinished stage named.
+    Estimates ± s.e. clustered by scenario (each table says its weighting), the best per column
+    in bold, the paper's numbers beside ours, every unfinished stage named.
     """
     from experiments.reports.report import (
         build_report,
@@ -61,7 +70,7 @@ def tables(
     if out is not None:
         _check_outputs([tables_path(out, fmt)], overwrite, sweep_dirs)
     with status("reading the sweeps' records", quiet=json_output):
-        report = build_report(_study(sweep_dirs))
+        report = build_report(_study(sweep_dirs), weighting)
     text = render_report(report, fmt)
     path = None if out is None else tables_path(out, fmt)
     if path is not None:

@@ -10,12 +10,40 @@ import pytest
 from experiments.eval_stats import clustered_mean_se, stratified_bootstrap_ci, summarise
 
 
-def test_clustered_se_by_hand():
-    # Scenario means: a 3/4, b 0, c 1 (its NaN sample is left out) -> mean 7/12;
-    # variance ((2/12)^2 + (7/12)^2 + (5/12)^2) / 2 = 13/48; se = sqrt(13/48 / 3) = sqrt(13)/12.
+def test_agent_weighted_estimate_and_clustered_se_by_hand():
+    # Unequal scene sizes: a has 4 valid samples (sum 3), b 2 (sum 0), c 1 (sum 1; its NaN
+    # sample is left out). Pooled over agent episodes: r = 4/7 (not the 7/12 of scene means).
+    # Residuals Y_s - r N_s: a 3 - 16/7 = 5/7, b 0 - 8/7 = -8/7, c 1 - 4/7 = 3/7; their squares
+    # sum to (25 + 64 + 9)/49 = 2; se^2 = S/(S-1) * 2 / N^2 = 3/2 * 2 / 49 = 3/49: se = sqrt(3)/7.
     values = np.array([1, 0, 1, 1, 0, 0, 1, np.nan])
     clusters = np.array(list("aaaabbcc"), object)
     m = clustered_mean_se(values, clusters)
+    assert m["mean"] == pytest.approx(4 / 7)
+    assert m["se"] == pytest.approx(math.sqrt(3) / 7)
+    assert (m["n"], m["n_scenarios"]) == (7, 3)
+    assert clustered_mean_se(values, clusters, "agents") == m
+    # Treating the 7 samples as independent would give a different (wrong) answer.
+    assert m["se"] != pytest.approx(np.nanstd(values, ddof=1) / math.sqrt(7))
+
+
+def test_pooled_ratio_of_one_cluster_has_no_standard_error():
+    m = clustered_mean_se(np.array([1.0, 0.0, 0.0]), np.array(list("aaa"), object))
+    assert m["mean"] == pytest.approx(1 / 3) and m["se"] is None and m["n_scenarios"] == 1
+
+
+def test_unknown_weighting_is_refused():
+    from sim.errors import SpicedError
+
+    with pytest.raises(SpicedError, match="weighting"):
+        clustered_mean_se(np.array([1.0]), np.array(["a"], object), "rollouts")
+
+
+def test_clustered_se_by_hand():
+    # Scene-weighted. Scenario means: a 3/4, b 0, c 1 (its NaN sample is left out) -> 7/12;
+    # variance ((2/12)^2 + (7/12)^2 + (5/12)^2) / 2 = 13/48; se = sqrt(13/48 / 3) = sqrt(13)/12.
+    values = np.array([1, 0, 1, 1, 0, 0, 1, np.nan])
+    clusters = np.array(list("aaaabbcc"), object)
+    m = clustered_mean_se(values, clusters, "scenes")
     assert m["mean"] == pytest.approx(7 / 12)
     assert m["se"] == pytest.approx(math.sqrt(13) / 12)
     assert (m["n"], m["n_scenarios"]) == (7, 3)
@@ -32,8 +60,11 @@ def test_empty_and_single_scenario():
 
 def test_bootstrap_of_constant_scenarios_is_a_point():
     values = np.array([1.0, 1.0, 3.0, 3.0, 3.0])
-    ci = stratified_bootstrap_ci(values, np.array(list("aabbb"), object))
-    assert ci == [2.0, 2.0]
+    clusters = np.array(list("aabbb"), object)
+    assert stratified_bootstrap_ci(values, clusters, weighting="scenes") == [2.0, 2.0]
+    # Pooled over the five agent episodes: (2 * 1 + 3 * 3) / 5 = 2.2.
+    lo, hi = stratified_bootstrap_ci(values, clusters)
+    assert lo == pytest.approx(2.2) and hi == pytest.approx(2.2)
 
 
 @pytest.mark.parametrize("binary", [True, False])
@@ -46,7 +77,18 @@ def test_bootstrap_interval_matches_the_normal_approximation(binary):
     clusters = np.array(["a"] * 100 + ["b"] * 10, object)
     mean = (high / 2 + b) / 2
     sd = (0.025 if binary else 0.05)
+    lo, hi = stratified_bootstrap_ci(values, clusters, weighting="scenes")
+    assert lo == pytest.approx(mean - 1.96 * sd, abs=0.25 * sd)
+    assert hi == pytest.approx(mean + 1.96 * sd, abs=0.25 * sd)
+    assert stratified_bootstrap_ci(values, clusters, weighting="scenes") == [lo, hi]
+
+
+def test_agent_weighted_bootstrap_matches_the_normal_approximation():
+    # As above (binary), pooled: scenario a weighs 100/110, b (constant) 10/110, so the pooled
+    # mean (50 + 10)/110 has resampling s.d. (100/110) * 0.05.
+    values = np.concatenate([np.tile([0.0, 1.0], 50), np.ones(10)])
+    clusters = np.array(["a"] * 100 + ["b"] * 10, object)
+    mean, sd = 60 / 110, 100 / 110 * 0.05
     lo, hi = stratified_bootstrap_ci(values, clusters)
     assert lo == pytest.approx(mean - 1.96 * sd, abs=0.25 * sd)
     assert hi == pytest.approx(mean + 1.96 * sd, abs=0.25 * sd)
-    assert stratified_bootstrap_ci(values, clusters) == [lo, hi]

@@ -187,3 +187,49 @@ def test_sdc_scenes_only_skips_and_counts_the_scenes_without_an_sdc(tmp_path):
     write_store([scenes[1]], tmp_path / "none", fractions=(0.0, 0.0, 1.0))
     with pytest.raises(SpicedError, match="none of the 1 scenarios"):
         evaluate_checkpoint("random", tmp_path / "none", mode="idm", sdc_scenes_only=True)
+
+
+def _queue_scene():
+    """The SDC at 10 m/s behind three parked cars in its lane, then a road edge across the
+    road at x = 80 m: flat out it rear-ends each car in turn and crosses the edge."""
+    from sim.data.scenario import RoadType
+    from tests.sim_fixtures import make_scenario, straight_track
+
+    tracks = [straight_track(0.0, -2.0, 0.0, 10.0)]
+    tracks += [straight_track(x, -2.0, 0.0, 0.0) for x in (20.0, 40.0, 60.0)]
+    edge = (RoadType.ROAD_EDGE, np.array([[80.0, -8.0], [80.0, 8.0]]))
+    return make_scenario(tracks, [edge], sdc_index=0, scenario_id="queue")
+
+
+FLAT_OUT = ConstantActor((50, 25, 63))  # dx 3.5 m per step (speed limited by 8 m/s^2), no turn
+
+
+def test_remove_at_collision_gives_one_event_per_agent_episode():
+    from experiments.evaluate import collect_episodes
+
+    scene = [_queue_scene()]
+    drive_on = collect_episodes(FLAT_OUT, scene, "human-replay", collision="continue",
+                                offroad="continue")
+    # Driving on, the SDC hits all three parked cars (three at-fault events) and then
+    # crosses the road edge.
+    assert len(drive_on.at_fault_delta_v_mps[0]) == 3
+    assert drive_on.columns["offroad"][0] == 1.0
+    removed = collect_episodes(FLAT_OUT, scene, "human-replay")
+    c = removed.columns
+    # Removed at its first collision: one at-fault event, and it never reaches the edge.
+    assert len(removed.at_fault_delta_v_mps[0]) == 1
+    assert removed.at_fault_delta_v_mps[0][0] == drive_on.at_fault_delta_v_mps[0][0]
+    assert (c["collision"][0], c["at_fault_collision"][0], c["offroad"][0]) == (1.0, 1.0, 0.0)
+    assert c["episode_length"][0] < drive_on.columns["episode_length"][0]
+    stopped = collect_episodes(FLAT_OUT, scene, "human-replay", collision="stop")
+    assert len(stopped.at_fault_delta_v_mps[0]) == 1 and stopped.columns["offroad"][0] == 0.0
+
+
+def test_evaluate_reports_its_weighting_and_event_behaviour():
+    result = evaluate(FLAT_OUT, [_queue_scene()], "human-replay", weighting="scenes",
+                      collision="stop", offroad="continue")
+    assert (result["weighting"], result["collision_behaviour"],
+            result["offroad_behaviour"]) == ("scenes", "stop", "continue")
+    assert result["severity"]["events"] == 1
+    # Safe task completion = completion - at-fault: no goal, one at-fault collision.
+    assert result["metrics"]["safe_task_completion"]["mean"] == -1.0

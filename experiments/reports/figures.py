@@ -44,7 +44,7 @@ def _pyplot():
 def _point(study: Study, cells: list[CellRecord], role: str, metric: str):
     """(mean %, se %, incomplete) of a metric over the pooled cells, or None."""
     frame, missing = role_records(study, cells, role)
-    est = clustered_mean(frame, metric) if frame is not None else None
+    est = clustered_mean(frame, metric, study.weighting) if frame is not None else None
     if est is None:
         return None
     return 100 * est.mean, 100 * (est.se or 0.0), bool(missing)
@@ -116,7 +116,8 @@ MAP_PANELS = ((SP, "collision", "self-play collision (%)"),
 
 def _gap_point(study: Study, cells: list[CellRecord]):
     (sp, m1), (hr, m2) = role_records(study, cells, SP), role_records(study, cells, HR)
-    est = paired_gap(sp, hr, "at_fault_collision") if sp is not None and hr is not None else None
+    est = (paired_gap(sp, hr, "at_fault_collision", study.weighting)
+           if sp is not None and hr is not None else None)
     if est is None:
         return None
     return 100 * est.mean, 100 * (est.se or 0.0), bool(m1 or m2)

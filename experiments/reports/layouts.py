@@ -6,6 +6,7 @@ the sweep layout (sweeps.paper: `eval/self-play`, `eval/human-replay`, `eval/idm
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import partial
 
 from experiments.reports import paper_numbers as paper
@@ -64,7 +65,7 @@ def cell_order(cell: CellRecord) -> tuple:
 
 
 def mean_of(name: str):
-    return lambda frame: clustered_mean(frame, name)
+    return lambda frame, weighting: clustered_mean(frame, name, weighting)
 
 
 def rate(key: str, header: str, role: str, metric: str, better="low") -> ColumnSpec:
@@ -93,7 +94,16 @@ def _human_data_specs() -> list[ColumnSpec]:
             rate("hr_collision", "HR collision (%)", HR, "collision"),
             rate("hr_at_fault", "HR at-fault (%)", HR, "at_fault_collision"),
             rate("hr_offroad", "HR off-road (%)", HR, "offroad"),
-            rate("hr_progress", "HR route progress (%)", HR, "route_progress", "high")]
+            rate("hr_progress", "HR route progress (%)", HR, "route_progress", "high"),
+            *_completion_specs("hr", "HR", HR)]
+
+
+def _completion_specs(key: str, header: str, role: str) -> list[ColumnSpec]:
+    """Completion rate (goal reached) and the paper's safe task completion (completion rate
+    minus at-fault collision rate, a fraction) of one role."""
+    return [rate(f"{key}_completion", f"{header} completion (%)", role, "goal_reached", "high"),
+            ColumnSpec(Column(f"{key}_safe_completion", f"{header} safe task completion", "number",
+                              "high"), (role,), mean_of("safe_task_completion"))]
 
 
 def human_data(study: Study) -> Table:
@@ -108,7 +118,8 @@ def kl_coef(study: Study) -> Table:
                   "(HR)", "kl-coef", _human_data_specs(), [paper.NOT_IN_DESIGN])
 
 
-def _severity_field(name: str, frame) -> Estimate | None:
+def _severity_field(name: str, frame, weighting: str) -> Estimate | None:
+    # Events are pooled whatever the weighting of per-agent metrics.
     return severity(frame)[name]
 
 
@@ -122,7 +133,10 @@ def collision_severity(study: Study) -> Table:
     specs = [ColumnSpec(Column(k, h, u, b), (HR,), partial(_severity_field, k))
              for k, h, u, b in fields]
     notes = ["At-fault collision events of the policy-driven SDC in human-replay, pooled over "
-             "events; standard errors clustered by scenario (linearised ratio).",
+             "events; standard errors clustered by scenario (linearised ratio). Under "
+             "evaluation's default (remove at collision) an agent leaves the scene at its first "
+             "collision, so each at-fault collision episode gives one event, as in the paper's "
+             "count; stages that drove on after collisions (`continue`) may count several.",
              paper.NOT_IN_DESIGN]
     return _table(study, "severity", "Collision severity (human-replay)", "human-data-scaling",
                   specs, notes)
@@ -145,8 +159,8 @@ def displacement(study: Study) -> Table:
                   specs, [f"Scenes: {where}.", paper.NOT_IN_DESIGN])
 
 
-def _at_fault_gap(self_play, human_replay) -> Estimate | None:
-    return paired_gap(self_play, human_replay, "at_fault_collision")
+def _at_fault_gap(self_play, human_replay, weighting: str) -> Estimate | None:
+    return paired_gap(self_play, human_replay, "at_fault_collision", weighting)
 
 
 def map_scaling(study: Study) -> Table:
@@ -155,8 +169,9 @@ def map_scaling(study: Study) -> Table:
              rate("hr_at_fault", "HR at-fault (%)", HR, "at_fault_collision"),
              ColumnSpec(Column("gap", "HR − SP at-fault (pp)", "percent", "low"), (SP, HR),
                         _at_fault_gap)]
-    notes = ["Gap: per scenario, human-replay minus self-play at-fault rate, averaged over the "
-             "scenarios both hold (paired); in percentage points.", paper.NOT_IN_DESIGN]
+    notes = ["Gap: human-replay minus self-play at-fault rate over the scenarios both hold "
+             "(paired: the difference of the two estimates, its s.e. clustered by scenario); in "
+             "percentage points.", paper.NOT_IN_DESIGN]
     return _table(study, "map-scaling", "Map scaling: training scenes vs at-fault collisions",
                   "map-scaling", specs, notes)
 
@@ -178,7 +193,8 @@ def idm_mode(study: Study) -> Table:
              rate("collision", "IDM collision (%)", IDM, "collision"),
              rate("at_fault", "IDM at-fault (%)", IDM, "at_fault_collision"),
              rate("offroad", "IDM off-road (%)", IDM, "offroad"),
-             rate("progress", "IDM route progress (%)", IDM, "route_progress", "high")]
+             rate("progress", "IDM route progress (%)", IDM, "route_progress", "high"),
+             *_completion_specs("idm", "IDM", IDM)]
     cells = [c for c in study.cells if c.stage(IDM)]
     groups = seed_groups(cells, lambda c: f"{c.grid}: {cell_label(c)}",
                          lambda c: (c.grid, *cell_order(c)))
@@ -229,7 +245,7 @@ def _anchor_row(study: Study, minutes, group, cols) -> Row:
     finished = [s for s in evals if s.done]
     missing += [s.describe() for s in evals if not s.done]
     frames = [study.reader.episodes(s) for s in finished]
-    score = clustered_mean(_concat(frames), "score") if frames else None
+    score = clustered_mean(_concat(frames), "score", study.weighting) if frames else None
     values["closed_loop_score"] = Value(score, len(finished) < len(evals))
     label = "—" if minutes is None else minutes_label(float(minutes))
     paper_within5 = paper.ANCHOR_WITHIN5.get(float(minutes)) if minutes is not None else None
@@ -317,6 +333,27 @@ ALL_TABLES = (human_data, collision_severity, displacement, map_scaling, anchors
               single_vs_multi, kl_coef, idm_mode, expert_replay)
 
 
+# Tables whose values are not per-agent estimates from episode records.
+WEIGHTING_NOTES = {
+    "realism": "Weighting: scene-weighted (the WOSAC metric scores scenes).",
+    "expert": None,
+}
+
+
+def weighting_note(key: str, weighting: str) -> str | None:
+    """The line saying which estimand a table's values are."""
+    from experiments.eval_stats import WEIGHTING_TEXT
+
+    if key in WEIGHTING_NOTES:
+        return WEIGHTING_NOTES[key]
+    return f"Weighting: {weighting}, {WEIGHTING_TEXT[weighting]}."
+
+
 def build_tables(study: Study) -> list[Table]:
-    """Every table of the report, in the paper's order."""
-    return [build(study) for build in ALL_TABLES]
+    """Every table of the report, in the paper's order, each saying its weighting."""
+    tables = []
+    for build in ALL_TABLES:
+        table = build(study)
+        note = weighting_note(table.key, study.weighting)
+        tables.append(replace(table, notes=(note, *table.notes)) if note else table)
+    return tables

@@ -83,12 +83,14 @@ class RecordReader(Protocol):
 
 @dataclass(frozen=True)
 class Study:
-    """Everything the reports draw on: cells and anchors of one or more sweeps."""
+    """Everything the reports draw on: cells and anchors of one or more sweeps, and how the
+    per-agent estimates weigh them (`experiments.eval_stats`: agents or scenes)."""
 
     sources: tuple[str, ...]
     cells: tuple[CellRecord, ...]
     anchors: tuple[AnchorRecord, ...]
     reader: RecordReader
+    weighting: str = "agents"
 
     def grid(self, name: str) -> list[CellRecord]:
         return [c for c in self.cells if c.grid == name]

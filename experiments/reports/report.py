@@ -20,9 +20,14 @@ ABSENT_BECAUSE = {"human-data": "no human-data-scaling cells",
                   "idm": "no eval/idm stages", "kl-coef": "no kl-coef cells"}
 
 
-def build_report(study: Study) -> Report:
-    """Every table with at least one row; the others are named as absent."""
-    tables = build_tables(study)
+def build_report(study: Study, weighting: str = "agents") -> Report:
+    """Every table with at least one row, its per-agent estimates under `weighting` (agents:
+    pooled over agent episodes; scenes: mean of scene means); the others are named as absent."""
+    from dataclasses import replace
+
+    from experiments.eval_stats import check_weighting
+
+    tables = build_tables(replace(study, weighting=check_weighting(weighting)))
     shown = tuple(t for t in tables if t.rows)
     absent = tuple(f"{t.key} ({ABSENT_BECAUSE.get(t.key, 'no rows')})"
                    for t in tables if not t.rows)

@@ -1,10 +1,13 @@
 """Means and standard errors clustered by scenario, from per-episode evaluation records.
 
-Agents and rollouts of one scenario are not independent samples, so the scenario is the unit:
-a per-agent metric's estimate is the mean of the scenario means (each scenario weighted once)
-and its standard error is the sample standard deviation of those means over sqrt(#scenarios).
-Event-level quantities (mean delta-v of at-fault collisions, shares above a threshold) pool the
-events of all scenarios; their standard error is the cluster-robust (linearised ratio) one.
+Agents and rollouts of one scenario are not independent samples, so the scenario is the
+cluster of every standard error. A per-agent metric's estimate is, under the default `agents`
+weighting (the paper's estimand), the mean pooled over agent episodes with the cluster-robust
+(linearised ratio) standard error; under `scenes`, the mean of the scenario means (each scenario
+weighted once) with the standard deviation of those means over sqrt(#scenarios)
+(`experiments.eval_stats` states both). Event-level quantities (mean delta-v of at-fault
+collisions, shares above a threshold) always pool the events of all scenarios, with the same
+cluster-robust standard error.
 """
 
 from __future__ import annotations
@@ -14,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+
+from experiments.eval_stats import DEFAULT_WEIGHTING, Weighting, check_weighting, pooled_ratio_se
 
 MPH_MPS = 0.44704
 
@@ -37,23 +42,61 @@ def scenario_means(frame: pd.DataFrame, column: str) -> pd.Series:
     return valid.groupby("scenario_id", sort=True)[column].mean()
 
 
-def clustered_mean(frame: pd.DataFrame, column: str) -> Estimate | None:
-    """Mean of scenario means of `column` and its standard error; None when nothing is valid."""
-    means = scenario_means(frame, column)
-    if means.empty:
+def _sums_counts(frame: pd.DataFrame, column: str) -> tuple[pd.Series, pd.Series]:
+    """Per scenario (sorted ids): the sum and the number of valid rows of `column`."""
+    grouped = frame[["scenario_id", column]].dropna().groupby("scenario_id", sort=True)[column]
+    return grouped.sum(), grouped.size()
+
+
+def with_derived(frame: pd.DataFrame, column: str) -> pd.DataFrame:
+    """`frame` with `column` present: `safe_task_completion` (goal reached minus at-fault
+    collision, per agent episode) is derived where records predate it."""
+    if column in frame or column != "safe_task_completion":
+        return frame
+    return frame.assign(safe_task_completion=frame["goal_reached"]
+                        - frame["at_fault_collision"])
+
+
+def clustered_mean(frame: pd.DataFrame, column: str,
+                   weighting: Weighting = DEFAULT_WEIGHTING) -> Estimate | None:
+    """The estimate of `column` under `weighting` (module docstring) and its clustered standard
+    error; None when nothing is valid."""
+    check_weighting(weighting)
+    frame = with_derived(frame, column)
+    sums, counts = _sums_counts(frame, column)
+    if sums.empty:
         return None
-    n = int(frame[column].notna().sum())
-    return _over_scenarios(means.to_numpy(np.float64), n)
+    n = int(counts.sum())
+    if weighting == "agents":
+        ratio, se = pooled_ratio_se(sums.to_numpy(np.float64), counts.to_numpy(np.float64))
+        return Estimate(ratio, se, n, int(sums.size))
+    return _over_scenarios((sums / counts).to_numpy(np.float64), n)
 
 
-def paired_gap(first: pd.DataFrame, second: pd.DataFrame, column: str) -> Estimate | None:
-    """Mean over the scenarios both frames hold of (second's scenario mean - first's)."""
-    a, b = scenario_means(first, column), scenario_means(second, column)
-    shared = a.index.intersection(b.index)
+def paired_gap(first: pd.DataFrame, second: pd.DataFrame, column: str,
+               weighting: Weighting = DEFAULT_WEIGHTING) -> Estimate | None:
+    """Over the scenarios both frames hold, second's estimate minus first's. `scenes`: the
+    mean of the per-scenario differences of scenario means. `agents`: the difference of the
+    two pooled means, with the cluster-robust (linearised) standard error of the difference,
+    se^2 = S/(S-1) sum_s (e2_s - e1_s)^2, e_s = (Y_s - r N_s) / N."""
+    check_weighting(weighting)
+    first, second = with_derived(first, column), with_derived(second, column)
+    (y1, n1), (y2, n2) = _sums_counts(first, column), _sums_counts(second, column)
+    shared = y1.index.intersection(y2.index)
     if shared.empty:
         return None
-    diff = (b.loc[shared] - a.loc[shared]).to_numpy(np.float64)
-    return _over_scenarios(diff, int(shared.size))
+    if weighting == "scenes":
+        diff = (y2.loc[shared] / n2.loc[shared] - y1.loc[shared] / n1.loc[shared])
+        return _over_scenarios(diff.to_numpy(np.float64), int(shared.size))
+    influence, gap = np.zeros(shared.size), 0.0
+    for sign, y, n in ((-1.0, y1, n1), (1.0, y2, n2)):
+        ys, ns = y.loc[shared].to_numpy(np.float64), n.loc[shared].to_numpy(np.float64)
+        ratio = ys.sum() / ns.sum()
+        gap += sign * ratio
+        influence += sign * (ys - ratio * ns) / ns.sum()
+    s = shared.size
+    se = float(math.sqrt(s / (s - 1) * np.sum(influence**2))) if s > 1 else None
+    return Estimate(float(gap), se, int(shared.size), int(s))
 
 
 def _over_scenarios(values: np.ndarray, n: int) -> Estimate:
@@ -82,14 +125,8 @@ def pooled_ratio(event_frame: pd.DataFrame, column: str, scenarios: pd.Index) ->
     grouped = event_frame.groupby("scenario_id")[column]
     totals = grouped.sum().reindex(scenarios, fill_value=0.0).to_numpy(np.float64)
     counts = grouped.size().reindex(scenarios, fill_value=0).to_numpy(np.float64)
-    n_events = counts.sum()
-    ratio = totals.sum() / n_events
-    s = scenarios.size
-    se = None
-    if s > 1:
-        residual = totals - ratio * counts
-        se = float(math.sqrt(s / (s - 1) * np.sum(residual**2)) / n_events)
-    return Estimate(float(ratio), se, int(n_events), int(s))
+    ratio, se = pooled_ratio_se(totals, counts)
+    return Estimate(ratio, se, int(counts.sum()), int(scenarios.size))
 
 
 def severity(frame: pd.DataFrame) -> dict[str, Estimate | None]:

@@ -69,7 +69,8 @@ class Table:
 
 @dataclass(frozen=True)
 class ColumnSpec:
-    """How to compute a column: the roles it reads and a function of their pooled records."""
+    """How to compute a column: the roles it reads and a function of their pooled records
+    (called with the study's `weighting` as a keyword)."""
 
     column: Column
     roles: tuple[str, ...]
@@ -145,7 +146,8 @@ def metric_rows(study: Study, groups: list[tuple[str, list[CellRecord]]],
         for spec in specs:
             frames = [pooled[r][0] for r in spec.roles]
             incomplete = any(pooled[r][1] for r in spec.roles)
-            est = None if any(f is None for f in frames) else spec.compute(*frames)
+            est = (None if any(f is None for f in frames)
+                   else spec.compute(*frames, weighting=study.weighting))
             values[spec.column.key] = Value(est, incomplete)
         missing = tuple(dict.fromkeys(m for r in roles for m in pooled[r][1]))
         seeds = len({c.params.get("seed") for c in cells})
@@ -171,20 +173,38 @@ def sample_text(scenes: set[int], rollouts: set[int], skipped: set[int], lacking
 def sample_note(study: Study, cells: Sequence[CellRecord], roles: Sequence[str]) -> str | None:
     """What one cell's evaluation of each role rests on, e.g. `Sample per cell: eval/self-play
     10 scenes × 4 rollouts; eval/human-replay 3 scenes × 4 rollouts (7 scenes without an SDC
-    skipped)`; ranges where the cells differ. None when no stage of these roles is done."""
-    parts = []
+    skipped; 5 on a stand-in ego)`, and the event behaviour the stages ran with; ranges where
+    the cells differ. None when no stage of these roles is done."""
+    parts, behaviours = [], set()
     for role in roles:
         stages = {s.key: s for c in cells if (s := c.stage(role)) is not None and s.done}
         if not stages:
             continue
-        scenes, rollouts, skipped = set(), set(), set()
+        scenes, rollouts, skipped, stand_ins = set(), set(), set(), set()
         for stage in stages.values():
             frame = study.reader.episodes(stage)
+            metrics = study.reader.metrics(stage)
             scenes.add(int(frame["scenario_id"].nunique()))
             rollouts.add(int(frame["rollout"].nunique()))
-            skipped.add(int(study.reader.metrics(stage).get("skipped_without_sdc") or 0))
-        parts.append(f"{role} {sample_text(scenes, rollouts, skipped, 'an SDC')}")
-    return "Sample per cell: " + "; ".join(parts) + "." if parts else None
+            skipped.add(int(metrics.get("skipped_without_sdc") or 0))
+            stand_ins.add(int(metrics.get("stand_in_sdc_scenes") or 0))
+            behaviours.add(event_behaviour_text(metrics))
+        text = sample_text(scenes, rollouts, skipped, "an SDC")
+        if max(stand_ins) > 0:
+            text += f" ({count_span(stand_ins, 'scene')} on a stand-in ego)"
+        parts.append(f"{role} {text}")
+    if not parts:
+        return None
+    return ("Sample per cell: " + "; ".join(parts) + ". Events at evaluation: "
+            + "; ".join(sorted(behaviours)) + ".")
+
+
+def event_behaviour_text(metrics: dict) -> str:
+    """What an eval stage did at events, from its metrics: `remove at collision, remove at
+    off-road`; stages from before the setting existed drove on (`continue`)."""
+    collision = metrics.get("collision_behaviour") or "continue"
+    offroad = metrics.get("offroad_behaviour") or "continue"
+    return f"{collision} at collision, {offroad} at off-road"
 
 
 def stage_lines(unfinished: list[tuple[StageRecord, list[str]]]) -> list[str]:

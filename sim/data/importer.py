@@ -12,6 +12,8 @@ Orchestration only; the formats live in `sim.data.womd` and `sim.data.gpudrive_j
 - workers: conversion runs in worker processes (records are read and CRC-checked in the main
   process, converted in batches); results are consumed in input order, so the store does not
   depend on the worker count;
+- stand-in ego: a scene whose source flags no SDC gets a stand-in ego by `sim.data.stand_in`'s
+  rule (recorded as `sdc_source` stand-in);
 - output: streamed into `sim.data.store.write_store`, which is atomic (a killed import leaves no
   store) and refuses an existing store unless `overwrite`.
 """
@@ -28,6 +30,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from sim.data.scenario import STEPS_WOMD, Scenario
+from sim.data.stand_in import with_stand_in_ego
 from sim.data.tfrecord import TFRecordError, read_records
 from sim.errors import ScenarioError, SourceError, SpicedError
 
@@ -261,7 +264,7 @@ def _scenarios(run: _Run, tasks: Iterable[Task], workers: int) -> Iterator[Scena
             if isinstance(item, Problem):
                 run.report(item)
             elif run.accept(file, item):
-                yield item
+                yield with_stand_in_ego(item)
         if task[3]:
             run.files_done += 1
             if run.on_progress is not None:
@@ -306,7 +309,8 @@ def import_scenarios(
     run = _Run(min_steps=min_steps, strict=strict, on_progress=on_progress,
                total_files=len(files))
     metadata = {"importer": {"format": fmt, "min_steps": min_steps,
-                             "sources": [str(s) for s in sources]}}
+                             "sources": [str(s) for s in sources],
+                             "stand_in_ego": "sim.data.stand_in (scenes without an SDC flag)"}}
     write_store(_scenarios(run, _tasks(files, fmt), workers), out, overwrite=overwrite,
                 metadata=metadata)
     return ImportSummary(

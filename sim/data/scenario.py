@@ -107,6 +107,8 @@ class Scenario:
       goal           float32 [A, 2]  goal position, m (default: last valid position)
     Scene:
       sdc_index              int      index of the self-driving car in [0, A), or -1 if none
+      sdc_stand_in           bool     the SDC is a stand-in ego chosen at import for a scene
+                                      whose source flags none (`sim.data.stand_in`)
       tracks_to_predict      int32 [K] agent indices
       objects_of_interest    int32 [J] agent indices
       current_time_index     int      index of "now" in the log (10 for WOMD)
@@ -139,6 +141,7 @@ class Scenario:
     agent_id: np.ndarray
     goal: np.ndarray
     sdc_index: int = -1
+    sdc_stand_in: bool = False
     tracks_to_predict: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
     objects_of_interest: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
     current_time_index: int = CURRENT_TIME_INDEX
@@ -156,6 +159,14 @@ class Scenario:
         # The empty default cannot know T; give it the track's step count.
         if self.tl_state.size == 0 and self.tl_lane_id.size == 0 and self.x.ndim == 2:
             self.tl_state = np.zeros((0, self.x.shape[1]), np.int8)
+
+    @property
+    def sdc_source(self) -> str:
+        """Where the SDC comes from: 'logged' (the source flags it), 'stand-in' (chosen at
+        import by `sim.data.stand_in`'s rule) or 'none'."""
+        if self.sdc_index < 0:
+            return "none"
+        return "stand-in" if self.sdc_stand_in else "logged"
 
     @property
     def num_agents(self) -> int:

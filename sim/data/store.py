@@ -59,8 +59,10 @@ _ARRAY_FIELDS = {
 _SCALAR_FIELDS = {
     "scenario_id": pa.string(), "source": pa.string(), "num_agents": pa.int32(),
     "num_steps": pa.int32(), "sdc_index": pa.int32(), "current_time_index": pa.int32(),
-    "dt_s": pa.float64(),
+    "dt_s": pa.float64(), "sdc_source": pa.string(),
 }
+# Scalar columns a store written before they existed may lack (read as derived defaults).
+_OPTIONAL_SCALARS = ("sdc_source",)
 
 
 def _arrow_type(dtype: type) -> pa.DataType:
@@ -112,6 +114,8 @@ def scenario_counts(s: Scenario) -> dict[str, int]:
         "driveways": s.count_roads(RoadType.DRIVEWAY),
         "traffic_light_lanes": int(s.tl_lane_id.shape[0]),
         "scenarios_with_sdc": int(s.sdc_index >= 0),
+        "scenarios_with_logged_sdc": int(s.sdc_source == "logged"),
+        "scenarios_with_stand_in_sdc": int(s.sdc_source == "stand-in"),
         "scenarios_with_traffic_lights": int(s.tl_lane_id.shape[0] > 0),
     }
 
@@ -128,6 +132,7 @@ def _table(scenarios: list[Scenario]) -> pa.Table:
         "sdc_index": [int(s.sdc_index) for s in scenarios],
         "current_time_index": [int(s.current_time_index) for s in scenarios],
         "dt_s": [float(s.dt_s) for s in scenarios],
+        "sdc_source": [s.sdc_source for s in scenarios],
     }
     columns = {k: pa.array(v, type=_SCALAR_FIELDS[k]) for k, v in scalars.items()}
     for name, dtype in {**_TRACK_FIELDS, **_ARRAY_FIELDS}.items():
@@ -452,7 +457,10 @@ def _check_manifest(manifest, mpath: Path) -> None:
 
 def _scenarios_from_table(table: pa.Table) -> list[Scenario]:
     n = table.num_rows
-    scalars = {k: table.column(k).to_pylist() for k in _SCALAR_FIELDS}
+    scalars = {k: table.column(k).to_pylist() for k in _SCALAR_FIELDS
+               if k not in _OPTIONAL_SCALARS or k in table.column_names}
+    # Stores from before the column: a flagged SDC is the source's own.
+    stand_in = [v == "stand-in" for v in scalars.get("sdc_source", [None] * n)]
     flat: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for name, dtype in {**_TRACK_FIELDS, **_ARRAY_FIELDS}.items():
         col = table.column(name).combine_chunks()
@@ -474,7 +482,7 @@ def _scenarios_from_table(table: pa.Table) -> list[Scenario]:
         kwargs["tl_state"] = kwargs["tl_state"].reshape(kwargs["tl_lane_id"].shape[0], t)
         out.append(Scenario(
             scenario_id=scalars["scenario_id"][i], source=scalars["source"][i],
-            sdc_index=scalars["sdc_index"][i],
+            sdc_index=scalars["sdc_index"][i], sdc_stand_in=stand_in[i],
             current_time_index=scalars["current_time_index"][i], dt_s=scalars["dt_s"][i],
             **kwargs,
         ))

@@ -87,10 +87,16 @@ def sim_agent_indices(scenario: Scenario) -> np.ndarray:
 
 
 def evaluated_agent_indices(scenario: Scenario) -> np.ndarray:
-    """Agent indices [E] of the evaluated objects: SDC + tracks_to_predict, sorted by track id."""
+    """Agent indices [E] of the evaluated objects, sorted by track id: SDC + tracks_to_predict;
+    in a scene whose SDC is a stand-in ego (`sim.data.stand_in`), which has no
+    tracks_to_predict of its own, also every vehicle valid over the whole window."""
+    from sim.data.stand_in import fully_valid_vehicles
+
     chosen = set(int(i) for i in scenario.tracks_to_predict)
     if scenario.sdc_index >= 0:
         chosen.add(int(scenario.sdc_index))
+    if scenario.sdc_source == "stand-in":
+        chosen.update(int(i) for i in fully_valid_vehicles(scenario))
     return np.array(sorted(chosen, key=lambda a: int(scenario.agent_id[a])), np.int64)
 
 

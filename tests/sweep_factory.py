@@ -83,14 +83,16 @@ class SweepWriter:
             {"key": key, "kind": self.plan["stages"][key]["kind"], "error": error,
              "log": str(stage_dir / "log.txt")}))
 
-    def eval_done(self, key: str, table: pa.Table, skipped_without_sdc: int = 0) -> None:
+    def eval_done(self, key: str, table: pa.Table, skipped_without_sdc: int = 0,
+                  extra_metrics: dict | None = None) -> None:
         out = self.out(key) / "eval"
         out.mkdir(parents=True, exist_ok=True)
         pq.write_table(table, out / "episodes.parquet")
         mode = table.column("mode")[0].as_py() if table.num_rows else "self-play"
         (out / "summary.json").write_text(json.dumps({"mode": mode, "split": "test",
                                                       "metrics": {}}))
-        self.done(key, {"agents": table.num_rows, "skipped_without_sdc": skipped_without_sdc})
+        self.done(key, {"agents": table.num_rows, "skipped_without_sdc": skipped_without_sdc,
+                        **(extra_metrics or {})})
 
     def history_done(self, key: str, relpath: str, rows: list[dict],
                      metrics: dict | None = None) -> None:

@@ -47,14 +47,29 @@ def test_clustered_mean_weights_each_scenario_once_and_drops_invalid_rows():
               + [{"scenario_id": "s1", "collision": 1.0}, {"scenario_id": "s1",
                                                            "collision": math.nan}]
               + [{"scenario_id": "s2", "collision": 0.0}] * 2)
-    est = clustered_mean(f, "collision")
+    est = clustered_mean(f, "collision", "scenes")
     # mean (1/3 + 1 + 0)/3 = 4/9; deviations -1/9, 5/9, -4/9: variance (1+25+16)/81/2 = 21/81;
     # se = sqrt(21)/9/sqrt(3) = sqrt(7)/9.
     assert est.mean == pytest.approx(4 / 9)
     assert est.se == pytest.approx(math.sqrt(7) / 9)
     assert (est.n, est.n_scenarios) == (6, 3)
-    # The pooled per-agent mean (2/6) and its naive se would differ: the scenario is the unit.
+    # The pooled per-agent mean (2/6) differs: here the scenario is the unit.
     assert est.mean != pytest.approx(2 / 6)
+    # Agent-weighted (the default): r = 2/6; residuals Y_s - r N_s = 0, 2/3, -2/3;
+    # se^2 = 3/2 * (8/9) / 6^2 = 1/27.
+    pooled = clustered_mean(f, "collision")
+    assert pooled.mean == pytest.approx(1 / 3)
+    assert pooled.se == pytest.approx(1 / math.sqrt(27))
+    assert (pooled.n, pooled.n_scenarios) == (6, 3)
+
+
+def test_safe_task_completion_is_derived_for_old_records():
+    f = frame([{"scenario_id": "s0", "goal_reached": 1.0, "at_fault_collision": 0.0},
+               {"scenario_id": "s0", "goal_reached": 1.0, "at_fault_collision": 1.0},
+               {"scenario_id": "s1", "goal_reached": 0.0, "at_fault_collision": 1.0}])
+    f = f.drop(columns=[c for c in f.columns if c == "safe_task_completion"])
+    # completion 2/3 - at-fault 2/3 = 0, per agent 1, 0, -1
+    assert clustered_mean(f, "safe_task_completion").mean == pytest.approx(0.0)
 
 
 def test_clustered_mean_of_one_scenario_has_no_standard_error():
@@ -68,9 +83,26 @@ def test_paired_gap_uses_shared_scenarios():
                    for s, v in (("a", 0.0), ("b", 0.5), ("c", 1.0))])
     second = frame([{"scenario_id": s, "at_fault_collision": v}
                     for s, v in (("a", 1.0), ("b", 0.5), ("z", 0.0))])
-    est = paired_gap(first, second, "at_fault_collision")
+    est = paired_gap(first, second, "at_fault_collision", "scenes")
     # shared a, b: differences 1.0 and 0.0 -> mean 0.5, se |1 - 0| / 2 = 0.5
     assert (est.mean, est.se, est.n_scenarios) == (0.5, 0.5, 2)
+    # Pooled: 0.75 - 0.25 = 0.5; influences (1 - .75)/2 - (0 - .25)/2 = 0.25 and -0.25:
+    # se = sqrt(2 * 2 * 0.0625) = 0.5 (one agent per scene: the same as scene-weighted).
+    pooled = paired_gap(first, second, "at_fault_collision")
+    assert pooled.mean == pytest.approx(0.5) and pooled.se == pytest.approx(0.5)
+
+
+def test_paired_gap_pooled_with_unequal_scene_sizes():
+    # first: a 0, 0 (2 agents), b 1; second: a 1, b 1, 1, 1 (3 agents).
+    first = frame([{"scenario_id": "a", "collision": 0.0}] * 2
+                  + [{"scenario_id": "b", "collision": 1.0}])
+    second = frame([{"scenario_id": "a", "collision": 1.0}]
+                   + [{"scenario_id": "b", "collision": 1.0}] * 3)
+    est = paired_gap(first, second, "collision")
+    # r1 = 1/3, r2 = 1: gap 2/3. Influences: second a (1 - 1)/4 = 0, b (3 - 3)/4 = 0;
+    # first a (0 - 2/3)/3 = -2/9, b (1 - 1/3)/3 = 2/9; differences 2/9, -2/9:
+    # se = sqrt(2 * 8/81) = 4/9.
+    assert est.mean == pytest.approx(2 / 3) and est.se == pytest.approx(4 / 9)
 
 
 def test_severity_by_hand():
@@ -144,14 +176,18 @@ EXPECTED_MARKDOWN = """\
 ### Human data: anchor budget vs self-play (SP) and human-replay (HR)
 
 |  | seeds | SP collision (%) | SP off-road (%) | SP route progress (%) | HR score (%) \
-| HR collision (%) | HR at-fault (%) | HR off-road (%) | HR route progress (%) |
-|:---|---:|---:|---:|---:|---:|---:|---:|---:|---:|
+| HR collision (%) | HR at-fault (%) | HR off-road (%) | HR route progress (%) \
+| HR completion (%) | HR safe task completion |
+|:---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|
 | λ=0 (no anchor) | 1 | 75.0 ± 25.0 | **0.0 ± 0.0** | 50.0 ± 0.0 | 50.0 ± 50.0 \
-| 50.0 ± 50.0 | **25.0 ± 25.0** | **0.0 ± 0.0** | 75.0 ± 25.0 |
+| 50.0 ± 50.0 | **25.0 ± 25.0** | **0.0 ± 0.0** | 75.0 ± 25.0 | **100.0 ± 0.0** \
+| **0.750 ± 0.250** |
 | 30 min · λ=0.075 | 1 | **25.0 ± 25.0** | 25.0 ± 25.0 | **85.0 ± 15.0** | **75.0 ± 25.0** \
-| **25.0 ± 25.0** | **25.0 ± 25.0** | **0.0 ± 0.0** | **87.5 ± 12.5** |
+| **25.0 ± 25.0** | **25.0 ± 25.0** | **0.0 ± 0.0** | **87.5 ± 12.5** | **100.0 ± 0.0** \
+| **0.750 ± 0.250** |
 
-Sample per cell: eval/self-play 2 scenes × 1 rollout; eval/human-replay 2 scenes × 2 rollouts.
+Sample per cell: eval/self-play 2 scenes × 1 rollout; eval/human-replay 2 scenes × 2 rollouts. \
+Events at evaluation: continue at collision, continue at off-road.
 
 The paper's numbers for this table are not quoted in DESIGN.md sections 4-7, so no paper \
 column is shown.
@@ -160,6 +196,16 @@ column is shown.
 
 def test_markdown_of_the_tiny_sweep(tiny):
     assert markdown_table(human_data(load_study([tiny]))) == EXPECTED_MARKDOWN
+
+
+def test_every_table_says_its_weighting(tiny):
+    for weighting, words in (("agents", "pooled over agent episodes"),
+                             ("scenes", "mean of scene means")):
+        report = build_report(load_study([tiny]), weighting)
+        for table in report.tables:
+            assert any(n.startswith("Weighting:") for n in table.notes), table.key
+        human = next(t for t in report.tables if t.key == "human-data")
+        assert f"Weighting: {weighting}, {words}" in human.notes[0]
 
 
 def test_severity_and_map_scaling_tables(tiny, tmp_path):
@@ -234,7 +280,28 @@ def test_tables_say_what_each_evaluation_rests_on(tmp_path):
     table = map_scaling(load_study([w.write_plan()]))
     assert table.notes[0] == ("Sample per cell: eval/self-play 10 scenes × 4 rollouts; "
                               "eval/human-replay 1–3 scenes × 4 rollouts (7–9 scenes without "
-                              "an SDC skipped).")
+                              "an SDC skipped). Events at evaluation: continue at collision, "
+                              "continue at off-road.")
+
+
+def test_tables_count_the_scenes_on_a_stand_in_ego_and_the_event_behaviour(tmp_path):
+    w = SweepWriter(tmp_path / "sweep", grids=("map-scaling",))
+    ppo = w.stage("ppo", {"train_scenarios": 10})
+    w.history_done(ppo, "run/history.jsonl", ppo_history(kl=False))
+    hr = w.stage("eval", {"mode": "human-replay"}, {"policy": ppo})
+    w.eval_done(hr, episodes("human-replay", _eval_rows(3, 2)), 0,
+                {"stand_in_sdc_scenes": 2, "collision_behaviour": "remove",
+                 "offroad_behaviour": "stop"})
+    sp = w.stage("eval", {"mode": "self-play"}, {"policy": ppo})
+    w.eval_done(sp, episodes("self-play", _eval_rows(3, 2)), 0,
+                {"collision_behaviour": "remove", "offroad_behaviour": "stop"})
+    w.cell("map/scenes=10/kl=0/seed=0", "map-scaling", {"train_scenarios": 10},
+           {"ppo": ppo, "eval/self-play": sp, "eval/human-replay": hr})
+    table = map_scaling(load_study([w.write_plan()]))
+    assert table.notes[0] == ("Sample per cell: eval/self-play 3 scenes × 2 rollouts; "
+                              "eval/human-replay 3 scenes × 2 rollouts (2 scenes on a stand-in "
+                              "ego). Events at evaluation: remove at collision, stop at "
+                              "off-road.")
 
 
 def test_a_sweep_with_a_missing_and_a_failed_cell_is_reported_incomplete(tmp_path):

@@ -336,7 +336,6 @@ ALL_TABLES = (human_data, collision_severity, displacement, map_scaling, anchors
 # Tables whose values are not per-agent estimates from episode records.
 WEIGHTING_NOTES = {
     "realism": "Weighting: scene-weighted (the WOSAC metric scores scenes).",
-    "expert": None,
 }
 
 

@@ -26,6 +26,8 @@ from sim.files import atomic_path
 REPORTED = ("score", "goal_reached", "safe_task_completion", "collision", "at_fault_collision",
             "offroad", "route_progress", "ade", "lateral_deviation", "longitudinal_deviation",
             "episode_length")
+# Every reported metric but safe_task_completion comes from sim.core.metrics.
+SIM_METRICS = tuple(name for name in REPORTED if name != "safe_task_completion")
 ID_COLUMNS = {"scenario_id": object, "rollout": np.int32, "agent": np.int32, "is_sdc": np.bool_,
               "agent_type": np.int8, "mode": object, "seed": np.int64}
 FLOAT_COLUMNS = (*REPORTED, "kl_to_anchor")
@@ -68,8 +70,11 @@ def batch_records(r: Rollout, chosen: np.ndarray, kl_to_anchor: np.ndarray | Non
         "mode": np.full(idx.size, mode, object),
         "seed": np.full(idx.size, seed, np.int64),
     }
-    for name, (value, valid) in episode_metrics(r, list(REPORTED)).items():
+    for name, (value, valid) in episode_metrics(r, list(SIM_METRICS)).items():
         columns[name] = np.where(valid[idx], value[idx], np.nan).astype(np.float64)
+    # The paper's safe task completion, per agent episode: its mean is the completion rate
+    # minus the at-fault collision rate.
+    columns["safe_task_completion"] = columns["goal_reached"] - columns["at_fault_collision"]
     kl = np.full(idx.size, np.nan) if kl_to_anchor is None else kl_to_anchor[idx]
     columns["kl_to_anchor"] = np.asarray(kl, np.float64)
     events = at_fault_delta_v_events(r)

@@ -90,14 +90,6 @@ def score(r: Rollout) -> Metric:
     return g * (1 - c) * (1 - o), valid
 
 
-def safe_task_completion(r: Rollout) -> Metric:
-    """Goal reached minus at-fault collision (1, 0 or -1): its mean over agents is the paper's
-    safe task completion, completion rate minus at-fault collision rate."""
-    g, valid = goal_reached(r)
-    f, _ = at_fault_collision(r)
-    return g - f, valid
-
-
 def _both(r: Rollout) -> np.ndarray:
     return r.present & r.log_valid
 
@@ -186,8 +178,7 @@ def at_fault_delta_v(r: Rollout) -> Metric:
 
 
 METRICS: dict[str, Callable[[Rollout], Metric]] = {
-    "score": score, "goal_reached": goal_reached, "safe_task_completion": safe_task_completion,
-    "collision": collision,
+    "score": score, "goal_reached": goal_reached, "collision": collision,
     "at_fault_collision": at_fault_collision, "offroad": offroad,
     "route_progress": route_progress, "lateral_deviation": lateral_deviation,
     "longitudinal_deviation": longitudinal_deviation, "ade": ade,

@@ -1,18 +1,31 @@
 """WOSAC realism of a policy's own closed-loop rollouts, and of the log and constant-velocity
 baselines, with the rollouts written as an official `SimAgentsChallengeSubmission`.
 
-Protocol (the Waymo Open Sim Agents Challenge): steps 0..current (10) come from the log; then,
-for the 80 future steps, the policy drives every sim agent (each object valid at the current
-step, of any type), all at once in one joint scene, and every other object follows its log.
-R rollouts (32 in the challenge) of a scene are R worlds of one batched environment, sampled
-independently. No sim agent is ever removed or frozen: the challenge needs a state for every
-sim agent at every step, and the metric is very sensitive to what stands there (an agent held in
-place where its log ends becomes an obstacle), so agents drive on past their goals and through
-collisions and off-road events, and their goal is only an observation.
+Rollouts (the Waymo Open Sim Agents Challenge's frame): steps 0..current (10) come from the log;
+then, for the 80 future steps, the policy drives the sim agents (each object valid at the
+current step), all at once in one joint scene, and every other object follows its log. R
+rollouts (32 in the challenge) of a scene are R worlds of one batched environment, sampled
+independently. The challenge needs a state for every sim agent at every step; no agent is ever
+removed, and collisions and off-road events change nothing. What happens at goals is the
+protocol (`--protocol`; the paper names the challenge and no protocol):
+
+  stop-at-goal (default; PufferDrive's WOSAC evaluation stops an agent at its goal)
+        an agent within `GOAL_RADIUS_M` (2 m) of its goal holds its position and heading from
+        then on; an agent that starts within it is parked and holds its current (step-10) state
+        for all 80 steps. In training the policy never drove an agent that starts at its goal and
+        was taken out at its goal, so this is the closest to what it learnt.
+  drive-on
+        agents drive on past their goals for all 80 steps (the protocol before issue 26).
+
+Pedestrians and cyclists (`--pedestrians-cyclists`): driven by the policy like every sim agent,
+or moved at constant velocity from the current step (no future information), for a policy
+trained on vehicles only; the README's realism table measures both.
 
 Baselines: `log` is the official converter's joint scene, the logged future copied as stored
 (invalid steps included) into every rollout; `constant-velocity` keeps every sim agent's velocity
 and heading from the current step (`sim.realism.constant_velocity_rollouts`, without noise).
+Under stop-at-goal both hold each sim agent from the first future step within the goal radius
+(`hold_at_goal`), the same rule the simulator applies to the policy.
 """
 
 from __future__ import annotations
@@ -27,48 +40,128 @@ from sim.errors import SpicedError
 
 BASELINES = ("log", "constant-velocity")
 ALL_TYPES = (0, 1, 2, 3, 4)
+VULNERABLE_TYPES = (2, 3)  # pedestrians, cyclists
+PROTOCOLS = ("stop-at-goal", "drive-on")
+DEFAULT_PROTOCOL = "stop-at-goal"
+PEDESTRIAN_CYCLIST_DRIVERS = ("policy", "constant-velocity")
+DEFAULT_PEDESTRIAN_CYCLIST_DRIVER = "policy"
+GOAL_RADIUS_M = 2.0
 SUBMISSION_FILE, RESULTS_FILE = "submission.binproto", "realism.json"
 
 
-def _wosac_settings(scenario: Scenario, kl_coef: float):
+def check_protocol(protocol: str, pedestrians_cyclists: str) -> None:
+    """Refuse an unknown protocol or driver of pedestrians and cyclists."""
+    if protocol not in PROTOCOLS:
+        raise SpicedError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+    if pedestrians_cyclists not in PEDESTRIAN_CYCLIST_DRIVERS:
+        raise SpicedError("--pedestrians-cyclists must be one of "
+                          f"{', '.join(PEDESTRIAN_CYCLIST_DRIVERS)}, got {pedestrians_cyclists!r}")
+
+
+def _wosac_settings(scenario: Scenario, kl_coef: float, protocol: str, types: tuple[int, ...]):
     from sim.core.env import SimSettings
     from sim.core.events import EventSettings
     from sim.core.world import WorldSettings
 
     # goal_radius_m < 0: also control agents that start at their goal (parked cars are sim
-    # agents too); no cap on controlled agents per world.
+    # agents too; stop-at-goal parks them after reset); no cap on controlled agents per world.
     world = WorldSettings(init_step=int(scenario.current_time_index), control="all",
-                          max_controlled_per_world=1_000_000, controlled_types=ALL_TYPES,
+                          max_controlled_per_world=1_000_000, controlled_types=types,
                           goal_radius_m=-1.0)
-    events = EventSettings(goal_done=False, goal_remove=False)
+    # Done at the goal but never removed: the agent stands there, as the submission needs.
+    events = EventSettings(goal_done=protocol == "stop-at-goal", goal_remove=False,
+                           goal_radius_m=GOAL_RADIUS_M)
     future = scenario.num_steps - scenario.current_time_index - 1
     return SimSettings(mode="self-play", world=world, events=events, episode_steps=future,
                        record=True, resample=False, kl_coef=kl_coef)
 
 
-def policy_rollouts(actor, scenario: Scenario, n_rollouts: int = 32,
-                    seed: int = 0) -> dict[str, np.ndarray]:
-    """x, y, z (m), heading (rad) float32 [R, A, F] of `actor` driving every sim agent of the
-    scene (module docstring). Rows of agents that are not sim agents hold their log."""
+def _constant_velocity_future(scenario: Scenario, agents: np.ndarray) -> Scenario:
+    """`scenario` whose `agents` follow, after the current step, a log that keeps their current
+    velocity and heading (so the simulator replays no future information for them)."""
+    import dataclasses
+
+    from sim.realism import constant_velocity_rollouts
+
+    c = scenario.current_time_index
+    line = constant_velocity_rollouts(scenario, 1)
+    arrays = {name: getattr(scenario, name).copy() for name in ("x", "y", "heading", "vx", "vy",
+                                                                "valid")}
+    for name in ("x", "y", "heading"):
+        arrays[name][agents, c + 1:] = line[name][0, agents]
+    for name in ("vx", "vy"):
+        arrays[name][agents, c + 1:] = getattr(scenario, name)[agents, c, None]
+    arrays["valid"][agents, c + 1:] = True
+    return dataclasses.replace(scenario, **arrays)
+
+
+def policy_rollouts(actor, scenario: Scenario, n_rollouts: int = 32, seed: int = 0,
+                    protocol: str = DEFAULT_PROTOCOL,
+                    pedestrians_cyclists: str = DEFAULT_PEDESTRIAN_CYCLIST_DRIVER
+                    ) -> dict[str, np.ndarray]:
+    """x, y, z (m), heading (rad) float32 [R, A, F] of `actor` driving the sim agents of the
+    scene under `protocol` (module docstring). Rows of agents that are not sim agents hold
+    their log; pedestrians and cyclists move at constant velocity where
+    `pedestrians_cyclists` says so."""
     from sim.core.env import ROLE_POLICY, VecEnv
 
-    env = VecEnv([scenario] * n_rollouts, _wosac_settings(scenario, actor.kl_coef))
+    check_protocol(protocol, pedestrians_cyclists)
+    a, c = scenario.num_agents, scenario.current_time_index
+    sim = scenario.valid[:, c]
+    types, driven = ALL_TYPES, sim
+    if pedestrians_cyclists == "constant-velocity":
+        types = tuple(t for t in ALL_TYPES if t not in VULNERABLE_TYPES)
+        vulnerable = sim & np.isin(scenario.agent_type, VULNERABLE_TYPES)
+        scenario = _constant_velocity_future(scenario, np.flatnonzero(vulnerable))
+        driven = sim & ~vulnerable
+    env = VecEnv([scenario] * n_rollouts, _wosac_settings(scenario, actor.kl_coef, protocol,
+                                                          types))
     obs = env.reset(seed)
+    if protocol == "stop-at-goal":
+        policy_agents = env.policy_agents
+        env.hold(policy_agents[env.events.goal_reached[policy_agents]])
     actor.start(env.num_policy_agents, seed)
-    done = False
+    done = env.num_policy_agents == 0 or bool(env.done[env.policy_agents].all())
     while not done:
         obs, _, _, _, info = env.step(actor.act(obs))
         done = info["episode_done"]
-    r, a, c = env.rollout(), scenario.num_agents, scenario.current_time_index
+    while env.t < env.episode_steps:  # every agent parked from the start: the clock runs on
+        obs, *_ = env.step(np.zeros((env.num_policy_agents, env.grid.dims), np.int64))
+    r = env.rollout()
     policy = (env.role == ROLE_POLICY).reshape(n_rollouts, a)
-    sim = scenario.valid[:, c]
-    if not (policy == sim[None]).all():
+    if not (policy == driven[None]).all():
         raise SpicedError(f"scenario {scenario.scenario_id!r}: the policy does not drive exactly "
                           "the sim agents")
     out = log_rollouts(scenario, n_rollouts)
     for name in ("x", "y", "heading"):
         sim_values = getattr(r, name)[1:].T.reshape(n_rollouts, a, -1)
-        out[name] = np.where(policy[..., None], sim_values, out[name]).astype(np.float32)
+        out[name] = np.where(sim[None, :, None], sim_values, out[name]).astype(np.float32)
+    return out
+
+
+def hold_at_goal(scenario: Scenario, arrays: dict[str, np.ndarray],
+                 radius_m: float = GOAL_RADIUS_M) -> dict[str, np.ndarray]:
+    """Stop-at-goal applied to given rollouts (the baselines): each sim agent holds its state
+    from the first future step within `radius_m` of its goal; one that starts within it holds
+    its current state throughout. [R, A, F] arrays in, new arrays out."""
+    c = scenario.current_time_index
+    sim = scenario.valid[:, c]
+    current = {name: getattr(scenario, name)[:, c] for name in ("x", "y", "z", "heading")}
+    gx, gy = scenario.goal[:, 0], scenario.goal[:, 1]
+    # Index 0: the current state, then the F future steps.
+    track = {name: np.concatenate([np.broadcast_to(current[name][None, :, None],
+                                                   arrays[name].shape[:2] + (1,)),
+                                   arrays[name]], axis=2) for name in arrays}
+    near = np.hypot(track["x"] - gx[None, :, None], track["y"] - gy[None, :, None]) <= radius_m
+    near &= sim[None, :, None]
+    first = np.where(near.any(axis=2), np.argmax(near, axis=2), track["x"].shape[2])
+    steps = np.arange(track["x"].shape[2])
+    held = steps[None, None, :] >= first[..., None]
+    source = np.where(held, first[..., None], steps[None, None, :])
+    source = np.minimum(source, track["x"].shape[2] - 1)
+    out = {}
+    for name, values in track.items():
+        out[name] = np.take_along_axis(values, source, axis=2)[..., 1:].astype(np.float32)
     return out
 
 
@@ -88,17 +181,20 @@ def _z_from_current(scenario: Scenario, arrays: dict[str, np.ndarray]) -> None:
     arrays["z"][:, sim] = scenario.z[sim, c, None]
 
 
-def scene_rollouts(policy: str, actor, scenario: Scenario, n_rollouts: int,
-                   seed: int) -> dict[str, np.ndarray]:
+def scene_rollouts(policy: str, actor, scenario: Scenario, n_rollouts: int, seed: int,
+                   protocol: str = DEFAULT_PROTOCOL,
+                   pedestrians_cyclists: str = DEFAULT_PEDESTRIAN_CYCLIST_DRIVER
+                   ) -> dict[str, np.ndarray]:
     """Rollouts of one scene for `policy` ('log', 'constant-velocity' or a checkpoint whose
-    loaded `actor` is given)."""
+    loaded `actor` is given) under `protocol`."""
     from sim.realism import constant_velocity_rollouts
 
-    if policy == "log":
-        return log_rollouts(scenario, n_rollouts)
-    if policy == "constant-velocity":
-        return constant_velocity_rollouts(scenario, n_rollouts)
-    arrays = policy_rollouts(actor, scenario, n_rollouts, seed)
+    check_protocol(protocol, pedestrians_cyclists)
+    if policy in BASELINES:
+        arrays = (log_rollouts(scenario, n_rollouts) if policy == "log"
+                  else constant_velocity_rollouts(scenario, n_rollouts))
+        return hold_at_goal(scenario, arrays) if protocol == "stop-at-goal" else arrays
+    arrays = policy_rollouts(actor, scenario, n_rollouts, seed, protocol, pedestrians_cyclists)
     _z_from_current(scenario, arrays)
     return arrays
 
@@ -107,7 +203,8 @@ def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config:
                       out_dir=None, seed: int = 0, limit: int | None = None,
                       deterministic: bool = False, threads: int | None = 1,
                       scenario_ids=None, on_progress=None,
-                      skip_without_targets: bool = False) -> dict:
+                      skip_without_targets: bool = False, protocol: str = DEFAULT_PROTOCOL,
+                      pedestrians_cyclists: str = DEFAULT_PEDESTRIAN_CYCLIST_DRIVER) -> dict:
     """Roll `policy` out on the scenes of a WOMD TFRecord or store (the first `limit`), score
     them with the WOSAC metric; -> {'config', 'policy', 'rollouts', 'scenes': [per-scene
     results], 'mean': pooled over scenes, 'seconds': {'rollouts', 'metric'}}. With `out_dir`,
@@ -116,7 +213,9 @@ def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config:
     `on_progress(done, total)` is called after each scene. `skip_without_targets` leaves out
     the scenes with no SDC and no tracks_to_predict (old GPUDrive/Nocturne JSON), which the
     metric cannot score, and counts them in 'skipped_without_targets'; without it such a scene
-    is refused."""
+    is refused. `protocol` (stop-at-goal, drive-on) and `pedestrians_cyclists` (policy,
+    constant-velocity) as in the module docstring; the result names both and counts the scenes
+    whose SDC is a stand-in ego (`stand_in_sdc_scenes`)."""
     from experiments.eval_records import check_out_dir
     from experiments.evaluate import load_actor, set_torch_threads
     from sim.realism import SceneMaps, aggregate_results, get_config, realism_metrics
@@ -125,6 +224,7 @@ def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config:
 
     if n_rollouts < 1:
         raise SpicedError(f"--rollouts must be >= 1, got {n_rollouts}")
+    check_protocol(protocol, pedestrians_cyclists)
     if out_dir is not None:
         check_out_dir(out_dir)
     cfg = get_config(config)
@@ -142,7 +242,8 @@ def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config:
     results, protos, seconds = [], [], {"rollouts": 0.0, "metric": 0.0}
     for k, scene in enumerate(scenes):
         t0 = time.perf_counter()
-        arrays = scene_rollouts(policy, actor, scene, n_rollouts, seed + k)
+        arrays = scene_rollouts(policy, actor, scene, n_rollouts, seed + k, protocol,
+                                pedestrians_cyclists)
         t1 = time.perf_counter()
         results.append(realism_metrics(scene, **arrays, config=cfg, maps=SceneMaps(scene)))
         seconds["rollouts"] += t1 - t0
@@ -152,6 +253,8 @@ def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config:
         if on_progress:
             on_progress(k + 1, len(scenes))
     result = {"config": config, "policy": str(policy), "rollouts": n_rollouts,
+              "protocol": protocol, "pedestrians_cyclists": pedestrians_cyclists,
+              "stand_in_sdc_scenes": sum(s.sdc_source == "stand-in" for s in scenes),
               "scenes": [r.to_dict() for r in results], "mean": aggregate_results(results),
               "seconds": seconds, "skipped_without_targets": read - len(scenes)}
     if out_dir is not None:

@@ -105,6 +105,12 @@ class RealismStage(FrozenSpec):
     rollouts: int = Field(32, ge=1, description="Rollouts per scene (the challenge: 32).")
     config: Literal["2024", "2025"] = Field("2025", description="Challenge config.")
     seed: int = Field(0, description="Seed of the first scene's rollouts.")
+    protocol: Literal["stop-at-goal", "drive-on"] = Field(
+        "stop-at-goal", description="At goals: hold the agent there (one that starts there is "
+                                    "parked), or drive on (experiments.realism_rollouts).")
+    pedestrians_cyclists: Literal["policy", "constant-velocity"] = Field(
+        "policy", description="Who moves pedestrians and cyclists: the policy or constant "
+                              "velocity from the current step.")
 
 
 StageSpec = Annotated[DemosStage | BCStage | PPOStage | EvalStage | InteractiveStage
@@ -250,9 +256,12 @@ def _run_realism(spec: RealismStage, ctx: StageContext) -> dict:
     result = realism_of_policy(str(policy_checkpoint(ctx.inputs["policy"])), ctx.store,
                                n_rollouts=spec.rollouts, config=spec.config, out_dir=ctx.out,
                                seed=spec.seed, scenario_ids=ids, threads=ctx.num_cpus,
-                               skip_without_targets=True)
+                               skip_without_targets=True, protocol=spec.protocol,
+                               pedestrians_cyclists=spec.pedestrians_cyclists)
     return _plain({"mean": result["mean"], "scenes": len(result["scenes"]),
-                   "skipped_without_targets": result["skipped_without_targets"]})
+                   "skipped_without_targets": result["skipped_without_targets"],
+                   "protocol": spec.protocol, "stand_in_sdc_scenes":
+                   result["stand_in_sdc_scenes"]})
 
 
 def policy_checkpoint(stage_out: Path) -> Path:

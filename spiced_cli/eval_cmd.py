@@ -187,6 +187,8 @@ def _print_metrics(result: dict) -> None:
         console.print(f"wrote {result['out_dir']}/episodes.parquet and summary.json")
 
 ConfigName = Literal["2024", "2025"]
+ProtocolName = Literal["stop-at-goal", "drive-on"]
+DriverName = Literal["policy", "constant-velocity"]
 
 
 @eval_app.command("realism")
@@ -213,6 +215,15 @@ def eval_realism(
     deterministic: Annotated[bool, typer.Option(
         "--deterministic", metavar="",
         help="Most likely bins instead of sampling (all rollouts equal).")] = False,
+    protocol: Annotated[ProtocolName, typer.Option(
+        "--protocol", help="With --policy: stop-at-goal (an agent within 2 m of its goal holds "
+                           "its position from then on; one that starts there is parked at its "
+                           "step-10 state) or drive-on (agents drive on past their goals).")]
+    = "stop-at-goal",
+    pedestrians_cyclists: Annotated[DriverName, typer.Option(
+        "--pedestrians-cyclists", help="With a policy checkpoint: who moves pedestrians and "
+                                       "cyclists, the policy or constant velocity from step 10.")]
+    = "policy",
     threads: InferenceThreads = 1,
     tracking_uri: TrackingUri = None,
     overwrite: Overwrite = False,
@@ -232,6 +243,7 @@ def eval_realism(
     params = {"scenarios": _absolute(scenarios), "submission": _absolute(submission),
               "policy": _policy_text(policy), "out": _absolute(out), "rollouts": rollouts,
               "config": config, "limit": limit, "seed": seed, "deterministic": deterministic,
+              "protocol": protocol, "pedestrians_cyclists": pedestrians_cyclists,
               "threads": threads, "device": "cpu"}
     if submission is not None:
         with open_logger(tracking_uri, "realism", run_name=submission.stem) as logger:
@@ -252,7 +264,9 @@ def eval_realism(
             logger.log_params(params)
             payload = realism_of_policy(policy, scenarios, rollouts, config, out_dir=out,
                                         seed=seed, limit=limit, deterministic=deterministic,
-                                        threads=threads, on_progress=update)
+                                        threads=threads, on_progress=update,
+                                        protocol=protocol,
+                                        pedestrians_cyclists=pedestrians_cyclists)
             _log_realism(logger, payload, out)
     if json_output:
         print_json(payload)
@@ -298,7 +312,8 @@ def _print_realism(payload: dict) -> None:
               f"(kinematic {r['kinematic_metrics']:.4f}, interactive "
               f"{r['interactive_metrics']:.4f}, map {r['map_based_metrics']:.4f}, "
               f"minADE {r['min_average_displacement_error']:.3f} m)")
-    print(f"mean over {len(payload['scenes'])} scene(s), config {payload['config']}:")
+    protocol = f", protocol {payload['protocol']}" if "protocol" in payload else ""
+    print(f"mean over {len(payload['scenes'])} scene(s), config {payload['config']}{protocol}:")
     for name, value in payload["mean"].items():
         print(f"  {name:40s} {value:.6f}")
     if "seconds" in payload:

@@ -260,7 +260,17 @@ def _concat(frames):
 
 
 REALISM_FIELDS = (("metametric", "meta-metric"), ("kinematic_metrics", "kinematic"),
-                  ("interactive_metrics", "interactive"), ("map_based_metrics", "map"))
+                  ("interactive_metrics", "interactive"), ("map_based_metrics", "map"),
+                  ("linear_speed_likelihood", "lin. speed"),
+                  ("linear_acceleration_likelihood", "lin. accel."),
+                  ("angular_speed_likelihood", "ang. speed"),
+                  ("angular_acceleration_likelihood", "ang. accel."),
+                  ("distance_to_nearest_object_likelihood", "dist. nearest"),
+                  ("collision_indication_likelihood", "collision"),
+                  ("time_to_collision_likelihood", "TTC"),
+                  ("distance_to_road_edge_likelihood", "dist. road edge"),
+                  ("offroad_indication_likelihood", "off-road"),
+                  ("traffic_light_violation_likelihood", "traffic light"))
 
 
 def realism(study: Study) -> Table:
@@ -269,7 +279,9 @@ def realism(study: Study) -> Table:
     groups = seed_groups(cells, lambda c: f"{c.grid}: {cell_label(c)}",
                          lambda c: (c.grid, *cell_order(c)))
     rows = tuple(_realism_row(study, label, group, cols) for label, group in groups)
-    notes = ["WOSAC-style realism of the policy's own rollouts; standard errors over scenes."]
+    notes = ["WOSAC-style realism of the policy's own rollouts; standard errors over scenes. "
+             "Protocol: " + _realism_protocols(study, cells) + ".",
+             "Sub-metrics: the likelihood of each WOSAC feature (2025 config)."]
     sample = _realism_sample(study, cells)
     if sample:
         notes.insert(0, sample)
@@ -278,6 +290,16 @@ def realism(study: Study) -> Table:
                      "realism stages existed), so there is nothing to show.")
     return Table("realism", "Realism (meta-metric and its groups)", cols, rows,
                  (*notes, paper.NOT_IN_DESIGN))
+
+
+def _realism_protocols(study: Study, cells: list[CellRecord]) -> str:
+    """The protocols the done realism stages ran under (drive-on before issue 26)."""
+    found = set()
+    for cell in cells:
+        stage = cell.stage(REALISM)
+        if stage.done:
+            found.add((study.reader.realism(stage) or {}).get("protocol", "drive-on"))
+    return ", ".join(sorted(found)) or "none finished"
 
 
 def _realism_sample(study: Study, cells: list[CellRecord]) -> str | None:

@@ -245,6 +245,17 @@ class VecEnv:
         self._s_along = np.zeros(len(self.idm_agents))
         self._idm_accel = np.zeros(len(self.idm_agents))
 
+    def hold(self, agents: np.ndarray) -> None:
+        """Make `agents` (global indices) done where they stand, from now on: they keep their
+        position and heading and stand still as obstacles (e.g. realism's agents that start at
+        their goal, parked at their current state)."""
+        if self.world is None:
+            raise SpicedError("call reset() before hold()")
+        w = self.world
+        self.done[agents] = True
+        self.done_step[agents] = self.t
+        w.vx[agents] = w.vy[agents] = w.speed[agents] = 0.0
+
     # ------------------------------------------------------------------ step
 
     @property

@@ -106,6 +106,11 @@ class EvalStage(FrozenSpec):
                                       description="Steps per episode; None = to the log's end.")
     seed: int = Field(0, description="Seed of the first rollout batch.")
     deterministic: bool = Field(False, description="Most likely bins instead of sampling.")
+    collision: Literal["remove", "stop", "continue"] = Field(
+        "remove", description="A policy agent at its first collision: removed (one event per "
+                              "at-fault collision episode), stopped, or driving on.")
+    offroad: Literal["remove", "stop", "continue"] = Field(
+        "remove", description="A policy agent at its first off-road event, as above.")
 
 
 class InteractiveStage(FrozenSpec):
@@ -131,6 +136,12 @@ class RealismStage(FrozenSpec):
     rollouts: int = Field(32, ge=1, description="Rollouts per scene (the challenge: 32).")
     config: Literal["2024", "2025"] = Field("2025", description="Challenge config.")
     seed: int = Field(0, description="Seed of the first scene's rollouts.")
+    protocol: Literal["stop-at-goal", "drive-on"] = Field(
+        "stop-at-goal", description="At goals: hold the agent there (one that starts there is "
+                                    "parked), or drive on (experiments.realism_rollouts).")
+    pedestrians_cyclists: Literal["policy", "constant-velocity"] = Field(
+        "policy", description="Who moves pedestrians and cyclists: the policy or constant "
+                              "velocity from the current step.")
 
 
 StageSpec = Annotated[DemosStage | BCStage | PPOStage | EvalStage | InteractiveStage
@@ -252,10 +263,11 @@ def _run_eval(spec: EvalStage, ctx: StageContext) -> dict:
                                  split=spec.split, rollouts=spec.rollouts, limit=spec.limit,
                                  seed=spec.seed, deterministic=spec.deterministic,
                                  episode_steps=spec.episode_steps, out_dir=ctx.out / "eval",
-                                 anchor=anchor, sdc_scenes_only=True)
-    return _plain({"metrics": result["metrics"], "severity": result.get("severity"),
-                   "agents": result["agents"], "scenarios": result["scenarios"],
-                   "skipped_without_sdc": result["skipped_without_sdc"]})
+                                 anchor=anchor, sdc_scenes_only=True,
+                                 collision=spec.collision, offroad=spec.offroad)
+    keep = ("metrics", "severity", "agents", "scenarios", "skipped_without_sdc", "weighting",
+            "stand_in_sdc_scenes", "collision_behaviour", "offroad_behaviour")
+    return _plain({k: result.get(k) for k in keep})
 
 
 def _run_interactive(spec: InteractiveStage, ctx: StageContext) -> dict:
@@ -275,9 +287,12 @@ def _run_realism(spec: RealismStage, ctx: StageContext) -> dict:
     result = realism_of_policy(str(policy_checkpoint(ctx.inputs["policy"])), ctx.store,
                                n_rollouts=spec.rollouts, config=spec.config, out_dir=ctx.out,
                                seed=spec.seed, scenario_ids=ids, threads=ctx.num_cpus,
-                               skip_without_targets=True)
+                               skip_without_targets=True, protocol=spec.protocol,
+                               pedestrians_cyclists=spec.pedestrians_cyclists)
     return _plain({"mean": result["mean"], "scenes": len(result["scenes"]),
-                   "skipped_without_targets": result["skipped_without_targets"]})
+                   "skipped_without_targets": result["skipped_without_targets"],
+                   "protocol": spec.protocol, "stand_in_sdc_scenes":
+                   result["stand_in_sdc_scenes"]})
 
 
 def policy_checkpoint(stage_out: Path) -> Path:

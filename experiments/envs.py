@@ -16,6 +16,17 @@ wants a never-ending stream with a fixed number of rows, so `TrainingEnv`:
     the trainer can bootstrap from it), and resets the group with a fresh seed from its own
     generator, flagging `episode_start` so recurrent state is cleared.
 
+With `restart_worlds` (the default since issue 25) each group is a `sim.core.slots.SlotEnv`:
+its worlds stream through its slots on their own clocks (a slot freed by a finished agent goes
+to the next waiting world at once; a world out of time truncates its agents, which bootstrap;
+penalties are paid once per event as before), and the group's "episode" above is the period
+after which its pool of worlds is redrawn (`period_steps`, two episode lengths; the first one
+cut by g / phases as above, so the redraws stay spread). The score must not lean toward short
+episodes: worlds whose agents finish fast run more episodes per period, so only each world's
+first episode of a period, and only if it started early enough to end before the period does
+(a rule on its start step, blind to its outcome), is scored; `info["unscored"]` flags the
+others. Every episode is trained on. `info["next_active"]` is the slots that act next.
+
 `state_dict()` / `load_state_dict()` save and restore everything an exact continuation needs as
 plain arrays and JSON (generator state, each group's episode seed, cut and simulator state): no
 pickle, so a checkpoint loads with `weights_only`.
@@ -29,6 +40,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from sim.core.env import SimSettings, VecEnv
+from sim.core.slots import SlotEnv
 from sim.data.scenario import Scenario
 from sim.errors import SpicedError
 
@@ -45,12 +57,16 @@ class TrainingEnv:
     """Autoreset wrapper with `num_agents` fixed slots (see the module docstring)."""
 
     def __init__(self, scenarios: Sequence[Scenario], settings: SimSettings, num_agents: int,
-                 phases: int = 1):
+                 phases: int = 1, restart_worlds: bool = True):
         sizes = group_sizes(num_agents, phases)
         self.groups: list[VecEnv] = []
+        self.restart_worlds = restart_worlds
         for size in sizes:
-            group = VecEnv(scenarios, dataclasses.replace(settings, target_agents=size,
-                                                          resample=True))
+            if restart_worlds:
+                group = SlotEnv(scenarios, settings, size)
+            else:
+                group = VecEnv(scenarios, dataclasses.replace(settings, target_agents=size,
+                                                              resample=True))
             if self.groups:
                 # One road cache for all groups: they draw from the same pool.
                 group._road_cache = self.groups[0]._road_cache
@@ -59,6 +75,7 @@ class TrainingEnv:
         self.num_agents, self.phases = num_agents, phases
         self.rng = np.random.default_rng(0)
         self.done = np.zeros(num_agents, bool)
+        self.scored = np.ones(num_agents, bool)
         self.episodes = 0
         self.seeds = np.zeros(phases, np.int64)
         self.cut = np.zeros(phases, np.int64)
@@ -87,16 +104,33 @@ class TrainingEnv:
                               f"{slots.stop - slots.start}")
         self.seeds[g] = seed
         self.done[slots] = False
+        if self.restart_worlds:
+            self.done[slots] = ~self.groups[g].live_slots
+            self._score_started(g, self.groups[g].slot_info())
         self._obs[slots] = obs
         self.episodes += 1
+
+    def _period_end(self, g: int) -> int:
+        group = self.groups[g]
+        return int(self.cut[g]) if self.cut[g] > 0 else group.period_steps
+
+    def _score_started(self, g: int, slot_info: dict) -> None:
+        """Scored: a world's first episode of the period that can end before the period."""
+        group, slots = self.groups[g], self._slots(g)
+        started = slot_info["started"]
+        fits = group.t + group.episode_steps <= self._period_end(g)
+        self.scored[slots][started] = slot_info["first_of_world"][started] & fits
 
     def reset(self, seed: int) -> np.ndarray:
         self.rng = np.random.default_rng(seed)
         self.episodes = 0
+        self.cut[:] = 0
         for g, group in enumerate(self.groups):
             self._new_episode(g)
-            length = group.episode_steps
+            length = group.period_steps if self.restart_worlds else group.episode_steps
             self.cut[g] = length - round(g * length / self.phases) if g else 0
+            if self.restart_worlds:
+                self._score_started(g, group.slot_info())
         return self._obs
 
     def step(self, actions: np.ndarray):
@@ -104,10 +138,14 @@ class TrainingEnv:
         active = ~self.done
         reward = np.zeros(n)
         terminated, truncated = np.zeros(n, bool), np.zeros(n, bool)
-        out = {"active": active, "episode_start": np.zeros(n, bool), "final_obs": self._final}
+        out = {"active": active, "episode_start": np.zeros(n, bool), "final_obs": self._final,
+               "unscored": ~self.scored}
         events = {name: np.zeros(n, bool) for name in ("goal", "collision", "offroad",
                                                        "at_fault")}
         for g, group in enumerate(self.groups):
+            if self.restart_worlds:
+                self._step_slots(g, actions, active, reward, terminated, truncated, out | events)
+                continue
             slots = self._slots(g)
             here = active[slots]
             obs, r, term, trunc, info = group.step(actions[slots])
@@ -128,14 +166,42 @@ class TrainingEnv:
                 self.cut[g] = 0
                 self._new_episode(g)
                 out["episode_start"][slots] = True
+        out["next_active"] = ~self.done
         return self._obs, reward, terminated, truncated, out | events
+
+    def _step_slots(self, g: int, actions, active, reward, terminated, truncated,
+                    out: dict) -> None:
+        """One step of a `SlotEnv` group (see the module docstring)."""
+        group, slots = self.groups[g], self._slots(g)
+        here = active[slots]
+        obs, r, term, trunc, info = group.step(actions[slots])
+        self._obs[slots] = obs
+        reward[slots] = np.where(here, r, 0.0)
+        terminated[slots] = term & here
+        truncated[slots] = trunc & here
+        for name, key in (("goal", "goal_reached"), ("collision", "collided"),
+                          ("offroad", "offroad"), ("at_fault", "at_fault")):
+            out[name][slots] = info[key] & here
+        # A truncated slot's row is its episode's last observation: it idles a step.
+        self._final[slots][trunc] = obs[trunc]
+        cut_now = self.cut[g] > 0 and group.t >= self.cut[g]
+        if info["episode_done"] or cut_now:
+            truncated[slots] = here & ~terminated[slots]
+            self._final[slots] = obs
+            self.cut[g] = 0
+            self._new_episode(g)
+            out["episode_start"][slots] = group.slot_info()["started"]
+            return
+        out["episode_start"][slots] = info["started"]
+        self.done[slots] = ~info["live"]
+        self._score_started(g, info)
 
     def state_dict(self) -> dict:
         """{"meta": JSON-able dict, "arrays": {name: ndarray}}: see the module docstring."""
         meta = {"rng": self.rng.bit_generator.state, "episodes": self.episodes,
                 "seeds": self.seeds.tolist(), "cut": self.cut.tolist(),
                 "phases": self.phases, "num_agents": self.num_agents}
-        arrays = {"done": self.done.copy()}
+        arrays = {"done": self.done.copy(), "scored": self.scored.copy()}
         for g, group in enumerate(self.groups):
             arrays |= {f"group{g}.{k}": v for k, v in group.episode_state().items()}
         return {"meta": meta, "arrays": arrays}
@@ -157,3 +223,4 @@ class TrainingEnv:
         self.seeds[:] = meta["seeds"]
         self.cut[:] = meta["cut"]
         self.done[:] = np.asarray(arrays["done"])
+        self.scored[:] = np.asarray(arrays["scored"]) if "scored" in arrays else True

@@ -143,13 +143,18 @@ class EpisodeTally:
         self.collision |= info["collision"] & active
         self.offroad |= info["offroad"] & active
         ended = ended & (active | self.goal | self.collision | self.offroad)
-        if ended.any():
+        # Episodes the env flags `unscored` are trained on but not counted (see
+        # experiments/envs.py: the score must not lean toward short episodes).
+        unscored = info.get("unscored")
+        scored = ended if unscored is None else ended & ~np.asarray(unscored, bool)
+        if scored.any():
             f = self.finished
-            f["episodes"] += ended.sum()
-            f["goal"] += self.goal[ended].sum()
-            f["collision"] += self.collision[ended].sum()
-            f["offroad"] += self.offroad[ended].sum()
-            f["score"] += (self.goal & ~self.collision & ~self.offroad)[ended].sum()
+            f["episodes"] += scored.sum()
+            f["goal"] += self.goal[scored].sum()
+            f["collision"] += self.collision[scored].sum()
+            f["offroad"] += self.offroad[scored].sum()
+            f["score"] += (self.goal & ~self.collision & ~self.offroad)[scored].sum()
+        if ended.any():
             self.goal[ended] = self.collision[ended] = self.offroad[ended] = False
 
     def rates(self) -> dict[str, float]:
@@ -188,6 +193,9 @@ class TrainerState:
     update: int = 0
     global_step: int = 0
     tally: EpisodeTally | None = None
+    # bool [N]: the slots that act at the next step (None: all); the rollout runs the policy
+    # on these rows only.
+    next_live: np.ndarray | None = None
 
 
 def sample_actions(logits: Sequence[torch.Tensor], generator: torch.Generator) -> torch.Tensor:
@@ -226,29 +234,30 @@ def collect_rollout(env: RolloutEnv, state: TrainerState, buf: Rollout,
 
     The network reads each step's observation from its buffer row (`buf.obs[t]`) and the env's
     next observation is copied straight into the following row, so each observation is copied
-    once (the env reuses its own output buffers, so a copy is needed).
+    once (the env reuses its own output buffers, so a copy is needed). The policy runs on the
+    live rows only (`policy_step_live`); the other rows' actions, values and log-probabilities
+    are zeros (masked out of the loss) and their LSTM state is left as it was.
     """
     horizon = buf.obs.shape[0]
     target = None if step_budget is None else state.global_step + step_budget
     buf.obs[0].copy_(state.next_obs)
     buf.starts[0].copy_(state.next_start)
-    h, c = state.lstm_state
+    h, c = (part.clone() for part in state.lstm_state)
+    live = np.ones(env.num_agents, bool) if state.next_live is None else state.next_live
     for t in range(horizon):
         start = time.perf_counter()
-        logits, value, (h, c) = state.policy.step(buf.obs[t], (h, c), buf.starts[t])
-        actions = sample_actions(logits, generator)
-        buf.actions[t] = actions
-        buf.values[t] = value
-        buf.logp[t] = log_prob(logits, actions)
-        actions_np = actions.cpu().numpy()
+        policy_step_live(state.policy, buf, t, (h, c), live, generator)
+        actions_np = buf.actions[t].cpu().numpy()
         start = timer.add("rollout_forward_s", start)
         obs, reward, terminated, truncated, info = env.step(actions_np)
         start = timer.add("env_s", start)
         active = np.asarray(info["active"], bool)
         truncated = np.asarray(truncated, bool)
-        ended = np.asarray(terminated, bool) | truncated
+        terminated = np.asarray(terminated, bool)
+        ended = terminated | truncated
         buf.final_values[t] = final_values(state.policy, info, truncated, (h, c))
         state.global_step += int(active.sum())
+        live = next_active(info, active, terminated)
         last = t + 1 == horizon or (target is not None and state.global_step >= target)
         as_float_tensor(obs, state.next_obs if last else buf.obs[t + 1])
         as_float_tensor(info["episode_start"], state.next_start if last else buf.starts[t + 1])
@@ -262,7 +271,45 @@ def collect_rollout(env: RolloutEnv, state: TrainerState, buf: Rollout,
             break
     state.lstm_state[0].copy_(h)
     state.lstm_state[1].copy_(c)
+    state.next_live = live
     return t + 1
+
+
+def next_active(info: dict, active: np.ndarray, terminated: np.ndarray) -> np.ndarray:
+    """[N] bool: the slots that act at the next step: the env's `next_active` when it says, else
+    those that acted and did not end for good, and those where a new episode starts."""
+    if "next_active" in info:
+        return np.asarray(info["next_active"], bool).copy()
+    return (active & ~terminated) | np.asarray(info["episode_start"], bool)
+
+
+def policy_step_live(policy: RecurrentActorCritic, buf: Rollout, t: int, lstm_state,
+                     live: np.ndarray, generator: torch.Generator) -> None:
+    """One rollout step of the policy on the rows `live` [N] only: gather their observations
+    and LSTM state, run the network, sample, scatter the actions, values and log-probabilities
+    into row t of `buf` (zeros elsewhere) and the new state into `lstm_state` (in place)."""
+    h, c = lstm_state
+    if live.all():
+        logits, value, (h_new, c_new) = policy.step(buf.obs[t], (h, c), buf.starts[t])
+        actions = sample_actions(logits, generator)
+        buf.actions[t], buf.values[t], buf.logp[t] = actions, value, log_prob(logits, actions)
+        h.copy_(h_new)
+        c.copy_(c_new)
+        return
+    for part in (buf.actions[t], buf.values[t], buf.logp[t]):
+        part.zero_()
+    if not live.any():
+        return
+    rows = torch.from_numpy(np.flatnonzero(live)).to(h.device)
+    logits, value, (h_new, c_new) = policy.step(
+        buf.obs[t].index_select(0, rows), (h.index_select(0, rows), c.index_select(0, rows)),
+        buf.starts[t].index_select(0, rows))
+    actions = sample_actions(logits, generator)
+    buf.actions[t].index_copy_(0, rows, actions)
+    buf.values[t].index_copy_(0, rows, value)
+    buf.logp[t].index_copy_(0, rows, log_prob(logits, actions))
+    h.index_copy_(0, rows, h_new)
+    c.index_copy_(0, rows, c_new)
 
 
 def final_values(policy: RecurrentActorCritic, info: dict, truncated: np.ndarray,
@@ -316,21 +363,25 @@ def minibatch_loss(policy: RecurrentActorCritic, anchor: BCNetwork | None, buf: 
         - spec.entropy_coef * parts["entropy"]
     if anchor is not None:
         rows = kl_rows(mask, spec.kl_sample_fraction, generator)
-        with torch.no_grad():
-            anchor_logits = anchor(obs.reshape(-1, obs.shape[-1]).index_select(0, rows))
+        with torch.inference_mode():
+            anchor_out = anchor(obs.reshape(-1, obs.shape[-1]).index_select(0, rows))
+        # Inference tensors cannot be saved for backward: plain copies of the anchor's output.
+        anchor_logits = [head.clone() for head in anchor_out]
         parts["kl_to_anchor"] = kl_to_anchor(anchor_logits, [f.index_select(0, rows) for f in flat],
                                              mask.index_select(0, rows))
         loss = loss + spec.kl_coef * parts["kl_to_anchor"]
     parts["clip_fraction"] = clip_fraction(logp_new.detach(), logp_old, spec.clip_coef, mask)
+    parts["minibatch_live_fraction"] = mask.mean()
     return loss, parts
 
 
 def kl_rows(mask: torch.Tensor, fraction: float, generator: torch.Generator) -> torch.Tensor:
-    """Indices of the flat transitions the anchor sees: all when `fraction` is 1, else a
-    uniform draw without replacement of ceil(fraction * counted) of the counted ones."""
-    if fraction >= 1.0:
-        return torch.arange(mask.shape[0], device=mask.device)
+    """Indices of the flat transitions the anchor sees: all counted ones (mask 1) when
+    `fraction` is 1, else a uniform draw without replacement of ceil(fraction * counted) of
+    them."""
     counted = mask.nonzero().squeeze(1)
+    if fraction >= 1.0:
+        return counted
     keep = math.ceil(fraction * counted.numel())
     pick = torch.randperm(counted.numel(), generator=generator, device=generator.device)[:keep]
     return counted.index_select(0, pick.to(mask.device))
@@ -343,14 +394,19 @@ def masked_std(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 def update_policy(state: TrainerState, anchor: BCNetwork | None, buf: Rollout,
                   initial_state, spec: PPOSpec, generator: torch.Generator) -> dict[str, float]:
-    """`update_epochs` passes of minibatch steps over whole agent sequences."""
+    """`update_epochs` passes of minibatch steps over whole agent sequences; sequences with no
+    live step (nothing in the loss) are left out, and `minibatch_live_fraction` reports the
+    live share of the minibatches' transitions."""
     advantages, returns = compute_advantages(state, buf, spec)
-    n = buf.obs.shape[1]
+    sequences = (buf.active.sum(dim=0) > 0).nonzero().squeeze(1)
+    if sequences.numel() == 0:
+        sequences = torch.arange(buf.obs.shape[1], device=buf.obs.device)
+    n = sequences.numel()
     per_batch = max(1, spec.minibatch_size // buf.obs.shape[0])
     sums: dict[str, float] = {}
     steps = 0
     for _ in range(spec.update_epochs):
-        order = torch.randperm(n, generator=generator).to(buf.obs.device)
+        order = sequences[torch.randperm(n, generator=generator).to(buf.obs.device)]
         for start in range(0, n, per_batch):
             agents = order[start : start + per_batch]
             loss, parts = minibatch_loss(state.policy, anchor, buf, agents, initial_state,
@@ -490,6 +546,8 @@ def _one_update(env, state: TrainerState, anchor, buf: Rollout, spec: PPOSpec,
     elapsed = sum(timer.seconds.values())
     row = {"update": state.update, "global_step": state.global_step, "learning_rate": lr,
            "steps_per_s": (state.global_step - steps_before) / max(elapsed, 1e-9),
+           "slot_steps_per_s": steps * env.num_agents / max(elapsed, 1e-9),
+           "live_fraction": (state.global_step - steps_before) / (steps * env.num_agents),
            "rollout_steps": steps, **metrics, **timer.seconds}
     if state.tally is not None:
         row.update(state.tally.rates())

@@ -68,6 +68,8 @@ def save(path: Path, env, state, generator: torch.Generator, spec: PPOSpec, obs_
         "torch_rng": torch.get_rng_state(), "next_obs": state.next_obs.cpu(),
         "next_start": state.next_start.cpu(),
         "lstm_h": state.lstm_state[0].cpu(), "lstm_c": state.lstm_state[1].cpu(),
+        "next_live": torch.from_numpy(np.ones(env.num_agents, bool) if state.next_live is None
+                                      else state.next_live.copy()),
         "env_meta": json.dumps(env_state["meta"]),
         "env_arrays": {k: torch.from_numpy(np.array(v, copy=True))
                        for k, v in env_state["arrays"].items()},
@@ -95,6 +97,8 @@ def restore(path: Path, env, state, generator: torch.Generator, spec: PPOSpec, o
     state.next_obs = extra["next_obs"].to(device)
     state.next_start = extra["next_start"].to(device)
     state.lstm_state = (extra["lstm_h"].to(device), extra["lstm_c"].to(device))
+    # Checkpoints written before the live-row rollout: run every row once (harmless).
+    state.next_live = extra["next_live"].numpy().copy() if "next_live" in extra else None
     env.load_state_dict({"meta": json.loads(extra["env_meta"]),
                          "arrays": {k: v.numpy() for k, v in extra["env_arrays"].items()}})
     if state.tally is not None and "tally" in extra:

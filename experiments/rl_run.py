@@ -52,7 +52,8 @@ def make_training_env(scenarios, spec: PPOSpec) -> TrainingEnv:
                            episode_steps=spec.episode_steps, events=events)
     # At most one group per slot: a tiny run asks for fewer agents than phases.
     return TrainingEnv(scenarios, settings, spec.num_agents,
-                       min(spec.episode_phases, spec.num_agents))
+                       min(spec.episode_phases, spec.num_agents),
+                       restart_worlds=spec.world_restarts)
 
 
 def write_json(path: Path, payload: dict) -> None:

@@ -116,6 +116,11 @@ class PPOSpec(FrozenSpec):
                              "length), so each rollout mixes early and late steps; 1 = "
                              "lock-step, every world resets at once (as runs before this "
                              "field did). At most one group per agent.")
+    world_restarts: bool = Field(
+        True, description="A world none of whose controlled agents is live starts its next "
+                          "episode at once (same scenario), so its slots keep learning; the "
+                          "score counts only the episodes drawn at group resets. False: its "
+                          "slots idle until the group's next episode (runs before this field).")
     co_players: CoPlayers = Field("self-play",
                                   description="self-play: the policy drives every controllable "
                                               "agent; human-replay: the SDC only, others logged.")

@@ -34,8 +34,8 @@ RL_FLAGS = {"kl_coef": "--kl-coef", "kl_sample_fraction": "--kl-sample", "seed":
             "device": "--device", "co_players": "--co-players", "train_scenarios": "--limit",
             "total_steps": "--steps", "num_agents": "--agents", "torch_threads": "--threads",
             "episode_steps": "--episode-steps", "episode_phases": "--episode-phases",
-            "collision_behaviour": "--collision", "offroad_behaviour": "--offroad",
-            "checkpoint_every": "--checkpoint-every"}
+            "world_restarts": "--world-restarts", "collision_behaviour": "--collision",
+            "offroad_behaviour": "--offroad", "checkpoint_every": "--checkpoint-every"}
 
 
 @train_app.command("bc")
@@ -131,6 +131,11 @@ def train_rl(
         "--episode-phases", min=1,
         help="Groups of worlds whose episodes run at spread phases (default 4); 1 = "
              "lock-step resets, as older runs.")] = None,
+    world_restarts: Annotated[bool | None, typer.Option(
+        "--world-restarts/--no-world-restarts",
+        help="Restart a world at once when none of its agents is live (default on); "
+             "--no-world-restarts idles its slots to the group's next episode, as older "
+             "runs.")] = None,
     collision: Annotated[EventChoice | None, typer.Option(
         "--collision", help="After a collision: drive on, stop in place, or leave the scene "
                             "(default remove); the penalty is paid once per event.")] = None,
@@ -163,8 +168,8 @@ def train_rl(
              "device": device, "co_players": co_players, "train_scenarios": limit,
              "total_steps": steps, "num_agents": agents, "torch_threads": threads,
              "episode_steps": episode_steps, "episode_phases": episode_phases,
-             "collision_behaviour": collision, "offroad_behaviour": offroad,
-             "checkpoint_every": checkpoint_every}
+             "world_restarts": world_restarts, "collision_behaviour": collision,
+             "offroad_behaviour": offroad, "checkpoint_every": checkpoint_every}
     given = {k: v for k, v in given.items() if v is not None}
     # The spinner covers the start-up from the first import on (torch, MLflow, the store,
     # the environments, the first update's kernel compilation: 15-30 s on a small CPU).

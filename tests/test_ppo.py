@@ -155,8 +155,9 @@ def test_rollout_clears_lstm_state_at_episode_starts():
 def test_kl_rows_draw_a_share_of_the_counted_transitions_without_bias():
     mask = torch.tensor([1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 1.0, 1.0, 0.0])
     generator = torch.Generator().manual_seed(0)
-    assert ppo.kl_rows(mask, 1.0, generator).tolist() == list(range(10))
     counted = set(mask.nonzero().squeeze(1).tolist())
+    # At share 1 the anchor sees every counted transition and none of the masked ones.
+    assert ppo.kl_rows(mask, 1.0, generator).tolist() == sorted(counted)
     values = torch.arange(10.0) ** 2  # a per-transition KL stand-in
     means = []
     for _ in range(4000):

@@ -38,7 +38,8 @@ def _random_actions(rng, env, n):
 
 
 def test_autoreset_contract_and_final_observation():
-    env = TrainingEnv(SCENES, _settings(12, "remove"), 8)
+    # The lock-step contract (restart_worlds=False); tests/test_slots.py covers the default.
+    env = TrainingEnv(SCENES, _settings(12, "remove"), 8, restart_worlds=False)
     # The same first episode, stepped by hand on a bare simulator.
     bare = VecEnv(SCENES, SimSettings(**{**vars(_settings(12, "remove")), "target_agents": 8}))
     obs = env.reset(5)
@@ -72,7 +73,7 @@ def test_autoreset_contract_and_final_observation():
 
 
 def test_groups_run_at_spread_phases():
-    env = TrainingEnv(SCENES, _settings(12, "continue"), 8, phases=2)
+    env = TrainingEnv(SCENES, _settings(12, "continue"), 8, phases=2, restart_worlds=False)
     env.reset(0)
     rng = np.random.default_rng(1)
     starts = {0: [], 1: []}
@@ -103,7 +104,8 @@ def _train(run_dir, spec, updates, resume=False, on_update=None):
 SPEC = dict(num_agents=8, horizon=8, minibatch_size=32, total_steps=100_000, episode_steps=20,
             episode_phases=2, collision_behaviour="continue", seed=1, device="cpu",
             checkpoint_every=1, torch_threads=1)
-TIMING = ("steps_per_s", "env_s", "rollout_forward_s", "rollout_other_s", "update_s")
+TIMING = ("steps_per_s", "slot_steps_per_s", "env_s", "rollout_forward_s", "rollout_other_s",
+          "update_s")
 
 
 def test_resume_on_the_real_environment_equals_an_uninterrupted_run(tmp_path):

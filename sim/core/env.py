@@ -139,6 +139,10 @@ class StepTimes:
 class VecEnv:
     """Batched driving environment over a pool of scenarios (see the module docstring)."""
 
+    # Logged agents follow one clock for all worlds; `sim.core.slots.SlotEnv` gives each world
+    # its own (its worlds restart at different steps).
+    _world_clocks = False
+
     def __init__(self, scenarios: Sequence[Scenario], settings: SimSettings | None = None):
         if not scenarios:
             raise SpicedError("the scenario pool is empty")
@@ -317,7 +321,9 @@ class VecEnv:
                          w.y, w.heading, w.vx, w.vy, w.speed, w.prev_dx, w.prev_dy, d.dt_s,
                          d.max_speed_mps)
         t_log = self.start_step + self.t + 1
-        if len(self.log_agents):
+        if len(self.log_agents) and self._world_clocks:
+            self._replay_world_clocks()
+        elif len(self.log_agents):
             if t_log < w.num_steps:
                 r = self._log_rows
                 replay_log(self.log_agents, d.dt_s, r["x"][t_log], r["y"][t_log],

@@ -158,6 +158,20 @@ def test_bad_input(store, tmp_path):
     assert not out.exists()
 
 
+def test_bench_train_times_the_anchored_trainer_and_a_trained_policy(store, anchor, tmp_path):
+    run = tmp_path / "run"
+    assert _train(store, run, "--steps", "200", "--threads", "1").returncode == 0
+    proc = spiced("bench", "train", store, "--agents", "8", "--repeats", "1", "--minibatch",
+                  "128", "--anchor", anchor, "--kl-sample", "0.5", "--policy", run / "latest.pt",
+                  "--json")
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    assert (result["kl_coef"], result["kl_sample_fraction"]) == (0.075, 0.5)
+    assert result["policy"].endswith("latest.pt") and result["steps_per_s"] > 0
+    assert_clean_error(spiced("bench", "train", store, "--policy", tmp_path / "none.pt"),
+                       "none.pt", "does not exist")
+
+
 def test_bench_train_reports_rates_and_the_time_split(store, tmp_path):
     proc = spiced("bench", "train", store, "--agents", "8", "--repeats", "1", "--minibatch",
                   "128", "--json")
@@ -170,6 +184,10 @@ def test_bench_train_reports_rates_and_the_time_split(store, tmp_path):
     assert set(result["seconds_per_update"]) == {"env_s", "rollout_forward_s", "rollout_other_s",
                                                  "update_s"}
     assert sum(result["time_share"].values()) == pytest.approx(1.0)
+    # Active transitions are the live share of the slot-steps (one repeat: no medians mixed).
+    assert 0 < result["live_fraction"] <= 1 and result["anchor"] is None
+    assert result["steps_per_s"] == pytest.approx(result["live_fraction"]
+                                                  * result["slot_steps_per_s"])
     assert_clean_error(spiced("bench", "train", tmp_path / "nowhere"), "nowhere",
                        "does not exist")
     assert_clean_error(spiced("bench", "train", store, "--preset", "gpu"), "--preset", "gpu")

@@ -2,11 +2,12 @@
 
 The inverse of `sim.data.gpudrive_json` for the keys it reads: `scenario_id`, `name`, per object
 `position` [{x, y, z}], `velocity` [{x, y}], `heading` (radians), `valid`, `width`, `length`,
-`height`, `type`, `id`, `goalPosition`, `mark_as_expert` (false: GPUDrive's flag for agents it
-must not control); per road `geometry` [{x, y, z}], `type`, `map_element_id` (the roadgraph code
-the importer turns back into the sub-type), `id`; `tl_states` {lane id: {state, x, y, z,
-time_index}} with every step; `metadata` {sdc_track_index, tracks_to_predict [{track_index,
-difficulty}], objects_of_interest (agent ids)}. The store keeps no WOMD difficulty: it is written
+`height`, `type`, `id`, `goalPosition` (its z: the last valid step's), `mark_as_expert` (false:
+GPUDrive's flag for agents it must not control); per road `geometry` [{x, y, z}], `type`,
+`map_element_id` (the roadgraph code the importer turns back into the sub-type), `id`;
+`tl_states` {lane id: {state, x, y, z, time_index}} with every step; `metadata`
+{sdc_track_index, tracks_to_predict [{track_index, difficulty}], objects_of_interest (agent
+ids)}. The store keeps no WOMD difficulty: it is written
 as 0. Values at invalid steps are written as stored, except non-finite ones (strict JSON has no
 NaN), which become GPUDrive's fill value -10000; they are never used. JSON has no time step or
 current time index: the importer assumes 0.1 s and step 10 (WOMD's), which every store holds.
@@ -62,6 +63,9 @@ def _tracks(s: Scenario) -> dict[str, np.ndarray]:
 
 def _objects(s: Scenario) -> list[dict]:
     out, t = [], _tracks(s)
+    # The store keeps a 2-D goal; GPUDrive's files give it a z: the agent's last valid one.
+    last = s.num_steps - 1 - np.argmax(s.valid[:, ::-1], axis=1)
+    goal_z = t["z"][np.arange(s.num_agents), last]
     for a in range(s.num_agents):
         out.append({
             "position": _points(t["x"][a], t["y"][a], t["z"][a]),
@@ -70,7 +74,8 @@ def _objects(s: Scenario) -> list[dict]:
             "heading": t["heading"][a].tolist(),
             "velocity": _points(t["vx"][a], t["vy"][a]),
             "valid": s.valid[a].tolist(),
-            "goalPosition": {"x": float(s.goal[a, 0]), "y": float(s.goal[a, 1])},
+            "goalPosition": {"x": float(s.goal[a, 0]), "y": float(s.goal[a, 1]),
+                             "z": float(goal_z[a])},
             "type": _TYPE_NAMES[AgentType(int(s.agent_type[a]))],
             "id": int(s.agent_id[a]),
             "mark_as_expert": False,

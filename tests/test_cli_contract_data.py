@@ -107,6 +107,16 @@ CASES = [
                       "100"], ["--min-angle-deg"]),
     ("filter-window", ["data", "filter-interactive", "{w}/store", "{w}/f", "--window-s", "-1"],
      ["--window-s"]),
+    # data export
+    ("export-below-file", ["data", "export", "{w}/store", BLOCKED + "/x"], ["OUT", "file.txt"]),
+    ("export-existing", ["data", "export", "{w}/store", "{w}/store2"],
+     ["{w}/store2", "--overwrite"]),
+    ("export-over-store", ["data", "export", "{w}/store", "{w}/store2", "--overwrite"],
+     ["{w}/store2", "not a GPUDrive JSON export"]),
+    ("export-format", ["data", "export", "{w}/store", "{w}/x", "--format", "csv"],
+     ["--format", "gpudrive-json"]),
+    ("export-limit-0", ["data", "export", "{w}/store", "{w}/x", "--limit", "0"], ["--limit"]),
+    ("export-no-store", ["data", "export", "{w}/absent", "{w}/x"], ["{w}/absent"]),
     # sim replay and bench sim
     ("replay-limit-0", ["sim", "replay", "{w}/store", "--limit", "0"], ["--limit"]),
     ("replay-old-n-0", ["sim", "replay", "{w}/store", "--n", "0"], ["--n"]),
@@ -132,6 +142,8 @@ CASES = [
     ("bench-train-preset", ["bench", "train", "{w}/store", "--preset", "gpu"],
      ["--preset", "paper"]),
     ("bench-train-repeats-0", ["bench", "train", "{w}/store", "--repeats", "0"], ["--repeats"]),
+    ("bench-gym-agents-0", ["bench", "gym", "{w}/store", "--agents", "0"], ["--agents"]),
+    ("bench-gym-no-store", ["bench", "gym", "{w}/absent"], ["{w}/absent"]),
     # render rollout
     ("video-below-file", ["render", "rollout", "log", "{w}/store", "--index", "0", "--out",
                           BLOCKED + "/v.gif"], ["--out", "file.txt"]),

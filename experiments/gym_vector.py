@@ -86,8 +86,9 @@ class SpicedVectorEnv(gym.vector.VectorEnv):
         obs, reward, terminated, truncated, out = self.training.step(actions)
         ended = terminated | truncated
         restarted = out["episode_start"]
-        # Live next step: still driving, or the world has just started a new episode.
-        self._live[:] = (self._live & ~terminated) | restarted
+        # Live next step: the training env's own answer (a slot still driving, or one that a
+        # restarted or newly streamed-in world has just filled).
+        self._live[:] = out["next_active"]
         # The training env builds these arrays anew every step (only its observation buffers
         # are reused): they are handed out without a copy.
         infos = {"live": self._live.copy(), "episode_start": restarted}
@@ -109,4 +110,8 @@ class SpicedVectorEnv(gym.vector.VectorEnv):
         return final
 
     def _out(self, obs: np.ndarray) -> np.ndarray:
-        return obs.copy() if self.copy else obs
+        out = obs.copy() if self.copy else obs
+        # The training env leaves rows of slots without an agent as they were; the adapter's
+        # contract is zeros there (the training env reads no row of a slot that is not live).
+        out[~self._live] = 0.0
+        return out

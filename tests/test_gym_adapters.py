@@ -102,7 +102,8 @@ def test_vector_env_steps_as_the_training_env_it_wraps(scenes, copy):
         actions = env.action_space.sample()
         obs, reward, term, trunc, infos = env.step(actions)
         n_obs, n_reward, n_term, n_trunc, out = native.step(actions)
-        np.testing.assert_array_equal(obs, n_obs)
+        live = ~native.done
+        np.testing.assert_array_equal(obs[live], n_obs[live])  # rows without an agent: zeros
         np.testing.assert_array_equal(reward, n_reward)
         np.testing.assert_array_equal(term, n_term)
         np.testing.assert_array_equal(trunc, n_trunc)
@@ -132,9 +133,10 @@ def test_vector_env_slot_is_dead_until_its_world_restarts(scenes):
     for _ in range(30):
         _, _, term, trunc, infos = env.step(np.tile([50, 25, 126], (6, 1)))
         live = infos["live"]
-        # A slot comes back to life only on its world's restart, and dies only by terminating.
+        # A slot comes back to life only when a world (re)starts in it, and dies only when its
+        # agent's episode ends.
         assert not (live & ~live_before & ~infos["episode_start"]).any()
-        assert not (~live & live_before & ~term).any()
+        assert not (~live & live_before & ~(term | trunc)).any()
         revived += int((live & ~live_before).sum())
         live_before = live
     assert revived > 0

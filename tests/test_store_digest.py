@@ -46,6 +46,11 @@ def rewrite(src: Path, dst: Path, columns_reversed: bool = False, **write_option
     return dst
 
 
+def manifest_of(store: Path) -> Path:
+    """The store's manifest file, whatever its name (issue 29 renames it `_manifest.json`)."""
+    return next(p for p in sorted(store.glob("*manifest.json")))
+
+
 def parquet_bytes(path: Path) -> str:
     digest = hashlib.sha256()
     for file in sorted(path.glob("*.parquet")):
@@ -81,9 +86,9 @@ def test_digest_is_the_same_for_the_same_scenarios_written_otherwise(base, tmp_p
 def test_manifest_metadata_and_creation_time_are_not_content(base, tmp_path, scenes):
     again = tmp_path / "again"
     write_store(scenes, again, metadata={"importer": {"sources": ["/somewhere/else"]}})
-    manifest = json.loads((again / "manifest.json").read_text())
+    manifest = json.loads(manifest_of(again).read_text())
     manifest["created_unix_s"] = 0.0
-    (again / "manifest.json").write_text(json.dumps(manifest))
+    manifest_of(again).write_text(json.dumps(manifest))
     assert ScenarioStore(again).content_digest() == ScenarioStore(base).content_digest()
 
 
@@ -111,10 +116,10 @@ def test_split_assignment_and_order_are_content(base, tmp_path, scenes):
 def test_digest_refuses_files_that_disagree_with_the_manifest(base, tmp_path):
     copy = tmp_path / "copy"
     shutil.copytree(base, copy)
-    manifest = json.loads((copy / "manifest.json").read_text())
+    manifest = json.loads(manifest_of(copy).read_text())
     ids = manifest["splits"]["train"]["ids"]
     ids[0], ids[1] = ids[1], ids[0]
-    (copy / "manifest.json").write_text(json.dumps(manifest))
+    manifest_of(copy).write_text(json.dumps(manifest))
     with pytest.raises(StoreError, match="train split's files hold other scenarios"):
         ScenarioStore(copy).content_digest()
     (copy / "train-00000.parquet").write_bytes(b"not parquet")
@@ -152,7 +157,7 @@ def test_the_same_files_imported_from_two_folders_have_one_digest(tmp_path):
             shutil.copy(file, source / file.name)
         stores.append(tmp_path / f"store-{folder.replace('/', '-')}")
         import_scenarios([source], stores[-1], fmt="gpudrive-json")
-    manifests = [json.loads((s / "manifest.json").read_text()) for s in stores]
+    manifests = [json.loads(manifest_of(s).read_text()) for s in stores]
     assert manifests[0]["metadata"] != manifests[1]["metadata"]  # the source paths differ
     first, second = (ScenarioStore(s) for s in stores)
     assert len(first) == len(files) and first.content_digest() == second.content_digest()

@@ -75,7 +75,9 @@ def _split_files(store: ScenarioStore, split: str) -> list[Path]:
 def _batches(target: Path):
     try:
         # Page CRCs, where the file has them: a flipped byte fails here, never as another digest.
-        handle = pq.ParquetFile(target, page_checksum_verification=True)
+        # No pre-buffering: it reads ahead whole row groups (107 MB of Arrow memory at once on
+        # a 2,000-scene store, 17 MB without).
+        handle = pq.ParquetFile(target, page_checksum_verification=True, pre_buffer=False)
         yield from handle.iter_batches(batch_size=DIGEST_BATCH_ROWS)
     except (OSError, pa.ArrowException) as exc:
         raise StoreError(f"cannot read {target} (damaged? `spiced data info --check` tells "

@@ -24,6 +24,10 @@ class CheckpointError(SpicedError):
     """A checkpoint is missing, unreadable, or does not fit the simulator it is used with."""
 
 
+class UnreadableCheckpointError(CheckpointError):
+    """A checkpoint file that cannot be read at all (cut, corrupted, not a checkpoint)."""
+
+
 @dataclass(frozen=True)
 class Checkpoint:
     """What a checkpoint file holds (tensors stay on the CPU until the caller moves them)."""
@@ -98,15 +102,18 @@ def load_checkpoint(path: str | Path, *, kind: str | None = None,
     import torch
 
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"checkpoint {path} is a directory, not a checkpoint file")
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for a damaged file
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise CheckpointError(f"cannot read checkpoint {path}: {reason}") from exc
+        raise UnreadableCheckpointError(f"cannot read checkpoint {path}: "
+                                   f"{_unreadable_reason(path, exc)}") from exc
     if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"{path} is not a spiced checkpoint of format {FORMAT_VERSION}")
+        raise UnreadableCheckpointError(f"{path} is not a spiced checkpoint of format "
+                                   f"{FORMAT_VERSION}")
     if kind is not None and payload["kind"] != kind:
         raise CheckpointError(f"{path} is a {payload['kind']!r} checkpoint, expected {kind!r}")
     _check_same(path, "observation layout", payload["obs_layout"], obs_layout)
@@ -115,6 +122,23 @@ def load_checkpoint(path: str | Path, *, kind: str | None = None,
                       spec=payload["spec"], obs_layout=payload["obs_layout"],
                       action_grid=payload["action_grid"], versions=payload["versions"],
                       extra=payload["extra"])
+
+
+ZIP_MAGIC = b"PK\x03\x04"  # torch.save writes a zip archive
+
+
+def _unreadable_reason(path: Path, exc: Exception) -> str:
+    """Why torch could not read a file, in words (torch's own advice to load with
+    `weights_only=False`, i.e. to run any pickle the file holds, is not passed on)."""
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if head != ZIP_MAGIC:
+        return "not a checkpoint (torch.save writes a zip archive; this file is not one)"
+    if "weights only" in str(exc).lower() or type(exc).__name__ == "UnpicklingError":
+        return "it holds objects other than tensors and plain values, which are not loaded"
+    text = " ".join(str(exc).split())
+    first = text.split(". ")[0] if text else type(exc).__name__
+    return f"the file is damaged (cut or corrupted: {first})"
 
 
 def _check_same(path: Path, what: str, stored: Mapping, expected: Mapping | None) -> None:

@@ -14,17 +14,24 @@ anchor (`resumed_spec` builds that spec from the stored one and the options a us
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from collections.abc import Callable
 from pathlib import Path
 
+from experiments.checkpoints import CheckpointError
 from experiments.envs import TrainingEnv
 from experiments.policy import ObsSlices
 from experiments.ppo import LATEST, train_ppo
 from experiments.specs import PPO_PRESETS, PPOSpec, SpecError, build_spec
 from experiments.tracking import Logger, NoOpLogger
 from sim.files import atomic_path
+
+
+class DamagedRunError(CheckpointError):
+    """A run's resumable state cannot be read: its checkpoint, spec.json or history."""
+
 
 MODE_OF_CO_PLAYERS = {"self-play": "self-play", "human-replay": "human-replay"}
 HISTORY = "history.jsonl"
@@ -103,18 +110,62 @@ def resumed_spec(run_dir, overrides: dict, preset: str | None = None,
 
 def _check_resume(run_dir: Path, spec: PPOSpec, store_path, anchor_path, obs_layout,
                   action_grid) -> int:
-    """All resume checks (see the module docstring); -> the checkpoint's update count."""
-    from experiments.checkpoints import CheckpointError
+    """All resume checks (see the module docstring); -> the checkpoint's update count.
+    Resumable state that cannot be read (checkpoint, spec.json, the history up to the
+    checkpoint) raises DamagedRunError."""
+    from experiments.checkpoints import CheckpointError, UnreadableCheckpointError
     from experiments.ppo_state import check_same_run, load_ppo_checkpoint
 
-    stored = stored_run(run_dir)
-    ckpt = load_ppo_checkpoint(run_dir / LATEST, obs_layout, action_grid)
+    try:
+        stored = stored_run(run_dir)
+        ckpt = load_ppo_checkpoint(run_dir / LATEST, obs_layout, action_grid)
+    except (SpecError, UnreadableCheckpointError) as exc:
+        raise DamagedRunError(str(exc)) from exc
     check_same_run(run_dir / LATEST, ckpt.spec, spec)
     for what, given in (("store", store_path), ("anchor", anchor_path)):
         if stored.get(what) is not None and stored[what] != _path_text(given):
             raise CheckpointError(f"cannot resume {run_dir}: it was trained with {what} "
                                   f"{stored[what]}, not {_path_text(given)}")
-    return int(ckpt.extra["update"])
+    update = int(ckpt.extra["update"])
+    missing = missing_history(run_dir / HISTORY, update)
+    if missing:
+        raise DamagedRunError(f"{run_dir / HISTORY} lacks {len(missing)} of the {update} updates "
+                         f"the checkpoint holds (first: update {missing[0]})")
+    return update
+
+
+def missing_history(path: Path, updates: int) -> list[int]:
+    """Updates 1..`updates` without a readable row in a history file (a line cut by a kill
+    after the checkpoint is not among them: those updates are trained again)."""
+    seen: set[int] = set()
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                seen.add(int(json.loads(line).get("update", 0)))
+            except (ValueError, TypeError, AttributeError):
+                continue
+    return [u for u in range(1, updates + 1) if u not in seen]
+
+
+def _last_history_row(path: Path) -> dict:
+    rows = []
+    if path.exists():
+        for line in path.read_text().splitlines():
+            with contextlib.suppress(ValueError):
+                rows.append(json.loads(line))
+    return rows[-1] if rows else {}
+
+
+def _kept_summary(run_dir: Path, global_step: int) -> dict | None:
+    """The summary a finished run already has, when it is readable and of this run's step."""
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if (isinstance(summary, dict) and summary.get("final")
+            and summary.get("global_step") == global_step):
+        return summary
+    return None
 
 
 class HistoryWriter:
@@ -154,7 +205,8 @@ RUN_FILES = (LATEST, "spec.json", HISTORY, "summary.json", TRACKING)
 def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = False,
            logger: Logger | None = None,
            on_update: Callable[[dict], None] | None = None, overwrite: bool = False,
-           on_phase: Callable[[str], None] | None = None) -> dict:
+           on_phase: Callable[[str], None] | None = None,
+           restart_if_damaged: bool = False) -> dict:
     """Train PPO (+ KL to the anchor when given) on a store's training split; return a summary.
 
     With `resume` and a checkpoint in `run_dir`, continue it (after the checks above); with
@@ -163,6 +215,11 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
     training after the update in progress with a checkpoint; the summary then has
     `interrupted` true. `on_phase(text)` names each start-up step (reading the store, building
     the environments, the first update, which compiles the simulator's kernels).
+
+    A resume whose state is damaged (see `_check_resume`) is refused, or with
+    `restart_if_damaged` started afresh, saying so through `on_phase` and in the summary
+    (`restarted_from_scratch`). A resume with nothing left to train keeps the run's
+    `summary.json` as it was.
     """
     from experiments.bc import grid_dict, load_anchor
     from sim.core.observe import LAYOUT
@@ -183,8 +240,16 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
     phase(f"building {spec.num_agents:,} agents' environments from {len(scenarios):,} scenarios")
     env = make_training_env(scenarios, spec)
     layout, grid = LAYOUT.describe(), grid_dict(env.env.grid)
-    resumed_at = (_check_resume(run_dir, spec, store_path, anchor_path, layout, grid)
-                  if has_checkpoint else None)
+    resumed_at, restarted = None, None
+    if has_checkpoint:
+        try:
+            resumed_at = _check_resume(run_dir, spec, store_path, anchor_path, layout, grid)
+        except DamagedRunError as exc:
+            if not restart_if_damaged:
+                raise DamagedRunError(f"cannot resume {run_dir}: {exc} (start afresh with "
+                                 f"--overwrite)") from exc
+            restarted, overwrite = str(exc), True
+            phase(f"restarting from scratch: the run's resumable state is damaged: {exc}")
     logger = logger or NoOpLogger()
     if resumed_at is None:
         logger.log_params(run_params(spec, store_path, anchor_path, run_dir))
@@ -212,11 +277,16 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
                        run_dir=run_dir, anchor=anchor, resume=resumed_at is not None,
                        logger=logger, on_update=each_update, obs_layout=layout,
                        action_grid=grid)
-    last = result.history[-1] if result.history else {}
+    kept = _kept_summary(run_dir, result.global_step) if not result.history else None
+    if kept is not None:  # resumed with nothing left to train: the run's summary stands
+        return kept
+    last = result.history[-1] if result.history else _last_history_row(run_dir / HISTORY)
     summary = {"run_dir": str(run_dir), "updates": result.updates,
                "global_step": result.global_step, "requested_steps": spec.total_steps,
                "resumed_from_update": resumed_at, "interrupted": result.interrupted,
                "final": last}
+    if restarted:
+        summary["restarted_from_scratch"] = restarted
     write_json(run_dir / "summary.json", summary)
     for name in (LATEST, "spec.json", "summary.json", HISTORY):
         if (run_dir / name).exists():

@@ -204,9 +204,18 @@ def _run_ppo(spec: PPOStage, ctx: StageContext) -> dict:
         ctx.progress({"done": int(row["global_step"]), "total": total, "unit": "steps",
                   "score": row.get("score_recent"), "steps_per_s": row.get("steps_per_s")})
 
+    # A stage resumes its own run; resumable state that cannot be read (a damaged checkpoint,
+    # a cut history) would fail every rerun, so the run starts afresh once, saying so here
+    # (the stage's log) and in its summary.
     summary = run_rl(ctx.store, run_dir, ppo, anchor_path=anchor,
-                     resume=(run_dir / LATEST).exists(), on_update=on_update)
+                     resume=(run_dir / LATEST).exists(), on_update=on_update,
+                     on_phase=_say_restart, restart_if_damaged=True)
     return _plain(summary)
+
+
+def _say_restart(phase: str) -> None:
+    if phase.startswith("restarting"):
+        print(phase, flush=True)
 
 
 def _run_eval(spec: EvalStage, ctx: StageContext) -> dict:
@@ -233,6 +242,12 @@ def _run_interactive(spec: InteractiveStage, ctx: StageContext) -> dict:
     rule = InteractionRule(window_s=spec.window_s, min_angle_deg=spec.min_angle_deg)
     summary = filter_interactive(ctx.store, ctx.out / "store", top=spec.top, rule=rule,
                                  overwrite=True)
+    from sim.data.store import ScenarioStore
+
+    if not ScenarioStore(ctx.out / "store").ids("test"):  # its evaluation would fail last
+        raise SpecError(f"the interactive subset ({summary['written']} of "
+                        f"{summary['with_interaction']} interacting scenes, top {spec.top}) "
+                        f"holds no test scene to evaluate on: raise interactive_top")
     return _plain({k: summary[k] for k in ("scanned", "with_interaction", "written")})
 
 

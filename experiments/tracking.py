@@ -278,6 +278,28 @@ class MLflowLogger(RunLogger):
 
 
 SWEEP_EXPERIMENT = "sweeps"
+SUPERSEDED = "spiced.superseded"  # "true" on a stage's child run of an earlier attempt
+ATTEMPT = "spiced.attempt"  # which attempt of its stage a child run logged
+
+
+def _attempt_text(attempt: tuple[str, float]) -> str:
+    return f"{attempt[0]} ({attempt[1]:g} s)"
+
+
+def _of_attempt(run, attempt: tuple[str, float]) -> bool:
+    """Whether a finished child run logged this attempt: by its tag, or for a child logged
+    before the tag existed, by having been created after the attempt finished."""
+    import calendar
+    import time
+
+    tagged = run.data.tags.get(ATTEMPT)
+    if tagged is not None:
+        return tagged == _attempt_text(attempt)
+    try:
+        finished_s = calendar.timegm(time.strptime(attempt[0], "%Y-%m-%dT%H:%M:%SZ"))
+    except ValueError:
+        return True
+    return run.info.start_time >= finished_s * 1000
 
 
 class SweepTracker:
@@ -285,8 +307,9 @@ class SweepTracker:
     resumes (never a second one), and one child run per finished stage, logged at most once.
 
     Only the sweep's driver process uses it (SQLite does not take many writers). A child run
-    left unfinished by a killed driver is deleted and logged again, so every stage ends with
-    exactly one finished child run.
+    left unfinished by a killed driver is deleted and logged again, and a stage that ran
+    again gets a new child (the earlier one tagged `spiced.superseded=true`), so every stage
+    ends with exactly one finished child run that is not superseded: its latest attempt's.
     """
 
     def __init__(self, tracking_uri: str | None, sweep_dir: Path, tags: Mapping[str, str]):
@@ -334,17 +357,26 @@ class SweepTracker:
 
     def log_stage(self, key: str, params: Mapping[str, Any], tags: Mapping[str, str],
                   curve: list[tuple[int, Mapping[str, float]]], final: Mapping[str, float],
-                  artifacts: list[Path], existing: list | None = None) -> bool:
-        """One finished child run for a stage unless it has one; -> whether it logged."""
+                  artifacts: list[Path], existing: list | None = None,
+                  attempt: tuple[str, float] = ("", 0.0)) -> bool:
+        """One finished child run for a stage's attempt (`attempt`: its done record's
+        finished_at and duration_s) unless it has one; -> whether it logged. Finished children
+        of earlier attempts are tagged `spiced.superseded=true`."""
         existing = existing if existing is not None else self.stage_runs().get(key, [])
-        if any(run.info.status == "FINISHED" for run in existing):
+        live = [run for run in existing if run.data.tags.get(SUPERSEDED) != "true"]
+        finished = [run for run in live if run.info.status == "FINISHED"]
+        if any(_of_attempt(run, attempt) for run in finished):
             return False
-        for run in existing:  # half-logged by a driver that was killed
-            self._client.delete_run(run.info.run_id)
+        for run in finished:
+            self._client.set_tag(run.info.run_id, SUPERSEDED, "true")
+        for run in live:  # half-logged by a driver that was killed
+            if run.info.status != "FINISHED":
+                self._client.delete_run(run.info.run_id)
         run = self._client.create_run(self._experiment, run_name=tags.get("spiced.stage", key),
                                       tags={**{k: str(v) for k, v in tags.items()},
                                             "mlflow.parentRunId": self.parent_id,
-                                            "spiced.stage_key": key})
+                                            "spiced.stage_key": key,
+                                            ATTEMPT: _attempt_text(attempt)})
         child = RunLogger(self._client, run.info.run_id, self.uri)
         child.log_params(params)
         for step, row in curve:

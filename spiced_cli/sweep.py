@@ -47,6 +47,10 @@ def sweep_run(
     tracking_uri: Annotated[str | None, typer.Option(
         "--tracking-uri", help="MLflow tracking URI or SQLite file; default: no tracking.")]
     = None,
+    max_retries: Annotated[int, typer.Option(
+        "--max-retries", min=0,
+        help="Retries of a stage whose worker died for a system reason (killed, out of "
+             "memory, node lost); a stage that raised is not retried.")] = 1,
     json_output: JsonFlag = False,
 ) -> None:
     """Run a grid's missing stages (skipping finished ones) and track them in MLflow."""
@@ -61,9 +65,19 @@ def sweep_run(
     check_output_dir(request.root if out is None else out, "--out")
     live = None if json_output or not sys.stderr.isatty() else _LiveStages()
     callbacks = SweepCallbacks(on_poll=live.update if live else None,
-                               on_line=None if json_output else _print_line)
+                               on_line=None if json_output else _print_line,
+                               on_note=_print_line)
+    command = _command_line()
     try:
-        summary = run_sweep(request, address, num_cpus, tracking_uri, callbacks)
+        summary = run_sweep(request, address, num_cpus, tracking_uri, callbacks, max_retries,
+                            command)
+    except KeyboardInterrupt:
+        if live:
+            live.stop()
+            live = None
+        print(f"interrupted: no stage of the attempt was marked done; resume with: {command}",
+              file=sys.stderr, flush=True)
+        raise typer.Exit(130) from None
     finally:
         if live:
             live.stop()
@@ -167,6 +181,13 @@ def _print_stage_table(plan, ledger, statuses, title: str) -> None:
         table.add_row(key, node.kind, spec_summary(node.spec), str(len(plan.cells_of(key))),
                       status)
     Console().print(table)
+
+
+def _command_line() -> str:
+    """This command as a user would type it again (`spiced sweep ...`)."""
+    import shlex
+
+    return shlex.join(["spiced", *sys.argv[1:]])
 
 
 def _print_line(line: str) -> None:

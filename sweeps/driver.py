@@ -17,7 +17,7 @@ from experiments.specs import FrozenSpec, SpecError
 from experiments.stages import JsonLines
 from sweeps.grids import Plan, StageNode
 from sweeps.ledger import Ledger
-from sweeps.paper import build_plan, resolve_scale
+from sweeps.paper import SCALES, ScaleSpec, build_plan, resolve_scale
 
 DEFAULT_ROOT = Path("runs") / "sweeps"
 SECONDS_PER_SCENARIO = 9.0
@@ -71,6 +71,7 @@ class StoreFacts:
     train_with_sdc: int
     test: int
     agents_per_scenario: float
+    test_fraction: float = 1.0
 
 
 def store_facts(path: Path) -> StoreFacts:
@@ -83,7 +84,8 @@ def store_facts(path: Path) -> StoreFacts:
     counts = store.counts
     return StoreFacts(Path(path).resolve(), store.content_digest(), len(store.ids("train")),
                       int((sdc >= 0).sum()), len(store.ids("test")),
-                      counts.get("agents", 0) / max(1, counts.get("scenarios", 1)))
+                      counts.get("agents", 0) / max(1, counts.get("scenarios", 1)),
+                      float(store.manifest.get("split_fractions", {}).get("test", 1.0)))
 
 
 def plan_sweep(request: SweepRequest) -> tuple[Plan, Ledger, list[str]]:
@@ -104,7 +106,37 @@ def plan_sweep(request: SweepRequest) -> tuple[Plan, Ledger, list[str]]:
     if request.grid not in stored.grids and not request.add:
         raise SpecError(f"{ledger.root} holds a sweep of {', '.join(stored.grids)}; pass --add "
                         f"to add {request.grid} to it, or choose another --out")
+    if request.scale not in SCALES:  # a scale file must be the one the directory was planned at
+        changed = scale_differences(stored.scale_spec, scale)
+        if changed:
+            raise SpecError(f"{ledger.root} was planned at scale {stored.scale!r} with other "
+                            f"values than {request.scale}: {', '.join(changed[:6])}"
+                            f"{' ...' if len(changed) > 6 else ''} (use that scale file, or "
+                            f"choose another --out)")
     return stored.merged(plan), ledger, notes
+
+
+def scale_differences(stored: Mapping, scale: ScaleSpec) -> list[str]:
+    """Fields (dotted, e.g. `ppo.kl_coef`) in which a scale differs from a sweep directory's
+    recorded one, its name aside; the recorded one is read with today's defaults first."""
+    try:
+        recorded = ScaleSpec.model_validate(dict(stored)).model_dump(mode="json")
+    except ValueError:
+        recorded = dict(stored)
+    old, new = _flat(recorded), _flat(scale.model_dump(mode="json"))
+    return [f"{name} ({old.get(name)!r} -> {new.get(name)!r})"
+            for name in sorted(set(old) | set(new))
+            if name != "name" and old.get(name) != new.get(name)]
+
+
+def _flat(values: Mapping, prefix: str = "") -> dict:
+    flat: dict = {}
+    for key, value in values.items():
+        if isinstance(value, Mapping):
+            flat.update(_flat(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
 
 
 def check_budgets(plan: Plan, facts: StoreFacts, allow_short: bool) -> list[str]:
@@ -131,6 +163,12 @@ def check_budgets(plan: Plan, facts: StoreFacts, allow_short: bool) -> list[str]
                          f"training split holds {facts.train}")
         if node.kind == "eval" and facts.test == 0:
             raise SpecError(f"the test split of {facts.path} is empty: nothing to evaluate on")
+        if node.kind == "interactive" and spec.top * facts.test_fraction < 1:
+            raise SpecError(f"interactive_top {spec.top} keeps about "
+                            f"{spec.top * facts.test_fraction:.1f} test scenes of the "
+                            f"interactive subset (the store's test fraction is "
+                            f"{facts.test_fraction:g}); its evaluation needs one at least: "
+                            f"raise interactive_top")
     if notes and not allow_short:
         raise SpecError(f"{notes[0]} (--allow-short takes what there is)")
     return [f"short: {n}" for n in notes]
@@ -227,9 +265,20 @@ def _steps_this_attempt(summary: Mapping) -> float:
 # ---------------------------------------------------------------------------- tracking
 
 
+def stage_name(plan: Plan, key: str) -> str:
+    """A stage's name, unique within the plan: its role in the first cell that uses it and
+    that cell (`eval/human-replay:human-data/anchor=8m/kl=0.075/seed=0`); a cell holds one
+    stage per role."""
+    for cell in plan.cells:
+        for role, stage in cell.stages.items():
+            if stage == key:
+                return f"{role}:{cell.name}"
+    return f"{plan.stages[key].kind}:{key}"
+
+
 def stage_tags(plan: Plan, node: StageNode, record: Mapping) -> dict[str, str]:
     cells = plan.cells_of(node.key)
-    return {"spiced.stage": f"{node.kind}:{cells[0] if cells else node.key}",
+    return {"spiced.stage": stage_name(plan, node.key),
             "spiced.kind": node.kind, "spiced.cells": ", ".join(cells)[:4000],
             "spiced.grids": ", ".join(plan.grids), "spiced.scale": plan.scale,
             "spiced.git_revision": str(record.get("git_revision", "unknown"))}
@@ -269,7 +318,8 @@ def numeric(row: Mapping, prefix: str = "") -> dict[str, float]:
 
 
 class SweepTracking:
-    """Logs each done stage of a plan as one child run of the sweep's parent run."""
+    """Logs each done stage of a plan as one child run of the sweep's parent run; a stage that
+    ran again gets a new child for its new attempt (the old one is tagged superseded)."""
 
     def __init__(self, tracking_uri: str | None, plan: Plan, ledger: Ledger):
         from experiments.checkpoints import git_revision
@@ -294,9 +344,11 @@ class SweepTracking:
         params = {"kind": node.kind, "spec": node.spec.model_dump(mode="json"),
                   "inputs": dict(node.inputs), "key": key}
         artifacts = [out / rel for rel in STAGE_ARTIFACTS[node.kind]]
+        attempt = (str(record.get("finished_at", "")), float(record.get("duration_s", 0.0)))
         if self.tracker.log_stage(key, params, stage_tags(self.plan, node, record),
                                   stage_curve(node, out), numeric(record.get("metrics", {})),
-                                  artifacts, existing=self.runs.get(key, [])):
+                                  artifacts, existing=self.runs.get(key, []),
+                                  attempt=attempt):
             self.logged_now.add(key)
 
     def close(self, status: str) -> None:
@@ -312,13 +364,16 @@ class SweepCallbacks:
 
     on_poll: Callable[[Mapping[str, str], Mapping[str, dict]], None] | None = None
     on_line: Callable[[str], None] | None = None
+    on_note: Callable[[str], None] | None = None  # what the driver says once (a lock taken over)
 
 
 @contextlib.contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
-    """Within: SIGTERM (`kill`, a cluster's preemption) stops the driver as Ctrl-C does: the
-    running stages are cancelled, none is marked done, the parent MLflow run is closed KILLED,
-    and a later run of the same command resumes. No-op outside the main thread."""
+    """Within: SIGTERM (`kill`, a cluster's preemption) and SIGINT stop the driver as Ctrl-C
+    does: the running stages are cancelled, none is marked done, the parent MLflow run is
+    closed KILLED, and a later run of the same command resumes. SIGINT is caught even when
+    the process started with it ignored (a background job of a script). No-op outside the
+    main thread."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -326,32 +381,57 @@ def sigterm_as_interrupt() -> Iterator[None]:
     def interrupt(signum, frame) -> None:
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, interrupt)
+    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def check_reachable_early(address: str | None, tracking_uri: str | None) -> None:
+    """The cluster address and the tracking URI, checked before anything is written."""
+    if address:
+        from sweeps.scheduler import check_reachable
+
+        check_reachable(address)
+    if tracking_uri:
+        from experiments.tracking import check_reachable as check_tracking
+        from experiments.tracking import resolve_tracking_uri
+
+        check_tracking(resolve_tracking_uri(tracking_uri))
 
 
 def run_sweep(request: SweepRequest, address: str | None = None, num_cpus: int | None = None,
               tracking_uri: str | None = None,
-              callbacks: SweepCallbacks | None = None) -> dict:
-    """Plan, then run what is missing; -> the summary (stage counts, failures with logs)."""
-    from sweeps.scheduler import RayRunner, run_plan
+              callbacks: SweepCallbacks | None = None, max_retries: int = 1,
+              command: str = "spiced sweep") -> dict:
+    """Plan, then run what is missing; -> the summary (stage counts, failures with logs).
+
+    Nothing is written before the plan, the address and the tracking URI are checked and the
+    directory's lock is held; `sweep.json` is written once Ray and MLflow are open."""
+    from sweeps.scheduler import RayRunner
 
     callbacks = callbacks or SweepCallbacks()
     plan, ledger, notes = plan_sweep(request)
-    ledger.save_plan(plan)
-    for key in plan.order():  # progress of an attempt killed earlier is not "running" now
-        if ledger.status(key) != "done":
-            (ledger.stage_dir(key) / "progress.json").unlink(missing_ok=True)
-    statuses = {key: ledger.status(key) for key in plan.order()}
-    tracking = SweepTracking(tracking_uri, plan, ledger) if tracking_uri else None
-    for key, state in statuses.items():
-        if tracking and state == "done":
-            tracking.log(key)  # finished while an earlier driver was being killed
-    # Nothing to run: no Ray to start (a finished sweep reruns in seconds).
-    runner = RayRunner(address, num_cpus) if set(statuses.values()) != {"done"} else None
+    check_reachable_early(address, tracking_uri)
+    with ledger.driver_lock(command, callbacks.on_note or (lambda line: None)):
+        statuses = {key: ledger.status(key) for key in plan.order()}
+        # Nothing to run: no Ray to start (a finished sweep reruns in seconds).
+        runner = (RayRunner(address, num_cpus, max_retries)
+                  if set(statuses.values()) != {"done"} else None)
+        try:
+            tracking = SweepTracking(tracking_uri, plan, ledger) if tracking_uri else None
+        except BaseException:
+            if runner:
+                runner.shutdown()
+            raise
+        return _run_planned(plan, ledger, notes, runner, tracking, callbacks)
+
+
+def _run_planned(plan: Plan, ledger: Ledger, notes: list[str], runner, tracking,
+                 callbacks: SweepCallbacks) -> dict:
+    from sweeps.scheduler import run_plan
 
     def on_result(result) -> None:
         if tracking and result.status == "done":
@@ -362,6 +442,12 @@ def run_sweep(request: SweepRequest, address: str | None = None, num_cpus: int |
     status = "FAILED"
     try:
         with sigterm_as_interrupt():
+            ledger.save_plan(plan)
+            for key in plan.order():  # progress of an attempt killed earlier is not "running"
+                if ledger.status(key) != "done":
+                    (ledger.stage_dir(key) / "progress.json").unlink(missing_ok=True)
+                elif tracking:
+                    tracking.log(key)  # finished while an earlier driver was being killed
             outcome = run_plan(plan, ledger, runner,
                                ppo_cpus=plan.scale_spec.get("num_cpus_per_ppo", 1),
                                on_poll=callbacks.on_poll, on_result=on_result)

@@ -1,6 +1,7 @@
 """The sweep directory: the plan and one folder per stage key, and what counts as done.
 
     SWEEP_DIR/sweep.json          the plan (sweeps.grids.Plan), rewritten atomically when extended
+    SWEEP_DIR/driver.lock         the running driver (pid, host, command); one driver at a time
     SWEEP_DIR/tracking.json       the MLflow parent run of the sweep (reopened on resume)
     SWEEP_DIR/stages/KEY/
         stage.json                kind, spec, input keys (what the folder is for)
@@ -18,10 +19,15 @@ it runs again. Nothing is marked done before its outputs are complete.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import os
 import shutil
+import socket
 import time
+import uuid
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Literal
 
@@ -31,6 +37,7 @@ from sweeps.grids import Plan, StageNode
 
 Status = Literal["done", "missing", "stale", "failed", "partial"]
 PLAN_FILE = "sweep.json"
+LOCK_FILE = "driver.lock"
 KEEP_ON_RETRY = {"ppo": ("run",)}  # a PPO stage resumes from its own checkpoint
 
 
@@ -71,9 +78,62 @@ class Ledger:
             raise SpecError(f"{self.plan_path} is not a readable sweep plan: {exc}") from exc
 
     def save_plan(self, plan: Plan) -> None:
+        """Write the plan atomically, only once it reads back (every stage spec valid)."""
+        payload = plan.to_json()
+        Plan.from_json(json.loads(json.dumps(payload)))
         self.root.mkdir(parents=True, exist_ok=True)
         (self.root / "stages").mkdir(exist_ok=True)
-        write_json_atomic(self.plan_path, plan.to_json())
+        write_json_atomic(self.plan_path, payload)
+
+    # ------------------------------------------------------------------ the driver's lock
+
+    @contextlib.contextmanager
+    def driver_lock(self, command: str,
+                    on_note: Callable[[str], None] = lambda line: None) -> Iterator[None]:
+        """Hold `driver.lock` within: a second driver is refused in one line naming the holder;
+        a lock whose pid is dead on this host is taken over (`on_note` says so). A directory
+        the lock had to make is removed again when it is still empty at the end."""
+        made = not self.root.exists()
+        self.root.mkdir(parents=True, exist_ok=True)
+        mine = {"pid": os.getpid(), "host": socket.gethostname(), "command": command,
+                "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "token": uuid.uuid4().hex}
+        self._take_lock(mine, on_note)
+        try:
+            yield
+        finally:
+            if _read_lock(self.root / LOCK_FILE).get("token") == mine["token"]:
+                (self.root / LOCK_FILE).unlink(missing_ok=True)
+            if made:
+                with contextlib.suppress(OSError):
+                    self.root.rmdir()  # only when empty: nothing but the lock was written
+
+    def _take_lock(self, mine: dict, on_note: Callable[[str], None]) -> None:
+        path = self.root / LOCK_FILE
+        for _ in range(3):
+            tmp = path.with_name(f".{LOCK_FILE}.{mine['token']}")
+            tmp.write_text(json.dumps(mine))
+            try:
+                os.link(tmp, path)  # creates the lock with its content, or fails: atomic
+                return
+            except FileExistsError:
+                holder = _read_lock(path)
+            finally:
+                tmp.unlink(missing_ok=True)
+            if not _lock_is_stale(holder):
+                raise SpecError(f"{self.root} is being run by another driver: "
+                                f"{_holder_text(holder, path)}; wait for it to end or stop "
+                                f"it (only one driver may run a sweep directory)")
+            stale = path.with_name(f".{LOCK_FILE}.stale-{mine['token']}")
+            with contextlib.suppress(FileNotFoundError):
+                os.rename(path, stale)
+                if _read_lock(stale).get("token") != holder.get("token"):
+                    os.rename(stale, path)  # another driver took it over first
+                    continue
+                stale.unlink()
+                on_note(f"taking over the lock of {_holder_text(holder, path)}: that process "
+                        f"is no longer running")
+        raise SpecError(f"cannot take {path}: other drivers keep taking it")
 
     # ------------------------------------------------------------------ stage folders
 
@@ -158,3 +218,32 @@ class Ledger:
 
     def report_progress(self, key: str, row: dict) -> None:
         write_json_atomic(self.stage_dir(key) / "progress.json", {**row, "at": time.time()})
+
+
+def _read_lock(path: Path) -> dict:
+    try:
+        holder = json.loads(path.read_text())
+        return holder if isinstance(holder, dict) else {}
+    except (OSError, ValueError):
+        return {}
+
+
+def _lock_is_stale(holder: dict) -> bool:
+    """A lock of a process of this host that no longer runs (another host's cannot be told)."""
+    pid = holder.get("pid")
+    if holder.get("host") != socket.gethostname() or not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:  # alive, another user's
+        return False
+    return False
+
+
+def _holder_text(holder: dict, path: Path) -> str:
+    if not holder:
+        return f"an unreadable {path} (delete it if no driver runs)"
+    return (f"pid {holder.get('pid')} on {holder.get('host')} since {holder.get('since')} "
+            f"({holder.get('command', '?')})")

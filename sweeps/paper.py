@@ -25,11 +25,19 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import Field
+from pydantic import Field, ValidationError
 
-from experiments.specs import BCSpec, FrozenSpec, PPOSpec, SpecError, load_spec, ppo_preset
+from experiments.specs import (
+    BCSpec,
+    FrozenSpec,
+    PPOSpec,
+    SpecError,
+    build_spec,
+    load_spec,
+    ppo_preset,
+)
 from experiments.stages import (
     BCStage,
     DemosStage,
@@ -42,6 +50,9 @@ from sweeps.grids import Plan, PlanBuilder, format_number
 
 GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef"]
 EVAL_MODES = ("self-play", "human-replay", "idm")
+PositiveMinutes = Annotated[float, Field(gt=0)]
+ScenarioCount = Annotated[int, Field(ge=1)]
+KlCoef = Annotated[float, Field(ge=0)]
 
 
 class ScaleSpec(FrozenSpec):
@@ -49,20 +60,20 @@ class ScaleSpec(FrozenSpec):
 
     name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$",
                       description="Scale name (smoke, small, paper, or a custom scale's).")
-    anchor_minutes: tuple[float, ...] = Field(
-        description="Human-data budgets of the anchors (minutes of SDC driving).")
+    anchor_minutes: tuple[PositiveMinutes, ...] = Field(
+        min_length=1, description="Human-data budgets of the anchors (minutes of SDC driving).")
     reference_minutes: float = Field(
-        description="The anchor budget of the grids that fix one (the paper's 30 minutes).")
-    map_train_scenarios: tuple[int, ...] = Field(
-        description="Training-scenario counts of the map-scaling grid.")
-    kl_coef: float = Field(0.075, description="lambda of the regularised cells.")
-    kl_coefs: tuple[float, ...] = Field((0.0, 0.01, 0.025, 0.075, 0.2),
-                                        description="lambda values of the kl-coef grid.")
+        gt=0, description="The anchor budget of the grids that fix one (the paper's 30 minutes).")
+    map_train_scenarios: tuple[ScenarioCount, ...] = Field(
+        min_length=1, description="Training-scenario counts of the map-scaling grid.")
+    kl_coef: float = Field(0.075, gt=0, description="lambda of the regularised cells.")
+    kl_coefs: tuple[KlCoef, ...] = Field((0.0, 0.01, 0.025, 0.075, 0.2), min_length=1,
+                                         description="lambda values of the kl-coef grid.")
     demo_agents: Literal["sdc", "vehicles"] = Field(
         "sdc", description="Who gives demonstrations (vehicles where SDC logs are too few).")
     bc: BCSpec = Field(description="BC trainer spec of every anchor.")
     ppo: PPOSpec = Field(description="PPO spec of every cell before the grid's own changes.")
-    eval_limit: int | None = Field(description="Test scenarios per evaluation (None: all).")
+    eval_limit: int | None = Field(ge=1, description="Test scenarios per evaluation (None: all).")
     eval_rollouts: int = Field(ge=1, description="Rollouts per test scenario.")
     interactive_top: int = Field(
         ge=1, description="Scenes of the interactive subset (the most interactive of the whole "
@@ -131,7 +142,9 @@ class _Cells:
                          rollouts=self.scale.eval_rollouts, episode_steps=episode_steps)
 
     def add(self, name: str, params: dict, ppo_changes: dict, minutes: float | None) -> None:
-        ppo = self.scale.ppo.model_copy(update=ppo_changes)
+        # Validated (model_copy(update=...) would not be): a grid value out of range is a
+        # SpecError naming it, before any stage of the plan exists.
+        ppo = build_spec(PPOSpec, {**self.scale.ppo.model_dump(), **ppo_changes})
         anchor = self.anchor(minutes) if minutes is not None else None
         full = {"anchor_minutes": minutes, "kl_coef": ppo.kl_coef, "seed": ppo.seed,
                 "train_scenarios": ppo.train_scenarios, "co_players": ppo.co_players, **params}
@@ -200,7 +213,11 @@ def resolve_scale(value: str) -> ScaleSpec:
     if value in SCALES:
         return SCALES[value]
     if Path(value).suffix in (".toml", ".yaml", ".yml", ".json"):
-        return load_spec(value, ScaleSpec)
+        try:
+            return load_spec(value, ScaleSpec)
+        except SpecError as exc:
+            text = str(exc)
+            raise SpecError(text if value in text else f"--scale {value}: {text}") from exc
     raise SpecError(f"unknown scale {value!r}; choose one of {', '.join(SCALES)} or give a "
                     f"scale file (.toml, .yaml, .json)")
 
@@ -214,5 +231,11 @@ def build_plan(grid: str, scale: ScaleSpec, seeds: Sequence[int], store: str,
         raise SpecError("a sweep needs at least one seed")
     builder = PlanBuilder(grid, scale.name, store, store_digest,
                           scale.model_dump(mode="json"))
-    GRIDS[grid](_Cells(builder, scale), list(seeds))
+    try:
+        GRIDS[grid](_Cells(builder, scale), list(seeds))
+    except ValidationError as exc:  # a stage spec the scale's values make invalid
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        raise SpecError(f"scale {scale.name!r} gives grid {grid} an invalid "
+                        f"{exc.title} ({where}: {first['msg']})") from exc
     return builder.plan

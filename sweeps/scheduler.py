@@ -1,9 +1,10 @@
 """Runs a plan's missing stages as Ray tasks, locally or on a cluster (the only user of ray).
 
 Each stage is one Ray task with declared resources (CPUs; GPUs when the cluster has them), its
-inputs' tasks passed as object refs so Ray orders them, and `max_retries` for system failures (a
-worker or node that dies). The task does the stage's work in the worker and writes the ledger
-itself (outputs, then `done.json`), so the sweep directory must be on storage every node sees.
+inputs' tasks passed as object refs so Ray orders them, and `max_retries` (`--max-retries`,
+default 1) for system failures (a worker or node that dies, a worker killed for memory). The
+task does the stage's work in the worker and writes the ledger itself (outputs, then
+`done.json`), so the sweep directory must be on storage every node sees.
 Application errors are not retried: the task writes `failed.json` and returns, its dependents
 return "skipped" without running, and the rest of the grid goes on.
 
@@ -64,11 +65,12 @@ def stage_resources(node: StageNode, ppo_cpus: int, cluster_cpus: float,
 
 
 def execute_stage(root: str, node_json: dict, key: str, num_cpus: int, device: str,
-                  *upstream: StageResult) -> StageResult:
+                  *upstream: StageResult, driver_revision: str = "unknown") -> StageResult:
     """The body of a stage's Ray task: run it into the ledger, never raise for the stage's own
     errors (they become `failed.json`). Each task runs in a fresh worker process
     (`max_calls=1`), so the code it imports is the checkout's at its start, and that is the
-    revision recorded beside its outputs."""
+    revision recorded beside its outputs; a worker whose revision is not the driver's refuses
+    the stage (a retry after a checkout changed would run new code on old arguments)."""
     import ray
 
     from experiments.stages import StageContext, parse_stage, run_stage, set_thread_counts
@@ -79,11 +81,19 @@ def execute_stage(root: str, node_json: dict, key: str, num_cpus: int, device: s
         return StageResult(key, "skipped", f"input stage {blocked[0].key} {blocked[0].status}")
     ledger = Ledger(root)
     node = StageNode(key, parse_stage(node_json["spec"]), dict(node_json["inputs"]))
+    recorded = provenance()
+    if "unknown" not in (driver_revision, recorded["git_revision"]) \
+            and driver_revision != recorded["git_revision"]:
+        message = (f"RevisionMismatch: the worker's checkout is at {recorded['git_revision']}, "
+                   f"the driver's at {driver_revision}: rerun the sweep once every node has "
+                   f"the driver's checkout")
+        ledger.mark_failed(node, message)
+        return StageResult(key, "failed", message)
     out = ledger.prepare(node)
     ledger.report_progress(key, {"phase": "starting"})
     inputs = {role: ledger.out_dir(k) for role, k in node.inputs.items()}
     plan = ledger.load_plan()
-    started, recorded = time.time(), provenance()
+    started = time.time()
     set_thread_counts(num_cpus)
     log_path = ledger.stage_dir(key) / "log.txt"
     with open(log_path, "a") as log, contextlib.redirect_stdout(log), \
@@ -140,10 +150,14 @@ def check_reachable(address: str, timeout_s: float = 3.0) -> None:
 class RayRunner:
     """Starts (or joins) Ray and submits stages; `shutdown` on exit."""
 
-    def __init__(self, address: str | None, num_cpus: int | None):
+    def __init__(self, address: str | None, num_cpus: int | None, max_retries: int = 1):
         import ray
 
+        from experiments.checkpoints import git_revision
+
         self.ray = ray
+        self.max_retries = max_retries
+        self.revision = git_revision()
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         kwargs = {"include_dashboard": False, "log_to_driver": False,
                   "configure_logging": True, "logging_level": "ERROR"}
@@ -167,9 +181,12 @@ class RayRunner:
     def submit(self, root: str, node: StageNode, resources: tuple[int, float], upstream: list):
         cpus, gpus = resources
         device = "cuda" if gpus > 0 else "cpu"
-        task = self._remote.options(num_cpus=cpus, num_gpus=gpus, max_retries=2,
+        # max_retries counts system failures only (a worker killed, out of memory, a node
+        # lost); a stage that raised wrote failed.json and returned, so it is not retried.
+        task = self._remote.options(num_cpus=cpus, num_gpus=gpus, max_retries=self.max_retries,
                                     retry_exceptions=False, name=f"stage-{node.kind}-{node.key}")
-        return task.remote(root, node.to_json(), node.key, cpus, device, *upstream)
+        return task.remote(root, node.to_json(), node.key, cpus, device, *upstream,
+                           driver_revision=self.revision)
 
     def wait(self, refs: list, timeout_s: float) -> list:
         ready, _ = self.ray.wait(refs, num_returns=len(refs), timeout=timeout_s,

@@ -118,6 +118,27 @@ def sweep_status(
     print(", ".join(f"{n} {state}" for state, n in sorted(counts.items())))
 
 
+@sweep_app.command("gc")
+def sweep_gc(
+    sweep_dir: Annotated[Path, typer.Argument(help="A sweep directory.")],
+    dry_run: Annotated[bool, typer.Option(
+        "--dry-run", metavar="", help="List what would go; remove nothing.")] = False,
+    json_output: JsonFlag = False,
+) -> None:
+    """Remove the stage folders no plan in the directory refers to; say how much it frees."""
+    from sweeps.driver import collect_garbage
+
+    result = collect_garbage(sweep_dir, dry_run, _command_line(), _print_line)
+    if json_output:
+        print_json(result)
+        return
+    verb = "would free" if dry_run else "freed"
+    print(f"{sweep_dir}: {len(result['stages'])} stage folder(s) no plan refers to, {verb} "
+          f"{result['bytes'] / 1e6:.1f} MB; {result['kept']} planned stage(s) kept")
+    for key in result["stages"]:
+        print(f"  {'would remove' if dry_run else 'removed'} stages/{key}")
+
+
 def _cell_states(plan, statuses) -> dict[str, str]:
     out = {}
     for cell in plan.cells:

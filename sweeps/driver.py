@@ -463,6 +463,32 @@ def _run_planned(plan: Plan, ledger: Ledger, notes: list[str], runner, tracking,
     return sweep_summary(plan, ledger, outcome, notes, tracking.logged if tracking else 0)
 
 
+def collect_garbage(sweep_dir: Path, dry_run: bool = False, command: str = "spiced sweep gc",
+                    on_note: Callable[[str], None] | None = None) -> dict:
+    """Remove (or with `dry_run` only list) the stage folders the directory's plan does not
+    refer to (left by cells that changed), holding the directory's lock; -> what and how much."""
+    import shutil
+
+    ledger = Ledger(sweep_dir)
+    plan = ledger.load_plan()
+    if plan is None:
+        raise SpecError(f"{sweep_dir} is not a sweep directory (no sweep.json)")
+    with ledger.driver_lock(command, on_note or (lambda line: None)):
+        stages = ledger.root / "stages"
+        unused = sorted(p for p in stages.iterdir() if p.is_dir() and p.name not in plan.stages) \
+            if stages.is_dir() else []
+        sizes = {p.name: _tree_bytes(p) for p in unused}
+        if not dry_run:
+            for folder in unused:
+                shutil.rmtree(folder)
+    return {"sweep_dir": str(ledger.root), "dry_run": dry_run, "stages": sorted(sizes),
+            "bytes": sum(sizes.values()), "kept": len(plan.stages)}
+
+
+def _tree_bytes(folder: Path) -> int:
+    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+
+
 def _result_line(plan: Plan, ledger: Ledger, result) -> str:
     node = plan.stages[result.key]
     cells = plan.cells_of(result.key)

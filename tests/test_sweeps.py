@@ -404,3 +404,211 @@ def test_cost_estimate_counts_bc_and_realism_stages_not_yet_done():
     assert cost["bc_hours"] == round(255 / 3600, 3)
     assert cost["realism_hours"] == round(20 / 3600, 3)
     assert cost["hours_serial"] == round(275 / 3600, 3)
+
+
+# ----------------------------------------------------------- issue 27: faults of the ledger
+
+
+def _copy_sweep(source: Path, dest: Path) -> Path:
+    import shutil
+
+    shutil.copytree(source, dest)
+    return dest
+
+
+def test_plan_changes_are_validated_and_scale_values_have_ranges(tmp_path):
+    """Grid changes go through validation (model_copy(update=...) skipped it) and every
+    ScaleSpec field that counts or weighs something has a range."""
+    from sweeps.paper import ScaleSpec, resolve_scale
+
+    bad = SCALES["smoke"].model_construct(**{**dict(SCALES["smoke"]), "kl_coef": -0.5})
+    with pytest.raises(SpecError, match="kl_coef"):
+        build_plan("human-data-scaling", bad, [0], "/data/store", "digest-0")
+    base = SCALES["smoke"].model_dump(mode="json")
+    for field, value in (("anchor_minutes", [-1.0]), ("reference_minutes", 0),
+                         ("kl_coefs", [0.0, -0.5]), ("map_train_scenarios", [0]),
+                         ("anchor_minutes", []), ("eval_limit", 0)):
+        path = tmp_path / f"{field}.json"
+        path.write_text(json.dumps({**base, field: value}))
+        with pytest.raises(SpecError, match=f"{path}.*{field}|{field}.*{path}"):
+            resolve_scale(str(path))
+    assert ScaleSpec.model_validate(base) == SCALES["smoke"]
+
+
+def test_an_interactive_subset_without_test_scenes_is_refused_at_planning():
+    from sweeps.driver import StoreFacts, check_budgets
+
+    plan = _plan("human-data-scaling", seeds=1)  # interactive_top 40
+    facts = StoreFacts(Path("/s"), "d", train=500, train_with_sdc=500, test=50,
+                       agents_per_scenario=5.0, test_fraction=0.02)
+    with pytest.raises(SpecError, match="interactive_top 40 keeps about 0.8 test scenes"):
+        check_budgets(plan, facts, allow_short=False)
+    check_budgets(plan, StoreFacts(**{**vars(facts), "test_fraction": 0.1}), False)
+
+
+def test_a_bad_scale_file_leaves_the_sweep_directory_as_it_was(finished_sweep, sweep_inputs,
+                                                              tmp_path):
+    """Fault 1's repro: a negative kl_coefs value in a copy of the directory's own scale."""
+    store, _ = sweep_inputs
+    sweep = _copy_sweep(finished_sweep[0], tmp_path / "x-sweep")
+    before = tree_digest(sweep)
+    recorded = json.loads((sweep / "sweep.json").read_text())["scale_spec"]
+    neg = tmp_path / "neg.json"
+    neg.write_text(json.dumps({**recorded, "kl_coefs": [0.0, -0.5]}))
+    assert_clean_error(spiced("sweep", "kl-coef", store, "--scale", neg, "--out", sweep,
+                              "--add"), "kl_coefs", str(neg))
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({**recorded, "name": "renamed", "kl_coefs": [0.0, 0.5],
+                                 "eval_rollouts": 3}))
+    assert_clean_error(spiced("sweep", "kl-coef", store, "--scale", other, "--out", sweep,
+                              "--add", "--plan"), "kl_coefs", "eval_rollouts", "other values")
+    assert tree_digest(sweep) == before
+    status = spiced("sweep", "status", sweep, "--json")
+    assert status.returncode == 0, status.stderr
+    assert set(json.loads(status.stdout)["stages"].values()) == {"done"}
+
+
+def test_failed_start_writes_nothing(sweep_inputs, tmp_path):
+    """An unreachable tracking URI or cluster: one line, and no sweep.json claims --out."""
+    store, scale = sweep_inputs
+    out = tmp_path / "sweep"
+    assert_clean_error(_sweep(store, scale, out, "--tracking-uri", "http://127.0.0.1:9"),
+                       "127.0.0.1:9")
+    assert_clean_error(_sweep(store, scale, out, "--address", "127.0.0.1:9"), "cannot reach")
+    assert not out.exists()
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen(["true"])
+    proc.wait()
+    return proc.pid
+
+
+def test_one_driver_per_directory_and_interrupts_from_a_script(sweep_inputs, finished_sweep,
+                                                                tmp_path):
+    """Two real drivers on one directory: the second is refused naming the first. The first
+    was started as a script's background job starts it (SIGINT ignored) in its own process
+    group; SIGINT to that group cancels it with one line saying how to resume. A stale lock
+    (a dead pid of this host) is taken over, saying so."""
+    import socket
+
+    store, scale = sweep_inputs
+    out = tmp_path / "sweep"
+    args = [sys.executable, "-m", "spiced_cli", "sweep", "human-data-scaling", str(store),
+            "--scale", str(scale), "--out", str(out), "--num-cpus", "2"]
+    first = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, start_new_session=True,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    deadline = time.time() + 300
+    while not list(out.glob("stages/*/progress.json")):
+        assert first.poll() is None and time.time() < deadline, first.communicate()
+        time.sleep(0.2)
+    lock = json.loads((out / "driver.lock").read_text())
+    assert lock["pid"] == first.pid and lock["host"] == socket.gethostname()
+    assert_clean_error(spiced("sweep", "human-data-scaling", store, "--scale", scale, "--out",
+                              out, "--num-cpus", "2"),
+                       "being run by another driver", f"pid {first.pid}")
+    os.killpg(first.pid, signal.SIGINT)
+    _, stderr = first.communicate(timeout=120)
+    assert first.returncode == 130, stderr
+    resume = [line for line in stderr.splitlines() if "resume with" in line]
+    assert len(resume) == 1 and f"--out {out}" in resume[0], stderr
+    assert "Traceback" not in stderr
+    assert not (out / "driver.lock").exists()
+    assert not list(out.glob("stages/*/failed.json"))  # cancelled, not failed
+
+    done = _copy_sweep(finished_sweep[0], tmp_path / "done")
+    dead = _dead_pid()
+    (done / "driver.lock").write_text(json.dumps({"pid": dead, "host": socket.gethostname()}))
+    proc = spiced("sweep", "human-data-scaling", store, "--scale", scale, "--out", done,
+                  "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert f"taking over the lock of pid {dead}" in proc.stderr
+    assert not (done / "driver.lock").exists()
+    (done / "driver.lock").write_text(json.dumps({"pid": 1, "host": "elsewhere"}))
+    with pytest.raises(SpecError, match="pid 1 on elsewhere"), Ledger(done).driver_lock("x"):
+        pass
+
+
+def test_damaged_ppo_stages_recover_and_mlflow_follows_the_ledger(finished_sweep,
+                                                                   sweep_inputs, tmp_path):
+    """Faults 2-4: a PPO stage whose latest.pt is cut restarts from scratch once (saying so in
+    its log and summary); a stale finished PPO stage reruns keeping its final metrics; each
+    rerun stage gets a new MLflow child and its old one is tagged superseded; run names are
+    unique per stage."""
+    store, scale = sweep_inputs
+    sweep = _copy_sweep(finished_sweep[0], tmp_path / "sweep")
+    db = tmp_path / "mlflow.db"
+    first = _sweep(store, scale, sweep, "--tracking-uri", db)
+    assert first.returncode == 0, first.stderr
+    plan = Ledger(sweep).load_plan()
+    cut, stale = sorted(k for k, n in plan.stages.items() if n.kind == "ppo")
+    run_of = {k: sweep / "stages" / k / "out" / "run" for k in (cut, stale)}
+    final = json.loads((run_of[stale] / "summary.json").read_text())["final"]
+    checkpoint = (run_of[cut] / "latest.pt").read_bytes()
+    (run_of[cut] / "latest.pt").write_bytes(checkpoint[: len(checkpoint) // 3])
+    (run_of[stale] / "summary.json").write_text(
+        (run_of[stale] / "summary.json").read_text() + "\n")
+    edited = (run_of[stale] / "summary.json").read_bytes()
+    assert {Ledger(sweep).status(k) for k in (cut, stale)} == {"stale"}
+
+    again = _sweep(store, scale, sweep, "--tracking-uri", db)
+    assert again.returncode == 0, again.stderr
+    summary = json.loads(again.stdout)
+    assert summary["ran"] == 2 and summary["mlflow_runs_logged"] == 2
+    cut_done = json.loads((sweep / "stages" / cut / "done.json").read_text())["metrics"]
+    assert "latest.pt" in cut_done["restarted_from_scratch"]
+    assert "restarting from scratch" in (sweep / "stages" / cut / "log.txt").read_text()
+    assert cut_done["final"] and cut_done["resumed_from_update"] is None
+    stale_done = json.loads((sweep / "stages" / stale / "done.json").read_text())["metrics"]
+    assert stale_done["final"] == final != {}
+    assert (run_of[stale] / "summary.json").read_bytes() == edited
+
+    children = [r for r in _mlflow_runs(db) if "spiced.stage_key" in r.data.tags]
+    current = [r for r in children if r.data.tags.get("spiced.superseded") != "true"]
+    assert sorted(r.data.tags["spiced.stage_key"] for r in current) == sorted(plan.stages)
+    superseded = [r for r in children if r.data.tags.get("spiced.superseded") == "true"]
+    assert sorted(r.data.tags["spiced.stage_key"] for r in superseded) == sorted([cut, stale])
+    names = [r.info.run_name for r in current]
+    assert len(set(names)) == len(names)
+    assert any(n.startswith("eval/human-replay:human-data/") for n in names)
+    assert all(r.info.status == "FINISHED" for r in children)
+
+
+def test_a_worker_of_another_checkout_refuses_its_stage(sweep_inputs, tmp_path):
+    from experiments.checkpoints import git_revision
+    from sweeps.driver import SweepRequest, plan_sweep
+    from sweeps.scheduler import execute_stage
+
+    store, scale = sweep_inputs
+    if git_revision() == "unknown":
+        pytest.skip("no git checkout: revisions cannot be compared")
+    plan, ledger, _ = plan_sweep(SweepRequest("human-data-scaling", store, str(scale), 1,
+                                              tmp_path / "sweep"))
+    ledger.save_plan(plan)
+    node = next(n for n in plan.stages.values() if n.kind == "demos")
+    result = execute_stage(str(ledger.root), node.to_json(), node.key, 1, "cpu",
+                           driver_revision="0" * 40)
+    assert result.status == "failed" and "0" * 40 in result.error
+    assert git_revision() in result.error
+    assert ledger.status(node.key) == "failed" and not ledger.out_dir(node.key).exists()
+
+
+def test_gc_removes_only_stage_folders_no_plan_refers_to(tmp_path):
+    from sweeps.driver import collect_garbage
+
+    plan = _plan("human-data-scaling", seeds=1)
+    ledger = Ledger(tmp_path / "sweep")
+    ledger.save_plan(plan)
+    kept = ledger.prepare(next(iter(plan.stages.values())))
+    (kept / "x.bin").write_bytes(b"k" * 10)
+    orphan = ledger.root / "stages" / "0123456789abcdef" / "out"
+    orphan.mkdir(parents=True)
+    (orphan / "y.bin").write_bytes(b"o" * 1000)
+    dry = collect_garbage(ledger.root, dry_run=True)
+    assert dry["stages"] == ["0123456789abcdef"] and dry["bytes"] == 1000 and orphan.exists()
+    proc = spiced("sweep", "gc", ledger.root, "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["bytes"] == 1000
+    assert not orphan.parent.exists() and (kept / "x.bin").exists()
+    assert not (ledger.root / "driver.lock").exists()

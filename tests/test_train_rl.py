@@ -173,3 +173,25 @@ def test_bench_train_reports_rates_and_the_time_split(store, tmp_path):
     assert_clean_error(spiced("bench", "train", tmp_path / "nowhere"), "nowhere",
                        "does not exist")
     assert_clean_error(spiced("bench", "train", store, "--preset", "gpu"), "--preset", "gpu")
+
+
+def test_resume_of_a_finished_run_keeps_its_summary_and_damaged_state_is_named(store, tmp_path):
+    """Fault 2 of issue 27: a resume with nothing left to train rewrote summary.json with
+    `"final": {}`; and a damaged checkpoint or a cut history is one line naming the way out."""
+    out = tmp_path / "run"
+    assert _train(store, out, "--steps", "50").returncode == 0
+    summary = (out / "summary.json").read_bytes()
+    again = _train(store, out, "--steps", "50", "--resume")
+    assert again.returncode == 0, again.stderr
+    assert (out / "summary.json").read_bytes() == summary
+    assert json.loads(again.stdout)["final"] == json.loads(summary)["final"] != {}
+
+    checkpoint = (out / "latest.pt").read_bytes()
+    (out / "latest.pt").write_bytes(checkpoint[: len(checkpoint) // 2])
+    assert_clean_error(_train(store, out, "--steps", "100", "--resume"), "damaged",
+                       "--overwrite")
+    (out / "latest.pt").write_bytes(checkpoint)
+    rows = (out / "history.jsonl").read_text().splitlines()
+    (out / "history.jsonl").write_text("\n".join(rows[1:]) + "\n")
+    assert_clean_error(_train(store, out, "--steps", "100", "--resume"), "lacks 1 of the",
+                       "--overwrite")

@@ -127,3 +127,21 @@ def test_frozen_anchor_ignores_the_run_conditioning():
     for x, y in zip(anchor(b), net(a), strict=True):
         torch.testing.assert_close(x, y)
     assert not any(p.requires_grad for p in anchor.parameters())
+
+
+def test_a_demonstration_table_missing_a_column_is_one_line(tmp_path):
+    """Issue 27: `train bc` on a set whose table lost a column gave a KeyError traceback."""
+    import pyarrow.parquet as pq
+
+    from sim.core.observe import LAYOUT
+    from tests.cli_helpers import assert_clean_error, spiced
+
+    demos = synthetic_demos(n_scenarios=3, steps=4)
+    write_demos(demos, tmp_path / "d", {"obs_layout": LAYOUT.describe(), "minutes": 0.5})
+    table = pq.read_table(tmp_path / "d" / "demos.parquet")
+    pq.write_table(table.drop_columns(["obs"]), tmp_path / "d" / "demos.parquet")
+    with pytest.raises(DemosError, match="no column obs"):
+        read_demos(tmp_path / "d")
+    assert_clean_error(spiced("train", "bc", tmp_path / "d", "--out", tmp_path / "a.pt"),
+                       "demos.parquet", "no column obs")
+    assert not (tmp_path / "a.pt").exists()

@@ -200,3 +200,21 @@ def test_cli_eval_realism_missing_files(tmp_path):
     proc = spiced("eval", "realism", "--scenarios", tmp_path / "none.tfrecord",
                   "--submission", tmp_path / "none.binproto")
     assert_clean_error(proc, "does not exist")
+
+
+def test_a_submission_cut_at_a_record_boundary_is_refused(tmp_path):
+    """Issue 27: such a file parses, so it was scored on the scenes left with exit code 0."""
+    scene = _scene()
+    other = make_scene(scene.x, scene.y, valid=scene.valid, sdc=0, tracks_to_predict=[1],
+                       scenario_id="hand-02")
+    path = write_submission(tmp_path / "sub.binproto",
+                            [scenario_rollouts(s, **_rollouts(s)) for s in (scene, other)],
+                            method_name="test")
+    first = pb.SimAgentsChallengeSubmission(scenario_rollouts=[
+        read_submission(path).scenario_rollouts[0]]).SerializeToString()
+    data = path.read_bytes()
+    assert data.startswith(first)  # a cut at the first entry's boundary
+    cut = tmp_path / "cut.binproto"
+    cut.write_bytes(first)
+    with pytest.raises(SubmissionError, match="ends after 1 scenario rollouts"):
+        read_submission(cut)

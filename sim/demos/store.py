@@ -139,6 +139,24 @@ def read_manifest(path: str | Path) -> dict:
     return manifest
 
 
+FIXED_COLUMNS = ("obs", "action", "action_continuous")  # fixed-size lists, one per row
+PLAIN_COLUMNS = ("scenario_id", "agent", "step")
+
+
+def _check_columns(path: Path, table: pa.Table) -> None:
+    """Every column `_table` writes, the list ones as fixed-size lists: else one line."""
+    names = set(table.column_names)
+    missing = [c for c in (*PLAIN_COLUMNS, *FIXED_COLUMNS) if c not in names]
+    if missing:
+        raise DemosError(f"{path} is not a demonstration table: it has no column "
+                         f"{', '.join(missing)} (extract the demonstrations again)")
+    wrong = [c for c in FIXED_COLUMNS
+             if not pa.types.is_fixed_size_list(table.schema.field(c).type)]
+    if wrong:
+        raise DemosError(f"{path}: column {', '.join(wrong)} is not a fixed-size list "
+                         f"(extract the demonstrations again)")
+
+
 def read_demos(path: str | Path, obs_layout: Mapping | None = None) -> tuple[Demonstrations, dict]:
     """Read a demonstration set; refuse one made with another observation layout."""
     path = Path(path)
@@ -151,6 +169,7 @@ def read_demos(path: str | Path, obs_layout: Mapping | None = None) -> tuple[Dem
         table = pq.read_table(path / DATA_FILE)
     except (OSError, pa.ArrowException) as exc:
         raise DemosError(f"cannot read {path / DATA_FILE}: {' '.join(str(exc).split())}") from exc
+    _check_columns(path / DATA_FILE, table)
     n = table.num_rows
 
     def fixed(name: str, dtype) -> np.ndarray:

@@ -105,6 +105,13 @@ def read_submission(path: str | Path) -> pb.SimAgentsChallengeSubmission:
         raise SubmissionError(f"{path}: not a SimAgentsChallengeSubmission ({exc})") from None
     if not submission.scenario_rollouts:
         raise SubmissionError(f"{path}: the submission has no scenario_rollouts")
+    if submission.submission_type != pb.SimAgentsChallengeSubmission.SIM_AGENTS_SUBMISSION:
+        # Its scalar fields are serialised after every scenario_rollouts entry: a file cut at
+        # an entry's boundary parses, with fewer scenes and no submission_type.
+        raise SubmissionError(f"{path}: the submission ends after "
+                              f"{len(submission.scenario_rollouts)} scenario rollouts without "
+                              f"its submission_type (the file is cut, or is not a WOSAC "
+                              f"sim-agents submission)")
     seen: set[str] = set()
     for rollouts in submission.scenario_rollouts:
         if not rollouts.scenario_id:

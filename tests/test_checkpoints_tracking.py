@@ -136,3 +136,24 @@ def test_tracking_server_answering_any_status_passes_and_a_closed_port_is_refuse
         closed = probe.getsockname()[1]
     with pytest.raises(tracking.TrackingError, match=r"cannot reach the MLflow server \(Conn"):
         tracking.check_reachable(f"http://127.0.0.1:{closed}")
+
+
+def test_unreadable_checkpoints_are_named_for_what_they_are(tmp_path):
+    """Issue 27: a text file passed on torch's advice to load with weights_only=False, and a
+    directory was said not to exist."""
+    import pickle
+
+    text = tmp_path / "notes.txt"
+    text.write_text("hello\n")
+    pickled = tmp_path / "obj.pkl"
+    pickled.write_bytes(pickle.dumps({"a": 1}))
+    good = tmp_path / "z.pt"
+    torch.save({"a": torch.zeros(100)}, good)
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(good.read_bytes()[:300])
+    for path, reason in ((text, "not a checkpoint"), (pickled, "not a checkpoint"),
+                         (cut, "damaged"), (tmp_path, "is a directory")):
+        with pytest.raises(CheckpointError, match=reason) as caught:
+            load_checkpoint(path)
+        assert "weights_only" not in str(caught.value)
+        assert "does not exist" not in str(caught.value)

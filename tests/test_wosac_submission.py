@@ -218,3 +218,15 @@ def test_a_submission_cut_at_a_record_boundary_is_refused(tmp_path):
     cut.write_bytes(first)
     with pytest.raises(SubmissionError, match="ends after 1 scenario rollouts"):
         read_submission(cut)
+
+
+def test_scenarios_of_another_format_are_named_so(tmp_path):
+    """Issue 27: `eval realism --scenarios x.json` reported a TFRecord header error."""
+    from sim.realism.submission import first_scenario, load_scenarios
+
+    scenes = tmp_path / "x.json"
+    scenes.write_text('{"scenario_id": "a"}')
+    for read in (load_scenarios, first_scenario):
+        with pytest.raises(SubmissionError, match="neither a WOMD TFRecord file nor a scenario "
+                                                  "store.*spiced data import"):
+            read(scenes)

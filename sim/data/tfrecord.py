@@ -41,6 +41,16 @@ def masked_crc32c(data: bytes) -> int:
     return (((crc >> 15) | (crc << 17)) + _MASK_DELTA) & 0xFFFFFFFF
 
 
+def starts_like_tfrecord(path: str | Path) -> bool:
+    """Whether a file's first record header checks (an empty file counts: no records).
+    Tells a file of another format (JSON, a store's parquet) from a damaged TFRecord file."""
+    with Path(path).open("rb") as handle:
+        header = handle.read(_HEADER.size)
+    if not header:
+        return True
+    return len(header) == _HEADER.size and masked_crc32c(header[:8]) == _HEADER.unpack(header)[1]
+
+
 def read_records(path: str | Path, check_crc: bool = True) -> Iterator[bytes]:
     """Yield each record's payload in file order; raise `TFRecordError` at the first bad record.
 

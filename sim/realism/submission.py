@@ -71,9 +71,20 @@ def load_scenarios(path: str | Path, ids: Sequence[str] | None = None) -> dict[s
         known = store.ids()
         wanted = [i for i in ids if i in set(known)] if ids is not None else known
         return {s.scenario_id: s for s in store.read(wanted)}
+    _check_womd_file(path)
     wanted_set = set(ids) if ids is not None else None
     return {p.scenario_id: wosac_scenario(p) for p in read_womd_protos(path)
             if wanted_set is None or p.scenario_id in wanted_set}
+
+
+def _check_womd_file(path: Path) -> None:
+    from sim.data.tfrecord import starts_like_tfrecord
+
+    if not starts_like_tfrecord(path):
+        hint = (" (JSON scenes are imported into a store with `spiced data import`)"
+                if path.suffix == ".json" else "")
+        raise SubmissionError(f"scenarios {path} is neither a WOMD TFRecord file nor a "
+                              f"scenario store directory{hint}")
 
 
 def first_scenario(path: str | Path) -> Scenario:
@@ -82,6 +93,7 @@ def first_scenario(path: str | Path) -> Scenario:
     if path.is_dir():
         ids = ScenarioStore(path).ids()[:1]
     else:
+        _check_womd_file(path)
         ids = [next(iter(read_womd_protos(path)), scenario_pb2.Scenario()).scenario_id]
     scenes = load_scenarios(path, ids)
     if not scenes:

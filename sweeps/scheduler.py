@@ -167,8 +167,8 @@ class RayRunner:
             with _stderr_silenced():  # Ray's C++ core warns on stderr while it connects
                 if address:
                     ray.init(address=address, **kwargs)
-                else:
-                    ray.init(num_cpus=num_cpus, **kwargs)
+                else:  # "local": a private instance even where `ray start` runs a cluster
+                    ray.init(address="local", num_cpus=num_cpus, **kwargs)
         except Exception as exc:  # ray raises ConnectionError, RuntimeError, ValueError ...
             where = f"Ray cluster at {address}" if address else "a local Ray instance"
             raise SpecError(f"cannot start or join {where}: "

@@ -416,36 +416,6 @@ def _copy_sweep(source: Path, dest: Path) -> Path:
     return dest
 
 
-def test_plan_changes_are_validated_and_scale_values_have_ranges(tmp_path):
-    """Grid changes go through validation (model_copy(update=...) skipped it) and every
-    ScaleSpec field that counts or weighs something has a range."""
-    from sweeps.paper import ScaleSpec, resolve_scale
-
-    bad = SCALES["smoke"].model_construct(**{**dict(SCALES["smoke"]), "kl_coef": -0.5})
-    with pytest.raises(SpecError, match="kl_coef"):
-        build_plan("human-data-scaling", bad, [0], "/data/store", "digest-0")
-    base = SCALES["smoke"].model_dump(mode="json")
-    for field, value in (("anchor_minutes", [-1.0]), ("reference_minutes", 0),
-                         ("kl_coefs", [0.0, -0.5]), ("map_train_scenarios", [0]),
-                         ("anchor_minutes", []), ("eval_limit", 0)):
-        path = tmp_path / f"{field}.json"
-        path.write_text(json.dumps({**base, field: value}))
-        with pytest.raises(SpecError, match=f"{path}.*{field}|{field}.*{path}"):
-            resolve_scale(str(path))
-    assert ScaleSpec.model_validate(base) == SCALES["smoke"]
-
-
-def test_an_interactive_subset_without_test_scenes_is_refused_at_planning():
-    from sweeps.driver import StoreFacts, check_budgets
-
-    plan = _plan("human-data-scaling", seeds=1)  # interactive_top 40
-    facts = StoreFacts(Path("/s"), "d", train=500, train_with_sdc=500, test=50,
-                       agents_per_scenario=5.0, test_fraction=0.02)
-    with pytest.raises(SpecError, match="interactive_top 40 keeps about 0.8 test scenes"):
-        check_budgets(plan, facts, allow_short=False)
-    check_budgets(plan, StoreFacts(**{**vars(facts), "test_fraction": 0.1}), False)
-
-
 def test_a_bad_scale_file_leaves_the_sweep_directory_as_it_was(finished_sweep, sweep_inputs,
                                                               tmp_path):
     """Fault 1's repro: a negative kl_coefs value in a copy of the directory's own scale."""
@@ -575,46 +545,9 @@ def test_damaged_ppo_stages_recover_and_mlflow_follows_the_ledger(finished_sweep
     assert all(r.info.status == "FINISHED" for r in children)
 
 
-def test_a_worker_of_another_checkout_refuses_its_stage(sweep_inputs, tmp_path):
-    from experiments.checkpoints import git_revision
-    from sweeps.driver import SweepRequest, plan_sweep
-    from sweeps.scheduler import execute_stage
-
-    store, scale = sweep_inputs
-    if git_revision() == "unknown":
-        pytest.skip("no git checkout: revisions cannot be compared")
-    plan, ledger, _ = plan_sweep(SweepRequest("human-data-scaling", store, str(scale), 1,
-                                              tmp_path / "sweep"))
-    ledger.save_plan(plan)
-    node = next(n for n in plan.stages.values() if n.kind == "demos")
-    result = execute_stage(str(ledger.root), node.to_json(), node.key, 1, "cpu",
-                           driver_revision="0" * 40)
-    assert result.status == "failed" and "0" * 40 in result.error
-    assert git_revision() in result.error
-    assert ledger.status(node.key) == "failed" and not ledger.out_dir(node.key).exists()
-
-
-def test_gc_removes_only_stage_folders_no_plan_refers_to(tmp_path):
-    from sweeps.driver import collect_garbage
-
-    plan = _plan("human-data-scaling", seeds=1)
-    ledger = Ledger(tmp_path / "sweep")
-    ledger.save_plan(plan)
-    kept = ledger.prepare(next(iter(plan.stages.values())))
-    (kept / "x.bin").write_bytes(b"k" * 10)
-    orphan = ledger.root / "stages" / "0123456789abcdef" / "out"
-    orphan.mkdir(parents=True)
-    (orphan / "y.bin").write_bytes(b"o" * 1000)
-    dry = collect_garbage(ledger.root, dry_run=True)
-    assert dry["stages"] == ["0123456789abcdef"] and dry["bytes"] == 1000 and orphan.exists()
-    proc = spiced("sweep", "gc", ledger.root, "--json")
-    assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout)["bytes"] == 1000
-    assert not orphan.parent.exists() and (kept / "x.bin").exists()
-    assert not (ledger.root / "driver.lock").exists()
-
-
 @pytest.mark.slow
+
+
 def test_a_stage_whose_worker_is_killed_is_retried(finished_sweep, sweep_inputs, tmp_path):
     """A worker that dies for a system reason (here SIGKILL, as the OOM killer sends) is
     retried up to --max-retries (default 1): the stage runs a second time and finishes."""

@@ -109,10 +109,11 @@ def resumed_spec(run_dir, overrides: dict, preset: str | None = None,
 
 
 def _check_resume(run_dir: Path, spec: PPOSpec, store_path, anchor_path, obs_layout,
-                  action_grid) -> int:
+                  action_grid, check_paths: bool = True) -> int:
     """All resume checks (see the module docstring); -> the checkpoint's update count.
     Resumable state that cannot be read (checkpoint, spec.json, the history up to the
-    checkpoint) raises DamagedRunError."""
+    checkpoint) raises DamagedRunError. Without `check_paths` the store and anchor may be at
+    other paths than the run recorded (a sweep stage's key pins their content)."""
     from experiments.checkpoints import CheckpointError, UnreadableCheckpointError
     from experiments.ppo_state import check_same_run, load_ppo_checkpoint
 
@@ -122,7 +123,7 @@ def _check_resume(run_dir: Path, spec: PPOSpec, store_path, anchor_path, obs_lay
     except (SpecError, UnreadableCheckpointError) as exc:
         raise DamagedRunError(str(exc)) from exc
     check_same_run(run_dir / LATEST, ckpt.spec, spec)
-    for what, given in (("store", store_path), ("anchor", anchor_path)):
+    for what, given in (("store", store_path), ("anchor", anchor_path)) if check_paths else ():
         if stored.get(what) is not None and stored[what] != _path_text(given):
             raise CheckpointError(f"cannot resume {run_dir}: it was trained with {what} "
                                   f"{stored[what]}, not {_path_text(given)}")
@@ -206,7 +207,7 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
            logger: Logger | None = None,
            on_update: Callable[[dict], None] | None = None, overwrite: bool = False,
            on_phase: Callable[[str], None] | None = None,
-           restart_if_damaged: bool = False) -> dict:
+           restart_if_damaged: bool = False, inputs_keyed: bool = False) -> dict:
     """Train PPO (+ KL to the anchor when given) on a store's training split; return a summary.
 
     With `resume` and a checkpoint in `run_dir`, continue it (after the checks above); with
@@ -219,7 +220,8 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
     A resume whose state is damaged (see `_check_resume`) is refused, or with
     `restart_if_damaged` started afresh, saying so through `on_phase` and in the summary
     (`restarted_from_scratch`). A resume with nothing left to train keeps the run's
-    `summary.json` as it was.
+    `summary.json` as it was. `inputs_keyed`: the caller pins the store and anchor by content
+    (a sweep stage's key), so a resume accepts them at other paths (a sweep directory moved).
     """
     from experiments.bc import grid_dict, load_anchor
     from sim.core.observe import LAYOUT
@@ -243,7 +245,8 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
     resumed_at, restarted = None, None
     if has_checkpoint:
         try:
-            resumed_at = _check_resume(run_dir, spec, store_path, anchor_path, layout, grid)
+            resumed_at = _check_resume(run_dir, spec, store_path, anchor_path, layout, grid,
+                                       check_paths=not inputs_keyed)
         except DamagedRunError as exc:
             if not restart_if_damaged:
                 raise DamagedRunError(f"cannot resume {run_dir}: {exc} (start afresh with "

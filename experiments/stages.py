@@ -206,10 +206,11 @@ def _run_ppo(spec: PPOStage, ctx: StageContext) -> dict:
 
     # A stage resumes its own run; resumable state that cannot be read (a damaged checkpoint,
     # a cut history) would fail every rerun, so the run starts afresh once, saying so here
-    # (the stage's log) and in its summary.
+    # (the stage's log) and in its summary. Its key pins the store and anchor by content, so
+    # a sweep directory that moved resumes too.
     summary = run_rl(ctx.store, run_dir, ppo, anchor_path=anchor,
                      resume=(run_dir / LATEST).exists(), on_update=on_update,
-                     on_phase=_say_restart, restart_if_damaged=True)
+                     on_phase=_say_restart, restart_if_damaged=True, inputs_keyed=True)
     return _plain(summary)
 
 

@@ -1,4 +1,5 @@
-"""`spiced sweep GRID STORE ...` and `spiced sweep status DIR`: the paper's grids on Ray.
+"""`spiced sweep GRID STORE ...`, `spiced sweep status DIR` and `spiced sweep gc DIR`: the
+paper's grids on Ray.
 
 `spiced sweep GRID STORE ...` is short for `spiced sweep run GRID STORE ...`.
 """

@@ -114,7 +114,7 @@ def _check_resume(run_dir: Path, spec: PPOSpec, store_path, anchor_path, obs_lay
     Resumable state that cannot be read (checkpoint, spec.json, the history up to the
     checkpoint) raises DamagedRunError. Without `check_paths` the store and anchor may be at
     other paths than the run recorded (a sweep stage's key pins their content)."""
-    from experiments.checkpoints import CheckpointError, UnreadableCheckpointError
+    from experiments.checkpoints import UnreadableCheckpointError
     from experiments.ppo_state import check_same_run, load_ppo_checkpoint
 
     try:
@@ -130,8 +130,8 @@ def _check_resume(run_dir: Path, spec: PPOSpec, store_path, anchor_path, obs_lay
     update = int(ckpt.extra["update"])
     missing = missing_history(run_dir / HISTORY, update)
     if missing:
-        raise DamagedRunError(f"{run_dir / HISTORY} lacks {len(missing)} of the {update} updates "
-                         f"the checkpoint holds (first: update {missing[0]})")
+        raise DamagedRunError(f"{run_dir / HISTORY} lacks {len(missing)} of the {update} "
+                              f"updates the checkpoint holds (first: update {missing[0]})")
     return update
 
 
@@ -250,7 +250,7 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
         except DamagedRunError as exc:
             if not restart_if_damaged:
                 raise DamagedRunError(f"cannot resume {run_dir}: {exc} (start afresh with "
-                                 f"--overwrite)") from exc
+                                      f"--overwrite)") from exc
             restarted, overwrite = str(exc), True
             phase(f"restarting from scratch: the run's resumable state is damaged: {exc}")
     logger = logger or NoOpLogger()

@@ -6,6 +6,7 @@ paper's grids on Ray.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 from typing import Annotated, Literal
@@ -70,8 +71,11 @@ def sweep_run(
                                on_note=_print_line)
     command = _command_line()
     try:
-        summary = run_sweep(request, address, num_cpus, tracking_uri, callbacks, max_retries,
-                            command)
+        # Ray's driver prints cluster notices (a worker that died) to stdout: they go to
+        # stderr, so stdout holds the summary alone (`--json` stays parseable).
+        with contextlib.redirect_stdout(sys.stderr):
+            summary = run_sweep(request, address, num_cpus, tracking_uri, callbacks,
+                                max_retries, command)
     except KeyboardInterrupt:
         if live:
             live.stop()

@@ -546,33 +546,43 @@ def test_damaged_ppo_stages_recover_and_mlflow_follows_the_ledger(finished_sweep
 
 
 @pytest.mark.slow
-
-
 def test_a_stage_whose_worker_is_killed_is_retried(finished_sweep, sweep_inputs, tmp_path):
     """A worker that dies for a system reason (here SIGKILL, as the OOM killer sends) is
-    retried up to --max-retries (default 1): the stage runs a second time and finishes."""
-    import re
-    import shutil
-
+    retried up to --max-retries (default 1): the stage runs a second time and finishes; with
+    --max-retries 0 it fails, naming the worker's death."""
     store, scale = sweep_inputs
     sweep = _copy_sweep(finished_sweep[0], tmp_path / "sweep")
     plan = Ledger(sweep).load_plan()
     ppo = sorted(k for k, n in plan.stages.items() if n.kind == "ppo")[0]
-    shutil.rmtree(sweep / "stages" / ppo / "out" / "run")  # trains afresh: time to kill it
     log = sweep / "stages" / ppo / "log.txt"
-    log.unlink()
+    proc = _kill_first_worker(store, scale, sweep, ppo)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["ran"] == 1 and summary["failed"] == 0
+    assert log.read_text().count("== stage") == 2
+    assert Ledger(sweep).status(ppo) == "done"
+    proc = _kill_first_worker(store, scale, sweep, ppo, "--max-retries", "0")
+    assert proc.returncode == 1 and json.loads(proc.stdout)["failed"] == 1
+    assert log.read_text().count("== stage") == 1
+    assert "died" in Ledger(sweep).failure(ppo)["error"]
+
+
+def _kill_first_worker(store, scale, sweep: Path, ppo: str, *args: str):
+    """Run the sweep with the PPO stage trained afresh; SIGKILL its first worker."""
+    import re
+    import shutil
+
+    shutil.rmtree(sweep / "stages" / ppo, ignore_errors=True)  # trains afresh: time to kill it
+    log = sweep / "stages" / ppo / "log.txt"
     driver = subprocess.Popen([sys.executable, "-m", "spiced_cli", "sweep",
                                "human-data-scaling", str(store), "--scale", str(scale),
-                               "--out", str(sweep), "--num-cpus", "2", "--json"], cwd=ROOT,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               "--out", str(sweep), "--num-cpus", "2", "--json", *args],
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)
     deadline = time.time() + 300
     while not (log.exists() and re.search(r"pid (\d+)", log.read_text())):
         assert driver.poll() is None and time.time() < deadline, driver.communicate()
         time.sleep(0.1)
     os.kill(int(re.search(r"pid (\d+)", log.read_text()).group(1)), signal.SIGKILL)
     stdout, stderr = driver.communicate(timeout=400)
-    assert driver.returncode == 0, stderr
-    summary = json.loads(stdout)
-    assert summary["ran"] == 1 and summary["failed"] == 0
-    assert log.read_text().count("== stage") == 2
-    assert Ledger(sweep).status(ppo) == "done"
+    return subprocess.CompletedProcess(driver.args, driver.returncode, stdout, stderr)

@@ -123,7 +123,8 @@ class Ledger:
             if not _lock_is_stale(holder):
                 raise SpecError(f"{self.root} is being run by another driver: "
                                 f"{_holder_text(holder, path)}; wait for it to end or stop "
-                                f"it (only one driver may run a sweep directory)")
+                                f"it (only one driver may run a sweep directory; if none "
+                                f"runs, delete {path})")
             stale = path.with_name(f".{LOCK_FILE}.stale-{mine['token']}")
             with contextlib.suppress(FileNotFoundError):
                 os.rename(path, stale)

@@ -245,6 +245,6 @@ def _lock_is_stale(holder: dict) -> bool:
 
 def _holder_text(holder: dict, path: Path) -> str:
     if not holder:
-        return f"an unreadable {path} (delete it if no driver runs)"
+        return f"unknown (an unreadable {path.name})"
     return (f"pid {holder.get('pid')} on {holder.get('host')} since {holder.get('since')} "
             f"({holder.get('command', '?')})")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import sys
 import time
 import traceback
@@ -199,7 +200,7 @@ class RayRunner:
         except self.ray.exceptions.TaskCancelledError:
             return StageResult(key, "cancelled", "cancelled")
         except self.ray.exceptions.RayError as exc:  # worker or node died past its retries
-            return StageResult(key, "failed", " ".join(str(exc).split())[:500])
+            return StageResult(key, "failed", ray_error_text(exc))
 
     def cancel(self, refs: list) -> None:
         for ref in refs:
@@ -264,6 +265,17 @@ def run_plan(plan: Plan, ledger: Ledger, runner: RayRunner | None,
         on_poll(states, {})
     outcome.seconds = time.time() - started
     return outcome
+
+
+ANSI_ESCAPE = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+
+
+def ray_error_text(exc: BaseException) -> str:
+    """One plain line for a stage's Ray error: a task that raised outside the stage's own
+    error handling gives its cause (not Ray's traceback), and colour codes are dropped."""
+    cause = getattr(exc, "cause", None)
+    text = f"{type(cause).__name__}: {cause}" if isinstance(cause, Exception) else str(exc)
+    return " ".join(ANSI_ESCAPE.sub("", text).split())[:500]
 
 
 def provenance() -> dict:

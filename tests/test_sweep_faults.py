@@ -95,3 +95,16 @@ def test_gc_removes_only_stage_folders_no_plan_refers_to(tmp_path):
     assert json.loads(proc.stdout)["bytes"] == 1000
     assert not orphan.parent.exists() and (kept / "x.bin").exists()
     assert not (ledger.root / "driver.lock").exists()
+
+
+def test_a_stage_error_from_ray_is_one_plain_line():
+    """Issue 27: a failed stage was reported with Ray's raw text, colour codes included."""
+    from sweeps.scheduler import ray_error_text
+
+    class TaskError(Exception):
+        cause = SpecError("invalid stage spec: kl_coef\nInput should be >= 0")
+
+    worker_died = RuntimeError("\x1b[33m(raylet)\x1b[0m A worker died\n  while executing")
+    assert ray_error_text(worker_died) == "(raylet) A worker died while executing"
+    assert ray_error_text(TaskError("Traceback ...")) == (
+        "SpecError: invalid stage spec: kl_coef Input should be >= 0")

@@ -1,10 +1,12 @@
-"""`spiced sweep GRID STORE ...` and `spiced sweep status DIR`: the paper's grids on Ray.
+"""`spiced sweep GRID STORE ...`, `spiced sweep status DIR` and `spiced sweep gc DIR`: the
+paper's grids on Ray.
 
 `spiced sweep GRID STORE ...` is short for `spiced sweep run GRID STORE ...`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from enum import StrEnum
 from pathlib import Path
@@ -67,6 +69,10 @@ def sweep_run(
     tracking_uri: Annotated[str | None, typer.Option(
         "--tracking-uri", help="MLflow tracking URI or SQLite file; default: no tracking.")]
     = None,
+    max_retries: Annotated[int, typer.Option(
+        "--max-retries", min=0,
+        help="Retries of a stage whose worker died for a system reason (killed, out of "
+             "memory, node lost); a stage that raised is not retried.")] = 1,
     json_output: JsonFlag = False,
 ) -> None:
     """Run a grid's missing stages (skipping finished ones) and track them in MLflow."""
@@ -82,9 +88,22 @@ def sweep_run(
     check_output_dir(request.root if out is None else out, "--out")
     live = None if json_output or not sys.stderr.isatty() else _LiveStages()
     callbacks = SweepCallbacks(on_poll=live.update if live else None,
-                               on_line=None if json_output else _print_line)
+                               on_line=None if json_output else _print_line,
+                               on_note=_print_line)
+    command = _command_line()
     try:
-        summary = run_sweep(request, address, num_cpus, tracking_uri, callbacks)
+        # Ray's driver prints cluster notices (a worker that died) to stdout: they go to
+        # stderr, so stdout holds the summary alone (`--json` stays parseable).
+        with contextlib.redirect_stdout(sys.stderr):
+            summary = run_sweep(request, address, num_cpus, tracking_uri, callbacks,
+                                max_retries, command)
+    except KeyboardInterrupt:
+        if live:
+            live.stop()
+            live = None
+        print(f"interrupted: no stage of the attempt was marked done; resume with: {command}",
+              file=sys.stderr, flush=True)
+        raise typer.Exit(130) from None
     finally:
         if live:
             live.stop()
@@ -123,6 +142,27 @@ def sweep_status(
     for state in statuses.values():
         counts[state] = counts.get(state, 0) + 1
     print(", ".join(f"{n} {state}" for state, n in sorted(counts.items())))
+
+
+@sweep_app.command("gc")
+def sweep_gc(
+    sweep_dir: Annotated[Path, typer.Argument(help="A sweep directory.")],
+    dry_run: Annotated[bool, typer.Option(
+        "--dry-run", metavar="", help="List what would go; remove nothing.")] = False,
+    json_output: JsonFlag = False,
+) -> None:
+    """Remove the stage folders no plan in the directory refers to; say how much it frees."""
+    from sweeps.driver import collect_garbage
+
+    result = collect_garbage(sweep_dir, dry_run, _command_line(), _print_line)
+    if json_output:
+        print_json(result)
+        return
+    verb = "would free" if dry_run else "freed"
+    print(f"{sweep_dir}: {len(result['stages'])} stage folder(s) no plan refers to, {verb} "
+          f"{result['bytes'] / 1e6:.1f} MB; {result['kept']} planned stage(s) kept")
+    for key in result["stages"]:
+        print(f"  {'would remove' if dry_run else 'removed'} stages/{key}")
 
 
 def _cell_states(plan, statuses) -> dict[str, str]:
@@ -192,6 +232,13 @@ def _print_stage_table(plan, ledger, statuses, title: str) -> None:
         table.add_row(key, node.kind, spec_summary(node.spec), str(len(plan.cells_of(key))),
                       status)
     Console().print(table)
+
+
+def _command_line() -> str:
+    """This command as a user would type it again (`spiced sweep ...`)."""
+    import shlex
+
+    return shlex.join(["spiced", *sys.argv[1:]])
 
 
 def _print_line(line: str) -> None:

@@ -2,9 +2,42 @@
 
 from __future__ import annotations
 
+import json
 import os
+
+import pytest
 
 # The networks in tests are tiny: one thread per process is faster than two, and far faster
 # when the machine's two cores are shared. Subprocesses of CLI tests inherit this too.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+
+# A finished tiny sweep on a real local Ray, built once per test session: the sweep tests of
+# several modules (tests/test_sweeps.py, tests/test_sweep_reruns.py) start from copies of it.
+
+
+@pytest.fixture(scope="session")
+def sweep_inputs(tmp_path_factory):
+    from sim.data.store import write_store
+    from tests.test_sweeps import TINY_SCALE, _scenes_with_crossings
+
+    root = tmp_path_factory.mktemp("sweeps")
+    fractions = (0.67, 0.0, 0.33)
+    store = root / "store"
+    write_store(_scenes_with_crossings(fractions), store, fractions=fractions)
+    scale = root / "tiny.toml"
+    scale.write_text(TINY_SCALE)
+    return store, scale
+
+
+@pytest.fixture(scope="session")
+def finished_sweep(sweep_inputs, tmp_path_factory):
+    from tests.test_sweeps import _sweep
+
+    store, scale = sweep_inputs
+    out = tmp_path_factory.mktemp("finished") / "sweep"
+    db = out.parent / "mlflow.db"
+    proc = _sweep(store, scale, out, "--tracking-uri", db)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, db, json.loads(proc.stdout)

@@ -183,19 +183,6 @@ def _scenes_with_crossings(fractions: tuple[float, float, float]) -> list:
     return scenes
 
 
-@pytest.fixture(scope="module")
-def sweep_inputs(tmp_path_factory):
-    from sim.data.store import write_store
-
-    root = tmp_path_factory.mktemp("sweeps")
-    fractions = (0.67, 0.0, 0.33)
-    store = root / "store"
-    write_store(_scenes_with_crossings(fractions), store, fractions=fractions)
-    scale = root / "tiny.toml"
-    scale.write_text(TINY_SCALE)
-    return store, scale
-
-
 def _sweep(store, scale, out, *args, timeout_s=400):
     return spiced("sweep", "human-data-scaling", store, "--scale", scale, "--out", out,
                   "--num-cpus", "2", "--json", *args, timeout_s=timeout_s)
@@ -213,16 +200,6 @@ def _finals(sweep_dir: Path) -> dict:
     plan = Ledger(sweep_dir).load_plan()
     return {k: json.loads((sweep_dir / "stages" / k / "done.json").read_text())["metrics"]
             for k, n in plan.stages.items() if n.kind in ("eval", "ppo")}
-
-
-@pytest.fixture(scope="module")
-def finished_sweep(sweep_inputs, tmp_path_factory):
-    store, scale = sweep_inputs
-    out = tmp_path_factory.mktemp("finished") / "sweep"
-    db = out.parent / "mlflow.db"
-    proc = _sweep(store, scale, out, "--tracking-uri", db)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return out, db, json.loads(proc.stdout)
 
 
 def test_tiny_sweep_runs_every_stage_and_tracks_parent_and_children(finished_sweep):
@@ -406,130 +383,183 @@ def test_cost_estimate_counts_bc_and_realism_stages_not_yet_done():
     assert cost["hours_serial"] == round(275 / 3600, 3)
 
 
-# ------------------------------------------------------------------------------- reruns on Ray
-# (issue 24: `--rerun KIND` and `code_version`; the pure checks are in tests/test_sweep_keys.py)
+# ----------------------------------------------------------- issue 27: faults of the ledger
 
 
-def _records(sweep_dir: Path) -> dict[str, str]:
-    return {p.parent.name: p.read_text() for p in sweep_dir.glob("stages/*/done.json")}
-
-
-def _copy_of_finished(finished_sweep, tmp_path) -> tuple[Path, Path]:
-    """A copy of the finished sweep and of its MLflow database, its parent run moved with it
-    (the parent is found by the sweep directory's path)."""
+def _copy_sweep(source: Path, dest: Path) -> Path:
     import shutil
 
-    import mlflow
-
-    out, db, _ = finished_sweep
-    shutil.copytree(out, tmp_path / "sweep")
-    shutil.copy(db, tmp_path / "mlflow.db")
-    client = mlflow.MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
-    for run in _mlflow_runs(tmp_path / "mlflow.db"):
-        if run.data.tags.get("spiced.role") == "sweep":
-            client.set_tag(run.info.run_id, "spiced.sweep_dir", str(tmp_path / "sweep"))
-    return tmp_path / "sweep", tmp_path / "mlflow.db"
+    shutil.copytree(source, dest)
+    return dest
 
 
-def _sweep_with_code(prelude: str, store, scale, out, *args, timeout_s=400):
-    """`spiced sweep` in a driver where `prelude` ran first (a commit that bumps a code
-    version, simulated in the driver only: workers run the specs the driver planned, and the
-    version is in the spec)."""
-    code = f"{prelude}; from spiced_cli.app import main; main()"
-    argv = [sys.executable, "-c", code, "sweep", "human-data-scaling", str(store), "--scale",
-            str(scale), "--out", str(out), "--num-cpus", "2", "--json", *map(str, args)]
-    return subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
+def test_a_bad_scale_file_leaves_the_sweep_directory_as_it_was(finished_sweep, sweep_inputs,
+                                                              tmp_path):
+    """Fault 1's repro: a negative kl_coefs value in a copy of the directory's own scale."""
+    store, _ = sweep_inputs
+    sweep = _copy_sweep(finished_sweep[0], tmp_path / "x-sweep")
+    before = tree_digest(sweep)
+    recorded = json.loads((sweep / "sweep.json").read_text())["scale_spec"]
+    neg = tmp_path / "neg.json"
+    neg.write_text(json.dumps({**recorded, "kl_coefs": [0.0, -0.5]}))
+    assert_clean_error(spiced("sweep", "kl-coef", store, "--scale", neg, "--out", sweep,
+                              "--add"), "kl_coefs", str(neg))
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({**recorded, "name": "renamed", "kl_coefs": [0.0, 0.5],
+                                 "eval_rollouts": 3}))
+    assert_clean_error(spiced("sweep", "kl-coef", store, "--scale", other, "--out", sweep,
+                              "--add", "--plan"), "kl_coefs", "eval_rollouts", "other values")
+    assert tree_digest(sweep) == before
+    status = spiced("sweep", "status", sweep, "--json")
+    assert status.returncode == 0, status.stderr
+    assert set(json.loads(status.stdout)["stages"].values()) == {"done"}
 
 
-def test_rerun_kind_and_bumped_code_version_rerun_once_and_the_rest_stays_done(
-        finished_sweep, sweep_inputs, tmp_path):
-    """One run with `--rerun interactive` (the subset and its evaluations) and the realism
-    code version bumped: those stages run, the other 11 stay done; a second run reruns
-    nothing; each rerun stage gets a second MLflow child run."""
-    from sweeps.rerun import RERUN_FILE, covered
+def test_failed_start_writes_nothing(sweep_inputs, tmp_path):
+    """An unreachable tracking URI or cluster: one line, and no sweep.json claims --out."""
+    store, scale = sweep_inputs
+    out = tmp_path / "sweep"
+    assert_clean_error(_sweep(store, scale, out, "--tracking-uri", "http://127.0.0.1:9"),
+                       "127.0.0.1:9")
+    assert_clean_error(_sweep(store, scale, out, "--address", "127.0.0.1:9"), "cannot reach")
+    assert not out.exists()
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen(["true"])
+    proc.wait()
+    return proc.pid
+
+
+def test_one_driver_per_directory_and_interrupts_from_a_script(sweep_inputs, finished_sweep,
+                                                                tmp_path):
+    """Two real drivers on one directory: the second is refused naming the first. The first
+    was started as a script's background job starts it (SIGINT ignored) in its own process
+    group; SIGINT to that group cancels it with one line saying how to resume. A stale lock
+    (a dead pid of this host) is taken over, saying so."""
+    import socket
 
     store, scale = sweep_inputs
-    out, db = _copy_of_finished(finished_sweep, tmp_path)
-    old = Ledger(out).load_plan()
-    rerun = covered(old, "interactive")
-    assert [old.stages[k].kind for k in rerun] == ["interactive", "eval", "eval"]
-    realism = [k for k, n in old.stages.items() if n.kind == "realism"]
-    before = _records(out)
+    out = tmp_path / "sweep"
+    args = [sys.executable, "-m", "spiced_cli", "sweep", "human-data-scaling", str(store),
+            "--scale", str(scale), "--out", str(out), "--num-cpus", "2"]
+    first = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, start_new_session=True,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    deadline = time.time() + 300
+    while not list(out.glob("stages/*/progress.json")):
+        assert first.poll() is None and time.time() < deadline, first.communicate()
+        time.sleep(0.2)
+    lock = json.loads((out / "driver.lock").read_text())
+    assert lock["pid"] == first.pid and lock["host"] == socket.gethostname()
+    assert_clean_error(spiced("sweep", "human-data-scaling", store, "--scale", scale, "--out",
+                              out, "--num-cpus", "2"),
+                       "being run by another driver", f"pid {first.pid}")
+    os.killpg(first.pid, signal.SIGINT)
+    _, stderr = first.communicate(timeout=120)
+    assert first.returncode == 130, stderr
+    resume = [line for line in stderr.splitlines() if "resume with" in line]
+    assert len(resume) == 1 and f"--out {out}" in resume[0], stderr
+    assert "Traceback" not in stderr
+    assert not (out / "driver.lock").exists()
+    assert not list(out.glob("stages/*/failed.json"))  # cancelled, not failed
 
-    preview = spiced("sweep", "human-data-scaling", store, "--scale", scale, "--out", out,
-                     "--plan", "--json", "--rerun", "interactive")
-    assert preview.returncode == 0, preview.stderr[-2000:]
-    assert {k for k, s in json.loads(preview.stdout)["status"].items() if s == "rerun"} == set(
-        rerun)
-    assert _records(out) == before  # --plan writes nothing
+    done = _copy_sweep(finished_sweep[0], tmp_path / "done")
+    dead = _dead_pid()
+    (done / "driver.lock").write_text(json.dumps({"pid": dead, "host": socket.gethostname()}))
+    proc = spiced("sweep", "human-data-scaling", store, "--scale", scale, "--out", done,
+                  "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert f"taking over the lock of pid {dead}" in proc.stderr
+    assert not (done / "driver.lock").exists()
+    (done / "driver.lock").write_text(json.dumps({"pid": 1, "host": "elsewhere"}))
+    with pytest.raises(SpecError, match="pid 1 on elsewhere"), Ledger(done).driver_lock("x"):
+        pass
 
-    bump = "import experiments.stages as s; s.CODE_VERSIONS['realism'] += 1"
-    proc = _sweep_with_code(bump, store, scale, out, "--rerun", "interactive",
-                            "--tracking-uri", db)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    summary = json.loads(proc.stdout)
-    assert len(realism) == 2
-    assert summary["ran"] == len(rerun) + len(realism) and summary["already_done"] == 11
-    new = Ledger(out).load_plan()
-    for old_cell, new_cell in zip(old.cells, new.cells, strict=True):
-        for role, key in old_cell.stages.items():
-            rekeyed = new_cell.stages[role] != key
-            assert rekeyed == (old.stages[key].kind == "realism"), (old_cell.name, role)
-    assert {n.spec.code_version for n in new.stages.values() if n.kind == "realism"} == {2}
-    after = _records(out)
-    assert all(after[k] != before[k] for k in rerun)
-    assert all(after[k] == v for k, v in before.items() if k not in rerun)
-    assert not (out / RERUN_FILE).exists()  # the rerun is complete
-    runs = _mlflow_runs(db)
-    assert [r.data.tags.get("spiced.role") for r in runs].count("sweep") == 1
-    children: dict[str, int] = {}
-    for run in runs:
-        key = run.data.tags.get("spiced.stage_key")
-        children[key] = children.get(key, 0) + 1
-    assert all(children[k] == 2 for k in rerun)
-    assert all(children[k] == 1 for k in new.stages if k not in rerun)
 
-    again = spiced("sweep", "human-data-scaling", store, "--scale", scale, "--out", out,
-                   "--num-cpus", "2", "--json", timeout_s=400)  # realism at version 1 again
-    assert again.returncode == 0, again.stderr[-2000:]
-    assert json.loads(again.stdout)["ran"] == 0 and _records(out) == after
+def test_damaged_ppo_stages_recover_and_mlflow_follows_the_ledger(finished_sweep,
+                                                                   sweep_inputs, tmp_path):
+    """Faults 2-4: a PPO stage whose latest.pt is cut restarts from scratch once (saying so in
+    its log and summary); a stale finished PPO stage reruns keeping its final metrics; each
+    rerun stage gets a new MLflow child and its old one is tagged superseded; run names are
+    unique per stage."""
+    store, scale = sweep_inputs
+    sweep = _copy_sweep(finished_sweep[0], tmp_path / "sweep")
+    db = tmp_path / "mlflow.db"
+    first = _sweep(store, scale, sweep, "--tracking-uri", db)
+    assert first.returncode == 0, first.stderr
+    plan = Ledger(sweep).load_plan()
+    cut, stale = sorted(k for k, n in plan.stages.items() if n.kind == "ppo")
+    run_of = {k: sweep / "stages" / k / "out" / "run" for k in (cut, stale)}
+    final = json.loads((run_of[stale] / "summary.json").read_text())["final"]
+    checkpoint = (run_of[cut] / "latest.pt").read_bytes()
+    (run_of[cut] / "latest.pt").write_bytes(checkpoint[: len(checkpoint) // 3])
+    (run_of[stale] / "summary.json").write_text(
+        (run_of[stale] / "summary.json").read_text() + "\n")
+    edited = (run_of[stale] / "summary.json").read_bytes()
+    assert {Ledger(sweep).status(k) for k in (cut, stale)} == {"stale"}
+
+    again = _sweep(store, scale, sweep, "--tracking-uri", db)
+    assert again.returncode == 0, again.stderr
+    summary = json.loads(again.stdout)
+    assert summary["ran"] == 2 and summary["mlflow_runs_logged"] == 2
+    cut_done = json.loads((sweep / "stages" / cut / "done.json").read_text())["metrics"]
+    assert "latest.pt" in cut_done["restarted_from_scratch"]
+    assert "restarting from scratch" in (sweep / "stages" / cut / "log.txt").read_text()
+    assert cut_done["final"] and cut_done["resumed_from_update"] is None
+    stale_done = json.loads((sweep / "stages" / stale / "done.json").read_text())["metrics"]
+    assert stale_done["final"] == final != {}
+    assert (run_of[stale] / "summary.json").read_bytes() == edited
+
+    children = [r for r in _mlflow_runs(db) if "spiced.stage_key" in r.data.tags]
+    current = [r for r in children if r.data.tags.get("spiced.superseded") != "true"]
+    assert sorted(r.data.tags["spiced.stage_key"] for r in current) == sorted(plan.stages)
+    superseded = [r for r in children if r.data.tags.get("spiced.superseded") == "true"]
+    assert sorted(r.data.tags["spiced.stage_key"] for r in superseded) == sorted([cut, stale])
+    names = [r.info.run_name for r in current]
+    assert len(set(names)) == len(names)
+    assert any(n.startswith("eval/human-replay:human-data/") for n in names)
+    assert all(r.info.status == "FINISHED" for r in children)
 
 
 @pytest.mark.slow
-def test_an_interrupted_rerun_asked_again_continues_and_never_restarts(finished_sweep,
-                                                                      sweep_inputs, tmp_path):
-    from sweeps.rerun import RERUN_FILE, covered
-
+def test_a_stage_whose_worker_is_killed_is_retried(finished_sweep, sweep_inputs, tmp_path):
+    """A worker that dies for a system reason (here SIGKILL, as the OOM killer sends) is
+    retried up to --max-retries (default 1): the stage runs a second time and finishes; with
+    --max-retries 0 it fails, naming the worker's death."""
     store, scale = sweep_inputs
-    out, _ = _copy_of_finished(finished_sweep, tmp_path)
-    hit = covered(Ledger(out).load_plan(), "bc")
-    before = _records(out)
-    args = [sys.executable, "-m", "spiced_cli", "sweep", "human-data-scaling", str(store),
-            "--scale", str(scale), "--out", str(out), "--num-cpus", "1", "--json",
-            "--rerun", "bc"]
-    driver = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)
-    deadline = time.time() + 300
-
-    def redone_one() -> bool:  # forgotten (the request is open), then one done again
-        request = (out / RERUN_FILE).read_text() if (out / RERUN_FILE).exists() else ""
-        return ('"open"' in request
-                and any((out / "stages" / k / "done.json").exists() for k in hit))
-
-    while not redone_one():
-        assert driver.poll() is None and time.time() < deadline
-        time.sleep(0.1)
-    driver.send_signal(signal.SIGTERM)
-    assert driver.wait(timeout=120) == 130
-    redone = {k: v for k, v in _records(out).items() if k in hit}
-    assert redone and len(redone) < len(hit) and all(v != before[k] for k, v in redone.items())
-
-    proc = _sweep(store, scale, out, "--rerun", "bc")  # asked again: continued
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    sweep = _copy_sweep(finished_sweep[0], tmp_path / "sweep")
+    plan = Ledger(sweep).load_plan()
+    ppo = sorted(k for k, n in plan.stages.items() if n.kind == "ppo")[0]
+    log = sweep / "stages" / ppo / "log.txt"
+    proc = _kill_first_worker(store, scale, sweep, ppo)
+    assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
-    assert summary["ran"] == len(hit) - len(redone)
-    assert any("continuing the bc rerun" in n for n in summary["notes"])
-    assert all(_records(out)[k] == v for k, v in redone.items())
-    assert not (out / RERUN_FILE).exists()
-    again = _sweep(store, scale, out)
-    assert again.returncode == 0 and json.loads(again.stdout)["ran"] == 0
+    assert summary["ran"] == 1 and summary["failed"] == 0
+    assert log.read_text().count("== stage") == 2
+    assert Ledger(sweep).status(ppo) == "done"
+    proc = _kill_first_worker(store, scale, sweep, ppo, "--max-retries", "0")
+    assert proc.returncode == 1 and json.loads(proc.stdout)["failed"] == 1
+    assert log.read_text().count("== stage") == 1
+    assert "died" in Ledger(sweep).failure(ppo)["error"]
+
+
+def _kill_first_worker(store, scale, sweep: Path, ppo: str, *args: str):
+    """Run the sweep with the PPO stage trained afresh; SIGKILL its first worker."""
+    import re
+    import shutil
+
+    shutil.rmtree(sweep / "stages" / ppo, ignore_errors=True)  # trains afresh: time to kill it
+    log = sweep / "stages" / ppo / "log.txt"
+    driver = subprocess.Popen([sys.executable, "-m", "spiced_cli", "sweep",
+                               "human-data-scaling", str(store), "--scale", str(scale),
+                               "--out", str(sweep), "--num-cpus", "2", "--json", *args],
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)
+    deadline = time.time() + 300
+    while not (log.exists() and re.search(r"pid (\d+)", log.read_text())):
+        assert driver.poll() is None and time.time() < deadline, driver.communicate()
+        time.sleep(0.1)
+    os.kill(int(re.search(r"pid (\d+)", log.read_text()).group(1)), signal.SIGKILL)
+    stdout, stderr = driver.communicate(timeout=400)
+    return subprocess.CompletedProcess(driver.args, driver.returncode, stdout, stderr)

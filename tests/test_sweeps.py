@@ -264,7 +264,18 @@ def test_killed_driver_resumes_to_the_same_results(finished_sweep, sweep_inputs,
     reference, resumed = _finals(finished_sweep[0]), _finals(out)
     for key in reference:
         if plan.stages[key].kind == "eval":
-            assert resumed[key]["metrics"] == reference[key]["metrics"], key
+            # The same episodes; torch's KL may differ in the last bits when the stage ran with
+            # another thread count (stages are scheduled differently after a kill).
+            assert _close(resumed[key]["metrics"], reference[key]["metrics"]), key
+
+
+def _close(a, b, rel: float = 1e-6) -> bool:
+    """Nested dicts equal, numbers to a relative tolerance."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k], rel) for k in a)
+    if isinstance(a, float) or isinstance(b, float):
+        return a == pytest.approx(b, rel=rel, abs=1e-12, nan_ok=True)
+    return a == b
 
 
 def test_two_node_cluster_runs_a_sweep_through_address(sweep_inputs, tmp_path):

@@ -296,7 +296,8 @@ def _result(records: EpisodeRecords, mode: str, scenarios, rollouts: int,
             episode_steps: int | None, with_kl: bool, weighting: Weighting,
             behaviours: tuple[str, str]) -> dict:
     summary = summarise_records(records, with_kl, weighting)
-    stand_ins = sum(s.sdc_source == "stand-in" for s in scenarios) if mode in SDC_MODES else 0
+    drives_sdc = mode in SDC_MODES or mode.startswith("expert")
+    stand_ins = sum(s.sdc_source == "stand-in" for s in scenarios) if drives_sdc else 0
     return {"mode": mode, "scenarios": len(scenarios), "rollouts": rollouts,
             "episode_steps": episode_steps, "collision_behaviour": behaviours[0],
             "offroad_behaviour": behaviours[1], "stand_in_sdc_scenes": int(stand_ins),
@@ -371,6 +372,58 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
                    "split": split, "checkpoint": str(checkpoint), "store": str(store_path),
                    "deterministic": deterministic,
                    "anchor": None if anchor is None else str(anchor)})
+    if out_dir is not None:
+        write_records(out_dir, records, result)
+        result["out_dir"] = str(out_dir)
+    return result
+
+
+EXPERT_MODES = ("expert-discrete", "expert-continuous")
+
+
+def evaluate_expert(store_path, mode: str = "expert-discrete", split: str = "test",
+                    limit: int | None = None, out_dir=None,
+                    weighting: Weighting = DEFAULT_WEIGHTING) -> dict:
+    """Inferred-expert replay (DESIGN section 5, the paper's demonstration-quality table) as
+    an evaluation: the SDC of each scene (of the first `limit` of the split) valid at the start
+    is driven by its inferred actions (discrete: snapped to the bins; continuous), every other
+    agent replays its log, for the whole log (goals do not end the episode, as in `spiced sim
+    replay`); one record per SDC episode, in the format of `evaluate_checkpoint` (scenes without
+    an SDC are counted in `skipped_without_sdc`)."""
+    from experiments.eval_records import check_out_dir, write_records
+    from sim.core.env import SimSettings, VecEnv
+    from sim.core.events import EventSettings
+    from sim.core.world import WorldSettings
+    from sim.data.store import ScenarioStore
+
+    if mode not in EXPERT_MODES:
+        raise SpicedError(f"expert mode must be one of {', '.join(EXPERT_MODES)}, got {mode!r}")
+    check_weighting(weighting)
+    if out_dir is not None:
+        check_out_dir(out_dir)
+    read = ScenarioStore(store_path).read_split(split, limit)
+    scenarios = [s for s in read if has_valid_sdc(s)]
+    if not scenarios:
+        raise SpicedError(f"none of the {len(read)} scenarios of split {split!r} of {store_path} "
+                          "has an SDC valid at the start")
+    settings = SimSettings(mode="expert", expert_agents="sdc", record=True, resample=False,
+                           expert_actions=mode.removeprefix("expert-"),
+                           world=WorldSettings(max_controlled_per_world=1_000_000),
+                           events=EventSettings(goal_done=False))
+    parts = []
+    for lo in range(0, len(scenarios), BATCH_SCENARIOS):
+        env = VecEnv(scenarios[lo : lo + BATCH_SCENARIOS], settings)
+        env.reset(0)
+        while not env.step(None)[4]["episode_done"]:
+            pass
+        r = env.rollout()
+        parts.append(batch_records(r, r.controlled & r.present[0], None, mode, 0, 0))
+    records = EpisodeRecords.concat(parts)
+    result = _result(records, mode, scenarios, 1, None, False, weighting,
+                     ("continue", "continue"))
+    result.update({"skipped_without_sdc": len(read) - len(scenarios), "split": split,
+                   "checkpoint": None, "store": str(store_path), "deterministic": True,
+                   "anchor": None})
     if out_dir is not None:
         write_records(out_dir, records, result)
         result["out_dir"] = str(out_dir)

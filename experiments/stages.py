@@ -31,7 +31,8 @@ from pydantic import Field, TypeAdapter
 from experiments.specs import BCSpec, FrozenSpec, PPOSpec, SpecError
 
 Split = Literal["train", "val", "test"]
-EvalModeName = Literal["self-play", "human-replay", "idm"]
+EvalModeName = Literal["self-play", "human-replay", "idm", "expert-discrete",
+                       "expert-continuous"]
 Progress = Callable[[dict], None]
 
 
@@ -66,7 +67,10 @@ class EvalStage(FrozenSpec):
     """Closed-loop evaluation of a policy stage's checkpoint (DESIGN section 7). In the modes
     that drive the SDC (human-replay, IDM), scenes without an SDC valid at the start are
     skipped and counted (`skipped_without_sdc`): a store of real scenes mixes WOMD scenes with
-    GPUDrive/Nocturne JSON ones that flag none."""
+    GPUDrive/Nocturne JSON ones that flag none (stores imported since issue 26 give most of
+    them a stand-in ego). The expert modes take no policy: they replay the SDC's inferred
+    actions (`experiments.evaluate.evaluate_expert`, the demonstration-quality table), one per
+    store."""
 
     kind: Literal["eval"] = Field("eval", description="Stage kind (discriminator).")
     mode: EvalModeName = Field(description="Who the policy drives.")
@@ -221,12 +225,15 @@ def _run_ppo(spec: PPOStage, ctx: StageContext) -> dict:
 
 
 def _run_eval(spec: EvalStage, ctx: StageContext) -> dict:
-    from experiments.evaluate import evaluate_checkpoint, set_torch_threads
+    from experiments.evaluate import evaluate_checkpoint, evaluate_expert, set_torch_threads
 
     ctx.progress({"done": 0, "total": spec.rollouts, "unit": "rollouts"})
     set_torch_threads(ctx.num_cpus)
     anchor = ctx.inputs["anchor"] / "anchor.pt" if "anchor" in ctx.inputs else None
     store = ctx.inputs["store"] / "store" if "store" in ctx.inputs else ctx.store
+    if spec.mode.startswith("expert"):
+        result = evaluate_expert(store, spec.mode, spec.split, spec.limit, ctx.out / "eval")
+        return _eval_metrics(result)
     result = evaluate_checkpoint(policy_checkpoint(ctx.inputs["policy"]), store,
                                  mode=spec.mode,
                                  split=spec.split, rollouts=spec.rollouts, limit=spec.limit,
@@ -234,6 +241,10 @@ def _run_eval(spec: EvalStage, ctx: StageContext) -> dict:
                                  episode_steps=spec.episode_steps, out_dir=ctx.out / "eval",
                                  anchor=anchor, sdc_scenes_only=True,
                                  collision=spec.collision, offroad=spec.offroad)
+    return _eval_metrics(result)
+
+
+def _eval_metrics(result: dict) -> dict:
     keep = ("metrics", "severity", "agents", "scenarios", "skipped_without_sdc", "weighting",
             "stand_in_sdc_scenes", "collision_behaviour", "offroad_behaviour")
     return _plain({k: result.get(k) for k in keep})

@@ -17,8 +17,10 @@ Scales (why these numbers):
   of 10 to 50,000 scenes, 20B steps with the paper preset, 10,000 test scenes x 10 rollouts.
   For a GPU Ray cluster.
 Every cell's PPO stage is followed by evaluations in self-play, human-replay and idm on the test
-split, human-replay on the test part of the interactive subset, and WOSAC realism of its own
-rollouts; every anchor is also evaluated closed-loop in human-replay (the anchors table).
+split, human-replay and idm on the test part of the interactive subset (the severity and
+interactive tables), and WOSAC realism of its own rollouts; every anchor is also evaluated
+closed-loop in human-replay (the anchors table); the store's test split is replayed once on the
+SDC's inferred discrete and continuous actions (the inferred-expert table).
 """
 
 from __future__ import annotations
@@ -119,8 +121,14 @@ class _Cells:
                                                   anchor=bc)
         interactive = stages["interactive"] = self.b.stage(
             InteractiveStage(top=self.scale.interactive_top))
-        stages["eval/human-replay/interactive"] = self.b.stage(
-            self._eval("human-replay", None), policy=stages["ppo"], anchor=bc, store=interactive)
+        for mode in ("human-replay", "idm"):
+            stages[f"eval/{mode}/interactive"] = self.b.stage(
+                self._eval(mode, None), policy=stages["ppo"], anchor=bc, store=interactive)
+        # Inferred-expert replay needs no policy: one stage per store and action kind, shared
+        # by every cell (same key), so the demonstration-quality table fills.
+        for mode in ("expert-discrete", "expert-continuous"):
+            stages[f"eval/{mode}"] = self.b.stage(EvalStage(mode=mode,
+                                                            limit=self.scale.eval_limit))
         stages["eval/realism"] = self.b.stage(
             RealismStage(limit=self.scale.realism_limit, rollouts=self.scale.realism_rollouts),
             policy=stages["ppo"])

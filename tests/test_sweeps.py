@@ -62,9 +62,10 @@ def test_human_data_grid_names_counts_and_shared_anchors():
     assert "human-data/anchor=none/kl=0/seed=0" in names
     kinds = [n.kind for n in plan.stages.values()]
     # 4 anchors (demos, BC, closed-loop anchor evaluation) shared by both seeds; 10 PPO runs,
-    # each evaluated in three modes, on the interactive subset (one, shared) and for realism.
+    # each evaluated in three modes, in human-replay and IDM on the interactive subset (one,
+    # shared) and for realism; two inferred-expert replays (discrete, continuous) per store.
     assert kinds.count("demos") == 4 and kinds.count("bc") == 4
-    assert kinds.count("ppo") == 10 and kinds.count("eval") == 4 + 30 + 10
+    assert kinds.count("ppo") == 10 and kinds.count("eval") == 4 + 30 + 2 * 10 + 2
     assert kinds.count("interactive") == 1 and kinds.count("realism") == 10
     a = next(c for c in plan.cells if c.name == "human-data/anchor=2m/kl=0.075/seed=0")
     b = next(c for c in plan.cells if c.name == "human-data/anchor=2m/kl=0.075/seed=1")
@@ -72,7 +73,8 @@ def test_human_data_grid_names_counts_and_shared_anchors():
     baseline = next(c for c in plan.cells if c.name == "human-data/anchor=none/kl=0/seed=0")
     assert "bc" not in baseline.stages and set(baseline.stages) == {
         "ppo", "eval/self-play", "eval/human-replay", "eval/idm", "interactive",
-        "eval/human-replay/interactive", "eval/realism"}
+        "eval/human-replay/interactive", "eval/idm/interactive", "eval/expert-discrete",
+        "eval/expert-continuous", "eval/realism"}
     order = plan.order()
     for key, node in plan.stages.items():
         assert all(order.index(dep) < order.index(key) for dep in node.inputs.values())
@@ -228,7 +230,8 @@ def finished_sweep(sweep_inputs, tmp_path_factory):
 def test_tiny_sweep_runs_every_stage_and_tracks_parent_and_children(finished_sweep):
     out, db, summary = finished_sweep
     plan = Ledger(out).load_plan()
-    assert summary["ran"] == len(plan.stages) == 16 and summary["failed"] == 0
+    # 16 stages, plus IDM on the interactive subset and two inferred-expert replays (issue 26).
+    assert summary["ran"] == len(plan.stages) == 19 and summary["failed"] == 0
     assert all(Ledger(out).status(k) == "done" for k in plan.stages)
     episodes = out / "stages" / plan.cells[0].stages["eval/idm"] / "out" / "eval"
     import pandas as pd
@@ -253,7 +256,7 @@ def test_rerun_skips_everything_and_logs_no_run(finished_sweep, sweep_inputs):
     proc = _sweep(store, scale, out, "--tracking-uri", db)
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads(proc.stdout)
-    assert summary["ran"] == 0 and summary["already_done"] == 16
+    assert summary["ran"] == 0 and summary["already_done"] == 19
     assert len(_mlflow_runs(db)) == before
     assert time.time() - started < 30
 

@@ -19,6 +19,7 @@ from experiments.reports.tables import (
     Table,
     Value,
     metric_rows,
+    role_records,
     sample_note,
     sample_text,
     seed_groups,
@@ -26,6 +27,7 @@ from experiments.reports.tables import (
 
 SP, HR, IDM = "eval/self-play", "eval/human-replay", "eval/idm"
 INTERACTIVE = "eval/human-replay/interactive"
+IDM_INTERACTIVE = "eval/idm/interactive"
 REALISM = "eval/realism"
 HEAD_NAMES = ("dx", "dy", "dpsi")
 
@@ -130,9 +132,14 @@ def collision_severity(study: Study) -> Table:
               ("share_above_1mph", "Δv > 1 mph (%)", "percent", "low"),
               ("share_above_5mph", "Δv > 5 mph (%)", "percent", "low"),
               ("share_above_15mph", "Δv > 15 mph (%)", "percent", "low")]
-    specs = [ColumnSpec(Column(k, h, u, b), (HR,), partial(_severity_field, k))
+    cells = study.grid("human-data-scaling")
+    role = INTERACTIVE if any(c.stage(INTERACTIVE) for c in cells) else HR
+    specs = [ColumnSpec(Column(k, h, u, b), (role,), partial(_severity_field, k))
              for k, h, u, b in fields]
-    notes = ["At-fault collision events of the policy-driven SDC in human-replay, pooled over "
+    where = ("the interactive subset (the paper's)" if role == INTERACTIVE else
+             f"all test scenes: no cell has an `{INTERACTIVE}` stage")
+    notes = [f"Scenes: {where}.",
+             "At-fault collision events of the policy-driven SDC in human-replay, pooled over "
              "events; standard errors clustered by scenario (linearised ratio). Under "
              "evaluation's default (remove at collision) an agent leaves the scene at its first "
              "collision, so each at-fault collision episode gives one event, as in the paper's "
@@ -338,21 +345,55 @@ def _realism_row(study: Study, label: str, cells: list[CellRecord], cols) -> Row
     return Row(label, len({c.params.get("seed") for c in cells}), values, missing=missing)
 
 
+def interactive(study: Study) -> Table:
+    """The paper's interactive evaluation: human-replay and IDM on the interactive subset."""
+    specs = [rate("hr_score", "HR score (%)", INTERACTIVE, "score", "high"),
+             rate("idm_score", "IDM score (%)", IDM_INTERACTIVE, "score", "high"),
+             rate("idm_at_fault", "IDM at-fault (%)", IDM_INTERACTIVE, "at_fault_collision"),
+             rate("hr_at_fault", "HR at-fault (%)", INTERACTIVE, "at_fault_collision"),
+             rate("idm_collision", "IDM collision (%)", IDM_INTERACTIVE, "collision"),
+             rate("hr_collision", "HR collision (%)", INTERACTIVE, "collision"),
+             *_completion_specs("hr", "HR", INTERACTIVE)]
+    cells = [c for c in study.cells if c.stage(INTERACTIVE) or c.stage(IDM_INTERACTIVE)]
+    groups = seed_groups(cells, lambda c: f"{c.grid}: {cell_label(c)}",
+                         lambda c: (c.grid, *cell_order(c)))
+    return Table("interactive", "Interactive subset: human-replay (HR) and IDM co-players",
+                 tuple(s.column for s in specs), metric_rows(study, groups, specs),
+                 _with_sample(study, cells, specs, [paper.NOT_IN_DESIGN]))
+
+
+EXPERT_ROLES = {"discrete": "eval/expert-discrete", "continuous": "eval/expert-continuous"}
+
+
 def expert_replay(study: Study) -> Table:
     cols = (Column("route_progress", "route progress (%)", "percent", "high"),
             Column("ade", "ADE (m)", "m", "low"),
             Column("collision", "collision (%)", "percent", "low"),
             Column("offroad", "off-road (%)", "percent", "low"))
-    rows = tuple(Row(f"inferred {kind} actions", 0, {c.key: Value(None) for c in cols},
-                     dict(numbers)) for kind, numbers in paper.EXPERT_REPLAY.items())
-    notes = ["Ours: not in the sweep records (a sweep plans no expert-replay stage); "
-             "`spiced sim replay STORE --mode expert-discrete|expert-continuous` measures it."]
-    return Table("expert", "Inferred-expert replay (demonstration quality)", cols, rows,
-                 tuple(notes), paper.EXPERT_SCALE, "")
+    rows, planned = [], False
+    for kind, numbers in paper.EXPERT_REPLAY.items():
+        role = EXPERT_ROLES[kind]
+        cells = [c for c in study.cells if c.stage(role)]
+        planned |= bool(cells)
+        frame, missing = role_records(study, cells[:1], role) if cells else (None, [])
+        values = {c.key: Value(None if frame is None else
+                               clustered_mean(frame, c.key, study.weighting), bool(missing))
+                  for c in cols}
+        rows.append(Row(f"inferred {kind} actions", 0, values, dict(numbers), tuple(missing)))
+    notes = (["Ours: the SDC of each test scene replayed on its inferred actions (a sweep's "
+              "`eval/expert-*` stages, one per store)."] if planned else
+             ["Ours: not in the sweep records (these sweeps plan no expert-replay stage); "
+              "`spiced sim replay STORE --mode expert-discrete|expert-continuous` measures it."])
+    sample = _with_sample(study, [c for c in study.cells if any(c.stage(r) for r in
+                                                                 EXPERT_ROLES.values())],
+                          [ColumnSpec(cols[0], tuple(EXPERT_ROLES.values()), mean_of("ade"))],
+                          notes)
+    return Table("expert", "Inferred-expert replay (demonstration quality)", cols, tuple(rows),
+                 sample, paper.EXPERT_SCALE, "")
 
 
-ALL_TABLES = (human_data, collision_severity, displacement, map_scaling, anchors, realism,
-              single_vs_multi, kl_coef, idm_mode, expert_replay)
+ALL_TABLES = (human_data, collision_severity, displacement, map_scaling, interactive, anchors,
+              realism, single_vs_multi, kl_coef, idm_mode, expert_replay)
 
 
 # Tables whose values are not per-agent estimates from episode records.

@@ -15,6 +15,7 @@ ABSENT_BECAUSE = {"human-data": "no human-data-scaling cells",
                   "severity": "no human-data-scaling cells",
                   "displacement": "no human-data-scaling cells",
                   "map-scaling": "no map-scaling cells", "anchors": "no BC stages",
+                  "interactive": "no eval/*/interactive stages",
                   "realism": "no eval/realism stages",
                   "single-vs-multi": "no single-vs-multi cells",
                   "idm": "no eval/idm stages", "kl-coef": "no kl-coef cells"}

@@ -233,3 +233,31 @@ def test_evaluate_reports_its_weighting_and_event_behaviour():
     assert result["severity"]["events"] == 1
     # Safe task completion = completion - at-fault: no goal, one at-fault collision.
     assert result["metrics"]["safe_task_completion"]["mean"] == -1.0
+
+
+def test_expert_replay_is_an_evaluation_of_the_sdcs_inferred_actions(tmp_path):
+    from experiments.evaluate import evaluate_expert
+
+    write_traffic_store(tmp_path / "store", 4, "expert", fractions=(0.0, 0.0, 1.0))
+    discrete = evaluate_expert(tmp_path / "store", "expert-discrete", out_dir=tmp_path / "d")
+    continuous = evaluate_expert(tmp_path / "store", "expert-continuous")
+    assert discrete["agents"] == continuous["agents"] == 4  # one SDC per scene
+    assert discrete["skipped_without_sdc"] == 0
+    m, c = discrete["metrics"], continuous["metrics"]
+    assert m["route_progress"]["mean"] > 0.99 and m["collision"]["mean"] == 0.0
+    # Snapping to the bins leaves centimetres; continuous actions follow the log exactly.
+    assert c["ade"]["mean"] < 1e-3 < m["ade"]["mean"] < 0.5
+    assert (tmp_path / "d" / "episodes.parquet").exists()
+
+
+def test_eval_cli_takes_weighting_and_event_behaviour(tmp_path):
+    write_traffic_store(tmp_path / "store", 2, "flags", fractions=(0.0, 0.0, 1.0))
+    proc = spiced("eval", "random", tmp_path / "store", "--mode", "self-play", "--json",
+                  "--episode-steps", 5, "--weighting", "scenes", "--collision", "stop",
+                  "--offroad", "continue")
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    assert (result["weighting"], result["collision_behaviour"],
+            result["offroad_behaviour"]) == ("scenes", "stop", "continue")
+    assert_clean_error(spiced("eval", "random", tmp_path / "store", "--weighting", "rollouts"),
+                       "--weighting")

@@ -627,3 +627,33 @@ def test_report_header_names_revisions_and_sources(tiny):
     text = render_report(build_report(load_study([tiny])), "md")
     assert f"Sweeps: {tiny}; scale: smoke." in text
     assert "git revision synthetic (" in text
+
+
+def test_expert_and_interactive_tables_read_their_stages(tmp_path):
+    from experiments.reports.layouts import expert_replay, interactive
+
+    w = SweepWriter(tmp_path / "sweep", grids=("map-scaling",))
+    ppo = w.stage("ppo", {"train_scenarios": 10})
+    w.history_done(ppo, "run/history.jsonl", ppo_history(kl=False))
+    stages = {"ppo": ppo}
+    for mode in ("expert-discrete", "expert-continuous"):
+        stages[f"eval/{mode}"] = key = w.stage("eval", {"mode": mode})
+        ade = [0.1, 0.3] if mode == "expert-discrete" else [0.0, 0.002]
+        w.eval_done(key, episodes(mode, [{"scenario_id": "a", "ade": ade[0]},
+                                         {"scenario_id": "b", "ade": ade[1]},
+                                         {"scenario_id": "b", "ade": ade[1]}]))
+    for mode in ("human-replay", "idm"):
+        stages[f"eval/{mode}/interactive"] = key = w.stage("eval", {"mode": mode, "top": 2},
+                                                           {"policy": ppo})
+        w.eval_done(key, episodes(mode, [{"scenario_id": "a", "collision": 1.0},
+                                         {"scenario_id": "b", "collision": 0.0}]))
+    w.cell("map/scenes=10/kl=0/seed=0", "map-scaling", {"train_scenarios": 10}, stages)
+    study = load_study([w.write_plan()])
+    rows = {r.label: r for r in expert_replay(study).rows}
+    # Pooled over SDC episodes: (0.1 + 0.3 + 0.3) / 3.
+    assert rows["inferred discrete actions"].values["ade"].estimate.mean == pytest.approx(0.7 / 3)
+    assert rows["inferred continuous actions"].values["ade"].estimate.mean == pytest.approx(
+        0.004 / 3)
+    (row,) = interactive(study).rows
+    assert row.values["idm_collision"].estimate.mean == 0.5
+    assert row.values["hr_collision"].estimate.mean == 0.5

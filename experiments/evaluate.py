@@ -314,25 +314,28 @@ def mean_se(samples: np.ndarray) -> dict:
     return {"mean": float(samples.mean()), "se": se, "n": n}
 
 
+@dataclass(frozen=True)
+class EvalRules:
+    """How `evaluate_checkpoint` treats events, which scenes it takes and which estimate it
+    reports (defaults: the paper's)."""
+
+    weighting: Weighting = DEFAULT_WEIGHTING  # agents: pooled over agent episodes; scenes
+    collision: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR  # a policy agent at its first collision
+    offroad: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR  # ... and at its first off-road event
+    # In the modes that drive the SDC, evaluate only the scenarios (of the first `limit`)
+    # whose SDC is valid at the start, counting the others in `skipped_without_sdc`, instead
+    # of refusing the evaluation.
+    sdc_scenes_only: bool = False
+
+
 def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
                         split: str = "test", rollouts: int = 1, limit: int | None = None,
                         seed: int = 0, deterministic: bool = False,
                         episode_steps: int | None = None, out_dir=None, anchor=None,
-                        sdc_scenes_only: bool = False,
-                        weighting: Weighting = DEFAULT_WEIGHTING,
-                        collision: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR,
-                        offroad: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR) -> dict:
-    """Load a policy and a split of a store, evaluate; the `spiced eval` payload.
-
-    `weighting`: agents (pooled over agent episodes, the paper's) or scenes (mean of scene
-    means); `collision`, `offroad`: what happens to a policy agent at such an event (remove,
-    stop, continue). `stand_in_sdc_scenes` counts the evaluated scenes whose SDC is a stand-in
-    ego (`sim.data.stand_in`) in the modes that drive it.
-
-    `sdc_scenes_only`: in the modes that drive the SDC, evaluate only the scenarios (of the
-    first `limit`) whose SDC is valid at the start, counting the others in
-    `skipped_without_sdc`, instead of refusing the evaluation (old GPUDrive/Nocturne JSON
-    scenes flag no SDC).
+                        rules: EvalRules | None = None) -> dict:
+    """Load a policy and a split of a store, evaluate under `rules` (default `EvalRules()`);
+    the `spiced eval` payload. `stand_in_sdc_scenes` counts the evaluated scenes whose SDC is a
+    stand-in ego (`sim.data.stand_in`) in the modes that drive it.
 
     `anchor`: a BC checkpoint; adds `kl_to_anchor` (mean KL(anchor || policy) over each policy
     agent's visited states) and needs a PPO policy. `out_dir`: also write episodes.parquet and
@@ -347,7 +350,8 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
         check_out_dir(out_dir)
     if rollouts < 1:
         raise SpicedError(f"--rollouts must be >= 1, got {rollouts}")
-    check_weighting(weighting)
+    rules = rules or EvalRules()
+    check_weighting(rules.weighting)
     actor = load_actor(checkpoint, deterministic)
     kl_anchor = None
     if anchor is not None:
@@ -359,15 +363,15 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
     if not scenarios:
         raise SpicedError(f"split {split!r} of {store_path} is empty")
     read = len(scenarios)
-    if sdc_scenes_only and mode in SDC_MODES:
+    if rules.sdc_scenes_only and mode in SDC_MODES:
         scenarios = [s for s in scenarios if has_valid_sdc(s)]
         if not scenarios:
             raise SpicedError(f"none of the {read} scenarios of split {split!r} of {store_path} "
                               f"has an SDC valid at the start; mode {mode} drives the SDC")
     records = collect_episodes(actor, scenarios, mode, rollouts, seed, episode_steps, kl_anchor,
-                               collision=collision, offroad=offroad)
+                               collision=rules.collision, offroad=rules.offroad)
     result = _result(records, mode, scenarios, rollouts, episode_steps, anchor is not None,
-                     weighting, (collision, offroad))
+                     rules.weighting, (rules.collision, rules.offroad))
     result.update({"skipped_without_sdc": read - len(scenarios),
                    "split": split, "checkpoint": str(checkpoint), "store": str(store_path),
                    "deterministic": deterministic,

@@ -31,6 +31,7 @@ Under stop-at-goal both hold each sim agent from the first future step within th
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -199,23 +200,32 @@ def scene_rollouts(policy: str, actor, scenario: Scenario, n_rollouts: int, seed
     return arrays
 
 
+@dataclass(frozen=True)
+class RealismRules:
+    """How `realism_of_policy` rolls out and which scenes it takes."""
+
+    protocol: str = DEFAULT_PROTOCOL  # stop-at-goal or drive-on (module docstring)
+    pedestrians_cyclists: str = DEFAULT_PEDESTRIAN_CYCLIST_DRIVER  # policy, constant-velocity
+    # Leave out the scenes with no SDC and no tracks_to_predict (old GPUDrive/Nocturne JSON),
+    # which the metric cannot score, and count them in 'skipped_without_targets'; otherwise
+    # such a scene is refused.
+    skip_without_targets: bool = False
+
+
 def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config: str = "2025",
                       out_dir=None, seed: int = 0, limit: int | None = None,
                       deterministic: bool = False, threads: int | None = 1,
                       scenario_ids=None, on_progress=None,
-                      skip_without_targets: bool = False, protocol: str = DEFAULT_PROTOCOL,
-                      pedestrians_cyclists: str = DEFAULT_PEDESTRIAN_CYCLIST_DRIVER) -> dict:
+                      rules: RealismRules | None = None) -> dict:
     """Roll `policy` out on the scenes of a WOMD TFRecord or store (the first `limit`), score
     them with the WOSAC metric; -> {'config', 'policy', 'rollouts', 'scenes': [per-scene
     results], 'mean': pooled over scenes, 'seconds': {'rollouts', 'metric'}}. With `out_dir`,
     also writes submission.binproto (the rollouts) and realism.json (this result) there.
     `scenario_ids` restricts the scenes to those ids (e.g. one split of a store);
-    `on_progress(done, total)` is called after each scene. `skip_without_targets` leaves out
-    the scenes with no SDC and no tracks_to_predict (old GPUDrive/Nocturne JSON), which the
-    metric cannot score, and counts them in 'skipped_without_targets'; without it such a scene
-    is refused. `protocol` (stop-at-goal, drive-on) and `pedestrians_cyclists` (policy,
-    constant-velocity) as in the module docstring; the result names both and counts the scenes
-    whose SDC is a stand-in ego (`stand_in_sdc_scenes`)."""
+    `on_progress(done, total)` is called after each scene. `rules` (default `RealismRules()`):
+    the protocol, who moves pedestrians and cyclists, and whether scenes the metric cannot score
+    are skipped; the result names the first two and counts the scenes whose SDC is a stand-in
+    ego (`stand_in_sdc_scenes`)."""
     from experiments.eval_records import check_out_dir
     from experiments.evaluate import load_actor, set_torch_threads
     from sim.realism import SceneMaps, aggregate_results, get_config, realism_metrics
@@ -224,6 +234,8 @@ def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config:
 
     if n_rollouts < 1:
         raise SpicedError(f"--rollouts must be >= 1, got {n_rollouts}")
+    rules = rules or RealismRules()
+    protocol, pedestrians_cyclists = rules.protocol, rules.pedestrians_cyclists
     check_protocol(protocol, pedestrians_cyclists)
     if out_dir is not None:
         check_out_dir(out_dir)
@@ -234,7 +246,7 @@ def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config:
     if not scenes:
         raise SpicedError(f"{scenarios_path} holds no scenario")
     read = len(scenes)
-    if skip_without_targets:
+    if rules.skip_without_targets:
         scenes = [s for s in scenes if evaluated_agent_indices(s).size > 0]
         if not scenes:
             raise SpicedError(f"none of the {read} scenes of {scenarios_path} has an SDC or "

@@ -225,7 +225,12 @@ def _run_ppo(spec: PPOStage, ctx: StageContext) -> dict:
 
 
 def _run_eval(spec: EvalStage, ctx: StageContext) -> dict:
-    from experiments.evaluate import evaluate_checkpoint, evaluate_expert, set_torch_threads
+    from experiments.evaluate import (
+        EvalRules,
+        evaluate_checkpoint,
+        evaluate_expert,
+        set_torch_threads,
+    )
 
     ctx.progress({"done": 0, "total": spec.rollouts, "unit": "rollouts"})
     set_torch_threads(ctx.num_cpus)
@@ -239,8 +244,9 @@ def _run_eval(spec: EvalStage, ctx: StageContext) -> dict:
                                  split=spec.split, rollouts=spec.rollouts, limit=spec.limit,
                                  seed=spec.seed, deterministic=spec.deterministic,
                                  episode_steps=spec.episode_steps, out_dir=ctx.out / "eval",
-                                 anchor=anchor, sdc_scenes_only=True,
-                                 collision=spec.collision, offroad=spec.offroad)
+                                 anchor=anchor,
+                                 rules=EvalRules(collision=spec.collision, offroad=spec.offroad,
+                                                 sdc_scenes_only=True))
     return _eval_metrics(result)
 
 
@@ -260,15 +266,15 @@ def _run_interactive(spec: InteractiveStage, ctx: StageContext) -> dict:
 
 
 def _run_realism(spec: RealismStage, ctx: StageContext) -> dict:
-    from experiments.realism_rollouts import realism_of_policy
+    from experiments.realism_rollouts import RealismRules, realism_of_policy
     from sim.data.store import ScenarioStore
 
     ids = ScenarioStore(ctx.store).ids(spec.split)[: spec.limit]
     result = realism_of_policy(str(policy_checkpoint(ctx.inputs["policy"])), ctx.store,
                                n_rollouts=spec.rollouts, config=spec.config, out_dir=ctx.out,
                                seed=spec.seed, scenario_ids=ids, threads=ctx.num_cpus,
-                               skip_without_targets=True, protocol=spec.protocol,
-                               pedestrians_cyclists=spec.pedestrians_cyclists)
+                               rules=RealismRules(spec.protocol, spec.pedestrians_cyclists,
+                                                  skip_without_targets=True))
     return _plain({"mean": result["mean"], "scenes": len(result["scenes"]),
                    "skipped_without_targets": result["skipped_without_targets"],
                    "protocol": spec.protocol, "stand_in_sdc_scenes":

@@ -102,7 +102,12 @@ def eval_policy(
     run_name = f"{Path(checkpoint).stem}-{mode}"
     with open_logger(tracking_uri, "eval", run_name=run_name) as logger, \
             progress_bar("rolling out scenarios", json_output) as update:
-        from experiments.evaluate import evaluate_checkpoint, reporting_to, set_torch_threads
+        from experiments.evaluate import (
+            EvalRules,
+            evaluate_checkpoint,
+            reporting_to,
+            set_torch_threads,
+        )
 
         logger.log_params(params)
         set_torch_threads(threads)
@@ -111,8 +116,8 @@ def eval_policy(
                                          rollouts=rollouts, limit=limit, seed=seed,
                                          deterministic=deterministic,
                                          episode_steps=episode_steps, out_dir=out,
-                                         anchor=anchor, weighting=weighting,
-                                         collision=collision, offroad=offroad)
+                                         anchor=anchor,
+                                         rules=EvalRules(weighting, collision, offroad))
         _log_result(logger, result, out)
     if json_output:
         print_json(result)
@@ -251,7 +256,7 @@ def eval_realism(
             payload = _score_submission(scenarios, submission, config, rollouts)
             _log_realism(logger, payload, None)
     else:
-        from experiments.realism_rollouts import BASELINES, realism_of_policy
+        from experiments.realism_rollouts import BASELINES, RealismRules, realism_of_policy
         from spiced_cli.progress import progress_bar
 
         inputs = [scenarios]
@@ -265,8 +270,7 @@ def eval_realism(
             payload = realism_of_policy(policy, scenarios, rollouts, config, out_dir=out,
                                         seed=seed, limit=limit, deterministic=deterministic,
                                         threads=threads, on_progress=update,
-                                        protocol=protocol,
-                                        pedestrians_cyclists=pedestrians_cyclists)
+                                        rules=RealismRules(protocol, pedestrians_cyclists))
             _log_realism(logger, payload, out)
     if json_output:
         print_json(payload)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from experiments.evaluate import RandomActor, evaluate, mean_se
+from experiments.evaluate import EvalRules, RandomActor, evaluate, mean_se
 from tests.cli_helpers import assert_clean_error, spiced
 from tests.sim_fixtures import traffic_scene, write_traffic_store
 
@@ -28,6 +28,7 @@ class ConstantActor:
         return np.tile(np.array(self.bins), (obs.shape[0], 1))
 
 
+SDC_ONLY = EvalRules(sdc_scenes_only=True)
 SCENES = [traffic_scene(seed=k, scenario_id=f"eval-{k}") for k in range(4)]
 
 
@@ -178,15 +179,14 @@ def test_sdc_scenes_only_skips_and_counts_the_scenes_without_an_sdc(tmp_path):
     with pytest.raises(SpicedError, match="1 of 3 scenarios have no SDC.*'mix-1'"):
         evaluate_checkpoint("random", tmp_path / "mix", mode="human-replay")
     for mode in ("human-replay", "idm"):
-        result = evaluate_checkpoint("random", tmp_path / "mix", mode=mode, sdc_scenes_only=True)
+        result = evaluate_checkpoint("random", tmp_path / "mix", mode=mode, rules=SDC_ONLY)
         assert (result["scenarios"], result["skipped_without_sdc"]) == (2, 1)
         assert result["metrics"]["score"]["n_scenarios"] == 2
-    result = evaluate_checkpoint("random", tmp_path / "mix", mode="self-play",
-                                 sdc_scenes_only=True)
+    result = evaluate_checkpoint("random", tmp_path / "mix", mode="self-play", rules=SDC_ONLY)
     assert (result["scenarios"], result["skipped_without_sdc"]) == (3, 0)
     write_store([scenes[1]], tmp_path / "none", fractions=(0.0, 0.0, 1.0))
     with pytest.raises(SpicedError, match="none of the 1 scenarios"):
-        evaluate_checkpoint("random", tmp_path / "none", mode="idm", sdc_scenes_only=True)
+        evaluate_checkpoint("random", tmp_path / "none", mode="idm", rules=SDC_ONLY)
 
 
 def _queue_scene():

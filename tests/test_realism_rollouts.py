@@ -11,13 +11,14 @@ import numpy as np
 import pytest
 
 from experiments.evaluate import RandomActor
-from experiments.realism_rollouts import log_rollouts, policy_rollouts
+from experiments.realism_rollouts import RealismRules, log_rollouts, policy_rollouts
 from sim.data.store import write_store
 from tests.cli_helpers import assert_clean_error, spiced, tree_digest
 from tests.sim_fixtures import make_scenario, straight_road, straight_track
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "womd"
 SCENE = DATA / "motion_data_one_scenario.tfrecord"
+SKIP = RealismRules(skip_without_targets=True)
 needs_data = pytest.mark.skipif(not SCENE.exists(), reason="../shared/data/womd is absent")
 
 
@@ -157,7 +158,7 @@ def test_bad_realism_input(tmp_path):
 def test_log_baseline_on_the_shared_scene(tmp_path):
     from experiments.realism_rollouts import realism_of_policy
 
-    result = realism_of_policy("log", SCENE, 32, protocol="drive-on")
+    result = realism_of_policy("log", SCENE, 32, rules=RealismRules("drive-on"))
     # Issue 13: log replay as stored scores 0.827 on this scene.
     assert result["scenes"][0]["metametric"] == pytest.approx(0.827, abs=5e-4)
     assert result["scenes"][0]["min_average_displacement_error"] == 0.0
@@ -179,9 +180,9 @@ def test_scenes_without_targets_are_skipped_and_counted_when_asked(tmp_path):
     write_store([scored, blank], tmp_path / "mix", fractions=(0.0, 0.0, 1.0))
     with pytest.raises(SpicedError, match="'blank': no SDC and no tracks_to_predict"):
         realism_of_policy("log", tmp_path / "mix", 2)
-    result = realism_of_policy("log", tmp_path / "mix", 2, skip_without_targets=True)
+    result = realism_of_policy("log", tmp_path / "mix", 2, rules=SKIP)
     assert [s["scenario_id"] for s in result["scenes"]] == ["scored"]
     assert result["skipped_without_targets"] == 1
     write_store([blank], tmp_path / "none", fractions=(0.0, 0.0, 1.0))
     with pytest.raises(SpicedError, match="none of the 1 scenes"):
-        realism_of_policy("log", tmp_path / "none", 2, skip_without_targets=True)
+        realism_of_policy("log", tmp_path / "none", 2, rules=SKIP)

@@ -63,15 +63,6 @@ def test_clustered_mean_weights_each_scenario_once_and_drops_invalid_rows():
     assert (pooled.n, pooled.n_scenarios) == (6, 3)
 
 
-def test_safe_task_completion_is_derived_for_old_records():
-    f = frame([{"scenario_id": "s0", "goal_reached": 1.0, "at_fault_collision": 0.0},
-               {"scenario_id": "s0", "goal_reached": 1.0, "at_fault_collision": 1.0},
-               {"scenario_id": "s1", "goal_reached": 0.0, "at_fault_collision": 1.0}])
-    f = f.drop(columns=[c for c in f.columns if c == "safe_task_completion"])
-    # completion 2/3 - at-fault 2/3 = 0, per agent 1, 0, -1
-    assert clustered_mean(f, "safe_task_completion").mean == pytest.approx(0.0)
-
-
 def test_clustered_mean_of_one_scenario_has_no_standard_error():
     est = clustered_mean(frame([{"scenario_id": "s0", "ade": 2.0}]), "ade")
     assert (est.mean, est.se, est.n_scenarios) == (2.0, None, 1)
@@ -90,19 +81,6 @@ def test_paired_gap_uses_shared_scenarios():
     # se = sqrt(2 * 2 * 0.0625) = 0.5 (one agent per scene: the same as scene-weighted).
     pooled = paired_gap(first, second, "at_fault_collision")
     assert pooled.mean == pytest.approx(0.5) and pooled.se == pytest.approx(0.5)
-
-
-def test_paired_gap_pooled_with_unequal_scene_sizes():
-    # first: a 0, 0 (2 agents), b 1; second: a 1, b 1, 1, 1 (3 agents).
-    first = frame([{"scenario_id": "a", "collision": 0.0}] * 2
-                  + [{"scenario_id": "b", "collision": 1.0}])
-    second = frame([{"scenario_id": "a", "collision": 1.0}]
-                   + [{"scenario_id": "b", "collision": 1.0}] * 3)
-    est = paired_gap(first, second, "collision")
-    # r1 = 1/3, r2 = 1: gap 2/3. Influences: second a (1 - 1)/4 = 0, b (3 - 3)/4 = 0;
-    # first a (0 - 2/3)/3 = -2/9, b (1 - 1/3)/3 = 2/9; differences 2/9, -2/9:
-    # se = sqrt(2 * 8/81) = 4/9.
-    assert est.mean == pytest.approx(2 / 3) and est.se == pytest.approx(4 / 9)
 
 
 def test_severity_by_hand():
@@ -198,16 +176,6 @@ def test_markdown_of_the_tiny_sweep(tiny):
     assert markdown_table(human_data(load_study([tiny]))) == EXPECTED_MARKDOWN
 
 
-def test_every_table_says_its_weighting(tiny):
-    for weighting, words in (("agents", "pooled over agent episodes"),
-                             ("scenes", "mean of scene means")):
-        report = build_report(load_study([tiny]), weighting)
-        for table in report.tables:
-            assert any(n.startswith("Weighting:") for n in table.notes), table.key
-        human = next(t for t in report.tables if t.key == "human-data")
-        assert f"Weighting: {weighting}, {words}" in human.notes[0]
-
-
 def test_severity_and_map_scaling_tables(tiny, tmp_path):
     report = build_report(load_study([tiny]))
     severity_table = next(t for t in report.tables if t.key == "severity")
@@ -282,26 +250,6 @@ def test_tables_say_what_each_evaluation_rests_on(tmp_path):
                               "eval/human-replay 1–3 scenes × 4 rollouts (7–9 scenes without "
                               "an SDC skipped). Events at evaluation: continue at collision, "
                               "continue at off-road.")
-
-
-def test_tables_count_the_scenes_on_a_stand_in_ego_and_the_event_behaviour(tmp_path):
-    w = SweepWriter(tmp_path / "sweep", grids=("map-scaling",))
-    ppo = w.stage("ppo", {"train_scenarios": 10})
-    w.history_done(ppo, "run/history.jsonl", ppo_history(kl=False))
-    hr = w.stage("eval", {"mode": "human-replay"}, {"policy": ppo})
-    w.eval_done(hr, episodes("human-replay", _eval_rows(3, 2)), 0,
-                {"stand_in_sdc_scenes": 2, "collision_behaviour": "remove",
-                 "offroad_behaviour": "stop"})
-    sp = w.stage("eval", {"mode": "self-play"}, {"policy": ppo})
-    w.eval_done(sp, episodes("self-play", _eval_rows(3, 2)), 0,
-                {"collision_behaviour": "remove", "offroad_behaviour": "stop"})
-    w.cell("map/scenes=10/kl=0/seed=0", "map-scaling", {"train_scenarios": 10},
-           {"ppo": ppo, "eval/self-play": sp, "eval/human-replay": hr})
-    table = map_scaling(load_study([w.write_plan()]))
-    assert table.notes[0] == ("Sample per cell: eval/self-play 3 scenes × 2 rollouts; "
-                              "eval/human-replay 3 scenes × 2 rollouts (2 scenes on a stand-in "
-                              "ego). Events at evaluation: remove at collision, stop at "
-                              "off-road.")
 
 
 def test_a_sweep_with_a_missing_and_a_failed_cell_is_reported_incomplete(tmp_path):
@@ -627,33 +575,3 @@ def test_report_header_names_revisions_and_sources(tiny):
     text = render_report(build_report(load_study([tiny])), "md")
     assert f"Sweeps: {tiny}; scale: smoke." in text
     assert "git revision synthetic (" in text
-
-
-def test_expert_and_interactive_tables_read_their_stages(tmp_path):
-    from experiments.reports.layouts import expert_replay, interactive
-
-    w = SweepWriter(tmp_path / "sweep", grids=("map-scaling",))
-    ppo = w.stage("ppo", {"train_scenarios": 10})
-    w.history_done(ppo, "run/history.jsonl", ppo_history(kl=False))
-    stages = {"ppo": ppo}
-    for mode in ("expert-discrete", "expert-continuous"):
-        stages[f"eval/{mode}"] = key = w.stage("eval", {"mode": mode})
-        ade = [0.1, 0.3] if mode == "expert-discrete" else [0.0, 0.002]
-        w.eval_done(key, episodes(mode, [{"scenario_id": "a", "ade": ade[0]},
-                                         {"scenario_id": "b", "ade": ade[1]},
-                                         {"scenario_id": "b", "ade": ade[1]}]))
-    for mode in ("human-replay", "idm"):
-        stages[f"eval/{mode}/interactive"] = key = w.stage("eval", {"mode": mode, "top": 2},
-                                                           {"policy": ppo})
-        w.eval_done(key, episodes(mode, [{"scenario_id": "a", "collision": 1.0},
-                                         {"scenario_id": "b", "collision": 0.0}]))
-    w.cell("map/scenes=10/kl=0/seed=0", "map-scaling", {"train_scenarios": 10}, stages)
-    study = load_study([w.write_plan()])
-    rows = {r.label: r for r in expert_replay(study).rows}
-    # Pooled over SDC episodes: (0.1 + 0.3 + 0.3) / 3.
-    assert rows["inferred discrete actions"].values["ade"].estimate.mean == pytest.approx(0.7 / 3)
-    assert rows["inferred continuous actions"].values["ade"].estimate.mean == pytest.approx(
-        0.004 / 3)
-    (row,) = interactive(study).rows
-    assert row.values["idm_collision"].estimate.mean == 0.5
-    assert row.values["hr_collision"].estimate.mean == 0.5

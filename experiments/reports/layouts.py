@@ -18,6 +18,7 @@ from experiments.reports.tables import (
     Row,
     Table,
     Value,
+    count_span,
     metric_rows,
     role_records,
     sample_note,
@@ -320,8 +321,11 @@ def _realism_sample(study: Study, cells: list[CellRecord]) -> str | None:
     scenes = {len(p.get("scenes") or []) for p in payloads}
     rollouts = {int(p.get("rollouts") or 0) for p in payloads}
     skipped = {int(p.get("skipped_without_targets") or 0) for p in payloads}
-    return (f"Sample per cell: "
-            f"{sample_text(scenes, rollouts, skipped, 'an SDC or tracks_to_predict')}.")
+    stand_ins = {int(p.get("stand_in_sdc_scenes") or 0) for p in payloads}
+    text = sample_text(scenes, rollouts, skipped, "an SDC or tracks_to_predict")
+    if max(stand_ins) > 0:
+        text += f" ({count_span(stand_ins, 'scene')} on a stand-in ego)"
+    return f"Sample per cell: {text}."
 
 
 def _realism_row(study: Study, label: str, cells: list[CellRecord], cols) -> Row:

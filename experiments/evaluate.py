@@ -296,7 +296,8 @@ def _result(records: EpisodeRecords, mode: str, scenarios, rollouts: int,
             episode_steps: int | None, with_kl: bool, weighting: Weighting,
             behaviours: tuple[str, str]) -> dict:
     summary = summarise_records(records, with_kl, weighting)
-    stand_ins = sum(s.sdc_source == "stand-in" for s in scenarios) if mode in SDC_MODES else 0
+    drives_sdc = mode in SDC_MODES or mode.startswith("expert")
+    stand_ins = sum(s.sdc_source == "stand-in" for s in scenarios) if drives_sdc else 0
     return {"mode": mode, "scenarios": len(scenarios), "rollouts": rollouts,
             "episode_steps": episode_steps, "collision_behaviour": behaviours[0],
             "offroad_behaviour": behaviours[1], "stand_in_sdc_scenes": int(stand_ins),
@@ -313,25 +314,28 @@ def mean_se(samples: np.ndarray) -> dict:
     return {"mean": float(samples.mean()), "se": se, "n": n}
 
 
+@dataclass(frozen=True)
+class EvalRules:
+    """How `evaluate_checkpoint` treats events, which scenes it takes and which estimate it
+    reports (defaults: the paper's)."""
+
+    weighting: Weighting = DEFAULT_WEIGHTING  # agents: pooled over agent episodes; scenes
+    collision: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR  # a policy agent at its first collision
+    offroad: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR  # ... and at its first off-road event
+    # In the modes that drive the SDC, evaluate only the scenarios (of the first `limit`)
+    # whose SDC is valid at the start, counting the others in `skipped_without_sdc`, instead
+    # of refusing the evaluation.
+    sdc_scenes_only: bool = False
+
+
 def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
                         split: str = "test", rollouts: int = 1, limit: int | None = None,
                         seed: int = 0, deterministic: bool = False,
                         episode_steps: int | None = None, out_dir=None, anchor=None,
-                        sdc_scenes_only: bool = False,
-                        weighting: Weighting = DEFAULT_WEIGHTING,
-                        collision: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR,
-                        offroad: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR) -> dict:
-    """Load a policy and a split of a store, evaluate; the `spiced eval` payload.
-
-    `weighting`: agents (pooled over agent episodes, the paper's) or scenes (mean of scene
-    means); `collision`, `offroad`: what happens to a policy agent at such an event (remove,
-    stop, continue). `stand_in_sdc_scenes` counts the evaluated scenes whose SDC is a stand-in
-    ego (`sim.data.stand_in`) in the modes that drive it.
-
-    `sdc_scenes_only`: in the modes that drive the SDC, evaluate only the scenarios (of the
-    first `limit`) whose SDC is valid at the start, counting the others in
-    `skipped_without_sdc`, instead of refusing the evaluation (old GPUDrive/Nocturne JSON
-    scenes flag no SDC).
+                        rules: EvalRules | None = None) -> dict:
+    """Load a policy and a split of a store, evaluate under `rules` (default `EvalRules()`);
+    the `spiced eval` payload. `stand_in_sdc_scenes` counts the evaluated scenes whose SDC is a
+    stand-in ego (`sim.data.stand_in`) in the modes that drive it.
 
     `anchor`: a BC checkpoint; adds `kl_to_anchor` (mean KL(anchor || policy) over each policy
     agent's visited states) and needs a PPO policy. `out_dir`: also write episodes.parquet and
@@ -346,7 +350,8 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
         check_out_dir(out_dir)
     if rollouts < 1:
         raise SpicedError(f"--rollouts must be >= 1, got {rollouts}")
-    check_weighting(weighting)
+    rules = rules or EvalRules()
+    check_weighting(rules.weighting)
     actor = load_actor(checkpoint, deterministic)
     kl_anchor = None
     if anchor is not None:
@@ -358,19 +363,71 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
     if not scenarios:
         raise SpicedError(f"split {split!r} of {store_path} is empty")
     read = len(scenarios)
-    if sdc_scenes_only and mode in SDC_MODES:
+    if rules.sdc_scenes_only and mode in SDC_MODES:
         scenarios = [s for s in scenarios if has_valid_sdc(s)]
         if not scenarios:
             raise SpicedError(f"none of the {read} scenarios of split {split!r} of {store_path} "
                               f"has an SDC valid at the start; mode {mode} drives the SDC")
     records = collect_episodes(actor, scenarios, mode, rollouts, seed, episode_steps, kl_anchor,
-                               collision=collision, offroad=offroad)
+                               collision=rules.collision, offroad=rules.offroad)
     result = _result(records, mode, scenarios, rollouts, episode_steps, anchor is not None,
-                     weighting, (collision, offroad))
+                     rules.weighting, (rules.collision, rules.offroad))
     result.update({"skipped_without_sdc": read - len(scenarios),
                    "split": split, "checkpoint": str(checkpoint), "store": str(store_path),
                    "deterministic": deterministic,
                    "anchor": None if anchor is None else str(anchor)})
+    if out_dir is not None:
+        write_records(out_dir, records, result)
+        result["out_dir"] = str(out_dir)
+    return result
+
+
+EXPERT_MODES = ("expert-discrete", "expert-continuous")
+
+
+def evaluate_expert(store_path, mode: str = "expert-discrete", split: str = "test",
+                    limit: int | None = None, out_dir=None,
+                    weighting: Weighting = DEFAULT_WEIGHTING) -> dict:
+    """Inferred-expert replay (DESIGN section 5, the paper's demonstration-quality table) as
+    an evaluation: the SDC of each scene (of the first `limit` of the split) valid at the start
+    is driven by its inferred actions (discrete: snapped to the bins; continuous), every other
+    agent replays its log, for the whole log (goals do not end the episode, as in `spiced sim
+    replay`); one record per SDC episode, in the format of `evaluate_checkpoint` (scenes without
+    an SDC are counted in `skipped_without_sdc`)."""
+    from experiments.eval_records import check_out_dir, write_records
+    from sim.core.env import SimSettings, VecEnv
+    from sim.core.events import EventSettings
+    from sim.core.world import WorldSettings
+    from sim.data.store import ScenarioStore
+
+    if mode not in EXPERT_MODES:
+        raise SpicedError(f"expert mode must be one of {', '.join(EXPERT_MODES)}, got {mode!r}")
+    check_weighting(weighting)
+    if out_dir is not None:
+        check_out_dir(out_dir)
+    read = ScenarioStore(store_path).read_split(split, limit)
+    scenarios = [s for s in read if has_valid_sdc(s)]
+    if not scenarios:
+        raise SpicedError(f"none of the {len(read)} scenarios of split {split!r} of {store_path} "
+                          "has an SDC valid at the start")
+    settings = SimSettings(mode="expert", expert_agents="sdc", record=True, resample=False,
+                           expert_actions=mode.removeprefix("expert-"),
+                           world=WorldSettings(max_controlled_per_world=1_000_000),
+                           events=EventSettings(goal_done=False))
+    parts = []
+    for lo in range(0, len(scenarios), BATCH_SCENARIOS):
+        env = VecEnv(scenarios[lo : lo + BATCH_SCENARIOS], settings)
+        env.reset(0)
+        while not env.step(None)[4]["episode_done"]:
+            pass
+        r = env.rollout()
+        parts.append(batch_records(r, r.controlled & r.present[0], None, mode, 0, 0))
+    records = EpisodeRecords.concat(parts)
+    result = _result(records, mode, scenarios, 1, None, False, weighting,
+                     ("continue", "continue"))
+    result.update({"skipped_without_sdc": len(read) - len(scenarios), "split": split,
+                   "checkpoint": None, "store": str(store_path), "deterministic": True,
+                   "anchor": None})
     if out_dir is not None:
         write_records(out_dir, records, result)
         result["out_dir"] = str(out_dir)

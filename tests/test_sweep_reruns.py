@@ -51,7 +51,7 @@ def _sweep_with_code(prelude: str, store, scale, out, *args, timeout_s=400):
 def test_rerun_kind_and_bumped_code_version_rerun_once_and_the_rest_stays_done(
         finished_sweep, sweep_inputs, tmp_path):
     """One run with `--rerun interactive` (the subset and its evaluations) and the realism
-    code version bumped: those stages run, the other 11 stay done; a second run reruns
+    code version bumped: those stages run, the other 13 stay done; a second run reruns
     nothing; each rerun stage gets a second MLflow child run."""
     from sweeps.rerun import RERUN_FILE, covered
 
@@ -59,7 +59,7 @@ def test_rerun_kind_and_bumped_code_version_rerun_once_and_the_rest_stays_done(
     out, db = _copy_of_finished(finished_sweep, tmp_path)
     old = Ledger(out).load_plan()
     rerun = covered(old, "interactive")
-    assert [old.stages[k].kind for k in rerun] == ["interactive", "eval", "eval"]
+    assert [old.stages[k].kind for k in rerun] == ["interactive"] + ["eval"] * 4
     realism = [k for k, n in old.stages.items() if n.kind == "realism"]
     before = _records(out)
 
@@ -76,7 +76,7 @@ def test_rerun_kind_and_bumped_code_version_rerun_once_and_the_rest_stays_done(
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads(proc.stdout)
     assert len(realism) == 2
-    assert summary["ran"] == len(rerun) + len(realism) and summary["already_done"] == 11
+    assert summary["ran"] == len(rerun) + len(realism) and summary["already_done"] == 13
     new = Ledger(out).load_plan()
     for old_cell, new_cell in zip(old.cells, new.cells, strict=True):
         for role, key in old_cell.stages.items():

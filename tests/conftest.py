@@ -38,6 +38,7 @@ def finished_sweep(sweep_inputs, tmp_path_factory):
     store, scale = sweep_inputs
     out = tmp_path_factory.mktemp("finished") / "sweep"
     db = out.parent / "mlflow.db"
-    proc = _sweep(store, scale, out, "--tracking-uri", db)
+    # 20 stages on 2 cores: the timeout is a hang guard (a loaded machine took over 400 s).
+    proc = _sweep(store, scale, out, "--tracking-uri", db, timeout_s=1200)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out, db, json.loads(proc.stdout)

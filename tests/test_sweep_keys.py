@@ -163,7 +163,7 @@ def test_plan_has_the_same_stage_keys_on_a_rewritten_copy_of_the_store(tiny_inpu
     b = _plan_json(copy, scale, tmp_path / "b")["plan"]
     assert a["store"] != b["store"] and a["store_digest"] == b["store_digest"]
     assert sorted(a["stages"]) == sorted(b["stages"]) and a["cells"] == b["cells"]
-    assert len(a["stages"]) == 16
+    assert len(a["stages"]) == 20  # every stage of the tiny human-data cell pair
 
 
 def test_a_sweep_directory_finds_its_stages_on_a_moved_rewritten_copy(tiny_inputs, tmp_path):

@@ -18,14 +18,20 @@ wants a never-ending stream with a fixed number of rows, so `TrainingEnv`:
 
 With `restart_worlds` (the default since issue 25) each group is a `sim.core.slots.SlotEnv`:
 its worlds stream through its slots on their own clocks (a slot freed by a finished agent goes
-to the next waiting world at once; a world out of time truncates its agents, which bootstrap;
+to the next waiting world at once; a world out of time truncates its agents, which bootstrap
+from `final_obs`, and its slots go to the next world in the same step;
 penalties are paid once per event as before), and the group's "episode" above is the period
 after which its pool of worlds is redrawn (`period_steps`, two episode lengths; the first one
 cut by g / phases as above, so the redraws stay spread). The score must not lean toward short
 episodes: worlds whose agents finish fast run more episodes per period, so only each world's
 first episode of a period, and only if it started early enough to end before the period does
 (a rule on its start step, blind to its outcome), is scored; `info["unscored"]` flags the
-others. Every episode is trained on. `info["next_active"]` is the slots that act next.
+others. Every episode is trained on, which weights the data as any autoresetting vector env
+does (PufferDrive's, gym's): by time, so a world whose agents finish fast contributes more
+episode starts per period than one whose agents drive on, where before each drawn world gave
+one episode per period and its finished slots idled. Value targets are unaffected (a
+truncation bootstraps, a termination does not, as before). `info["next_active"]` is the
+slots that act next.
 
 `state_dict()` / `load_state_dict()` save and restore everything an exact continuation needs as
 plain arrays and JSON (generator state, each group's episode seed, cut and simulator state): no
@@ -182,12 +188,12 @@ class TrainingEnv:
         for name, key in (("goal", "goal_reached"), ("collision", "collided"),
                           ("offroad", "offroad"), ("at_fault", "at_fault")):
             out[name][slots] = info[key] & here
-        # A truncated slot's row is its episode's last observation: it idles a step.
-        self._final[slots][trunc] = obs[trunc]
         cut_now = self.cut[g] > 0 and group.t >= self.cut[g]
         if info["episode_done"] or cut_now:
             truncated[slots] = here & ~terminated[slots]
             self._final[slots] = obs
+        self._final[slots][trunc] = info["final_obs"][trunc]
+        if info["episode_done"] or cut_now:
             self.cut[g] = 0
             self._new_episode(g)
             out["episode_start"][slots] = group.slot_info()["started"]

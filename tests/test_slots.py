@@ -87,13 +87,15 @@ def test_restarted_episodes_follow_the_rules_of_a_fresh_episode(mode):
             np.testing.assert_allclose(reward[rows], b_reward, rtol=0, atol=1e-12)
             np.testing.assert_array_equal(term[rows], b_term)
             np.testing.assert_array_equal(trunc[rows], b_trunc)
-            going = ~bare.done[bare.policy_agents]
-            # Rows still driving, and the truncated ones (their last observations, to
-            # bootstrap from), are the fresh episode's.
+            going = ~bare.done[bare.policy_agents] & ~b_trunc
+            # Rows still driving, and the truncated ones' last observations (to bootstrap
+            # from; their slots may already hold the next world), are the fresh episode's.
             np.testing.assert_allclose(obs[rows][going], b_obs[going], rtol=0, atol=1e-6)
+            np.testing.assert_allclose(info["final_obs"][rows][b_trunc], b_obs[b_trunc],
+                                       rtol=0, atol=1e-6)
             checked["truncated"] += int(b_trunc.any())
             checked["terminated"] += int(b_term.any())
-            if not going.any() or b_trunc.any():
+            if not going.any():
                 checked["restarted"] += int(restarted)
                 episode = None
         obs = env.reset(10 + period)

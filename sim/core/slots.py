@@ -14,17 +14,19 @@ agents), and runs each world's episodes on the world's own clock:
   - a slot is freed at the step its agent is done (goal, or an event under stop / remove:
     reported `terminated` at that step), so a world's survivors keep driving while the
     slots of its finished agents go to the next world;
-  - a world with no live agent left parks at once and rejoins the queue's back; a world whose
-    own clock reaches `episode_steps` reports its live agents `truncated` (their returned rows
-    are their last observations, to bootstrap from) and parks at the start of the next step;
+  - a world with no live agent left parks at once and rejoins the queue's back; so does a world
+    whose own clock reaches `episode_steps`, reporting its live agents `truncated` (their last
+    observations, to bootstrap from, are in `info["final_obs"]`; their slots may already hold
+    the next world's agents);
   - the whole pool is redrawn (new scenarios, from the seed of `reset`) every `period_steps`
     env steps (`info["episode_done"]`: the caller resets; agents still driving are truncated).
 
 Arrays over slots: `step(actions [S, H])` -> obs [S, D], reward [S], terminated [S],
 truncated [S], info with per-slot `collided`, `offroad`, `goal_reached`, `at_fault`,
 `started` (a new episode's agent took the slot at this step: its row is that episode's first
-observation), `first_of_world` (that episode is its world's first since the reset) and `live`
-(the slot acts at the next step); free slots have zero rows and ignore their actions. Penalties
+observation), `first_of_world` (that episode is its world's first since the reset), `live`
+(the slot acts at the next step) and `final_obs` [S, D] (rows of the truncated slots); free
+slots have zero rows and ignore their actions. Penalties
 are paid once per event as in `VecEnv` (a world's event history restarts with its episode).
 """
 
@@ -94,7 +96,7 @@ class SlotEnv(VecEnv):
         self.running = np.zeros(w.num_worlds, np.bool_)
         self.world_start = np.zeros(w.num_worlds, np.int64)
         self.episodes_of_world = np.zeros(w.num_worlds, np.int64)
-        self._parking = np.zeros(w.num_worlds, np.bool_)
+        self._final_obs = np.zeros((self.slots, self.obs_dim), np.float32)
         self._policy_world = w.world_of[self.policy_agents]
         self._slot_of_agent = np.full(len(self.policy_agents), -1, np.int64)
         self._log_world = w.world_of[self.log_agents]
@@ -180,12 +182,6 @@ class SlotEnv(VecEnv):
         if self.t >= self.period_steps:
             raise SpicedError("the period is over; call reset()")
         t0 = time.perf_counter()
-        parking = np.flatnonzero(self._parking)
-        self._release(np.flatnonzero(self._parking[self._world_of_slot()]
-                                     & (self.agent_of >= 0)))
-        self._park(parking)
-        self.queue.extend(int(k) for k in parking)
-        self._parking[:] = False
         self._set_policy_actions(self._agent_actions(actions))
         self._move()
         self.t += 1
@@ -239,18 +235,30 @@ class SlotEnv(VecEnv):
         clock = self.t - self.world_start
         out_of_time = np.flatnonzero(self.running & (clock >= self.episode_steps))
         truncated[mapped] = np.isin(self._policy_world[rows], out_of_time) & ~done_now
+        info["final_obs"] = self._last_observations(np.flatnonzero(truncated))
         self._release(mapped[done_now])
+        self._release(np.flatnonzero(truncated))
         live = np.bincount(self._policy_world, weights=(~self.done[p]).astype(np.float64),
                            minlength=w.num_worlds)
-        empty = np.flatnonzero(self.running & (live == 0))
-        self._park(empty)
-        self.queue.extend(int(k) for k in empty)
-        self._parking[np.setdiff1d(out_of_time, empty)] = True
+        ended = np.union1d(np.flatnonzero(self.running & (live == 0)), out_of_time)
+        self._park(ended)
+        self.queue.extend(int(k) for k in ended)
         return reward, terminated, truncated, info
+
+    def _last_observations(self, slots: np.ndarray) -> np.ndarray:
+        """Rows `slots` of `_final_obs`: their agents' observations now, before their world
+        parks (a separate observer, so the slots' own road-window caches stay as they are)."""
+        if len(slots):
+            agents = self.policy_agents[self.agent_of[slots]]
+            observed = self.world.present[agents] & ~self.done[agents]
+            rows = Observer(agents)(self.world, observed, self.events.collided, self.kl_coef,
+                                    self.w_collision, self.w_offroad, self.w_goal)
+            self._final_obs[slots] = rows
+        return self._final_obs
 
     def _slot_obs(self) -> np.ndarray:
         obs = self._observe()
-        self.live_slots[:] = (self.agent_of >= 0) & ~self._parking[self._world_of_slot()]
+        self.live_slots[:] = self.agent_of >= 0
         return obs
 
     def slot_info(self) -> dict[str, np.ndarray]:
@@ -263,7 +271,7 @@ class SlotEnv(VecEnv):
 
     # ------------------------------------------------------------------ checkpoints
 
-    _SLOT_STATE = ("running", "world_start", "episodes_of_world", "_parking", "agent_of",
+    _SLOT_STATE = ("running", "world_start", "episodes_of_world", "agent_of",
                    "_slot_of_agent", "live_slots", "_first")
 
     def episode_state(self) -> dict[str, np.ndarray]:

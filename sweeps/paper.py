@@ -16,9 +16,11 @@ Scales (why these numbers):
 - paper: the paper's numbers (DESIGN sections 5-7): anchors of 10, 30, 180, 1800 minutes, maps
   of 10 to 50,000 scenes, 20B steps with the paper preset, 10,000 test scenes x 10 rollouts.
   For a GPU Ray cluster.
-Every cell's PPO stage is followed by evaluations in self-play, human-replay and idm on the test
-split, human-replay on the test part of the interactive subset, and WOSAC realism of its own
-rollouts; every anchor is also evaluated closed-loop in human-replay (the anchors table).
+Every scale's PPO runs the anchor on a quarter of each minibatch's live transitions
+(`KL_SAMPLE_FRACTION`, see there). Every cell's PPO stage is followed by evaluations in
+self-play, human-replay and idm on the test split, human-replay on the test part of the
+interactive subset, and WOSAC realism of its own rollouts; every anchor is also evaluated
+closed-loop in human-replay (the anchors table).
 """
 
 from __future__ import annotations
@@ -41,6 +43,20 @@ from experiments.stages import (
 from sweeps.grids import Plan, PlanBuilder, format_number
 
 GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef"]
+# The anchor's share of each minibatch (issue 25). The KL term is an unbiased estimate of the
+# mean KL at any share, so the share only trades its noise for the anchor's cost. Measured with
+# `spiced bench train --preset cpu` on 200 generated scenes, 1024 agents, after every slot
+# learns (~95 % live; 2-core CPU, load about 4, one repeat each): lambda 0.075 at share 1.0
+# trained 5,415 steps/s, at 0.5 7,171; the update's anchor cost is linear in the share (1.36 s
+# of update per 0.5 of share), so share 1 costs about half the lambda 0 rate, 0.5 about 0.7x and
+# 0.25 about 0.8x, the first to meet the goal of >= 0.75x lambda 0 (DESIGN section 9). Noise:
+# a 4,096-transition minibatch then still gives the anchor ~970 live transitions, so the KL
+# estimate's standard error is 2x that of share 1 (1/sqrt(share)); the term is a smooth,
+# bounded per-state divergence, not an advantage-weighted score, so at 970 samples its noise
+# stays far below that of the clipped surrogate estimated on the same minibatch. The
+# training-semantics comparison (docs/results/training-semantics) already trained lambda 0.075
+# at 0.25. Lower shares save less than 10 % more and double the noise again.
+KL_SAMPLE_FRACTION = 0.25
 EVAL_MODES = ("self-play", "human-replay", "idm")
 
 
@@ -78,19 +94,21 @@ SCALES: dict[str, ScaleSpec] = {
         map_train_scenarios=(4, 16, 64),
         bc=BCSpec(max_epochs=3, patience=2, batch_size=512, learning_rate=1e-3),
         ppo=ppo_preset("cpu", total_steps=8192, num_agents=128, minibatch_size=2048,
-                       checkpoint_every=1),
+                       checkpoint_every=1, kl_sample_fraction=KL_SAMPLE_FRACTION),
         eval_limit=8, eval_rollouts=1, interactive_top=40, realism_limit=2,
         realism_rollouts=4),
     "small": ScaleSpec(
         name="small", anchor_minutes=(10, 30, 180), reference_minutes=30,
         map_train_scenarios=(10, 100, 1000),
         bc=BCSpec(max_epochs=20, patience=4, batch_size=2048, learning_rate=3e-4),
-        ppo=ppo_preset("cpu", total_steps=6_000_000, checkpoint_every=20),
+        ppo=ppo_preset("cpu", total_steps=6_000_000, checkpoint_every=20,
+                       kl_sample_fraction=KL_SAMPLE_FRACTION),
         eval_limit=200, eval_rollouts=2, interactive_top=1000, realism_limit=50),
     "paper": ScaleSpec(
         name="paper", anchor_minutes=(10, 30, 180, 1800), reference_minutes=30,
         map_train_scenarios=(10, 100, 1000, 10000, 50000),
-        bc=BCSpec(), ppo=ppo_preset("paper", episode_steps=150, checkpoint_every=200),
+        bc=BCSpec(), ppo=ppo_preset("paper", episode_steps=150, checkpoint_every=200,
+                                    kl_sample_fraction=KL_SAMPLE_FRACTION),
         eval_limit=10000, eval_rollouts=10, interactive_top=20000, realism_limit=1000,
         num_cpus_per_ppo=4),
 }

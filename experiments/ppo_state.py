@@ -23,11 +23,14 @@ from experiments.checkpoints import CheckpointError, load_checkpoint, save_check
 from experiments.specs import PPOSpec
 
 MAY_CHANGE_ON_RESUME = ("total_steps", "checkpoint_every", "torch_threads")
+# Fields added after runs were stored, with the value those runs trained with.
+LEGACY_VALUES = {"world_restarts": False}
 
 
 def spec_differences(stored: dict, spec: PPOSpec) -> list[str]:
     """Fields (other than `MAY_CHANGE_ON_RESUME`) whose stored and new values differ."""
     new = spec.model_dump(mode="json")
+    stored = LEGACY_VALUES | stored
     names = sorted(set(stored) | set(new))
     return [k for k in names if k not in MAY_CHANGE_ON_RESUME and stored.get(k) != new.get(k)]
 

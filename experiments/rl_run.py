@@ -86,12 +86,12 @@ def resumed_spec(run_dir, overrides: dict, preset: str | None = None,
     named) and the given `overrides` on top (`flags` as in `build_spec`). Returns (spec,
     stored run). A spec that changes a field other than those that may change is refused here,
     before the store is read, naming the flags (`run_rl` checks the checkpoint again)."""
-    from experiments.ppo_state import check_same_run
+    from experiments.ppo_state import LEGACY_VALUES, check_same_run
 
     stored = stored_run(run_dir)
     if stored is None:
         raise SpecError(f"{run_dir} holds no checkpoint to resume")
-    values = dict(stored["spec"])
+    values = LEGACY_VALUES | dict(stored["spec"])
     if preset is not None:
         if preset not in PPO_PRESETS:
             raise SpecError(f"unknown PPO preset {preset!r}; choose one of "

@@ -187,3 +187,12 @@ def test_rollout_forward_runs_on_live_rows_only(monkeypatch):
     assert min(live) < env.num_agents  # the toy env has dead rows to skip
     assert rows_seen == [n for n in live if n > 0]
     assert (buf.logp[buf.active == 0] == 0).all() and (buf.values[buf.active == 0] == 0).all()
+
+
+def test_runs_stored_before_world_restarts_resume_without_them():
+    from experiments.ppo_state import spec_differences
+
+    stored = PPOSpec(world_restarts=False).model_dump(mode="json")
+    del stored["world_restarts"]  # as runs before issue 25 stored their spec
+    assert spec_differences(stored, PPOSpec(world_restarts=False)) == []
+    assert spec_differences(stored, PPOSpec()) == ["world_restarts"]

@@ -32,7 +32,7 @@ def bench_train_command(
         "--policy", help="PPO checkpoint whose weights drive the rollouts (a trained policy "
                          "keeps more slots live than a fresh one).")] = None,
     world_restarts: Annotated[bool, typer.Option(
-        "--world-restarts/--no-world-restarts",
+        "--world-restarts/--no-world-restarts", metavar="",
         help="Stream worlds through the slots (default), or idle finished slots to the "
              "group's next episode as runs before issue 25.")] = True,
     json_output: JsonFlag = False,

@@ -76,7 +76,7 @@ def test_eval_cli_end_to_end(tmp_path):
     assert_clean_error(spiced("eval", tmp_path / "missing.pt", tmp_path / "store"),
                        "missing.pt")
     assert_clean_error(spiced("train", "bc", tmp_path / "store", "--out", tmp_path / "x.pt"),
-                       "not a spiced demonstrations manifest")
+                       "is not a demonstration set")
 
 
 def test_episode_steps_sets_the_episode_length():

@@ -7,9 +7,11 @@ Gymnasium documents it: on the step where a slot's episode ends (`terminated` or
 its last observation is `infos["final_obs"][i]` with `infos["_final_obs"][i]` set, and the
 returned row is already the next episode's first observation once its world has restarted.
 
-Slots are agents of shared worlds, so an agent that ends early (goal, or removed after a
-collision / off-road crossing) cannot restart alone: its slot is not live until its world's
-next episode. `infos["live"][i]` says whether row i of the returned observations belongs to an
+Slots are agents of shared worlds. An agent that ends early (goal, or removed after a
+collision / off-road crossing) cannot restart alone: its slot waits, not live, until the
+training env hands it to the next world that starts (with `restart_worlds`, the default, a
+waiting world takes freed slots at once; see `sim.core.slots`). `infos["live"][i]` says whether
+row i of the returned observations belongs to an
 agent that will act on it; rows that are not live are zeros, their actions are ignored and their
 rewards are 0. A trainer masks them out of its loss (examples/cleanrl_ppo.py does). A terminated
 slot's `final_obs` row is zeros (its agent has left the scene; nothing bootstraps from it).

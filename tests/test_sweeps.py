@@ -239,6 +239,7 @@ def test_rerun_skips_everything_and_logs_no_run(finished_sweep, sweep_inputs):
     assert time.time() - started < 30
 
 
+@pytest.mark.slow  # 100 s; the default suite keeps the SIGINT-from-a-script resume test
 def test_killed_driver_resumes_to_the_same_results(finished_sweep, sweep_inputs, tmp_path):
     store, scale = sweep_inputs
     out, db = tmp_path / "sweep", tmp_path / "mlflow.db"

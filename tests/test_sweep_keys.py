@@ -21,7 +21,7 @@ from sweeps.paper import SCALES, build_plan
 from sweeps.rerun import RERUN_FILE, covered, finish_reruns, open_requests, start_reruns
 from tests.cli_helpers import spiced
 from tests.test_store_digest import rewrite
-from tests.test_sweeps import TINY_SCALE, _scenes_with_crossings
+from tests.test_sweeps import _scenes_with_crossings
 
 
 def _plan(grid: str = "human-data-scaling", seeds: int = 1) -> Plan:
@@ -135,19 +135,6 @@ def test_a_rerun_killed_while_forgetting_is_completed_by_the_next_run(tmp_path):
 # ------------------------------------------------------------------------------- CLI, no Ray
 
 
-@pytest.fixture(scope="module")
-def tiny_inputs(tmp_path_factory):
-    from sim.data.store import write_store
-
-    root = tmp_path_factory.mktemp("keys")
-    fractions = (0.67, 0.0, 0.33)
-    store = root / "store"
-    write_store(_scenes_with_crossings(fractions), store, fractions=fractions)
-    scale = root / "tiny.toml"
-    scale.write_text(TINY_SCALE)
-    return store, scale
-
-
 def _plan_json(store: Path, scale: Path, out: Path, *args) -> dict:
     proc = spiced("sweep", "human-data-scaling", store, "--scale", scale, "--out", out,
                   "--plan", "--json", *args)
@@ -155,8 +142,8 @@ def _plan_json(store: Path, scale: Path, out: Path, *args) -> dict:
     return json.loads(proc.stdout)
 
 
-def test_plan_has_the_same_stage_keys_on_a_rewritten_copy_of_the_store(tiny_inputs, tmp_path):
-    store, scale = tiny_inputs
+def test_plan_has_the_same_stage_keys_on_a_rewritten_copy_of_the_store(sweep_inputs, tmp_path):
+    store, scale = sweep_inputs
     copy = rewrite(store, tmp_path / "rewritten", compression="snappy", row_group_size=5,
                    write_page_checksum=False)
     a = _plan_json(store, scale, tmp_path / "a")["plan"]
@@ -166,11 +153,11 @@ def test_plan_has_the_same_stage_keys_on_a_rewritten_copy_of_the_store(tiny_inpu
     assert len(a["stages"]) == 20  # every stage of the tiny human-data cell pair
 
 
-def test_a_sweep_directory_finds_its_stages_on_a_moved_rewritten_copy(tiny_inputs, tmp_path):
+def test_a_sweep_directory_finds_its_stages_on_a_moved_rewritten_copy(sweep_inputs, tmp_path):
     from sim.data.store import write_store
     from sweeps.driver import SweepRequest, plan_sweep
 
-    store, scale = tiny_inputs
+    store, scale = sweep_inputs
     out = tmp_path / "sweep"
     plan, ledger, _ = plan_sweep(SweepRequest("human-data-scaling", store, str(scale), 1, out))
     ledger.save_plan(plan)

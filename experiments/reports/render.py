@@ -81,7 +81,8 @@ def markdown_table(table: Table) -> str:
 def markdown(report: Report) -> str:
     out = ["# spiced report", "", f"Sweeps: {', '.join(report.sources)}; scale: "
            f"{', '.join(report.scales)}. Values: mean ± standard error clustered by scenario "
-           "(the scenario mean is the unit); rates in %. Bold: best complete value per column.",
+           "(each table's Weighting line says how episodes are pooled); rates in %. "
+           "Bold: best complete value per column.",
            ""]
     if report.revisions:
         shown = ", ".join(f"{rev} ({n} stages)" for rev, n in report.revisions.items())

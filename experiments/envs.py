@@ -63,8 +63,11 @@ class TrainingEnv:
     """Autoreset wrapper with `num_agents` fixed slots (see the module docstring)."""
 
     def __init__(self, scenarios: Sequence[Scenario], settings: SimSettings, num_agents: int,
-                 phases: int = 1, restart_worlds: bool = True):
+                 phases: int = 1, restart_worlds: bool = True, fresh_obs: bool = False):
         sizes = group_sizes(num_agents, phases)
+        # With fresh_obs every reset and step writes its observations into a new array, which
+        # the caller may keep (the Gymnasium adapter's copy=True), at no cost of a second copy.
+        self.fresh_obs = fresh_obs
         self.groups: list[VecEnv] = []
         self.restart_worlds = restart_worlds
         for size in sizes:
@@ -127,7 +130,13 @@ class TrainingEnv:
         fits = group.t + group.episode_steps <= self._period_end(g)
         self.scored[slots][started] = slot_info["first_of_world"][started] & fits
 
+    def _renew_obs(self) -> None:
+        if self.fresh_obs:
+            # Every slot's row is written below (each group returns all of its slots).
+            self._obs = np.empty_like(self._obs)
+
     def reset(self, seed: int) -> np.ndarray:
+        self._renew_obs()
         self.rng = np.random.default_rng(seed)
         self.episodes = 0
         self.cut[:] = 0
@@ -140,6 +149,7 @@ class TrainingEnv:
         return self._obs
 
     def step(self, actions: np.ndarray):
+        self._renew_obs()
         n = self.num_agents
         active = ~self.done
         reward = np.zeros(n)

@@ -56,7 +56,8 @@ class SpicedVectorEnv(gym.vector.VectorEnv):
 
     def __init__(self, scenarios: Sequence[Scenario], num_envs: int,
                  settings: SimSettings | None = None, phases: int = 1, copy: bool = True):
-        self.training = TrainingEnv(scenarios, settings or SimSettings(), num_envs, phases)
+        self.training = TrainingEnv(scenarios, settings or SimSettings(), num_envs, phases,
+                                    fresh_obs=copy)
         self.num_envs = num_envs
         self.copy = copy
         self.single_observation_space = observation_space(self.training.obs_dim)
@@ -112,7 +113,9 @@ class SpicedVectorEnv(gym.vector.VectorEnv):
         return final
 
     def _out(self, obs: np.ndarray) -> np.ndarray:
-        out = obs.copy() if self.copy else obs
+        # With copy the training env wrote this step's observations into a new array
+        # (fresh_obs): the caller owns it without a second copy.
+        out = obs
         # The training env leaves rows of slots without an agent as they were; the adapter's
         # contract is zeros there (the training env reads no row of a slot that is not live).
         out[~self._live] = 0.0

@@ -295,9 +295,13 @@ class RecurrentActorCritic(nn.Module):
         keep = (1.0 - episode_starts)[..., None]
         resets = (episode_starts[1:] != 0).any(dim=1).nonzero().squeeze(1) + 1
         bounds = [0, *resets.tolist(), steps]
+        # One split, not a slice per segment: a slice's backward writes its gradient into a
+        # zero tensor of x's full size, so with a reset at most steps (worlds restarting on
+        # their own clocks) the slices cost O(segments x T) memory traffic.
+        pieces = x.split([stop - start for start, stop in itertools.pairwise(bounds)])
         outputs = []
-        for start, stop in itertools.pairwise(bounds):
-            out, (h, c) = self.lstm(x[start:stop], (h * keep[start], c * keep[start]))
+        for start, piece in zip(bounds, pieces):
+            out, (h, c) = self.lstm(piece, (h * keep[start], c * keep[start]))
             outputs.append(out)
         h, c = h[0], c[0]
         logits, values = self.heads(torch.cat(outputs).reshape(steps * n, -1))

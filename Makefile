@@ -42,7 +42,15 @@ REPRO_DIR := runs/reproduce-$(SCALE)
 REPRO_SCENES_smoke := 120
 REPRO_SCENES_small := 2000
 REPRO_GRIDS_smoke := human-data-scaling map-scaling single-vs-multi kl-coef
-REPRO_GRIDS_small := human-data-scaling map-scaling
+REPRO_GRIDS_small := human-data-scaling map-scaling single-vs-multi kl-coef
+# Seeds per cell: the human-data and map grids get REPRO_SEEDS, the other two REPRO_SEEDS_MORE
+# (sweeps/paper.py says why); they run in this order, so the main grids finish first.
+REPRO_SEEDS_smoke := 1
+REPRO_SEEDS_small := 3
+REPRO_SEEDS_paper := 1
+REPRO_SEEDS_MORE_smoke := 1
+REPRO_SEEDS_MORE_small := 2
+REPRO_SEEDS_MORE_paper := 1
 REPRO_GRIDS_paper := human-data-scaling map-scaling single-vs-multi kl-coef
 REPRO_STORE = $(if $(STORE),$(STORE),$(REPRO_DIR)/scenarios)
 REPRO_ADDRESS = $(if $(RAY_ADDRESS),--address $(RAY_ADDRESS),)
@@ -59,7 +67,8 @@ reproduce-paper: $(STAMP)
 			$(BIN)/spiced sweep $$grid $(REPRO_STORE) --scale paper --out $(REPRO_DIR)/sweep --add --plan || exit 1; done; \
 		echo "error: SCALE=paper runs on a Ray cluster: set RAY_ADDRESS=HOST:PORT (README: Sweeps)" >&2; exit 1; fi
 	for grid in $(REPRO_GRIDS_$(SCALE)); do \
-		$(BIN)/spiced sweep $$grid $(REPRO_STORE) --scale $(SCALE) --out $(REPRO_DIR)/sweep --add \
+		case $$grid in single-vs-multi|kl-coef) seeds=$(REPRO_SEEDS_MORE_$(SCALE));; *) seeds=$(REPRO_SEEDS_$(SCALE));; esac; \
+		$(BIN)/spiced sweep $$grid $(REPRO_STORE) --scale $(SCALE) --seeds $$seeds --out $(REPRO_DIR)/sweep --add \
 			--tracking-uri $(REPRO_DIR)/mlflow.db $(REPRO_ADDRESS) || exit 1; done
 	$(BIN)/spiced report tables $(REPRO_DIR)/sweep --out $(REPRO_DIR)/report --overwrite
 	$(BIN)/spiced report tables $(REPRO_DIR)/sweep --format latex --out $(REPRO_DIR)/report --overwrite

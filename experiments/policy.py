@@ -300,7 +300,7 @@ class RecurrentActorCritic(nn.Module):
         # their own clocks) the slices cost O(segments x T) memory traffic.
         pieces = x.split([stop - start for start, stop in itertools.pairwise(bounds)])
         outputs = []
-        for start, piece in zip(bounds, pieces):
+        for start, piece in zip(bounds[:-1], pieces, strict=True):
             out, (h, c) = self.lstm(piece, (h * keep[start], c * keep[start]))
             outputs.append(out)
         h, c = h[0], c[0]

@@ -22,14 +22,15 @@ from sweeps.paper import SCALES, ScaleSpec, build_plan, resolve_scale
 DEFAULT_ROOT = Path("runs") / "sweeps"
 SECONDS_PER_SCENARIO = 9.0
 # Rates assumed for the cost estimate until the sweep has finished PPO stages of its own, in
-# agent steps/s of one PPO stage, for lambda 0 and for anchored stages (the KL term runs the
-# anchor on every sampled transition, which on CPU is most of an anchored stage's cost). cpu:
-# what the small-scale sweep's stages ran at on the 2-core development machine, two stages at
-# once at load 2-4 (lambda 0 6,000-8,500; anchored with kl_sample_fraction 1: 2,800-3,300;
-# both fall to about half under heavy load); paper: DESIGN section 9's GPU figure for both.
+# agent steps/s of one PPO stage, for lambda 0 and for anchored stages. cpu: one torch thread
+# per stage, two stages at once on the 2-core development machine, with every slot learning
+# (world restarts): a lambda 0 run on 150-step episodes trained at a median 4,000 steps/s
+# beside another run and the machine's other jobs (load 4-6); the anchor on a quarter of each
+# minibatch (kl_sample_fraction 0.25) costs 0.83x lambda 0's rate (`spiced bench train`, quiet,
+# docs/results/every-slot-learns). paper: DESIGN section 9's GPU figure for both.
 PpoKind = Literal["lambda 0", "anchored"]
 PPO_KINDS: tuple[PpoKind, ...] = get_args(PpoKind)
-ASSUMED_TRAIN_RATE = {"cpu": {"lambda 0": 6_000.0, "anchored": 2_800.0},
+ASSUMED_TRAIN_RATE = {"cpu": {"lambda 0": 4_000.0, "anchored": 3_300.0},
                       "paper": {"lambda 0": 390_000.0, "anchored": 390_000.0}}
 ASSUMED_EVAL_RATE = 50_000.0  # agent steps/s of closed-loop evaluation
 # A BC stage on CPU: a fixed cost (loading, validation, the fit summary) plus demonstration rows

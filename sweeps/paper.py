@@ -5,14 +5,21 @@ Scales (why these numbers):
 - smoke: a whole grid in minutes on a 2-core CPU, for CI, `make demo` and first contact. Budgets
   shrink to what a 120-scene generated store holds (anchors of 1-8 minutes, maps of 4-64
   scenes) and PPO trains two updates: it checks the plumbing, not the paper's effects.
-- small: hours on a 2-core CPU, enough to see whether the paper's effects appear. PPO trains 6M
-  steps per cell (unregularised self-play leaves the random policy after ~5-6M steps with
-  90-step episodes); episodes last the log's 90 steps in every mode, so training and all three
-  evaluations see the same horizon (truncation bootstraps the value, so human-paced policies
-  are not penalised for the cap). Anchors of 10, 30 and 180 minutes (67-1200 scenes: a
-  2,000-scene generated store holds them; 1800 minutes, 12,000 scenes, is a day of generation
-  and BC training here), BC capped at 20 epochs. Maps of 10, 100 and 1000 scenes. 200 test
-  scenes x 2 rollouts per evaluation.
+- small: hours on a 2-core CPU, enough to test the paper's effects across seeds. Why each number:
+  - 150-step episodes in training and in self-play evaluation: at 90 steps (the log's length)
+    the anchored policy's training score plateaus at 0.71-0.75, since a human-paced driver often
+    cannot reach its goal within the log; at 150 it trains to 0.90 by 2-4M steps and lambda 0 to
+    0.95 (docs/results/training-semantics). Human-replay and IDM evaluations last the log's 91
+    steps, as logged co-players end with it.
+  - PPO_STEPS_SMALL steps per run (see there): enough that lambda 0 plateaus in every seed.
+  - At least 3 seeds per cell (`--seeds 3`); seed s fits its own BC anchors (BC seed s on the same
+    demonstrations), since an anchor's closed-loop quality is one draw as much as a PPO run is.
+  - 1,000 training scenarios for every cell whose grid does not vary them: the map grid's
+    largest count, so the human-data grid's lambda 0 and 30-minute cells are the map grid's
+    1,000-scenario cells (the same stages, run once).
+  - Anchors of 10, 30 and 180 minutes (67-1200 scenes: a 2,000-scene generated store holds them;
+    1800 minutes, 12,000 scenes, is a day of generation and BC training here), BC capped at 20
+    epochs. Maps of 10, 100 and 1000 scenes. 200 test scenes x 2 rollouts per evaluation.
 - paper: the paper's numbers (DESIGN sections 5-7): anchors of 10, 30, 180, 1800 minutes, maps
   of 10 to 50,000 scenes, 20B steps with the paper preset, 10,000 test scenes x 10 rollouts.
   For a GPU Ray cluster.
@@ -67,6 +74,14 @@ GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-c
 # training-semantics comparison (docs/results/training-semantics) already trained lambda 0.075
 # at 0.25. Lower shares save less than 10 % more and double the noise again.
 KL_SAMPLE_FRACTION = 0.25
+# PPO steps of a small-scale run. The training-semantics study's lambda 0 run on 150-step
+# episodes (512 agents, 100 scenes, before every slot learned) scored 0.57 in 4-6M, 0.76 in
+# 6-8M, 0.92 in 8-10M and 0.94-0.95 from 14M on. Single seeds take off at very different
+# times: rerun on a fresh store, the same code scored 0.37 and the current trainer 0.26 at
+# 5.5-6M (docs/results/every-slot-learns). 10M is where the study's run had reached 0.92 and
+# what the 8-hour budget of the two main grids allows; training_curves.png shows, one line per
+# seed, whether each lambda 0 run plateaued.
+PPO_STEPS_SMALL = 10_000_000
 EVAL_MODES = ("self-play", "human-replay", "idm")
 PositiveMinutes = Annotated[float, Field(gt=0)]
 ScenarioCount = Annotated[int, Field(ge=1)]
@@ -114,7 +129,8 @@ SCALES: dict[str, ScaleSpec] = {
         name="small", anchor_minutes=(10, 30, 180), reference_minutes=30,
         map_train_scenarios=(10, 100, 1000),
         bc=BCSpec(max_epochs=20, patience=4, batch_size=2048, learning_rate=3e-4),
-        ppo=ppo_preset("cpu", total_steps=6_000_000, checkpoint_every=20,
+        ppo=ppo_preset("cpu", total_steps=PPO_STEPS_SMALL, episode_steps=150,
+                       train_scenarios=1000, checkpoint_every=20,
                        kl_sample_fraction=KL_SAMPLE_FRACTION),
         eval_limit=200, eval_rollouts=2, interactive_top=1000, realism_limit=50),
     "paper": ScaleSpec(
@@ -134,9 +150,12 @@ class _Cells:
         self.b = builder
         self.scale = scale
 
-    def anchor(self, minutes: float) -> dict[str, str]:
+    def anchor(self, minutes: float, seed: int) -> dict[str, str]:
+        """The anchor of a cell of `seed`: the budget's demonstrations (shared by all seeds)
+        and a BC fit of its own seed."""
         demos = self.b.stage(DemosStage(minutes=minutes, agents=self.scale.demo_agents))
-        bc = self.b.stage(BCStage(bc=self.scale.bc), demos=demos)
+        bc_spec = build_spec(BCSpec, {**self.scale.bc.model_dump(), "seed": seed})
+        bc = self.b.stage(BCStage(bc=bc_spec), demos=demos)
         anchor_eval = self.b.stage(self._eval("human-replay", None), policy=bc)
         return {"demos": demos, "bc": bc, "anchor-eval/human-replay": anchor_eval}
 
@@ -171,7 +190,7 @@ class _Cells:
         # Validated (model_copy(update=...) would not be): a grid value out of range is a
         # SpecError naming it, before any stage of the plan exists.
         ppo = build_spec(PPOSpec, {**self.scale.ppo.model_dump(), **ppo_changes})
-        anchor = self.anchor(minutes) if minutes is not None else None
+        anchor = self.anchor(minutes, ppo.seed) if minutes is not None else None
         full = {"anchor_minutes": minutes, "kl_coef": ppo.kl_coef, "seed": ppo.seed,
                 "train_scenarios": ppo.train_scenarios, "co_players": ppo.co_players, **params}
         self.b.cell(name, full, self.trained(ppo, anchor))

@@ -61,15 +61,17 @@ def test_human_data_grid_names_counts_and_shared_anchors():
     assert "human-data/anchor=2m/kl=0.075/seed=1" in names
     assert "human-data/anchor=none/kl=0/seed=0" in names
     kinds = [n.kind for n in plan.stages.values()]
-    # 4 anchors (demos, BC, closed-loop anchor evaluation) shared by both seeds; 10 PPO runs,
-    # each evaluated in three modes, in human-replay and IDM on the interactive subset (one,
-    # shared) and for realism; two inferred-expert replays (discrete, continuous) per store.
-    assert kinds.count("demos") == 4 and kinds.count("bc") == 4
-    assert kinds.count("ppo") == 10 and kinds.count("eval") == 4 + 30 + 2 * 10 + 2
+    # 4 demonstration sets shared by both seeds, each fitted by a BC anchor of each seed (and
+    # evaluated closed-loop); 10 PPO runs, each evaluated in three modes, in human-replay and
+    # IDM on the interactive subset (one, shared) and for realism; two inferred-expert replays
+    # (discrete, continuous) per store.
+    assert kinds.count("demos") == 4 and kinds.count("bc") == 8
+    assert kinds.count("ppo") == 10 and kinds.count("eval") == 8 + 30 + 2 * 10 + 2
     assert kinds.count("interactive") == 1 and kinds.count("realism") == 10
     a = next(c for c in plan.cells if c.name == "human-data/anchor=2m/kl=0.075/seed=0")
     b = next(c for c in plan.cells if c.name == "human-data/anchor=2m/kl=0.075/seed=1")
-    assert a.stages["bc"] == b.stages["bc"] and a.stages["ppo"] != b.stages["ppo"]
+    assert a.stages["demos"] == b.stages["demos"] and a.stages["bc"] != b.stages["bc"]
+    assert [plan.stages[c.stages["bc"]].spec.bc.seed for c in (a, b)] == [0, 1]
     baseline = next(c for c in plan.cells if c.name == "human-data/anchor=none/kl=0/seed=0")
     assert "bc" not in baseline.stages and set(baseline.stages) == {
         "ppo", "eval/self-play", "eval/human-replay", "eval/idm", "interactive",
@@ -78,6 +80,20 @@ def test_human_data_grid_names_counts_and_shared_anchors():
     order = plan.order()
     for key, node in plan.stages.items():
         assert all(order.index(dep) < order.index(key) for dep in node.inputs.values())
+
+
+def test_small_scale_trains_150_step_episodes_and_shares_the_1000_map_cells():
+    hd, maps = _plan("human-data-scaling", 3, "small"), _plan("map-scaling", 3, "small")
+    ppo = [n.spec.ppo for n in hd.stages.values() if n.kind == "ppo"]
+    assert len(ppo) == 12 and {p.episode_steps for p in ppo} == {150}
+    assert {p.train_scenarios for p in ppo} == {1000} and {p.seed for p in ppo} == {0, 1, 2}
+    self_play = {n.spec.episode_steps for n in hd.stages.values()
+                 if n.kind == "eval" and n.spec.mode == "self-play"}
+    assert self_play == {150}
+    # The human-data grid's lambda 0 and 30-minute cells are the map grid's 1000-scenario ones.
+    shared = {k for k, n in hd.stages.items() if n.kind == "ppo"} & {
+        k for k, n in maps.stages.items() if n.kind == "ppo"}
+    assert len(shared) == 2 * 3
 
 
 def test_other_grids_and_stages_shared_across_grids():

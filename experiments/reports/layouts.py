@@ -10,8 +10,10 @@ from dataclasses import replace
 from functools import partial
 
 from experiments.reports import paper_numbers as paper
+from experiments.reports.paper_rows import scale_note, with_paper
 from experiments.reports.records import CellRecord, Study
-from experiments.reports.stats import Estimate, clustered_mean, over_values, paired_gap, severity
+from experiments.reports.runs import across_runs, across_values
+from experiments.reports.stats import Estimate, clustered_mean, paired_gap, severity
 from experiments.reports.tables import (
     Column,
     ColumnSpec,
@@ -19,6 +21,7 @@ from experiments.reports.tables import (
     Table,
     Value,
     count_span,
+    interval_notes,
     metric_rows,
     role_records,
     sample_note,
@@ -78,8 +81,14 @@ def rate(key: str, header: str, role: str, metric: str, better="low") -> ColumnS
 def _table(study: Study, key: str, title: str, grid: str | None, specs, notes=()) -> Table:
     cells = study.grid(grid) if grid else list(study.cells)
     groups = seed_groups(cells, cell_label, cell_order)
-    return Table(key, title, tuple(s.column for s in specs), metric_rows(study, groups, specs),
-                 _with_sample(study, cells, specs, notes))
+    return _grouped(study, key, title, cells, groups, specs, notes)
+
+
+def _grouped(study: Study, key: str, title: str, cells, groups, specs, notes) -> Table:
+    """A table of `groups` (label, cells) with the paper's numbers beside its rows."""
+    table = Table(key, title, tuple(s.column for s in specs), metric_rows(study, groups, specs),
+                  _with_sample(study, cells, specs, notes))
+    return with_paper(table, groups)
 
 
 def _with_sample(study: Study, cells, specs, notes) -> tuple[str, ...]:
@@ -111,14 +120,13 @@ def _completion_specs(key: str, header: str, role: str) -> list[ColumnSpec]:
 
 def human_data(study: Study) -> Table:
     return _table(study, "human-data", "Human data: anchor budget vs self-play (SP) and "
-                  "human-replay (HR)", "human-data-scaling", _human_data_specs(),
-                  [paper.NOT_IN_DESIGN])
+                  "human-replay (HR)", "human-data-scaling", _human_data_specs())
 
 
 def kl_coef(study: Study) -> Table:
     """The human-data columns over the KL coefficient lambda."""
     return _table(study, "kl-coef", "KL coefficient: lambda vs self-play (SP) and human-replay "
-                  "(HR)", "kl-coef", _human_data_specs(), [paper.NOT_IN_DESIGN])
+                  "(HR)", "kl-coef", _human_data_specs())
 
 
 def _severity_field(name: str, frame, weighting: str) -> Estimate | None:
@@ -145,7 +153,8 @@ def collision_severity(study: Study) -> Table:
              "evaluation's default (remove at collision) an agent leaves the scene at its first "
              "collision, so each at-fault collision episode gives one event, as in the paper's "
              "count; stages that drove on after collisions (`continue`) may count several.",
-             paper.NOT_IN_DESIGN]
+             "The paper's event counts are at its sample size (its at-fault rates: 5.0 % "
+             "unregularised, 2.8 % regularised); compare the rates and shares, not the counts."]
     return _table(study, "severity", "Collision severity (human-replay)", "human-data-scaling",
                   specs, notes)
 
@@ -159,12 +168,15 @@ def displacement(study: Study) -> Table:
                         mean_of("longitudinal_deviation")),
              ColumnSpec(Column("lateral", "lateral L2 (m)", "m", "low"), (role,),
                         mean_of("lateral_deviation")),
-             ColumnSpec(Column("ade", "ADE (m)", "m", "low"), (role,), mean_of("ade"))]
+             ColumnSpec(Column("ade", "ADE (m)", "m", "low"), (role,), mean_of("ade")),
+             ColumnSpec(Column("episode_length", "episode length (steps)", "steps"), (role,),
+                        mean_of("episode_length"))]
     where = ("the interactive subset" if interactive else
              f"all test scenes: no cell has an `{INTERACTIVE}` stage, so this is not the "
              "paper's interactive subset")
     return _table(study, "displacement", "Displacement in human-replay", "human-data-scaling",
-                  specs, [f"Scenes: {where}.", paper.NOT_IN_DESIGN])
+                  specs, [f"Scenes: {where}.", "Episode length: steps until the episode ended "
+                          "for the agent (the paper's, of 150-step episodes, is on all scenes)."])
 
 
 def _at_fault_gap(self_play, human_replay, weighting: str) -> Estimate | None:
@@ -175,11 +187,14 @@ def map_scaling(study: Study) -> Table:
     specs = [rate("sp_collision", "SP collision (%)", SP, "collision"),
              rate("sp_at_fault", "SP at-fault (%)", SP, "at_fault_collision"),
              rate("hr_at_fault", "HR at-fault (%)", HR, "at_fault_collision"),
+             rate("hr_collision", "HR collision (%)", HR, "collision"),
              ColumnSpec(Column("gap", "HR − SP at-fault (pp)", "percent", "low"), (SP, HR),
                         _at_fault_gap)]
     notes = ["Gap: human-replay minus self-play at-fault rate over the scenarios both hold "
-             "(paired: the difference of the two estimates, its s.e. clustered by scenario); in "
-             "percentage points.", paper.NOT_IN_DESIGN]
+             "(paired per run: the difference of the two estimates, its s.e. clustered by "
+             "scenario), then across runs; in percentage points.",
+             "Paper: numbers from its text at 10 and 50k scenes; its unregularised \"at-fault\" "
+             "names no mode and is shown as human-replay."]
     return _table(study, "map-scaling", "Map scaling: training scenes vs at-fault collisions",
                   "map-scaling", specs, notes)
 
@@ -187,13 +202,14 @@ def map_scaling(study: Study) -> Table:
 def single_vs_multi(study: Study) -> Table:
     specs = [rate("sp_score", "SP score (%)", SP, "score", "high"),
              rate("sp_collision", "SP collision (%)", SP, "collision"),
+             rate("sp_at_fault", "SP at-fault (%)", SP, "at_fault_collision"),
              rate("hr_score", "HR score (%)", HR, "score", "high"),
              rate("hr_collision", "HR collision (%)", HR, "collision"),
              rate("hr_at_fault", "HR at-fault (%)", HR, "at_fault_collision"),
              rate("hr_offroad", "HR off-road (%)", HR, "offroad"),
              rate("hr_progress", "HR route progress (%)", HR, "route_progress", "high")]
     return _table(study, "single-vs-multi", "Single- vs multi-agent training", "single-vs-multi",
-                  specs, [paper.NOT_IN_DESIGN])
+                  specs)
 
 
 def idm_mode(study: Study) -> Table:
@@ -206,9 +222,8 @@ def idm_mode(study: Study) -> Table:
     cells = [c for c in study.cells if c.stage(IDM)]
     groups = seed_groups(cells, lambda c: f"{c.grid}: {cell_label(c)}",
                          lambda c: (c.grid, *cell_order(c)))
-    return Table("idm", "IDM co-players (the SDC is the policy, others follow their paths "
-                 "with IDM)", tuple(s.column for s in specs), metric_rows(study, groups, specs),
-                 _with_sample(study, cells, specs, [paper.NOT_IN_DESIGN]))
+    return _grouped(study, "idm", "IDM co-players (the SDC is the policy, others follow their "
+                    "paths with IDM)", cells, groups, specs, ())
 
 
 def _head_value(metrics: dict, name: str) -> float | None:
@@ -224,20 +239,23 @@ def anchors(study: Study) -> Table:
     cols = ([Column(f"top1_{h}", f"top-1 {HEAD_NAMES[h]} (%)", "percent", "high") for h in heads]
             + [Column(f"within5_{h}", f"within-5 {HEAD_NAMES[h]} (%)", "percent", "high")
                for h in heads]
-            + [Column("within5", "within-5 mean (%)", "percent", "high"),
+            + [Column("top1", "top-1 mean (%)", "percent", "high"),
+               Column("within5", "within-5 mean (%)", "percent", "high"),
                Column("closed_loop_score", "closed-loop HR score (%)", "percent", "high")])
     by_minutes: dict[float | None, list] = {}
     for anchor in study.anchors:
         by_minutes.setdefault(anchor.minutes, []).append(anchor)
     rows = [_anchor_row(study, minutes, group, cols) for minutes, group in by_minutes.items()]
     notes = ["Open-loop metrics on the anchor's validation demonstrations (the BC stage's fit "
-             "summary); several anchors of one budget: mean ± s.e. over anchors. Closed-loop: "
-             "an eval stage whose input is the anchor itself, in human-replay."]
+             "summary); several anchors of one budget (seeds): the mean over anchors with the "
+             "t-interval across them. Closed-loop: an eval stage whose input is the anchor "
+             "itself, in human-replay (the paper's: HR score of the SDC). The paper's 0.2 h row "
+             "stands beside our 10-minute anchors."]
     if not any(a.evals for a in study.anchors):
         notes.append("No eval stage in these sweeps takes an anchor itself, so the closed-loop "
                      "column is empty.")
     return Table("anchors", "BC anchors: open-loop accuracy per action head, closed-loop score",
-                 tuple(cols), tuple(rows), tuple(notes), paper.ANCHOR_SCALE, "anchors")
+                 tuple(cols), tuple(rows), tuple(notes), "paper", "anchors")
 
 
 def _anchor_row(study: Study, minutes, group, cols) -> Row:
@@ -247,24 +265,18 @@ def _anchor_row(study: Study, minutes, group, cols) -> Row:
     metrics = [study.reader.metrics(a.stage) for a in done]
     values = {}
     for col in cols[:-1]:
-        est = over_values([_head_value(m, col.key) for m in metrics])
+        est = across_values([_head_value(m, col.key) for m in metrics])
         values[col.key] = Value(est, bool(missing))
     evals = [a.evals["human-replay"] for a in group if "human-replay" in a.evals]
     finished = [s for s in evals if s.done]
     missing += [s.describe() for s in evals if not s.done]
-    frames = [study.reader.episodes(s) for s in finished]
-    score = clustered_mean(_concat(frames), "score", study.weighting) if frames else None
+    score = across_runs([clustered_mean(study.reader.episodes(s), "score", study.weighting)
+                         for s in finished])
     values["closed_loop_score"] = Value(score, len(finished) < len(evals))
     label = "—" if minutes is None else minutes_label(float(minutes))
-    paper_within5 = paper.ANCHOR_WITHIN5.get(float(minutes)) if minutes is not None else None
-    return Row(label, len(group), values,
-               {"within5": paper_within5} if paper_within5 is not None else {}, tuple(missing))
-
-
-def _concat(frames):
-    import pandas as pd
-
-    return pd.concat(frames, ignore_index=True)
+    numbers = paper.ANCHORS.get(float(minutes), {}) if minutes is not None else {}
+    shown = {k: v for k, v in numbers.items() if any(c.key == k for c in cols)}
+    return Row(label, len(group), values, shown, tuple(missing))
 
 
 REALISM_FIELDS = (("metametric", "meta-metric"), ("kinematic_metrics", "kinematic"),
@@ -296,8 +308,12 @@ def realism(study: Study) -> Table:
     if not cells:
         notes.append(f"No cell of these sweeps has an `{REALISM}` stage (planned before "
                      "realism stages existed), so there is nothing to show.")
-    return Table("realism", "Realism (meta-metric and its groups)", cols, rows,
-                 (*notes, paper.NOT_IN_DESIGN))
+    notes.append(f"Paper: meta-score only (SMART-tiny CLSFT {paper.REALISM_SMART:.3f}); its "
+                 "text names the kinematic group as the unregularised policy's largest deficit "
+                 f"({paper.REALISM_UNREG_KINEMATIC:.2f}), not shown as a column since it does "
+                 "not say that this is the group's score.")
+    return with_paper(Table("realism", "Realism (meta-metric and its groups)", cols, rows,
+                            tuple(notes)), groups)
 
 
 def _realism_protocols(study: Study, cells: list[CellRecord]) -> str:
@@ -334,19 +350,27 @@ def _realism_row(study: Study, label: str, cells: list[CellRecord], cols) -> Row
     stages = {c.stage(REALISM).key: c.stage(REALISM) for c in cells}
     missing = tuple(f"{c.name}: {c.stage(REALISM).describe()}" for c in cells
                     if not c.stage(REALISM).done)
-    scenes = []
+    frames = []
     for stage in stages.values():
         payload = study.reader.realism(stage) if stage.done else None
-        scenes += list((payload or {}).get("scenes") or [])
-    frame = pd.DataFrame(scenes)
+        frames.append(pd.DataFrame(list((payload or {}).get("scenes") or [])))
     values = {}
     for col in cols:
-        est = None
-        if not frame.empty and col.key in frame:
-            per_scene = frame.groupby("scenario_id")[col.key].mean()
-            est = over_values(list(per_scene.to_numpy()))
-        values[col.key] = Value(est, bool(missing))
+        per_run = [_over_scenes(frame, col.key) for frame in frames]
+        values[col.key] = Value(across_runs(per_run), bool(missing))
     return Row(label, len({c.params.get("seed") for c in cells}), values, missing=missing)
+
+
+def _over_scenes(frame, key: str) -> Estimate | None:
+    """One realism stage's mean over its scenes with the s.e. over scenes."""
+    if frame.empty or key not in frame:
+        return None
+    per_scene = frame.groupby("scenario_id")[key].mean().dropna()
+    if per_scene.empty:
+        return None
+    values = per_scene.to_numpy()
+    se = float(values.std(ddof=1) / values.size**0.5) if values.size > 1 else None
+    return Estimate(float(values.mean()), se, int(values.size), int(values.size))
 
 
 def interactive(study: Study) -> Table:
@@ -361,9 +385,11 @@ def interactive(study: Study) -> Table:
     cells = [c for c in study.cells if c.stage(INTERACTIVE) or c.stage(IDM_INTERACTIVE)]
     groups = seed_groups(cells, lambda c: f"{c.grid}: {cell_label(c)}",
                          lambda c: (c.grid, *cell_order(c)))
-    return Table("interactive", "Interactive subset: human-replay (HR) and IDM co-players",
-                 tuple(s.column for s in specs), metric_rows(study, groups, specs),
-                 _with_sample(study, cells, specs, [paper.NOT_IN_DESIGN]))
+    notes = ["Paper rows: its map-scaling checkpoints (training scenes × anchor); SMART on the "
+             "same subset, HR score: " + ", ".join(f"{d} {v:.3f}" for d, v in
+                                                   paper.INTERACTIVE_SMART_HR_SCORE) + "."]
+    return _grouped(study, "interactive", "Interactive subset: human-replay (HR) and IDM "
+                    "co-players", cells, groups, specs, notes)
 
 
 EXPERT_ROLES = {"discrete": "eval/expert-discrete", "continuous": "eval/expert-continuous"}
@@ -373,15 +399,18 @@ def expert_replay(study: Study) -> Table:
     cols = (Column("route_progress", "route progress (%)", "percent", "high"),
             Column("ade", "ADE (m)", "m", "low"),
             Column("collision", "collision (%)", "percent", "low"),
-            Column("offroad", "off-road (%)", "percent", "low"))
+            Column("offroad", "off-road (%)", "percent", "low"),
+            Column("lateral_deviation", "lateral L2 (m)", "m", "low"),
+            Column("longitudinal_deviation", "longitudinal L2 (m)", "m", "low"))
     rows, planned = [], False
-    for kind, numbers in paper.EXPERT_REPLAY.items():
+    for kind, numbers in paper.EXPERT.items():
         role = EXPERT_ROLES[kind]
         cells = [c for c in study.cells if c.stage(role)]
         planned |= bool(cells)
         frame, missing = role_records(study, cells[:1], role) if cells else (None, [])
         values = {c.key: Value(None if frame is None else
-                               clustered_mean(frame, c.key, study.weighting), bool(missing))
+                               across_runs([clustered_mean(frame, c.key, study.weighting)]),
+                               bool(missing))
                   for c in cols}
         rows.append(Row(f"inferred {kind} actions", 0, values, dict(numbers), tuple(missing)))
     notes = (["Ours: the SDC of each test scene replayed on its inferred actions (a sweep's "
@@ -393,7 +422,7 @@ def expert_replay(study: Study) -> Table:
                           [ColumnSpec(cols[0], tuple(EXPERT_ROLES.values()), mean_of("ade"))],
                           notes)
     return Table("expert", "Inferred-expert replay (demonstration quality)", cols, tuple(rows),
-                 sample, paper.EXPERT_SCALE, "")
+                 sample, "paper", "")
 
 
 ALL_TABLES = (human_data, collision_severity, displacement, map_scaling, interactive, anchors,
@@ -415,11 +444,21 @@ def weighting_note(key: str, weighting: str) -> str | None:
     return f"Weighting: {weighting}, {WEIGHTING_TEXT[weighting]}."
 
 
+PAPER_ABSENT = {
+    "idm": "the paper reports IDM co-players only on the interactive subset, in the "
+           "interactive table",
+    "kl-coef": "the paper ran lambda 0 and 0.075 only (Table 1)",
+}
+
+
 def build_tables(study: Study) -> list[Table]:
-    """Every table of the report, in the paper's order, each saying its weighting."""
+    """Every table of the report, in the paper's order, each saying its weighting, its
+    intervals and the scales of ours and the paper's numbers."""
     tables = []
     for build in ALL_TABLES:
         table = build(study)
         note = weighting_note(table.key, study.weighting)
-        tables.append(replace(table, notes=(note, *table.notes)) if note else table)
+        head = (note,) if note else ()
+        tail = (*interval_notes(table), scale_note(study, table, PAPER_ABSENT.get(table.key, "")))
+        tables.append(replace(table, notes=(*head, *table.notes, *tail)))
     return tables

@@ -1,8 +1,9 @@
 """Renderers: a report (tables + completeness) as Markdown, LaTeX or long-format CSV.
 
-Cells show `mean ± s.e.`; the best complete value of each column is bold; a value that lacks
-finished stages carries a dagger and the stages are named below the table; `—` means nothing
-finished. Paper columns follow the column they belong to, labelled with their source and scale.
+Cells show `mean [95 % interval]` (`experiments.reports.runs`); the best complete value of each
+column is bold; a value that lacks finished stages carries a dagger and the stages are named
+below the table; `—` means nothing finished. Paper columns follow the column they belong to;
+each table's notes name their source and the scales of both.
 """
 
 from __future__ import annotations
@@ -12,7 +13,14 @@ import io
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from experiments.reports.tables import Column, Table, best_rows, format_estimate, format_number
+from experiments.reports.tables import (
+    Column,
+    Table,
+    best_rows,
+    count_text,
+    format_estimate,
+    format_paper,
+)
 
 FORMATS = ("md", "latex", "csv")
 DAGGER_NOTE = "† incomplete, from the finished stages only; missing or failed:"
@@ -42,13 +50,11 @@ def _cells(table: Table) -> tuple[list[tuple[str, Column | None, str | None]], l
     best = best_rows(table)
     rows = []
     for i, row in enumerate(table.rows):
-        entries = [(row.label, False, False), (str(row.seeds) if row.seeds else "—", False, False)]
+        entries = [(row.label, False, False), (count_text(row), False, False)]
         for _, col, paper_of in header[2:]:
             if paper_of is not None:
-                value = row.paper.get(paper_of)
                 unit = next(c.unit for c in table.columns if c.key == paper_of)
-                entries.append((format_number(value, unit) if value is not None else "—",
-                                False, False))
+                entries.append((format_paper(row.paper.get(paper_of), unit), False, False))
                 continue
             value = row.values.get(col.key)
             shown = format_estimate(value.estimate if value else None, col.unit)
@@ -80,9 +86,10 @@ def markdown_table(table: Table) -> str:
 
 def markdown(report: Report) -> str:
     out = ["# spiced report", "", f"Sweeps: {', '.join(report.sources)}; scale: "
-           f"{', '.join(report.scales)}. Values: mean ± standard error clustered by scenario "
-           "(each table's Weighting line says how episodes are pooled); rates in %. "
-           "Bold: best complete value per column.",
+           f"{', '.join(report.scales)}. Values: the mean over runs (seeds) of each run's "
+           "estimate (each table's Weighting line says how a run's episodes are pooled) with "
+           "its 95 % interval [low, high] across runs; rates in %. Bold: best complete value "
+           "per column. Paper columns: the paper's numbers as printed (mean ± s.e.).",
            ""]
     if report.revisions:
         shown = ", ".join(f"{rev} ({n} stages)" for rev, n in report.revisions.items())
@@ -102,7 +109,7 @@ LATEX_ESCAPES = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", 
                  "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
                  "^": r"\textasciicircum{}", "±": r"$\pm$", "λ": r"$\lambda$", "Δ": r"$\Delta$",
                  "·": r"$\cdot$", "—": "--", "−": "$-$", "†": r"$^\dagger$", ">": r"$>$",
-                 "<": r"$<$", "×": r"$\times$", "–": "--"}
+                 "<": r"$<$", "×": r"$\times$", "–": "--", "‡": r"$^\ddagger$"}
 
 
 def latex_escape(text: str) -> str:
@@ -133,7 +140,7 @@ def latex_table(table: Table) -> str:
 
 def latex(report: Report) -> str:
     out = [f"% spiced report from {latex_escape(', '.join(report.sources))}",
-           f"% scale: {', '.join(report.scales)}; mean $\\pm$ s.e. clustered by scenario", ""]
+           f"% scale: {', '.join(report.scales)}; mean over runs [95 % interval]", ""]
     if report.unfinished:
         out += [r"\paragraph{Completeness} Unfinished stages:", r"\begin{itemize}",
                 *[rf"\item {latex_escape(line)}" for line in report.unfinished],
@@ -142,8 +149,31 @@ def latex(report: Report) -> str:
     return "\n".join(out)
 
 
-CSV_FIELDS = ("table", "row", "seeds", "column", "mean", "se", "n", "n_scenarios", "status",
-              "best", "paper")
+CSV_FIELDS = ("table", "row", "seeds", "column", "mean", "se", "ci95_low", "ci95_high", "runs",
+              "interval", "degenerate", "iqm", "n", "n_scenarios", "status", "best", "paper",
+              "paper_se", "paper_text", "paper_source", "paper_scale")
+
+
+def _csv_number(x: float | None) -> str:
+    return "" if x is None else repr(float(x))
+
+
+def csv_row(table: Table, i: int, col: Column, best: set[int]) -> list:
+    """One (table, row, column) line of the long format."""
+    row = table.rows[i]
+    value = row.values.get(col.key)
+    est = value.estimate if value else None
+    status = "missing" if est is None else "incomplete" if value.incomplete else "complete"
+    ours = (["", "", "", "", "", "", "", "", "", ""] if est is None else
+            [_csv_number(est.mean), _csv_number(est.se),
+             _csv_number(est.ci95[0] if est.ci95 else None),
+             _csv_number(est.ci95[1] if est.ci95 else None), est.runs, est.interval or "",
+             est.degenerate or "", _csv_number(est.iqm), est.n, est.n_scenarios])
+    paper = row.paper.get(col.key)
+    theirs = (["", "", "", "", ""] if paper is None else
+              [_csv_number(paper.value), _csv_number(paper.se), paper.text or "", paper.source,
+               paper.scale])
+    return [table.key, row.label, row.seeds, col.key, *ours, status, int(i in best), *theirs]
 
 
 def csv_text(report: Report) -> str:
@@ -153,21 +183,13 @@ def csv_text(report: Report) -> str:
     writer.writerow(CSV_FIELDS)
     for table in report.tables:
         best = best_rows(table)
-        for i, row in enumerate(table.rows):
+        for i in range(len(table.rows)):
             for col in table.columns:
-                value = row.values.get(col.key)
-                est = value.estimate if value else None
-                status = ("missing" if est is None else
-                          "incomplete" if value.incomplete else "complete")
-                writer.writerow([table.key, row.label, row.seeds, col.key,
-                                 "" if est is None else repr(est.mean),
-                                 "" if est is None or est.se is None else repr(est.se),
-                                 "" if est is None else est.n,
-                                 "" if est is None else est.n_scenarios, status,
-                                 int(i in best.get(col.key, set())),
-                                 row.paper.get(col.key, "")])
+                writer.writerow(csv_row(table, i, col, best.get(col.key, set())))
     for line in report.unfinished:
-        writer.writerow(["completeness", line, "", "", "", "", "", "", "unfinished", "", ""])
+        blank = [""] * len(CSV_FIELDS)
+        blank[0], blank[1], blank[CSV_FIELDS.index("status")] = "completeness", line, "unfinished"
+        writer.writerow(blank)
     return buf.getvalue()
 
 

@@ -25,15 +25,26 @@ MPH_MPS = 0.44704
 
 @dataclass(frozen=True)
 class Estimate:
-    """A mean with its clustered standard error (None below two scenarios).
+    """A mean with its standard error (None below two scenarios) and, once summarised by
+    `experiments.reports.runs`, its 95 % interval.
 
-    n counts the samples behind the mean (agent episodes or events), n_scenarios the clusters.
+    n counts the samples behind the mean (agent episodes or events), n_scenarios the clusters
+    (for events: the scenarios that have any). `runs` is how many training runs the mean is
+    over; `interval` says what `ci95` measures ("runs": a t-interval across the runs' means,
+    "scenes": one run's clustered interval). `degenerate` names why an interval is not given
+    (e.g. `1 scene`) where its data cannot support one; `iqm` is the interquartile mean of the
+    runs' values (rows with at least 5 runs).
     """
 
     mean: float
     se: float | None
     n: int
     n_scenarios: int
+    ci95: tuple[float, float] | None = None
+    runs: int = 1
+    interval: str | None = None
+    degenerate: str | None = None
+    iqm: float | None = None
 
 
 def scenario_means(frame: pd.DataFrame, column: str) -> pd.Series:
@@ -126,7 +137,8 @@ def pooled_ratio(event_frame: pd.DataFrame, column: str, scenarios: pd.Index) ->
     totals = grouped.sum().reindex(scenarios, fill_value=0.0).to_numpy(np.float64)
     counts = grouped.size().reindex(scenarios, fill_value=0).to_numpy(np.float64)
     ratio, se = pooled_ratio_se(totals, counts)
-    return Estimate(ratio, se, int(counts.sum()), int(scenarios.size))
+    with_events = int(np.count_nonzero(counts))
+    return Estimate(ratio, se, int(counts.sum()), with_events)
 
 
 def severity(frame: pd.DataFrame) -> dict[str, Estimate | None]:

@@ -1,8 +1,9 @@
-"""The table model (columns, rows, values with clustered errors) and its generic builder.
+"""The table model (columns, rows, values with intervals) and its generic builder.
 
-A row pools the cells that differ only by seed; each column reads one or more evaluation roles
-of those cells (e.g. `eval/self-play`). A value is incomplete when any of the row's cells lacks
-a finished stage for a role the column reads; incomplete values are marked, never bolded.
+A row gathers the cells that differ only by seed (its runs); each column reads one or more
+evaluation roles of those cells (e.g. `eval/self-play`), is computed per run and summarised
+across runs (`experiments.reports.runs`). A value is incomplete when any of the row's cells
+lacks a finished stage for a role the column reads; incomplete values are marked, never bolded.
 """
 
 from __future__ import annotations
@@ -13,12 +14,14 @@ from typing import Literal
 
 import pandas as pd
 
+from experiments.reports.paper_numbers import PaperValue
 from experiments.reports.records import CellRecord, StageRecord, Study
+from experiments.reports.runs import across_runs
 from experiments.reports.stats import Estimate
 
-Unit = Literal["percent", "m", "mps", "count", "number"]
+Unit = Literal["percent", "m", "mps", "count", "number", "steps"]
 Better = Literal["high", "low"] | None
-DECIMALS = {"percent": 1, "m": 3, "mps": 2, "count": 0, "number": 3}
+DECIMALS = {"percent": 1, "m": 3, "mps": 2, "count": 0, "number": 3, "steps": 1}
 
 
 @dataclass(frozen=True)
@@ -41,27 +44,28 @@ class Value:
 
 @dataclass(frozen=True)
 class Row:
-    """A row: label, how many seeds it pools, values by column key, the paper's numbers by
-    column key, and a line per missing or failed stage behind it."""
+    """A row: label, how many seeds (runs) it holds, values by column key, the paper's numbers
+    by column key, and a line per missing or failed stage behind it."""
 
     label: str
     seeds: int
     values: dict[str, Value]
-    paper: dict[str, float] = field(default_factory=dict)
+    paper: dict[str, PaperValue] = field(default_factory=dict)
     missing: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
 class Table:
-    """A titled table; `paper_label` names the source and scale of the rows' paper numbers."""
+    """A titled table; `paper_label` heads its paper columns (their sources and scales are in
+    the notes, `experiments.reports.paper_rows`)."""
 
     key: str
     title: str
     columns: tuple[Column, ...]
     rows: tuple[Row, ...]
     notes: tuple[str, ...] = ()
-    paper_label: str | None = None
-    count_header: str = "seeds"
+    paper_label: str | None = "paper"
+    count_header: str = "runs"
 
     def paper_columns(self) -> set[str]:
         return {k for row in self.rows for k in row.paper}
@@ -69,8 +73,8 @@ class Table:
 
 @dataclass(frozen=True)
 class ColumnSpec:
-    """How to compute a column: the roles it reads and a function of their pooled records
-    (called with the study's `weighting` as a keyword)."""
+    """How to compute a column: the roles it reads and a function of one run's records of
+    those roles (called with the study's `weighting` as a keyword)."""
 
     column: Column
     roles: tuple[str, ...]
@@ -83,13 +87,76 @@ def format_number(x: float, unit: Unit) -> str:
 
 
 def format_estimate(est: Estimate | None, unit: Unit) -> str | None:
-    """`12.3 ± 1.4` (percent units are scaled by 100); None when there is no estimate."""
+    """`12.3 [9.1, 15.5]` (the 95 % interval; percent units are scaled by 100), `12.3 [n/a: 1
+    scene]` where the interval is degenerate, `12.3` for a plain number; None when there is no
+    estimate."""
     if est is None:
         return None
     text = format_number(est.mean, unit)
-    if est.se is not None:
-        text += f" ± {format_number(est.se, unit)}"
+    if est.degenerate is not None:
+        text += f" [n/a: {est.degenerate}]"
+    elif est.ci95 is not None:
+        text += f" [{format_number(est.ci95[0], unit)}, {format_number(est.ci95[1], unit)}]"
+    if est.iqm is not None:
+        text += f" (IQM {format_number(est.iqm, unit)})"
     return text
+
+
+def format_paper(value: PaperValue | None, unit: Unit) -> str:
+    """The paper's number as printed there (`0.967 ± 0.006`, `0.5–1`), `—` where it has none."""
+    if value is None:
+        return "—"
+    if value.text is not None:
+        return value.text
+    text = format_number(value.value, unit)
+    if value.se is not None:
+        text += f" ± {format_number(value.se, unit)}"
+    return text
+
+
+ONE_RUN = "‡"
+
+
+def single_run(row: Row) -> bool:
+    """Whether the row's values rest on one run each (their intervals are within that run)."""
+    runs = [v.estimate.runs for v in row.values.values() if v.estimate is not None]
+    return bool(runs) and max(runs) == 1
+
+
+def count_text(row: Row) -> str:
+    """The runs column: `3`, `1 ‡` for a row of one run, `—` when the row has no seed."""
+    if not row.seeds:
+        return "—"
+    return f"{row.seeds} {ONE_RUN}" if single_run(row) else str(row.seeds)
+
+
+DEGENERATE_TEXT = {
+    "scene": "fewer than 3 scenes behind a one-run interval (for event quantities: scenes "
+             "with events)",
+    "all equal": "every run (one run: every scene) gave the same value, so there is no "
+                 "spread to measure",
+}
+
+
+def interval_notes(table: Table) -> list[str]:
+    """What the table's intervals are, and what its markers mean (only those it uses)."""
+    estimates = [v.estimate for row in table.rows for v in row.values.values() if v.estimate]
+    if not estimates:
+        return []
+    lines = ["Values: the mean over runs (seeds) of each run's estimate, with its 95 % "
+             "interval [low, high]: a t-interval across the runs' values (it includes the "
+             "variance between training runs; conditional on the test scenes)."]
+    if any(single_run(row) for row in table.rows):
+        lines.append(f"{ONE_RUN} 1 run: the interval is that run's own t-interval over its "
+                     "scenes (clustered by scene), without the variance between runs.")
+    reasons = sorted({e.degenerate for e in estimates if e.degenerate})
+    if reasons:
+        kinds = dict.fromkeys("scene" if "scene" in r else r for r in reasons)
+        lines.append("n/a: no interval (" + ", ".join(reasons) + "): " + "; ".join(
+            DEGENERATE_TEXT[k] for k in kinds) + ".")
+    if any(e.iqm is not None for e in estimates):
+        lines.append("IQM: the interquartile mean over runs (rows of at least 5 runs).")
+    return lines
 
 
 def best_rows(table: Table) -> dict[str, set[int]]:
@@ -135,21 +202,55 @@ def role_records(study: Study, cells: list[CellRecord], role: str
     return (pd.concat(frames, ignore_index=True) if frames else None), missing
 
 
+def stage_missing(cell: CellRecord, role: str) -> str | None:
+    """Why a cell has no finished stage for `role` (None when it has one)."""
+    stage = cell.stage(role)
+    if stage is None:
+        return f"{cell.name}: no {role} stage in the plan"
+    return None if stage.done else f"{cell.name}: {stage.describe()}"
+
+
+def run_frames(study: Study, cells: Sequence[CellRecord], roles: Sequence[str]
+               ) -> tuple[dict[object, list[pd.DataFrame]], bool]:
+    """Per run (the cell's seed) the records of each role, for the cells that have all of
+    them finished (a run whose stages another cell already gave counts once), and whether any
+    cell lacked one."""
+    runs: dict[object, list[pd.DataFrame]] = {}
+    seen, incomplete = set(), False
+    for cell in cells:
+        if any(stage_missing(cell, role) for role in roles):
+            incomplete = True
+            continue
+        keys = tuple(cell.stage(role).key for role in roles)
+        if keys in seen:
+            continue
+        seen.add(keys)
+        seed = cell.params.get("seed")
+        runs[seed if seed not in runs else (seed, len(runs))] = [
+            study.reader.episodes(cell.stage(role)) for role in roles]
+    return runs, incomplete
+
+
+def run_estimates(study: Study, cells: Sequence[CellRecord], spec: ColumnSpec
+                  ) -> tuple[dict[object, Estimate | None], bool]:
+    """Per run the column's estimate, and whether any cell lacked a stage it reads."""
+    runs, incomplete = run_frames(study, cells, spec.roles)
+    return ({seed: spec.compute(*frames, weighting=study.weighting)
+             for seed, frames in runs.items()}, incomplete)
+
+
 def metric_rows(study: Study, groups: list[tuple[str, list[CellRecord]]],
                 specs: Sequence[ColumnSpec]) -> tuple[Row, ...]:
-    """One row per group: each column computed over the group's pooled records."""
+    """One row per group: each column computed per run and summarised across the runs."""
     rows = []
     roles = sorted({r for spec in specs for r in spec.roles})
     for label, cells in groups:
-        pooled = {role: role_records(study, cells, role) for role in roles}
         values = {}
         for spec in specs:
-            frames = [pooled[r][0] for r in spec.roles]
-            incomplete = any(pooled[r][1] for r in spec.roles)
-            est = (None if any(f is None for f in frames)
-                   else spec.compute(*frames, weighting=study.weighting))
-            values[spec.column.key] = Value(est, incomplete)
-        missing = tuple(dict.fromkeys(m for r in roles for m in pooled[r][1]))
+            per_run, incomplete = run_estimates(study, cells, spec)
+            values[spec.column.key] = Value(across_runs(list(per_run.values())), incomplete)
+        missing = tuple(dict.fromkeys(m for r in roles for c in cells
+                                      if (m := stage_missing(c, r))))
         seeds = len({c.params.get("seed") for c in cells})
         rows.append(Row(label, seeds, values, missing=missing))
     return tuple(rows)

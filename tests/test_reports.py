@@ -153,22 +153,25 @@ def test_human_data_table_against_hand_computed_values(tiny):
 EXPECTED_MARKDOWN = """\
 ### Human data: anchor budget vs self-play (SP) and human-replay (HR)
 
-|  | seeds | SP collision (%) | SP off-road (%) | SP route progress (%) | HR score (%) \
-| HR collision (%) | HR at-fault (%) | HR off-road (%) | HR route progress (%) \
-| HR completion (%) | HR safe task completion |
-|:---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|
-| λ=0 (no anchor) | 1 | 75.0 ± 25.0 | **0.0 ± 0.0** | 50.0 ± 0.0 | 50.0 ± 50.0 \
-| 50.0 ± 50.0 | **25.0 ± 25.0** | **0.0 ± 0.0** | 75.0 ± 25.0 | **100.0 ± 0.0** \
-| **0.750 ± 0.250** |
-| 30 min · λ=0.075 | 1 | **25.0 ± 25.0** | 25.0 ± 25.0 | **85.0 ± 15.0** | **75.0 ± 25.0** \
-| **25.0 ± 25.0** | **25.0 ± 25.0** | **0.0 ± 0.0** | **87.5 ± 12.5** | **100.0 ± 0.0** \
-| **0.750 ± 0.250** |
+|  | runs | SP collision (%) | SP collision (%), paper | SP off-road (%) | SP off-road (%), paper \
+| SP route progress (%) | SP route progress (%), paper | HR score (%) | HR score (%), paper \
+| HR collision (%) | HR collision (%), paper | HR at-fault (%) | HR at-fault (%), paper \
+| HR off-road (%) | HR off-road (%), paper | HR route progress (%) | HR route progress (%), paper \
+| HR completion (%) | HR safe task completion | HR safe task completion, paper |
+|:---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|
+| λ=0 (no anchor) | 1 ‡ | 75.0 [n/a: 2 scenes] | 1.0 ± 0.4 | **0.0 [n/a: 2 scenes]** | 0.2 ± 0.2 \
+| 50.0 [n/a: 2 scenes] | 99.9 ± 0.1 | 50.0 [n/a: 2 scenes] | 96.7 ± 0.6 | 50.0 [n/a: 2 scenes] \
+| 2.7 ± 0.5 | **25.0 [n/a: 2 scenes]** | 2.1 ± 0.5 | **0.0 [n/a: 2 scenes]** | 0.6 ± 0.2 \
+| 75.0 [n/a: 2 scenes] | 100.0 ± 0.0 | **100.0 [n/a: 2 scenes]** | **0.750 [n/a: 2 scenes]** \
+| 0.979 |
+| 30 min · λ=0.075 | 1 ‡ | **25.0 [n/a: 2 scenes]** | 0.2 ± 0.1 | 25.0 [n/a: 2 scenes] | 0.5 ± 0.2 \
+| **85.0 [n/a: 2 scenes]** | 99.3 ± 0.3 | **75.0 [n/a: 2 scenes]** | 96.8 ± 0.6 \
+| **25.0 [n/a: 2 scenes]** | 2.0 ± 0.4 | **25.0 [n/a: 2 scenes]** | 0.7 ± 0.3 \
+| **0.0 [n/a: 2 scenes]** | 1.4 ± 0.4 | **87.5 [n/a: 2 scenes]** | 99.8 ± 0.1 \
+| **100.0 [n/a: 2 scenes]** | **0.750 [n/a: 2 scenes]** | 0.994 |
 
 Sample per cell: eval/self-play 2 scenes × 1 rollout; eval/human-replay 2 scenes × 2 rollouts. \
 Events at evaluation: continue at collision, continue at off-road.
-
-The paper's numbers for this table are not quoted in DESIGN.md sections 4-7, so no paper \
-column is shown.
 """
 
 
@@ -199,10 +202,15 @@ def test_anchor_table_has_per_head_accuracy_and_the_papers_number(tiny):
     assert [row.values[f"top1_{h}"].estimate.mean for h in range(3)] == \
         pytest.approx([0.40, 0.41, 0.42])
     assert row.values["within5"].estimate.mean == pytest.approx(0.81)
-    assert row.paper == {"within5": 0.87} and "paper" in table.paper_label
+    # The paper's BC anchors table: 30 min (0.5 h) top-1 36.1 %, within-5 87.3 %, HR score
+    # 0.371 ± 0.011; its columns without one of ours (route, loss) are not shown.
+    assert set(row.paper) == {"top1", "within5", "closed_loop_score"}
+    assert row.paper["within5"].value == pytest.approx(0.873)
+    assert row.paper["within5"].source == "BC anchors table"
+    assert row.paper["closed_loop_score"].se == pytest.approx(0.011)
     assert row.values["closed_loop_score"].estimate is None
     md = markdown_table(table)
-    assert "within-5 mean (%), paper: WOMD anchors" in md and "| 87.0 |" in md
+    assert "within-5 mean (%), paper" in md and "| 87.3 |" in md and "| 37.1 ± 1.1 |" in md
 
 
 def test_anchor_closed_loop_score_from_an_eval_of_the_anchor_itself(tmp_path):
@@ -220,7 +228,7 @@ def test_anchor_closed_loop_score_from_an_eval_of_the_anchor_itself(tmp_path):
            {"anchor_minutes": 1800, "kl_coef": 0.075},
            {"bc": bc, "ppo": ppo, "eval/human-replay": ppo_eval})
     (row,) = anchors(load_study([w.write_plan()])).rows
-    assert row.label == "30 h" and row.paper == {"within5": 0.95}
+    assert row.label == "30 h" and row.paper["within5"].value == pytest.approx(0.949)
     assert row.values["closed_loop_score"].estimate.mean == pytest.approx(0.75)
 
 
@@ -265,7 +273,8 @@ def test_a_sweep_with_a_missing_and_a_failed_cell_is_reported_incomplete(tmp_pat
     assert any("seed=1" in m and "eval/human-replay" in m and "missing" in m
                for m in row.missing)
     md = markdown_table(table)
-    assert "25.0 ± 25.0†" in md and "**25.0 ± 25.0†**" not in md
+    # Seed 0's run alone: two scenes, so its interval is marked, not printed.
+    assert "25.0 [n/a: 2 scenes]†" in md and "**25.0 [n/a: 2 scenes]†**" not in md
     assert "† incomplete" in md
     report = render_report(build_report(study), "md")
     completeness = report.split("## Completeness")[1].split("###")[0]
@@ -338,7 +347,8 @@ def test_csv_is_long_format_with_unscaled_numbers(tiny):
     assert float(hit["mean"]) == pytest.approx(0.85) and float(hit["se"]) == pytest.approx(0.15)
     assert hit["status"] == "complete" and hit["best"] == "1" and hit["n_scenarios"] == "2"
     paper = next(r for r in rows if r["table"] == "anchors" and r["column"] == "within5")
-    assert float(paper["paper"]) == 0.87
+    assert float(paper["paper"]) == pytest.approx(0.873) and paper["paper_source"] == (
+        "BC anchors table")
 
 
 # ------------------------------------------------------------------ figures

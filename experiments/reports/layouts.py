@@ -454,11 +454,20 @@ PAPER_ABSENT = {
 def build_tables(study: Study) -> list[Table]:
     """Every table of the report, in the paper's order, each saying its weighting, its
     intervals and the scales of ours and the paper's numbers."""
+    from experiments.reports.comparisons import comparison_tables
+
+    comparisons = comparison_tables(study)
     tables = []
     for build in ALL_TABLES:
-        table = build(study)
+        tables.append(build(study))
+        if tables[-1].key in comparisons:
+            tables.append(comparisons[tables[-1].key])
+    out = []
+    for table in tables:
         note = weighting_note(table.key, study.weighting)
         head = (note,) if note else ()
-        tail = (*interval_notes(table), scale_note(study, table, PAPER_ABSENT.get(table.key, "")))
-        tables.append(replace(table, notes=(*head, *table.notes, *tail)))
-    return tables
+        tail = (*interval_notes(table, table.key not in
+                                {t.key for t in comparisons.values()}),
+                scale_note(study, table, PAPER_ABSENT.get(table.key, "")))
+        out.append(replace(table, notes=(*head, *table.notes, *tail)))
+    return out

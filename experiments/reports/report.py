@@ -18,7 +18,10 @@ ABSENT_BECAUSE = {"human-data": "no human-data-scaling cells",
                   "interactive": "no eval/*/interactive stages",
                   "realism": "no eval/realism stages",
                   "single-vs-multi": "no single-vs-multi cells",
-                  "idm": "no eval/idm stages", "kl-coef": "no kl-coef cells"}
+                  "idm": "no eval/idm stages", "kl-coef": "no kl-coef cells",
+                  "human-data-comparisons": "no human-data-scaling rows to compare",
+                  "map-scaling-comparisons": "no map-scaling rows to compare",
+                  "kl-coef-comparisons": "no kl-coef rows to compare"}
 
 
 def build_report(study: Study, weighting: str = "agents") -> Report:

@@ -135,17 +135,21 @@ DEGENERATE_TEXT = {
              "with events)",
     "all equal": "every run (one run: every scene) gave the same value, so there is no "
                  "spread to measure",
+    "1 run pair": "a probability of improvement over one pair of runs is 0, 0.5 or 1 and "
+                  "measures nothing",
 }
 
 
-def interval_notes(table: Table) -> list[str]:
-    """What the table's intervals are, and what its markers mean (only those it uses)."""
+def interval_notes(table: Table, values_line: bool = True) -> list[str]:
+    """What the table's intervals are (`values_line`), and what its markers mean (only those
+    it uses)."""
     estimates = [v.estimate for row in table.rows for v in row.values.values() if v.estimate]
     if not estimates:
         return []
     lines = ["Values: the mean over runs (seeds) of each run's estimate, with its 95 % "
              "interval [low, high]: a t-interval across the runs' values (it includes the "
-             "variance between training runs; conditional on the test scenes)."]
+             "variance between training runs; conditional on the test scenes)."
+             ] if values_line else []
     if any(single_run(row) for row in table.rows):
         lines.append(f"{ONE_RUN} 1 run: the interval is that run's own t-interval over its "
                      "scenes (clustered by scene), without the variance between runs.")

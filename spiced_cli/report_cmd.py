@@ -21,6 +21,9 @@ report_app = typer.Typer(help="Reports: the paper's tables and figures from swee
                          no_args_is_help=True)
 SweepDirs = Annotated[list[Path], typer.Argument(
     help="Sweep directories (each holds sweep.json and stages/).")]
+TrackingUri = Annotated[str | None, typer.Option(
+    "--tracking-uri", help="MLflow tracking URI or SQLite file: also log the report into each "
+    "sweep's parent run (artifacts under report/, every table value as a metric).")]
 
 
 def _study(sweep_dirs: list[Path]):
@@ -51,12 +54,14 @@ def tables(
     weighting: Annotated[Literal["agents", "scenes"], typer.Option(
         "--weighting", help=WEIGHTING_HELP)] = "agents",
     overwrite: Overwrite = False,
+    tracking_uri: TrackingUri = None,
     json_output: JsonFlag = False,
 ) -> None:
     """The paper's tables from the sweeps' per-episode evaluation records.
 
-    Estimates ± s.e. clustered by scenario (each table says its weighting), the best per column
-    in bold, the paper's numbers beside ours, every unfinished stage named.
+    The mean over runs with its 95 % interval (each table says its weighting and intervals),
+    paired comparisons, the best per column in bold, the paper's numbers beside ours, every
+    unfinished stage named. With --tracking-uri, all three formats and every value go to MLflow.
     """
     from experiments.reports.report import (
         build_report,
@@ -67,6 +72,7 @@ def tables(
     )
 
     check_format(fmt)
+    _check_tracking(tracking_uri)
     if out is not None:
         _check_outputs([tables_path(out, fmt)], overwrite, sweep_dirs)
     with status("reading the sweeps' records", quiet=json_output):
@@ -75,15 +81,45 @@ def tables(
     path = None if out is None else tables_path(out, fmt)
     if path is not None:
         write_text_atomic(path, text)
+    logged = _log(tracking_uri, sweep_dirs, report=report, quiet=json_output)
     if json_output:
         print_json({"out": None if path is None else str(path), "format": fmt,
                     "tables": len(report.tables), "unfinished": len(report.unfinished),
-                    **({"text": text} if path is None else {})})
+                    "mlflow": logged, **({"text": text} if path is None else {})})
     elif path is None:
         print(text, end="")
     else:
         print(f"wrote {path} ({plural(len(report.tables), 'table')}, "
               f"{plural(len(report.unfinished), 'unfinished stage')})")
+    if not json_output:
+        _print_logged(logged)
+
+
+def _check_tracking(tracking_uri: str | None) -> None:
+    """Refuse an unusable tracking URI before any work (experiments.tracking.check_reachable)."""
+    if tracking_uri is not None:
+        from experiments.tracking import check_reachable, resolve_tracking_uri
+
+        check_reachable(resolve_tracking_uri(tracking_uri))
+
+
+def _log(tracking_uri: str | None, sweep_dirs: list[Path], report=None, figures=None,
+         quiet: bool = False) -> list[dict]:
+    """Log the report's tables or the figures into MLflow when a tracking URI is given."""
+    if tracking_uri is None:
+        return []
+    from experiments.reports.tracking import log_figures, log_tables
+
+    with status("logging the report to MLflow", quiet=quiet):
+        if report is not None:
+            return log_tables(tracking_uri, sweep_dirs, report)
+        return log_figures(tracking_uri, sweep_dirs, figures or [])
+
+
+def _print_logged(logged: list[dict]) -> None:
+    for entry in logged:
+        made = " (made: the sweep was not tracked there)" if entry["created"] else ""
+        print(f"logged to MLflow run {entry['run_id']} of {entry['sweep_dir']}{made}")
 
 
 @report_app.command("figures")
@@ -92,6 +128,7 @@ def figures(
     out: Annotated[Path | None, typer.Option(
         "--out", help="Directory for the PNGs (default: FIRST_SWEEP_DIR/report).")] = None,
     overwrite: Overwrite = False,
+    tracking_uri: TrackingUri = None,
     json_output: JsonFlag = False,
 ) -> None:
     """The paper's figures as PNG files.
@@ -101,16 +138,19 @@ def figures(
     from experiments.reports.report import figure_paths, write_figures
 
     out = out if out is not None else sweep_dirs[0] / "report"
+    _check_tracking(tracking_uri)
     _check_outputs(figure_paths(out), overwrite, sweep_dirs)
     with status("reading the sweeps' records", quiet=json_output):
         study = _study(sweep_dirs)
     with status("drawing figures", quiet=json_output):
         written, skipped = write_figures(study, out)
     unfinished = study.unfinished()
+    logged = _log(tracking_uri, sweep_dirs, figures=written, quiet=json_output)
     if json_output:
         print_json({"out": str(out), "written": [str(p) for p in written], "no_data": skipped,
-                    "unfinished": len(unfinished)})
+                    "unfinished": len(unfinished), "mlflow": logged})
         return
+    _print_logged(logged)
     for path in written:
         print(f"wrote {path}")
     if skipped:

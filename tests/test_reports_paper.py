@@ -12,7 +12,13 @@ from experiments.reports import paper_numbers as paper
 from experiments.reports.render import markdown_table
 from experiments.reports.report import build_report
 from sweeps.results import load_study
-from tests.sweep_factory import SweepWriter, episodes, ppo_history, write_map_sweep, write_tiny_sweep
+from tests.sweep_factory import (
+    SweepWriter,
+    episodes,
+    ppo_history,
+    write_map_sweep,
+    write_tiny_sweep,
+)
 
 PAPER_MD = Path(__file__).resolve().parents[1].parent / "shared" / "PAPER.md"
 

@@ -24,7 +24,7 @@ from experiments.reports.runs import (
 from experiments.reports.stats import Estimate, clustered_mean
 from experiments.reports.tables import format_estimate
 from sweeps.results import load_study
-from tests.sweep_factory import SweepWriter, column_rows, episodes
+from tests.sweep_factory import SweepWriter, episodes
 
 
 def _hr_rows(collisions: list[float], delta_v: list[list[float]] | None = None) -> list[dict]:

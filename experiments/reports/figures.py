@@ -21,8 +21,9 @@ from experiments.reports.layouts import (
     minutes_label,
 )
 from experiments.reports.records import CellRecord, Study
+from experiments.reports.runs import across_runs
 from experiments.reports.stats import MPH_MPS, clustered_mean, events, paired_gap, survival
-from experiments.reports.tables import role_records, seed_groups
+from experiments.reports.tables import role_records, run_frames, seed_groups
 
 SCALING_PANELS = ((SP, "collision", "self-play collision (%)"),
                   (SP, "offroad", "self-play off-road (%)"),
@@ -42,12 +43,19 @@ def _pyplot():
 
 
 def _point(study: Study, cells: list[CellRecord], role: str, metric: str):
-    """(mean %, se %, incomplete) of a metric over the pooled cells, or None."""
-    frame, missing = role_records(study, cells, role)
-    est = clustered_mean(frame, metric, study.weighting) if frame is not None else None
+    """(mean %, 95 % half-width %, incomplete) of a metric over the cells' runs (as the
+    tables: `experiments.reports.runs`), or None."""
+    runs, missing = run_frames(study, cells, (role,))
+    return _as_point(across_runs([clustered_mean(f[0], metric, study.weighting)
+                                  for f in runs.values()]), missing)
+
+
+def _as_point(est, missing: bool):
+    # No bar where the interval is degenerate (the tables say why).
     if est is None:
         return None
-    return 100 * est.mean, 100 * (est.se or 0.0), bool(missing)
+    half = (est.ci95[1] - est.ci95[0]) / 2 if est.ci95 is not None else 0.0
+    return 100 * est.mean, 100 * half, bool(missing)
 
 
 def _draw_series(ax, xs, points, label: str, **style) -> None:
@@ -80,7 +88,7 @@ def _log_axis(ax, values: list[float]) -> None:
 
 def human_data_figure(study: Study):
     """Metric vs human-data minutes (semi-log x), one series per lambda > 0; lambda 0 as a
-    horizontal line with its standard-error band."""
+    horizontal line with its 95 % interval band."""
     cells = study.grid("human-data-scaling")
     if not cells:
         return None
@@ -115,12 +123,9 @@ MAP_PANELS = ((SP, "collision", "self-play collision (%)"),
 
 
 def _gap_point(study: Study, cells: list[CellRecord]):
-    (sp, m1), (hr, m2) = role_records(study, cells, SP), role_records(study, cells, HR)
-    est = (paired_gap(sp, hr, "at_fault_collision", study.weighting)
-           if sp is not None and hr is not None else None)
-    if est is None:
-        return None
-    return 100 * est.mean, 100 * (est.se or 0.0), bool(m1 or m2)
+    runs, missing = run_frames(study, cells, (SP, HR))
+    return _as_point(across_runs([paired_gap(sp, hr, "at_fault_collision", study.weighting)
+                                  for sp, hr in runs.values()]), missing)
 
 
 def map_scaling_figure(study: Study):

@@ -29,10 +29,12 @@ demo: $(STAMP)
 	$(BIN)/spiced data render $(DEMO_DIR)/scenarios --index 0 --out $(DEMO_DIR)/scenario.png
 	$(BIN)/spiced sweep human-data-scaling $(DEMO_DIR)/scenarios --scale smoke \
 		--out $(DEMO_DIR)/sweep --tracking-uri $(DEMO_DIR)/mlflow.db
-	$(BIN)/spiced report tables $(DEMO_DIR)/sweep --out $(DEMO_DIR)/report
-	$(BIN)/spiced report figures $(DEMO_DIR)/sweep --out $(DEMO_DIR)/report
+	$(BIN)/spiced report tables $(DEMO_DIR)/sweep --out $(DEMO_DIR)/report \
+		--tracking-uri $(DEMO_DIR)/mlflow.db
+	$(BIN)/spiced report figures $(DEMO_DIR)/sweep --out $(DEMO_DIR)/report \
+		--tracking-uri $(DEMO_DIR)/mlflow.db
 	cat $(DEMO_DIR)/report/tables.md
-	@echo "demo done: outputs in $(DEMO_DIR) (picture scenario.png, sweep in sweep/, tables and figures in report/, MLflow runs in mlflow.db)"
+	@echo "demo done: outputs in $(DEMO_DIR) (picture scenario.png, sweep in sweep/, tables and figures in report/, MLflow runs in mlflow.db: the sweep's parent run holds the tables and figures under report/)"
 
 # make reproduce-paper SCALE=smoke|small|paper [STORE=...]: the paper's grids at that scale in one
 # sweep directory (shared stages run once), then tables and figures with an index. SCALE=paper
@@ -61,9 +63,11 @@ reproduce-paper: $(STAMP)
 	for grid in $(REPRO_GRIDS_$(SCALE)); do \
 		$(BIN)/spiced sweep $$grid $(REPRO_STORE) --scale $(SCALE) --out $(REPRO_DIR)/sweep --add \
 			--tracking-uri $(REPRO_DIR)/mlflow.db $(REPRO_ADDRESS) || exit 1; done
-	$(BIN)/spiced report tables $(REPRO_DIR)/sweep --out $(REPRO_DIR)/report --overwrite
+	$(BIN)/spiced report tables $(REPRO_DIR)/sweep --out $(REPRO_DIR)/report --overwrite \
+		--tracking-uri $(REPRO_DIR)/mlflow.db
 	$(BIN)/spiced report tables $(REPRO_DIR)/sweep --format latex --out $(REPRO_DIR)/report --overwrite
-	$(BIN)/spiced report figures $(REPRO_DIR)/sweep --out $(REPRO_DIR)/report --overwrite
+	$(BIN)/spiced report figures $(REPRO_DIR)/sweep --out $(REPRO_DIR)/report --overwrite \
+		--tracking-uri $(REPRO_DIR)/mlflow.db
 	@{ echo "# spiced: reproduce-paper at scale $(SCALE)"; echo; \
 	   echo "Command: \`make reproduce-paper SCALE=$(SCALE)$(if $(STORE), STORE=$(STORE),)\` at git revision $$(git rev-parse HEAD 2>/dev/null || echo unknown)."; echo; \
 	   echo "- [tables (Markdown)](tables.md), [tables (LaTeX)](tables.tex)"; \

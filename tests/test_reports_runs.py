@@ -83,8 +83,11 @@ def test_two_seeds_whose_means_differ_widen_the_interval_against_the_pooled_one(
     pooled_interval = within_run(pooled)
     assert interval_width(pooled_interval) == pytest.approx(2 * 3.1824 * pooled.se, rel=1e-3)
     assert interval_width(est) > interval_width(pooled_interval)
-    md = markdown_table(human_data(study))
-    assert "50.0 [-267.7, 367.7]" in md
+    # The table builder keeps the t-interval; the report cuts it to what a rate can be.
+    assert "50.0 [-267.7, 367.7]" in markdown_table(human_data(study))
+    report = build_report(study)
+    assert "50.0 [0.0, 100.0]" in markdown_table(next(t for t in report.tables
+                                                      if t.key == "human-data"))
 
 
 def test_the_row_value_is_the_mean_of_run_estimates_not_of_pooled_episodes(tmp_path):

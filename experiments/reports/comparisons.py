@@ -131,8 +131,8 @@ def comparison_table(study: Study, grid: str, table_key: str, metrics: Sequence[
     groups = seed_groups(study.grid(grid), cell_label, cell_order)
     cols = []
     for m in metrics:
-        cols += [Column(f"d_{m.key}", f"Δ {m.header} (pp)", "percent"),
-                 Column(f"p_{m.key}", f"P(better) {m.header}", "number")]
+        cols += [Column(f"d_{m.key}", f"Δ {m.header} (pp)", "percent", None, (-1.0, 1.0)),
+                 Column(f"p_{m.key}", f"P(better) {m.header}", "number", None, (0.0, 1.0))]
     rows = []
     for (a_label, a_cells), (b_label, b_cells) in comparison_pairs(groups, by_maps):
         values, paired, paper = {}, 0, {}
@@ -151,8 +151,8 @@ def comparison_table(study: Study, grid: str, table_key: str, metrics: Sequence[
              "per seed both rows ran, the difference of the two runs' estimates over the test "
              "scenes both evaluated (same scenes, same evaluation seed), then the mean over "
              "seeds with its t-interval; an interval that excludes 0 is an effect at the 95 % "
-             "level. P(better): the probability that a run of the second row beats a run of "
-             "the first on this metric (rliable's probability of improvement, over all pairs "
+             "level (intervals cut to -100-100 pp). P(better): the probability that a run of "
+             "the second row beats a run of the first on this metric (rliable's probability of improvement, over all pairs "
              "of runs, ties counting one half); the runs column counts the seeds paired."]
     return Table(f"{table_key}-comparisons", f"Comparisons ({grid}): paired differences across "
                  "runs and probability of improvement", tuple(cols), tuple(rows), tuple(notes),

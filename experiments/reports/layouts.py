@@ -20,6 +20,7 @@ from experiments.reports.tables import (
     Row,
     Table,
     Value,
+    clipped,
     count_span,
     interval_notes,
     metric_rows,
@@ -188,8 +189,8 @@ def map_scaling(study: Study) -> Table:
              rate("sp_at_fault", "SP at-fault (%)", SP, "at_fault_collision"),
              rate("hr_at_fault", "HR at-fault (%)", HR, "at_fault_collision"),
              rate("hr_collision", "HR collision (%)", HR, "collision"),
-             ColumnSpec(Column("gap", "HR − SP at-fault (pp)", "percent", "low"), (SP, HR),
-                        _at_fault_gap)]
+             ColumnSpec(Column("gap", "HR − SP at-fault (pp)", "percent", "low", (-1.0, 1.0)),
+                        (SP, HR), _at_fault_gap)]
     notes = ["Gap: human-replay minus self-play at-fault rate over the scenarios both hold "
              "(paired per run: the difference of the two estimates, its s.e. clustered by "
              "scenario), then across runs; in percentage points.",
@@ -469,5 +470,5 @@ def build_tables(study: Study) -> list[Table]:
         tail = (*interval_notes(table, table.key not in
                                 {t.key for t in comparisons.values()}),
                 scale_note(study, table, PAPER_ABSENT.get(table.key, "")))
-        out.append(replace(table, notes=(*head, *table.notes, *tail)))
+        out.append(clipped(replace(table, notes=(*head, *table.notes, *tail))))
     return out

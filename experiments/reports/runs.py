@@ -68,12 +68,12 @@ def scenes_text(n: int) -> str:
 
 def within_run(est: Estimate) -> Estimate:
     """One run's estimate with its interval over scenes, or the reason there is none. An
-    estimate without a standard error over at least 3 scenes (a count or a maximum) is a plain
+    estimate without a standard error over several scenes (a count or a maximum) is a plain
     number and gets neither."""
-    if est.n_scenarios < MIN_SCENES:
+    if est.se is None and est.n_scenarios >= 2:
+        return replace(est, runs=1)  # a count or maximum: no standard error by design
+    if est.n_scenarios < MIN_SCENES or est.se is None:
         return replace(est, runs=1, interval="scenes", degenerate=scenes_text(est.n_scenarios))
-    if est.se is None:
-        return replace(est, runs=1)
     if est.se == 0.0:
         return replace(est, runs=1, interval="scenes", degenerate="all equal")
     half = t_quantile(est.n_scenarios - 1) * est.se

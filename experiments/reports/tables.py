@@ -9,7 +9,7 @@ lacks a finished stage for a role the column reads; incomplete values are marked
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import pandas as pd
@@ -26,12 +26,17 @@ DECIMALS = {"percent": 1, "m": 3, "mps": 2, "count": 0, "number": 3, "steps": 1}
 
 @dataclass(frozen=True)
 class Column:
-    """A column: its key, header (unit included), unit and which direction is better."""
+    """A column: its key, header (unit included), unit, which direction is better and the
+    range its values can take (rates: 0-1 unless given, e.g. -1-1 for a difference)."""
 
     key: str
     header: str
     unit: Unit
     better: Better = None
+    bounds: tuple[float, float] | None = None
+
+    def limits(self) -> tuple[float, float] | None:
+        return self.bounds or ((0.0, 1.0) if self.unit == "percent" else None)
 
 
 @dataclass(frozen=True)
@@ -114,6 +119,22 @@ def format_paper(value: PaperValue | None, unit: Unit) -> str:
     return text
 
 
+def clipped(table: Table) -> Table:
+    """The table with every interval cut to its column's range (a t-interval knows no bounds;
+    the true value lies within them, so the cut interval covers it as often)."""
+    rows = []
+    for row in table.rows:
+        values = dict(row.values)
+        for col in table.columns:
+            value, limits = values.get(col.key), col.limits()
+            est = value.estimate if value else None
+            if est is not None and est.ci95 is not None and limits is not None:
+                low, high = max(est.ci95[0], limits[0]), min(est.ci95[1], limits[1])
+                values[col.key] = replace(value, estimate=replace(est, ci95=(low, high)))
+        rows.append(replace(row, values=values))
+    return replace(table, rows=tuple(rows))
+
+
 ONE_RUN = "‡"
 
 
@@ -148,8 +169,8 @@ def interval_notes(table: Table, values_line: bool = True) -> list[str]:
         return []
     lines = ["Values: the mean over runs (seeds) of each run's estimate, with its 95 % "
              "interval [low, high]: a t-interval across the runs' values (it includes the "
-             "variance between training runs; conditional on the test scenes)."
-             ] if values_line else []
+             "variance between training runs; conditional on the test scenes), cut to the "
+             "range a rate can take."] if values_line else []
     if any(single_run(row) for row in table.rows):
         lines.append(f"{ONE_RUN} 1 run: the interval is that run's own t-interval over its "
                      "scenes (clustered by scene), without the variance between runs.")

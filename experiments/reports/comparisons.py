@@ -152,8 +152,9 @@ def comparison_table(study: Study, grid: str, table_key: str, metrics: Sequence[
              "scenes both evaluated (same scenes, same evaluation seed), then the mean over "
              "seeds with its t-interval; an interval that excludes 0 is an effect at the 95 % "
              "level (intervals cut to -100-100 pp). P(better): the probability that a run of "
-             "the second row beats a run of the first on this metric (rliable's probability of improvement, over all pairs "
-             "of runs, ties counting one half); the runs column counts the seeds paired."]
+             "the second row beats a run of the first on this metric (rliable's probability "
+             "of improvement, over all pairs of runs, ties counting one half); the runs column "
+             "counts the seeds paired."]
     return Table(f"{table_key}-comparisons", f"Comparisons ({grid}): paired differences across "
                  "runs and probability of improvement", tuple(cols), tuple(rows), tuple(notes),
                  "paper", "runs")

@@ -8,6 +8,7 @@ lacks a finished stage for a role the column reads; incomplete values are marked
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
@@ -22,6 +23,10 @@ from experiments.reports.stats import Estimate
 Unit = Literal["percent", "m", "mps", "count", "number", "steps"]
 Better = Literal["high", "low"] | None
 DECIMALS = {"percent": 1, "m": 3, "mps": 2, "count": 0, "number": 3, "steps": 1}
+# What a value of each unit can be unless its column says otherwise (rates, distances, speeds,
+# counts and lengths are never negative); "number" (e.g. safe task completion) is not bounded.
+NATURAL_BOUNDS = {"percent": (0.0, 1.0), "m": (0.0, math.inf), "mps": (0.0, math.inf),
+                  "count": (0.0, math.inf), "steps": (0.0, math.inf)}
 
 
 @dataclass(frozen=True)
@@ -36,7 +41,9 @@ class Column:
     bounds: tuple[float, float] | None = None
 
     def limits(self) -> tuple[float, float] | None:
-        return self.bounds or ((0.0, 1.0) if self.unit == "percent" else None)
+        if self.bounds is not None:
+            return self.bounds
+        return NATURAL_BOUNDS.get(self.unit)
 
 
 @dataclass(frozen=True)
@@ -170,7 +177,8 @@ def interval_notes(table: Table, values_line: bool = True) -> list[str]:
     lines = ["Values: the mean over runs (seeds) of each run's estimate, with its 95 % "
              "interval [low, high]: a t-interval across the runs' values (it includes the "
              "variance between training runs; conditional on the test scenes), cut to the "
-             "range a rate can take."] if values_line else []
+             "range the quantity can take (rates 0-100 %, distances and counts >= 0)."
+             ] if values_line else []
     if any(single_run(row) for row in table.rows):
         lines.append(f"{ONE_RUN} 1 run: the interval is that run's own t-interval over its "
                      "scenes (clustered by scene), without the variance between runs.")

@@ -130,9 +130,12 @@ def kl_coef(study: Study) -> Table:
                   "(HR)", "kl-coef", _human_data_specs())
 
 
-def _severity_field(name: str, frame, weighting: str) -> Estimate | None:
-    # Events are pooled whatever the weighting of per-agent metrics.
-    return severity(frame)[name]
+def _severity_field(name: str, frame, weighting: str, memo: dict) -> Estimate | None:
+    # Events are pooled whatever the weighting of per-agent metrics. One run's summary is
+    # computed once for all the columns (memo: id -> (frame, summary), the frame kept alive).
+    if id(frame) not in memo:
+        memo[id(frame)] = (frame, severity(frame))
+    return memo[id(frame)][1][name]
 
 
 def collision_severity(study: Study) -> Table:
@@ -144,7 +147,8 @@ def collision_severity(study: Study) -> Table:
               ("share_above_15mph", "Δv > 15 mph (%)", "percent", "low")]
     cells = study.grid("human-data-scaling")
     role = INTERACTIVE if any(c.stage(INTERACTIVE) for c in cells) else HR
-    specs = [ColumnSpec(Column(k, h, u, b), (role,), partial(_severity_field, k))
+    memo: dict = {}
+    specs = [ColumnSpec(Column(k, h, u, b), (role,), partial(_severity_field, k, memo=memo))
              for k, h, u, b in fields]
     where = ("the interactive subset (the paper's)" if role == INTERACTIVE else
              f"all test scenes: no cell has an `{INTERACTIVE}` stage")

@@ -9,7 +9,7 @@ Each run (one seed of a cell) is summarised first, by the per-run estimate of
               interval over scenes, estimate ± t(0.975, S-1) se (S scenarios), marked `1 run`:
               it leaves out the variance between training runs.
   IQM         rows with at least 5 runs: the interquartile mean of the run values (rliable's
-              trimmed mean, 25 % cut from each end; `scipy.stats.trim_mean`).
+              trimmed mean: int(n / 4) values cut from each end, as `scipy.stats.trim_mean`).
 
 Why a t-interval over runs and not a stratified bootstrap over runs and scenes: the paper's
 grids run 2-5 seeds per cell, and a bootstrap over 3 runs has only 10 distinct resamples, so its
@@ -49,17 +49,18 @@ IQM_MIN_RUNS = 5
 
 def t_quantile(df: int, level: float = LEVEL) -> float:
     """The two-sided `level` quantile of Student's t with `df` degrees of freedom."""
-    # scipy is installed with mlflow (one of its dependencies).
-    from scipy.stats import t
+    # scipy is installed with mlflow (one of its dependencies); scipy.special imports in a
+    # fraction of scipy.stats' time.
+    from scipy.special import stdtrit
 
-    return float(t.ppf(0.5 + level / 2, df))
+    return float(stdtrit(df, 0.5 + level / 2))
 
 
 def interquartile_mean(values: Sequence[float]) -> float:
-    """The mean of the values left after cutting 25 % from each end (rliable's IQM)."""
-    from scipy.stats import trim_mean
-
-    return float(trim_mean(np.asarray(values, np.float64), 0.25))
+    """The mean of the values left after cutting int(n / 4) from each end (rliable's IQM)."""
+    ordered = np.sort(np.asarray(values, np.float64))
+    cut = int(0.25 * ordered.size)
+    return float(ordered[cut:ordered.size - cut].mean())
 
 
 def scenes_text(n: int) -> str:

@@ -129,9 +129,29 @@ def stratified_bootstrap_ci(values: np.ndarray, clusters: np.ndarray,
     return [float(lo), float(hi)]
 
 
+def bootstrap_degenerate(values: np.ndarray, clusters: np.ndarray) -> str | None:
+    """Why the stratified bootstrap cannot measure any noise here, or None. It resamples within
+    each scenario, so with one valid sample per scenario (the SDC's one rollout per scene in
+    human-replay, say) or with every scenario's samples equal, every replicate is the estimate
+    itself and the interval is a point, however large the s.e. across scenarios."""
+    groups = _groups(values, clusters)
+    if not groups:
+        return None
+    if all(g.size == 1 for g in groups):
+        return "one sample per scenario"
+    if all(np.all(g == g[0]) for g in groups):
+        return "every scenario's samples are equal"
+    return None
+
+
 def summarise(values: np.ndarray, clusters: np.ndarray,
               weighting: Weighting = DEFAULT_WEIGHTING) -> dict:
-    """{'mean', 'se', 'n', 'n_scenarios', 'ci95'} of one metric (as summary.json holds it)."""
+    """{'mean', 'se', 'n', 'n_scenarios', 'ci95', 'ci95_degenerate'} of one metric (as
+    summary.json holds it): where the bootstrap is degenerate (`bootstrap_degenerate`), ci95 is
+    None and ci95_degenerate says why, instead of a zero-width interval."""
     out = clustered_mean_se(values, clusters, weighting)
-    out["ci95"] = stratified_bootstrap_ci(values, clusters, weighting=weighting)
+    reason = bootstrap_degenerate(values, clusters)
+    out["ci95"] = None if reason else stratified_bootstrap_ci(values, clusters,
+                                                              weighting=weighting)
+    out["ci95_degenerate"] = reason
     return out

@@ -176,6 +176,8 @@ def _print_metrics(result: dict) -> None:
         table.add_column(column)
     for name, m in result["metrics"].items():
         ci = "-" if m["ci95"] is None else f"[{m['ci95'][0]:.4f}, {m['ci95'][1]:.4f}]"
+        if m.get("ci95_degenerate"):
+            ci = f"n/a ({m['ci95_degenerate']})"
         table.add_row(name, _fmt(m["mean"]), _fmt(m["se"]), ci, str(m["n"]))
     console.print(table)
     s = result["severity"]

@@ -67,6 +67,19 @@ def test_bootstrap_of_constant_scenarios_is_a_point():
     assert lo == pytest.approx(2.2) and hi == pytest.approx(2.2)
 
 
+def test_a_degenerate_bootstrap_is_marked_not_printed_as_a_point():
+    # One rollout of the SDC per scene: scores 0.2 / 0.5 / 0.8 have an s.e. of 0.173 across the
+    # three scenes, but nothing to resample within one, so the bootstrap would be [0.5, 0.5].
+    one_each = summarise(np.array([0.2, 0.5, 0.8]), np.array(list("abc"), object))
+    assert one_each["se"] == pytest.approx(math.sqrt(0.09 / 3))
+    assert one_each["ci95"] is None and one_each["ci95_degenerate"] == "one sample per scenario"
+    constant = summarise(np.array([1.0, 1.0, 3.0, 3.0]), np.array(list("aabb"), object))
+    assert constant["ci95"] is None
+    assert constant["ci95_degenerate"] == "every scenario's samples are equal"
+    varied = summarise(np.array([1.0, 2.0, 3.0, 3.0]), np.array(list("aabb"), object))
+    assert varied["ci95_degenerate"] is None and varied["ci95"][0] < varied["ci95"][1]
+
+
 @pytest.mark.parametrize("binary", [True, False])
 def test_bootstrap_interval_matches_the_normal_approximation(binary):
     # Scenario a: 100 samples, half 0 and half 1 (or 0 and 2): its mean's resampling s.d. is

@@ -1,26 +1,54 @@
-"""Score by 0.5M-step bins (episode-weighted) and the wall time to reach each bin's end, for the
-two 6M-step runs of run.sh; prints a Markdown table. Usage: python curves.py ROOT"""
-import json, sys
-root = sys.argv[1]
-def load(who):
-    rows = [json.loads(l) for l in open(f"{root}/{who}-l0-ep150/history.jsonl") if l.strip()]
-    bins, wall, live, t, prev = {}, {}, {}, 0.0, 0.0
+"""The two 6M-step runs of run6m.sh as a Markdown table: per 0.5M-step bin, the episode-weighted
+training score, the live share (active transitions / slot-steps of the bin's updates) and the
+training time at the bin's end (minutes, the updates' own phases, without checkpoints).
+
+Usage: python3 curves.py ROOT
+"""
+
+import json
+import sys
+
+AGENTS, HORIZON = 512, 32  # the cpu preset's slots and rollout length
+BIN_STEPS = 500_000
+LAST_BIN = 11  # the last update ends just past 6M: it belongs to 5.5-6M
+
+
+def load(run_dir: str) -> tuple[dict, dict, dict]:
+    """(score, minutes, live share) by bin index from a run's history.jsonl."""
+    with open(f"{run_dir}/history.jsonl") as f:
+        rows = [json.loads(line) for line in f if line.strip()]
+    sums, minutes, live = {}, {}, {}
+    elapsed_s, previous = 0.0, 0.0
     for r in rows:
-        t += r["env_s"] + r["rollout_forward_s"] + r["rollout_other_s"] + r["update_s"]
-        b = min(int((r["global_step"] - 1) // 500_000), 11)  # the last update ends at 6M
+        elapsed_s += r["env_s"] + r["rollout_forward_s"] + r["rollout_other_s"] + r["update_s"]
+        b = min(int((r["global_step"] - 1) // BIN_STEPS), LAST_BIN)
         if r.get("episodes"):
-            s, e = bins.get(b, (0.0, 0))
-            bins[b] = (s + r["score"] * r["episodes"], e + r["episodes"])
-        wall[b] = t
-        live.setdefault(b, []).append((r["global_step"] - prev) / (512 * 32))
-        prev = r["global_step"]
-    return ({b: s / e for b, (s, e) in bins.items()}, wall,
-            {b: sum(v) / len(v) for b, v in live.items()})
-base, base_t, base_l = load("base"); new, new_t, new_l = load("new")
-print("| steps (M) | c9ad12d score | c9ad12d live share | c9ad12d minutes | main score | main live share | main minutes |")
-print("|---|---|---|---|---|---|---|")
-for b in sorted(set(base) | set(new)):
-    f = lambda d, k: f"{d[k]:.3f}" if k in d else ""
-    m = lambda d, k: f"{d[k] / 60:.1f}" if k in d else ""
-    print(f"| {b*0.5:.1f}-{b*0.5+0.5:.1f} | {f(base, b)} | {f(base_l, b)} | {m(base_t, b)} "
-          f"| {f(new, b)} | {f(new_l, b)} | {m(new_t, b)} |")
+            s, e = sums.get(b, (0.0, 0))
+            sums[b] = (s + r["score"] * r["episodes"], e + r["episodes"])
+        minutes[b] = elapsed_s / 60.0
+        live.setdefault(b, []).append((r["global_step"] - previous) / (AGENTS * HORIZON))
+        previous = r["global_step"]
+    score = {b: s / e for b, (s, e) in sums.items()}
+    return score, minutes, {b: sum(v) / len(v) for b, v in live.items()}
+
+
+def cell(values: dict, b: int, fmt: str) -> str:
+    return format(values[b], fmt) if b in values else ""
+
+
+def main(root: str) -> None:
+    runs = {"c9ad12d": load(f"{root}/base-l0-ep150"), "main": load(f"{root}/new-l0-ep150")}
+    header = ["steps (M)"] + [f"{name} {what}" for name in runs
+                              for what in ("score", "live share", "minutes")]
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    bins = sorted({b for score, _, _ in runs.values() for b in score})
+    for b in bins:
+        row = [f"{b * 0.5:.1f}-{b * 0.5 + 0.5:.1f}"]
+        for score, minutes, live in runs.values():
+            row += [cell(score, b, ".3f"), cell(live, b, ".3f"), cell(minutes, b, ".1f")]
+        print("| " + " | ".join(row) + " |")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])

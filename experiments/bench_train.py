@@ -76,7 +76,7 @@ def bench_train(store, preset: str = "cpu", agents: int = 1024, repeats: int = 3
     state = ppo._initial_state(env, spec, slices, bins, torch.device("cpu"))
     if trained is not None:
         state.policy.load_state_dict(trained.state_dict)
-    buf = ppo.Rollout.allocate(spec.horizon, agents, slices.obs_dim, len(bins), "cpu")
+    buf = ppo.RolloutBuffer.allocate(spec.horizon, agents, slices.obs_dim, len(bins), "cpu")
     generator = torch.Generator().manual_seed(seed)
     rows = []
     for i in range(warmup + repeats):

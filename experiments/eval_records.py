@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.directories import EPISODES, SUMMARY
 from experiments.eval_stats import DEFAULT_WEIGHTING, Weighting, summarise
 from sim.core.metrics import Rollout, episode_metrics
 from sim.core.severity import at_fault_delta_v_events, severity_summary
@@ -31,7 +32,6 @@ SIM_METRICS = tuple(name for name in REPORTED if name != "safe_task_completion")
 ID_COLUMNS = {"scenario_id": object, "rollout": np.int32, "agent": np.int32, "is_sdc": np.bool_,
               "agent_type": np.int8, "mode": object, "seed": np.int64}
 FLOAT_COLUMNS = (*REPORTED, "kl_to_anchor")
-EPISODES_FILE, SUMMARY_FILE = "episodes.parquet", "summary.json"
 
 
 @dataclass
@@ -130,7 +130,7 @@ def write_records(out_dir: str | Path, records: EpisodeRecords, summary: dict) -
 
     out_dir = check_out_dir(out_dir)
     out_dir.mkdir(exist_ok=True)
-    episodes, summary_path = out_dir / EPISODES_FILE, out_dir / SUMMARY_FILE
+    episodes, summary_path = out_dir / EPISODES, out_dir / SUMMARY
     # Nested so that episodes.parquet is renamed into place first, then summary.json.
     with atomic_path(summary_path) as tmp_summary, atomic_path(episodes) as tmp_episodes:
         pq.write_table(records_table(records), tmp_episodes, compression="zstd")

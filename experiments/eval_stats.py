@@ -29,13 +29,13 @@ sample does not count.
 from __future__ import annotations
 
 import math
-from typing import Literal, get_args
+from typing import get_args
 
 import numpy as np
 
+from experiments.vocabulary import Weighting
 from sim.errors import SpicedError
 
-Weighting = Literal["agents", "scenes"]
 WEIGHTINGS: tuple[str, ...] = get_args(Weighting)
 DEFAULT_WEIGHTING: Weighting = "agents"
 WEIGHTING_TEXT = {

@@ -17,25 +17,49 @@ states. Summaries pool agent episodes (or average scene means) with scenarios as
 
 from __future__ import annotations
 
-import contextlib
 import math
-from collections.abc import Callable, Iterator, Sequence
-from contextvars import ContextVar
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Protocol
 
 import numpy as np
 import torch
 
+from experiments.bc import load_anchor
+from experiments.checkpoints import load_checkpoint
 from experiments.eval_records import REPORTED as REPORTED
-from experiments.eval_records import EpisodeRecords, batch_records, summarise_records
-from experiments.eval_stats import DEFAULT_WEIGHTING, Weighting, check_weighting
-from sim.core.events import EventBehaviour
+from experiments.eval_records import (
+    EpisodeRecords,
+    batch_records,
+    check_out_dir,
+    summarise_records,
+    write_records,
+)
+from experiments.eval_stats import DEFAULT_WEIGHTING, check_weighting
+from experiments.policy import ObsSlices, RecurrentActorCritic
+from experiments.specs import EvalSpec
+from experiments.vocabulary import (
+    EXPERT_MODES,
+    RANDOM_POLICY,
+    SDC_MODES,
+    EvalMode,
+    EventBehaviour,
+    ExpertMode,
+    Weighting,
+)
+from sim.core.dynamics import DELTA_LOCAL_GRID
+from sim.core.env import ROLE_POLICY, SimSettings, VecEnv
+from sim.core.events import EventSettings
+from sim.core.observe import LAYOUT
+from sim.core.world import WorldSettings
+from sim.data.store import ScenarioStore
 from sim.errors import SpicedError
 
-EvalMode = Literal["self-play", "human-replay", "idm"]
 DEFAULT_EVENT_BEHAVIOUR: EventBehaviour = "remove"
+DEFAULT_EVAL = EvalSpec()  # the paper's: human-replay on the test split, one rollout
 BATCH_SCENARIOS = 64
+# on_progress(done, total): scenario rollouts done of the evaluation's total, after each batch.
+Progress = Callable[[int, int], None]
 
 
 class Actor(Protocol):
@@ -124,13 +148,7 @@ def set_torch_threads(threads: int | None) -> None:
 
 def load_actor(checkpoint, deterministic: bool = False) -> Actor:
     """An actor from a BC or PPO checkpoint, or uniform random for the literal 'random'."""
-    from experiments.bc import load_anchor
-    from experiments.checkpoints import load_checkpoint
-    from experiments.policy import ObsSlices, RecurrentActorCritic
-    from sim.core.dynamics import DELTA_LOCAL_GRID
-    from sim.core.observe import LAYOUT
-
-    if str(checkpoint) == "random":
+    if str(checkpoint) == RANDOM_POLICY:
         return RandomActor(DELTA_LOCAL_GRID.bins)
     ckpt = load_checkpoint(checkpoint, obs_layout=LAYOUT.describe())
     if ckpt.kind == "bc":
@@ -145,9 +163,6 @@ def load_actor(checkpoint, deterministic: bool = False) -> Actor:
 
 def load_kl_anchor(path) -> torch.nn.Module:
     """The BC anchor of `--anchor` (refusing any other kind of checkpoint)."""
-    from experiments.bc import load_anchor
-    from experiments.checkpoints import load_checkpoint
-
     kind = load_checkpoint(path).kind
     if kind != "bc":
         raise SpicedError(f"{path} is a {kind!r} checkpoint; --anchor needs a BC anchor")
@@ -183,9 +198,6 @@ def rollout_batch(actor: Actor, scenarios, mode: EvalMode, seed: int,
     """One episode of every scenario in `scenarios` (`episode_steps` long, None: to the end
     of the logs), policy agents treated at collisions and off-road events as `collision` and
     `offroad` say; with an `anchor`, the KL on the states each policy agent visits."""
-    from sim.core.env import ROLE_POLICY, SimSettings, VecEnv
-    from sim.core.events import EventSettings
-
     events = EventSettings(collision_behaviour=collision, offroad_behaviour=offroad)
     env = VecEnv(scenarios, SimSettings(mode=mode, record=True, resample=False,
                                         kl_coef=actor.kl_coef, episode_steps=episode_steps,
@@ -212,24 +224,6 @@ def rollout_batch(actor: Actor, scenarios, mode: EvalMode, seed: int,
     return BatchRollout(env.rollout(), env.role == ROLE_POLICY, kl)
 
 
-_PROGRESS: ContextVar[Callable[[int, int], None] | None] = ContextVar("eval_progress",
-                                                                      default=None)
-
-
-@contextlib.contextmanager
-def reporting_to(on_progress: Callable[[int, int], None] | None) -> Iterator[None]:
-    """Within, evaluations report `on_progress(done, total)` scenario rollouts (a progress bar
-    reaches the loop without every caller threading a callback through)."""
-    token = _PROGRESS.set(on_progress)
-    try:
-        yield
-    finally:
-        _PROGRESS.reset(token)
-
-
-SDC_MODES = ("human-replay", "idm")  # the modes in which the policy drives the SDC
-
-
 def has_valid_sdc(scenario) -> bool:
     """Whether the scenario flags an SDC that is valid at the first step."""
     return scenario.sdc_index >= 0 and bool(scenario.valid[scenario.sdc_index, 0])
@@ -249,47 +243,42 @@ def check_evaluable(scenarios, mode: EvalMode, rollouts: int) -> None:
                               "use --mode self-play")
 
 
-def collect_episodes(actor: Actor, scenarios, mode: EvalMode = "human-replay",
-                     rollouts: int = 1, seed: int = 0, episode_steps: int | None = None,
+def collect_episodes(actor: Actor, scenarios, spec: EvalSpec = DEFAULT_EVAL,
                      anchor: torch.nn.Module | None = None,
-                     on_progress: Callable[[int, int], None] | None = None,
-                     collision: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR,
-                     offroad: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR) -> EpisodeRecords:
-    """Roll every scenario out `rollouts` times; one record per policy-driven agent episode.
-    Batch b of rollout k runs with seed `seed + 1000 k + first scenario index of b`.
-    `on_progress(done, total)` (default: the callback of `reporting_to`) follows the scenario
-    rollouts after each batch."""
-    on_progress = on_progress or _PROGRESS.get()
-    check_evaluable(scenarios, mode, rollouts)
+                     on_progress: Progress | None = None) -> EpisodeRecords:
+    """Roll every scenario out `spec.rollouts` times in `spec.mode` under its event rules; one
+    record per policy-driven agent episode. Batch b of rollout k runs with seed `spec.seed +
+    1000 k + first scenario index of b`. `on_progress(done, total)` follows the scenario
+    rollouts after each batch. (`spec.split`, `limit` and `sdc_scenes_only` choose scenes, which
+    the caller has done.)"""
+    check_evaluable(scenarios, spec.mode, spec.rollouts)
     if anchor is not None and not hasattr(actor, "net"):
         raise SpicedError("KL to the anchor needs a policy network, not a fixed baseline")
     parts = []
-    for k in range(rollouts):
+    for k in range(spec.rollouts):
         for lo in range(0, len(scenarios), BATCH_SCENARIOS):
-            batch_seed = seed + 1000 * k + lo
-            out = rollout_batch(actor, scenarios[lo : lo + BATCH_SCENARIOS], mode, batch_seed,
-                                episode_steps, anchor, collision, offroad)
+            batch_seed = spec.seed + 1000 * k + lo
+            out = rollout_batch(actor, scenarios[lo : lo + BATCH_SCENARIOS], spec.mode,
+                                batch_seed, spec.episode_steps, anchor, spec.collision,
+                                spec.offroad)
             chosen = out.policy & out.rollout.present[0]
-            parts.append(batch_records(out.rollout, chosen, out.kl_to_anchor, mode, batch_seed,
-                                       k))
+            parts.append(batch_records(out.rollout, chosen, out.kl_to_anchor, spec.mode,
+                                       batch_seed, k))
             if on_progress:
                 done = k * len(scenarios) + min(lo + BATCH_SCENARIOS, len(scenarios))
-                on_progress(done, rollouts * len(scenarios))
+                on_progress(done, spec.rollouts * len(scenarios))
     return EpisodeRecords.concat(parts)
 
 
-def evaluate(actor: Actor, scenarios, mode: EvalMode = "human-replay", rollouts: int = 1,
-             seed: int = 0, episode_steps: int | None = None,
-             anchor: torch.nn.Module | None = None, weighting: Weighting = DEFAULT_WEIGHTING,
-             collision: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR,
-             offroad: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR) -> dict:
-    """Every reported metric over policy agents and rollouts under `weighting`, clustered by
-    scenario (`experiments.eval_stats`), and the at-fault collision severity summary."""
-    check_weighting(weighting)
-    records = collect_episodes(actor, scenarios, mode, rollouts, seed, episode_steps, anchor,
-                               collision=collision, offroad=offroad)
-    return _result(records, mode, scenarios, rollouts, episode_steps, anchor is not None,
-                   weighting, (collision, offroad))
+def evaluate(actor: Actor, scenarios, spec: EvalSpec = DEFAULT_EVAL,
+             anchor: torch.nn.Module | None = None,
+             on_progress: Progress | None = None) -> dict:
+    """Every reported metric over policy agents and rollouts under `spec.weighting`, clustered
+    by scenario (`experiments.eval_stats`), and the at-fault collision severity summary."""
+    check_weighting(spec.weighting)
+    records = collect_episodes(actor, scenarios, spec, anchor, on_progress)
+    return _result(records, spec.mode, scenarios, spec.rollouts, spec.episode_steps,
+                   anchor is not None, spec.weighting, (spec.collision, spec.offroad))
 
 
 def _result(records: EpisodeRecords, mode: str, scenarios, rollouts: int,
@@ -314,67 +303,35 @@ def mean_se(samples: np.ndarray) -> dict:
     return {"mean": float(samples.mean()), "se": se, "n": n}
 
 
-@dataclass(frozen=True)
-class EvalRules:
-    """How `evaluate_checkpoint` treats events, which scenes it takes and which estimate it
-    reports (defaults: the paper's)."""
-
-    weighting: Weighting = DEFAULT_WEIGHTING  # agents: pooled over agent episodes; scenes
-    collision: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR  # a policy agent at its first collision
-    offroad: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR  # ... and at its first off-road event
-    # In the modes that drive the SDC, evaluate only the scenarios (of the first `limit`)
-    # whose SDC is valid at the start, counting the others in `skipped_without_sdc`, instead
-    # of refusing the evaluation.
-    sdc_scenes_only: bool = False
-
-
-def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
-                        split: str = "test", rollouts: int = 1, limit: int | None = None,
-                        seed: int = 0, deterministic: bool = False,
-                        episode_steps: int | None = None, out_dir=None, anchor=None,
-                        rules: EvalRules | None = None) -> dict:
-    """Load a policy and a split of a store, evaluate under `rules` (default `EvalRules()`);
+def evaluate_checkpoint(checkpoint, store_path, spec: EvalSpec = DEFAULT_EVAL, out_dir=None,
+                        anchor=None, on_progress: Progress | None = None) -> dict:
+    """Load a policy and the scenes of a store that `spec` names, evaluate them as it says;
     the `spiced eval` payload. `stand_in_sdc_scenes` counts the evaluated scenes whose SDC is a
     stand-in ego (`sim.data.stand_in`) in the modes that drive it.
 
     `anchor`: a BC checkpoint; adds `kl_to_anchor` (mean KL(anchor || policy) over each policy
     agent's visited states) and needs a PPO policy. `out_dir`: also write episodes.parquet and
     summary.json there (the format of experiments.eval_records), atomically. Torch runs with the
-    threads the caller set (`set_torch_threads`). Progress goes to the callback of
-    `reporting_to`.
+    threads the caller set (`set_torch_threads`). `on_progress(done, total)` follows the
+    scenario rollouts.
     """
-    from experiments.eval_records import check_out_dir, write_records
-    from sim.data.store import ScenarioStore
-
     if out_dir is not None:
         check_out_dir(out_dir)
-    if rollouts < 1:
-        raise SpicedError(f"--rollouts must be >= 1, got {rollouts}")
-    rules = rules or EvalRules()
-    check_weighting(rules.weighting)
-    actor = load_actor(checkpoint, deterministic)
+    check_weighting(spec.weighting)
+    actor = load_actor(checkpoint, spec.deterministic)
     kl_anchor = None
     if anchor is not None:
         kl_anchor = load_kl_anchor(anchor)
         if not isinstance(actor, RecurrentActor):
             raise SpicedError(f"{checkpoint} is not a PPO policy; the KL to the anchor is "
                               "measured on a (recurrent) self-play policy's states")
-    scenarios = ScenarioStore(store_path).read_split(split, limit)
-    if not scenarios:
-        raise SpicedError(f"split {split!r} of {store_path} is empty")
-    read = len(scenarios)
-    if rules.sdc_scenes_only and mode in SDC_MODES:
-        scenarios = [s for s in scenarios if has_valid_sdc(s)]
-        if not scenarios:
-            raise SpicedError(f"none of the {read} scenarios of split {split!r} of {store_path} "
-                              f"has an SDC valid at the start; mode {mode} drives the SDC")
-    records = collect_episodes(actor, scenarios, mode, rollouts, seed, episode_steps, kl_anchor,
-                               collision=rules.collision, offroad=rules.offroad)
-    result = _result(records, mode, scenarios, rollouts, episode_steps, anchor is not None,
-                     rules.weighting, (rules.collision, rules.offroad))
+    scenarios, read = _evaluated_scenes(store_path, spec)
+    records = collect_episodes(actor, scenarios, spec, kl_anchor, on_progress)
+    result = _result(records, spec.mode, scenarios, spec.rollouts, spec.episode_steps,
+                     anchor is not None, spec.weighting, (spec.collision, spec.offroad))
     result.update({"skipped_without_sdc": read - len(scenarios),
-                   "split": split, "checkpoint": str(checkpoint), "store": str(store_path),
-                   "deterministic": deterministic,
+                   "split": spec.split, "checkpoint": str(checkpoint),
+                   "store": str(store_path), "deterministic": spec.deterministic,
                    "anchor": None if anchor is None else str(anchor)})
     if out_dir is not None:
         write_records(out_dir, records, result)
@@ -382,10 +339,23 @@ def evaluate_checkpoint(checkpoint, store_path, mode: EvalMode = "human-replay",
     return result
 
 
-EXPERT_MODES = ("expert-discrete", "expert-continuous")
+def _evaluated_scenes(store_path, spec: EvalSpec) -> tuple[list, int]:
+    """The first `spec.limit` scenes of the split, without those lacking an SDC valid at the
+    start when `spec.sdc_scenes_only` and the mode drives the SDC; -> (scenes, scenes read)."""
+    scenarios = ScenarioStore(store_path).read_split(spec.split, spec.limit)
+    if not scenarios:
+        raise SpicedError(f"split {spec.split!r} of {store_path} is empty")
+    if not (spec.sdc_scenes_only and spec.mode in SDC_MODES):
+        return scenarios, len(scenarios)
+    kept = [s for s in scenarios if has_valid_sdc(s)]
+    if not kept:
+        raise SpicedError(f"none of the {len(scenarios)} scenarios of split {spec.split!r} of "
+                          f"{store_path} has an SDC valid at the start; mode {spec.mode} "
+                          "drives the SDC")
+    return kept, len(scenarios)
 
 
-def evaluate_expert(store_path, mode: str = "expert-discrete", split: str = "test",
+def evaluate_expert(store_path, mode: ExpertMode = "expert-discrete", split: str = "test",
                     limit: int | None = None, out_dir=None,
                     weighting: Weighting = DEFAULT_WEIGHTING) -> dict:
     """Inferred-expert replay (DESIGN section 5, the paper's demonstration-quality table) as
@@ -394,12 +364,6 @@ def evaluate_expert(store_path, mode: str = "expert-discrete", split: str = "tes
     agent replays its log, for the whole log (goals do not end the episode, as in `spiced sim
     replay`); one record per SDC episode, in the format of `evaluate_checkpoint` (scenes without
     an SDC are counted in `skipped_without_sdc`)."""
-    from experiments.eval_records import check_out_dir, write_records
-    from sim.core.env import SimSettings, VecEnv
-    from sim.core.events import EventSettings
-    from sim.core.world import WorldSettings
-    from sim.data.store import ScenarioStore
-
     if mode not in EXPERT_MODES:
         raise SpicedError(f"expert mode must be one of {', '.join(EXPERT_MODES)}, got {mode!r}")
     check_weighting(weighting)

@@ -36,6 +36,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
+from experiments.directories import RUN_CHECKPOINT
 from experiments.losses import (
     clip_fraction,
     clipped_surrogate,
@@ -47,14 +48,16 @@ from experiments.losses import (
     masked_mean,
 )
 from experiments.policy import BCNetwork, ObsSlices, RecurrentActorCritic
-from experiments.specs import PPOSpec, resolve_device
+from experiments.ppo_state import restore, save
+from experiments.specs import PPOSpec, SpecError, resolve_device
 from experiments.tracking import Logger, NoOpLogger
-
-LATEST = "latest.pt"
 
 
 class RolloutEnv(Protocol):
-    """What the trainer needs of a vector environment (sim.core.env's VecEnv satisfies it).
+    """What the trainer needs of a vector environment: fixed agent slots that reset
+    themselves, with resumable state. `experiments.envs.TrainingEnv` provides it on top of
+    `sim.core.env.VecEnv` (which has neither fixed slots, autoreset nor `state_dict`);
+    tests/ppo_toy_env.py's ToyEnv is a small one for the trainer's tests.
 
     reset(seed) -> obs float32 [N, D]
     step(actions int [N, H]) -> obs [N, D], reward [N], terminated [N], truncated [N], info
@@ -80,7 +83,7 @@ class RolloutEnv(Protocol):
 
 
 @dataclass
-class Rollout:
+class RolloutBuffer:
     """Preallocated rollout buffers, T = horizon, N = agent slots, H = action heads."""
 
     obs: torch.Tensor            # [T, N, D]
@@ -94,7 +97,7 @@ class Rollout:
     starts: torch.Tensor         # [T, N] 1.0 when obs[t] is the first of an episode
 
     @classmethod
-    def allocate(cls, horizon: int, n: int, obs_dim: int, heads: int, device) -> Rollout:
+    def allocate(cls, horizon: int, n: int, obs_dim: int, heads: int, device) -> RolloutBuffer:
         def z(*shape, dtype=torch.float32):
             return torch.zeros(*shape, dtype=dtype, device=device)
 
@@ -102,9 +105,9 @@ class Rollout:
                    z(horizon, n), z(horizon, n), z(horizon, n), z(horizon, n), z(horizon, n),
                    z(horizon, n), z(horizon, n))
 
-    def head(self, steps: int) -> Rollout:
+    def head(self, steps: int) -> RolloutBuffer:
         """The first `steps` rows (views): a rollout cut short at the end of training."""
-        return Rollout(**{k: v[:steps] for k, v in vars(self).items()})
+        return RolloutBuffer(**{k: v[:steps] for k, v in vars(self).items()})
 
 
 @dataclass
@@ -225,7 +228,7 @@ def as_float_tensor(array: np.ndarray, out: torch.Tensor) -> None:
 
 
 @torch.inference_mode()
-def collect_rollout(env: RolloutEnv, state: TrainerState, buf: Rollout,
+def collect_rollout(env: RolloutEnv, state: TrainerState, buf: RolloutBuffer,
                     generator: torch.Generator, timer: Timer,
                     step_budget: int | None = None) -> int:
     """Fill `buf` with `horizon` steps, or fewer: it stops after the env step that brings the
@@ -283,7 +286,7 @@ def next_active(info: dict, active: np.ndarray, terminated: np.ndarray) -> np.nd
     return (active & ~terminated) | np.asarray(info["episode_start"], bool)
 
 
-def policy_step_live(policy: RecurrentActorCritic, buf: Rollout, t: int, lstm_state,
+def policy_step_live(policy: RecurrentActorCritic, buf: RolloutBuffer, t: int, lstm_state,
                      live: np.ndarray, generator: torch.Generator) -> None:
     """One rollout step of the policy on the rows `live` [N] only: gather their observations
     and LSTM state, run the network, sample, scatter the actions, values and log-probabilities
@@ -331,7 +334,7 @@ def final_values(policy: RecurrentActorCritic, info: dict, truncated: np.ndarray
 
 
 @torch.no_grad()
-def compute_advantages(state: TrainerState, buf: Rollout,
+def compute_advantages(state: TrainerState, buf: RolloutBuffer,
                        spec: PPOSpec) -> tuple[torch.Tensor, torch.Tensor]:
     """GAE with the value of the observation after the rollout as bootstrap."""
     _, bootstrap, _ = state.policy.step(state.next_obs, state.lstm_state, state.next_start)
@@ -339,7 +342,7 @@ def compute_advantages(state: TrainerState, buf: Rollout,
                buf.final_values)
 
 
-def minibatch_loss(policy: RecurrentActorCritic, anchor: BCNetwork | None, buf: Rollout,
+def minibatch_loss(policy: RecurrentActorCritic, anchor: BCNetwork | None, buf: RolloutBuffer,
                    agents: torch.Tensor, initial_state, advantages: torch.Tensor,
                    returns: torch.Tensor, spec: PPOSpec,
                    generator: torch.Generator) -> tuple[torch.Tensor, dict]:
@@ -392,7 +395,7 @@ def masked_std(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return masked_mean((values - mean) ** 2, mask).sqrt()
 
 
-def update_policy(state: TrainerState, anchor: BCNetwork | None, buf: Rollout,
+def update_policy(state: TrainerState, anchor: BCNetwork | None, buf: RolloutBuffer,
                   initial_state, spec: PPOSpec, generator: torch.Generator) -> dict[str, float]:
     """`update_epochs` passes of minibatch steps over whole agent sequences; sequences with no
     live step (nothing in the loss) are left out, and `minibatch_live_fraction` reports the
@@ -471,8 +474,6 @@ def train_ppo(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bins: Se
     """Train to `spec.total_steps` agent transitions (exactly, to within the last env step);
     checkpoint to `run_dir` every `spec.checkpoint_every` updates, at the end, and when a
     Ctrl-C stops training after the update in progress (`PPOResult.interrupted`)."""
-    from experiments.ppo_state import restore, save
-
     logger = logger or NoOpLogger()
     device = torch.device(resolve_device(spec.device))
     if spec.torch_threads is not None:
@@ -480,23 +481,22 @@ def train_ppo(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bins: Se
     torch.manual_seed(spec.seed)
     generator = torch.Generator(device=device).manual_seed(spec.seed)
     if spec.kl_coef > 0 and anchor is None:
-        from experiments.specs import SpecError
-
         raise SpecError("kl_coef > 0 needs an anchor checkpoint (--anchor)")
     if anchor is not None:
         anchor = anchor.to(device).eval()
         anchor.requires_grad_(False)
     run_dir = Path(run_dir) if run_dir is not None else None
     state = _initial_state(env, spec, slices, action_bins, device)
-    if resume and run_dir is not None and (run_dir / LATEST).exists():
-        restore(run_dir / LATEST, env, state, generator, spec, obs_layout, action_grid, device)
+    if resume and run_dir is not None and (run_dir / RUN_CHECKPOINT).exists():
+        restore(run_dir / RUN_CHECKPOINT, env, state, generator, spec, obs_layout, action_grid,
+                device)
     heads = len(action_bins)
-    buf = Rollout.allocate(spec.horizon, env.num_agents, slices.obs_dim, heads, device)
+    buf = RolloutBuffer.allocate(spec.horizon, env.num_agents, slices.obs_dim, heads, device)
     history: list[dict[str, float]] = []
 
     def checkpoint() -> None:
         if run_dir is not None:
-            save(run_dir / LATEST, env, state, generator, spec, obs_layout, action_grid)
+            save(run_dir / RUN_CHECKPOINT, env, state, generator, spec, obs_layout, action_grid)
 
     interrupted = False
     with deferred_interrupt() as stop_requested:
@@ -528,7 +528,7 @@ def _initial_state(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bin
                         tally=EpisodeTally(env.num_agents))
 
 
-def _one_update(env, state: TrainerState, anchor, buf: Rollout, spec: PPOSpec,
+def _one_update(env, state: TrainerState, anchor, buf: RolloutBuffer, spec: PPOSpec,
                 generator: torch.Generator) -> dict[str, float]:
     timer = Timer()
     lr = _learning_rate(spec, state.global_step)

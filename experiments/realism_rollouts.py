@@ -30,40 +30,61 @@ Under stop-at-goal both hold each sim agent from the first future step within th
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from experiments.directories import REALISM_RESULTS, SUBMISSION
+from experiments.eval_records import check_out_dir
+from experiments.specs import RealismSpec
+from experiments.vocabulary import (
+    PEDESTRIAN_CYCLIST_DRIVERS,
+    REALISM_BASELINES,
+    REALISM_PROTOCOLS,
+    PedestrianCyclistDriver,
+    RealismProtocol,
+)
+from sim.core.env import ROLE_POLICY, SimSettings, VecEnv
+from sim.core.events import EventSettings
+from sim.core.world import WorldSettings
 from sim.data.scenario import Scenario
+from sim.data.store import ScenarioStore
 from sim.errors import SpicedError
+from sim.files import atomic_path
+from sim.realism import (
+    SceneMaps,
+    aggregate_results,
+    constant_velocity_rollouts,
+    get_config,
+    realism_metrics,
+)
+from sim.realism.metric import evaluated_agent_indices
+from sim.realism.submission import load_scenarios, scenario_rollouts, write_submission
 
-BASELINES = ("log", "constant-velocity")
+BASELINES = REALISM_BASELINES
 ALL_TYPES = (0, 1, 2, 3, 4)
 VULNERABLE_TYPES = (2, 3)  # pedestrians, cyclists
-PROTOCOLS = ("stop-at-goal", "drive-on")
-DEFAULT_PROTOCOL = "stop-at-goal"
-PEDESTRIAN_CYCLIST_DRIVERS = ("policy", "constant-velocity")
-DEFAULT_PEDESTRIAN_CYCLIST_DRIVER = "policy"
+DEFAULT_PROTOCOL: RealismProtocol = "stop-at-goal"
+DEFAULT_PEDESTRIAN_CYCLIST_DRIVER: PedestrianCyclistDriver = "policy"
 GOAL_RADIUS_M = 2.0
-SUBMISSION_FILE, RESULTS_FILE = "submission.binproto", "realism.json"
+DEFAULT_REALISM = RealismSpec()  # the challenge's: 32 rollouts of every scene, config 2025
 
 
 def check_protocol(protocol: str, pedestrians_cyclists: str) -> None:
     """Refuse an unknown protocol or driver of pedestrians and cyclists."""
-    if protocol not in PROTOCOLS:
-        raise SpicedError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+    if protocol not in REALISM_PROTOCOLS:
+        raise SpicedError(f"--protocol must be one of {', '.join(REALISM_PROTOCOLS)}, got "
+                          f"{protocol!r}")
     if pedestrians_cyclists not in PEDESTRIAN_CYCLIST_DRIVERS:
         raise SpicedError("--pedestrians-cyclists must be one of "
                           f"{', '.join(PEDESTRIAN_CYCLIST_DRIVERS)}, got {pedestrians_cyclists!r}")
 
 
 def _wosac_settings(scenario: Scenario, kl_coef: float, protocol: str, types: tuple[int, ...]):
-    from sim.core.env import SimSettings
-    from sim.core.events import EventSettings
-    from sim.core.world import WorldSettings
-
     # goal_radius_m < 0: also control agents that start at their goal (parked cars are sim
     # agents too; stop-at-goal parks them after reset); no cap on controlled agents per world.
     world = WorldSettings(init_step=int(scenario.current_time_index), control="all",
@@ -80,10 +101,6 @@ def _wosac_settings(scenario: Scenario, kl_coef: float, protocol: str, types: tu
 def _constant_velocity_future(scenario: Scenario, agents: np.ndarray) -> Scenario:
     """`scenario` whose `agents` follow, after the current step, a log that keeps their current
     velocity and heading (so the simulator replays no future information for them)."""
-    import dataclasses
-
-    from sim.realism import constant_velocity_rollouts
-
     c = scenario.current_time_index
     line = constant_velocity_rollouts(scenario, 1)
     arrays = {name: getattr(scenario, name).copy() for name in ("x", "y", "heading", "vx", "vy",
@@ -104,8 +121,6 @@ def policy_rollouts(actor, scenario: Scenario, n_rollouts: int = 32, seed: int =
     scene under `protocol` (module docstring). Rows of agents that are not sim agents hold
     their log; pedestrians and cyclists move at constant velocity where
     `pedestrians_cyclists` says so."""
-    from sim.core.env import ROLE_POLICY, VecEnv
-
     check_protocol(protocol, pedestrians_cyclists)
     a, c = scenario.num_agents, scenario.current_time_index
     sim = scenario.valid[:, c]
@@ -188,8 +203,6 @@ def scene_rollouts(policy: str, actor, scenario: Scenario, n_rollouts: int, seed
                    ) -> dict[str, np.ndarray]:
     """Rollouts of one scene for `policy` ('log', 'constant-velocity' or a checkpoint whose
     loaded `actor` is given) under `protocol`."""
-    from sim.realism import constant_velocity_rollouts
-
     check_protocol(protocol, pedestrians_cyclists)
     if policy in BASELINES:
         arrays = (log_rollouts(scenario, n_rollouts) if policy == "log"
@@ -200,62 +213,28 @@ def scene_rollouts(policy: str, actor, scenario: Scenario, n_rollouts: int, seed
     return arrays
 
 
-@dataclass(frozen=True)
-class RealismRules:
-    """How `realism_of_policy` rolls out and which scenes it takes."""
+def realism_of_policy(policy: str, scenarios_path, spec: RealismSpec = DEFAULT_REALISM,
+                      out_dir=None, on_progress: Callable[[int, int], None] | None = None
+                      ) -> dict:
+    """Roll `policy` out on the scenes of a WOMD TFRecord or store that `spec` names, as it
+    says, and score them with the WOSAC metric; -> {'config', 'policy', 'rollouts', 'scenes':
+    [per-scene results], 'mean': pooled over scenes, 'seconds': {'rollouts', 'metric'}}. With
+    `out_dir`, also writes submission.binproto (the rollouts) and realism.json (this result)
+    there. `on_progress(done, total)` is called after each scene. The result names the protocol
+    and who moves pedestrians and cyclists, and counts the scenes whose SDC is a stand-in ego
+    (`stand_in_sdc_scenes`). Torch runs with the threads the caller set (`set_torch_threads`)."""
+    from experiments.evaluate import load_actor  # torch: `spiced --help` imports this module
 
-    protocol: str = DEFAULT_PROTOCOL  # stop-at-goal or drive-on (module docstring)
-    pedestrians_cyclists: str = DEFAULT_PEDESTRIAN_CYCLIST_DRIVER  # policy, constant-velocity
-    # Leave out the scenes with no SDC and no tracks_to_predict (old GPUDrive/Nocturne JSON),
-    # which the metric cannot score, and count them in 'skipped_without_targets'; otherwise
-    # such a scene is refused.
-    skip_without_targets: bool = False
-
-
-def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config: str = "2025",
-                      out_dir=None, seed: int = 0, limit: int | None = None,
-                      deterministic: bool = False, threads: int | None = 1,
-                      scenario_ids=None, on_progress=None,
-                      rules: RealismRules | None = None) -> dict:
-    """Roll `policy` out on the scenes of a WOMD TFRecord or store (the first `limit`), score
-    them with the WOSAC metric; -> {'config', 'policy', 'rollouts', 'scenes': [per-scene
-    results], 'mean': pooled over scenes, 'seconds': {'rollouts', 'metric'}}. With `out_dir`,
-    also writes submission.binproto (the rollouts) and realism.json (this result) there.
-    `scenario_ids` restricts the scenes to those ids (e.g. one split of a store);
-    `on_progress(done, total)` is called after each scene. `rules` (default `RealismRules()`):
-    the protocol, who moves pedestrians and cyclists, and whether scenes the metric cannot score
-    are skipped; the result names the first two and counts the scenes whose SDC is a stand-in
-    ego (`stand_in_sdc_scenes`)."""
-    from experiments.eval_records import check_out_dir
-    from experiments.evaluate import load_actor, set_torch_threads
-    from sim.realism import SceneMaps, aggregate_results, get_config, realism_metrics
-    from sim.realism.metric import evaluated_agent_indices
-    from sim.realism.submission import load_scenarios, scenario_rollouts
-
-    if n_rollouts < 1:
-        raise SpicedError(f"--rollouts must be >= 1, got {n_rollouts}")
-    rules = rules or RealismRules()
-    protocol, pedestrians_cyclists = rules.protocol, rules.pedestrians_cyclists
-    check_protocol(protocol, pedestrians_cyclists)
     if out_dir is not None:
         check_out_dir(out_dir)
-    cfg = get_config(config)
-    set_torch_threads(threads)
-    actor = None if policy in BASELINES else load_actor(policy, deterministic)
-    scenes = list(load_scenarios(scenarios_path, scenario_ids).values())[:limit]
-    if not scenes:
-        raise SpicedError(f"{scenarios_path} holds no scenario")
-    read = len(scenes)
-    if rules.skip_without_targets:
-        scenes = [s for s in scenes if evaluated_agent_indices(s).size > 0]
-        if not scenes:
-            raise SpicedError(f"none of the {read} scenes of {scenarios_path} has an SDC or "
-                              "tracks_to_predict to score")
+    cfg = get_config(spec.config)
+    actor = None if policy in BASELINES else load_actor(policy, spec.deterministic)
+    scenes, read = _realism_scenes(scenarios_path, spec)
     results, protos, seconds = [], [], {"rollouts": 0.0, "metric": 0.0}
     for k, scene in enumerate(scenes):
         t0 = time.perf_counter()
-        arrays = scene_rollouts(policy, actor, scene, n_rollouts, seed + k, protocol,
-                                pedestrians_cyclists)
+        arrays = scene_rollouts(policy, actor, scene, spec.rollouts, spec.seed + k,
+                                spec.protocol, spec.pedestrians_cyclists)
         t1 = time.perf_counter()
         results.append(realism_metrics(scene, **arrays, config=cfg, maps=SceneMaps(scene)))
         seconds["rollouts"] += t1 - t0
@@ -264,8 +243,8 @@ def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config:
             protos.append(scenario_rollouts(scene, **arrays))
         if on_progress:
             on_progress(k + 1, len(scenes))
-    result = {"config": config, "policy": str(policy), "rollouts": n_rollouts,
-              "protocol": protocol, "pedestrians_cyclists": pedestrians_cyclists,
+    result = {"config": spec.config, "policy": str(policy), "rollouts": spec.rollouts,
+              "protocol": spec.protocol, "pedestrians_cyclists": spec.pedestrians_cyclists,
               "stand_in_sdc_scenes": sum(s.sdc_source == "stand-in" for s in scenes),
               "scenes": [r.to_dict() for r in results], "mean": aggregate_results(results),
               "seconds": seconds, "skipped_without_targets": read - len(scenes)}
@@ -274,14 +253,30 @@ def realism_of_policy(policy: str, scenarios_path, n_rollouts: int = 32, config:
     return result
 
 
+def _realism_scenes(scenarios_path, spec: RealismSpec) -> tuple[list[Scenario], int]:
+    """The scenes `spec` names (its split of a store, the first `limit`), without those the
+    metric cannot score when `spec.skip_without_targets`; -> (scenes, scenes read)."""
+    ids = None
+    if spec.split is not None:
+        if not Path(scenarios_path).is_dir():
+            raise SpicedError(f"{scenarios_path}: a split ({spec.split}) names scenes of a "
+                              "scenario store, not of a TFRecord file")
+        ids = ScenarioStore(scenarios_path).ids(spec.split)[: spec.limit]
+    scenes = list(load_scenarios(scenarios_path, ids).values())[: spec.limit]
+    if not scenes:
+        raise SpicedError(f"{scenarios_path} holds no scenario")
+    if not spec.skip_without_targets:
+        return scenes, len(scenes)
+    kept = [s for s in scenes if evaluated_agent_indices(s).size > 0]
+    if not kept:
+        raise SpicedError(f"none of the {len(scenes)} scenes of {scenarios_path} has an SDC or "
+                          "tracks_to_predict to score")
+    return kept, len(scenes)
+
+
 def _write_outputs(out_dir: Path, protos, result: dict, policy: str) -> None:
-    import json
-
-    from sim.files import atomic_path
-    from sim.realism.submission import write_submission
-
     out_dir.mkdir(exist_ok=True)
-    write_submission(out_dir / SUBMISSION_FILE, protos, method_name=f"spiced-{Path(policy).stem}",
+    write_submission(out_dir / SUBMISSION, protos, method_name=f"spiced-{Path(policy).stem}",
                      description="spiced closed-loop rollouts (spiced eval realism --policy)")
-    with atomic_path(out_dir / RESULTS_FILE) as tmp:
+    with atomic_path(out_dir / REALISM_RESULTS) as tmp:
         tmp.write_text(json.dumps(result, indent=2))

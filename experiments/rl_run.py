@@ -20,13 +20,27 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
-from experiments.checkpoints import CheckpointError
+from experiments.bc import grid_dict, load_anchor
+from experiments.checkpoints import CheckpointError, UnreadableCheckpointError
+from experiments.directories import (
+    HISTORY,
+    RUN_CHECKPOINT,
+    RUN_FILES,
+    RUN_SPEC,
+    RUN_TRACKING,
+    SUMMARY,
+)
 from experiments.envs import TrainingEnv
 from experiments.policy import ObsSlices
-from experiments.ppo import LATEST, train_ppo
-from experiments.specs import PPO_PRESETS, PPOSpec, SpecError, build_spec
+from experiments.ppo import train_ppo
+from experiments.ppo_state import LEGACY_VALUES, check_same_run, load_ppo_checkpoint
+from experiments.specs import PPO_PRESETS, PPOSpec, SpecError, build_spec, resolved_values
 from experiments.tracking import Logger, NoOpLogger
-from sim.files import atomic_path
+from sim.core.env import SimSettings
+from sim.core.events import EventSettings
+from sim.core.observe import LAYOUT
+from sim.data.store import ScenarioStore
+from sim.files import JsonLines, JsonLinesError, atomic_path
 
 
 class DamagedRunError(CheckpointError):
@@ -34,14 +48,10 @@ class DamagedRunError(CheckpointError):
 
 
 MODE_OF_CO_PLAYERS = {"self-play": "self-play", "human-replay": "human-replay"}
-HISTORY = "history.jsonl"
-TRACKING = "tracking.json"
 
 
 def training_scenarios(store_path, limit: int | None):
     """The first `limit` training scenarios of a store (all when None)."""
-    from sim.data.store import ScenarioStore
-
     store = ScenarioStore(store_path)
     scenarios = store.read_split("train", limit)
     if not scenarios:
@@ -50,9 +60,6 @@ def training_scenarios(store_path, limit: int | None):
 
 
 def make_training_env(scenarios, spec: PPOSpec) -> TrainingEnv:
-    from sim.core.env import SimSettings
-    from sim.core.events import EventSettings
-
     events = EventSettings(collision_behaviour=spec.collision_behaviour,
                            offroad_behaviour=spec.offroad_behaviour)
     settings = SimSettings(mode=MODE_OF_CO_PLAYERS[spec.co_players], kl_coef=spec.kl_coef,
@@ -75,12 +82,13 @@ def _path_text(path) -> str | None:
 def stored_run(run_dir) -> dict | None:
     """The run's spec.json ({"spec", "store", "anchor"}), or None when there is no checkpoint."""
     run_dir = Path(run_dir)
-    if not (run_dir / LATEST).exists():
+    if not (run_dir / RUN_CHECKPOINT).exists():
         return None
     try:
-        stored = json.loads((run_dir / "spec.json").read_text())
+        stored = json.loads((run_dir / RUN_SPEC).read_text())
     except (OSError, ValueError) as exc:
-        raise SpecError(f"{run_dir} holds a checkpoint but no readable spec.json ({exc})") from exc
+        raise SpecError(f"{run_dir} holds a checkpoint but no readable {RUN_SPEC} ({exc})"
+                        ) from exc
     # Runs written before paths were resolved stored a missing anchor as the text "None".
     if stored.get("anchor") == "None":
         stored["anchor"] = None
@@ -93,8 +101,6 @@ def resumed_spec(run_dir, overrides: dict, preset: str | None = None,
     named) and the given `overrides` on top (`flags` as in `build_spec`). Returns (spec,
     stored run). A spec that changes a field other than those that may change is refused here,
     before the store is read, naming the flags (`run_rl` checks the checkpoint again)."""
-    from experiments.ppo_state import LEGACY_VALUES, check_same_run
-
     stored = stored_run(run_dir)
     if stored is None:
         raise SpecError(f"{run_dir} holds no checkpoint to resume")
@@ -115,21 +121,21 @@ def _check_resume(run_dir: Path, spec: PPOSpec, store_path, anchor_path, obs_lay
     Resumable state that cannot be read (checkpoint, spec.json, the history up to the
     checkpoint) raises DamagedRunError. Without `check_paths` the store and anchor may be at
     other paths than the run recorded (a sweep stage's key pins their content)."""
-    from experiments.checkpoints import UnreadableCheckpointError
-    from experiments.ppo_state import check_same_run, load_ppo_checkpoint
-
     try:
         stored = stored_run(run_dir)
-        ckpt = load_ppo_checkpoint(run_dir / LATEST, obs_layout, action_grid)
+        ckpt = load_ppo_checkpoint(run_dir / RUN_CHECKPOINT, obs_layout, action_grid)
     except (SpecError, UnreadableCheckpointError) as exc:
         raise DamagedRunError(str(exc)) from exc
-    check_same_run(run_dir / LATEST, ckpt.spec, spec)
+    check_same_run(run_dir / RUN_CHECKPOINT, ckpt.spec, spec)
     for what, given in (("store", store_path), ("anchor", anchor_path)) if check_paths else ():
         if stored.get(what) is not None and stored[what] != _path_text(given):
             raise CheckpointError(f"cannot resume {run_dir}: it was trained with {what} "
                                   f"{stored[what]}, not {_path_text(given)}")
     update = int(ckpt.extra["update"])
-    missing = missing_history(run_dir / HISTORY, update)
+    try:
+        missing = missing_history(run_dir / HISTORY, update)
+    except JsonLinesError as exc:
+        raise DamagedRunError(str(exc)) from exc
     if missing:
         raise DamagedRunError(f"{run_dir / HISTORY} lacks {len(missing)} of the {update} "
                               f"updates the checkpoint holds (first: update {missing[0]})")
@@ -137,31 +143,25 @@ def _check_resume(run_dir: Path, spec: PPOSpec, store_path, anchor_path, obs_lay
 
 
 def missing_history(path: Path, updates: int) -> list[int]:
-    """Updates 1..`updates` without a readable row in a history file (a line cut by a kill
-    after the checkpoint is not among them: those updates are trained again)."""
+    """Updates 1..`updates` without a row in a history file (a last line cut by a kill after
+    the checkpoint is left out: those updates are trained again; other damage raises
+    JsonLinesError, see sim.files.JsonLines)."""
     seen: set[int] = set()
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                seen.add(int(json.loads(line).get("update", 0)))
-            except (ValueError, TypeError, AttributeError):
-                continue
+    for row in JsonLines.read(path):
+        with contextlib.suppress(ValueError, TypeError):
+            seen.add(int(row.get("update", 0)))
     return [u for u in range(1, updates + 1) if u not in seen]
 
 
 def _last_history_row(path: Path) -> dict:
-    rows = []
-    if path.exists():
-        for line in path.read_text().splitlines():
-            with contextlib.suppress(ValueError):
-                rows.append(json.loads(line))
+    rows = JsonLines.read(path)
     return rows[-1] if rows else {}
 
 
 def _kept_summary(run_dir: Path, global_step: int) -> dict | None:
     """The summary a finished run already has, when it is readable and of this run's step."""
     try:
-        summary = json.loads((run_dir / "summary.json").read_text())
+        summary = json.loads((run_dir / SUMMARY).read_text())
     except (OSError, ValueError):
         return None
     if (isinstance(summary, dict) and summary.get("final")
@@ -173,35 +173,19 @@ def _kept_summary(run_dir: Path, global_step: int) -> dict | None:
 class HistoryWriter:
     """Appends one JSON line per update to history.jsonl, flushed at once (a sweep can read the
     curve while the run goes on). On resume, rows after the checkpoint's update are dropped
-    first: those updates are trained again."""
+    first: those updates are trained again. Non-finite numbers are written as null."""
 
     def __init__(self, path: Path, keep_updates: int | None):
-        self.path = path
         if keep_updates is None:
-            self.path.write_text("")
+            self.lines = JsonLines(path, fresh=True)
         else:
-            self._truncate(keep_updates)
-
-    def _truncate(self, keep_updates: int) -> None:
-        rows = []
-        if self.path.exists():
-            for line in self.path.read_text().splitlines():
-                try:
-                    row = json.loads(line)
-                except ValueError:  # a line cut by a kill
-                    continue
-                if row.get("update", 0) <= keep_updates:
-                    rows.append(line)
-        with atomic_path(self.path) as tmp:
-            tmp.write_text("".join(f"{line}\n" for line in rows))
+            self.lines = JsonLines(path, keep=lambda row: row.get("update", 0) <= keep_updates)
 
     def __call__(self, row: dict) -> None:
-        clean = {k: (float(v) if math.isfinite(float(v)) else None) for k, v in row.items()}
-        with self.path.open("a") as f:
-            f.write(json.dumps(clean) + "\n")
+        self.lines.append({k: (float(v) if math.isfinite(float(v)) else None)
+                           for k, v in row.items()})
 
 
-RUN_FILES = (LATEST, "spec.json", HISTORY, "summary.json", TRACKING)
 
 
 def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = False,
@@ -224,12 +208,9 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
     `summary.json` as it was. `inputs_keyed`: the caller pins the store and anchor by content
     (a sweep stage's key), so a resume accepts them at other paths (a sweep directory moved).
     """
-    from experiments.bc import grid_dict, load_anchor
-    from sim.core.observe import LAYOUT
-
     run_dir = Path(run_dir)
     phase = on_phase or (lambda text: None)
-    has_checkpoint = (run_dir / LATEST).exists() and not overwrite
+    has_checkpoint = (run_dir / RUN_CHECKPOINT).exists() and not overwrite
     if has_checkpoint and not resume:
         raise SpecError(f"{run_dir} already holds a run (use --resume to continue it)")
     if spec.kl_coef > 0 and anchor_path is None:
@@ -263,11 +244,11 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
     if overwrite:
         for name in RUN_FILES:
             (run_dir / name).unlink(missing_ok=True)
-    write_json(run_dir / "spec.json", {"spec": spec.model_dump(mode="json"),
+    write_json(run_dir / RUN_SPEC, {"spec": spec.model_dump(mode="json"),
                                        "store": _path_text(store_path),
                                        "anchor": _path_text(anchor_path)})
     if getattr(logger, "run_id", None):
-        write_json(run_dir / TRACKING, {"tracking_uri": logger.tracking_uri,
+        write_json(run_dir / RUN_TRACKING, {"tracking_uri": logger.tracking_uri,
                                         "run_id": logger.run_id})
     history = HistoryWriter(run_dir / HISTORY, resumed_at)
 
@@ -291,8 +272,8 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
                "final": last}
     if restarted:
         summary["restarted_from_scratch"] = restarted
-    write_json(run_dir / "summary.json", summary)
-    for name in (LATEST, "spec.json", "summary.json", HISTORY):
+    write_json(run_dir / SUMMARY, summary)
+    for name in (RUN_CHECKPOINT, RUN_SPEC, SUMMARY, HISTORY):
         if (run_dir / name).exists():
             logger.log_artifact(run_dir / name)
     return summary
@@ -301,7 +282,5 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
 def run_params(spec: PPOSpec, store_path, anchor_path, run_dir) -> dict:
     """What a tracked run logs as parameters: the resolved spec (the device and thread count
     it runs with) and the absolute paths of its inputs and output."""
-    from experiments.specs import resolved_values
-
     return {"ppo": resolved_values(spec), "store": _path_text(store_path),
             "anchor": _path_text(anchor_path) or "none", "out": _path_text(run_dir)}

@@ -17,16 +17,23 @@ import json
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Literal, TypeVar
+from typing import TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from experiments.vocabulary import (
+    CoPlayers,
+    Device,
+    EvalMode,
+    EventBehaviour,
+    NetworkPreset,
+    PedestrianCyclistDriver,
+    RealismConfig,
+    RealismProtocol,
+    Split,
+    Weighting,
+)
 from sim.errors import SpicedError
-
-Device = Literal["auto", "cpu", "cuda"]
-NetworkPreset = Literal["cpu", "paper"]
-CoPlayers = Literal["self-play", "human-replay"]
-EventBehaviour = Literal["continue", "stop", "remove"]
 
 # Why training removes an agent at its first collision or off-road event (the spec's default):
 # - it is what PufferDrive's current defaults do (`collision_behavior = 2`,
@@ -158,6 +165,59 @@ def ppo_preset(name: str, flags: Mapping[str, str] | None = None, **overrides) -
     if name not in PPO_PRESETS:
         raise SpecError(f"unknown PPO preset {name!r}; choose one of {', '.join(PPO_PRESETS)}")
     return build_spec(PPOSpec, {**PPO_PRESETS[name], **overrides}, flags)
+
+
+class EvalSpec(FrozenSpec):
+    """What a closed-loop evaluation of a policy computes (DESIGN section 7): the scenes, the
+    rollouts and the rules; `experiments.evaluate.evaluate_checkpoint` takes it, `spiced eval`
+    builds it from its options and an eval stage from its fields (the paper's defaults)."""
+
+    mode: EvalMode = Field("human-replay", description="Who the policy drives: every "
+                           "controllable agent (self-play), or the SDC among logged agents "
+                           "(human-replay) or IDM-driven ones (idm).")
+    split: Split = Field("test", description="Split of the store evaluated on.")
+    limit: int | None = Field(None, ge=1,
+                              description="First N scenarios of the split; None = all.")
+    rollouts: int = Field(1, ge=1, description="Rollouts per scenario.")
+    seed: int = Field(0, description="Seed of the rollouts: batch b of rollout k uses seed + "
+                                     "1000 k + the index of b's first scenario.")
+    deterministic: bool = Field(False, description="Most likely bins instead of sampling.")
+    episode_steps: int | None = Field(None, ge=1,
+                                      description="Steps per episode; None = to the log's end.")
+    weighting: Weighting = Field("agents", description="agents: every metric pooled over agent "
+                                 "episodes (the paper's); scenes: mean of scene means.")
+    collision: EventBehaviour = Field("remove", description="A policy agent at its first "
+                                      "collision: removed (one event per at-fault collision "
+                                      "episode), stopped, or driving on.")
+    offroad: EventBehaviour = Field("remove", description="A policy agent at its first "
+                                    "off-road event, as for collisions.")
+    sdc_scenes_only: bool = Field(False, description="In the modes that drive the SDC, evaluate "
+                                  "only the scenarios whose SDC is valid at the start, counting "
+                                  "the others in skipped_without_sdc, instead of refusing.")
+
+
+class RealismSpec(FrozenSpec):
+    """What a WOSAC realism evaluation of a policy's own rollouts computes
+    (`experiments.realism_rollouts.realism_of_policy`; `spiced eval realism --policy` and the
+    realism stage build it)."""
+
+    split: Split | None = Field(None, description="Only the scenes of this split of a store; "
+                                "None = every scene of the source (a TFRecord has no splits).")
+    limit: int | None = Field(None, ge=1, description="First N scenes; None = all.")
+    rollouts: int = Field(32, ge=1, description="Rollouts per scene (the challenge: 32).")
+    config: RealismConfig = Field("2025", description="Challenge config.")
+    seed: int = Field(0, description="Seed of the first scene's rollouts (scene k: seed + k).")
+    deterministic: bool = Field(False, description="Most likely bins instead of sampling (all "
+                                                   "rollouts equal).")
+    protocol: RealismProtocol = Field("stop-at-goal", description="At goals: hold the agent "
+                                      "there (one that starts there is parked), or drive on.")
+    pedestrians_cyclists: PedestrianCyclistDriver = Field(
+        "policy", description="Who moves pedestrians and cyclists: the policy or constant "
+                              "velocity from the current step.")
+    skip_without_targets: bool = Field(False, description="Leave out the scenes with no SDC and "
+                                       "no tracks_to_predict, which the metric cannot score, "
+                                       "counting them in skipped_without_targets, instead of "
+                                       "refusing.")
 
 
 SpecT = TypeVar("SpecT", bound=FrozenSpec)

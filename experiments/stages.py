@@ -8,14 +8,10 @@ the git revision on purpose (a stage done at an older commit stays done unless t
 its kind's code version, see CODE_VERSIONS; the revision is recorded beside it in the ledger)
 and leaves out where the work runs (threads, device).
 
-`run_stage` computes one stage into an output folder, given the output folders of its inputs.
-Layout of that folder by kind (read by `sweeps.results` and the reports):
-  demos  demos/                a demonstration set (as `spiced demos extract` writes)
-  bc     anchor.pt, history.jsonl (one JSON object per epoch)
-  ppo    run/                  latest.pt, spec.json, summary.json, history.jsonl
-  eval   eval/                 episodes.parquet, summary.json (experiments.evaluate)
-  interactive  store/          a scenario store of the most interactive scenes
-  realism      realism.json, submission.binproto (experiments.realism_rollouts)
+`run_stage` computes one stage into an output folder, given the output folders of its inputs
+(the folder's layout by kind: experiments.directories). This module is also the spec side of a
+sweep (plans and keys, read without running anything), so the runners import what pulls in
+torch, numba or pyarrow inside themselves.
 """
 
 from __future__ import annotations
@@ -30,11 +26,20 @@ from typing import Annotated, Literal
 
 from pydantic import Field, TypeAdapter
 
-from experiments.specs import BCSpec, FrozenSpec, PPOSpec, SpecError
+from experiments import directories as dirs
+from experiments.specs import BCSpec, EvalSpec, FrozenSpec, PPOSpec, RealismSpec, SpecError
+from experiments.vocabulary import (
+    AnyEvalMode,
+    DemoAgents,
+    EventBehaviour,
+    PedestrianCyclistDriver,
+    RealismConfig,
+    RealismProtocol,
+    ResolvedDevice,
+    Split,
+)
+from sim.files import JsonLines
 
-Split = Literal["train", "val", "test"]
-EvalModeName = Literal["self-play", "human-replay", "idm", "expert-discrete",
-                       "expert-continuous"]
 Progress = Callable[[dict], None]
 StageKind = Literal["demos", "bc", "ppo", "eval", "interactive", "realism"]
 
@@ -67,7 +72,7 @@ class DemosStage(FrozenSpec):
     kind: Literal["demos"] = Field("demos", description="Stage kind (discriminator).")
     code_version: int = code_version_field("demos")
     split: Split = Field("train", description="Split of the store the demonstrations come from.")
-    agents: Literal["sdc", "vehicles"] = Field(
+    agents: DemoAgents = Field(
         "sdc", description="sdc: one trajectory per scene; vehicles: every fully valid moving "
                            "vehicle (for stores with too few SDC logs).")
     minutes: float | None = Field(None, gt=0, description="Budget in minutes of driving.")
@@ -102,7 +107,7 @@ class EvalStage(FrozenSpec):
 
     kind: Literal["eval"] = Field("eval", description="Stage kind (discriminator).")
     code_version: int = code_version_field("eval")
-    mode: EvalModeName = Field(description="Who the policy drives.")
+    mode: AnyEvalMode = Field(description="Who the policy drives.")
     split: Split = Field("test", description="Split of the store evaluated on.")
     limit: int | None = Field(None, ge=1, description="First N scenarios of the split; None = all.")
     rollouts: int = Field(1, ge=1, description="Rollouts per scenario.")
@@ -110,11 +115,19 @@ class EvalStage(FrozenSpec):
                                       description="Steps per episode; None = to the log's end.")
     seed: int = Field(0, description="Seed of the first rollout batch.")
     deterministic: bool = Field(False, description="Most likely bins instead of sampling.")
-    collision: Literal["remove", "stop", "continue"] = Field(
+    collision: EventBehaviour = Field(
         "remove", description="A policy agent at its first collision: removed (one event per "
                               "at-fault collision episode), stopped, or driving on.")
-    offroad: Literal["remove", "stop", "continue"] = Field(
+    offroad: EventBehaviour = Field(
         "remove", description="A policy agent at its first off-road event, as above.")
+
+    def eval_spec(self) -> EvalSpec:
+        """The evaluation this stage runs (a policy mode): scenes without an SDC valid at the
+        start are skipped and counted in the modes that drive it."""
+        return EvalSpec(mode=self.mode, split=self.split, limit=self.limit,
+                        rollouts=self.rollouts, seed=self.seed, deterministic=self.deterministic,
+                        episode_steps=self.episode_steps, collision=self.collision,
+                        offroad=self.offroad, sdc_scenes_only=True)
 
 
 class InteractiveStage(FrozenSpec):
@@ -138,14 +151,22 @@ class RealismStage(FrozenSpec):
     split: Split = Field("test", description="Split whose scenes are rolled out.")
     limit: int | None = Field(None, ge=1, description="First N scenes of the split; None = all.")
     rollouts: int = Field(32, ge=1, description="Rollouts per scene (the challenge: 32).")
-    config: Literal["2024", "2025"] = Field("2025", description="Challenge config.")
+    config: RealismConfig = Field("2025", description="Challenge config.")
     seed: int = Field(0, description="Seed of the first scene's rollouts.")
-    protocol: Literal["stop-at-goal", "drive-on"] = Field(
+    protocol: RealismProtocol = Field(
         "stop-at-goal", description="At goals: hold the agent there (one that starts there is "
                                     "parked), or drive on (experiments.realism_rollouts).")
-    pedestrians_cyclists: Literal["policy", "constant-velocity"] = Field(
+    pedestrians_cyclists: PedestrianCyclistDriver = Field(
         "policy", description="Who moves pedestrians and cyclists: the policy or constant "
                               "velocity from the current step.")
+
+    def realism_spec(self) -> RealismSpec:
+        """The realism evaluation this stage runs; scenes the metric cannot score are skipped
+        and counted."""
+        return RealismSpec(split=self.split, limit=self.limit, rollouts=self.rollouts,
+                           config=self.config, seed=self.seed, protocol=self.protocol,
+                           pedestrians_cyclists=self.pedestrians_cyclists,
+                           skip_without_targets=True)
 
 
 StageSpec = Annotated[DemosStage | BCStage | PPOStage | EvalStage | InteractiveStage
@@ -199,7 +220,7 @@ class StageContext:
     inputs: Mapping[str, Path]
     out: Path
     num_cpus: int = 1
-    device: Literal["cpu", "cuda"] = "cpu"
+    device: ResolvedDevice = "cpu"
     progress: Progress = field(default=lambda row: None)
 
 
@@ -215,7 +236,7 @@ def run_stage(spec, ctx: StageContext) -> dict:
 def _run_demos(spec: DemosStage, ctx: StageContext) -> dict:
     from sim.demos.extract import extract_from_store
 
-    manifest = extract_from_store(ctx.store, ctx.out / "demos", minutes=spec.minutes,
+    manifest = extract_from_store(ctx.store, ctx.out / dirs.DEMOS_DIR, minutes=spec.minutes,
                                   n_scenarios=spec.scenarios, split=spec.split,
                                   agents=spec.agents, overwrite=True)
     return {k: manifest[k] for k in ("rows", "scenarios_used", "budget_met", "minutes_covered")}
@@ -224,7 +245,7 @@ def _run_demos(spec: DemosStage, ctx: StageContext) -> dict:
 def _run_bc(spec: BCStage, ctx: StageContext) -> dict:
     from experiments.bc import fit_anchor
 
-    history = JsonLines(ctx.out / "history.jsonl", fresh=True)
+    history = JsonLines(ctx.out / dirs.HISTORY, fresh=True)
 
     def on_epoch(row: dict) -> None:
         history.append(row)
@@ -232,17 +253,16 @@ def _run_bc(spec: BCStage, ctx: StageContext) -> dict:
                   "val_within5": row.get("val_within5")})
 
     bc = spec.bc.model_copy(update={"device": ctx.device})
-    summary = fit_anchor(ctx.inputs["demos"] / "demos", ctx.out / "anchor.pt", bc,
+    summary = fit_anchor(ctx.inputs["demos"] / dirs.DEMOS_DIR, ctx.out / dirs.ANCHOR, bc,
                          on_epoch=on_epoch)
     return _plain(summary)
 
 
 def _run_ppo(spec: PPOStage, ctx: StageContext) -> dict:
-    from experiments.ppo import LATEST
     from experiments.rl_run import run_rl
 
-    run_dir = ctx.out / "run"
-    anchor = ctx.inputs["anchor"] / "anchor.pt" if "anchor" in ctx.inputs else None
+    run_dir = ctx.out / dirs.RUN_DIR
+    anchor = _anchor_of(ctx)
     ppo = spec.ppo.model_copy(update={"torch_threads": ctx.num_cpus, "device": ctx.device})
     total = ppo.total_steps
 
@@ -255,7 +275,7 @@ def _run_ppo(spec: PPOStage, ctx: StageContext) -> dict:
     # (the stage's log) and in its summary. Its key pins the store and anchor by content, so
     # a sweep directory that moved resumes too.
     summary = run_rl(ctx.store, run_dir, ppo, anchor_path=anchor,
-                     resume=(run_dir / LATEST).exists(), on_update=on_update,
+                     resume=(run_dir / dirs.RUN_CHECKPOINT).exists(), on_update=on_update,
                      on_phase=_say_restart, restart_if_damaged=True, inputs_keyed=True)
     return _plain(summary)
 
@@ -265,29 +285,26 @@ def _say_restart(phase: str) -> None:
         print(phase, flush=True)
 
 
+def _anchor_of(ctx: StageContext) -> Path | None:
+    return ctx.inputs["anchor"] / dirs.ANCHOR if "anchor" in ctx.inputs else None
+
+
 def _run_eval(spec: EvalStage, ctx: StageContext) -> dict:
-    from experiments.evaluate import (
-        EvalRules,
-        evaluate_checkpoint,
-        evaluate_expert,
-        set_torch_threads,
-    )
+    from experiments.evaluate import evaluate_checkpoint, evaluate_expert, set_torch_threads
 
     ctx.progress({"done": 0, "total": spec.rollouts, "unit": "rollouts"})
     set_torch_threads(ctx.num_cpus)
-    anchor = ctx.inputs["anchor"] / "anchor.pt" if "anchor" in ctx.inputs else None
-    store = ctx.inputs["store"] / "store" if "store" in ctx.inputs else ctx.store
+    store = ctx.inputs["store"] / dirs.STORE_DIR if "store" in ctx.inputs else ctx.store
+    out_dir = ctx.out / dirs.EVAL_DIR
     if spec.mode.startswith("expert"):
-        result = evaluate_expert(store, spec.mode, spec.split, spec.limit, ctx.out / "eval")
-        return _eval_metrics(result)
+        return _eval_metrics(evaluate_expert(store, spec.mode, spec.split, spec.limit, out_dir))
+
+    def on_progress(done: int, total: int) -> None:
+        ctx.progress({"done": done, "total": total, "unit": "scenario rollouts"})
+
     result = evaluate_checkpoint(policy_checkpoint(ctx.inputs["policy"]), store,
-                                 mode=spec.mode,
-                                 split=spec.split, rollouts=spec.rollouts, limit=spec.limit,
-                                 seed=spec.seed, deterministic=spec.deterministic,
-                                 episode_steps=spec.episode_steps, out_dir=ctx.out / "eval",
-                                 anchor=anchor,
-                                 rules=EvalRules(collision=spec.collision, offroad=spec.offroad,
-                                                 sdc_scenes_only=True))
+                                 spec.eval_spec(), out_dir=out_dir, anchor=_anchor_of(ctx),
+                                 on_progress=on_progress)
     return _eval_metrics(result)
 
 
@@ -299,13 +316,12 @@ def _eval_metrics(result: dict) -> dict:
 
 def _run_interactive(spec: InteractiveStage, ctx: StageContext) -> dict:
     from sim.data.interactive import InteractionRule, filter_interactive
-
-    rule = InteractionRule(window_s=spec.window_s, min_angle_deg=spec.min_angle_deg)
-    summary = filter_interactive(ctx.store, ctx.out / "store", top=spec.top, rule=rule,
-                                 overwrite=True)
     from sim.data.store import ScenarioStore
 
-    if not ScenarioStore(ctx.out / "store").ids("test"):  # its evaluation would fail last
+    rule = InteractionRule(window_s=spec.window_s, min_angle_deg=spec.min_angle_deg)
+    summary = filter_interactive(ctx.store, ctx.out / dirs.STORE_DIR, top=spec.top, rule=rule,
+                                 overwrite=True)
+    if not ScenarioStore(ctx.out / dirs.STORE_DIR).ids("test"):  # its evaluation would fail last
         raise SpecError(f"the interactive subset ({summary['written']} of "
                         f"{summary['with_interaction']} interacting scenes, top {spec.top}) "
                         f"holds no test scene to evaluate on: raise interactive_top")
@@ -313,15 +329,16 @@ def _run_interactive(spec: InteractiveStage, ctx: StageContext) -> dict:
 
 
 def _run_realism(spec: RealismStage, ctx: StageContext) -> dict:
-    from experiments.realism_rollouts import RealismRules, realism_of_policy
-    from sim.data.store import ScenarioStore
+    from experiments.evaluate import set_torch_threads
+    from experiments.realism_rollouts import realism_of_policy
 
-    ids = ScenarioStore(ctx.store).ids(spec.split)[: spec.limit]
+    set_torch_threads(ctx.num_cpus)
+
+    def on_progress(done: int, total: int) -> None:
+        ctx.progress({"done": done, "total": total, "unit": "scenes"})
+
     result = realism_of_policy(str(policy_checkpoint(ctx.inputs["policy"])), ctx.store,
-                               n_rollouts=spec.rollouts, config=spec.config, out_dir=ctx.out,
-                               seed=spec.seed, scenario_ids=ids, threads=ctx.num_cpus,
-                               rules=RealismRules(spec.protocol, spec.pedestrians_cyclists,
-                                                  skip_without_targets=True))
+                               spec.realism_spec(), out_dir=ctx.out, on_progress=on_progress)
     return _plain({"mean": result["mean"], "scenes": len(result["scenes"]),
                    "skipped_without_targets": result["skipped_without_targets"],
                    "protocol": spec.protocol, "stand_in_sdc_scenes":
@@ -330,38 +347,11 @@ def _run_realism(spec: RealismStage, ctx: StageContext) -> dict:
 
 def policy_checkpoint(stage_out: Path) -> Path:
     """The checkpoint a policy stage's output folder holds (PPO run or BC anchor)."""
-    from experiments.ppo import LATEST
-
-    for candidate in (stage_out / "run" / LATEST, stage_out / "anchor.pt"):
-        if candidate.exists():
-            return candidate
+    for candidate in dirs.POLICY_CHECKPOINTS:
+        if (stage_out / candidate).exists():
+            return stage_out / candidate
     raise SpecError(f"{stage_out} holds no policy checkpoint")
 
 
 def _plain(value):
     return json.loads(json.dumps(value, default=float))
-
-
-class JsonLines:
-    """An append-only JSON-lines file, flushed per line (a training curve that survives kills)."""
-
-    def __init__(self, path: Path, fresh: bool = False):
-        self.path = path
-        if fresh and path.exists():
-            path.unlink()
-
-    def append(self, row: Mapping) -> None:
-        with open(self.path, "a") as f:
-            f.write(json.dumps(_plain(dict(row))) + "\n")
-
-    @staticmethod
-    def read(path: Path) -> list[dict]:
-        if not path.exists():
-            return []
-        rows = []
-        for line in path.read_text().splitlines():
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
-                break  # a line cut by a kill ends the readable curve
-        return rows

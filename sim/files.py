@@ -1,5 +1,5 @@
 """Files: atomic replacement (write under a temporary name in the same folder, then rename),
-streamed hashing, and write probes of output folders.
+append-only JSON-lines files, streamed hashing, and write probes of output folders.
 
 A killed or failed write never leaves a half-written file in place of an older good one, and
 never leaves its temporary behind when the writer fails with an exception.
@@ -7,12 +7,15 @@ never leaves its temporary behind when the writer fails with an exception.
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
+
+from sim.errors import SpicedError
 
 
 def nearest_existing(path: str | Path) -> Path:
@@ -51,3 +54,70 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+class JsonLinesError(SpicedError):
+    """A JSON-lines file holds a damaged line other than a last line cut by a kill."""
+
+
+class JsonLines:
+    """An append-only JSON-lines file, one JSON object per line, each appended and flushed as
+    it comes (a training curve that a reader sees grow and that survives a kill).
+
+    The one policy for a line cut by a kill: an append writes a whole line with its newline, so
+    a kill can cut only the last line, which then lacks its newline. Readers leave such a last
+    line out, and opening the file to append removes it first (the next row then starts a line
+    of its own). Any other line that is not a JSON object is damage: `JsonLinesError` naming
+    the file and line.
+    """
+
+    def __init__(self, path: str | Path, fresh: bool = False,
+                 keep: Callable[[dict], bool] | None = None):
+        """Open for appending: `fresh` starts an empty file; `keep` keeps only the rows it
+        accepts (a resumed run drops the rows it trains again). Rewrites are atomic."""
+        self.path = Path(path)
+        if fresh:
+            self._rewrite([])
+            return
+        text = self.path.read_text() if self.path.exists() else ""
+        rows = self._parse(text, self.path)
+        if keep is not None:
+            self._rewrite([row for row in rows if keep(row)])
+        elif text and not text.endswith("\n"):
+            self._rewrite(rows)
+
+    def append(self, row: Mapping) -> None:
+        with self.path.open("a") as f:
+            f.write(json.dumps(dict(row), default=float) + "\n")
+
+    @classmethod
+    def read(cls, path: str | Path) -> list[dict]:
+        """The rows of a JSON-lines file ([] when it does not exist), without a cut last line."""
+        path = Path(path)
+        return cls._parse(path.read_text(), path) if path.exists() else []
+
+    @staticmethod
+    def _parse(text: str, path: Path | None = None) -> list[dict]:
+        lines = text.split("\n")
+        cut = lines.pop()  # "" after a final newline; otherwise a last line without one
+        rows = [_json_object(line, number, path) for number, line in enumerate(lines, 1)]
+        if cut:
+            try:
+                rows.append(_json_object(cut, len(lines) + 1, path))
+            except JsonLinesError:
+                pass  # a last line cut by a kill: left out
+        return rows
+
+    def _rewrite(self, rows: list[dict]) -> None:
+        with atomic_path(self.path) as tmp:
+            tmp.write_text("".join(json.dumps(row, default=float) + "\n" for row in rows))
+
+
+def _json_object(line: str, number: int, path: Path | None) -> dict:
+    try:
+        row = json.loads(line)
+    except ValueError:
+        row = None
+    if not isinstance(row, dict):
+        raise JsonLinesError(f"{path}:{number}: not a JSON object")
+    return row

@@ -7,8 +7,8 @@ from typing import Annotated
 
 import typer
 
+from experiments.vocabulary import DemoAgents
 from spiced_cli.options import (
-    DemoAgents,
     JsonFlag,
     Overwrite,
     SplitName,

@@ -6,10 +6,23 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import typer
 
+from experiments.directories import EPISODES, REALISM_RESULTS, SUBMISSION, SUMMARY
+from experiments.vocabulary import (
+    RANDOM_POLICY,
+    REALISM_BASELINES,
+    EvalMode,
+    EventBehaviour,
+    PedestrianCyclistDriver,
+    RealismConfig,
+    RealismProtocol,
+    Split,
+    Weighting,
+)
+from sim.errors import SpicedError
 from spiced_cli.options import (
     EVENT_HELP,
     LIMIT_HELP,
@@ -17,19 +30,17 @@ from spiced_cli.options import (
     InferenceThreads,
     JsonFlag,
     Overwrite,
-    SplitName,
     check_output,
     group_with_default,
     print_json,
     require_exists,
 )
+from spiced_cli.progress import open_logger, progress_bar
 
 eval_app = typer.Typer(cls=group_with_default("policy"), no_args_is_help=True,
                        help="Evaluation: closed-loop policy metrics (`spiced eval CKPT STORE`) "
                             "and WOSAC realism of submissions.")
-EvalModeName = Literal["self-play", "human-replay", "idm"]
-EventName = Literal["remove", "stop", "continue"]
-WeightingName = Literal["agents", "scenes"]
+POLICY_WORDS = (*REALISM_BASELINES, RANDOM_POLICY)  # policies named by a word, not a path
 
 
 MODE_HELP = ("Who drives. self-play: the policy drives every controllable agent. human-replay: "
@@ -47,8 +58,8 @@ def eval_policy(
     checkpoint: Annotated[str, typer.Argument(
         help="BC or PPO checkpoint, or 'random' for the uniform-random baseline.")],
     store: Annotated[Path, typer.Argument(help="Scenario store.")],
-    mode: Annotated[EvalModeName, typer.Option("--mode", help=MODE_HELP)] = "human-replay",
-    split: Annotated[SplitName, typer.Option("--split", help="Split of the store to use.")]
+    mode: Annotated[EvalMode, typer.Option("--mode", help=MODE_HELP)] = "human-replay",
+    split: Annotated[Split, typer.Option("--split", help="Split of the store to use.")]
     = "test",
     rollouts: Annotated[int, typer.Option("--rollouts", min=1,
                                           help="Rollouts per scenario.")] = 1,
@@ -70,11 +81,11 @@ def eval_policy(
     out: Annotated[Path | None, typer.Option(
         "--out", help="Directory to write episodes.parquet (one row per scenario, rollout "
                       "and policy agent) and summary.json into.")] = None,
-    weighting: Annotated[WeightingName, typer.Option("--weighting", help=WEIGHTING_HELP)]
+    weighting: Annotated[Weighting, typer.Option("--weighting", help=WEIGHTING_HELP)]
     = "agents",
-    collision: Annotated[EventName, typer.Option(
+    collision: Annotated[EventBehaviour, typer.Option(
         "--collision", help=EVENT_HELP.format(event="collision"))] = "remove",
-    offroad: Annotated[EventName, typer.Option(
+    offroad: Annotated[EventBehaviour, typer.Option(
         "--offroad", help=EVENT_HELP.format(event="off-road event"))] = "remove",
     threads: InferenceThreads = 1,
     tracking_uri: TrackingUri = None,
@@ -84,40 +95,32 @@ def eval_policy(
     """Roll a policy out closed-loop and report score, completion, safe task completion,
     collisions, off-road, progress, ADE, collision severity (and the KL to an anchor), pooled
     over agent episodes (or scene-weighted) with s.e. clustered by scenario."""
-    from spiced_cli.progress import open_logger, progress_bar
-
     inputs = [store] + ([anchor] if anchor is not None else [])
-    if checkpoint != "random":
+    if checkpoint != RANDOM_POLICY:
         inputs.append(require_exists(Path(checkpoint), "checkpoint"))
     require_exists(store, "store")
     if anchor is not None:
         require_exists(anchor, "anchor")
     if out is not None:
         check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
+    from experiments.specs import EvalSpec, build_spec  # pydantic: not for `spiced --help`
+
+    spec = build_spec(EvalSpec, {
+        "mode": mode, "split": split, "rollouts": rollouts, "limit": limit, "seed": seed,
+        "deterministic": deterministic, "episode_steps": episode_steps, "weighting": weighting,
+        "collision": collision, "offroad": offroad})
     params = {"checkpoint": _absolute(checkpoint), "store": _absolute(store),
-              "anchor": _absolute(anchor), "out": _absolute(out), "mode": mode, "split": split,
-              "rollouts": rollouts, "limit": limit, "seed": seed, "deterministic": deterministic,
-              "episode_steps": episode_steps, "weighting": weighting, "collision": collision,
-              "offroad": offroad, "threads": threads, "device": "cpu"}
+              "anchor": _absolute(anchor), "out": _absolute(out), **spec.model_dump(),
+              "threads": threads, "device": "cpu"}
     run_name = f"{Path(checkpoint).stem}-{mode}"
     with open_logger(tracking_uri, "eval", run_name=run_name) as logger, \
             progress_bar("rolling out scenarios", json_output) as update:
-        from experiments.evaluate import (
-            EvalRules,
-            evaluate_checkpoint,
-            reporting_to,
-            set_torch_threads,
-        )
+        from experiments.evaluate import evaluate_checkpoint, set_torch_threads
 
         logger.log_params(params)
         set_torch_threads(threads)
-        with reporting_to(update):
-            result = evaluate_checkpoint(checkpoint, store, mode=mode, split=split,
-                                         rollouts=rollouts, limit=limit, seed=seed,
-                                         deterministic=deterministic,
-                                         episode_steps=episode_steps, out_dir=out,
-                                         anchor=anchor,
-                                         rules=EvalRules(weighting, collision, offroad))
+        result = evaluate_checkpoint(checkpoint, store, spec, out_dir=out, anchor=anchor,
+                                     on_progress=update)
         _log_result(logger, result, out)
     if json_output:
         print_json(result)
@@ -129,14 +132,12 @@ def _absolute(path) -> str:
     """A path as tracking logs it (absolute); 'none' / 'random' kept as words."""
     if path is None:
         return "none"
-    return str(path) if str(path) == "random" else str(Path(path).resolve())
+    return str(path) if str(path) == RANDOM_POLICY else str(Path(path).resolve())
 
 
 def _log_result(logger, result: dict, out: Path | None) -> None:
     """An evaluation's metrics (mean and s.e. of each), severity, and its records and summary
     as artifacts (the summary alone without --out)."""
-    from experiments.eval_records import EPISODES_FILE, SUMMARY_FILE
-
     metrics = {}
     for name, m in result["metrics"].items():
         metrics[name] = m["mean"]
@@ -146,9 +147,9 @@ def _log_result(logger, result: dict, out: Path | None) -> None:
             metrics[f"severity_{name}"] = value
     logger.log_metrics(metrics, step=0)
     if out is None:
-        logger.log_json(SUMMARY_FILE, result)
+        logger.log_json(SUMMARY, result)
         return
-    for name in (EPISODES_FILE, SUMMARY_FILE):
+    for name in (EPISODES, SUMMARY):
         logger.log_artifact(out / name)
 
 
@@ -189,11 +190,8 @@ def _print_metrics(result: dict) -> None:
         console.print(f"{result['stand_in_sdc_scenes']} of {result['scenarios']} scenes drive a "
                       "stand-in ego (no SDC flagged by the source; sim.data.stand_in)")
     if result.get("out_dir"):
-        console.print(f"wrote {result['out_dir']}/episodes.parquet and summary.json")
+        console.print(f"wrote {result['out_dir']}/{EPISODES} and {SUMMARY}")
 
-ConfigName = Literal["2024", "2025"]
-ProtocolName = Literal["stop-at-goal", "drive-on"]
-DriverName = Literal["policy", "constant-velocity"]
 
 
 @eval_app.command("realism")
@@ -209,7 +207,7 @@ def eval_realism(
     rollouts: Annotated[int, typer.Option(
         "--rollouts", min=1, help="Rollouts per scene (the challenge: 32; with --submission, "
                                   "the number it must hold).")] = 32,
-    config: Annotated[ConfigName, typer.Option("--config", help="Challenge config.")] = "2025",
+    config: Annotated[RealismConfig, typer.Option("--config", help="Challenge config.")] = "2025",
     out: Annotated[Path | None, typer.Option(
         "--out", help="With --policy: directory for submission.binproto and realism.json.")]
     = None,
@@ -220,12 +218,12 @@ def eval_realism(
     deterministic: Annotated[bool, typer.Option(
         "--deterministic", metavar="",
         help="Most likely bins instead of sampling (all rollouts equal).")] = False,
-    protocol: Annotated[ProtocolName, typer.Option(
+    protocol: Annotated[RealismProtocol, typer.Option(
         "--protocol", help="With --policy: stop-at-goal (an agent within 2 m of its goal holds "
                            "its position from then on; one that starts there is parked at its "
                            "step-10 state) or drive-on (agents drive on past their goals).")]
     = "stop-at-goal",
-    pedestrians_cyclists: Annotated[DriverName, typer.Option(
+    pedestrians_cyclists: Annotated[PedestrianCyclistDriver, typer.Option(
         "--pedestrians-cyclists", help="With a policy checkpoint: who moves pedestrians and "
                                        "cyclists, the policy or constant velocity from step 10.")]
     = "policy",
@@ -236,19 +234,20 @@ def eval_realism(
 ) -> None:
     """WOSAC sim-agents realism of a submission, or of a policy's own rollouts (written as a
     submission with --out): per-scene metrics and their mean."""
-    from sim.errors import SpicedError
-    from spiced_cli.progress import open_logger
-
     require_exists(scenarios, "scenarios")
     if (submission is None) == (policy is None):
         raise SpicedError("give exactly one of --submission FILE and --policy CKPT|log|"
                           "constant-velocity")
     if out is not None and policy is None:
         raise SpicedError("--out is for --policy (a --submission is scored, not written)")
+    from experiments.specs import RealismSpec, build_spec  # pydantic: not for `spiced --help`
+
+    spec = build_spec(RealismSpec, {
+        "limit": limit, "rollouts": rollouts, "config": config, "seed": seed,
+        "deterministic": deterministic, "protocol": protocol,
+        "pedestrians_cyclists": pedestrians_cyclists})
     params = {"scenarios": _absolute(scenarios), "submission": _absolute(submission),
-              "policy": _policy_text(policy), "out": _absolute(out), "rollouts": rollouts,
-              "config": config, "limit": limit, "seed": seed, "deterministic": deterministic,
-              "protocol": protocol, "pedestrians_cyclists": pedestrians_cyclists,
+              "policy": _policy_text(policy), "out": _absolute(out), **spec.model_dump(),
               "threads": threads, "device": "cpu"}
     if submission is not None:
         with open_logger(tracking_uri, "realism", run_name=submission.stem) as logger:
@@ -256,21 +255,20 @@ def eval_realism(
             payload = _score_submission(scenarios, submission, config, rollouts)
             _log_realism(logger, payload, None)
     else:
-        from experiments.realism_rollouts import BASELINES, RealismRules, realism_of_policy
-        from spiced_cli.progress import progress_bar
-
         inputs = [scenarios]
-        if policy not in (*BASELINES, "random"):
+        if policy not in POLICY_WORDS:
             inputs.append(require_exists(Path(policy), "checkpoint"))
         if out is not None:
             check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
         with open_logger(tracking_uri, "realism", run_name=Path(policy).stem) as logger, \
                 progress_bar("scoring scenes", json_output) as update:
+            from experiments.evaluate import set_torch_threads
+            from experiments.realism_rollouts import realism_of_policy
+
             logger.log_params(params)
-            payload = realism_of_policy(policy, scenarios, rollouts, config, out_dir=out,
-                                        seed=seed, limit=limit, deterministic=deterministic,
-                                        threads=threads, on_progress=update,
-                                        rules=RealismRules(protocol, pedestrians_cyclists))
+            set_torch_threads(threads)
+            payload = realism_of_policy(policy, scenarios, spec, out_dir=out,
+                                        on_progress=update)
             _log_realism(logger, payload, out)
     if json_output:
         print_json(payload)
@@ -280,22 +278,18 @@ def eval_realism(
 
 def _policy_text(policy: str | None) -> str:
     """A --policy as tracking logs it: a baseline's name, or the checkpoint's absolute path."""
-    from experiments.realism_rollouts import BASELINES
-
-    if policy is None or policy in (*BASELINES, "random"):
+    if policy is None or policy in POLICY_WORDS:
         return str(policy).lower()
     return _absolute(policy)
 
 
 def _log_realism(logger, payload: dict, out: Path | None) -> None:
     """The mean realism metrics, and the submission and results (or the results alone)."""
-    from experiments.realism_rollouts import RESULTS_FILE, SUBMISSION_FILE
-
     logger.log_metrics(payload["mean"], step=0)
     if out is None:
-        logger.log_json(RESULTS_FILE, payload)
+        logger.log_json(REALISM_RESULTS, payload)
         return
-    for name in (SUBMISSION_FILE, RESULTS_FILE):
+    for name in (SUBMISSION, REALISM_RESULTS):
         logger.log_artifact(out / name)
 
 

@@ -12,11 +12,12 @@ from __future__ import annotations
 import sys
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Annotated, Literal, TypeVar
+from typing import Annotated, TypeVar
 
 import typer
 from typer.core import TyperGroup
 
+from experiments.vocabulary import Device, NetworkPreset, Split
 from sim.errors import SpicedError
 from sim.files import nearest_existing, probe_writable
 
@@ -30,11 +31,8 @@ InferenceThreads = Annotated[int, typer.Option(
 Overwrite = Annotated[bool, typer.Option(
     "--overwrite", metavar="", help="Replace an existing output (never an input).")]
 
-SplitName = Literal["train", "val", "test"]
-DeviceName = Literal["auto", "cpu", "cuda"]
-PresetName = Literal["cpu", "paper"]
-CoPlayers = Literal["self-play", "human-replay"]
-DemoAgents = Literal["sdc", "vehicles"]
+# The CLI's names for the shared choices (experiments.vocabulary).
+SplitName, DeviceName, PresetName = Split, Device, NetworkPreset
 
 LIMIT_HELP = "Use only the first N scenarios (of the split, in store order)."
 WEIGHTING_HELP = ("agents: pool every metric over agent episodes (the paper's estimand); "

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import typer
 
+from experiments.vocabulary import EvalMode
 from spiced_cli.options import (
     InferenceThreads,
     JsonFlag,
@@ -37,7 +38,7 @@ def render_rollout(
     out: Annotated[Path, typer.Option("--out", help="Video file: .mp4 or .gif.")],
     scenario: SceneIdOpt = None,
     index: SceneIndexOpt = None,
-    mode: Annotated[Literal["self-play", "human-replay", "idm"], typer.Option(
+    mode: Annotated[EvalMode, typer.Option(
         "--mode", help=MODE_HELP)] = "self-play",
     episode_steps: Annotated[int | None, typer.Option(
         "--episode-steps", min=1, help="Steps to simulate (default: to the end of the log).")]

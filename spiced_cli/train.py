@@ -2,30 +2,35 @@
 
 from __future__ import annotations
 
+import json
+import sys
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import typer
 
+from experiments.directories import RUN_CHECKPOINT, RUN_TRACKING
+from experiments.tracking import resolve_tracking_uri
+from experiments.vocabulary import CoPlayers, EventBehaviour
+from sim.errors import SpicedError
 from spiced_cli.options import (
-    CoPlayers,
     DeviceName,
     JsonFlag,
+    OutputError,
     Overwrite,
     PresetName,
     check_output,
     print_json,
     renamed_flag,
+    require_exists,
 )
+from spiced_cli.progress import epoch_printer, open_logger, stage, update_printer
 
 train_app = typer.Typer(help="Training: the BC anchor and self-play PPO.", no_args_is_help=True)
 
 TrackingUri = Annotated[str | None, typer.Option(
     "--tracking-uri", help="MLflow tracking URI (http://host:port) or SQLite file; default: no "
                            "tracking.")]
-EventChoice = Literal["continue", "stop", "remove"]
-# experiments.ppo.LATEST, spelled here so the output checks run before torch is imported.
-RUN_CHECKPOINT = "latest.pt"
 
 # Spec fields -> the flags that set them, so a rejected value is named by its flag.
 BC_FLAGS = {"max_epochs": "--max-epochs", "patience": "--patience", "seed": "--seed",
@@ -77,8 +82,6 @@ def train_bc(
 
 
 def _fit_anchor(demos: Path, out: Path, spec, tracking_uri: str | None, quiet: bool) -> dict:
-    from spiced_cli.progress import epoch_printer, open_logger, stage
-
     with open_logger(tracking_uri, "bc", run_name=out.stem) as logger, \
             stage("loading torch", quiet) as startup:
         from experiments.bc import fit_anchor
@@ -136,10 +139,10 @@ def train_rl(
         help="Stream worlds through the slots: a finished agent's slot goes at once to the "
              "next waiting world (default on); --no-world-restarts idles it to the group's "
              "next episode, as older runs.")] = None,
-    collision: Annotated[EventChoice | None, typer.Option(
+    collision: Annotated[EventBehaviour | None, typer.Option(
         "--collision", help="After a collision: drive on, stop in place, or leave the scene "
                             "(default remove); the penalty is paid once per event.")] = None,
-    offroad: Annotated[EventChoice | None, typer.Option(
+    offroad: Annotated[EventBehaviour | None, typer.Option(
         "--offroad", help="After going off-road, as for --collision (default remove).")]
     = None,
     checkpoint_every: Annotated[int | None, typer.Option(
@@ -161,8 +164,6 @@ def train_rl(
     json_output: JsonFlag = False,
 ) -> None:
     """Self-play PPO, optionally regularised toward a frozen BC anchor."""
-    from spiced_cli.progress import stage
-
     limit = renamed_flag(limit, train_scenarios, "--limit", "--train-scenarios")
     given = {"kl_coef": kl_coef, "kl_sample_fraction": kl_sample, "seed": seed,
              "device": device, "co_players": co_players, "train_scenarios": limit,
@@ -197,9 +198,6 @@ def _check_run_dir(out: Path, store: Path, anchor: Path | None, resume: bool,
                    overwrite: bool) -> None:
     """The output rule for a run directory, before anything is read: not an input, a folder
     that can be written, and an existing run only with --resume or --overwrite."""
-    from sim.errors import SpicedError
-    from spiced_cli.options import OutputError, require_exists
-
     if resume and overwrite:
         raise SpicedError("give --resume (continue the run in --out) or --overwrite (replace "
                           "it), not both")
@@ -218,12 +216,7 @@ def _check_run_dir(out: Path, store: Path, anchor: Path | None, resume: bool,
 def _stored_run_id(out: Path, tracking_uri: str | None) -> str | None:
     """The MLflow run a resumed training continues: the one in tracking.json, when it was
     tracked at the same URI."""
-    import json
-
-    from experiments.rl_run import TRACKING
-    from experiments.tracking import resolve_tracking_uri
-
-    path = out / TRACKING
+    path = out / RUN_TRACKING
     if tracking_uri is None or not path.exists():
         return None
     stored = json.loads(path.read_text())
@@ -232,8 +225,6 @@ def _stored_run_id(out: Path, tracking_uri: str | None) -> str | None:
 
 
 def _train(store, out, spec, anchor, modes, tracking, startup) -> dict:
-    from spiced_cli.progress import open_logger, update_printer
-
     (resume, overwrite), (tracking_uri, run_id) = modes, tracking
     if tracking_uri is not None:
         startup.set("opening MLflow tracking")
@@ -251,8 +242,6 @@ def _train(store, out, spec, anchor, modes, tracking, startup) -> dict:
 
 
 def _report(out: Path, summary: dict, json_output: bool) -> None:
-    import sys
-
     if json_output:
         print_json(summary)
     else:

@@ -9,7 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from experiments.evaluate import EvalRules, RandomActor, evaluate, mean_se
+from experiments.evaluate import RandomActor, evaluate, mean_se
+from experiments.specs import EvalSpec
 from tests.cli_helpers import assert_clean_error, spiced
 from tests.sim_fixtures import traffic_scene, write_traffic_store
 
@@ -28,7 +29,6 @@ class ConstantActor:
         return np.tile(np.array(self.bins), (obs.shape[0], 1))
 
 
-SDC_ONLY = EvalRules(sdc_scenes_only=True)
 SCENES = [traffic_scene(seed=k, scenario_id=f"eval-{k}") for k in range(4)]
 
 
@@ -41,7 +41,7 @@ def test_mean_se_by_hand():
 
 
 def test_standing_still_makes_no_progress_and_reaches_no_goal():
-    result = evaluate(ConstantActor((25, 25, 63)), SCENES, "human-replay", rollouts=1)
+    result = evaluate(ConstantActor((25, 25, 63)), SCENES, EvalSpec(rollouts=1))
     m = result["metrics"]
     assert result["agents"] == len(SCENES)
     assert m["goal_reached"]["mean"] == 0.0 and m["score"]["mean"] == 0.0
@@ -51,10 +51,11 @@ def test_standing_still_makes_no_progress_and_reaches_no_goal():
 
 
 def test_random_policy_is_deterministic_per_seed_and_rollouts_multiply_samples():
-    a = evaluate(RandomActor((51, 51, 127)), SCENES, "self-play", rollouts=2, seed=3)
-    b = evaluate(RandomActor((51, 51, 127)), SCENES, "self-play", rollouts=2, seed=3)
+    twice = EvalSpec(mode="self-play", rollouts=2, seed=3)
+    a = evaluate(RandomActor((51, 51, 127)), SCENES, twice)
+    b = evaluate(RandomActor((51, 51, 127)), SCENES, twice)
     assert a == b
-    single = evaluate(RandomActor((51, 51, 127)), SCENES, "self-play", rollouts=1, seed=3)
+    single = evaluate(RandomActor((51, 51, 127)), SCENES, twice.model_copy(update={"rollouts": 1}))
     assert a["agents"] == 2 * single["agents"] == 2 * sum(s.num_agents for s in SCENES)
 
 
@@ -81,8 +82,8 @@ def test_eval_cli_end_to_end(tmp_path):
 
 def test_episode_steps_sets_the_episode_length():
     still = ConstantActor((25, 25, 63))
-    full = evaluate(still, SCENES, "human-replay")["metrics"]["episode_length"]["mean"]
-    short = evaluate(still, SCENES, "human-replay", episode_steps=30)
+    full = evaluate(still, SCENES)["metrics"]["episode_length"]["mean"]
+    short = evaluate(still, SCENES, EvalSpec(episode_steps=30))
     assert short["episode_steps"] == 30
     assert short["metrics"]["episode_length"]["mean"] == 30 < full
 
@@ -93,8 +94,12 @@ def test_out_dir_writes_episode_records_that_pandas_reads(tmp_path):
     from experiments.evaluate import evaluate_checkpoint
 
     store = write_traffic_store(tmp_path / "store", 3, "rec")
-    result = evaluate_checkpoint("random", store, mode="self-play", split="train", rollouts=2,
-                                 seed=5, episode_steps=30, out_dir=tmp_path / "eval")
+    spec = EvalSpec(mode="self-play", split="train", rollouts=2, seed=5, episode_steps=30)
+    reports = []
+    result = evaluate_checkpoint("random", store, spec, out_dir=tmp_path / "eval",
+                                 on_progress=lambda done, total: reports.append((done, total)))
+    # One report per batch of scenarios (one batch of 3 here) per rollout.
+    assert reports == [(3, 6), (6, 6)]
     df = pd.read_parquet(tmp_path / "eval" / "episodes.parquet")
     assert len(df) == result["agents"] == 2 * 3 * 12
     assert list(df.columns[:7]) == ["scenario_id", "rollout", "agent", "is_sdc", "agent_type",
@@ -126,12 +131,11 @@ def test_kl_to_anchor_on_visited_states(tmp_path):
 
     store = write_traffic_store(tmp_path / "store", 2, "kl")
     ppo, bc = untrained_ppo(tmp_path / "ppo.pt"), untrained_bc(tmp_path / "bc.pt")
-    result = evaluate_checkpoint(ppo, store, mode="human-replay", split="train",
-                                 episode_steps=20, anchor=bc)
+    spec = EvalSpec(split="train", episode_steps=20)
+    result = evaluate_checkpoint(ppo, store, spec, anchor=bc)
     kl = result["metrics"]["kl_to_anchor"]
     assert kl["n"] == 2 and kl["mean"] > 0
-    with_kl = evaluate_checkpoint(ppo, store, mode="human-replay", split="train",
-                                  episode_steps=20)
+    with_kl = evaluate_checkpoint(ppo, store, spec)
     assert "kl_to_anchor" not in with_kl["metrics"]
     # The KL does not change the rollouts.
     assert with_kl["metrics"]["ade"] == result["metrics"]["ade"]
@@ -177,16 +181,19 @@ def test_sdc_scenes_only_skips_and_counts_the_scenes_without_an_sdc(tmp_path):
     scenes[1] = dataclasses.replace(scenes[1], sdc_index=-1)
     write_store(scenes, tmp_path / "mix", fractions=(0.0, 0.0, 1.0))
     with pytest.raises(SpicedError, match="1 of 3 scenarios have no SDC.*'mix-1'"):
-        evaluate_checkpoint("random", tmp_path / "mix", mode="human-replay")
+        evaluate_checkpoint("random", tmp_path / "mix", EvalSpec(mode="human-replay"))
     for mode in ("human-replay", "idm"):
-        result = evaluate_checkpoint("random", tmp_path / "mix", mode=mode, rules=SDC_ONLY)
+        result = evaluate_checkpoint("random", tmp_path / "mix",
+                                     EvalSpec(mode=mode, sdc_scenes_only=True))
         assert (result["scenarios"], result["skipped_without_sdc"]) == (2, 1)
         assert result["metrics"]["score"]["n_scenarios"] == 2
-    result = evaluate_checkpoint("random", tmp_path / "mix", mode="self-play", rules=SDC_ONLY)
+    result = evaluate_checkpoint("random", tmp_path / "mix",
+                                 EvalSpec(mode="self-play", sdc_scenes_only=True))
     assert (result["scenarios"], result["skipped_without_sdc"]) == (3, 0)
     write_store([scenes[1]], tmp_path / "none", fractions=(0.0, 0.0, 1.0))
     with pytest.raises(SpicedError, match="none of the 1 scenarios"):
-        evaluate_checkpoint("random", tmp_path / "none", mode="idm", rules=SDC_ONLY)
+        evaluate_checkpoint("random", tmp_path / "none",
+                            EvalSpec(mode="idm", sdc_scenes_only=True))
 
 
 def _queue_scene():
@@ -208,26 +215,26 @@ def test_remove_at_collision_gives_one_event_per_agent_episode():
     from experiments.evaluate import collect_episodes
 
     scene = [_queue_scene()]
-    drive_on = collect_episodes(FLAT_OUT, scene, "human-replay", collision="continue",
-                                offroad="continue")
+    drive_on = collect_episodes(FLAT_OUT, scene, EvalSpec(collision="continue",
+                                                          offroad="continue"))
     # Driving on, the SDC hits all three parked cars (three at-fault events) and then
     # crosses the road edge.
     assert len(drive_on.at_fault_delta_v_mps[0]) == 3
     assert drive_on.columns["offroad"][0] == 1.0
-    removed = collect_episodes(FLAT_OUT, scene, "human-replay")
+    removed = collect_episodes(FLAT_OUT, scene, EvalSpec())
     c = removed.columns
     # Removed at its first collision: one at-fault event, and it never reaches the edge.
     assert len(removed.at_fault_delta_v_mps[0]) == 1
     assert removed.at_fault_delta_v_mps[0][0] == drive_on.at_fault_delta_v_mps[0][0]
     assert (c["collision"][0], c["at_fault_collision"][0], c["offroad"][0]) == (1.0, 1.0, 0.0)
     assert c["episode_length"][0] < drive_on.columns["episode_length"][0]
-    stopped = collect_episodes(FLAT_OUT, scene, "human-replay", collision="stop")
+    stopped = collect_episodes(FLAT_OUT, scene, EvalSpec(collision="stop"))
     assert len(stopped.at_fault_delta_v_mps[0]) == 1 and stopped.columns["offroad"][0] == 0.0
 
 
 def test_evaluate_reports_its_weighting_and_event_behaviour():
-    result = evaluate(FLAT_OUT, [_queue_scene()], "human-replay", weighting="scenes",
-                      collision="stop", offroad="continue")
+    result = evaluate(FLAT_OUT, [_queue_scene()],
+                      EvalSpec(weighting="scenes", collision="stop", offroad="continue"))
     assert (result["weighting"], result["collision_behaviour"],
             result["offroad_behaviour"]) == ("scenes", "stop", "continue")
     assert result["severity"]["events"] == 1

@@ -88,7 +88,7 @@ def _rollout(spec: PPOSpec):
     env = ToyEnv()
     state = ppo._initial_state(env, spec, SLICES, BINS, torch.device("cpu"))
     initial = (state.lstm_state[0].clone(), state.lstm_state[1].clone())
-    buf = ppo.Rollout.allocate(spec.horizon, env.num_agents, SLICES.obs_dim, len(BINS), "cpu")
+    buf = ppo.RolloutBuffer.allocate(spec.horizon, env.num_agents, SLICES.obs_dim, len(BINS), "cpu")
     generator = torch.Generator().manual_seed(0)
     ppo.collect_rollout(env, state, buf, generator, ppo.Timer())
     return state, buf, initial
@@ -112,7 +112,7 @@ def test_done_agents_contribute_nothing_to_the_gradient():
 
     def perturbed(where: torch.Tensor):
         """Copies of the buffer and targets with garbage in the transitions `where` [T, N]."""
-        noisy = ppo.Rollout(**{k: v.clone() for k, v in vars(buf).items()})
+        noisy = ppo.RolloutBuffer(**{k: v.clone() for k, v in vars(buf).items()})
         noisy.obs[where] = torch.randn(int(where.sum()), SLICES.obs_dim)
         noisy.actions[where] = torch.randint(0, 2, (int(where.sum()), len(BINS)))
         noisy.logp[where] = torch.randn(int(where.sum()))
@@ -184,7 +184,7 @@ def test_time_limit_bootstraps_from_the_last_observation(horizon):
     env = ChainEnv(num_agents=8, length=3, ends="truncate")
     state = ppo._initial_state(env, spec, SLICES, BINS, torch.device("cpu"))
     _rigged_value(state.policy, 10.0)
-    buf = ppo.Rollout.allocate(spec.horizon, env.num_agents, SLICES.obs_dim, len(BINS), "cpu")
+    buf = ppo.RolloutBuffer.allocate(spec.horizon, env.num_agents, SLICES.obs_dim, len(BINS), "cpu")
     ppo.collect_rollout(env, state, buf, torch.Generator().manual_seed(0), ppo.Timer())
     assert buf.dones.sum() > 0
     torch.testing.assert_close(buf.final_values, 10.0 * buf.dones)
@@ -198,7 +198,7 @@ def test_termination_does_not_bootstrap():
     env = ChainEnv(num_agents=8, length=3, ends="terminate")
     state = ppo._initial_state(env, spec, SLICES, BINS, torch.device("cpu"))
     _rigged_value(state.policy, 10.0)
-    buf = ppo.Rollout.allocate(spec.horizon, env.num_agents, SLICES.obs_dim, len(BINS), "cpu")
+    buf = ppo.RolloutBuffer.allocate(spec.horizon, env.num_agents, SLICES.obs_dim, len(BINS), "cpu")
     ppo.collect_rollout(env, state, buf, torch.Generator().manual_seed(0), ppo.Timer())
     assert (buf.final_values == 0).all()
     advantages, _ = ppo.compute_advantages(state, buf, spec)

@@ -11,14 +11,15 @@ import numpy as np
 import pytest
 
 from experiments.evaluate import RandomActor
-from experiments.realism_rollouts import RealismRules, log_rollouts, policy_rollouts
+from experiments.realism_rollouts import log_rollouts, policy_rollouts
+from experiments.specs import RealismSpec
 from sim.data.store import write_store
 from tests.cli_helpers import assert_clean_error, spiced, tree_digest
 from tests.sim_fixtures import make_scenario, straight_road, straight_track
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "womd"
 SCENE = DATA / "motion_data_one_scenario.tfrecord"
-SKIP = RealismRules(skip_without_targets=True)
+SKIP = RealismSpec(rollouts=2, skip_without_targets=True)
 needs_data = pytest.mark.skipif(not SCENE.exists(), reason="../shared/data/womd is absent")
 
 
@@ -158,7 +159,7 @@ def test_bad_realism_input(tmp_path):
 def test_log_baseline_on_the_shared_scene(tmp_path):
     from experiments.realism_rollouts import realism_of_policy
 
-    result = realism_of_policy("log", SCENE, 32, rules=RealismRules("drive-on"))
+    result = realism_of_policy("log", SCENE, RealismSpec(protocol="drive-on"))
     # Issue 13: log replay as stored scores 0.827 on this scene.
     assert result["scenes"][0]["metametric"] == pytest.approx(0.827, abs=5e-4)
     assert result["scenes"][0]["min_average_displacement_error"] == 0.0
@@ -179,10 +180,32 @@ def test_scenes_without_targets_are_skipped_and_counted_when_asked(tmp_path):
                                 tracks_to_predict=np.zeros(0, np.int32))
     write_store([scored, blank], tmp_path / "mix", fractions=(0.0, 0.0, 1.0))
     with pytest.raises(SpicedError, match="'blank': no SDC and no tracks_to_predict"):
-        realism_of_policy("log", tmp_path / "mix", 2)
-    result = realism_of_policy("log", tmp_path / "mix", 2, rules=SKIP)
+        realism_of_policy("log", tmp_path / "mix", RealismSpec(rollouts=2))
+    result = realism_of_policy("log", tmp_path / "mix", SKIP)
     assert [s["scenario_id"] for s in result["scenes"]] == ["scored"]
     assert result["skipped_without_targets"] == 1
     write_store([blank], tmp_path / "none", fractions=(0.0, 0.0, 1.0))
     with pytest.raises(SpicedError, match="none of the 1 scenes"):
-        realism_of_policy("log", tmp_path / "none", 2, rules=SKIP)
+        realism_of_policy("log", tmp_path / "none", SKIP)
+
+
+def test_a_split_takes_that_splits_scenes_of_a_store_in_order_and_reports_each(tmp_path):
+    """What a sweep's realism stage asks: the first `limit` scenes of one split, with a progress
+    report after each scene; a TFRecord file has no splits."""
+    from experiments.realism_rollouts import realism_of_policy
+    from sim.data.store import ScenarioStore
+    from sim.errors import SpicedError
+
+    scenes = [short_log_scene(f"split-{k}") for k in range(6)]
+    write_store(scenes, tmp_path / "store", fractions=(0.5, 0.0, 0.5))
+    test_ids = ScenarioStore(tmp_path / "store").ids("test")
+    assert len(test_ids) >= 2
+    reports = []
+    result = realism_of_policy("log", tmp_path / "store",
+                               RealismSpec(split="test", limit=2, rollouts=2),
+                               on_progress=lambda done, total: reports.append((done, total)))
+    assert [s["scenario_id"] for s in result["scenes"]] == list(test_ids[:2])
+    assert reports == [(1, 2), (2, 2)]
+    with pytest.raises(SpicedError, match="split.*not of a TFRecord"):
+        realism_of_policy("log", tmp_path / "not-a-store.tfrecord",
+                          RealismSpec(split="test", rollouts=2))

@@ -140,7 +140,7 @@ def test_policy_step_live_gathers_and_scatters():
     env = ToyEnv(worlds=4, per_world=4)
     spec = PPOSpec(network="cpu", num_agents=env.num_agents, device="cpu")
     state = ppo._initial_state(env, spec, SLICES, BINS, torch.device("cpu"))
-    buf = ppo.Rollout.allocate(2, env.num_agents, SLICES.obs_dim, len(BINS), "cpu")
+    buf = ppo.RolloutBuffer.allocate(2, env.num_agents, SLICES.obs_dim, len(BINS), "cpu")
     gen = torch.Generator().manual_seed(0)
     buf.obs[0] = torch.rand(buf.obs[0].shape, generator=gen)
     h, c = torch.rand(16, state.lstm_state[0].shape[1], generator=gen), torch.rand(
@@ -181,7 +181,7 @@ def test_rollout_forward_runs_on_live_rows_only(monkeypatch):
 
     state.policy.step = counting_step
     monkeypatch.setattr(ppo, "policy_step_live", marked)
-    buf = ppo.Rollout.allocate(spec.horizon, env.num_agents, SLICES.obs_dim, len(BINS), "cpu")
+    buf = ppo.RolloutBuffer.allocate(spec.horizon, env.num_agents, SLICES.obs_dim, len(BINS), "cpu")
     ppo.collect_rollout(env, state, buf, torch.Generator().manual_seed(0), ppo.Timer())
     live = [int(buf.active[t].sum()) for t in range(spec.horizon)]
     assert min(live) < env.num_agents  # the toy env has dead rows to skip

@@ -95,7 +95,8 @@ def test_realism_evaluates_the_stand_in_and_the_fully_valid_vehicles():
 @pytest.mark.shared_data
 @pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data is absent")
 def test_real_store_gives_most_scenes_an_ego_and_human_replay_skips_none(tmp_path):
-    from experiments.evaluate import EvalRules, evaluate_checkpoint
+    from experiments.evaluate import evaluate_checkpoint
+    from experiments.specs import EvalSpec
     from sim.data.importer import import_scenarios
 
     import_scenarios([DATA], tmp_path / "real")
@@ -108,8 +109,8 @@ def test_real_store_gives_most_scenes_an_ego_and_human_replay_skips_none(tmp_pat
             == counts["scenarios_with_sdc"])
     womd = [s for s in store.read(store.ids()) if s.source == "womd"]
     assert womd and all(s.sdc_source == "logged" for s in womd)
-    result = evaluate_checkpoint("random", tmp_path / "real", mode="human-replay",
-                                 episode_steps=5, rules=EvalRules(sdc_scenes_only=True))
+    result = evaluate_checkpoint("random", tmp_path / "real",
+                                 EvalSpec(episode_steps=5, sdc_scenes_only=True))
     assert result["skipped_without_sdc"] == 0
     assert result["scenarios"] == len(store.ids("test"))
     assert result["stand_in_sdc_scenes"] > 0

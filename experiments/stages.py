@@ -41,7 +41,6 @@ from experiments.vocabulary import (
 from sim.files import JsonLines
 
 Progress = Callable[[dict], None]
-StageKind = Literal["demos", "bc", "ppo", "eval", "interactive", "realism"]
 
 # The version of the code behind the numbers of each stage kind, part of every stage's key.
 # The rule: a commit that changes the numbers a kind produces for the same spec and inputs (a

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Literal, get_args
 
+StageKind = Literal["demos", "bc", "ppo", "eval", "interactive", "realism"]  # sweep stages
 Split = Literal["train", "val", "test"]
 Device = Literal["auto", "cpu", "cuda"]  # auto: CUDA when present, else CPU
 ResolvedDevice = Literal["cpu", "cuda"]

@@ -10,26 +10,16 @@ import contextlib
 import sys
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 import typer
 
+from experiments import vocabulary
 from spiced_cli.options import JsonFlag, check_output_dir, group_with_default, print_json
 
 GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef"]
-
-
-class StageKind(StrEnum):
-    """Stage kinds, for the repeatable --rerun (Typer takes an Enum, not a Literal, in a list;
-    experiments.stages.StageKind repeated so the CLI starts without importing torch, and
-    tests/test_sweep_keys.py checks the two agree)."""
-
-    demos = "demos"
-    bc = "bc"
-    ppo = "ppo"
-    eval = "eval"
-    interactive = "interactive"
-    realism = "realism"
+# The stage kinds, for the repeatable --rerun (Typer takes an Enum, not a Literal, in a list).
+StageKind = StrEnum("StageKind", {kind: kind for kind in get_args(vocabulary.StageKind)})
 
 
 sweep_app = typer.Typer(cls=group_with_default("run"), no_args_is_help=True,
@@ -76,8 +66,8 @@ def sweep_run(
     json_output: JsonFlag = False,
 ) -> None:
     """Run a grid's missing stages (skipping finished ones) and track them in MLflow."""
-    from experiments.specs import SpecError
     from sweeps.driver import SweepCallbacks, SweepRequest, plan_sweep, run_sweep
+    from sweeps.ledger import SweepError
 
     request = SweepRequest(grid, store, scale, seeds, out, allow_short, add,
                            tuple(k.value for k in rerun or ()))
@@ -112,7 +102,7 @@ def sweep_run(
     else:
         _print_summary(summary)
     if summary["failed"]:
-        raise SpecError(f"{summary['failed']} stage(s) failed; their logs are listed above")
+        raise SweepError(f"{summary['failed']} stage(s) failed; their logs are listed above")
 
 
 @sweep_app.command("status")
@@ -121,14 +111,11 @@ def sweep_status(
     json_output: JsonFlag = False,
 ) -> None:
     """Cells and stages of a sweep directory with their status (done, missing, stale ...)."""
-    from experiments.specs import SpecError
-    from sweeps.driver import stage_statuses
+    from sweeps.driver import stage_statuses  # pydantic and pyarrow: not for `spiced --help`
     from sweeps.ledger import Ledger
 
     ledger = Ledger(sweep_dir)
-    plan = ledger.load_plan()
-    if plan is None:
-        raise SpecError(f"{sweep_dir} is not a sweep directory (no sweep.json)")
+    plan = ledger.require_plan()
     statuses = stage_statuses(plan, ledger)
     if json_output:
         print_json({"sweep_dir": str(ledger.root.resolve()), "grids": plan.grids,

@@ -5,6 +5,7 @@ missing stages on Ray, and track the sweep in MLflow from the driver (the only w
 from __future__ import annotations
 
 import contextlib
+import shutil
 import signal
 import statistics
 import threading
@@ -13,11 +14,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, get_args
 
+from experiments import directories as dirs
+from experiments.checkpoints import git_revision
 from experiments.specs import FrozenSpec, SpecError
-from experiments.stages import JsonLines
+from experiments.tracking import SweepTracker, resolve_tracking_uri
+from experiments.tracking import check_reachable as check_tracking
+from sim.data.store import ScenarioStore
+from sim.demos.store import scenarios_for_minutes
+from sim.files import JsonLines
 from sweeps.grids import Plan, StageNode
-from sweeps.ledger import Ledger
+from sweeps.ledger import Ledger, SweepError
 from sweeps.paper import SCALES, ScaleSpec, build_plan, resolve_scale
+from sweeps.rerun import finish_reruns, open_requests, planned_reruns, start_reruns
+from sweeps.scheduler import RayRunner, check_reachable, run_plan
 
 DEFAULT_ROOT = Path("runs") / "sweeps"
 SECONDS_PER_SCENARIO = 9.0
@@ -79,8 +88,6 @@ _DIGESTS: dict[tuple, str] = {}
 
 
 def store_facts(path: Path) -> StoreFacts:
-    from sim.data.store import ScenarioStore
-
     if not Path(path).exists():
         raise SpecError(f"store {path} does not exist")
     store = ScenarioStore(path)
@@ -116,7 +123,7 @@ def plan_sweep(request: SweepRequest) -> tuple[Plan, Ledger, list[str]]:
     stored = ledger.load_plan()
     if stored is None:
         if ledger.root.exists() and any(ledger.root.iterdir()):
-            raise SpecError(f"{ledger.root} exists and is not a sweep directory")
+            raise SweepError(f"{ledger.root} exists and is not a sweep directory")
         return plan, ledger, notes
     if request.grid not in stored.grids and not request.add:
         raise SpecError(f"{ledger.root} holds a sweep of {', '.join(stored.grids)}; pass --add "
@@ -157,8 +164,6 @@ def _flat(values: Mapping, prefix: str = "") -> dict:
 def check_budgets(plan: Plan, facts: StoreFacts, allow_short: bool) -> list[str]:
     """Every budget the store cannot give: an error naming what it holds, or (allow_short) a
     note that the stage takes what there is."""
-    from sim.demos.store import scenarios_for_minutes
-
     notes = []
     held_min = facts.train_with_sdc * SECONDS_PER_SCENARIO / 60.0
     for node in plan.stages.values():
@@ -302,21 +307,11 @@ def stage_tags(plan: Plan, node: StageNode, record: Mapping) -> dict[str, str]:
 
 def stage_curve(node: StageNode, out: Path) -> list[tuple[int, dict[str, float]]]:
     """The training curve a stage left in its own log: BC per epoch, PPO per update."""
-    if node.kind == "bc":
-        rows = JsonLines.read(out / "history.jsonl")
-        return [(int(r.get("epoch", i)), numeric(r)) for i, r in enumerate(rows)]
-    if node.kind == "ppo":
-        rows = JsonLines.read(out / "run" / "history.jsonl")
-        return [(int(r.get("global_step", i)), numeric(r)) for i, r in enumerate(rows)]
-    return []
-
-
-STAGE_ARTIFACTS = {"demos": ("demos/manifest.json",), "bc": ("anchor.pt", "history.jsonl"),
-                   "ppo": ("run/latest.pt", "run/spec.json", "run/summary.json",
-                           "run/history.jsonl"),
-                   "eval": ("eval/episodes.parquet", "eval/summary.json"),
-                   "interactive": ("store/_manifest.json",),
-                   "realism": ("realism.json", "submission.binproto")}
+    step = {"bc": "epoch", "ppo": "global_step"}.get(node.kind)
+    if step is None:
+        return []
+    rows = JsonLines.read(out / dirs.STAGE_HISTORY[node.kind])
+    return [(int(r.get(step, i)), numeric(r)) for i, r in enumerate(rows)]
 
 
 def numeric(row: Mapping, prefix: str = "") -> dict[str, float]:
@@ -338,9 +333,6 @@ class SweepTracking:
     ran again gets a new child for its new attempt (the old one is tagged superseded)."""
 
     def __init__(self, tracking_uri: str | None, plan: Plan, ledger: Ledger):
-        from experiments.checkpoints import git_revision
-        from experiments.tracking import SweepTracker
-
         self.plan, self.ledger = plan, ledger
         self.tracker = SweepTracker(tracking_uri, ledger.root, {
             "spiced.grids": ", ".join(plan.grids), "spiced.scale": plan.scale,
@@ -359,7 +351,7 @@ class SweepTracking:
         out = self.ledger.out_dir(key)
         params = {"kind": node.kind, "spec": node.spec.model_dump(mode="json"),
                   "inputs": dict(node.inputs), "key": key}
-        artifacts = [out / rel for rel in STAGE_ARTIFACTS[node.kind]]
+        artifacts = [out / rel for rel in dirs.stage_artifacts(node.kind)]
         attempt = (str(record.get("finished_at", "")), float(record.get("duration_s", 0.0)))
         if self.tracker.log_stage(key, params, stage_tags(self.plan, node, record),
                                   stage_curve(node, out), numeric(record.get("metrics", {})),
@@ -408,13 +400,8 @@ def sigterm_as_interrupt() -> Iterator[None]:
 def check_reachable_early(address: str | None, tracking_uri: str | None) -> None:
     """The cluster address and the tracking URI, checked before anything is written."""
     if address:
-        from sweeps.scheduler import check_reachable
-
         check_reachable(address)
     if tracking_uri:
-        from experiments.tracking import check_reachable as check_tracking
-        from experiments.tracking import resolve_tracking_uri
-
         check_tracking(resolve_tracking_uri(tracking_uri))
 
 
@@ -427,9 +414,6 @@ def run_sweep(request: SweepRequest, address: str | None = None, num_cpus: int |
     Nothing is written before the plan, the address and the tracking URI are checked and the
     directory's lock is held; `sweep.json` (and a `--rerun` request) is written once Ray and
     MLflow are open."""
-    from sweeps.rerun import open_requests, planned_reruns
-    from sweeps.scheduler import RayRunner
-
     callbacks = callbacks or SweepCallbacks()
     plan, ledger, notes = plan_sweep(request)
     check_reachable_early(address, tracking_uri)
@@ -451,9 +435,6 @@ def run_sweep(request: SweepRequest, address: str | None = None, num_cpus: int |
 
 def _run_planned(plan: Plan, ledger: Ledger, notes: list[str], runner, tracking,
                  callbacks: SweepCallbacks, rerun_kinds) -> dict:
-    from sweeps.rerun import finish_reruns, start_reruns
-    from sweeps.scheduler import run_plan
-
     def on_result(result) -> None:
         if tracking and result.status == "done":
             tracking.log(result.key)
@@ -467,7 +448,7 @@ def _run_planned(plan: Plan, ledger: Ledger, notes: list[str], runner, tracking,
             notes += start_reruns(plan, ledger, rerun_kinds)
             for key in plan.order():  # progress of an attempt killed earlier is not "running"
                 if ledger.status(key) != "done":
-                    (ledger.stage_dir(key) / "progress.json").unlink(missing_ok=True)
+                    (ledger.stage_dir(key) / dirs.PROGRESS).unlink(missing_ok=True)
                 elif tracking:
                     tracking.log(key)  # finished while an earlier driver was being killed
             outcome = run_plan(plan, ledger, runner,
@@ -490,14 +471,10 @@ def collect_garbage(sweep_dir: Path, dry_run: bool = False, command: str = "spic
                     on_note: Callable[[str], None] | None = None) -> dict:
     """Remove (or with `dry_run` only list) the stage folders the directory's plan does not
     refer to (left by cells that changed), holding the directory's lock; -> what and how much."""
-    import shutil
-
     ledger = Ledger(sweep_dir)
-    plan = ledger.load_plan()
-    if plan is None:
-        raise SpecError(f"{sweep_dir} is not a sweep directory (no sweep.json)")
+    plan = ledger.require_plan()
     with ledger.driver_lock(command, on_note or (lambda line: None)):
-        stages = ledger.root / "stages"
+        stages = ledger.root / dirs.STAGES
         unused = sorted(p for p in stages.iterdir() if p.is_dir() and p.name not in plan.stages) \
             if stages.is_dir() else []
         sizes = {p.name: _tree_bytes(p) for p in unused}
@@ -517,13 +494,13 @@ def _result_line(plan: Plan, ledger: Ledger, result) -> str:
     cells = plan.cells_of(result.key)
     where = cells[0] + (f" (+{len(cells) - 1})" if len(cells) > 1 else "") if cells else ""
     extra = f": {result.error}" if result.error else ""
-    log = f" (log {ledger.stage_dir(result.key) / 'log.txt'})" if result.status == "failed" else ""
+    log = f" (log {ledger.log_path(result.key)})" if result.status == "failed" else ""
     return f"{result.status:8s} {node.kind:5s} {result.key} {where}{extra}{log}"
 
 
 def sweep_summary(plan: Plan, ledger: Ledger, outcome, notes: list[str], logged: int) -> dict:
     failures = [{"key": k, "kind": plan.stages[k].kind, "cells": plan.cells_of(k),
-                 "error": r.error, "log": str(ledger.stage_dir(k) / "log.txt")}
+                 "error": r.error, "log": str(ledger.log_path(k))}
                 for k, r in outcome.results.items() if r.status == "failed"]
     return {"sweep_dir": str(ledger.root), "grids": plan.grids, "scale": plan.scale,
             "cells": len(plan.cells), "stages": len(plan.stages),

@@ -1,11 +1,12 @@
-"""The sweep directory: the plan and one folder per stage key, and what counts as done.
+"""The sweep directory: the plan and one folder per stage key, and what counts as done (the
+file names: experiments.directories).
 
     SWEEP_DIR/sweep.json          the plan (sweeps.grids.Plan), rewritten atomically when extended
     SWEEP_DIR/driver.lock         the running driver (pid, host, command); one driver at a time
-    SWEEP_DIR/tracking.json       the MLflow parent run of the sweep (reopened on resume)
+    SWEEP_DIR/rerun.json          open --rerun requests (sweeps.rerun)
     SWEEP_DIR/stages/KEY/
         stage.json                kind, spec, input keys (what the folder is for)
-        out/                      the stage's outputs (experiments.stages for the layout by kind)
+        out/                      the stage's outputs (experiments.directories for the layout)
         log.txt                   what the stage printed
         progress.json             the running stage's last progress report
         failed.json               why the last attempt failed
@@ -14,7 +15,9 @@
 
 A stage is done iff `done.json` exists and every output it lists exists with that digest: a
 stage killed half-way has no `done.json`, and an output changed later makes the stage stale, so
-it runs again. Nothing is marked done before its outputs are complete.
+it runs again. Nothing is marked done before its outputs are complete. `Ledger.state` is the one
+reading of a stage folder: the driver, `spiced sweep status` and the reports (sweeps.results)
+all take their stage states from it.
 """
 
 from __future__ import annotations
@@ -27,18 +30,27 @@ import shutil
 import socket
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Literal
 
+from experiments import directories as dirs
 from experiments.specs import SpecError
+from sim.errors import SpicedError
 from sim.files import atomic_path, hash_file
 from sweeps.grids import Plan, StageNode
 
+# done: done.json, every output it lists intact; stale: done.json, but it is unreadable or an
+# output is missing or changed; failed: failed.json; partial: outputs of an interrupted attempt;
+# missing: no output yet.
 Status = Literal["done", "missing", "stale", "failed", "partial"]
-PLAN_FILE = "sweep.json"
-LOCK_FILE = "driver.lock"
-KEEP_ON_RETRY = {"ppo": ("run",)}  # a PPO stage resumes from its own checkpoint
+PLAN_FILE = dirs.PLAN
+LOCK_FILE = dirs.LOCK
+
+
+class SweepError(SpicedError):
+    """A sweep cannot be read or run: no or an unreadable plan, a directory held by another
+    driver, no Ray cluster, stages that failed."""
 
 
 def write_json_atomic(path: Path, payload: dict) -> None:
@@ -69,20 +81,27 @@ class Ledger:
         return self.root / PLAN_FILE
 
     def load_plan(self) -> Plan | None:
-        """The stored plan, None when the directory holds none; unreadable -> SpecError."""
+        """The stored plan, None when the directory holds none; unreadable -> SweepError."""
         if not self.plan_path.exists():
             return None
         try:
             return Plan.from_json(json.loads(self.plan_path.read_text()))
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise SpecError(f"{self.plan_path} is not a readable sweep plan: {exc}") from exc
+        except (OSError, ValueError, KeyError, TypeError, SpecError) as exc:
+            raise SweepError(f"{self.plan_path} is not a readable sweep plan: {exc}") from exc
+
+    def require_plan(self) -> Plan:
+        """The stored plan; a directory without one -> SweepError."""
+        plan = self.load_plan()
+        if plan is None:
+            raise SweepError(f"{self.root} is not a sweep directory (no {PLAN_FILE})")
+        return plan
 
     def save_plan(self, plan: Plan) -> None:
         """Write the plan atomically, only once it reads back (every stage spec valid)."""
         payload = plan.to_json()
         Plan.from_json(json.loads(json.dumps(payload)))
         self.root.mkdir(parents=True, exist_ok=True)
-        (self.root / "stages").mkdir(exist_ok=True)
+        (self.root / dirs.STAGES).mkdir(exist_ok=True)
         write_json_atomic(self.plan_path, payload)
 
     # ------------------------------------------------------------------ the driver's lock
@@ -121,7 +140,7 @@ class Ledger:
             finally:
                 tmp.unlink(missing_ok=True)
             if not _lock_is_stale(holder):
-                raise SpecError(f"{self.root} is being run by another driver: "
+                raise SweepError(f"{self.root} is being run by another driver: "
                                 f"{_holder_text(holder, path)}; wait for it to end or stop "
                                 f"it (only one driver may run a sweep directory; if none "
                                 f"runs, delete {path})")
@@ -134,56 +153,80 @@ class Ledger:
                 stale.unlink()
                 on_note(f"taking over the lock of {_holder_text(holder, path)}: that process "
                         f"is no longer running")
-        raise SpecError(f"cannot take {path}: other drivers keep taking it")
+        raise SweepError(f"cannot take {path}: other drivers keep taking it")
 
     # ------------------------------------------------------------------ stage folders
 
     def stage_dir(self, key: str) -> Path:
-        return self.root / "stages" / key
+        return self.root / dirs.STAGES / key
 
     def out_dir(self, key: str) -> Path:
-        return self.stage_dir(key) / "out"
+        return self.stage_dir(key) / dirs.STAGE_OUT
+
+    def log_path(self, key: str) -> Path:
+        return self.stage_dir(key) / dirs.STAGE_LOG
 
     def done_record(self, key: str) -> dict | None:
-        path = self.stage_dir(key) / "done.json"
+        path = self.stage_dir(key) / dirs.DONE
         try:
-            return json.loads(path.read_text())
+            record = json.loads(path.read_text())
         except (OSError, ValueError):
             return None
+        return record if isinstance(record, dict) else None
 
-    def status(self, key: str) -> Status:
-        """done | stale (done.json, but an output is missing or changed) | failed | partial
-        (outputs of an interrupted attempt) | missing."""
-        record = self.done_record(key)
-        if record is not None:
-            return "done" if self._outputs_intact(key, record) else "stale"
-        if (self.stage_dir(key) / "failed.json").exists():
-            return "failed"
-        return "partial" if self.out_dir(key).exists() else "missing"
+    def status(self, key: str, required: Sequence[str] = ()) -> Status:
+        """The stage's status (see `Status`); `required`: outputs (relative to out/) a done
+        stage must list, or it is stale."""
+        return self.state(key, required)[0]
 
-    def _outputs_intact(self, key: str, record: dict) -> bool:
+    def state(self, key: str, required: Sequence[str] = ()) -> tuple[Status, str]:
+        """(status, why it is not done in one line; '' when done)."""
+        folder = self.stage_dir(key)
+        if (folder / dirs.DONE).exists():
+            record = self.done_record(key)
+            if record is None:
+                return "stale", f"{dirs.DONE} unreadable"
+            damage = self._output_damage(key, record, required)
+            return ("stale", damage) if damage else ("done", "")
+        if (folder / dirs.FAILED).exists():
+            return "failed", _last_error_line(self.failure(key))
         out = self.out_dir(key)
-        for rel, digest in record.get("outputs", {}).items():
+        if out.is_dir() and any(out.iterdir()):
+            return "partial", "not finished (outputs of an interrupted attempt)"
+        return "missing", "not finished"
+
+    def _output_damage(self, key: str, record: dict, required: Sequence[str]) -> str:
+        """'' when every listed output is intact and every required one listed; else why."""
+        outputs = record.get("outputs") or {}
+        if not isinstance(outputs, dict) or not outputs:
+            return f"{dirs.DONE} lists no outputs"
+        for rel in required:
+            if rel not in outputs:
+                return f"{dirs.STAGE_OUT}/{rel} is missing"
+        out = self.out_dir(key)
+        for rel, digest in outputs.items():
             path = out / rel
-            if not path.is_file() or file_digest(path) != digest:
-                return False
-        return bool(record.get("outputs"))
+            if not path.is_file():
+                return f"{dirs.STAGE_OUT}/{rel} is missing"
+            if file_digest(path) != digest:
+                return f"{dirs.STAGE_OUT}/{rel} differs from its digest in {dirs.DONE}"
+        return ""
 
     def prepare(self, node: StageNode) -> Path:
         """Make a stage's folder ready for a (new) attempt: stale records and outputs of an
         earlier attempt go, except what the kind resumes from; -> the output folder."""
         folder = self.stage_dir(node.key)
         folder.mkdir(parents=True, exist_ok=True)
-        for name in ("done.json", "failed.json", "progress.json"):
+        for name in dirs.ATTEMPT_RECORDS:
             (folder / name).unlink(missing_ok=True)
         out = self.out_dir(node.key)
-        keep = KEEP_ON_RETRY.get(node.kind, ())
+        keep = dirs.KEEP_ON_RETRY.get(node.kind, ())
         if out.exists():
             for child in out.iterdir():
                 if child.name not in keep:
                     shutil.rmtree(child) if child.is_dir() else child.unlink()
         out.mkdir(exist_ok=True)
-        write_json_atomic(folder / "stage.json", {"key": node.key, **node.to_json()})
+        write_json_atomic(folder / dirs.STAGE_RECORD, {"key": node.key, **node.to_json()})
         return out
 
     def mark_done(self, node: StageNode, metrics: dict, duration_s: float,
@@ -193,7 +236,7 @@ class Ledger:
                   node.key)), "metrics": metrics, "duration_s": round(duration_s, 3),
                   "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                   **provenance}
-        write_json_atomic(self.stage_dir(node.key) / "done.json", record)
+        write_json_atomic(self.stage_dir(node.key) / dirs.DONE, record)
         return record
 
     def mark_failed(self, node: StageNode, error: str) -> None:
@@ -201,24 +244,33 @@ class Ledger:
         died before it could)."""
         folder = self.stage_dir(node.key)
         folder.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(folder / "failed.json", {"key": node.key, "kind": node.kind,
-                                                   "error": error,
-                                                   "log": str(folder / "log.txt")})
+        write_json_atomic(folder / dirs.FAILED, {"key": node.key, "kind": node.kind,
+                                                 "error": error,
+                                                 "log": str(self.log_path(node.key))})
 
     def failure(self, key: str) -> dict | None:
-        try:
-            return json.loads((self.stage_dir(key) / "failed.json").read_text())
-        except (OSError, ValueError):
-            return None
+        return _read_object(self.stage_dir(key) / dirs.FAILED)
 
     def progress(self, key: str) -> dict | None:
-        try:
-            return json.loads((self.stage_dir(key) / "progress.json").read_text())
-        except (OSError, ValueError):
-            return None
+        return _read_object(self.stage_dir(key) / dirs.PROGRESS)
 
     def report_progress(self, key: str, row: dict) -> None:
-        write_json_atomic(self.stage_dir(key) / "progress.json", {**row, "at": time.time()})
+        write_json_atomic(self.stage_dir(key) / dirs.PROGRESS, {**row, "at": time.time()})
+
+
+def _read_object(path: Path) -> dict | None:
+    try:
+        payload = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return payload if isinstance(payload, dict) else None
+
+
+def _last_error_line(failure: dict | None) -> str:
+    if failure is None:
+        return f"{dirs.FAILED} unreadable"
+    lines = str(failure.get("error", "")).strip().splitlines()
+    return lines[-1] if lines else ""
 
 
 def _read_lock(path: Path) -> dict:

@@ -22,10 +22,11 @@ import time
 import uuid
 from collections.abc import Iterable, Sequence
 
+from experiments import directories as dirs
 from sweeps.grids import Plan
 from sweeps.ledger import Ledger, write_json_atomic
 
-RERUN_FILE = "rerun.json"
+RERUN_FILE = dirs.RERUN
 
 
 def covered(plan: Plan, kind: str) -> list[str]:
@@ -115,7 +116,7 @@ def forget(ledger: Ledger, key: str) -> None:
     aside = folder / f".out.forgotten-{uuid.uuid4().hex[:8]}"
     if out.exists():
         out.rename(aside)
-    for name in ("done.json", "failed.json", "progress.json"):
+    for name in dirs.ATTEMPT_RECORDS:
         (folder / name).unlink(missing_ok=True)
     shutil.rmtree(aside, ignore_errors=True)
 

@@ -1,8 +1,8 @@
 """Reads sweep directories (the layout of sweeps.ledger) into a `Study` for the reports; no ray.
 
-A stage is done iff `stages/KEY/done.json` exists and the outputs the report reads exist with
-the digests done.json lists; otherwise it is failed (failed.json), corrupt (outputs missing or
-changed) or missing (never finished). Every state other than done is named in the reports.
+A stage's state is the ledger's (`Ledger.state`: done, stale, failed, partial, missing), with
+the outputs the reports read (experiments.directories.REPORT_READS) required of a done stage.
+Every state other than done is named in the reports.
 """
 
 from __future__ import annotations
@@ -13,24 +13,18 @@ from pathlib import Path
 
 import pandas as pd
 
+from experiments import directories as dirs
 from experiments.reports.records import AnchorRecord, CellRecord, StageRecord, Study
-from sim.errors import SpicedError
-from sweeps.ledger import file_digest
+from sim.files import JsonLines
+from sweeps.ledger import Ledger, SweepError
 
-PLAN = "sweep.json"
+PLAN = dirs.PLAN
 REALISM_ROLE = "eval/realism"
 FORMAT = 1
-# The files the reports read, per stage kind, relative to the stage's out/ folder.
-READS = {"eval": ("eval/episodes.parquet",), "bc": ("history.jsonl",),
-         "ppo": ("run/history.jsonl",), "realism": ("realism.json",)}
 EPISODE_COLUMNS = ("scenario_id", "rollout", "agent", "is_sdc", "agent_type", "mode", "seed",
                    "score", "goal_reached", "collision", "at_fault_collision", "offroad",
                    "route_progress", "ade", "lateral_deviation", "longitudinal_deviation",
                    "episode_length", "kl_to_anchor", "at_fault_delta_v_mps")
-
-
-class SweepError(SpicedError):
-    """A directory is not a readable sweep (no or malformed sweep.json, unknown format)."""
 
 
 def read_plan(sweep_dir: Path) -> dict:
@@ -57,47 +51,17 @@ def read_plan(sweep_dir: Path) -> dict:
     return plan
 
 
-def _listed_digest(outputs: dict, stage_dir: Path, path: Path) -> str | None:
-    # The ledger lists outputs by their path relative to the stage's out/ folder.
-    return outputs.get(path.relative_to(stage_dir / "out").as_posix())
-
-
 def stage_record(sweep_dir: Path, name: str, key: str, kind: str) -> StageRecord:
-    """The state of one stage, from its folder."""
-    stage_dir = Path(sweep_dir) / "stages" / key
-    log = stage_dir / "log.txt"
+    """The state of one stage, from its folder (the ledger's reading of it)."""
+    ledger = Ledger(sweep_dir)
+    log = ledger.log_path(key)
     log_text = str(log) if log.exists() else None
-    done_path, failed_path = stage_dir / "done.json", stage_dir / "failed.json"
-    if done_path.is_file():
-        return _check_done(stage_dir, name, key, kind, log_text)
-    if failed_path.is_file():
-        try:
-            failed = json.loads(failed_path.read_text())
-            error = str(failed.get("error", "")).strip().splitlines()
-            log_text = failed.get("log") or log_text
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
-            error = ["failed.json unreadable"]
-        return StageRecord(name, key, kind, "failed", error[-1] if error else "", log_text)
-    return StageRecord(name, key, kind, "missing", "not finished", log_text)
-
-
-def _check_done(stage_dir: Path, name: str, key: str, kind: str,
-                log: str | None) -> StageRecord:
-    try:
-        done = json.loads((stage_dir / "done.json").read_text())
-        outputs = done.get("outputs") or {}
-        revision = done.get("git_revision")
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
-        return StageRecord(name, key, kind, "corrupt", "done.json unreadable", log)
-    for rel in READS["realism" if name == REALISM_ROLE else kind] if kind in READS else ():
-        path = stage_dir / "out" / rel
-        if not path.is_file():
-            return StageRecord(name, key, kind, "corrupt", f"out/{rel} is missing", log)
-        listed = _listed_digest(outputs, stage_dir, path)
-        if listed is not None and listed != file_digest(path):
-            return StageRecord(name, key, kind, "corrupt",
-                               f"out/{rel} differs from its digest in done.json", log)
-    return StageRecord(name, key, kind, "done", "", log, revision)
+    reads = dirs.REPORT_READS.get("realism" if name == REALISM_ROLE else kind, ())
+    state, detail = ledger.state(key, reads)
+    if state == "failed":
+        log_text = (ledger.failure(key) or {}).get("log") or log_text
+    revision = (ledger.done_record(key) or {}).get("git_revision") if state == "done" else None
+    return StageRecord(name, key, kind, state, detail, log_text, revision)
 
 
 class SweepReader:
@@ -111,12 +75,12 @@ class SweepReader:
         self.realism = cache(self._realism)
 
     def _out(self, stage: StageRecord) -> Path:
-        return self.stage_dirs[stage.key] / "out"
+        return self.stage_dirs[stage.key] / dirs.STAGE_OUT
 
     def _episodes(self, stage: StageRecord) -> pd.DataFrame:
         import pyarrow.parquet as pq
 
-        path = self._out(stage) / "eval" / "episodes.parquet"
+        path = self._out(stage) / dirs.EVAL_DIR / dirs.EPISODES
         try:
             table = pq.read_table(path)
         except (OSError, ValueError) as exc:
@@ -127,25 +91,14 @@ class SweepReader:
         return table.to_pandas()
 
     def _metrics(self, stage: StageRecord) -> dict:
-        done = _read_json(self.stage_dirs[stage.key] / "done.json")
+        done = _read_json(self.stage_dirs[stage.key] / dirs.DONE)
         return done.get("metrics") or {}
 
     def _history(self, stage: StageRecord) -> list[dict]:
-        rel = "run/history.jsonl" if stage.kind == "ppo" else "history.jsonl"
-        path = self._out(stage) / rel
-        if not path.is_file():
-            return []
-        rows = []
-        for number, line in enumerate(path.read_text().splitlines(), 1):
-            if line.strip():
-                try:
-                    rows.append(json.loads(line))
-                except json.JSONDecodeError:
-                    raise SweepError(f"{path}:{number}: not a JSON object") from None
-        return rows
+        return JsonLines.read(self._out(stage) / dirs.STAGE_HISTORY[stage.kind])
 
     def _realism(self, stage: StageRecord) -> dict | None:
-        path = self._out(stage) / "realism.json"
+        path = self._out(stage) / dirs.REALISM_RESULTS
         return _read_json(path) if path.is_file() else None
 
 
@@ -191,7 +144,7 @@ def _cells(sweep_dir: Path, plan: dict, stage_dirs: dict[str, Path]) -> list[Cel
             if earlier is not None and not record.done:
                 record = stage_record(earlier.parents[1], role, key, kind)
             else:
-                stage_dirs[key] = sweep_dir / "stages" / key
+                stage_dirs[key] = Ledger(sweep_dir).stage_dir(key)
             stages[role] = record
         out.append(CellRecord(name, grid, params, str(plan.get("scale", "?")), stages))
     return out
@@ -214,7 +167,7 @@ def _anchors(cells: tuple[CellRecord, ...], plans: list[dict], sweep_dirs: list[
                     mode = str((stage.get("spec") or {}).get("mode", "human-replay"))
                     evals[mode] = stage_record(Path(sweep_dir), f"anchor eval/{mode}",
                                                eval_key, "eval")
-                    stage_dirs.setdefault(eval_key, Path(sweep_dir) / "stages" / eval_key)
+                    stage_dirs.setdefault(eval_key, Ledger(sweep_dir).stage_dir(eval_key))
         minutes = group[0].params.get("anchor_minutes")
         anchors.append(AnchorRecord(group[0].stage("bc"), minutes,
                                     tuple(c.name for c in group), evals))

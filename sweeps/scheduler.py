@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import socket
 import sys
 import time
 import traceback
@@ -23,9 +24,10 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from experiments.specs import SpecError
+from experiments.checkpoints import git_revision, package_versions
+from experiments.stages import StageContext, parse_stage, run_stage, set_thread_counts
 from sweeps.grids import Plan, StageNode
-from sweeps.ledger import Ledger
+from sweeps.ledger import Ledger, SweepError
 
 POLL_S = 0.5
 # GPU share per kind on a cluster with GPUs: PPO and BC train on CUDA; demonstrations, the
@@ -74,9 +76,6 @@ def execute_stage(root: str, node_json: dict, key: str, num_cpus: int, device: s
     the stage (a retry after a checkout changed would run new code on old arguments)."""
     import ray
 
-    from experiments.stages import StageContext, parse_stage, run_stage, set_thread_counts
-    from sweeps.grids import StageNode
-
     blocked = [u for u in upstream if u.status != "done"]
     if blocked:
         return StageResult(key, "skipped", f"input stage {blocked[0].key} {blocked[0].status}")
@@ -96,8 +95,7 @@ def execute_stage(root: str, node_json: dict, key: str, num_cpus: int, device: s
     plan = ledger.load_plan()
     started = time.time()
     set_thread_counts(num_cpus)
-    log_path = ledger.stage_dir(key) / "log.txt"
-    with open(log_path, "a") as log, contextlib.redirect_stdout(log), \
+    with open(ledger.log_path(key), "a") as log, contextlib.redirect_stdout(log), \
             contextlib.redirect_stderr(log):
         node_id = ray.get_runtime_context().get_node_id()
         print(f"== stage {key} ({node.kind}) on {os.uname().nodename}, Ray node {node_id}, "
@@ -132,19 +130,17 @@ def _stderr_silenced():
 
 def check_reachable(address: str, timeout_s: float = 3.0) -> None:
     """Fail fast on a cluster address nothing listens at (Ray itself retries for minutes)."""
-    import socket
-
     if address == "auto":
         return
     hostport = address.removeprefix("ray://").rsplit("/", 1)[0]
     host, _, port = hostport.rpartition(":")
     if not host or not port.isdigit():
-        raise SpecError(f"--address {address!r} is not HOST:PORT (e.g. 10.0.0.5:6379)")
+        raise SweepError(f"--address {address!r} is not HOST:PORT (e.g. 10.0.0.5:6379)")
     try:
         with socket.create_connection((host, int(port)), timeout=timeout_s):
             pass
     except OSError as exc:
-        raise SpecError(f"cannot reach a Ray cluster at {address}: "
+        raise SweepError(f"cannot reach a Ray cluster at {address}: "
                         f"{exc.strerror or exc}") from exc
 
 
@@ -153,8 +149,6 @@ class RayRunner:
 
     def __init__(self, address: str | None, num_cpus: int | None, max_retries: int = 1):
         import ray
-
-        from experiments.checkpoints import git_revision
 
         self.ray = ray
         self.max_retries = max_retries
@@ -172,7 +166,7 @@ class RayRunner:
                     ray.init(address="local", num_cpus=num_cpus, **kwargs)
         except Exception as exc:  # ray raises ConnectionError, RuntimeError, ValueError ...
             where = f"Ray cluster at {address}" if address else "a local Ray instance"
-            raise SpecError(f"cannot start or join {where}: "
+            raise SweepError(f"cannot start or join {where}: "
                             f"{' '.join(str(exc).split())[:300]}") from exc
         resources = ray.cluster_resources()
         self.cpus = float(resources.get("CPU", 1))
@@ -280,7 +274,5 @@ def ray_error_text(exc: BaseException) -> str:
 
 def provenance() -> dict:
     """Recorded beside every finished stage: the code and packages that produced it."""
-    from experiments.checkpoints import package_versions
-
     versions = package_versions()
     return {"git_revision": versions.pop("git_revision"), "versions": versions}

@@ -122,13 +122,6 @@ def test_bad_input_fails_at_once_in_one_line_and_changes_nothing(world, case):
     assert not (world / "new").exists() and not (world / "new.pt").exists()
 
 
-def test_the_run_checkpoint_name_the_cli_checks_is_the_trainers():
-    from experiments.ppo import LATEST
-    from spiced_cli.train import RUN_CHECKPOINT
-
-    assert RUN_CHECKPOINT == LATEST
-
-
 def test_the_train_rl_line_fits_100_columns_with_elapsed_time_and_eta():
     from spiced_cli.progress import update_line
 

@@ -275,14 +275,14 @@ def test_a_sweep_with_a_missing_and_a_failed_cell_is_reported_incomplete(tmp_pat
     assert not any(v.incomplete for r in idm.rows for v in r.values.values())
 
 
-def test_a_changed_record_makes_its_stage_corrupt(tiny):
+def test_a_changed_record_makes_its_stage_stale(tiny):
     study = load_study([tiny])
     stage = next(c for c in study.cells if c.name == ANCHORED).stage("eval/self-play")
     path = tiny / "stages" / stage.key / "out" / "eval" / "episodes.parquet"
     path.write_bytes(path.read_bytes() + b"x")
     again = next(c for c in load_study([tiny]).cells if c.name == ANCHORED)
     record = again.stage("eval/self-play")
-    assert record.state == "corrupt" and "digest" in record.detail
+    assert record.state == "stale" and "digest" in record.detail
     assert _row(human_data(load_study([tiny])), "30 min · λ=0.075").values[
         "sp_collision"].estimate is None
 

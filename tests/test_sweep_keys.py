@@ -14,7 +14,8 @@ import pytest
 
 import experiments.stages as stages_mod
 from experiments.specs import SpecError
-from experiments.stages import StageKind, parse_stage, stage_key
+from experiments.stages import parse_stage, stage_key
+from experiments.vocabulary import StageKind
 from sweeps.grids import Plan
 from sweeps.ledger import Ledger
 from sweeps.paper import SCALES, build_plan

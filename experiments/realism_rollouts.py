@@ -223,7 +223,8 @@ def realism_of_policy(policy: str, scenarios_path, spec: RealismSpec = DEFAULT_R
     there. `on_progress(done, total)` is called after each scene. The result names the protocol
     and who moves pedestrians and cyclists, and counts the scenes whose SDC is a stand-in ego
     (`stand_in_sdc_scenes`). Torch runs with the threads the caller set (`set_torch_threads`)."""
-    from experiments.evaluate import load_actor  # torch: `spiced --help` imports this module
+    # torch, for a checkpoint policy only: the baselines and the rollout code run without it.
+    from experiments.evaluate import load_actor
 
     if out_dir is not None:
         check_out_dir(out_dir)

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from experiments.vocabulary import DemoAgents
+from sim.errors import SpicedError
 from spiced_cli.options import (
     JsonFlag,
     Overwrite,
@@ -17,7 +18,9 @@ from spiced_cli.options import (
     plural,
     print_json,
     renamed_flag,
+    require_exists,
 )
+from spiced_cli.progress import progress_bar
 
 demos_app = typer.Typer(help="Human demonstrations: extract SDC trajectories for BC.",
                         no_args_is_help=True)
@@ -43,10 +46,6 @@ def extract(
     json_output: JsonFlag = False,
 ) -> None:
     """Infer actions by inverse dynamics and record teleported observations (Parquet)."""
-    from sim.errors import SpicedError
-    from spiced_cli.options import require_exists
-    from spiced_cli.progress import progress_bar
-
     limit = renamed_flag(limit, scenarios, "--limit", "--scenarios")
     if minutes is not None and not minutes > 0:
         raise SpicedError(f"--minutes: a budget must be a positive number of minutes, got "

@@ -67,8 +67,8 @@ class JsonLines:
     The one policy for a line cut by a kill: an append writes a whole line with its newline, so
     a kill can cut only the last line, which then lacks its newline. Readers leave such a last
     line out, and opening the file to append removes it first (the next row then starts a line
-    of its own). Any other line that is not a JSON object is damage: `JsonLinesError` naming
-    the file and line.
+    of its own). Blank lines are skipped; any other line that is not a JSON object is damage:
+    `JsonLinesError` naming the file and line.
     """
 
     def __init__(self, path: str | Path, fresh: bool = False,
@@ -100,8 +100,9 @@ class JsonLines:
     def _parse(text: str, path: Path | None = None) -> list[dict]:
         lines = text.split("\n")
         cut = lines.pop()  # "" after a final newline; otherwise a last line without one
-        rows = [_json_object(line, number, path) for number, line in enumerate(lines, 1)]
-        if cut:
+        rows = [_json_object(line, number, path) for number, line in enumerate(lines, 1)
+                if line.strip()]
+        if cut.strip():
             try:
                 rows.append(_json_object(cut, len(lines) + 1, path))
             except JsonLinesError:

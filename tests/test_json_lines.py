@@ -32,13 +32,14 @@ def test_a_last_line_cut_by_a_kill_is_left_out_and_dropped_before_the_next_appen
     assert [r["update"] for r in JsonLines.read(path)] == [1, 2]
 
 
-def test_a_whole_last_line_without_its_newline_still_counts(tmp_path):
+def test_a_whole_last_line_without_its_newline_still_counts_and_blank_lines_are_skipped(
+        tmp_path):
     path = tmp_path / "history.jsonl"
-    path.write_text('{"update": 1}\n{"update": 2}')
+    path.write_text('{"update": 1}\n\n  \n{"update": 2}')
     assert [r["update"] for r in JsonLines.read(path)] == [1, 2]
 
 
-@pytest.mark.parametrize("damaged", ['{"update": 2', "[1, 2]", ""])
+@pytest.mark.parametrize("damaged", ['{"update": 2', "[1, 2]", "null"])
 def test_any_other_damaged_line_is_an_error_naming_file_and_line(tmp_path, damaged):
     path = tmp_path / "history.jsonl"
     path.write_text(f'{{"update": 1}}\n{damaged}\n{{"update": 3}}\n')

@@ -188,6 +188,8 @@ def _evals(w: SweepWriter, ppo: str, which: str, seed: int, states: dict) -> dic
 def anchored_cell(w: SweepWriter, seed: int = 0, states: dict | None = None) -> None:
     """The 30-minute, lambda 0.075 cell (the anchor is shared by every seed)."""
     demos = w.stage("demos", {"minutes": 30, "split": "train", "agents": "sdc"})
+    (w.out(demos) / "demos").mkdir(exist_ok=True)  # done means outputs listed (sweeps.ledger)
+    (w.out(demos) / "demos" / "manifest.json").write_text("{}")
     w.done(demos)
     bc = w.stage("bc", {"seed": 0}, {"demos": demos})
     w.history_done(bc, "history.jsonl", bc_history(), fit_summary(0.80))

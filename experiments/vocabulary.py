@@ -11,6 +11,10 @@ from __future__ import annotations
 from typing import Literal, get_args
 
 StageKind = Literal["demos", "bc", "ppo", "eval", "interactive", "realism"]  # sweep stages
+# A sweep stage's status (sweeps.ledger.Ledger.state; the reports take it from there): done,
+# stale (done.json unreadable, or an output missing or changed), failed, partial (outputs of an
+# interrupted attempt) or missing (no output yet).
+StageStatus = Literal["done", "missing", "stale", "failed", "partial"]
 Split = Literal["train", "val", "test"]
 Device = Literal["auto", "cpu", "cuda"]  # auto: CUDA when present, else CPU
 ResolvedDevice = Literal["cpu", "cuda"]

@@ -32,18 +32,15 @@ import time
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Literal
 
 from experiments import directories as dirs
 from experiments.specs import SpecError
+from experiments.vocabulary import StageStatus
 from sim.errors import SpicedError
 from sim.files import atomic_path, hash_file
 from sweeps.grids import Plan, StageNode
 
-# done: done.json, every output it lists intact; stale: done.json, but it is unreadable or an
-# output is missing or changed; failed: failed.json; partial: outputs of an interrupted attempt;
-# missing: no output yet.
-Status = Literal["done", "missing", "stale", "failed", "partial"]
+Status = StageStatus  # done, stale, failed, partial or missing (experiments.vocabulary)
 PLAN_FILE = dirs.PLAN
 LOCK_FILE = dirs.LOCK
 

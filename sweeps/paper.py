@@ -57,6 +57,7 @@ from experiments.stages import (
     PPOStage,
     RealismStage,
 )
+from experiments.vocabulary import EVAL_MODES
 from sweeps.grids import Plan, PlanBuilder, format_number
 
 GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef"]
@@ -82,7 +83,6 @@ KL_SAMPLE_FRACTION = 0.25
 # what the 8-hour budget of the two main grids allows; training_curves.png shows, one line per
 # seed, whether each lambda 0 run plateaued.
 PPO_STEPS_SMALL = 10_000_000
-EVAL_MODES = ("self-play", "human-replay", "idm")
 PositiveMinutes = Annotated[float, Field(gt=0)]
 ScenarioCount = Annotated[int, Field(ge=1)]
 KlCoef = Annotated[float, Field(ge=0)]

@@ -17,7 +17,7 @@ import pytest
 from experiments.specs import SpecError
 from experiments.stages import BCStage, DemosStage, EvalStage, PPOStage, stage_key
 from sweeps.grids import Plan
-from sweeps.ledger import Ledger
+from sweeps.ledger import Ledger, SweepError
 from sweeps.paper import SCALES, build_plan
 from tests.cli_helpers import ROOT, assert_clean_error, spiced, tree_digest
 from tests.sim_fixtures import traffic_scene
@@ -506,7 +506,7 @@ def test_one_driver_per_directory_and_interrupts_from_a_script(sweep_inputs, fin
     assert f"taking over the lock of pid {dead}" in proc.stderr
     assert not (done / "driver.lock").exists()
     (done / "driver.lock").write_text(json.dumps({"pid": 1, "host": "elsewhere"}))
-    with pytest.raises(SpecError, match="pid 1 on elsewhere"), Ledger(done).driver_lock("x"):
+    with pytest.raises(SweepError, match="pid 1 on elsewhere"), Ledger(done).driver_lock("x"):
         pass
 
 

@@ -7,12 +7,11 @@ figures see only these types, so the report logic does not depend on the sweep l
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal, Protocol
+from typing import Protocol
 
 import pandas as pd
 
-StageState = Literal["done", "failed", "missing", "corrupt"]
-EVAL_MODES = ("self-play", "human-replay", "idm")
+from experiments.vocabulary import StageStatus
 
 
 @dataclass(frozen=True)
@@ -22,7 +21,7 @@ class StageRecord:
     name: str
     key: str
     kind: str
-    state: StageState
+    state: StageStatus
     detail: str = ""
     log: str | None = None
     revision: str | None = None

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.core.geometry import box_corners
 from sim.data.scenario import AgentType, RoadType, Scenario
 from sim.errors import SpicedError
 from sim.files import atomic_path
+from sim.geometry import box_corners
 
 _ROAD_STYLE = {
     RoadType.ROAD_EDGE: {"color": "black", "lw": 1.4, "label": "road edge"},

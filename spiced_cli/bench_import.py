@@ -22,7 +22,7 @@ def bench_import_command(
     json_output: JsonFlag = False,
 ) -> None:
     """Scenarios/s of `spiced data import` (into a temporary store) and peak memory (MiB)."""
-    from sim.data.importer import bench_import
+    from sim.bench.importing import bench_import
 
     with progress_bar("warm-up, then repeats", quiet=json_output,
                       total=repeats + 1) as on_progress:

@@ -23,40 +23,15 @@ def bench_realism_command(
     json_output: JsonFlag = False,
 ) -> None:
     """Median wall time of `realism_metrics` for one scene (after one warm-up call)."""
-    from sim.bench.harness import Stopwatch, machine, median, tick
-    from sim.realism import constant_velocity_rollouts, realism_metrics
-    from sim.realism.submission import (
-        first_scenario,
-        load_scenarios,
-        read_submission,
-        rollout_arrays,
-    )
+    from sim.bench.realism import bench_realism
 
     require_exists(scenarios, "scenarios")
     if submission is not None:
-        first = read_submission(require_exists(submission, "submission")).scenario_rollouts[0]
-        scene = load_scenarios(scenarios, [first.scenario_id]).get(first.scenario_id)
-        if scene is None:
-            from sim.errors import SpicedError
-
-            raise SpicedError(f"scenario {first.scenario_id!r} is not in {scenarios}")
-        arrays = rollout_arrays(first, scene, expected_rollouts=None)
-    else:
-        scene = first_scenario(scenarios)
-        arrays = constant_velocity_rollouts(scene, rollouts, noise_m=0.05)
-    times = []
+        require_exists(submission, "submission")
     with progress_bar("warm-up, then repeats", quiet=json_output,
                       total=repeats + 1) as on_progress:
-        realism_metrics(scene, **arrays)
-        tick(on_progress, 1, repeats + 1)
-        for r in range(repeats):
-            with Stopwatch() as watch:
-                realism_metrics(scene, **arrays)
-            times.append(watch.wall_s)
-            tick(on_progress, r + 2, repeats + 1)
-    result = {"scenario_id": scene.scenario_id, "rollouts": int(arrays["x"].shape[0]),
-              "agents": int(scene.num_agents), "repeats": repeats,
-              "seconds_median": median(times), "seconds_min": float(min(times)), **machine()}
+        result = bench_realism(scenarios, submission, rollouts=rollouts, repeats=repeats,
+                               on_progress=on_progress)
     if json_output:
         print_json(result)
     else:

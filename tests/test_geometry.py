@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numba import njit
 
-from sim.core import geometry as g
+from sim import geometry as g
 from tests import sim_twins as tw
 
 

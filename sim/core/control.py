@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit, prange
 
 from sim.core.dynamics import bin_value, delta_local_inverse, snap_to_bin
-from sim.core.geometry import wrap_angle
+from sim.geometry import wrap_angle
 
 
 @dataclass(frozen=True)

@@ -25,8 +25,8 @@ import numpy as np
 from numba import njit, prange
 
 from sim import portable_math as pm
-from sim.core.geometry import wrap_angle
 from sim.errors import SpicedError
+from sim.geometry import wrap_angle
 
 DynamicsModel = Literal["delta_local", "bicycle"]
 

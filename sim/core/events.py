@@ -25,8 +25,8 @@ import numpy as np
 from numba import njit, prange
 
 from sim.core.arrays import agent_state, present_scratch, world_index
-from sim.core.geometry import box_corner_points, boxes_overlap, corners_edge_crosses_segment
 from sim.errors import SpicedError
+from sim.geometry import box_corner_points, boxes_overlap, corners_edge_crosses_segment
 
 EventBehaviour = Literal["continue", "stop", "remove"]
 RESTITUTION = 0.1

@@ -35,9 +35,9 @@ import numpy as np
 
 from sim import portable_math as pm
 from sim.core.arrays import RoadGrid
-from sim.core.geometry import build_grid, decimate_polyline
 from sim.data.scenario import AgentType, RoadType, Scenario
 from sim.errors import SpicedError
+from sim.geometry import build_grid, decimate_polyline
 
 ControlChoice = Literal["all", "sdc", "vehicles", "none"]
 OBSERVED_ROAD_TYPES = (RoadType.LANE, RoadType.ROAD_LINE, RoadType.ROAD_EDGE)

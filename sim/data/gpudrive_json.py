@@ -42,7 +42,6 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.core.geometry import wrap_angle
 from sim.data.scenario import (
     CURRENT_TIME_INDEX,
     DT_S,
@@ -53,6 +52,7 @@ from sim.data.scenario import (
     last_valid_positions,
 )
 from sim.errors import ScenarioError, SourceError
+from sim.geometry import wrap_angle
 
 SOURCE_NEW = "gpudrive-json"
 SOURCE_OLD = "nocturne-json"

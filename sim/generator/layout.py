@@ -27,9 +27,9 @@ import numpy as np
 import shapely
 
 from sim import portable_math as pm
-from sim.core.geometry import box_corners, wrap_angle
 from sim.data.scenario import LaneSubtype, RoadEdgeSubtype, RoadLineSubtype, RoadType
 from sim.generator import geometry as g
+from sim.geometry import box_corners, wrap_angle
 
 # Largest boxes the sweep checks must clear (vehicles drawn up to 5.2 x 2.1 m, margin added).
 MAX_VEHICLE_LENGTH_M = 5.2

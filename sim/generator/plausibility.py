@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from sim import portable_math as pm
-from sim.core.geometry import box_corners
 from sim.generator import geometry as g
+from sim.geometry import box_corners
 
 MAX_ACCEL_MPS2 = 4.0
 ACCEL_MARGIN_MPS2 = 0.1

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim import portable_math as pm
-from sim.core.geometry import wrap_angle
 from sim.data.scenario import (
     CURRENT_TIME_INDEX,
     STEPS_WOMD,
@@ -34,6 +33,7 @@ from sim.generator.layout import (
     path_samples,
 )
 from sim.generator.straight import StraightSpec, straight_layout
+from sim.geometry import wrap_angle
 
 BURN_IN_STEPS = 20
 MAX_AGENTS = 40

@@ -25,7 +25,7 @@ def box_corners(x, y, z, length, width, height, heading) -> np.ndarray:
     """Bottom corners [..., 4, 3] (counter-clockwise from front-left), float32.
 
     Arguments broadcast together; the official `get_upright_3d_box_corners` order and formula.
-    A float32 copy of `sim.core.geometry.box_corners`, kept because WOSAC equality needs the
+    A float32 copy of `sim.geometry.box_corners`, kept because WOSAC equality needs the
     official float32 operation order.
     """
     x, y, z, length, width, height, heading = np.broadcast_arrays(

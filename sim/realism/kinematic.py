@@ -27,7 +27,7 @@ def central_and(valid: np.ndarray) -> np.ndarray:
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Angles wrapped to [-pi, pi), float32.
 
-    A float32 copy of `sim.core.geometry.wrap_angle`, kept because the official metric wraps in
+    A float32 copy of `sim.geometry.wrap_angle`, kept because the official metric wraps in
     float32 and equal histogram bins need its operation order.
     """
     return (a + F32(np.pi)) % F32(2 * np.pi) - F32(np.pi)

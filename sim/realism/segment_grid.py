@@ -1,6 +1,6 @@
 """Uniform grids over the realism metric's segments and the nearest-segment search on them.
 
-The grid is `sim.core.geometry.build_grid`'s CSR table (segments in every cell their bounding
+The grid is `sim.geometry.build_grid`'s CSR table (segments in every cell their bounding
 box touches); the search reads it ring by ring around the query with the official distance
 measures of the road-edge and the lane features.
 """
@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from sim.core.geometry import build_grid
+from sim.geometry import build_grid
 
 
 class SegmentGrid(NamedTuple):

@@ -10,10 +10,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sim.core import dynamics as d
+from sim.core.arrays import AgentState
 from sim.errors import SpicedError
 from tests import sim_twins as tw
 
-LOW, HIGH, BINS = d.DELTA_LOCAL_GRID.arrays()
+GRID = d.DELTA_LOCAL_GRID.arrays()
+LOW, HIGH, BINS = GRID
 
 
 def _state(rng, n):
@@ -21,6 +23,7 @@ def _state(rng, n):
         "x": rng.uniform(-1e3, 1e3, n), "y": rng.uniform(-1e3, 1e3, n),
         "heading": rng.uniform(-np.pi, np.pi, n), "vx": np.zeros(n), "vy": np.zeros(n),
         "speed": np.zeros(n), "prev_dx": rng.uniform(-3, 3, n), "prev_dy": np.zeros(n),
+        "present": np.ones(n, np.bool_),
     }
 
 
@@ -46,8 +49,8 @@ def test_delta_local_step_matches_twin():
     actions = rng.uniform(LOW * 1.2, HIGH * 1.2, (n, 3))  # some beyond the bounds
     agents = np.arange(n, dtype=np.int64)
     skip = rng.random(n) < 0.2
-    d.step_delta_local(agents, actions, skip, LOW, HIGH, s["x"], s["y"], s["heading"], s["vx"],
-                       s["vy"], s["speed"], s["prev_dx"], s["prev_dy"], 0.1, 8.0, math.tan(0.7))
+    d.step_delta_local(agents, actions, skip, GRID, AgentState(**s),
+                       d.DeltaLocalLimits(0.1, 8.0, math.tan(0.7)))
     clipped = np.clip(actions, LOW, HIGH)
     x, y, psi, vx, vy, dx, dy = tw.delta_local_forward_np(
         before["x"], before["y"], before["heading"], clipped, before["prev_dx"])
@@ -90,11 +93,11 @@ def test_bicycle_step_matches_twin_and_inverts():
     s = _state(rng, n)
     s["speed"] = rng.uniform(-2, 20, n)
     before = {k: v.copy() for k, v in s.items()}
-    low, high, _ = d.BICYCLE_GRID.arrays()
+    grid = d.BICYCLE_GRID.arrays()
+    low, high = grid.low, grid.high
     actions = rng.uniform(low, high, (n, 2))
-    d.step_bicycle(np.arange(n, dtype=np.int64), actions, np.zeros(n, np.bool_), low, high,
-                   s["x"], s["y"], s["heading"], s["vx"], s["vy"], s["speed"], s["prev_dx"],
-                   s["prev_dy"], 0.1, 40.0)
+    d.step_bicycle(np.arange(n, dtype=np.int64), actions, np.zeros(n, np.bool_), grid,
+                   AgentState(**s), d.BicycleLimits(0.1, 40.0))
     want = tw.bicycle_forward_np(before["x"], before["y"], before["heading"], before["speed"],
                                  actions[:, 0], actions[:, 1])
     for got, w in zip([s["x"], s["y"], s["heading"], s["vx"], s["vy"], s["speed"]], want,

@@ -341,7 +341,8 @@ def test_cli_replay_and_bench_json(tmp_path):
 
 
 def test_log_replay_kernels_match_twins():
-    from sim.core.control import log_rows, replay_log
+    from sim.core.arrays import agent_state
+    from sim.core.control import log_rows, log_step, replay_log
     from tests.sim_twins import replay_log_np
 
     env = VecEnv(_pool(2), SimSettings(mode="log-replay"))
@@ -353,9 +354,9 @@ def test_log_replay_kernels_match_twins():
     h = rows["heading"].astype(np.float64)
     np.testing.assert_allclose(rows["speed"], np.cos(h) * rows["vx"] + np.sin(h) * rows["vy"],
                                atol=1e-9)
-    names = ("x", "y", "heading", "vx", "vy", "speed", "valid")
-    replay_log(agents, 0.1, *(rows[k][2] for k in names), w.x, w.y, w.heading, w.vx, w.vy,
-               w.speed, w.prev_dx, w.prev_dy, w.present)
+    step = log_step(rows, 2)
+    assert all(np.array_equal(getattr(step, k), rows[k][2]) for k in step._fields)
+    replay_log(agents, 0.1, step, agent_state(w))
     want = replay_log_np(w, agents, 2)
     ok = want["present"]
     assert ok.any() and not ok.all()
@@ -365,7 +366,8 @@ def test_log_replay_kernels_match_twins():
 
 
 def test_expert_kernel_matches_twin():
-    from sim.core.control import expert_delta_local
+    from sim.core.arrays import agent_state
+    from sim.core.control import expert_delta_local, log_tracks
     from sim.core.dynamics import DELTA_LOCAL_GRID
     from tests.sim_twins import expert_np
 
@@ -377,11 +379,11 @@ def test_expert_kernel_matches_twin():
     w.heading += rng.normal(0, 0.05, w.num_agents)
     w.log_valid[::3, 1] = False
     agents = env.expert_agents
-    low, high, bins = DELTA_LOCAL_GRID.arrays()
+    grid = DELTA_LOCAL_GRID.arrays()
+    low, high, bins = grid
     for discrete in (False, True):
         out = np.zeros((len(agents), 3))
-        expert_delta_local(agents, 1, discrete, low, high, bins, w.log_x, w.log_y, w.log_heading,
-                           w.log_valid, w.x, w.y, w.heading, w.prev_dx, w.prev_dy, out)
+        expert_delta_local(agents, 1, discrete, grid, log_tracks(w), agent_state(w), out)
         target = (w.log_x[agents, 1], w.log_y[agents, 1], w.log_heading[agents, 1])
         want = expert_np(w.x[agents], w.y[agents], w.heading[agents], w.prev_dx[agents],
                          w.prev_dy[agents], target, w.log_valid[agents, 1], low, high, bins,

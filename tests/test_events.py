@@ -7,12 +7,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sim.core.arrays import AgentState
 from sim.core.events import (
-    BEHAVIOUR_CODE,
+    DoneRules,
     Events,
     EventSettings,
+    PreviousEvents,
+    RewardWeights,
     apply_rewards,
     box_radius,
+    done_rules,
     world_events,
 )
 from sim.core.world import WorldSettings, build_world
@@ -127,20 +131,28 @@ def test_absent_agents_neither_collide_nor_are_hit():
     assert not ev.collided.any()
 
 
+def _moving_state(n: int) -> AgentState:
+    """Every agent present, moving at 1 m/s (so a finished one shows as stopped)."""
+    return AgentState(*(np.zeros(n) for _ in range(3)), *(np.ones(n) for _ in range(3)),
+                      np.zeros(n), np.zeros(n), np.ones(n, bool))
+
+
+def _flags(collided, offroad, goal) -> Events:
+    return Events.zeros(len(collided))._replace(collided=collided, offroad=offroad,
+                                                goal_reached=goal)
+
+
 def _rewards(events, settings, done=None, n=4, was=None):
     agents = np.arange(n, dtype=np.int64)
     done = np.zeros(n, bool) if done is None else done
     was = (np.zeros(n, bool), np.zeros(n, bool)) if was is None else was
-    present = np.ones(n, bool)
-    v = [np.ones(n) for _ in range(3)]
+    state = _moving_state(n)
     reward = np.zeros(n)
-    weights = [np.full(n, v) for v in (settings.goal_weight, settings.collision_weight,
-                                       settings.offroad_weight)]
-    apply_rewards(agents, events["collided"], events["offroad"], events["goal"], *was, *weights,
-                  settings.goal_done, settings.goal_remove,
-                  BEHAVIOUR_CODE[settings.collision_behaviour],
-                  BEHAVIOUR_CODE[settings.offroad_behaviour], done, present, *v, reward)
-    return reward, done, present, v[0]
+    weights = RewardWeights(*(np.full(n, v) for v in (
+        settings.goal_weight, settings.collision_weight, settings.offroad_weight)))
+    apply_rewards(agents, _flags(events["collided"], events["offroad"], events["goal"]),
+                  PreviousEvents(*was), weights, done_rules(settings), done, state, reward)
+    return reward, done, state.present, state.vx
 
 
 EV = {"collided": np.array([1, 0, 0, 1], bool), "offroad": np.array([0, 1, 0, 1], bool),
@@ -233,10 +245,11 @@ def test_rewards_match_the_twin_on_random_cases():
         done0 = rng.random(n) < 0.2
         goal_done, goal_remove = bool(rng.integers(2)), bool(rng.integers(2))
         codes = int(rng.integers(3)), int(rng.integers(3))
-        done, present = done0.copy(), np.ones(n, bool)
-        vx, vy, speed, reward = np.ones(n), np.ones(n), np.ones(n), np.zeros(n)
-        apply_rewards(np.arange(n, dtype=np.int64), *flags, *was, *weights, goal_done,
-                      goal_remove, *codes, done, present, vx, vy, speed, reward)
+        done, state, reward = done0.copy(), _moving_state(n), np.zeros(n)
+        apply_rewards(np.arange(n, dtype=np.int64), _flags(*flags), PreviousEvents(*was),
+                      RewardWeights(*weights), DoneRules(goal_done, goal_remove, *codes), done,
+                      state, reward)
+        present, speed = state.present, state.speed
         want = rewards_np(*flags, weights, goal_done, goal_remove, *codes, done0,
                           np.ones(n, bool), *was)
         np.testing.assert_allclose(reward, want[0])

@@ -33,6 +33,8 @@ class AgentState(NamedTuple):
     vx: np.ndarray       # float64 [N], m/s
     vy: np.ndarray       # float64 [N], m/s
     speed: np.ndarray    # float64 [N], signed forward speed, m/s
+    prev_dx: np.ndarray  # float64 [N], executed forward displacement of the last step, m
+    prev_dy: np.ndarray  # float64 [N], executed lateral displacement of the last step, m
     present: np.ndarray  # bool [N], in the scene this step
 
 
@@ -64,7 +66,7 @@ def world_index(world) -> WorldIndex:
 
 def agent_state(world) -> AgentState:
     return AgentState(world.x, world.y, world.heading, world.vx, world.vy, world.speed,
-                      world.present)
+                      world.prev_dx, world.prev_dy, world.present)
 
 
 def present_scratch(n: int, worlds: int) -> PresentScratch:

@@ -77,11 +77,36 @@ class IdmPaths(NamedTuple):
     wall: np.ndarray       # bool [K]
 
 
+class LogStep(NamedTuple):
+    """One logged step of agents [K] (element k for agents[k]; see `log_step`)."""
+
+    x: np.ndarray        # float64 [K], m
+    y: np.ndarray        # float64 [K], m
+    heading: np.ndarray  # float64 [K], rad
+    vx: np.ndarray       # float64 [K], m/s
+    vy: np.ndarray       # float64 [K], m/s
+    speed: np.ndarray    # float64 [K], signed speed along the heading, m/s
+    valid: np.ndarray    # bool [K]
+
+
+class LogTracks(NamedTuple):
+    """The logged poses of every agent over the whole scene (`World.log_*`)."""
+
+    x: np.ndarray        # float [N, T], m
+    y: np.ndarray        # float [N, T], m
+    heading: np.ndarray  # float [N, T], rad
+    valid: np.ndarray    # bool [N, T]
+
+
 @njit(cache=True)
-def replay_log(agents, dt_s, log_x, log_y, log_heading, log_vx, log_vy, log_speed, log_valid, x,
-               y, heading, vx, vy, speed, prev_dx, prev_dy, present):
-    """Put agents [K] on their logged state of one step, given as log_*[k] [K] for agents[k]
-    (see `log_rows`); absent where the log is invalid."""
+def replay_log(agents, dt_s, log, state):
+    """Put agents [K] on their logged state of one step, `log` (`LogStep`, element k for
+    agents[k]), in `state` (`AgentState`); absent where the log is invalid."""
+    log_x, log_y, log_heading, log_vx, log_vy = log.x, log.y, log.heading, log.vx, log.vy
+    log_speed, log_valid = log.speed, log.valid
+    x, y, heading, vx, vy, speed = state.x, state.y, state.heading, state.vx, state.vy, \
+        state.speed
+    prev_dx, prev_dy, present = state.prev_dx, state.prev_dy, state.present
     for k in range(agents.shape[0]):
         i = agents[k]
         ok = log_valid[k]
@@ -106,7 +131,7 @@ def signed_speed(heading, vx, vy, out):
 def log_rows(world, agents: np.ndarray) -> dict[str, np.ndarray]:
     """The logs of agents [K] step-major ([T, K] each, keys x, y, heading, vx, vy, valid, and
     speed along the heading, computed once): a step's row is one contiguous read for
-    `replay_log`."""
+    `replay_log` (`log_step`)."""
     rows = {name: np.ascontiguousarray(getattr(world, f"log_{name}")[agents].T)
             for name in ("x", "y", "heading", "vx", "vy", "valid")}
     rows["speed"] = np.empty(rows["x"].shape, np.float64)
@@ -114,13 +139,28 @@ def log_rows(world, agents: np.ndarray) -> dict[str, np.ndarray]:
     return rows
 
 
+def log_step(rows: dict[str, np.ndarray], index, valid: np.ndarray | None = None) -> LogStep:
+    """Element `index` of the arrays of `log_rows` (a step, or a step per agent) as a `LogStep`;
+    with `valid`, that instead of the log's own validity."""
+    fields = (rows[name][index] for name in LogStep._fields[:-1])
+    return LogStep(*fields, rows["valid"][index] if valid is None else valid)
+
+
+def log_tracks(world) -> LogTracks:
+    return LogTracks(world.log_x, world.log_y, world.log_heading, world.log_valid)
+
+
 @njit(cache=True)
-def expert_delta_local(agents, t_next, discrete, low, high, bins, log_x, log_y, log_heading,
-                       log_valid, x, y, heading, prev_dx, prev_dy, out):
+def expert_delta_local(agents, t_next, discrete, grid, log, state, out):
     """Delta-local expert actions out[K, 3] driving agents [K] toward their log at t_next.
 
-    Clipped to the bounds; snapped to the grid's values when `discrete`.
+    grid `ActionBins`, log `LogTracks`, state `AgentState` (read only). Clipped to the bounds;
+    snapped to the grid's values when `discrete`.
     """
+    low, high, bins = grid.low, grid.high, grid.bins
+    log_x, log_y, log_heading, log_valid = log.x, log.y, log.heading, log.valid
+    x, y, heading, prev_dx, prev_dy = state.x, state.y, state.heading, state.prev_dx, \
+        state.prev_dy
     for k in range(agents.shape[0]):
         i = agents[k]
         if t_next < log_x.shape[1] and log_valid[i, t_next]:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal, get_args
+from typing import Literal, NamedTuple, get_args
 
 import numpy as np
 from numba import njit, prange
@@ -29,6 +29,29 @@ from sim.errors import SpicedError
 from sim.geometry import wrap_angle
 
 DynamicsModel = Literal["delta_local", "bicycle"]
+
+
+class ActionBins(NamedTuple):
+    """An `ActionGrid` as the kernels read it (`ActionGrid.arrays`)."""
+
+    low: np.ndarray   # float64 [D], lower bound per action axis
+    high: np.ndarray  # float64 [D], upper bound per action axis
+    bins: np.ndarray  # int64 [D], bins per axis
+
+
+class DeltaLocalLimits(NamedTuple):
+    """What `step_delta_local` needs of `DynamicsSettings`."""
+
+    dt_s: float            # step length, s
+    max_accel_mps2: float  # constraint (1)
+    tan_slip: float        # constraint (2): tan(max_slip_rad)
+
+
+class BicycleLimits(NamedTuple):
+    """What `step_bicycle` needs of `DynamicsSettings`."""
+
+    dt_s: float           # step length, s
+    max_speed_mps: float  # speed clipped to +-this, m/s
 
 
 @dataclass(frozen=True)
@@ -55,10 +78,10 @@ class ActionGrid:
     def dims(self) -> int:
         return len(self.bins)
 
-    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def arrays(self) -> ActionBins:
         """(low, high, bins) as float64, float64, int64 arrays for kernels."""
-        return (np.asarray(self.low, np.float64), np.asarray(self.high, np.float64),
-                np.asarray(self.bins, np.int64))
+        return ActionBins(np.asarray(self.low, np.float64), np.asarray(self.high, np.float64),
+                          np.asarray(self.bins, np.int64))
 
     def values(self, axis: int) -> np.ndarray:
         """The bin centres of one axis."""
@@ -92,6 +115,12 @@ class DynamicsSettings:
             raise SpicedError(f"dynamics model must be one of {', '.join(get_args(DynamicsModel))}")
         if not (self.dt_s > 0 and self.max_accel_mps2 > 0 and self.max_speed_mps > 0):
             raise SpicedError("dt_s, max_accel_mps2 and max_speed_mps must be > 0")
+
+    def delta_local_limits(self) -> DeltaLocalLimits:
+        return DeltaLocalLimits(self.dt_s, self.max_accel_mps2, float(np.tan(self.max_slip_rad)))
+
+    def bicycle_limits(self) -> BicycleLimits:
+        return BicycleLimits(self.dt_s, self.max_speed_mps)
 
 
 @njit(cache=True)
@@ -174,10 +203,15 @@ def encode_actions(values, low, high, bins, out):
 
 
 @njit(cache=True)
-def step_delta_local(agents, actions, skip, low, high, x, y, heading, vx, vy, speed, prev_dx,
-                     prev_dy, dt_s, max_accel_mps2, tan_slip):
-    """Advance agents[k] by continuous actions[k] ([K, 3], clipped to low/high) in place;
-    agents i with skip[i] ([N] bool, e.g. done) are left as they are."""
+def step_delta_local(agents, actions, skip, grid, state, limits):
+    """Advance agents[k] by continuous actions[k] ([K, 3], clipped to the bounds of `grid`,
+    `ActionBins`) in place in `state` (`AgentState`); agents i with skip[i] ([N] bool, e.g.
+    done) are left as they are. limits `DeltaLocalLimits`."""
+    low, high = grid.low, grid.high
+    x, y, heading, vx, vy, speed = state.x, state.y, state.heading, state.vx, state.vy, \
+        state.speed
+    prev_dx, prev_dy = state.prev_dx, state.prev_dy
+    dt_s, max_accel_mps2, tan_slip = limits.dt_s, limits.max_accel_mps2, limits.tan_slip
     for k in range(agents.shape[0]):
         i = agents[k]
         if skip[i]:
@@ -193,10 +227,14 @@ def step_delta_local(agents, actions, skip, low, high, x, y, heading, vx, vy, sp
 
 
 @njit(cache=True)
-def step_bicycle(agents, actions, skip, low, high, x, y, heading, vx, vy, speed, prev_dx,
-                 prev_dy, dt_s, max_speed_mps):
+def step_bicycle(agents, actions, skip, grid, state, limits):
     """Advance agents[k] by bicycle actions[k] ([K, 2]: accel, curvature) in place, but not
-    those with skip[i]."""
+    those with skip[i]; as `step_delta_local`, with limits `BicycleLimits`."""
+    low, high = grid.low, grid.high
+    x, y, heading, vx, vy, speed = state.x, state.y, state.heading, state.vx, state.vy, \
+        state.speed
+    prev_dx, prev_dy = state.prev_dx, state.prev_dy
+    dt_s, max_speed_mps = limits.dt_s, limits.max_speed_mps
     for k in range(agents.shape[0]):
         i = agents[k]
         if skip[i]:

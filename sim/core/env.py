@@ -31,6 +31,8 @@ from sim.core.control import (
     IdmSettings,
     expert_delta_local,
     log_rows,
+    log_step,
+    log_tracks,
     logged_paths,
     replay_log,
     step_idm,
@@ -43,7 +45,15 @@ from sim.core.dynamics import (
     step_bicycle,
     step_delta_local,
 )
-from sim.core.events import BEHAVIOUR_CODE, Events, EventSettings, apply_rewards, box_radius
+from sim.core.events import (
+    Events,
+    EventSettings,
+    PreviousEvents,
+    RewardWeights,
+    apply_rewards,
+    box_radius,
+    done_rules,
+)
 from sim.core.events import world_events as compute_world_events
 from sim.core.metrics import Rollout
 from sim.core.observe import OBS_DIM, Observer
@@ -214,8 +224,10 @@ class VecEnv:
         self._actions = np.zeros((len(self.driven_agents), self.grid.dims))
         self._terminated = np.zeros(k, np.bool_)
         self._truncated = np.zeros(k, np.bool_)
-        self._low, self._high, self._bins = self.grid.arrays()
-        self._tan_slip = float(np.tan(s.dynamics.max_slip_rad))
+        self._action_bins = self.grid.arrays()
+        self._limits = (s.dynamics.delta_local_limits() if s.dynamics.model == "delta_local"
+                        else s.dynamics.bicycle_limits())
+        self._done_rules = done_rules(s.events)
 
     def _trim_road_cache(self) -> None:
         # Oldest first (dicts keep insertion order); the current world holds its own arrays.
@@ -306,7 +318,8 @@ class VecEnv:
         if self.settings.action_space == "discrete":
             if not np.issubdtype(a.dtype, np.integer):
                 raise SpicedError("discrete actions must be integer bin indices")
-            decode_actions(a.astype(np.int64, copy=False), self._low, self._high, self._bins,
+            g = self._action_bins
+            decode_actions(a.astype(np.int64, copy=False), g.low, g.high, g.bins,
                            self._actions[:k])
         else:
             if not np.isfinite(a).all():
@@ -315,37 +328,27 @@ class VecEnv:
 
     def _move(self) -> None:
         w, s = self.world, self.settings
-        k = len(self.policy_agents)
+        k, state = len(self.policy_agents), agent_state(self.world)
         if len(self.expert_agents):
             expert_delta_local(self.expert_agents, self.start_step + self.t + 1,
-                               s.expert_actions == "discrete", self._low, self._high, self._bins,
-                               w.log_x, w.log_y, w.log_heading, w.log_valid, w.x, w.y, w.heading,
-                               w.prev_dx, w.prev_dy, self._actions[k:])
+                               s.expert_actions == "discrete", self._action_bins, log_tracks(w),
+                               state, self._actions[k:])
         d = s.dynamics
         # Done agents stay where they are (removed, or standing as obstacles).
-        if d.model == "delta_local":
-            step_delta_local(self.driven_agents, self._actions, self.done, self._low, self._high,
-                             w.x, w.y, w.heading, w.vx, w.vy, w.speed, w.prev_dx, w.prev_dy,
-                             d.dt_s, d.max_accel_mps2, self._tan_slip)
-        else:
-            step_bicycle(self.driven_agents, self._actions, self.done, self._low, self._high, w.x,
-                         w.y, w.heading, w.vx, w.vy, w.speed, w.prev_dx, w.prev_dy, d.dt_s,
-                         d.max_speed_mps)
+        step = step_delta_local if d.model == "delta_local" else step_bicycle
+        step(self.driven_agents, self._actions, self.done, self._action_bins, state,
+             self._limits)
         t_log = self.start_step + self.t + 1
         if len(self.log_agents) and self._world_clocks:
             self._replay_world_clocks()
         elif len(self.log_agents):
             if t_log < w.num_steps:
-                r = self._log_rows
-                replay_log(self.log_agents, d.dt_s, r["x"][t_log], r["y"][t_log],
-                           r["heading"][t_log], r["vx"][t_log], r["vy"][t_log],
-                           r["speed"][t_log], r["valid"][t_log], w.x, w.y, w.heading, w.vx,
-                           w.vy, w.speed, w.prev_dx, w.prev_dy, w.present)
+                replay_log(self.log_agents, d.dt_s, log_step(self._log_rows, t_log), state)
             else:
                 w.present[self.log_agents] = False
         if len(self.idm_agents):
             step_idm(self.idm_agents, t_log, IdmPaths(**self._paths), self._s_along,
-                     world_index(w), agent_state(w), w.length, w.width, d.dt_s, s.idm.params(),
+                     world_index(w), state, w.length, w.width, d.dt_s, s.idm.params(),
                      self._idm_accel)
 
     def _end_expert_logs(self) -> None:
@@ -363,13 +366,11 @@ class VecEnv:
                              self.radius, self.offroad_check)
 
     def _rewards(self) -> None:
-        w, e, ev = self.world, self.settings.events, self.events
+        ev = self.events
         before = self.done[self.driven_agents]
-        apply_rewards(self.driven_agents, ev.collided, ev.offroad, ev.goal_reached,
-                      self.was_collided, self.was_offroad, self.w_goal, self.w_collision,
-                      self.w_offroad, e.goal_done, e.goal_remove,
-                      BEHAVIOUR_CODE[e.collision_behaviour], BEHAVIOUR_CODE[e.offroad_behaviour],
-                      self.done, w.present, w.vx, w.vy, w.speed, self._reward)
+        apply_rewards(self.driven_agents, ev, PreviousEvents(self.was_collided, self.was_offroad),
+                      RewardWeights(self.w_goal, self.w_collision, self.w_offroad),
+                      self._done_rules, self.done, agent_state(self.world), self._reward)
         self.was_collided[:] = ev.collided
         self.was_offroad[:] = ev.offroad
         newly = self.driven_agents[self.done[self.driven_agents] & ~before]

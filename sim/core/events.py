@@ -222,18 +222,53 @@ def _finish(i, remove, done, present, vx, vy, speed):
     vx[i] = vy[i] = speed[i] = 0.0
 
 
-@njit(cache=True)
-def apply_rewards(agents, collided, offroad, goal_reached, was_collided, was_offroad, w_goal,
-                  w_collision, w_offroad, goal_done, goal_remove, collision_code, offroad_code,
-                  done, present, vx, vy, speed, reward):
-    """Reward of agents [K] (global indices) into reward[K]; update done and present [N].
+class PreviousEvents(NamedTuple):
+    """The event flags of the previous step (False at an episode's start)."""
 
-    A collision or off-road *event* is a run of consecutive steps with the flag set; its
-    penalty is paid once, at the run's first step (`was_*` [N]: the flags at the previous step,
-    False at an episode's start), so an agent that stays in contact, or drives on across an
-    edge, is not charged again per step. Done agents get 0 and stay done. Behaviour codes:
-    0 continue, 1 stop, 2 remove.
+    collided: np.ndarray  # bool [N]
+    offroad: np.ndarray   # bool [N]
+
+
+class RewardWeights(NamedTuple):
+    """Per-agent reward of each event (`EventSettings`' weights, one value per agent)."""
+
+    goal: np.ndarray       # float64 [N]
+    collision: np.ndarray  # float64 [N], paid once per collision event
+    offroad: np.ndarray    # float64 [N], paid once per off-road event
+
+
+class DoneRules(NamedTuple):
+    """What ends an agent's episode (`done_rules` of `EventSettings`)."""
+
+    goal_done: bool      # the goal ends it
+    goal_remove: bool    # ... and removes the agent from the scene
+    collision_code: int  # after a collision: 0 continue, 1 stop, 2 remove
+    offroad_code: int    # after going off-road: as above
+
+
+def done_rules(settings: EventSettings) -> DoneRules:
+    return DoneRules(settings.goal_done, settings.goal_remove,
+                     BEHAVIOUR_CODE[settings.collision_behaviour],
+                     BEHAVIOUR_CODE[settings.offroad_behaviour])
+
+
+@njit(cache=True)
+def apply_rewards(agents, events, previous, weights, rules, done, state, reward):
+    """Reward of agents [K] (global indices) into reward[K]; update done [N] and, of `state`
+    (`AgentState`), present and velocities [N].
+
+    events `Events` of this step, previous `PreviousEvents`, weights `RewardWeights`, rules
+    `DoneRules`. A collision or off-road *event* is a run of consecutive steps with the flag
+    set; its penalty is paid once, at the run's first step, so an agent that stays in contact,
+    or drives on across an edge, is not charged again per step. Done agents get 0 and stay
+    done; a done agent left in the scene stands still.
     """
+    collided, offroad, goal_reached = events.collided, events.offroad, events.goal_reached
+    was_collided, was_offroad = previous.collided, previous.offroad
+    w_goal, w_collision, w_offroad = weights.goal, weights.collision, weights.offroad
+    goal_done, goal_remove = rules.goal_done, rules.goal_remove
+    collision_code, offroad_code = rules.collision_code, rules.offroad_code
+    present, vx, vy, speed = state.present, state.vx, state.vy, state.speed
     for k in range(agents.shape[0]):
         i = agents[k]
         if done[i]:

@@ -39,7 +39,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from sim.core.control import replay_log
+from sim.core.arrays import agent_state
+from sim.core.control import log_step, replay_log
 from sim.core.env import SimSettings, VecEnv
 from sim.core.events import world_events
 from sim.core.observe import _NO_CELL, Observer
@@ -167,10 +168,8 @@ class SlotEnv(VecEnv):
         row = np.minimum(t_log, w.num_steps - 1)
         cols = self._log_cols
         valid = r["valid"][row, cols] & (t_log < w.num_steps) & self.running[self._log_world]
-        replay_log(self.log_agents, self.settings.dynamics.dt_s, r["x"][row, cols],
-                   r["y"][row, cols], r["heading"][row, cols], r["vx"][row, cols],
-                   r["vy"][row, cols], r["speed"][row, cols], valid, w.x, w.y, w.heading,
-                   w.vx, w.vy, w.speed, w.prev_dx, w.prev_dy, w.present)
+        replay_log(self.log_agents, self.settings.dynamics.dt_s, log_step(r, (row, cols), valid),
+                   agent_state(w))
 
     # ------------------------------------------------------------------ step
 

@@ -16,11 +16,11 @@ wants a never-ending stream with a fixed number of rows, so `TrainingEnv`:
     the trainer can bootstrap from it), and resets the group with a fresh seed from its own
     generator, flagging `episode_start` so recurrent state is cleared.
 
-With `restart_worlds` (the default since issue 25) each group is a `sim.core.slots.SlotEnv`:
+With `restart_worlds` (the default) each group is a `sim.core.slots.SlotEnv`:
 its worlds stream through its slots on their own clocks (a slot freed by a finished agent goes
 to the next waiting world at once; a world out of time truncates its agents, which bootstrap
 from `final_obs`, and its slots go to the next world in the same step;
-penalties are paid once per event as before), and the group's "episode" above is the period
+penalties are paid once per event, as in a `VecEnv`), and the group's "episode" above is the period
 after which its pool of worlds is redrawn (`period_steps`, two episode lengths; the first one
 cut by g / phases as above, so the redraws stay spread). The score must not lean toward short
 episodes: worlds whose agents finish fast run more episodes per period, so only each world's
@@ -28,9 +28,9 @@ first episode of a period, and only if it started early enough to end before the
 (a rule on its start step, blind to its outcome), is scored; `info["unscored"]` flags the
 others. Every episode is trained on, which weights the data as any autoresetting vector env
 does (PufferDrive's, gym's): by time, so a world whose agents finish fast contributes more
-episode starts per period than one whose agents drive on, where before each drawn world gave
-one episode per period and its finished slots idled. Value targets are unaffected (a
-truncation bootstraps, a termination does not, as before). `info["next_active"]` is the
+episode starts per period than one whose agents drive on (without `restart_worlds` each drawn
+world gives one episode per period and its finished slots idle). Value targets are the same
+either way (a truncation bootstraps, a termination does not). `info["next_active"]` is the
 slots that act next.
 
 `state_dict()` / `load_state_dict()` save and restore everything an exact continuation needs as

@@ -4,7 +4,7 @@ A PPO checkpoint (`latest.pt`) holds the policy's weights, the optimiser, the co
 state, the carried LSTM state and next observation, the episode tally and the environment's
 `state_dict()`: tensors, numbers, strings and dicts only, so `torch.load(weights_only=True)`
 reads it and nothing in it is unpickled into objects. A checkpoint that carries a pickle payload
-(as older versions wrote the environment) is refused, never executed.
+(such as an environment pickled into a byte tensor) is refused, never executed.
 
 A resume continues the same mathematics: the stored spec must equal the new one in every field
 except those in `MAY_CHANGE_ON_RESUME`.

@@ -15,7 +15,8 @@ protocol (`--protocol`; the paper names the challenge and no protocol):
         for all 80 steps. In training the policy never drove an agent that starts at its goal and
         was taken out at its goal, so this is the closest to what it learnt.
   drive-on
-        agents drive on past their goals for all 80 steps (the protocol before issue 26).
+        agents drive on past their goals for all 80 steps (a stage record naming no
+        protocol was scored this way).
 
 Pedestrians and cyclists (`--pedestrians-cyclists`): driven by the policy like every sim agent,
 or moved at constant velocity from the current step (no future information), for a policy

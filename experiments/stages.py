@@ -95,8 +95,8 @@ class EvalStage(FrozenSpec):
     """Closed-loop evaluation of a policy stage's checkpoint (DESIGN section 7). In the modes
     that drive the SDC (human-replay, IDM), scenes without an SDC valid at the start are
     skipped and counted (`skipped_without_sdc`): a store of real scenes mixes WOMD scenes with
-    GPUDrive/Nocturne JSON ones that flag none (stores imported since issue 26 give most of
-    them a stand-in ego). The expert modes take no policy: they replay the SDC's inferred
+    GPUDrive/Nocturne JSON ones that flag none (the importer gives most of them a stand-in ego,
+    `sim.data.stand_in`). The expert modes take no policy: they replay the SDC's inferred
     actions (`experiments.evaluate.evaluate_expert`, the demonstration-quality table), one per
     store."""
 

@@ -33,8 +33,8 @@ def bench_train_command(
                          "keeps more slots live than a fresh one).")] = None,
     world_restarts: Annotated[bool, typer.Option(
         "--world-restarts/--no-world-restarts", metavar="",
-        help="Stream worlds through the slots (default), or idle finished slots to the "
-             "group's next episode as runs before issue 25.")] = True,
+        help="Stream worlds through the slots (default), or idle finished slots until the "
+             "group's next episode (lock-step worlds).")] = True,
     json_output: JsonFlag = False,
 ) -> None:
     """Self-play PPO throughput (agent steps/s) and steps/s of the network alone."""

@@ -41,8 +41,7 @@ WEIGHTING_HELP = ("agents: pool every metric over agent episodes (the paper's es
                   "scenes: mean of scene means (every scene counts once). Standard errors are "
                   "clustered by scenario either way.")
 EVENT_HELP = ("What happens to a policy agent at its first {event}: remove it from the scene "
-              "(done), stop it in place (done, an obstacle) or continue driving (the "
-              "evaluation default before issue 26).")
+              "(done), stop it in place (done, an obstacle) or continue driving.")
 
 
 class OutputError(SpicedError):

@@ -130,12 +130,12 @@ def train_rl(
     episode_phases: Annotated[int | None, typer.Option(
         "--episode-phases", min=1,
         help="Groups of worlds whose episodes run at spread phases (default 4); 1 = "
-             "lock-step resets, as older runs.")] = None,
+             "lock-step resets (every world at once).")] = None,
     world_restarts: Annotated[bool | None, typer.Option(
         "--world-restarts/--no-world-restarts", metavar="",
         help="Stream worlds through the slots: a finished agent's slot goes at once to the "
              "next waiting world (default on); --no-world-restarts idles it to the group's "
-             "next episode, as older runs.")] = None,
+             "next episode (lock-step worlds).")] = None,
     collision: Annotated[EventChoice | None, typer.Option(
         "--collision", help="After a collision: drive on, stop in place, or leave the scene "
                             "(default remove); the penalty is paid once per event.")] = None,

@@ -87,9 +87,8 @@ class Plan:
         if other.store_digest != self.store_digest:
             raise SpecError(f"the sweep directory was planned on a different scenario store "
                             f"(content digest {self.store_digest[:12]}, this store's "
-                            f"{other.store_digest[:12]}; directories planned before the "
-                            f"content digest of issue 24 hold a digest of the store's bytes: "
-                            f"give a new --out)")
+                            f"{other.store_digest[:12]}; a plan holding a digest of the store's "
+                            f"bytes, not of its content, never matches: give a new --out)")
         if other.scale != self.scale:
             raise SpecError(f"the sweep directory holds scale {self.scale!r}, not {other.scale!r}")
         replaced = {c.name: c for c in other.cells}

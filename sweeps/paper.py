@@ -53,7 +53,7 @@ from experiments.stages import (
 from sweeps.grids import Plan, PlanBuilder, format_number
 
 GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef"]
-# The anchor's share of each minibatch (issue 25). The KL term is an unbiased estimate of the
+# The anchor's share of each minibatch. The KL term is an unbiased estimate of the
 # mean KL at any share, so the share only trades its noise for the anchor's cost. Measured with
 # `spiced bench train --preset cpu` on 200 generated scenes, 1024 agents, after every slot
 # learns (~95 % live; 2-core CPU, load about 4, one repeat each): lambda 0.075 at share 1.0

@@ -130,7 +130,7 @@ def test_frozen_anchor_ignores_the_run_conditioning():
 
 
 def test_a_demonstration_table_missing_a_column_is_one_line(tmp_path):
-    """Issue 27: `train bc` on a set whose table lost a column gave a KeyError traceback."""
+    """`train bc` on a set whose table lost a column: one line naming it, not a KeyError."""
     import pyarrow.parquet as pq
 
     from sim.core.observe import LAYOUT

@@ -6,7 +6,13 @@ import pytest
 import torch
 
 from experiments.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
-from experiments.tracking import MLflowLogger, NoOpLogger, flatten_params, resolve_tracking_uri
+from experiments.tracking import (
+    Logger,
+    MLflowLogger,
+    NoOpLogger,
+    flatten_params,
+    resolve_tracking_uri,
+)
 
 LAYOUT = {"version": 1, "ego": [0, 11], "partners": [11, 228], "roads": [228, 1124]}
 GRID = {"bins": [51, 51, 127], "low": [-3.5, -0.1, -0.5236], "high": [3.5, 0.1, 0.5236]}
@@ -81,13 +87,26 @@ def test_mlflow_logger_on_sqlite(tmp_path):
     assert [a.path for a in client.list_artifacts(logger.run_id)] == ["table.md"]
 
 
-def test_noop_logger_accepts_everything(tmp_path):
+def test_both_loggers_have_the_protocol_s_methods_and_the_noop_one_writes_nothing(
+        tmp_path, monkeypatch):
+    import inspect
+
+    wanted = {name: inspect.signature(getattr(Logger, name)) for name in dir(Logger)
+              if not name.startswith("_")}
+    assert set(wanted) == {"log_params", "log_metrics", "log_artifact", "log_json", "set_tags",
+                           "close"}
+    for cls in (NoOpLogger, MLflowLogger):
+        got = {name: inspect.signature(getattr(cls, name)) for name in wanted}
+        assert got == wanted, cls.__name__
+    artifact = tmp_path / "table.md"
+    artifact.write_text("| a |\n")
+    monkeypatch.chdir(tmp_path)
     logger = NoOpLogger()
-    logger.log_params({"a": 1})
-    logger.log_metrics({"b": 2.0}, step=0)
-    logger.set_tags({"c": "d"})
-    logger.log_artifact(tmp_path)
-    logger.close()
+    results = [logger.log_params({"a": 1}), logger.log_metrics({"b": 2.0}, step=0),
+               logger.set_tags({"c": "d"}), logger.log_artifact(artifact),
+               logger.log_json("x.json", {"e": 1}), logger.close()]
+    assert results == [None] * 6
+    assert list(tmp_path.iterdir()) == [artifact] and artifact.read_text() == "| a |\n"
 
 
 @pytest.fixture
@@ -136,8 +155,8 @@ def test_tracking_server_answering_any_status_passes_and_a_closed_port_is_refuse
 
 
 def test_unreadable_checkpoints_are_named_for_what_they_are(tmp_path):
-    """Issue 27: a text file passed on torch's advice to load with weights_only=False, and a
-    directory was said not to exist."""
+    """A text file is named as no checkpoint (not passed on with torch's advice to load it with
+    weights_only=False), and a directory as a directory (not as missing)."""
     import pickle
 
     text = tmp_path / "notes.txt"

@@ -1,4 +1,4 @@
-"""examples/cleanrl_ppo.py learns (issue 29). Its smoke run is in the default suite through the
+"""examples/cleanrl_ppo.py learns. Its smoke run is in the default suite through the
 README's block (tests/test_readme_interop.py); this is the full run, a few minutes."""
 
 from __future__ import annotations

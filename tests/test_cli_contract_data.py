@@ -1,4 +1,4 @@
-"""The CLI contract (issue 17) for the data, simulator, benchmark, video, report and sweep
+"""The CLI contract for the data, simulator, benchmark, video, report and sweep
 commands: bad input is one `error:` line naming the flag or path, exit 1, no traceback, and no
 file changed; `data info --check` finds damage; `--json` output parses.
 

@@ -319,7 +319,7 @@ def test_cli_replay_and_bench_json(tmp_path):
     report = json.loads(proc.stdout)
     m = report["metrics"]
     assert report["agents"] == 3 and m["ade"]["mean"] < 1e-3 and m["collision"]["mean"] == 0.0
-    # The field names of `spiced eval` (issue 13).
+    # The field names of `spiced eval`, so one reader takes replays and evaluations.
     assert set(m) == {"collision", "offroad", "at_fault_collision", "goal_reached",
                       "route_progress", "ade", "lateral_deviation", "longitudinal_deviation"}
     assert [row["scenario_id"] for row in report["per_scenario"]] == ["s0", "s1", "s2"]

@@ -1,4 +1,4 @@
-"""Gymnasium / PettingZoo adapters (issue 29): the libraries' own checkers, and the vector env
+"""Gymnasium / PettingZoo adapters: the libraries' own checkers, and the vector env
 stepped beside the native training env it wraps."""
 
 from __future__ import annotations

@@ -1,19 +1,30 @@
-"""House rules that a review checks: module length, parameter counts and the floors of sim/.
+"""House rules that a review checks: module length, parameter counts, the floors of sim/, no
+timing assertion in tests and no history talk in code.
 
 No module over 600 lines; no Python function over 12 parameters (Typer commands aside, whose
 parameters are the command's options) and no numba kernel over 20. The parts of `sim/` stand on
 floors (`SIM_FLOORS`, as drawn in the README's layout): an import from one part to another goes
 to a strictly lower floor, so the data formats never depend on the simulator built on them.
+A test asserts what code does, never how fast (that is `spiced bench ...`'s job: wall time
+fails under load); a hang guard that compares the clock with a deadline set before a polling
+loop is not a timing claim and stays. Comments and docstrings say why, not which issue or
+older run something came from (the git log keeps that; docs/results are records, not code).
 """
 
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("sim", "experiments", "sweeps", "spiced_cli", "tests")
 MAX_LINES, MAX_PARAMS, MAX_KERNEL_PARAMS = 600, 12, 20
+CLOCKS = {"time", "time_ns", "perf_counter", "perf_counter_ns", "monotonic", "monotonic_ns",
+          "process_time"}
+# Names and keys that hold a duration when a test compares them with a bound.
+DURATION = re.compile(r"(^|_)(elapsed|duration|seconds|took|wall)(_|$)|(^|_)wall_s$")
+HISTORY = re.compile(r"\bissues?\s?#?\d+|\b(as|like) older\s+runs\b", re.IGNORECASE)
 # Floor of each part of sim/ (a subpackage or a module directly in sim/), lowest first.
 SIM_FLOORS = (
     ("errors", "files", "portable_math"),
@@ -106,3 +117,78 @@ def test_no_import_in_sim_goes_up_or_sideways_a_floor():
                 wrong.append(f"{path.relative_to(ROOT)}:{line} {here} (floor {floor_of[here]}) "
                              f"imports {target} (floor {floor_of.get(there, '?')})")
     assert not wrong, wrong
+
+
+def _is_clock_call(node: ast.AST) -> bool:
+    if not isinstance(node, ast.Call):
+        return False
+    f = node.func
+    return (isinstance(f, ast.Attribute) and f.attr in CLOCKS) or (
+        isinstance(f, ast.Name) and f.id in CLOCKS)
+
+
+def _measures_duration(node: ast.AST, durations: set[str]) -> bool:
+    """Whether an expression is a measured duration: a clock reading minus another, a name a
+    test assigned one to, or a name or key that says it holds seconds."""
+    if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Sub):
+        return any(_is_clock_call(n) for n in ast.walk(node))
+    if isinstance(node, ast.Name):
+        return node.id in durations or bool(DURATION.search(node.id))
+    if isinstance(node, ast.Attribute):
+        return bool(DURATION.search(node.attr))
+    if isinstance(node, ast.Subscript) and isinstance(node.slice, ast.Constant):
+        return isinstance(node.slice.value, str) and bool(DURATION.search(node.slice.value))
+    return False
+
+
+def _is_bound(node: ast.AST) -> bool:
+    return isinstance(node, ast.Constant) and isinstance(node.value, int | float) and node.value > 0
+
+
+def _timing_claims(tree: ast.Module) -> list[int]:
+    """Lines of asserts that bound a measured duration from above (`elapsed < 10`)."""
+    durations = {t.id for node in ast.walk(tree) if isinstance(node, ast.Assign)
+                 and _measures_duration(node.value, set()) for t in node.targets
+                 if isinstance(t, ast.Name)}
+    lines = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Assert):
+            continue
+        for cmp in (n for n in ast.walk(node.test) if isinstance(n, ast.Compare)):
+            sides = [cmp.left, *cmp.comparators]
+            for op, left, right in zip(cmp.ops, sides, sides[1:], strict=False):
+                upper = ((isinstance(op, ast.Lt | ast.LtE) and _measures_duration(left, durations)
+                          and _is_bound(right))
+                         or (isinstance(op, ast.Gt | ast.GtE) and _is_bound(left)
+                             and _measures_duration(right, durations)))
+                if upper:
+                    lines.append(node.lineno)
+    return lines
+
+
+def test_timing_claims_are_recognised():
+    claims = ("assert time.time() - started < 30", "assert 10 > perf_counter() - t0",
+              "elapsed = time.monotonic() - t0\nassert elapsed <= 5",
+              "assert result['seconds_median'] < 2.0", "assert watch.wall_s < 1")
+    fine = ("assert time.time() < deadline", "assert result['seconds_median'] > 0",
+            "assert payload['seconds'] > 0", "assert 0.5 < gap[-1] < 5.0")
+    assert all(_timing_claims(ast.parse(code)) for code in claims)
+    assert not any(_timing_claims(ast.parse(code)) for code in fine)
+
+
+def test_no_test_asserts_a_wall_clock_time():
+    claims = [f"{path.relative_to(ROOT)}:{line}" for path in sorted((ROOT / "tests").rglob("*.py"))
+              for line in _timing_claims(ast.parse(path.read_text()))]
+    assert not claims, claims
+
+
+def test_no_history_talk_in_code():
+    talk = []
+    for path in sorted(ROOT.rglob("*.py")):
+        rel = path.relative_to(ROOT)
+        if rel.parts[0].startswith(".") or rel.parts[:2] == ("docs", "results"):
+            continue
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            if HISTORY.search(line):
+                talk.append(f"{rel}:{n}: {line.strip()}")
+    assert not talk, talk

@@ -1,4 +1,4 @@
-"""The store as a Parquet dataset for other tools, and GPUDrive JSON export (issue 29)."""
+"""The store as a Parquet dataset for other tools, and GPUDrive JSON export."""
 
 from __future__ import annotations
 

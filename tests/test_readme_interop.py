@@ -1,4 +1,4 @@
-"""README's "Using spiced from other tools": every code block runs as written (issue 29).
+"""README's "Using spiced from other tools": every code block runs as written.
 
 The blocks run in order in one temporary folder standing in for the repository root (it holds a
 link to examples/, the only repository path they name), with the virtualenv's `spiced` and

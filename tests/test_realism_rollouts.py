@@ -159,7 +159,7 @@ def test_log_baseline_on_the_shared_scene(tmp_path):
     from experiments.realism_rollouts import realism_of_policy
 
     result = realism_of_policy("log", SCENE, 32, rules=RealismRules("drive-on"))
-    # Issue 13: log replay as stored scores 0.827 on this scene.
+    # Log replay as stored scores 0.827 on this scene.
     assert result["scenes"][0]["metametric"] == pytest.approx(0.827, abs=5e-4)
     assert result["scenes"][0]["min_average_displacement_error"] == 0.0
     assert result["protocol"] == "drive-on"

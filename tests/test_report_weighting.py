@@ -1,6 +1,6 @@
-"""Reports under issue 26's evaluation protocol: agent-weighted and paired estimates by hand,
-tables that say their weighting, event behaviour and stand-in counts, and the tables the new
-sweep stages fill (interactive subset, inferred-expert replay)."""
+"""Reports under the evaluation protocol of DESIGN section 7: agent-weighted and paired
+estimates by hand, tables that say their weighting, event behaviour and stand-in counts, and the
+tables the sweep's interactive-subset and inferred-expert-replay stages fill."""
 
 from __future__ import annotations
 

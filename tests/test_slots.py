@@ -1,4 +1,4 @@
-"""Issue 25: slots keep learning. `SlotEnv` restarts a world the step its last agent finishes,
+"""Slots keep learning: `SlotEnv` restarts a world the step its last agent finishes,
 with the same termination / truncation rules as a fresh `VecEnv` episode of that scenario, and
 the rollout's policy forward sees only the live rows."""
 
@@ -193,6 +193,6 @@ def test_runs_stored_before_world_restarts_resume_without_them():
     from experiments.ppo_state import spec_differences
 
     stored = PPOSpec(world_restarts=False).model_dump(mode="json")
-    del stored["world_restarts"]  # as runs before issue 25 stored their spec
+    del stored["world_restarts"]  # a stored spec may lack the field: it reads as off
     assert spec_differences(stored, PPOSpec(world_restarts=False)) == []
     assert spec_differences(stored, PPOSpec()) == ["world_restarts"]

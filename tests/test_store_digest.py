@@ -47,7 +47,7 @@ def rewrite(src: Path, dst: Path, columns_reversed: bool = False, **write_option
 
 
 def manifest_of(store: Path) -> Path:
-    """The store's manifest file, whatever its name (issue 29 renames it `_manifest.json`)."""
+    """The store's manifest file, whatever its name (`manifest.json` or `_manifest.json`)."""
     return next(p for p in sorted(store.glob("*manifest.json")))
 
 

@@ -1,4 +1,4 @@
-"""Issue 27's faults of the sweep ledger that need no finished sweep: plans validated before
+"""Faults of the sweep ledger that need no finished sweep: plans validated before
 they exist, the interactive subset's test split checked at planning, a worker of another
 checkout refusing its stage, and `sweep gc`. The faults that need a finished sweep (a bad scale
 file, two drivers, interrupts, damaged stages, MLflow) are in tests/test_sweeps.py."""
@@ -98,7 +98,7 @@ def test_gc_removes_only_stage_folders_no_plan_refers_to(tmp_path):
 
 
 def test_a_stage_error_from_ray_is_one_plain_line():
-    """Issue 27: a failed stage was reported with Ray's raw text, colour codes included."""
+    """Ray's raw text of a failed task (colour codes, traceback) becomes one plain line."""
     from sweeps.scheduler import ray_error_text
 
     class TaskError(Exception):

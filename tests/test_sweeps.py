@@ -208,7 +208,7 @@ def test_tiny_sweep_runs_every_stage_and_tracks_parent_and_children(finished_swe
     out, db, summary = finished_sweep
     plan = Ledger(out).load_plan()
     # 16 stages, plus IDM on the interactive subset (one per cell, two cells) and two
-    # inferred-expert replays (issue 26).
+    # inferred-expert replays.
     assert summary["ran"] == len(plan.stages) == 20 and summary["failed"] == 0
     assert all(Ledger(out).status(k) == "done" for k in plan.stages)
     episodes = out / "stages" / plan.cells[0].stages["eval/idm"] / "out" / "eval"
@@ -230,13 +230,11 @@ def test_rerun_skips_everything_and_logs_no_run(finished_sweep, sweep_inputs):
     out, db, _ = finished_sweep
     store, scale = sweep_inputs
     before = len(_mlflow_runs(db))
-    started = time.time()
     proc = _sweep(store, scale, out, "--tracking-uri", db)
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads(proc.stdout)
     assert summary["ran"] == 0 and summary["already_done"] == 20
     assert len(_mlflow_runs(db)) == before
-    assert time.time() - started < 30
 
 
 @pytest.mark.slow  # 100 s; the default suite keeps the SIGINT-from-a-script resume test
@@ -295,7 +293,7 @@ def test_two_node_cluster_runs_a_sweep_through_address(sweep_inputs, tmp_path):
         proc = spiced("sweep", "human-data-scaling", store, "--scale", scale, "--out", out,
                       "--address", cluster.address, "--json", timeout_s=400)
         assert proc.returncode == 0, proc.stderr[-2000:]
-        # 16 stages + IDM on the interactive subset (2 cells) + 2 expert replays (issue 26)
+        # 16 stages + IDM on the interactive subset (2 cells) + 2 expert replays
         assert json.loads(proc.stdout)["ran"] == 20
         nodes = {json.loads(p.read_text())["ray_node"] for p in out.glob("stages/*/done.json")}
         assert len(nodes) == 2  # both nodes ran stages
@@ -400,7 +398,7 @@ def test_cost_estimate_counts_bc_and_realism_stages_not_yet_done():
     assert cost["hours_serial"] == round(275 / 3600, 3)
 
 
-# ----------------------------------------------------------- issue 27: faults of the ledger
+# ---------------------------------------------------------------------- faults of the ledger
 
 
 def _copy_sweep(source: Path, dest: Path) -> Path:

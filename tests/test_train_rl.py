@@ -118,7 +118,7 @@ def test_a_checkpoint_with_a_pickle_payload_is_refused(store, tmp_path):
     out = tmp_path / "run"
     assert _train(store, out, "--steps", "50").returncode == 0
     payload = torch.load(out / "latest.pt", weights_only=True)
-    # The format older versions wrote: the environment pickled into a byte tensor.
+    # A pickle payload: the environment pickled into a byte tensor.
     payload["extra"]["env"] = torch.frombuffer(bytearray(pickle.dumps({"a": 1})), dtype=torch.uint8)
     del payload["extra"]["env_meta"]
     save_checkpoint(out / "latest.pt", kind="ppo", state_dict=payload["state_dict"],
@@ -194,8 +194,8 @@ def test_bench_train_reports_rates_and_the_time_split(store, tmp_path):
 
 
 def test_resume_of_a_finished_run_keeps_its_summary_and_damaged_state_is_named(store, tmp_path):
-    """Fault 2 of issue 27: a resume with nothing left to train rewrote summary.json with
-    `"final": {}`; and a damaged checkpoint or a cut history is one line naming the way out."""
+    """A resume with nothing left to train keeps summary.json (does not rewrite it with
+    `"final": {}`); and a damaged checkpoint or a cut history is one line naming the way out."""
     out = tmp_path / "run"
     assert _train(store, out, "--steps", "50").returncode == 0
     summary = (out / "summary.json").read_bytes()

@@ -203,7 +203,8 @@ def test_cli_eval_realism_missing_files(tmp_path):
 
 
 def test_a_submission_cut_at_a_record_boundary_is_refused(tmp_path):
-    """Issue 27: such a file parses, so it was scored on the scenes left with exit code 0."""
+    """Such a file still parses: it is refused for ending early, not scored on the scenes left
+    with exit code 0."""
     scene = _scene()
     other = make_scene(scene.x, scene.y, valid=scene.valid, sdc=0, tracks_to_predict=[1],
                        scenario_id="hand-02")
@@ -221,7 +222,7 @@ def test_a_submission_cut_at_a_record_boundary_is_refused(tmp_path):
 
 
 def test_scenarios_of_another_format_are_named_so(tmp_path):
-    """Issue 27: `eval realism --scenarios x.json` reported a TFRecord header error."""
+    """`eval realism --scenarios x.json` names the format, not a TFRecord header error."""
     from sim.realism.submission import first_scenario, load_scenarios
 
     scenes = tmp_path / "x.json"

@@ -301,7 +301,7 @@ def realism(study: Study) -> Table:
 
 
 def _realism_protocols(study: Study, cells: list[CellRecord]) -> str:
-    """The protocols the done realism stages ran under (drive-on before issue 26)."""
+    """The protocols the done realism stages ran under (drive-on where a record names none)."""
     found = set()
     for cell in cells:
         stage = cell.stage(REALISM)

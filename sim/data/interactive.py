@@ -2,7 +2,7 @@
 
 The rule (DESIGN section 7, after the paper's interactive subset: "the top-k scenarios by number
 of segment crossings between the SDC's logged path and other agents' paths, optionally only
-crossings at an angle"; the time window and the merge test are ours, from issue 13, so that two
+crossings at an angle"; the time window and the merge test are ours, so that two
 paths that meet minutes apart, or a car merging into the SDC's lane without a strict crossing,
 are judged as the interaction they are or are not):
 

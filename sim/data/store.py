@@ -519,7 +519,7 @@ def _scenarios_from_table(table: pa.Table) -> list[Scenario]:
 def check_store(store: ScenarioStore,
                 on_progress: Callable[[int, int], None] | None = None) -> dict:
     """Read every row group of every Parquet file the manifest lists (verifying page CRCs where
-    the file has them: stores written since issue 17), decode its scenarios and check they are
+    the file carries them), decode its scenarios and check they are
     the ids the manifest lists there; -> {"files", "row_groups", "scenarios"}.
     The first damaged file raises StoreError naming it. `on_progress(done, total)` counts
     row groups."""

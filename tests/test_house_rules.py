@@ -184,9 +184,10 @@ def test_no_test_asserts_a_wall_clock_time():
 
 def test_no_history_talk_in_code():
     talk = []
-    for path in sorted(ROOT.rglob("*.py")):
+    folders = [p for p in ROOT.iterdir() if p.is_dir() and not p.name.startswith(".")]
+    for path in sorted(ROOT.glob("*.py")) + sorted(p for f in folders for p in f.rglob("*.py")):
         rel = path.relative_to(ROOT)
-        if rel.parts[0].startswith(".") or rel.parts[:2] == ("docs", "results"):
+        if rel.parts[:2] == ("docs", "results"):
             continue
         for n, line in enumerate(path.read_text().splitlines(), 1):
             if HISTORY.search(line):

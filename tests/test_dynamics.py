@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sim.core import dynamics as d
-from sim.core.arrays import AgentState
+from sim.core.arrays import AgentState, LastDisplacement
 from sim.errors import SpicedError
 from tests import sim_twins as tw
 
@@ -25,6 +25,12 @@ def _state(rng, n):
         "speed": np.zeros(n), "prev_dx": rng.uniform(-3, 3, n), "prev_dy": np.zeros(n),
         "present": np.ones(n, np.bool_),
     }
+
+
+def _named(s: dict) -> tuple[AgentState, LastDisplacement]:
+    """The kernels' named tuples over the arrays of `_state` (shared, so writes show in s)."""
+    return (AgentState(*(s[k] for k in AgentState._fields)),
+            LastDisplacement(s["prev_dx"], s["prev_dy"]))
 
 
 def test_default_grid_is_the_papers():
@@ -49,7 +55,8 @@ def test_delta_local_step_matches_twin():
     actions = rng.uniform(LOW * 1.2, HIGH * 1.2, (n, 3))  # some beyond the bounds
     agents = np.arange(n, dtype=np.int64)
     skip = rng.random(n) < 0.2
-    d.step_delta_local(agents, actions, skip, GRID, AgentState(**s),
+    state, last = _named(s)
+    d.step_delta_local(agents, actions, skip, GRID, state, last,
                        d.DeltaLocalLimits(0.1, 8.0, math.tan(0.7)))
     clipped = np.clip(actions, LOW, HIGH)
     x, y, psi, vx, vy, dx, dy = tw.delta_local_forward_np(
@@ -97,7 +104,7 @@ def test_bicycle_step_matches_twin_and_inverts():
     low, high = grid.low, grid.high
     actions = rng.uniform(low, high, (n, 2))
     d.step_bicycle(np.arange(n, dtype=np.int64), actions, np.zeros(n, np.bool_), grid,
-                   AgentState(**s), d.BicycleLimits(0.1, 40.0))
+                   *_named(s), d.BicycleLimits(0.1, 40.0))
     want = tw.bicycle_forward_np(before["x"], before["y"], before["heading"], before["speed"],
                                  actions[:, 0], actions[:, 1])
     for got, w in zip([s["x"], s["y"], s["heading"], s["vx"], s["vy"], s["speed"]], want,

@@ -341,7 +341,7 @@ def test_cli_replay_and_bench_json(tmp_path):
 
 
 def test_log_replay_kernels_match_twins():
-    from sim.core.arrays import agent_state
+    from sim.core.arrays import agent_state, last_displacement
     from sim.core.control import log_rows, log_step, replay_log
     from tests.sim_twins import replay_log_np
 
@@ -356,7 +356,7 @@ def test_log_replay_kernels_match_twins():
                                atol=1e-9)
     step = log_step(rows, 2)
     assert all(np.array_equal(getattr(step, k), rows[k][2]) for k in step._fields)
-    replay_log(agents, 0.1, step, agent_state(w))
+    replay_log(agents, 0.1, step, agent_state(w), last_displacement(w))
     want = replay_log_np(w, agents, 2)
     ok = want["present"]
     assert ok.any() and not ok.all()
@@ -366,7 +366,7 @@ def test_log_replay_kernels_match_twins():
 
 
 def test_expert_kernel_matches_twin():
-    from sim.core.arrays import agent_state
+    from sim.core.arrays import agent_state, last_displacement
     from sim.core.control import expert_delta_local, log_tracks
     from sim.core.dynamics import DELTA_LOCAL_GRID
     from tests.sim_twins import expert_np
@@ -383,7 +383,8 @@ def test_expert_kernel_matches_twin():
     low, high, bins = grid
     for discrete in (False, True):
         out = np.zeros((len(agents), 3))
-        expert_delta_local(agents, 1, discrete, grid, log_tracks(w), agent_state(w), out)
+        expert_delta_local(agents, 1, discrete, grid, log_tracks(w), agent_state(w),
+                           last_displacement(w), out)
         target = (w.log_x[agents, 1], w.log_y[agents, 1], w.log_heading[agents, 1])
         want = expert_np(w.x[agents], w.y[agents], w.heading[agents], w.prev_dx[agents],
                          w.prev_dy[agents], target, w.log_valid[agents, 1], low, high, bins,

@@ -134,7 +134,7 @@ def test_absent_agents_neither_collide_nor_are_hit():
 def _moving_state(n: int) -> AgentState:
     """Every agent present, moving at 1 m/s (so a finished one shows as stopped)."""
     return AgentState(*(np.zeros(n) for _ in range(3)), *(np.ones(n) for _ in range(3)),
-                      np.zeros(n), np.zeros(n), np.ones(n, bool))
+                      np.ones(n, bool))
 
 
 def _flags(collided, offroad, goal) -> Events:

@@ -33,9 +33,16 @@ class AgentState(NamedTuple):
     vx: np.ndarray       # float64 [N], m/s
     vy: np.ndarray       # float64 [N], m/s
     speed: np.ndarray    # float64 [N], signed forward speed, m/s
-    prev_dx: np.ndarray  # float64 [N], executed forward displacement of the last step, m
-    prev_dy: np.ndarray  # float64 [N], executed lateral displacement of the last step, m
     present: np.ndarray  # bool [N], in the scene this step
+
+
+class LastDisplacement(NamedTuple):
+    """The executed delta-local displacement of each agent's last step (the speed constraint's
+    reference; the kernels that move agents write it). Apart from `AgentState` because only
+    they need it: every field of a named tuple costs time at each kernel call."""
+
+    dx: np.ndarray  # float64 [N], forward, m
+    dy: np.ndarray  # float64 [N], lateral, m
 
 
 class RoadGrid(NamedTuple):
@@ -66,7 +73,11 @@ def world_index(world) -> WorldIndex:
 
 def agent_state(world) -> AgentState:
     return AgentState(world.x, world.y, world.heading, world.vx, world.vy, world.speed,
-                      world.prev_dx, world.prev_dy, world.present)
+                      world.present)
+
+
+def last_displacement(world) -> LastDisplacement:
+    return LastDisplacement(world.prev_dx, world.prev_dy)
 
 
 def present_scratch(n: int, worlds: int) -> PresentScratch:

@@ -99,14 +99,15 @@ class LogTracks(NamedTuple):
 
 
 @njit(cache=True)
-def replay_log(agents, dt_s, log, state):
+def replay_log(agents, dt_s, log, state, last):
     """Put agents [K] on their logged state of one step, `log` (`LogStep`, element k for
-    agents[k]), in `state` (`AgentState`); absent where the log is invalid."""
+    agents[k]), in `state` (`AgentState`) and `last` (`LastDisplacement`); absent where the log
+    is invalid."""
     log_x, log_y, log_heading, log_vx, log_vy = log.x, log.y, log.heading, log.vx, log.vy
     log_speed, log_valid = log.speed, log.valid
     x, y, heading, vx, vy, speed = state.x, state.y, state.heading, state.vx, state.vy, \
         state.speed
-    prev_dx, prev_dy, present = state.prev_dx, state.prev_dy, state.present
+    prev_dx, prev_dy, present = last.dx, last.dy, state.present
     for k in range(agents.shape[0]):
         i = agents[k]
         ok = log_valid[k]
@@ -151,16 +152,15 @@ def log_tracks(world) -> LogTracks:
 
 
 @njit(cache=True)
-def expert_delta_local(agents, t_next, discrete, grid, log, state, out):
+def expert_delta_local(agents, t_next, discrete, grid, log, state, last, out):
     """Delta-local expert actions out[K, 3] driving agents [K] toward their log at t_next.
 
-    grid `ActionBins`, log `LogTracks`, state `AgentState` (read only). Clipped to the bounds;
-    snapped to the grid's values when `discrete`.
+    grid `ActionBins`, log `LogTracks`, state `AgentState` and last `LastDisplacement` (read
+    only). Clipped to the bounds; snapped to the grid's values when `discrete`.
     """
     low, high, bins = grid.low, grid.high, grid.bins
     log_x, log_y, log_heading, log_valid = log.x, log.y, log.heading, log.valid
-    x, y, heading, prev_dx, prev_dy = state.x, state.y, state.heading, state.prev_dx, \
-        state.prev_dy
+    x, y, heading, prev_dx, prev_dy = state.x, state.y, state.heading, last.dx, last.dy
     for k in range(agents.shape[0]):
         i = agents[k]
         if t_next < log_x.shape[1] and log_valid[i, t_next]:

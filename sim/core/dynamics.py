@@ -203,14 +203,14 @@ def encode_actions(values, low, high, bins, out):
 
 
 @njit(cache=True)
-def step_delta_local(agents, actions, skip, grid, state, limits):
+def step_delta_local(agents, actions, skip, grid, state, last, limits):
     """Advance agents[k] by continuous actions[k] ([K, 3], clipped to the bounds of `grid`,
-    `ActionBins`) in place in `state` (`AgentState`); agents i with skip[i] ([N] bool, e.g.
-    done) are left as they are. limits `DeltaLocalLimits`."""
+    `ActionBins`) in place in `state` (`AgentState`) and `last` (`LastDisplacement`); agents i
+    with skip[i] ([N] bool, e.g. done) are left as they are. limits `DeltaLocalLimits`."""
     low, high = grid.low, grid.high
     x, y, heading, vx, vy, speed = state.x, state.y, state.heading, state.vx, state.vy, \
         state.speed
-    prev_dx, prev_dy = state.prev_dx, state.prev_dy
+    prev_dx, prev_dy = last.dx, last.dy
     dt_s, max_accel_mps2, tan_slip = limits.dt_s, limits.max_accel_mps2, limits.tan_slip
     for k in range(agents.shape[0]):
         i = agents[k]
@@ -227,13 +227,13 @@ def step_delta_local(agents, actions, skip, grid, state, limits):
 
 
 @njit(cache=True)
-def step_bicycle(agents, actions, skip, grid, state, limits):
+def step_bicycle(agents, actions, skip, grid, state, last, limits):
     """Advance agents[k] by bicycle actions[k] ([K, 2]: accel, curvature) in place, but not
     those with skip[i]; as `step_delta_local`, with limits `BicycleLimits`."""
     low, high = grid.low, grid.high
     x, y, heading, vx, vy, speed = state.x, state.y, state.heading, state.vx, state.vy, \
         state.speed
-    prev_dx, prev_dy = state.prev_dx, state.prev_dy
+    prev_dx, prev_dy = last.dx, last.dy
     dt_s, max_speed_mps = limits.dt_s, limits.max_speed_mps
     for k in range(agents.shape[0]):
         i = agents[k]

@@ -25,7 +25,7 @@ from typing import Literal, get_args
 
 import numpy as np
 
-from sim.core.arrays import agent_state, world_index
+from sim.core.arrays import agent_state, last_displacement, world_index
 from sim.core.control import (
     IdmPaths,
     IdmSettings,
@@ -328,22 +328,23 @@ class VecEnv:
 
     def _move(self) -> None:
         w, s = self.world, self.settings
-        k, state = len(self.policy_agents), agent_state(self.world)
+        k, state, last = len(self.policy_agents), agent_state(w), last_displacement(w)
         if len(self.expert_agents):
             expert_delta_local(self.expert_agents, self.start_step + self.t + 1,
                                s.expert_actions == "discrete", self._action_bins, log_tracks(w),
-                               state, self._actions[k:])
+                               state, last, self._actions[k:])
         d = s.dynamics
         # Done agents stay where they are (removed, or standing as obstacles).
         step = step_delta_local if d.model == "delta_local" else step_bicycle
-        step(self.driven_agents, self._actions, self.done, self._action_bins, state,
+        step(self.driven_agents, self._actions, self.done, self._action_bins, state, last,
              self._limits)
         t_log = self.start_step + self.t + 1
         if len(self.log_agents) and self._world_clocks:
             self._replay_world_clocks()
         elif len(self.log_agents):
             if t_log < w.num_steps:
-                replay_log(self.log_agents, d.dt_s, log_step(self._log_rows, t_log), state)
+                replay_log(self.log_agents, d.dt_s, log_step(self._log_rows, t_log), state,
+                           last)
             else:
                 w.present[self.log_agents] = False
         if len(self.idm_agents):

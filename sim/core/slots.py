@@ -39,7 +39,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from sim.core.arrays import agent_state
+from sim.core.arrays import agent_state, last_displacement
 from sim.core.control import log_step, replay_log
 from sim.core.env import SimSettings, VecEnv
 from sim.core.events import world_events
@@ -169,7 +169,7 @@ class SlotEnv(VecEnv):
         cols = self._log_cols
         valid = r["valid"][row, cols] & (t_log < w.num_steps) & self.running[self._log_world]
         replay_log(self.log_agents, self.settings.dynamics.dt_s, log_step(r, (row, cols), valid),
-                   agent_state(w))
+                   agent_state(w), last_displacement(w))
 
     # ------------------------------------------------------------------ step
 

@@ -1,17 +1,38 @@
-"""House rules that a review checks: module length and parameter counts (issue 16).
+"""House rules that a review checks: module length, parameter counts, the floors of sim/, no
+timing assertion in tests and no history talk in code.
 
 No module over 600 lines; no Python function over 12 parameters (Typer commands aside, whose
-parameters are the command's options) and no numba kernel over 20.
+parameters are the command's options) and no numba kernel over 20. The parts of `sim/` stand on
+floors (`SIM_FLOORS`, as drawn in the README's layout): an import from one part to another goes
+to a strictly lower floor, so the data formats never depend on the simulator built on them.
+A test asserts what code does, never how fast (that is `spiced bench ...`'s job: wall time
+fails under load); a hang guard that compares the clock with a deadline set before a polling
+loop is not a timing claim and stays. Comments and docstrings say why, not which issue or
+older run something came from (the git log keeps that; docs/results are records, not code).
 """
 
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("sim", "experiments", "sweeps", "spiced_cli", "tests")
 MAX_LINES, MAX_PARAMS, MAX_KERNEL_PARAMS = 600, 12, 20
+CLOCKS = {"time", "time_ns", "perf_counter", "perf_counter_ns", "monotonic", "monotonic_ns",
+          "process_time"}
+# Names and keys that hold a duration when a test compares them with a bound.
+DURATION = re.compile(r"(^|_)(elapsed|duration|seconds|took|wall)(_|$)|(^|_)wall_s$")
+HISTORY = re.compile(r"\bissues?\s?#?\d+|\b(as|like) older\s+runs\b", re.IGNORECASE)
+# Floor of each part of sim/ (a subpackage or a module directly in sim/), lowest first.
+SIM_FLOORS = (
+    ("errors", "portable_math"),
+    ("files", "geometry"),
+    ("data",),
+    ("core", "generator", "realism", "render"),
+    ("demos", "bench", "render_rollout"),
+)
 
 
 def _sources():
@@ -52,3 +73,123 @@ def test_no_function_over_12_parameters_and_no_kernel_over_20():
             if limit is not None and count > limit:
                 over.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({kind}, {count})")
     assert not over, over
+
+
+def _sim_part(module: str) -> str | None:
+    """The part of sim/ a dotted module name lies in (`sim.core.env` -> `core`), or None."""
+    parts = module.split(".")
+    return parts[1] if parts[0] == "sim" and len(parts) > 1 else None
+
+
+def _imported_modules(tree: ast.Module):
+    """(line, dotted module) of every absolute import; `from sim import x` names `sim.x`."""
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield node.lineno, alias.name
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            if node.module == "sim":
+                for alias in node.names:
+                    yield node.lineno, f"sim.{alias.name}"
+            else:
+                yield node.lineno, node.module
+
+
+def test_sim_floors_list_every_part_once():
+    listed = [part for floor in SIM_FLOORS for part in floor]
+    present = {p.stem for p in (ROOT / "sim").iterdir()
+               if (p.suffix == ".py" and p.stem != "__init__") or (p / "__init__.py").exists()}
+    assert len(listed) == len(set(listed)), listed
+    assert set(listed) == present, f"parts without a floor: {present - set(listed)}; " \
+                                   f"floors naming no part: {set(listed) - present}"
+
+
+def test_no_import_in_sim_goes_up_or_sideways_a_floor():
+    floor_of = {part: n for n, floor in enumerate(SIM_FLOORS) for part in floor}
+    wrong = []
+    for path in sorted((ROOT / "sim").rglob("*.py")):
+        module = ".".join(path.relative_to(ROOT).with_suffix("").parts)
+        here = _sim_part(module)
+        for line, target in _imported_modules(ast.parse(path.read_text())):
+            there = _sim_part(target)
+            if here in floor_of and there is not None and there != here and (
+                    there not in floor_of or floor_of[there] >= floor_of[here]):
+                wrong.append(f"{path.relative_to(ROOT)}:{line} {here} (floor {floor_of[here]}) "
+                             f"imports {target} (floor {floor_of.get(there, '?')})")
+    assert not wrong, wrong
+
+
+def _is_clock_call(node: ast.AST) -> bool:
+    if not isinstance(node, ast.Call):
+        return False
+    f = node.func
+    return (isinstance(f, ast.Attribute) and f.attr in CLOCKS) or (
+        isinstance(f, ast.Name) and f.id in CLOCKS)
+
+
+def _measures_duration(node: ast.AST, durations: set[str]) -> bool:
+    """Whether an expression is a measured duration: a clock reading minus another, a name a
+    test assigned one to, or a name or key that says it holds seconds."""
+    if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Sub):
+        return any(_is_clock_call(n) for n in ast.walk(node))
+    if isinstance(node, ast.Name):
+        return node.id in durations or bool(DURATION.search(node.id))
+    if isinstance(node, ast.Attribute):
+        return bool(DURATION.search(node.attr))
+    if isinstance(node, ast.Subscript) and isinstance(node.slice, ast.Constant):
+        return isinstance(node.slice.value, str) and bool(DURATION.search(node.slice.value))
+    return False
+
+
+def _is_bound(node: ast.AST) -> bool:
+    return isinstance(node, ast.Constant) and isinstance(node.value, int | float) and node.value > 0
+
+
+def _timing_claims(tree: ast.Module) -> list[int]:
+    """Lines of asserts that bound a measured duration from above (`elapsed < 10`)."""
+    durations = {t.id for node in ast.walk(tree) if isinstance(node, ast.Assign)
+                 and _measures_duration(node.value, set()) for t in node.targets
+                 if isinstance(t, ast.Name)}
+    lines = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Assert):
+            continue
+        for cmp in (n for n in ast.walk(node.test) if isinstance(n, ast.Compare)):
+            sides = [cmp.left, *cmp.comparators]
+            for op, left, right in zip(cmp.ops, sides, sides[1:], strict=False):
+                upper = ((isinstance(op, ast.Lt | ast.LtE) and _measures_duration(left, durations)
+                          and _is_bound(right))
+                         or (isinstance(op, ast.Gt | ast.GtE) and _is_bound(left)
+                             and _measures_duration(right, durations)))
+                if upper:
+                    lines.append(node.lineno)
+    return lines
+
+
+def test_timing_claims_are_recognised():
+    claims = ("assert time.time() - started < 30", "assert 10 > perf_counter() - t0",
+              "elapsed = time.monotonic() - t0\nassert elapsed <= 5",
+              "assert result['seconds_median'] < 2.0", "assert watch.wall_s < 1")
+    fine = ("assert time.time() < deadline", "assert result['seconds_median'] > 0",
+            "assert payload['seconds'] > 0", "assert 0.5 < gap[-1] < 5.0")
+    assert all(_timing_claims(ast.parse(code)) for code in claims)
+    assert not any(_timing_claims(ast.parse(code)) for code in fine)
+
+
+def test_no_test_asserts_a_wall_clock_time():
+    claims = [f"{path.relative_to(ROOT)}:{line}" for path in sorted((ROOT / "tests").rglob("*.py"))
+              for line in _timing_claims(ast.parse(path.read_text()))]
+    assert not claims, claims
+
+
+def test_no_history_talk_in_code():
+    talk = []
+    folders = [p for p in ROOT.iterdir() if p.is_dir() and not p.name.startswith(".")]
+    for path in sorted(ROOT.glob("*.py")) + sorted(p for f in folders for p in f.rglob("*.py")):
+        rel = path.relative_to(ROOT)
+        if rel.parts[:2] == ("docs", "results"):
+            continue
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            if HISTORY.search(line):
+                talk.append(f"{rel}:{n}: {line.strip()}")
+    assert not talk, talk

@@ -1,4 +1,4 @@
-"""`spiced report tables|figures --tracking-uri` (issue 30): the tables and figures land as
+"""`spiced report tables|figures --tracking-uri`: the tables and figures land as
 artifacts of the sweep's parent run on a real MLflow SQLite backend, every table value as a
 metric of that run."""
 

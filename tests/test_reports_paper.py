@@ -1,4 +1,4 @@
-"""The paper beside every row (issue 30): its numbers appear in the rendered tables of
+"""The paper beside every row: its numbers appear in the rendered tables of
 hand-made study records, with both scales named, and the data matches ../shared/PAPER.md."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Statistics across runs (issue 30): per-run estimates summarised over seeds, paired
+"""Statistics across runs: per-run estimates summarised over seeds, paired
 comparisons and the probability of improvement worked by hand, and degenerate intervals
 marked instead of printed as zero widths."""
 

@@ -1,11 +1,11 @@
 """A regression record of stage keys: the plans of every grid at the smoke and small scales
 (seed 0, store digest "digest-0") must keep the keys they had before the evaluation specs, file
-layouts and shared vocabulary were reorganised (issue 28).
+layouts and shared vocabulary were reorganised.
 
 A long sweep runs from a frozen checkout and its results are reported with later code, so no
 refactor may change a stage spec's fields or their dump. The literal below is not an expected
 output passed off as computed: it was computed once, by a one-off script run at commit 2f63420
-(the checkout the seeded small-scale sweeps of issue 30 run from), that built these plans with
+(the checkout the seeded small-scale sweeps run from), that built these plans with
 `sweeps.paper.build_plan` and printed the sorted union of their stage keys per scale. A
 deliberate change of the keys (a bumped code version, a new scale value) rewrites it, saying
 why in the commit.

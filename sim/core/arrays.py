@@ -36,6 +36,15 @@ class AgentState(NamedTuple):
     present: np.ndarray  # bool [N], in the scene this step
 
 
+class LastDisplacement(NamedTuple):
+    """The executed delta-local displacement of each agent's last step (the speed constraint's
+    reference; the kernels that move agents write it). Apart from `AgentState` because only
+    they need it: every field of a named tuple costs time at each kernel call."""
+
+    dx: np.ndarray  # float64 [N], forward, m
+    dy: np.ndarray  # float64 [N], lateral, m
+
+
 class RoadGrid(NamedTuple):
     """A uniform grid per world over one set of road segments, as a CSR table of cells."""
 
@@ -65,6 +74,10 @@ def world_index(world) -> WorldIndex:
 def agent_state(world) -> AgentState:
     return AgentState(world.x, world.y, world.heading, world.vx, world.vy, world.speed,
                       world.present)
+
+
+def last_displacement(world) -> LastDisplacement:
+    return LastDisplacement(world.prev_dx, world.prev_dy)
 
 
 def present_scratch(n: int, worlds: int) -> PresentScratch:

@@ -46,3 +46,6 @@ RealismProtocol = Literal["stop-at-goal", "drive-on"]
 PedestrianCyclistDriver = Literal["policy", "constant-velocity"]
 REALISM_PROTOCOLS: tuple[str, ...] = get_args(RealismProtocol)
 PEDESTRIAN_CYCLIST_DRIVERS: tuple[str, ...] = get_args(PedestrianCyclistDriver)
+
+# The paper's grids (sweeps.paper builds their plans).
+GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef"]

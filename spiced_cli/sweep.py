@@ -10,14 +10,13 @@ import contextlib
 import sys
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Literal, get_args
+from typing import Annotated, get_args
 
 import typer
 
 from experiments import vocabulary
 from spiced_cli.options import JsonFlag, check_output_dir, group_with_default, print_json
 
-GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef"]
 # The stage kinds, for the repeatable --rerun (Typer takes an Enum, not a Literal, in a list).
 StageKind = StrEnum("StageKind", {kind: kind for kind in get_args(vocabulary.StageKind)})
 
@@ -28,7 +27,7 @@ sweep_app = typer.Typer(cls=group_with_default("run"), no_args_is_help=True,
 
 @sweep_app.command("run")
 def sweep_run(
-    grid: Annotated[GridName, typer.Argument(help="The paper's grid to run.")],
+    grid: Annotated[vocabulary.GridName, typer.Argument(help="The paper's grid to run.")],
     store: Annotated[Path, typer.Argument(help="Scenario store the grid trains and tests on.")],
     scale: Annotated[str, typer.Option(
         "--scale", metavar="smoke|small|paper|FILE",

@@ -57,10 +57,9 @@ from experiments.stages import (
     PPOStage,
     RealismStage,
 )
-from experiments.vocabulary import EVAL_MODES
+from experiments.vocabulary import EVAL_MODES, GridName
 from sweeps.grids import Plan, PlanBuilder, format_number
 
-GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef"]
 # The anchor's share of each minibatch. The KL term is an unbiased estimate of the
 # mean KL at any share, so the share only trades its noise for the anchor's cost. Measured with
 # `spiced bench train --preset cpu` on 200 generated scenes, 1024 agents, after every slot
@@ -245,7 +244,7 @@ def kl_coef(cells: _Cells, seeds: Sequence[int]) -> None:
                       {"kl_coef": lam, "seed": seed}, anchor)
 
 
-GRIDS: dict[str, Callable[[_Cells, Sequence[int]], None]] = {
+GRIDS: dict[GridName, Callable[[_Cells, Sequence[int]], None]] = {
     "human-data-scaling": human_data_scaling,
     "map-scaling": map_scaling,
     "single-vs-multi": single_vs_multi,

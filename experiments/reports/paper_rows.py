@@ -38,24 +38,21 @@ def _keyed(table: dict) -> PaperLookup:
     return lookup
 
 
-def human_data(params: dict) -> dict[str, PaperValue]:
-    key = paper_key(params)
-    if key is NO_MATCH:
-        return {}
-    out = dict(paper.TABLE1.get(key, {}))
-    if key in paper.HERO:
-        out["hr_safe_completion"] = paper.HERO[key]
-    return out
+def _keyed_with(table: dict, extra: dict, column: str) -> PaperLookup:
+    """`_keyed(table)` plus the `extra` value of the same row as `column`."""
+    def lookup(params: dict) -> dict[str, PaperValue]:
+        key = paper_key(params)
+        if key is NO_MATCH:
+            return {}
+        out = dict(table.get(key, {}))
+        if key in extra:
+            out[column] = extra[key]
+        return out
+    return lookup
 
 
-def displacement(params: dict) -> dict[str, PaperValue]:
-    key = paper_key(params)
-    if key is NO_MATCH:
-        return {}
-    out = dict(paper.TABLE2.get(key, {}))
-    if key in paper.EPISODE_LENGTH:
-        out["episode_length"] = paper.EPISODE_LENGTH[key]
-    return out
+human_data = _keyed_with(paper.TABLE1, paper.HERO, "hr_safe_completion")
+displacement = _keyed_with(paper.TABLE2, paper.EPISODE_LENGTH, "episode_length")
 
 
 def _by_maps(table: dict) -> PaperLookup:

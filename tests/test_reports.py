@@ -423,18 +423,18 @@ def test_anchor_and_training_curves(tiny):
     # val_within5_1 = 0.5 + 0.1 epoch + 0.01 (tests/sweep_factory.bc_history)
     assert curve.get_ydata().tolist() == pytest.approx([61.0, 71.0, 81.0])
     fig = training_curves_figure(study)
-    score_ax, kl_ax = fig.axes
-    assert score_ax.get_xlabel() == "agent steps" and kl_ax.get_ylabel().startswith("KL")
-    assert sorted(ln.get_label() for ln in score_ax.lines) == sorted(
-        ["human-data/kl=0/seed=0", ANCHORED])
-    # The lambda-0 run logs no KL: only the anchored run has a KL curve, in its score colour.
-    assert [ln.get_label() for ln in kl_ax.lines] == [ANCHORED]
-    (anchored,) = [ln for ln in score_ax.lines if ln.get_label() == ANCHORED]
-    assert kl_ax.lines[0].get_color() == anchored.get_color()
-    assert len({ln.get_color() for ln in score_ax.lines}) == 2
+    # One panel per configuration (lambda 0, then the anchored one with its KL twin axis).
+    base_ax, anchored_ax, kl_ax = fig.axes
+    assert base_ax.get_title() == "human-data-scaling: λ=0 (no anchor)"
+    assert anchored_ax.get_title().startswith("human-data-scaling: ")
+    assert base_ax.get_xlabel() == "agent steps" and kl_ax.get_ylabel().startswith("KL")
+    # One line per seed; the lambda-0 run logs no KL, so only the anchored panel has a twin.
+    assert [ln.get_label() for ln in base_ax.lines] == ["seed 0"]
+    assert [ln.get_label() for ln in anchored_ax.lines] == ["seed 0"]
+    assert [ln.get_linestyle() for ln in kl_ax.lines] == ["--"]
+    assert kl_ax.lines[0].get_color() == anchored_ax.lines[0].get_color()
     (legend,) = fig.legends
-    assert sorted(t.get_text() for t in legend.get_texts()) == sorted(
-        ["human-data/kl=0/seed=0", ANCHORED])
+    assert [t.get_text() for t in legend.get_texts()] == ["seed 0"]
 
 
 def test_curves_from_todays_trainer_histories(tmp_path):

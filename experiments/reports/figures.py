@@ -6,7 +6,6 @@ incomplete groups (a seed's stage missing or failed) are drawn hollow and their 
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import numpy as np
@@ -24,6 +23,7 @@ from experiments.reports.records import CellRecord, Study
 from experiments.reports.runs import across_runs
 from experiments.reports.stats import MPH_MPS, clustered_mean, events, paired_gap, survival
 from experiments.reports.tables import role_records, run_frames, seed_groups
+from experiments.reports.training import FINAL_SHARE, GAIN_LAG
 
 SCALING_PANELS = ((SP, "collision", "self-play collision (%)"),
                   (SP, "offroad", "self-play off-road (%)"),
@@ -225,45 +225,74 @@ def _kl(row: dict) -> float:
     return math.nan if value is None else float(value)
 
 
-def _plot_finite(ax, xs: list[float], ys: list[float], label: str, color=None) -> None:
+def _plot_finite(ax, xs: list[float], ys: list[float], label: str, color=None,
+                 **style) -> None:
     # Updates in which no episode ended log no score: plot the updates that have one, joined,
     # instead of a line broken at every gap.
     keep = [(x, y) for x, y in zip(xs, ys, strict=True) if math.isfinite(x) and math.isfinite(y)]
     if keep:
-        ax.plot([k[0] for k in keep], [k[1] for k in keep], label=label, color=color)
+        ax.plot([k[0] for k in keep], [k[1] for k in keep], label=label, color=color, **style)
 
 
 def training_curves_figure(study: Study):
-    """Training score and KL to the anchor against agent steps, one series per cell."""
-    curves = []
-    for cell in sorted(study.cells, key=lambda c: (c.grid, *cell_order(c))):
-        stage = cell.stage("ppo")
-        rows = study.reader.history(stage) if stage is not None and stage.done else []
-        if rows:
-            curves.append((cell.name, rows))
-    if not curves:
+    """Training score (solid) and KL to the anchor (dashed, right axis) against agent steps:
+    one panel per PPO configuration (the cells of a grid that differ only by seed), one line
+    per seed, a seed's colour the same in every panel."""
+    configs = []
+    cells = [c for c in study.cells if c.stage("ppo") is not None]
+    for label, group in seed_groups(cells, lambda c: f"{c.grid}: {cell_label(c)}",
+                                    lambda c: (c.grid, *cell_order(c))):
+        runs = [(cell.params.get("seed"), study.reader.history(cell.stage("ppo")))
+                for cell in group if cell.stage("ppo").done]
+        if runs := [(seed, rows) for seed, rows in runs if rows]:
+            configs.append((label, runs))
+    if not configs:
         return None
     plt = _pyplot()
-    fig, (score_ax, kl_ax) = plt.subplots(1, 2, figsize=(12, 4.2 + 0.2 * len(curves)),
-                                          constrained_layout=True)
-    # One colour per cell in both panels (the KL panel lacks the lambda-0 cells, so the default
-    # colour cycle would give one cell two colours), and one legend below them both.
-    palette = plt.get_cmap("tab10" if len(curves) <= 10 else "tab20").colors
-    for (name, rows), color in zip(curves, itertools.cycle(palette)):
-        steps = [float(r.get("global_step", math.nan)) for r in rows]
-        scores = [float(r.get("score", math.nan)) for r in rows]
-        _plot_finite(score_ax, steps, scores, name, color)
-        _plot_finite(kl_ax, steps, [_kl(r) for r in rows], name, color)
-    score_ax.set_ylabel("training score")
-    kl_ax.set_ylabel("KL(anchor || policy)")
-    for ax in (score_ax, kl_ax):
-        ax.set_xlabel("agent steps")
-    handles = {ln.get_label(): ln for ax in (kl_ax, score_ax) for ln in ax.lines}
-    shown = [name for name, _ in curves if name in handles]
-    fig.legend([handles[n] for n in shown], shown, loc="outside lower center", ncol=2,
-               fontsize=8)
-    fig.suptitle("PPO training curves")
+    columns = min(3, len(configs))
+    rows_n = math.ceil(len(configs) / columns)
+    fig, axes = plt.subplots(rows_n, columns, figsize=(4.6 * columns, 3.2 * rows_n + 0.6),
+                             squeeze=False, constrained_layout=True)
+    seeds = sorted({seed for _, runs in configs for seed, _ in runs}, key=str)
+    palette = plt.get_cmap("tab10").colors
+    colors = {seed: palette[i % len(palette)] for i, seed in enumerate(seeds)}
+    panels = list(axes.flat)
+    for ax, (label, runs) in zip(panels[:len(configs)], configs, strict=True):
+        _training_panel(ax, label, runs, colors)
+    for ax in panels[len(configs):]:
+        ax.set_visible(False)
+    handles = [plt.Line2D([], [], color=colors[s]) for s in seeds]
+    fig.legend(handles, [f"seed {s}" for s in seeds], loc="outside lower center",
+               ncol=min(len(seeds), 6), fontsize=8)
+    fig.suptitle("PPO training curves (solid: training score; dashed: KL to the anchor; "
+                 "shaded: the windows of the training table's gain)")
     return fig
+
+
+def _training_panel(ax, label: str, runs: list[tuple[object, list[dict]]], colors) -> None:
+    kl_ax = None
+    for seed, rows in runs:
+        steps = [float(r.get("global_step", math.nan)) for r in rows]
+        _plot_finite(ax, steps, [float(r.get("score", math.nan)) for r in rows],
+                     f"seed {seed}", colors[seed])
+        kls = [_kl(r) for r in rows]
+        if any(math.isfinite(k) for k in kls):
+            kl_ax = kl_ax or ax.twinx()
+            _plot_finite(kl_ax, steps, kls, f"seed {seed}", colors[seed], linestyle="--",
+                         linewidth=0.8, alpha=0.6)
+    # The windows the training table compares (experiments.reports.training), shaded.
+    end = max(float(r.get("global_step", 0.0)) for _, rows in runs for r in rows)
+    lag_end = (1.0 - GAIN_LAG) * end
+    for low, high in ((lag_end - FINAL_SHARE * end, lag_end), ((1.0 - FINAL_SHARE) * end, end)):
+        ax.axvspan(low, high, color="0.9", zorder=0)
+    ax.set_title(label, fontsize=8)
+    ax.set_xlabel("agent steps", fontsize=8)
+    ax.set_ylabel("training score", fontsize=8)
+    if kl_ax is not None:
+        kl_ax.set_ylabel("KL(anchor || policy)", fontsize=8)
+        # The scores in front of the KL: the twin axis is drawn after its host by default.
+        ax.set_zorder(kl_ax.get_zorder() + 1)
+        ax.patch.set_visible(False)
 
 
 FIGURES = {"human_data_scaling": human_data_figure, "map_scaling": map_scaling_figure,

@@ -29,6 +29,7 @@ from experiments.reports.tables import (
     sample_text,
     seed_groups,
 )
+from experiments.reports.training import FINAL_SHARE, GAIN_LAG, Plateau, plateau
 
 SP, HR, IDM = "eval/self-play", "eval/human-replay", "eval/idm"
 INTERACTIVE = "eval/human-replay/interactive"
@@ -430,14 +431,76 @@ def expert_replay(study: Study) -> Table:
                  sample, "paper", "")
 
 
+TRAINING_COLUMNS = (
+    Column("steps", "steps (M)", "steps"),
+    Column("final", "final training score (%)", "percent", "high"),
+    Column("gain", "last-quarter gain (pp)", "percent", None, (-1.0, 1.0)),
+    Column("largest_gain", "largest gain of a run (pp)", "percent", None, (-1.0, 1.0)))
+
+
+def training(study: Study) -> Table:
+    """Per PPO configuration (the cells of one grid that differ only by seed): steps trained,
+    final training score and its gain over the last quarter of training (did every seed
+    plateau? `experiments.reports.training`)."""
+    cells = [c for c in study.cells if c.stage("ppo") is not None]
+    groups = seed_groups(cells, lambda c: f"{c.grid}: {cell_label(c)}",
+                         lambda c: (c.grid, *cell_order(c)))
+    rows = tuple(_training_row(study, label, group) for label, group in groups)
+    final_from = f"{1 - FINAL_SHARE:.0%}"
+    lag_end = 1 - GAIN_LAG
+    notes = (f"Final training score: the episode-weighted training score of the updates in the "
+             f"last {FINAL_SHARE:.0%} of a run's steps (from {final_from} of them on). Gain: the "
+             f"final score minus the score of the window a quarter of the run earlier "
+             f"({lag_end - FINAL_SHARE:.0%}-{lag_end:.0%} of the steps); near zero once a run "
+             "has plateaued. Largest gain: the run still rising most (the worst seed).",
+             "Values: the mean over runs (seeds) with its 95 % t-interval across the runs "
+             "(‡ 1 run: its value alone, without an interval); steps and the largest gain are "
+             "plain numbers.")
+    return Table("training", "PPO training: final score and whether each run plateaued",
+                 TRAINING_COLUMNS, rows, notes)
+
+
+def _training_row(study: Study, label: str, cells: list[CellRecord]) -> Row:
+    runs: dict[str, Plateau] = {}
+    missing = []
+    for cell in cells:
+        stage = cell.stage("ppo")
+        if not stage.done:
+            missing.append(f"{cell.name}: {stage.describe()}")
+        elif stage.key not in runs and (summary := plateau(study.reader.history(stage))):
+            runs[stage.key] = summary
+    incomplete = bool(missing)
+    gains = [p.gain for p in runs.values() if p.gain is not None]
+    values = {
+        "steps": Value(_plain(max((p.steps for p in runs.values()), default=None), 1e-6,
+                              len(runs)), incomplete),
+        "final": Value(across_values([p.final_score for p in runs.values()]), incomplete),
+        "gain": Value(across_values(gains), incomplete),
+        "largest_gain": Value(_plain(max(gains, default=None), 1.0, len(gains)), incomplete),
+    }
+    seeds = len({c.params.get("seed") for c in cells})
+    return Row(label, seeds, values, missing=tuple(missing))
+
+
+def _plain(value: float | None, scale: float, runs: int) -> Estimate | None:
+    """A number shown without an interval (a maximum, a count), over `runs` runs."""
+    if value is None:
+        return None
+    return Estimate(value * scale, None, max(runs, 1), 0, runs=max(runs, 1))
+
+
 ALL_TABLES = (human_data, collision_severity, displacement, map_scaling, interactive, anchors,
-              realism, single_vs_multi, kl_coef, idm_mode, expert_replay)
+              realism, single_vs_multi, kl_coef, idm_mode, expert_replay, training)
 
 
 # Tables whose values are not per-agent estimates from episode records.
 WEIGHTING_NOTES = {
     "realism": "Weighting: scene-weighted (the WOSAC metric scores scenes).",
+    "training": "Weighting: each update's training score weighs by the episodes that ended in "
+                "it.",
 }
+# Tables whose notes say what their values and intervals are (not the generic lines).
+OWN_INTERVAL_NOTES = {"training"}
 
 
 def weighting_note(key: str, weighting: str) -> str | None:
@@ -453,6 +516,7 @@ PAPER_ABSENT = {
     "idm": "the paper reports IDM co-players only on the interactive subset, in the "
            "interactive table",
     "kl-coef": "the paper ran lambda 0 and 0.075 only (Table 1)",
+    "training": "the paper gives its training curves as figures, not numbers",
 }
 
 
@@ -471,8 +535,8 @@ def build_tables(study: Study) -> list[Table]:
     for table in tables:
         note = weighting_note(table.key, study.weighting)
         head = (note,) if note else ()
-        tail = (*interval_notes(table, table.key not in
-                                {t.key for t in comparisons.values()}),
-                scale_note(study, table, PAPER_ABSENT.get(table.key, "")))
+        intervals = [] if table.key in OWN_INTERVAL_NOTES else interval_notes(
+            table, table.key not in {t.key for t in comparisons.values()})
+        tail = (*intervals, scale_note(study, table, PAPER_ABSENT.get(table.key, "")))
         out.append(clipped(replace(table, notes=(*head, *table.notes, *tail))))
     return out

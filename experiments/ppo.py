@@ -51,6 +51,7 @@ from experiments.policy import BCNetwork, ObsSlices, RecurrentActorCritic
 from experiments.ppo_state import restore, save
 from experiments.specs import PPOSpec, SpecError, resolve_device
 from experiments.tracking import Logger, NoOpLogger
+from sim.bench.harness import Stopwatch
 
 
 class RolloutEnv(Protocol):
@@ -210,18 +211,6 @@ def sample_actions(logits: Sequence[torch.Tensor], generator: torch.Generator) -
     return torch.stack(picks, dim=-1)
 
 
-@dataclass
-class Timer:
-    """Seconds spent per phase over one update."""
-
-    seconds: dict[str, float] = field(default_factory=dict)
-
-    def add(self, name: str, start: float) -> float:
-        now = time.perf_counter()
-        self.seconds[name] = self.seconds.get(name, 0.0) + now - start
-        return now
-
-
 def as_float_tensor(array: np.ndarray, out: torch.Tensor) -> None:
     """Copy an env array (bool or float, [N] or [N, D]) into a preallocated tensor row."""
     out.copy_(torch.from_numpy(np.asarray(array)))
@@ -229,7 +218,7 @@ def as_float_tensor(array: np.ndarray, out: torch.Tensor) -> None:
 
 @torch.inference_mode()
 def collect_rollout(env: RolloutEnv, state: TrainerState, buf: RolloutBuffer,
-                    generator: torch.Generator, timer: Timer,
+                    generator: torch.Generator, timer: Stopwatch,
                     step_budget: int | None = None) -> int:
     """Fill `buf` with `horizon` steps, or fewer: it stops after the env step that brings the
     agent transitions collected to `step_budget`. Carry LSTM state and the next observation in
@@ -251,9 +240,9 @@ def collect_rollout(env: RolloutEnv, state: TrainerState, buf: RolloutBuffer,
         start = time.perf_counter()
         policy_step_live(state.policy, buf, t, (h, c), live, generator)
         actions_np = buf.actions[t].cpu().numpy()
-        start = timer.add("rollout_forward_s", start)
+        start = timer.lap("rollout_forward_s", start)
         obs, reward, terminated, truncated, info = env.step(actions_np)
-        start = timer.add("env_s", start)
+        start = timer.lap("env_s", start)
         active = np.asarray(info["active"], bool)
         truncated = np.asarray(truncated, bool)
         terminated = np.asarray(terminated, bool)
@@ -269,7 +258,7 @@ def collect_rollout(env: RolloutEnv, state: TrainerState, buf: RolloutBuffer,
         as_float_tensor(active, buf.active[t])
         if state.tally is not None:
             state.tally.record(info, ended, active)
-        timer.add("rollout_other_s", start)
+        timer.lap("rollout_other_s", start)
         if last:
             break
     state.lstm_state[0].copy_(h)
@@ -530,7 +519,7 @@ def _initial_state(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bin
 
 def _one_update(env, state: TrainerState, anchor, buf: RolloutBuffer, spec: PPOSpec,
                 generator: torch.Generator) -> dict[str, float]:
-    timer = Timer()
+    timer = Stopwatch()
     lr = _learning_rate(spec, state.global_step)
     for group in state.optimiser.param_groups:
         group["lr"] = lr
@@ -541,14 +530,14 @@ def _one_update(env, state: TrainerState, anchor, buf: RolloutBuffer, spec: PPOS
     start = time.perf_counter()
     metrics = update_policy(state, anchor, buf if steps == spec.horizon else buf.head(steps),
                             initial_state, spec, generator)
-    timer.add("update_s", start)
+    timer.lap("update_s", start)
     state.update += 1
-    elapsed = sum(timer.seconds.values())
+    elapsed = sum(timer.phases.values())
     row = {"update": state.update, "global_step": state.global_step, "learning_rate": lr,
            "steps_per_s": (state.global_step - steps_before) / max(elapsed, 1e-9),
            "slot_steps_per_s": steps * env.num_agents / max(elapsed, 1e-9),
            "live_fraction": (state.global_step - steps_before) / (steps * env.num_agents),
-           "rollout_steps": steps, **metrics, **timer.seconds}
+           "rollout_steps": steps, **metrics, **timer.phases}
     if state.tally is not None:
         row.update(state.tally.rates())
         state.tally.reset_totals()

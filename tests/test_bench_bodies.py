@@ -1,12 +1,15 @@
 """The benchmark bodies of `spiced bench import` and `spiced bench realism` (sim/bench), called
-directly on tiny inputs: they report what they timed, and the CLI only prints what they return."""
+directly on tiny inputs: they report what they timed, and the CLI only prints what they return;
+and the stopwatch they and the trainer share."""
 
 from __future__ import annotations
 
 import json
+import time
 
 import pytest
 
+from sim.bench.harness import Stopwatch
 from sim.bench.importing import bench_import
 from sim.bench.realism import bench_realism
 from sim.data.gpudrive_export import export_store
@@ -63,3 +66,14 @@ def test_cli_bench_realism_prints_the_body_s_json(store):
                   "--json")
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["benchmark"] == "realism"
+
+
+def test_stopwatch_laps_chain_phases_and_sum_to_the_span_they_cover():
+    watch = Stopwatch()
+    first = start = time.perf_counter()
+    for _ in range(3):
+        start = watch.lap("a", start)
+        start = watch.lap("b", start)
+    assert set(watch.phases) == {"a", "b"} and min(watch.phases.values()) >= 0.0
+    assert sum(watch.phases.values()) == pytest.approx(start - first, abs=1e-9)
+    assert watch.wall_s == watch.cpu_s == 0.0  # laps are not the with-blocks' totals

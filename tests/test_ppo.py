@@ -10,6 +10,7 @@ from experiments import ppo
 from experiments.policy import BCNetwork
 from experiments.ppo import EpisodeTally, train_ppo
 from experiments.specs import PPOSpec, SpecError
+from sim.bench.harness import Stopwatch
 from tests.ppo_toy_env import BINS, SLICES, ChainEnv, ToyEnv
 
 
@@ -90,7 +91,7 @@ def _rollout(spec: PPOSpec):
     initial = (state.lstm_state[0].clone(), state.lstm_state[1].clone())
     buf = ppo.RolloutBuffer.allocate(spec.horizon, env.num_agents, SLICES.obs_dim, len(BINS), "cpu")
     generator = torch.Generator().manual_seed(0)
-    ppo.collect_rollout(env, state, buf, generator, ppo.Timer())
+    ppo.collect_rollout(env, state, buf, generator, Stopwatch())
     return state, buf, initial
 
 
@@ -185,7 +186,7 @@ def test_time_limit_bootstraps_from_the_last_observation(horizon):
     state = ppo._initial_state(env, spec, SLICES, BINS, torch.device("cpu"))
     _rigged_value(state.policy, 10.0)
     buf = ppo.RolloutBuffer.allocate(spec.horizon, env.num_agents, SLICES.obs_dim, len(BINS), "cpu")
-    ppo.collect_rollout(env, state, buf, torch.Generator().manual_seed(0), ppo.Timer())
+    ppo.collect_rollout(env, state, buf, torch.Generator().manual_seed(0), Stopwatch())
     assert buf.dones.sum() > 0
     torch.testing.assert_close(buf.final_values, 10.0 * buf.dones)
     advantages, returns = ppo.compute_advantages(state, buf, spec)
@@ -199,7 +200,7 @@ def test_termination_does_not_bootstrap():
     state = ppo._initial_state(env, spec, SLICES, BINS, torch.device("cpu"))
     _rigged_value(state.policy, 10.0)
     buf = ppo.RolloutBuffer.allocate(spec.horizon, env.num_agents, SLICES.obs_dim, len(BINS), "cpu")
-    ppo.collect_rollout(env, state, buf, torch.Generator().manual_seed(0), ppo.Timer())
+    ppo.collect_rollout(env, state, buf, torch.Generator().manual_seed(0), Stopwatch())
     assert (buf.final_values == 0).all()
     advantages, _ = ppo.compute_advantages(state, buf, spec)
     ends = buf.dones == 1

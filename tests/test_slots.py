@@ -11,6 +11,7 @@ import torch
 from experiments import ppo
 from experiments.envs import TrainingEnv
 from experiments.specs import PPOSpec
+from sim.bench.harness import Stopwatch
 from sim.core.env import SimSettings, VecEnv
 from sim.core.events import EventSettings
 from sim.core.slots import SlotEnv
@@ -182,7 +183,7 @@ def test_rollout_forward_runs_on_live_rows_only(monkeypatch):
     state.policy.step = counting_step
     monkeypatch.setattr(ppo, "policy_step_live", marked)
     buf = ppo.RolloutBuffer.allocate(spec.horizon, env.num_agents, SLICES.obs_dim, len(BINS), "cpu")
-    ppo.collect_rollout(env, state, buf, torch.Generator().manual_seed(0), ppo.Timer())
+    ppo.collect_rollout(env, state, buf, torch.Generator().manual_seed(0), Stopwatch())
     live = [int(buf.active[t].sum()) for t in range(spec.horizon)]
     assert min(live) < env.num_agents  # the toy env has dead rows to skip
     assert rows_seen == [n for n in live if n > 0]

@@ -26,12 +26,14 @@ def cpu_seconds(children: bool = False) -> float:
 
 
 class Stopwatch:
-    """Wall and CPU seconds summed over the blocks it times (`with watch: ...`)."""
+    """Wall and CPU seconds summed over the blocks it times (`with watch: ...`), and wall seconds
+    per named phase of a loop timed lap by lap (`start = watch.lap("env_s", start)`)."""
 
     def __init__(self, children: bool = False) -> None:
         self.children = children
         self.wall_s = 0.0
         self.cpu_s = 0.0
+        self.phases: dict[str, float] = {}
 
     def __enter__(self) -> Stopwatch:
         self._wall, self._cpu = time.perf_counter(), cpu_seconds(self.children)
@@ -40,6 +42,13 @@ class Stopwatch:
     def __exit__(self, *exc) -> None:
         self.wall_s += time.perf_counter() - self._wall
         self.cpu_s += cpu_seconds(self.children) - self._cpu
+
+    def lap(self, phase: str, start: float) -> float:
+        """Add the wall seconds since `start` (a `time.perf_counter()` reading) to `phase` and
+        return the reading now, the start of the next phase."""
+        now = time.perf_counter()
+        self.phases[phase] = self.phases.get(phase, 0.0) + now - start
+        return now
 
 
 def tick(on_progress: Callable[[int, int], None] | None, done: int, total: int) -> None:

@@ -135,7 +135,7 @@ def random_policy(env: SpicedVectorEnv, args) -> tuple[float, float, int]:
     live = infos["live"]
     for _ in range(args.random_iterations * args.num_steps):
         _, reward, term, trunc, infos = env.step(env.action_space.sample())
-        stats.add(reward, term, trunc, live, infos["goal"])
+        stats.add(reward, term, trunc, live, infos["goal_reached"])
         live = infos["live"]
     return stats.pop()
 
@@ -180,7 +180,7 @@ def main() -> None:
             act_buf[step], logp_buf[step], val_buf[step] = action, logprob, value
             dist_before = goal_distance_m(next_obs)
             next_obs, reward, term, trunc, infos = env.step(action.numpy())
-            stats.add(reward, term, trunc, next_live, infos["goal"])
+            stats.add(reward, term, trunc, next_live, infos["goal_reached"])
             shaped = reward.copy()
             # Progress toward the goal while the agent stays in the episode (a reached goal
             # ends it at the goal: the remaining distance is at most the goal radius).

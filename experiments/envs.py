@@ -46,6 +46,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from sim.core.env import SimSettings, VecEnv
+from sim.core.events import EVENT_NAMES
 from sim.core.slots import SlotEnv
 from sim.data.scenario import Scenario
 from sim.errors import SpicedError
@@ -156,8 +157,7 @@ class TrainingEnv:
         terminated, truncated = np.zeros(n, bool), np.zeros(n, bool)
         out = {"active": active, "episode_start": np.zeros(n, bool), "final_obs": self._final,
                "unscored": ~self.scored}
-        events = {name: np.zeros(n, bool) for name in ("goal", "collision", "offroad",
-                                                       "at_fault")}
+        events = {name: np.zeros(n, bool) for name in EVENT_NAMES}
         for g, group in enumerate(self.groups):
             if self.restart_worlds:
                 self._step_slots(g, actions, active, reward, terminated, truncated, out | events)
@@ -169,9 +169,8 @@ class TrainingEnv:
             reward[slots] = np.where(here, r, 0.0)
             terminated[slots] = term & here
             self.done[slots] |= terminated[slots]
-            for name, key in (("goal", "goal_reached"), ("collision", "collided"),
-                              ("offroad", "offroad"), ("at_fault", "at_fault")):
-                events[name][slots] = info[key] & here
+            for name in EVENT_NAMES:
+                events[name][slots] = info[name] & here
             truncated[slots] = trunc & ~self.done[slots]
             cut_now = self.cut[g] > 0 and group.t >= self.cut[g]
             if info["episode_done"] or cut_now:
@@ -195,9 +194,8 @@ class TrainingEnv:
         reward[slots] = np.where(here, r, 0.0)
         terminated[slots] = term & here
         truncated[slots] = trunc & here
-        for name, key in (("goal", "goal_reached"), ("collision", "collided"),
-                          ("offroad", "offroad"), ("at_fault", "at_fault")):
-            out[name][slots] = info[key] & here
+        for name in EVENT_NAMES:
+            out[name][slots] = info[name] & here
         cut_now = self.cut[g] > 0 and group.t >= self.cut[g]
         if info["episode_done"] or cut_now:
             truncated[slots] = here & ~terminated[slots]

@@ -25,6 +25,7 @@ from pettingzoo import ParallelEnv
 
 from experiments.gym_vector import action_space, observation_space
 from sim.core.env import SimSettings, VecEnv
+from sim.core.events import EVENT_NAMES
 from sim.data.scenario import Scenario
 from sim.errors import SpicedError
 
@@ -33,8 +34,7 @@ MODE_OF_CO_PLAYERS = {"log": "human-replay", "idm": "idm"}
 
 
 def _agent_info(info: dict, row: int) -> dict:
-    return {key: bool(info[key][row]) for key in ("goal_reached", "collided", "offroad",
-                                                  "at_fault")}
+    return {name: bool(info[name][row]) for name in EVENT_NAMES}
 
 
 class SceneParallelEnv(ParallelEnv):

@@ -31,10 +31,9 @@ from gymnasium.vector.utils import batch_space
 
 from experiments.envs import TrainingEnv
 from sim.core.env import SimSettings
+from sim.core.events import EVENT_NAMES
 from sim.data.scenario import Scenario
 from sim.errors import SpicedError
-
-EVENT_KEYS = ("goal", "collision", "offroad", "at_fault")
 
 
 def observation_space(obs_dim: int) -> gym.spaces.Box:
@@ -95,7 +94,7 @@ class SpicedVectorEnv(gym.vector.VectorEnv):
         # The training env builds these arrays anew every step (only its observation buffers
         # are reused): they are handed out without a copy.
         infos = {"live": self._live.copy(), "episode_start": restarted}
-        infos |= {name: out[name] for name in EVENT_KEYS if name in out}
+        infos |= {name: out[name] for name in EVENT_NAMES if name in out}
         if ended.any():
             infos["final_obs"], infos["_final_obs"] = self._final_obs(out, ended, truncated), ended
         return self._out(obs), reward, terminated, truncated, infos

@@ -63,10 +63,10 @@ class RolloutEnv(Protocol):
     reset(seed) -> obs float32 [N, D]
     step(actions int [N, H]) -> obs [N, D], reward [N], terminated [N], truncated [N], info
     info carries bool [N] arrays: `active` (slot acted this step), `episode_start` (the returned
-    obs is the first of a new episode for that slot), and per-step events `goal`, `collision`,
-    `offroad`; and `final_obs` float32 [N, D]: for the slots `truncated` at this step, the last
-    observation of the episode the time limit cut (the returned obs is already the next
-    episode's), other rows unspecified.
+    obs is the first of a new episode for that slot), and per-step events `goal_reached`,
+    `collision`, `offroad` (`sim.core.events.EVENT_NAMES`); and `final_obs` float32 [N, D]:
+    for the slots `truncated` at this step, the last observation of the episode the time limit
+    cut (the returned obs is already the next episode's), other rows unspecified.
     """
 
     num_agents: int
@@ -143,7 +143,7 @@ class EpisodeTally:
                          "score": 0.0}
 
     def record(self, info: dict, ended: np.ndarray, active: np.ndarray) -> None:
-        self.goal |= info["goal"] & active
+        self.goal |= info["goal_reached"] & active
         self.collision |= info["collision"] & active
         self.offroad |= info["offroad"] & active
         ended = ended & (active | self.goal | self.collision | self.offroad)

@@ -102,7 +102,7 @@ class _Frames:
     def draw(self, t: int) -> np.ndarray:
         """Frame t as RGB uint8 [H, W, 3]."""
         s, r = self.s, self.r
-        collisions = r.collided[1:t + 1].any(0) if t else np.zeros(s.num_agents, bool)
+        collisions = r.collision[1:t + 1].any(0) if t else np.zeros(s.num_agents, bool)
         offroads = r.offroad[1:t + 1].any(0) if t else np.zeros(s.num_agents, bool)
         reached = r.goal_reached[: t + 1].any(0)
         for a, box in enumerate(self.boxes):
@@ -128,7 +128,7 @@ class _Frames:
         # Now: red face in a collision, thick orange edge while crossing a road edge. Before:
         # a red or orange outline stays on an agent that has collided or gone off-road.
         r = self.r
-        now_collided, now_off = t > 0 and bool(r.collided[t, a]), t > 0 and bool(r.offroad[t, a])
+        now_collided, now_off = t > 0 and bool(r.collision[t, a]), t > 0 and bool(r.offroad[t, a])
         box.set_facecolor(COLLISION_COLOR if now_collided else (
             POLICY_COLOR if self.policy[a] else CO_PLAYER_COLOR))
         if now_off or off_before:

@@ -133,9 +133,9 @@ def simulate(scenarios: list[Scenario]) -> tuple[dict[str, np.ndarray], dict[str
         keep("obs", "obs", obs)
         keep_state()
         for name, value in (("reward", reward), ("terminated", terminated),
-                            ("truncated", truncated), ("collided", ev.collided),
+                            ("truncated", truncated), ("collided", ev.collision),
                             ("offroad", ev.offroad), ("goal_reached", ev.goal_reached),
-                            ("at_fault", ev.at_fault), ("partner", ev.partner)):
+                            ("at_fault", ev.at_fault_collision), ("partner", ev.partner)):
             keep(name, "exact", value)
         keep("delta_v_mps", "float", ev.delta_v_mps)
         keep("at_fault_delta_v_mps", "float", ev.at_fault_delta_v_mps)

@@ -57,7 +57,7 @@ class ToyEnv:
         self.done[slot_reset] = False
         self.target = np.where(slot_reset | active, self.rng.integers(0, 3, self.num_agents),
                                self.target)
-        info = {"active": active, "episode_start": slot_reset, "goal": goal,
+        info = {"active": active, "episode_start": slot_reset, "goal_reached": goal,
                 "collision": collision, "offroad": np.zeros_like(goal), "final_obs": final_obs}
         return self._observe(), reward, terminated, truncated, info
 
@@ -104,7 +104,7 @@ class ChainEnv:
             self.t = 0
         terminated = end if self.ends == "terminate" else np.zeros(n, bool)
         truncated = end if self.ends == "truncate" else np.zeros(n, bool)
-        info = {"active": np.ones(n, bool), "episode_start": end, "goal": np.zeros(n, bool),
+        info = {"active": np.ones(n, bool), "episode_start": end, "goal_reached": np.zeros(n, bool),
                 "collision": np.zeros(n, bool), "offroad": np.zeros(n, bool),
                 "final_obs": final_obs}
         return self._observe(), np.ones(n, np.float32), terminated, truncated, info

@@ -149,8 +149,8 @@ def snap_np(v, low, high, n):
 def events_np(w, tracked, goal_radius_m, offroad_check, restitution=0.1) -> dict:
     """Events by brute force: every pair of boxes, every road-edge segment of the world."""
     n = w.num_agents
-    out = {"collided": np.zeros(n, bool), "offroad": np.zeros(n, bool),
-           "goal_reached": np.zeros(n, bool), "at_fault": np.zeros(n, bool),
+    out = {"collision": np.zeros(n, bool), "offroad": np.zeros(n, bool),
+           "goal_reached": np.zeros(n, bool), "at_fault_collision": np.zeros(n, bool),
            "delta_v_mps": np.zeros(n), "at_fault_delta_v_mps": np.zeros(n),
            "partner": np.full(n, -1)}
     for i in tracked:
@@ -164,7 +164,7 @@ def events_np(w, tracked, goal_radius_m, offroad_check, restitution=0.1) -> dict
                 continue
             if out["partner"][i] < 0:
                 out["partner"][i] = j
-            out["collided"][i] = True
+            out["collision"][i] = True
             offset = np.array([w.x[j] - w.x[i], w.y[j] - w.y[i]])
             normal = offset / np.linalg.norm(offset)
             v_i, v_j = np.array([w.vx[i], w.vy[i]]), np.array([w.vx[j], w.vy[j]])
@@ -173,7 +173,7 @@ def events_np(w, tracked, goal_radius_m, offroad_check, restitution=0.1) -> dict
             out["delta_v_mps"][i] = max(out["delta_v_mps"][i], dv)
             heading = np.array([np.cos(w.heading[i]), np.sin(w.heading[i])])
             if offset @ heading > 0 and v_i @ offset > 0:
-                out["at_fault"][i] = True
+                out["at_fault_collision"][i] = True
                 out["at_fault_delta_v_mps"][i] = max(out["at_fault_delta_v_mps"][i], dv)
         if offroad_check[i]:
             segs = w.edge_seg[w.edge_seg_start[k]:w.edge_seg_start[k + 1]]
@@ -198,7 +198,7 @@ def _ring_key(dx, dy):
     return (r, 2, dy) if dx == -r else (r, 3, dy)
 
 
-def observe_np(w, agents, observed, collided, weights, layout) -> np.ndarray:
+def observe_np(w, agents, observed, collision, weights, layout) -> np.ndarray:
     """Observations by sorting: all partners by (distance, index), window segments by
     (ring, side, position along the side, segment index). weights: (kl, collision, offroad,
     goal) arrays [N]."""
@@ -211,7 +211,7 @@ def observe_np(w, agents, observed, collided, weights, layout) -> np.ndarray:
         to_ego = np.array([[c, s], [-s, c]])
         g = to_ego @ (w.goal[i] - [w.x[i], w.y[i]])
         row[:11] = [*(wt[i] for wt in weights), g[0] * 0.005, g[1] * 0.005, w.speed[i] / 100,
-                    w.width[i] / 15, w.length[i] / 30, float(collided[i]), w.agent_type[i] / 3]
+                    w.width[i] / 15, w.length[i] / 30, float(collision[i]), w.agent_type[i] / 3]
         world = w.world_of[i]
         others = [j for j in range(w.agent_start[world], w.agent_start[world + 1])
                   if j != i and w.present[j]]
@@ -344,18 +344,18 @@ def idm_step_np(env, dt_s=0.1):
     return x, y, speed, present, s_along
 
 
-def rewards_np(collided, offroad, goal, weights, goal_done, goal_remove, collision_code,
-               offroad_code, done, present, was_collided=None, was_offroad=None):
+def rewards_np(collision, offroad, goal, weights, goal_done, goal_remove, collision_code,
+               offroad_code, done, present, was_collision=None, was_offroad=None):
     """Sparse reward and done rules, vectorised; returns (reward, done, present, frozen).
     The penalties are paid at an event's first step only (`was_*`: the previous step's flags)."""
     w_goal, w_col, w_off = weights
-    was_collided = np.zeros_like(collided) if was_collided is None else was_collided
+    was_collision = np.zeros_like(collision) if was_collision is None else was_collision
     was_offroad = np.zeros_like(offroad) if was_offroad is None else was_offroad
     active = ~done
-    reward = np.where(active, w_goal * goal + w_col * (collided & ~was_collided)
+    reward = np.where(active, w_goal * goal + w_col * (collision & ~was_collision)
                       + w_off * (offroad & ~was_offroad), 0.0)
     finish_goal = active & goal & goal_done
-    finish_col = active & collided & (collision_code > 0)
+    finish_col = active & collision & (collision_code > 0)
     finish_off = active & offroad & (offroad_code > 0)
     new_done = done | finish_goal | finish_col | finish_off
     leave = (finish_goal & goal_remove) | (finish_col & (collision_code == 2)) | \

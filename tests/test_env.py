@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sim.core.env import ROLE_EXPERT, ROLE_IDM, ROLE_LOG, ROLE_POLICY, SimSettings, VecEnv
-from sim.core.events import EventSettings
+from sim.core.events import EVENT_NAMES, EventSettings
 from sim.core.metrics import episode_metrics, pooled
 from sim.core.world import WorldSettings
 from sim.data.scenario import AgentType
@@ -97,7 +97,7 @@ def test_api_shapes_buffers_and_errors():
     obs2, reward, term, trunc, info = env.step(_straight_actions(env))
     assert obs2 is obs  # the buffer is reused
     assert reward.shape == term.shape == trunc.shape == (k,)
-    assert set(info) >= {"collided", "offroad", "goal_reached", "at_fault", "delta_v_mps"}
+    assert set(info) >= {*EVENT_NAMES, "delta_v_mps"}
 
 
 def test_deterministic_given_seed():
@@ -165,7 +165,7 @@ def test_collision_behaviour_stop_freezes_the_agent():
         _, reward, term, _, info = env.step(_straight_actions(env))
         if term[0]:
             hit = env.t
-            assert reward[0] == -1.0 and info["collided"][0] and info["at_fault"][0]
+            assert reward[0] == -1.0 and info["collision"][0] and info["at_fault_collision"][0]
             break
     assert hit is not None
     frozen = env.world.x[0]
@@ -183,7 +183,7 @@ def test_collision_penalty_is_paid_once_per_contact_under_continue():
     contact, paid = [], 0.0
     for _ in range(40):
         _, reward, term, _, info = env.step(_straight_actions(env))
-        contact.append(bool(info["collided"][0]))
+        contact.append(bool(info["collision"][0]))
         paid += reward[0]
         if info["episode_done"]:
             break
@@ -216,7 +216,7 @@ def test_idm_follower_brakes_behind_a_stopped_car():
     _run(env, lambda e: np.zeros((1, 3), np.int64) + [25, 25, 63])
     r = env.rollout()
     gap = r.x[:, 2] - r.x[:, 1] - 4.5
-    assert not r.collided[:, 1].any()
+    assert not r.collision[:, 1].any()
     assert 0.5 < gap[-1] < 5.0  # closing in on the jam distance of 2 m
     assert abs(env.world.speed[1]) < 0.1
 

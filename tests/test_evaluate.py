@@ -9,8 +9,12 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from experiments.eval_records import REPORTED
 from experiments.evaluate import RandomActor, evaluate, mean_se
 from experiments.specs import EvalSpec
+from sim.core.events import EVENT_NAMES, Events
+from sim.core.metrics import METRICS, Rollout
+from sweeps.results import EPISODE_COLUMNS
 from tests.cli_helpers import assert_clean_error, spiced
 from tests.sim_fixtures import traffic_scene, write_traffic_store
 
@@ -268,3 +272,11 @@ def test_eval_cli_takes_weighting_and_event_behaviour(tmp_path):
             result["offroad_behaviour"]) == ("scenes", "stop", "continue")
     assert_clean_error(spiced("eval", "random", tmp_path / "store", "--weighting", "rollouts"),
                        "--weighting")
+
+
+def test_the_events_keep_one_name_from_the_simulator_to_the_records():
+    # The step's event arrays, the recorded rollout, the per-episode metrics, the evaluation
+    # records and the sweep's episode table all name the four events alike.
+    assert set(EVENT_NAMES) == {"collision", "offroad", "goal_reached", "at_fault_collision"}
+    for names in (Events._fields, Rollout.__annotations__, METRICS, REPORTED, EPISODE_COLUMNS):
+        assert set(EVENT_NAMES) <= set(names), names

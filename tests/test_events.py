@@ -13,6 +13,7 @@ from sim.core.events import (
     Events,
     EventSettings,
     PreviousEvents,
+    RewardedEvents,
     RewardWeights,
     apply_rewards,
     box_radius,
@@ -65,14 +66,14 @@ def test_events_match_the_twin_on_random_crowded_scenes():
         for name, want in twin.items():
             got = getattr(ev, name)
             np.testing.assert_allclose(got[tracked], want[tracked], atol=1e-9, err_msg=name)
-        seen += [ev.collided[tracked].sum(), ev.offroad[tracked].sum()]
+        seen += [ev.collision[tracked].sum(), ev.offroad[tracked].sum()]
     assert (seen > 10).all()  # both events well represented
 
 
 def test_overlapping_boxes_collide_and_separate_ones_do_not():
     world = _world([_car(0, -2), _car(4.4, -2), _car(20, -2)])
     ev = _events(world)
-    assert ev.collided.tolist() == [True, True, False]
+    assert ev.collision.tolist() == [True, True, False]
     assert ev.partner.tolist() == [1, 0, -1]
 
 
@@ -98,8 +99,8 @@ def test_goal_within_two_metres():
 def test_rear_ender_is_at_fault_and_the_car_hit_is_not():
     world = _world([_car(0, -2, speed=10.0), _car(4.3, -2, speed=0.0)])
     ev = _events(world)
-    assert ev.collided.all()
-    assert ev.at_fault.tolist() == [True, False]
+    assert ev.collision.all()
+    assert ev.at_fault_collision.tolist() == [True, False]
     # Delta-v, equal 1500 kg masses, closing at 10 m/s: 0.5 * 1.1 * 10 = 5.5 m/s each.
     np.testing.assert_allclose(ev.delta_v_mps, [5.5, 5.5])
     np.testing.assert_allclose(ev.at_fault_delta_v_mps, [5.5, 0.0])
@@ -109,7 +110,7 @@ def test_side_strike_blames_the_striker():
     # Car 0 drives north into the flank of car 1, which drives east across its path.
     world = _world([_car(0, -2.0, heading=np.pi / 2, speed=8.0), _car(0.0, 0.3, speed=8.0)])
     ev = _events(world)
-    assert ev.collided.all() and ev.at_fault.tolist() == [True, False]
+    assert ev.collision.all() and ev.at_fault_collision.tolist() == [True, False]
 
 
 def test_delta_v_car_on_pedestrian_hand_worked():
@@ -128,7 +129,7 @@ def test_absent_agents_neither_collide_nor_are_hit():
     world = _world([_car(0, -2), _car(4.0, -2)])
     world.present[1] = False
     ev = _events(world)
-    assert not ev.collided.any()
+    assert not ev.collision.any()
 
 
 def _moving_state(n: int) -> AgentState:
@@ -137,9 +138,8 @@ def _moving_state(n: int) -> AgentState:
                       np.ones(n, bool))
 
 
-def _flags(collided, offroad, goal) -> Events:
-    return Events.zeros(len(collided))._replace(collided=collided, offroad=offroad,
-                                                goal_reached=goal)
+def _flags(collision, offroad, goal) -> RewardedEvents:
+    return RewardedEvents(collision, offroad, goal)
 
 
 def _rewards(events, settings, done=None, n=4, was=None):
@@ -150,12 +150,12 @@ def _rewards(events, settings, done=None, n=4, was=None):
     reward = np.zeros(n)
     weights = RewardWeights(*(np.full(n, v) for v in (
         settings.goal_weight, settings.collision_weight, settings.offroad_weight)))
-    apply_rewards(agents, _flags(events["collided"], events["offroad"], events["goal"]),
+    apply_rewards(agents, _flags(events["collision"], events["offroad"], events["goal"]),
                   PreviousEvents(*was), weights, done_rules(settings), done, state, reward)
     return reward, done, state.present, state.vx
 
 
-EV = {"collided": np.array([1, 0, 0, 1], bool), "offroad": np.array([0, 1, 0, 1], bool),
+EV = {"collision": np.array([1, 0, 0, 1], bool), "offroad": np.array([0, 1, 0, 1], bool),
       "goal": np.array([0, 0, 1, 0], bool)}
 
 
@@ -209,7 +209,7 @@ def test_offroad_and_collisions_agree_with_shapely_on_real_scenes():
                 pairs = tree.query(boxes, predicate="intersects")
                 hit = np.zeros(len(idx), bool)
                 hit[pairs[0][pairs[0] != pairs[1]]] = True
-                np.testing.assert_array_equal(ev.collided[idx], hit)
+                np.testing.assert_array_equal(ev.collision[idx], hit)
                 checked += len(idx)
     assert checked > 300
 

@@ -17,7 +17,8 @@ def _rollout(steps=4, n=3):
         return np.zeros((s1, n), dtype)
 
     r = Rollout(x=log_x.copy(), y=z(), heading=z(), present=np.ones((s1, n), bool),
-                collided=z(bool), offroad=z(bool), goal_reached=z(bool), at_fault=z(bool),
+                collision=z(bool), offroad=z(bool), goal_reached=z(bool),
+                at_fault_collision=z(bool),
                 at_fault_delta_v_mps=z(), log_x=log_x, log_y=z(), log_heading=z(),
                 log_valid=np.ones((s1, n), bool), controlled=np.ones(n, bool),
                 done_step=np.full(n, -1), world_of=np.zeros(n, np.int32),
@@ -74,10 +75,10 @@ def test_route_progress_is_the_projection_on_the_logged_path():
 
 def test_events_score_and_start_step():
     r = _rollout()
-    r.collided[0, 0] = True  # at the start step: the log's doing, not counted
+    r.collision[0, 0] = True  # at the start step: the log's doing, not counted
     r.goal_reached[2, 0] = True
-    r.collided[3, 1] = True
-    r.at_fault[3, 1] = True
+    r.collision[3, 1] = True
+    r.at_fault_collision[3, 1] = True
     r.at_fault_delta_v_mps[3, 1] = 4.0
     r.goal_reached[4, 1] = True
     r.offroad[2, 2] = True

@@ -14,11 +14,11 @@ def _weights(n):
     return (np.full(n, 0.075), np.full(n, -1.0), np.full(n, -0.5), np.full(n, 1.0))
 
 
-def _observe(world, agents, observed=None, collided=None):
+def _observe(world, agents, observed=None, collision=None):
     n = world.num_agents
     observed = np.ones(len(agents), bool) if observed is None else observed
-    collided = np.zeros(n, bool) if collided is None else collided
-    obs = Observer(agents)(world, observed, collided, *_weights(n))
+    collision = np.zeros(n, bool) if collision is None else collision
+    obs = Observer(agents)(world, observed, collision, *_weights(n))
     return obs.copy()
 
 
@@ -55,9 +55,9 @@ def test_observations_match_the_twin():
         world = _random_world(rng)
         agents = np.arange(world.num_agents, dtype=np.int64)
         observed = world.present.copy()
-        collided = rng.random(world.num_agents) < 0.3
-        got = _observe(world, agents, observed, collided)
-        want = tw.observe_np(world, agents, observed, collided, _weights(world.num_agents),
+        collision = rng.random(world.num_agents) < 0.3
+        got = _observe(world, agents, observed, collision)
+        want = tw.observe_np(world, agents, observed, collision, _weights(world.num_agents),
                              LAYOUT)
         np.testing.assert_allclose(got, want, atol=2e-6)
         roads = LAYOUT.road_view(got)
@@ -85,9 +85,9 @@ def test_one_observer_over_steps_and_worlds_matches_the_twin():
             world.x += np.where(moved, rng.normal(0, 4.0, n), 0.0)
             world.y += np.where(moved, rng.normal(0, 4.0, n), 0.0)
         world.heading += rng.normal(0, 0.2, n)
-        observed, collided = world.present.copy(), np.zeros(n, bool)
-        got = observer(world, observed, collided, *_weights(n))
-        want = tw.observe_np(world, agents, observed, collided, _weights(n), LAYOUT)
+        observed, collision = world.present.copy(), np.zeros(n, bool)
+        got = observer(world, observed, collision, *_weights(n))
+        want = tw.observe_np(world, agents, observed, collision, _weights(n), LAYOUT)
         np.testing.assert_allclose(got, want, atol=2e-6)
 
 

@@ -32,7 +32,7 @@ def test_ppo_learns_the_toy_task():
 
 def test_only_active_transitions_count():
     tally = EpisodeTally(3)
-    info = {"goal": np.array([1, 0, 0], bool), "collision": np.array([0, 1, 0], bool),
+    info = {"goal_reached": np.array([1, 0, 0], bool), "collision": np.array([0, 1, 0], bool),
             "offroad": np.zeros(3, bool)}
     tally.record(info, ended=np.array([1, 1, 0], bool), active=np.array([1, 0, 1], bool))
     # slot 1 was not active: its collision flag is ignored; slot 0 ends with a goal
@@ -42,13 +42,13 @@ def test_only_active_transitions_count():
 def test_recent_rates_pool_the_last_updates_episodes():
     tally = EpisodeTally(2, window=2)
     none = np.zeros(2, bool)
-    hits = {"goal": np.array([1, 0], bool), "collision": none, "offroad": none}
+    hits = {"goal_reached": np.array([1, 0], bool), "collision": none, "offroad": none}
     tally.record(hits, ended=np.ones(2, bool), active=np.ones(2, bool))
     assert tally.rates()["score"] == tally.rates()["score_recent"] == 0.5
     tally.reset_totals()
     # Nothing ended in this update yet; the window still holds the previous one.
     assert "score" not in tally.rates() and tally.rates()["score_recent"] == 0.5
-    tally.record({"goal": np.array([1, 1], bool), "collision": none, "offroad": none},
+    tally.record({"goal_reached": np.array([1, 1], bool), "collision": none, "offroad": none},
                  ended=np.ones(2, bool), active=np.ones(2, bool))
     rates = tally.rates()
     assert (rates["score"], rates["episodes"]) == (1.0, 2)

@@ -14,7 +14,8 @@ def _rollout(steps: int, agents: int) -> Rollout:
     z = np.zeros(shape, np.float32)
     f = np.zeros(shape, bool)
     return Rollout(x=z.copy(), y=z.copy(), heading=z.copy(), present=np.ones(shape, bool),
-                   collided=f.copy(), offroad=f.copy(), goal_reached=f.copy(), at_fault=f.copy(),
+                   collision=f.copy(), offroad=f.copy(), goal_reached=f.copy(),
+                   at_fault_collision=f.copy(),
                    at_fault_delta_v_mps=z.copy(), log_x=z.copy(), log_y=z.copy(),
                    log_heading=z.copy(), log_valid=np.ones(shape, bool),
                    controlled=np.ones(agents, bool), done_step=np.full(agents, -1),
@@ -24,7 +25,7 @@ def _rollout(steps: int, agents: int) -> Rollout:
 
 def _fault(r: Rollout, agent: int, steps: range, delta_v: list[float]) -> None:
     for t, v in zip(steps, delta_v, strict=True):
-        r.collided[t, agent] = r.at_fault[t, agent] = True
+        r.collision[t, agent] = r.at_fault_collision[t, agent] = True
         r.at_fault_delta_v_mps[t, agent] = v
 
 
@@ -32,7 +33,7 @@ def test_events_are_runs_counted_at_their_first_step():
     r = _rollout(10, 3)
     _fault(r, 0, range(2, 5), [2.0, 5.0, 1.0])    # one event, 2.0 at impact
     _fault(r, 0, range(7, 8), [0.25])             # a second event
-    r.collided[3, 1] = True                       # collided but not at fault: no event
+    r.collision[3, 1] = True                       # collision but not at fault: no event
     r.at_fault_delta_v_mps[3, 1] = 9.0
     _fault(r, 1, range(0, 1), [100.0])            # the start state is the log's: ignored
     _fault(r, 2, range(1, 2), [8.0])              # an event starting at step 1

@@ -46,6 +46,7 @@ from sim.core.dynamics import (
     step_delta_local,
 )
 from sim.core.events import (
+    EVENT_NAMES,
     Events,
     EventSettings,
     PreviousEvents,
@@ -179,7 +180,7 @@ class VecEnv:
         w.set_from_log(self.start_step, dt_s=s.dynamics.dt_s)
         self.done[:] = False
         self.done_step[:] = -1
-        self.was_collided[:] = self.was_offroad[:] = False
+        self.was_collision[:] = self.was_offroad[:] = False
         self._reset_idm()
         self.times = StepTimes()
         self._events_now()
@@ -207,7 +208,7 @@ class VecEnv:
         self.done = np.zeros(n, np.bool_)
         self.done_step = np.full(n, -1, np.int64)
         # The previous step's event flags: a penalty is paid at an event's first step only.
-        self.was_collided = np.zeros(n, np.bool_)
+        self.was_collision = np.zeros(n, np.bool_)
         self.was_offroad = np.zeros(n, np.bool_)
         self._last_valid = t_max - 1 - np.argmax(w.log_valid[:, ::-1], axis=1)
         self.events = Events.zeros(n)
@@ -369,10 +370,11 @@ class VecEnv:
     def _rewards(self) -> None:
         ev = self.events
         before = self.done[self.driven_agents]
-        apply_rewards(self.driven_agents, ev, PreviousEvents(self.was_collided, self.was_offroad),
+        apply_rewards(self.driven_agents, ev.rewarded(),
+                      PreviousEvents(self.was_collision, self.was_offroad),
                       RewardWeights(self.w_goal, self.w_collision, self.w_offroad),
                       self._done_rules, self.done, agent_state(self.world), self._reward)
-        self.was_collided[:] = ev.collided
+        self.was_collision[:] = ev.collision
         self.was_offroad[:] = ev.offroad
         newly = self.driven_agents[self.done[self.driven_agents] & ~before]
         self.done_step[newly] = self.t
@@ -380,7 +382,7 @@ class VecEnv:
     def _observe(self) -> np.ndarray:
         p = self.policy_agents
         observed = self.world.present[p] & ~self.done[p]
-        return self.observer(self.world, observed, self.events.collided, self.kl_coef,
+        return self.observer(self.world, observed, self.events.collision, self.kl_coef,
                              self.w_collision, self.w_offroad, self.w_goal)
 
     def _outcome(self, was_done: np.ndarray):
@@ -392,18 +394,16 @@ class VecEnv:
         all_done = bool(self.done[self.driven_agents].all()) if len(self.driven_agents) else False
         ev = self.events
         info = {"t": self.t, "episode_done": at_end or all_done,
-                "collided": ev.collided[p], "offroad": ev.offroad[p],
-                "goal_reached": ev.goal_reached[p], "at_fault": ev.at_fault[p],
+                **{name: getattr(ev, name)[p] for name in EVENT_NAMES},
                 "delta_v_mps": ev.delta_v_mps[p]}
         return self._reward[:k], self._terminated, self._truncated, info
 
     # ------------------------------------------------------------------ checkpoints
 
-    _OWN_STATE = ("done", "done_step", "was_collided", "was_offroad")
+    _OWN_STATE = ("done", "done_step", "was_collision", "was_offroad")
     _IDM_STATE = ("_s_along", "_idm_accel")
     _WORLD_STATE = ("x", "y", "heading", "vx", "vy", "speed", "prev_dx", "prev_dy", "present")
-    _EVENT_STATE = ("collided", "offroad", "goal_reached", "at_fault", "delta_v_mps",
-                    "at_fault_delta_v_mps", "partner")
+    _EVENT_STATE = (*EVENT_NAMES, "delta_v_mps", "at_fault_delta_v_mps", "partner")
 
     def _state_parts(self) -> list[tuple[str, object, tuple[str, ...]]]:
         own = self._OWN_STATE + (self._IDM_STATE if len(self.idm_agents) else ())
@@ -443,7 +443,7 @@ class VecEnv:
         s1, n = self.episode_steps + 1, self.world.num_agents
         self._rec = {name: np.zeros((s1, n), np.float32) for name in ("x", "y", "heading",
                                                                       "at_fault_delta_v_mps")}
-        for name in ("present", "collided", "offroad", "goal_reached", "at_fault"):
+        for name in ("present", *EVENT_NAMES):
             self._rec[name] = np.zeros((s1, n), np.bool_)
         self._record(self.world.present.copy())
 
@@ -451,8 +451,8 @@ class VecEnv:
         w, ev, r, t = self.world, self.events, self._rec, self.t
         r["x"][t], r["y"][t], r["heading"][t] = w.x, w.y, w.heading
         r["present"][t] = present
-        r["collided"][t], r["offroad"][t] = ev.collided, ev.offroad
-        r["goal_reached"][t], r["at_fault"][t] = ev.goal_reached, ev.at_fault
+        for name in EVENT_NAMES:
+            r[name][t] = getattr(ev, name)
         r["at_fault_delta_v_mps"][t] = ev.at_fault_delta_v_mps
 
     def rollout(self) -> Rollout:

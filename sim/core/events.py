@@ -1,10 +1,10 @@
 """Per-step events (collision, off-road, goal, at-fault, delta-v), sparse reward and done rules.
 
 Events of agent i at one step, for the tracked agents only (others are left untouched):
-  collided        bool    its box overlaps the box of another present agent of its world
+  collision       bool    its box overlaps the box of another present agent of its world
   offroad         bool    an edge of its box crosses a road-edge segment (`offroad_check[i]`)
   goal_reached    bool    its centre is within `goal_radius_m` of its goal
-  at_fault        bool    in some collision, the partner j is in front of i (offset . heading_i
+  at_fault_collision bool in some collision, the partner j is in front of i (offset . heading_i
                           > 0, offset = p_j - p_i) and i moves toward it (v_i . offset > 0):
                           the NAVSIM rule
   delta_v_mps     float64 the largest delta-v i takes over its collisions this step:
@@ -13,13 +13,17 @@ Events of agent i at one step, for the tracked agents only (others are left unto
                           apart); 0 without collision
   at_fault_delta_v_mps float64 the same, over the collisions where i is at fault
   partner         int64   the first agent i collides with (global index), -1 if none
+
+The four flags keep their names (`EVENT_NAMES`) from these arrays through the simulator's step
+info, the trainer's step info and the recorded rollout to the per-episode metrics of the same
+names (sim.core.metrics) in the evaluation records and the reports' columns.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal, NamedTuple
+from typing import Literal, NamedTuple, get_args
 
 import numpy as np
 from numba import njit, prange
@@ -28,6 +32,8 @@ from sim.core.arrays import agent_state, present_scratch, world_index
 from sim.errors import SpicedError
 from sim.geometry import box_corner_points, boxes_overlap, corners_edge_crosses_segment
 
+EventName = Literal["collision", "offroad", "goal_reached", "at_fault_collision"]
+EVENT_NAMES: tuple[EventName, ...] = get_args(EventName)
 EventBehaviour = Literal["continue", "stop", "remove"]
 RESTITUTION = 0.1
 
@@ -186,8 +192,8 @@ def compute_events(tracked, worlds, state, bodies, goal, goal_radius_m, restitut
     grid_origin, grid_nx, grid_ny = edges.origin, edges.nx, edges.ny
     cell_base, cell_m, edge_start, edge_pack = edges.cell_base, edges.cell_m, edges.cell_start, \
         edges.pack
-    collided, offroad, goal_reached, at_fault = out.collided, out.offroad, out.goal_reached, \
-        out.at_fault
+    collision, offroad, goal_reached = out.collision, out.offroad, out.goal_reached
+    at_fault = out.at_fault_collision
     delta_v, at_fault_delta_v, partner = out.delta_v_mps, out.at_fault_delta_v_mps, out.partner
     present_x, present_y, present_r = scratch.px, scratch.py, scratch.pr
     present_idx, present_end = scratch.idx, scratch.end
@@ -197,7 +203,7 @@ def compute_events(tracked, worlds, state, bodies, goal, goal_radius_m, restitut
     for k in prange(tracked.shape[0]):
         i = tracked[k]
         if not present[i]:
-            collided[i] = offroad[i] = goal_reached[i] = at_fault[i] = False
+            collision[i] = offroad[i] = goal_reached[i] = at_fault[i] = False
             delta_v[i] = at_fault_delta_v[i] = 0.0
             partner[i] = -1
             continue
@@ -205,7 +211,7 @@ def compute_events(tracked, worlds, state, bodies, goal, goal_radius_m, restitut
         c, f, p, dv, dvf = _collisions_of(i, agent_start[w], present_end[w], present_x,
                                           present_y, present_r, present_idx, x, y, heading, vx,
                                           vy, box_length, box_width, radius, mass, restitution)
-        collided[i], at_fault[i], partner[i], delta_v[i], at_fault_delta_v[i] = c, f, p, dv, dvf
+        collision[i], at_fault[i], partner[i], delta_v[i], at_fault_delta_v[i] = c, f, p, dv, dvf
         offroad[i] = offroad_check[i] and _offroad_of(
             i, w, x, y, heading, box_length, box_width, grid_origin, grid_nx, grid_ny,
             cell_base, cell_m, edge_start, edge_pack)
@@ -222,11 +228,19 @@ def _finish(i, remove, done, present, vx, vy, speed):
     vx[i] = vy[i] = speed[i] = 0.0
 
 
+class RewardedEvents(NamedTuple):
+    """The event flags of one step that pay a reward or end an episode (`Events.rewarded`)."""
+
+    collision: np.ndarray     # bool [N]
+    offroad: np.ndarray       # bool [N]
+    goal_reached: np.ndarray  # bool [N]
+
+
 class PreviousEvents(NamedTuple):
     """The event flags of the previous step (False at an episode's start)."""
 
-    collided: np.ndarray  # bool [N]
-    offroad: np.ndarray   # bool [N]
+    collision: np.ndarray  # bool [N]
+    offroad: np.ndarray    # bool [N]
 
 
 class RewardWeights(NamedTuple):
@@ -257,14 +271,14 @@ def apply_rewards(agents, events, previous, weights, rules, done, state, reward)
     """Reward of agents [K] (global indices) into reward[K]; update done [N] and, of `state`
     (`AgentState`), present and velocities [N].
 
-    events `Events` of this step, previous `PreviousEvents`, weights `RewardWeights`, rules
+    events `RewardedEvents` of this step, previous `PreviousEvents`, weights `RewardWeights`, rules
     `DoneRules`. A collision or off-road *event* is a run of consecutive steps with the flag
     set; its penalty is paid once, at the run's first step, so an agent that stays in contact,
     or drives on across an edge, is not charged again per step. Done agents get 0 and stay
     done; a done agent left in the scene stands still.
     """
-    collided, offroad, goal_reached = events.collided, events.offroad, events.goal_reached
-    was_collided, was_offroad = previous.collided, previous.offroad
+    collision, offroad, goal_reached = events.collision, events.offroad, events.goal_reached
+    was_collision, was_offroad = previous.collision, previous.offroad
     w_goal, w_collision, w_offroad = weights.goal, weights.collision, weights.offroad
     goal_done, goal_remove = rules.goal_done, rules.goal_remove
     collision_code, offroad_code = rules.collision_code, rules.offroad_code
@@ -274,13 +288,13 @@ def apply_rewards(agents, events, previous, weights, rules, done, state, reward)
         if done[i]:
             reward[k] = 0.0
             continue
-        new_collision = collided[i] and not was_collided[i]
+        new_collision = collision[i] and not was_collision[i]
         new_offroad = offroad[i] and not was_offroad[i]
         reward[k] = (w_goal[i] * goal_reached[i] + w_collision[i] * new_collision
                      + w_offroad[i] * new_offroad)
         if goal_reached[i] and goal_done:
             _finish(i, goal_remove, done, present, vx, vy, speed)
-        if collided[i] and collision_code > 0:
+        if collision[i] and collision_code > 0:
             _finish(i, collision_code == 2 or not present[i], done, present, vx, vy, speed)
         if offroad[i] and offroad_code > 0:
             _finish(i, offroad_code == 2 or not present[i], done, present, vx, vy, speed)
@@ -294,10 +308,10 @@ class Events(NamedTuple):
     """Per-agent event arrays [N] of the current step (see the module docstring); a named tuple,
     so `compute_events` writes into it directly."""
 
-    collided: np.ndarray
+    collision: np.ndarray
     offroad: np.ndarray
     goal_reached: np.ndarray
-    at_fault: np.ndarray
+    at_fault_collision: np.ndarray
     delta_v_mps: np.ndarray
     at_fault_delta_v_mps: np.ndarray
     partner: np.ndarray
@@ -307,8 +321,11 @@ class Events(NamedTuple):
         flags = [np.zeros(n, np.bool_) for _ in range(4)]
         return cls(*flags, np.zeros(n), np.zeros(n), np.full(n, -1, np.int64))
 
+    def rewarded(self) -> RewardedEvents:
+        return RewardedEvents(self.collision, self.offroad, self.goal_reached)
+
     def clear(self) -> None:
-        for name in ("collided", "offroad", "goal_reached", "at_fault"):
+        for name in EVENT_NAMES:
             getattr(self, name)[:] = False
         self.delta_v_mps[:] = 0.0
         self.at_fault_delta_v_mps[:] = 0.0

@@ -22,7 +22,8 @@ class Rollout:
 
     x, y, heading  float32 [S+1, N]  simulated states, m / rad
     present        bool    [S+1, N]  agent in the scene
-    collided, offroad, goal_reached, at_fault  bool [S+1, N]  events per step (see sim.core.events)
+    collision, offroad, goal_reached, at_fault_collision
+                     bool [S+1, N]  events per step (see sim.core.events)
     at_fault_delta_v_mps  float32 [S+1, N]
     log_x, log_y, log_heading  float32 [S+1, N]  the log over the same steps
     log_valid      bool    [S+1, N]
@@ -35,10 +36,10 @@ class Rollout:
     y: np.ndarray
     heading: np.ndarray
     present: np.ndarray
-    collided: np.ndarray
+    collision: np.ndarray
     offroad: np.ndarray
     goal_reached: np.ndarray
-    at_fault: np.ndarray
+    at_fault_collision: np.ndarray
     at_fault_delta_v_mps: np.ndarray
     log_x: np.ndarray
     log_y: np.ndarray
@@ -66,12 +67,12 @@ def _ever(flags: np.ndarray, r: Rollout) -> Metric:
 
 def collision(r: Rollout) -> Metric:
     """1 if the agent collided at any step."""
-    return _ever(r.collided, r)
+    return _ever(r.collision, r)
 
 
 def at_fault_collision(r: Rollout) -> Metric:
     """1 if the agent was at fault (NAVSIM rule) in any collision."""
-    return _ever(r.at_fault & r.collided, r)
+    return _ever(r.at_fault_collision & r.collision, r)
 
 
 def offroad(r: Rollout) -> Metric:
@@ -173,7 +174,7 @@ def episode_length(r: Rollout) -> Metric:
 
 def at_fault_delta_v(r: Rollout) -> Metric:
     """Largest delta-v (m/s) the agent took in its at-fault collisions; valid only if any."""
-    mask = (r.at_fault & r.collided)[1:]
+    mask = (r.at_fault_collision & r.collision)[1:]
     value = np.where(mask, r.at_fault_delta_v_mps[1:], 0.0).max(axis=0) if r.steps else \
         np.zeros(r.x.shape[1])
     return value.astype(np.float64), mask.any(axis=0)

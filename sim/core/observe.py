@@ -161,7 +161,7 @@ def _insert_partner(j, d2, idx, dist, count):
 
 @njit(cache=True, error_model="numpy", fastmath=True)
 def _ego_block(i, row, x, y, heading, speed, length, width, agent_type, goal, kl_coef,
-               w_collision, w_offroad, w_goal, collided):
+               w_collision, w_offroad, w_goal, collision):
     c, s = math.cos(heading[i]), math.sin(heading[i])
     gx, gy = goal[i, 0] - x[i], goal[i, 1] - y[i]
     row[0], row[1], row[2], row[3] = kl_coef[i], w_collision[i], w_offroad[i], w_goal[i]
@@ -170,7 +170,7 @@ def _ego_block(i, row, x, y, heading, speed, length, width, agent_type, goal, kl
     row[6] = speed[i] / 100.0
     row[7] = width[i] / 15.0
     row[8] = length[i] / 30.0
-    row[9] = 1.0 if collided[i] else 0.0
+    row[9] = 1.0 if collision[i] else 0.0
     row[10] = agent_type[i] / 3.0
 
 
@@ -331,11 +331,11 @@ class ObserveScratch(NamedTuple):
 
 
 @njit(cache=True, parallel=True, error_model="numpy", fastmath=True)
-def observe(agents, observed, out, worlds, state, bodies, collided, weights, roads, scratch,
+def observe(agents, observed, out, worlds, state, bodies, collision, weights, roads, scratch,
             present_scratch):
     """Observation rows out[k] of agents[k] (global indices); zeros where not observed[k].
 
-    worlds `WorldIndex`, state `AgentState`, bodies `ObservedBodies`, collided bool [N],
+    worlds `WorldIndex`, state `AgentState`, bodies `ObservedBodies`, collision bool [N],
     weights `EgoWeights`; roads `RoadGrid` of the observed segments, whose pack float64 [M, 6]
     holds the segments of its items in table order (midpoint x, y, length / 100, cos and sin
     of the heading, type), so a run of cells reads contiguous memory (see `pack_segments`).
@@ -366,7 +366,7 @@ def observe(agents, observed, out, worlds, state, bodies, collided, weights, roa
         i = agents[k]
         w = world_of[i]
         _ego_block(i, row, x, y, heading, speed, length, width, agent_type, goal, kl_coef,
-                   w_collision, w_offroad, w_goal, collided)
+                   w_collision, w_offroad, w_goal, collision)
         _partner_block(i, row, agent_start[w], present_end[w], present_x, present_y,
                        present_idx, x, y, cos_h, sin_h, speed, length, width, scratch_idx[k],
                        scratch_dist[k])
@@ -401,7 +401,7 @@ class Observer:
         self._window = np.zeros((k, MAX_ROADS), np.int64)
         self._window_key = np.full((k, 3), _NO_CELL, np.int64)
 
-    def __call__(self, world, observed: np.ndarray, collided: np.ndarray, kl_coef: np.ndarray,
+    def __call__(self, world, observed: np.ndarray, collision: np.ndarray, kl_coef: np.ndarray,
                  w_collision: np.ndarray, w_offroad: np.ndarray, w_goal: np.ndarray
                  ) -> np.ndarray:
         """Fill and return the buffer [K, 1124] (reused between calls)."""
@@ -419,6 +419,6 @@ class Observer:
                          world.cell_m, world.obs_start, self._pack[1])
         observe(self.agents, observed, self.buffer, world_index(world), agent_state(world),
                 ObservedBodies(world.length, world.width, world.agent_type, world.goal),
-                collided, EgoWeights(kl_coef, w_collision, w_offroad, w_goal), roads,
+                collision, EgoWeights(kl_coef, w_collision, w_offroad, w_goal), roads,
                 self._scratch, self._present)
         return self.buffer

@@ -29,7 +29,7 @@ def at_fault_event_onsets(r: Rollout) -> tuple[np.ndarray, np.ndarray]:
     Steps count from 1: the start state (index 0) is the log's, not the agent's doing; an event
     in progress at step 1 starts there.
     """
-    fault = (r.at_fault & r.collided & r.present)[1:]
+    fault = (r.at_fault_collision & r.collision & r.present)[1:]
     before = np.concatenate([np.zeros((1, fault.shape[1]), bool), fault[:-1]])
     step, agent = np.nonzero(fault & ~before)
     return step + 1, agent

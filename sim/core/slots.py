@@ -22,7 +22,7 @@ agents), and runs each world's episodes on the world's own clock:
     env steps (`info["episode_done"]`: the caller resets; agents still driving are truncated).
 
 Arrays over slots: `step(actions [S, H])` -> obs [S, D], reward [S], terminated [S],
-truncated [S], info with per-slot `collided`, `offroad`, `goal_reached`, `at_fault`,
+truncated [S], info with per-slot `collision`, `offroad`, `goal_reached`, `at_fault_collision`,
 `started` (a new episode's agent took the slot at this step: its row is that episode's first
 observation), `first_of_world` (that episode is its world's first since the reset), `live`
 (the slot acts at the next step) and `final_obs` [S, D] (rows of the truncated slots); free
@@ -42,7 +42,7 @@ import numpy as np
 from sim.core.arrays import agent_state, last_displacement
 from sim.core.control import log_step, replay_log
 from sim.core.env import SimSettings, VecEnv
-from sim.core.events import world_events
+from sim.core.events import EVENT_NAMES, world_events
 from sim.core.observe import _NO_CELL, Observer
 from sim.data.scenario import Scenario
 from sim.errors import SpicedError
@@ -86,7 +86,7 @@ class SlotEnv(VecEnv):
         agents = self.policy_agents[np.maximum(self.agent_of, 0)]
         self.observer.agents[:] = agents
         observed = mapped & self.world.present[agents] & ~self.done[agents]
-        return self.observer(self.world, observed, self.events.collided, self.kl_coef,
+        return self.observer(self.world, observed, self.events.collision, self.kl_coef,
                              self.w_collision, self.w_offroad, self.w_goal)
 
     def reset(self, seed: int = 0) -> np.ndarray:
@@ -149,7 +149,7 @@ class SlotEnv(VecEnv):
         w.set_from_log(self.start_step, agents=agents, dt_s=self.settings.dynamics.dt_s)
         self.done[agents] = False
         self.done_step[agents] = -1
-        self.was_collided[agents] = self.was_offroad[agents] = False
+        self.was_collision[agents] = self.was_offroad[agents] = False
         self.running[worlds] = True
         self.world_start[worlds] = self.t
         self.episodes_of_world[worlds] += 1
@@ -224,10 +224,9 @@ class SlotEnv(VecEnv):
         n = self.slots
         reward, terminated, truncated = np.zeros(n), np.zeros(n, bool), np.zeros(n, bool)
         info = {"t": self.t, "episode_done": self.t >= self.period_steps}
-        for name, array in (("collided", ev.collided), ("offroad", ev.offroad),
-                            ("goal_reached", ev.goal_reached), ("at_fault", ev.at_fault)):
+        for name in EVENT_NAMES:
             info[name] = np.zeros(n, bool)
-            info[name][mapped] = array[agents]
+            info[name][mapped] = getattr(ev, name)[agents]
         reward[mapped] = self._reward[rows]
         done_now = self.done[agents]
         terminated[mapped] = done_now & ~was_done[rows]
@@ -250,7 +249,7 @@ class SlotEnv(VecEnv):
         if len(slots):
             agents = self.policy_agents[self.agent_of[slots]]
             observed = self.world.present[agents] & ~self.done[agents]
-            rows = Observer(agents)(self.world, observed, self.events.collided, self.kl_coef,
+            rows = Observer(agents)(self.world, observed, self.events.collision, self.kl_coef,
                                     self.w_collision, self.w_offroad, self.w_goal)
             self._final_obs[slots] = rows
         return self._final_obs

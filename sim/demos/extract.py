@@ -120,7 +120,7 @@ def _teleported_observations(world: World, agents: np.ndarray, ok: np.ndarray,
             continue
         world.set_from_log(t)
         world_events(world, agents, events, e, radius, offroad_check)
-        frame = observer(world, here, events.collided, *weights)
+        frame = observer(world, here, events.collision, *weights)
         out[row_of[here, t]] = frame[here]
     return out
 

@@ -35,16 +35,13 @@ from experiments.eval_records import (
     summarise_records,
     write_records,
 )
-from experiments.eval_stats import DEFAULT_WEIGHTING, check_weighting
+from experiments.eval_stats import check_weighting
 from experiments.policy import ObsSlices, RecurrentActorCritic
-from experiments.specs import EvalSpec
+from experiments.specs import EvalSpec, ExpertEvalSpec
 from experiments.vocabulary import (
-    EXPERT_MODES,
     RANDOM_POLICY,
     SDC_MODES,
     EvalMode,
-    EventBehaviour,
-    ExpertMode,
     Weighting,
 )
 from sim.core.dynamics import DELTA_LOCAL_GRID
@@ -55,8 +52,8 @@ from sim.core.world import WorldSettings
 from sim.data.store import ScenarioStore
 from sim.errors import SpicedError
 
-DEFAULT_EVENT_BEHAVIOUR: EventBehaviour = "remove"
 DEFAULT_EVAL = EvalSpec()  # the paper's: human-replay on the test split, one rollout
+DEFAULT_EXPERT_EVAL = ExpertEvalSpec()
 BATCH_SCENARIOS = 64
 # on_progress(done, total): scenario rollouts done of the evaluation's total, after each batch.
 Progress = Callable[[int, int], None]
@@ -190,17 +187,16 @@ def _head_kl(anchor: torch.nn.Module, obs: np.ndarray, logits) -> np.ndarray:
     return total.numpy().astype(np.float64)
 
 
-def rollout_batch(actor: Actor, scenarios, mode: EvalMode, seed: int,
-                  episode_steps: int | None = None,
-                  anchor: torch.nn.Module | None = None,
-                  collision: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR,
-                  offroad: EventBehaviour = DEFAULT_EVENT_BEHAVIOUR) -> BatchRollout:
-    """One episode of every scenario in `scenarios` (`episode_steps` long, None: to the end
-    of the logs), policy agents treated at collisions and off-road events as `collision` and
-    `offroad` say; with an `anchor`, the KL on the states each policy agent visits."""
-    events = EventSettings(collision_behaviour=collision, offroad_behaviour=offroad)
-    env = VecEnv(scenarios, SimSettings(mode=mode, record=True, resample=False,
-                                        kl_coef=actor.kl_coef, episode_steps=episode_steps,
+def rollout_batch(actor: Actor, scenarios, spec: EvalSpec, seed: int,
+                  anchor: torch.nn.Module | None = None) -> BatchRollout:
+    """One episode of every scenario in `scenarios` with seed `seed`, in `spec.mode` and
+    `spec.episode_steps` long (None: to the end of the logs), policy agents treated at
+    collisions and off-road events as `spec.collision` and `spec.offroad` say; with an
+    `anchor`, the KL on the states each policy agent visits. (The other fields of `spec` choose
+    scenes and rollouts, which the caller has done.)"""
+    events = EventSettings(collision_behaviour=spec.collision, offroad_behaviour=spec.offroad)
+    env = VecEnv(scenarios, SimSettings(mode=spec.mode, record=True, resample=False,
+                                        kl_coef=actor.kl_coef, episode_steps=spec.episode_steps,
                                         events=events))
     obs = env.reset(seed)
     actor.start(env.num_policy_agents, seed)
@@ -258,9 +254,8 @@ def collect_episodes(actor: Actor, scenarios, spec: EvalSpec = DEFAULT_EVAL,
     for k in range(spec.rollouts):
         for lo in range(0, len(scenarios), BATCH_SCENARIOS):
             batch_seed = spec.seed + 1000 * k + lo
-            out = rollout_batch(actor, scenarios[lo : lo + BATCH_SCENARIOS], spec.mode,
-                                batch_seed, spec.episode_steps, anchor, spec.collision,
-                                spec.offroad)
+            out = rollout_batch(actor, scenarios[lo : lo + BATCH_SCENARIOS], spec, batch_seed,
+                                anchor)
             chosen = out.policy & out.rollout.present[0]
             parts.append(batch_records(out.rollout, chosen, out.kl_to_anchor, spec.mode,
                                        batch_seed, k))
@@ -355,21 +350,18 @@ def _evaluated_scenes(store_path, spec: EvalSpec) -> tuple[list, int]:
     return kept, len(scenarios)
 
 
-def evaluate_expert(store_path, mode: ExpertMode = "expert-discrete", split: str = "test",
-                    limit: int | None = None, out_dir=None,
-                    weighting: Weighting = DEFAULT_WEIGHTING) -> dict:
+def evaluate_expert(store_path, spec: ExpertEvalSpec = DEFAULT_EXPERT_EVAL,
+                    out_dir=None) -> dict:
     """Inferred-expert replay (DESIGN section 5, the paper's demonstration-quality table) as
-    an evaluation: the SDC of each scene (of the first `limit` of the split) valid at the start
+    an evaluation: the SDC of each scene (of the first `spec.limit` of the split) valid at the start
     is driven by its inferred actions (discrete: snapped to the bins; continuous), every other
     agent replays its log, for the whole log (goals do not end the episode, as in `spiced sim
     replay`); one record per SDC episode, in the format of `evaluate_checkpoint` (scenes without
     an SDC are counted in `skipped_without_sdc`)."""
-    if mode not in EXPERT_MODES:
-        raise SpicedError(f"expert mode must be one of {', '.join(EXPERT_MODES)}, got {mode!r}")
-    check_weighting(weighting)
+    mode, split = spec.mode, spec.split
     if out_dir is not None:
         check_out_dir(out_dir)
-    read = ScenarioStore(store_path).read_split(split, limit)
+    read = ScenarioStore(store_path).read_split(split, spec.limit)
     scenarios = [s for s in read if has_valid_sdc(s)]
     if not scenarios:
         raise SpicedError(f"none of the {len(read)} scenarios of split {split!r} of {store_path} "
@@ -387,7 +379,7 @@ def evaluate_expert(store_path, mode: ExpertMode = "expert-discrete", split: str
         r = env.rollout()
         parts.append(batch_records(r, r.controlled & r.present[0], None, mode, 0, 0))
     records = EpisodeRecords.concat(parts)
-    result = _result(records, mode, scenarios, 1, None, False, weighting,
+    result = _result(records, mode, scenarios, 1, None, False, spec.weighting,
                      ("continue", "continue"))
     result.update({"skipped_without_sdc": len(read) - len(scenarios), "split": split,
                    "checkpoint": None, "store": str(store_path), "deterministic": True,

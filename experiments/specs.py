@@ -26,6 +26,7 @@ from experiments.vocabulary import (
     Device,
     EvalMode,
     EventBehaviour,
+    ExpertMode,
     NetworkPreset,
     PedestrianCyclistDriver,
     RealismConfig,
@@ -194,6 +195,20 @@ class EvalSpec(FrozenSpec):
     sdc_scenes_only: bool = Field(False, description="In the modes that drive the SDC, evaluate "
                                   "only the scenarios whose SDC is valid at the start, counting "
                                   "the others in skipped_without_sdc, instead of refusing.")
+
+
+class ExpertEvalSpec(FrozenSpec):
+    """What an evaluation of the inferred expert computes (the demonstration-quality table):
+    the SDC of each scene driven by its inferred actions, every other agent replaying its log;
+    `experiments.evaluate.evaluate_expert` takes it, an expert eval stage builds it."""
+
+    mode: ExpertMode = Field("expert-discrete", description="The SDC's inferred actions "
+                             "snapped to the action bins (discrete) or as inferred (continuous).")
+    split: Split = Field("test", description="Split of the store evaluated on.")
+    limit: int | None = Field(None, ge=1,
+                              description="First N scenarios of the split; None = all.")
+    weighting: Weighting = Field("agents", description="agents: every metric pooled over agent "
+                                 "episodes (the paper's); scenes: mean of scene means.")
 
 
 class RealismSpec(FrozenSpec):

@@ -27,7 +27,15 @@ from typing import Annotated, Literal
 from pydantic import Field, TypeAdapter
 
 from experiments import directories as dirs
-from experiments.specs import BCSpec, EvalSpec, FrozenSpec, PPOSpec, RealismSpec, SpecError
+from experiments.specs import (
+    BCSpec,
+    EvalSpec,
+    ExpertEvalSpec,
+    FrozenSpec,
+    PPOSpec,
+    RealismSpec,
+    SpecError,
+)
 from experiments.vocabulary import (
     AnyEvalMode,
     DemoAgents,
@@ -127,6 +135,10 @@ class EvalStage(FrozenSpec):
                         rollouts=self.rollouts, seed=self.seed, deterministic=self.deterministic,
                         episode_steps=self.episode_steps, collision=self.collision,
                         offroad=self.offroad, sdc_scenes_only=True)
+
+    def expert_spec(self) -> ExpertEvalSpec:
+        """The evaluation this stage runs (an expert mode)."""
+        return ExpertEvalSpec(mode=self.mode, split=self.split, limit=self.limit)
 
 
 class InteractiveStage(FrozenSpec):
@@ -296,7 +308,7 @@ def _run_eval(spec: EvalStage, ctx: StageContext) -> dict:
     store = ctx.inputs["store"] / dirs.STORE_DIR if "store" in ctx.inputs else ctx.store
     out_dir = ctx.out / dirs.EVAL_DIR
     if spec.mode.startswith("expert"):
-        return _eval_metrics(evaluate_expert(store, spec.mode, spec.split, spec.limit, out_dir))
+        return _eval_metrics(evaluate_expert(store, spec.expert_spec(), out_dir))
 
     def on_progress(done: int, total: int) -> None:
         ctx.progress({"done": done, "total": total, "unit": "scenario rollouts"})

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from experiments.specs import EvalSpec, build_spec
 from sim.errors import SpicedError
 
 
@@ -21,8 +22,9 @@ def video_episode(policy: str, scenario, mode: str = "self-play", seed: int = 0,
     set_torch_threads(threads)
     # Videos show what happens after a collision (the box stays, outlined red), so agents drive
     # on through events instead of evaluation's default removal.
-    out = rollout_batch(load_actor(policy, deterministic), [scenario], mode, seed, episode_steps,
-                        collision="continue", offroad="continue")
+    spec = build_spec(EvalSpec, {"mode": mode, "episode_steps": episode_steps,
+                                 "collision": "continue", "offroad": "continue"})
+    out = rollout_batch(load_actor(policy, deterministic), [scenario], spec, seed)
     return out.rollout, out.policy
 
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from experiments.eval_records import REPORTED
-from experiments.evaluate import RandomActor, evaluate, mean_se
-from experiments.specs import EvalSpec
+from experiments.evaluate import RandomActor, evaluate, evaluate_expert, mean_se
+from experiments.specs import EvalSpec, ExpertEvalSpec
 from sim.core.events import EVENT_NAMES, Events
 from sim.core.metrics import METRICS, Rollout
 from sweeps.results import EPISODE_COLUMNS
@@ -247,11 +247,10 @@ def test_evaluate_reports_its_weighting_and_event_behaviour():
 
 
 def test_expert_replay_is_an_evaluation_of_the_sdcs_inferred_actions(tmp_path):
-    from experiments.evaluate import evaluate_expert
-
     write_traffic_store(tmp_path / "store", 4, "expert", fractions=(0.0, 0.0, 1.0))
-    discrete = evaluate_expert(tmp_path / "store", "expert-discrete", out_dir=tmp_path / "d")
-    continuous = evaluate_expert(tmp_path / "store", "expert-continuous")
+    discrete = evaluate_expert(tmp_path / "store", ExpertEvalSpec(mode="expert-discrete"),
+                               out_dir=tmp_path / "d")
+    continuous = evaluate_expert(tmp_path / "store", ExpertEvalSpec(mode="expert-continuous"))
     assert discrete["agents"] == continuous["agents"] == 4  # one SDC per scene
     assert discrete["skipped_without_sdc"] == 0
     m, c = discrete["metrics"], continuous["metrics"]

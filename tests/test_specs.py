@@ -7,19 +7,31 @@ import pytest
 
 from experiments.specs import (
     BCSpec,
+    EvalSpec,
+    ExpertEvalSpec,
     PPOSpec,
+    RealismSpec,
     SpecError,
     load_spec,
     ppo_preset,
     resolve_device,
     spec_hash,
 )
+from experiments.stages import EvalStage
 
 
 def test_every_field_is_described():
-    for cls in (BCSpec, PPOSpec):
+    for cls in (BCSpec, PPOSpec, EvalSpec, ExpertEvalSpec, RealismSpec):
         for name, info in cls.model_fields.items():
             assert info.description, f"{cls.__name__}.{name} has no description"
+
+
+def test_an_eval_stage_names_the_evaluation_it_runs():
+    expert = EvalStage(mode="expert-continuous", split="val", limit=3).expert_spec()
+    assert expert == ExpertEvalSpec(mode="expert-continuous", split="val", limit=3)
+    policy = EvalStage(mode="idm", rollouts=2, collision="stop").eval_spec()
+    assert (policy.mode, policy.rollouts, policy.collision, policy.sdc_scenes_only) == (
+        "idm", 2, "stop", True)
 
 
 def test_specs_are_frozen_and_strict():

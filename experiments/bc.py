@@ -16,10 +16,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from experiments.checkpoints import load_checkpoint, save_checkpoint
 from experiments.policy import BCNetwork, ObsSlices
-from experiments.specs import BCSpec, resolve_device
+from experiments.specs import BCSpec, resolve_device, resolved_values
 from experiments.tracking import Logger, NoOpLogger
-from sim.demos.store import Demonstrations, DemosError
+from sim.core.observe import LAYOUT
+from sim.demos.store import Demonstrations, DemosError, read_demos
 
 WITHIN_BINS = 5
 EVAL_BATCH = 8192
@@ -166,10 +168,6 @@ def fit_anchor(demos_dir, out, spec: BCSpec, logger: Logger | None = None,
     as artifacts; `on_phase(text)` names the steps before the first epoch."""
     from pathlib import Path
 
-    from experiments.checkpoints import save_checkpoint
-    from experiments.specs import resolved_values
-    from sim.core.observe import LAYOUT
-    from sim.demos.store import read_demos
 
     if on_phase:
         on_phase("reading the demonstrations")
@@ -234,9 +232,6 @@ class FrozenAnchor(torch.nn.Module):
 
 def load_anchor(path) -> FrozenAnchor:
     """The frozen anchor of a BC checkpoint, checked against the simulator's layout."""
-    from experiments.checkpoints import load_checkpoint
-    from sim.core.observe import LAYOUT
-
     ckpt = load_checkpoint(path, kind="bc", obs_layout=LAYOUT.describe())
     net = BCNetwork(ObsSlices.from_layout(LAYOUT), ckpt.action_grid["bins"],
                     ckpt.spec["width"], ckpt.spec["hidden"])

@@ -15,7 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.envs import TrainingEnv
+from experiments.gym_vector import SpicedVectorEnv
 from sim.bench.harness import Stopwatch, machine, median, peak_rss_mib, tick
+from sim.core.env import SimSettings
+from sim.data.store import ScenarioStore
 
 NAMES = ("native", "adapter", "adapter_no_copy")
 
@@ -49,11 +53,6 @@ def bench_gym(store_path: str | Path, agents: int = 1024, steps: int = 90, repea
               phases: int = 1, max_scenarios: int | None = None, seed: int = 0,
               on_progress=None) -> dict:
     """Agent-steps/s of `TrainingEnv.step` and `SpicedVectorEnv.step` (module docstring)."""
-    from experiments.envs import TrainingEnv
-    from experiments.gym_vector import SpicedVectorEnv
-    from sim.core.env import SimSettings
-    from sim.data.store import ScenarioStore
-
     store = ScenarioStore(store_path)
     ids = store.ids()
     scenarios = store.read(ids[:max_scenarios] if max_scenarios else ids)

@@ -25,7 +25,14 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from experiments import ppo
+from experiments.bc import load_anchor
+from experiments.policy import ObsSlices, parameter_count
+from experiments.ppo_state import load_ppo_checkpoint
+from experiments.rl_run import make_training_env, training_scenarios
+from experiments.specs import ppo_preset
 from sim.bench.harness import Stopwatch, machine, median, tick
+from sim.core.observe import LAYOUT
 
 PHASES = ("env_s", "rollout_forward_s", "rollout_other_s", "update_s")
 
@@ -49,12 +56,6 @@ def bench_train(store, preset: str = "cpu", agents: int = 1024, repeats: int = 3
     (warm-up ones first) and the network-alone repeats."""
     import torch
 
-    from experiments import ppo
-    from experiments.bc import load_anchor
-    from experiments.policy import ObsSlices, parameter_count
-    from experiments.rl_run import make_training_env, training_scenarios
-    from experiments.specs import ppo_preset
-    from sim.core.observe import LAYOUT
 
     options = trainer or TrainerOptions()
     anchor, policy = options.anchor, options.policy
@@ -134,7 +135,6 @@ def bench_train(store, preset: str = "cpu", agents: int = 1024, repeats: int = 3
 def _trained_policy(path):
     if path is None:
         return None
-    from experiments.ppo_state import load_ppo_checkpoint
 
     return load_ppo_checkpoint(path)
 
@@ -144,7 +144,6 @@ def network_alone(state, buf, spec, generator, steps: int, anchor=None) -> tuple
     rows, as the trainer runs them) plus the update on `buf`, without the env."""
     import torch
 
-    from experiments import ppo
 
     policy = state.policy
     with Stopwatch() as watch:

@@ -41,6 +41,7 @@ import numpy as np
 
 from experiments.directories import REALISM_RESULTS, SUBMISSION
 from experiments.eval_records import check_out_dir
+from experiments.evaluate import load_actor
 from experiments.specs import RealismSpec
 from experiments.vocabulary import (
     PEDESTRIAN_CYCLIST_DRIVERS,
@@ -225,7 +226,6 @@ def realism_of_policy(policy: str, scenarios_path, spec: RealismSpec = DEFAULT_R
     and who moves pedestrians and cyclists, and counts the scenes whose SDC is a stand-in ego
     (`stand_in_sdc_scenes`). Torch runs with the threads the caller set (`set_torch_threads`)."""
     # torch, for a checkpoint policy only: the baselines and the rollout code run without it.
-    from experiments.evaluate import load_actor
 
     if out_dir is not None:
         check_out_dir(out_dir)

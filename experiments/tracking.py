@@ -21,6 +21,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
+from experiments.checkpoints import git_state
 from sim.errors import SpicedError
 from sim.files import nearest_existing, probe_writable
 
@@ -176,8 +177,6 @@ def open_client(uri: str):
 def run_tags(argv: Sequence[str] | None = None) -> dict[str, str]:
     """Tags every tracked command sets: the code's git revision, whether its tracked files had
     changes (`git_dirty` true/false) and the command line (`spiced ...`)."""
-    from experiments.checkpoints import git_state
-
     rev, dirty = git_state()
     args = list(sys.argv[1:] if argv is None else argv)
     return {"git_revision": rev, "git_dirty": str(dirty).lower(),

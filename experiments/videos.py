@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from experiments.evaluate import check_evaluable, load_actor, rollout_batch, set_torch_threads
 from experiments.specs import EvalSpec, build_spec
+from sim.core.env import SimSettings, VecEnv
+from sim.core.events import EventSettings
 from sim.errors import SpicedError
 
 
@@ -14,8 +17,6 @@ def video_episode(policy: str, scenario, mode: str = "self-play", seed: int = 0,
     """-> (sim.core.metrics.Rollout, policy-driven agents bool [N]) of one episode of `scenario`:
     `policy` a BC or PPO checkpoint ('random': uniform bins) driving in `mode`, or 'log'
     (every agent replayed; no policy agent)."""
-    from experiments.evaluate import check_evaluable, load_actor, rollout_batch, set_torch_threads
-
     if policy == "log":
         return _log_episode(scenario, episode_steps)
     check_evaluable([scenario], mode, 1)
@@ -29,9 +30,6 @@ def video_episode(policy: str, scenario, mode: str = "self-play", seed: int = 0,
 
 
 def _log_episode(scenario, episode_steps: int | None):
-    from sim.core.env import SimSettings, VecEnv
-    from sim.core.events import EventSettings
-
     # The whole log is shown: reaching the goal does not take an agent out of the picture.
     env = VecEnv([scenario], SimSettings(mode="log-replay", record=True, resample=False,
                                          episode_steps=episode_steps,

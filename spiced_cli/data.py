@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 
 import typer
 
+from sim.errors import SpicedError
 from spiced_cli.data_import import import_command
 from spiced_cli.options import (
     JsonFlag,
@@ -172,8 +173,6 @@ def render(
     json_output: JsonFlag = False,
 ) -> None:
     """Top-down picture of one scenario: roads, every agent's box and logged path, the SDC."""
-    from sim.errors import SpicedError
-
     one_scenario(scenario, index)
     check_output(out, overwrite=overwrite, flag="--out", inputs=[store])
     if out.suffix.lower() != ".png":

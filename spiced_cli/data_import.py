@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 
 import typer
 
+from sim.errors import SpicedError
 from spiced_cli.options import JsonFlag, Overwrite, check_store_output, plural, print_json
 from spiced_cli.progress import progress_bar, status
 
@@ -33,8 +34,6 @@ def import_command(
     json_output: JsonFlag = False,
 ) -> None:
     """Import real scenarios into a new store; bad inputs are reported and skipped."""
-    from sim.errors import SpicedError
-
     if len(paths) < 2:
         raise SpicedError("give at least one source and the output store: SRC... OUT")
     *sources, out = paths
@@ -57,8 +56,6 @@ def import_command(
 def _check_out_name(out: str) -> None:
     """OUT is a store directory: a pattern or a source-like file name there is most likely a
     forgotten OUT (the last source taken for the output)."""
-    from sim.errors import SpicedError
-
     if glob.has_magic(out):
         raise SpicedError(f"OUT {out} is a pattern; the output store directory comes last: "
                           f"SRC... OUT")

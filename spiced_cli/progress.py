@@ -8,6 +8,8 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 
+from experiments.tracking import MLflowLogger, NoOpLogger, run_tags
+
 
 def _stderr_console():
     from rich.console import Console
@@ -140,8 +142,6 @@ def open_logger(tracking_uri: str | None, experiment: str, run_name: str | None 
     `experiments.tracking.run_tags` (git revision, dirty tree, command line). It is closed
     FAILED on an error, KILLED on Ctrl-C, FINISHED otherwise (unless the body closed it
     already); `run_id` continues an existing run (a resumed training)."""
-    from experiments.tracking import MLflowLogger, NoOpLogger, run_tags
-
     if tracking_uri is None:
         yield NoOpLogger()
         return

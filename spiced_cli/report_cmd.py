@@ -7,6 +7,8 @@ from typing import Annotated, Literal
 
 import typer
 
+from experiments.tracking import check_reachable, resolve_tracking_uri
+from sim.errors import SpicedError
 from spiced_cli.options import (
     WEIGHTING_HELP,
     JsonFlag,
@@ -27,7 +29,6 @@ TrackingUri = Annotated[str | None, typer.Option(
 
 
 def _study(sweep_dirs: list[Path]):
-    from sim.errors import SpicedError
     from sweeps.results import finished_evaluations, load_study
 
     study = load_study(sweep_dirs)
@@ -98,8 +99,6 @@ def tables(
 def _check_tracking(tracking_uri: str | None) -> None:
     """Refuse an unusable tracking URI before any work (experiments.tracking.check_reachable)."""
     if tracking_uri is not None:
-        from experiments.tracking import check_reachable, resolve_tracking_uri
-
         check_reachable(resolve_tracking_uri(tracking_uri))
 
 

@@ -33,7 +33,10 @@ import numpy as np
 
 from sim.core.env import SimSettings, VecEnv
 from sim.core.metrics import episode_metrics
+from sim.data.gpudrive_json import read_json_file
 from sim.data.scenario import Scenario
+from sim.data.womd import read_womd_file
+from sim.generator import generate_scene
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
@@ -52,15 +55,10 @@ TOLERANCE: dict[str, tuple[float, float]] = {
 # ----------------------------------------------------------------------------- fixtures
 
 def generated_fixture() -> list[Scenario]:
-    from sim.generator import generate_scene
-
     return [generate_scene(i, seed=GENERATED_SEED).scenario for i in GENERATED_INDICES]
 
 
 def real_fixture() -> list[Scenario]:
-    from sim.data.gpudrive_json import read_json_file
-    from sim.data.womd import read_womd_file
-
     files = sorted((DATA / "womd").glob("*.tfrecord"))
     scenarios = list(read_womd_file(files[0]))[:2]
     json_files = sorted((DATA / "gpudrive_json").glob("*.json"))[:2]

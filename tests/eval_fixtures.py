@@ -6,19 +6,19 @@ from pathlib import Path
 
 import torch
 
+from experiments.bc import grid_dict
+from experiments.checkpoints import save_checkpoint
+from experiments.policy import BCNetwork, ObsSlices, RecurrentActorCritic
+from experiments.specs import BCSpec, ppo_preset
+from sim.core.dynamics import default_grid
+from sim.core.observe import LAYOUT
+
 CONDITIONING = {"kl_coef": 0.0, "collision_weight": -1.0, "offroad_weight": -1.0,
                 "goal_weight": 1.0}
 
 
 def untrained_bc(path: Path) -> Path:
     """A small untrained BC anchor checkpoint (width 8) as `spiced train bc` writes it."""
-    from experiments.bc import grid_dict
-    from experiments.checkpoints import save_checkpoint
-    from experiments.policy import BCNetwork, ObsSlices
-    from experiments.specs import BCSpec
-    from sim.core.dynamics import default_grid
-    from sim.core.observe import LAYOUT
-
     grid = default_grid("delta_local")
     spec = BCSpec(width=8, hidden=16)
     torch.manual_seed(0)
@@ -31,13 +31,6 @@ def untrained_bc(path: Path) -> Path:
 
 def untrained_ppo(path: Path, kl_coef: float = 0.075) -> Path:
     """An untrained cpu-preset PPO policy checkpoint as `spiced train rl` writes it."""
-    from experiments.bc import grid_dict
-    from experiments.checkpoints import save_checkpoint
-    from experiments.policy import ObsSlices, RecurrentActorCritic
-    from experiments.specs import ppo_preset
-    from sim.core.dynamics import default_grid
-    from sim.core.observe import LAYOUT
-
     grid = default_grid("delta_local")
     spec = ppo_preset("cpu", kl_coef=kl_coef)
     torch.manual_seed(1)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
-from sim.data.scenario import AgentType, RoadType, Scenario
+from sim.data.scenario import AgentType, RoadType, Scenario, SignalState
 from sim.generator.driving import (
     COMMIT_HORIZON_S,
     DT_S,
@@ -151,8 +151,6 @@ def red_light_crossings(s: Scenario) -> list[str]:
     red (WOMD STOP). The stop line is the line through the stop point across the lane's first
     direction; 'along the lane' means heading within 45 degrees and centre within 1.5 m of the
     lane's axis."""
-    from sim.data.scenario import SignalState
-
     found = []
     index = {int(r): k for k, r in enumerate(s.road_id)}
     car = np.flatnonzero(s.agent_type == AgentType.VEHICLE)

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.data.scenario import AgentType, RoadType, Scenario, last_valid_positions
+from sim.data.store import write_store
 
 DT_S = 0.1
 
@@ -108,8 +109,6 @@ def traffic_scene(n_agents: int = 12, seed: int = 0, steps: int = 91,
 def write_traffic_store(path, count: int, id_prefix: str,
                         fractions: tuple[float, float, float] = (1.0, 0.0, 0.0)):
     """A store of `count` `traffic_scene`s (seeds 0..count-1), all in train by default."""
-    from sim.data.store import write_store
-
     write_store([traffic_scene(seed=k, scenario_id=f"{id_prefix}-{k:02d}") for k in range(count)],
                 path, fractions=fractions)
     return path

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from experiments.bc import evaluate_bc, head_metrics, split_by_scenario, train_bc
+from experiments.bc import FrozenAnchor, evaluate_bc, head_metrics, split_by_scenario, train_bc
 from experiments.policy import BCNetwork, ObsSlices
 from experiments.specs import BCSpec
+from sim.core.observe import LAYOUT
 from sim.demos.store import (
     Demonstrations,
     DemosError,
@@ -17,6 +18,7 @@ from sim.demos.store import (
     scenarios_for_minutes,
     write_demos,
 )
+from tests.cli_helpers import assert_clean_error, spiced
 
 SLICES = ObsSlices(ego_dim=11, num_partners=2, partner_dim=7, num_roads=3, road_dim=7)
 BINS = (7, 5, 9)
@@ -112,8 +114,6 @@ def test_demos_round_trip_and_layout_check(tmp_path):
 
 
 def test_frozen_anchor_ignores_the_run_conditioning():
-    from experiments.bc import FrozenAnchor
-
     net = BCNetwork(SLICES, BINS, width=16, hidden=32)
     anchor = FrozenAnchor(net, [0, 1], [0.0, -1.0])
     obs = synthetic_demos(n_scenarios=2, steps=3).obs
@@ -133,8 +133,6 @@ def test_a_demonstration_table_missing_a_column_is_one_line(tmp_path):
     """`train bc` on a set whose table lost a column: one line naming it, not a KeyError."""
     import pyarrow.parquet as pq
 
-    from sim.core.observe import LAYOUT
-    from tests.cli_helpers import assert_clean_error, spiced
 
     demos = synthetic_demos(n_scenarios=3, steps=4)
     write_demos(demos, tmp_path / "d", {"obs_layout": LAYOUT.describe(), "minutes": 0.5})

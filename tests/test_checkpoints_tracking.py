@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+import experiments.tracking as tracking
 from experiments.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from experiments.tracking import (
     Logger,
@@ -120,8 +121,6 @@ def listening_socket():
 
 @pytest.mark.timeout(120)  # a hang guard, not a speed check: the message names the limit
 def test_tracking_server_that_never_answers_is_refused_in_seconds(listening_socket, monkeypatch):
-    import experiments.tracking as tracking
-
     monkeypatch.setattr(tracking, "CONNECT_TIMEOUT_S", 0.5)
     with pytest.raises(tracking.TrackingError, match="did not answer within 0.5 s"):
         tracking.check_reachable(listening_socket)
@@ -132,7 +131,6 @@ def test_tracking_server_answering_any_status_passes_and_a_closed_port_is_refuse
     import socket
     import threading
 
-    import experiments.tracking as tracking
 
     class NotFound(http.server.BaseHTTPRequestHandler):
         def do_GET(self):

@@ -10,13 +10,13 @@ from pathlib import Path
 
 import pytest
 
+from sim.generator import generate_store
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.slow
 def test_ppo_example_beats_a_random_policy(tmp_path):
-    from sim.generator import generate_store
-
     store = tmp_path / "scenes"
     generate_store(store, n=40, seed=0)
     proc = subprocess.run([sys.executable, str(ROOT / "examples" / "cleanrl_ppo.py"), str(store),

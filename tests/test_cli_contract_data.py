@@ -14,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from sim.data.store import ScenarioStore, write_store
+from sim.data.store import ROW_GROUP_SCENARIOS, ScenarioStore, check_store, write_store
+from sim.generator import generate_store
 from tests.cli_helpers import assert_clean_error, spiced, tree_digest
 from tests.scenario_factory import random_scenarios
 from tests.sweep_factory import write_tiny_sweep
@@ -230,8 +231,6 @@ def test_info_check_passes_a_healthy_store_and_flags_a_truncated_file(generated,
 
 
 def test_check_store_reads_every_row_group(tmp_path):
-    from sim.data.store import ROW_GROUP_SCENARIOS, check_store
-
     write_store(random_scenarios(2 * ROW_GROUP_SCENARIOS + 5, seed=8), tmp_path / "s",
                 fractions=(1.0, 0.0, 0.0))
     calls = []
@@ -242,8 +241,6 @@ def test_check_store_reads_every_row_group(tmp_path):
 
 
 def test_generate_store_reports_progress_per_scene(tmp_path):
-    from sim.generator import generate_store
-
     calls = []
     generate_store(tmp_path / "g", n=3, seed=2, families=["straight"],
                    on_progress=lambda d, t: calls.append((d, t)))
@@ -268,8 +265,6 @@ def test_report_json(work, tmp_path):
 
 def test_info_check_finds_flipped_bytes_and_a_missing_file(tmp_path):
     """Flipped bytes inside a page (which zstd's raw blocks pass on) fail the page CRC."""
-    from sim.data.store import check_store
-
     store = tmp_path / "s"
     write_store(random_scenarios(20, seed=9), store, fractions=(1.0, 0.0, 0.0))
     check_store(ScenarioStore(store))

@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import pytest
 
+from sim.demos.extract import extract_from_store
+from spiced_cli.app import run
+from spiced_cli.progress import update_line
 from tests.cli_helpers import assert_clean_error, spiced, tree_digest
+from tests.eval_fixtures import untrained_bc, untrained_ppo
 from tests.sim_fixtures import write_traffic_store
 
 DEAD_SERVER = "http://127.0.0.1:9"  # the discard port: nothing listens there on a test machine
@@ -21,8 +25,6 @@ def world(tmp_path_factory):
     a regular file to put outputs below."""
     import shutil
 
-    from sim.demos.extract import extract_from_store
-    from tests.eval_fixtures import untrained_bc, untrained_ppo
 
     root = tmp_path_factory.mktemp("contract_train")
     write_traffic_store(root / "store", 3, "ct")
@@ -123,8 +125,6 @@ def test_bad_input_fails_at_once_in_one_line_and_changes_nothing(world, case):
 
 
 def test_the_train_rl_line_fits_100_columns_with_elapsed_time_and_eta():
-    from spiced_cli.progress import update_line
-
     row = {"global_step": 19_123_456_789, "steps_per_s": 123_456.7, "score_recent": 0.41234,
            "goal_rate_recent": 0.5012, "collision_rate_recent": 0.0812, "kl_to_anchor": 99_999.0,
            "entropy": 12.345, "value_loss": 3.2, "clip_fraction": 0.12}
@@ -151,7 +151,6 @@ HELP = {("train", "rl"): (("<cpu|paper>", "<self-play|human-replay>", "<auto|cpu
 def test_help_describes_every_flag_and_shows_choices(command, capsys, monkeypatch):
     import re
 
-    from spiced_cli.app import run
 
     monkeypatch.setenv("COLUMNS", "250")  # one row per option: no wrapped columns
     assert run([*command, "--help"]) == 0

@@ -11,9 +11,12 @@ import pytest
 from sim.core.dynamics import infer_log_actions
 from sim.core.env import SimSettings, VecEnv
 from sim.core.world import WorldSettings
+from sim.data.gpudrive_json import read_json_file
 from sim.data.store import write_store
+from sim.data.womd import read_womd_file
 from sim.demos.extract import DemoSettings, budget_size, demonstrators, extract, extract_from_store
 from sim.demos.store import DemosError, read_demos
+from sim.generator import generate_store
 from tests.sim_fixtures import traffic_scene
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
@@ -22,8 +25,6 @@ DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 def _real_scenes():
     if not (DATA / "womd").is_dir():
         pytest.skip(f"real data not found at {DATA}")
-    from sim.data.gpudrive_json import read_json_file
-    from sim.data.womd import read_womd_file
 
     scenes = [s for f in sorted((DATA / "womd").glob("*.tfrecord")) for s in read_womd_file(f)]
     for f in sorted((DATA / "gpudrive_json").glob("*.json"))[:12]:
@@ -129,9 +130,6 @@ def test_budget_sizes():
 def test_vehicle_budget_in_minutes_counts_driving_not_scenes(tmp_path):
     """A vehicle scene holds many trajectories: a minute budget counts their driving time, in
     whole scenes of the budget order, so the 1-minute set is a prefix of the 3-minute set."""
-    from sim.demos.extract import extract_from_store
-    from sim.generator import generate_store
-
     store = generate_store(tmp_path / "store", n=24, seed=3) and tmp_path / "store"
     small = extract_from_store(store, tmp_path / "d1", minutes=1.0, agents="vehicles")
     large = extract_from_store(store, tmp_path / "d3", minutes=3.0, agents="vehicles")

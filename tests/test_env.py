@@ -8,13 +8,30 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sim.core.arrays import agent_state, last_displacement
+from sim.core.control import (
+    expert_delta_local,
+    idm_accel,
+    log_rows,
+    log_step,
+    log_tracks,
+    replay_log,
+)
+from sim.core.dynamics import DELTA_LOCAL_GRID, ActionGrid, DynamicsSettings
+from sim.core.dynamics import DynamicsSettings as Dyn
 from sim.core.env import ROLE_EXPERT, ROLE_IDM, ROLE_LOG, ROLE_POLICY, SimSettings, VecEnv
 from sim.core.events import EVENT_NAMES, EventSettings
 from sim.core.metrics import episode_metrics, pooled
 from sim.core.world import WorldSettings
+from sim.data.gpudrive_json import read_json_file
 from sim.data.scenario import AgentType
+from sim.data.store import write_store
+from sim.data.womd import read_womd_file
+from sim.demos.replay import replay_report
 from sim.errors import SpicedError
+from tests.cli_helpers import assert_clean_error, spiced
 from tests.sim_fixtures import make_scenario, straight_road, straight_track, traffic_scene
+from tests.sim_twins import expert_np, idm_accel_np, idm_step_np, replay_log_np
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 
@@ -233,8 +250,6 @@ def test_idm_free_road_keeps_pace():
 
 
 def test_bad_settings_are_refused():
-    from sim.core.dynamics import DynamicsSettings as Dyn
-
     with pytest.raises(SpicedError, match="empty"):
         VecEnv([], SimSettings())
     with pytest.raises(SpicedError, match="mode must be one of"):
@@ -248,15 +263,11 @@ def test_bad_settings_are_refused():
     with pytest.raises(SpicedError, match="control"):
         WorldSettings(control="some")
     with pytest.raises(SpicedError, match="delta_local"):
-        from sim.core.dynamics import DynamicsSettings
-
         VecEnv(_pool(1), SimSettings(mode="expert",
                                      dynamics=DynamicsSettings(model="bicycle")))
 
 
 def test_bicycle_model_runs():
-    from sim.core.dynamics import DynamicsSettings
-
     env = VecEnv(_pool(1), SimSettings(dynamics=DynamicsSettings(model="bicycle"),
                                        action_space="continuous"))
     env.reset(0)
@@ -266,9 +277,6 @@ def test_bicycle_model_runs():
 
 
 def _real_scenarios():
-    from sim.data.gpudrive_json import read_json_file
-    from sim.data.womd import read_womd_file
-
     if not DATA.exists():
         pytest.skip(f"real data not found at {DATA}")
     out = [s for f in sorted((DATA / "womd").glob("*.tfrecord")) for s in read_womd_file(f)]
@@ -281,8 +289,6 @@ def _real_scenarios():
 
 @pytest.mark.shared_data
 def test_replay_targets_on_real_data():
-    from sim.demos.replay import replay_report
-
     scenarios = _real_scenarios()
     assert len(scenarios) >= 10
     cont = replay_report(scenarios, mode="expert-continuous")
@@ -310,8 +316,6 @@ def test_log_replay_on_real_data_has_few_vehicle_collisions():
 def test_cli_replay_and_bench_json(tmp_path):
     import json
 
-    from sim.data.store import write_store
-    from tests.cli_helpers import assert_clean_error, spiced
 
     write_store(_pool(3), tmp_path / "store")
     proc = spiced("sim", "replay", tmp_path / "store", "--mode", "expert-continuous", "--json")
@@ -341,10 +345,6 @@ def test_cli_replay_and_bench_json(tmp_path):
 
 
 def test_log_replay_kernels_match_twins():
-    from sim.core.arrays import agent_state, last_displacement
-    from sim.core.control import log_rows, log_step, replay_log
-    from tests.sim_twins import replay_log_np
-
     env = VecEnv(_pool(2), SimSettings(mode="log-replay"))
     env.reset(0)
     w = env.world
@@ -366,11 +366,6 @@ def test_log_replay_kernels_match_twins():
 
 
 def test_expert_kernel_matches_twin():
-    from sim.core.arrays import agent_state, last_displacement
-    from sim.core.control import expert_delta_local, log_tracks
-    from sim.core.dynamics import DELTA_LOCAL_GRID
-    from tests.sim_twins import expert_np
-
     env = VecEnv(_pool(2), SimSettings(mode="expert", expert_agents="all"))
     env.reset(0)
     w = env.world
@@ -393,9 +388,6 @@ def test_expert_kernel_matches_twin():
 
 
 def test_idm_kernels_match_twin_on_real_scenes():
-    from sim.core.control import idm_accel
-    from tests.sim_twins import idm_accel_np, idm_step_np
-
     rng = np.random.default_rng(0)
     for _ in range(200):
         args = rng.uniform([0, 0, -5, 0], [30, 30, 80, 30])
@@ -452,8 +444,6 @@ def test_road_cache_is_bounded():
 
 
 def test_custom_action_grid_and_bad_episode_length():
-    from sim.core.dynamics import ActionGrid
-
     grid = ActionGrid(low=(-2.0, -0.1, -0.2), high=(2.0, 0.1, 0.2), bins=(5, 3, 9))
     env = VecEnv(_pool(1), SimSettings(grid=grid, episode_steps=3))
     env.reset(0)

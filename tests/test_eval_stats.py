@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from experiments.eval_stats import clustered_mean_se, stratified_bootstrap_ci, summarise
+from sim.errors import SpicedError
 
 
 def test_agent_weighted_estimate_and_clustered_se_by_hand():
@@ -32,8 +33,6 @@ def test_pooled_ratio_of_one_cluster_has_no_standard_error():
 
 
 def test_unknown_weighting_is_refused():
-    from sim.errors import SpicedError
-
     with pytest.raises(SpicedError, match="weighting"):
         clustered_mean_se(np.array([1.0]), np.array(["a"], object), "rollouts")
 

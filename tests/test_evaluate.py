@@ -10,13 +10,24 @@ import numpy as np
 import pytest
 
 from experiments.eval_records import REPORTED
-from experiments.evaluate import RandomActor, evaluate, evaluate_expert, mean_se
+from experiments.evaluate import (
+    RandomActor,
+    collect_episodes,
+    evaluate,
+    evaluate_checkpoint,
+    evaluate_expert,
+    mean_se,
+)
 from experiments.specs import EvalSpec, ExpertEvalSpec
 from sim.core.events import EVENT_NAMES, Events
 from sim.core.metrics import METRICS, Rollout
+from sim.data.scenario import RoadType
+from sim.data.store import write_store
+from sim.errors import SpicedError
 from sweeps.results import EPISODE_COLUMNS
-from tests.cli_helpers import assert_clean_error, spiced
-from tests.sim_fixtures import traffic_scene, write_traffic_store
+from tests.cli_helpers import assert_clean_error, spiced, tree_digest
+from tests.eval_fixtures import untrained_bc, untrained_ppo
+from tests.sim_fixtures import make_scenario, straight_track, traffic_scene, write_traffic_store
 
 
 @dataclass
@@ -95,7 +106,6 @@ def test_episode_steps_sets_the_episode_length():
 def test_out_dir_writes_episode_records_that_pandas_reads(tmp_path):
     import pandas as pd
 
-    from experiments.evaluate import evaluate_checkpoint
 
     store = write_traffic_store(tmp_path / "store", 3, "rec")
     spec = EvalSpec(mode="self-play", split="train", rollouts=2, seed=5, episode_steps=30)
@@ -130,9 +140,6 @@ def test_out_dir_writes_episode_records_that_pandas_reads(tmp_path):
 
 
 def test_kl_to_anchor_on_visited_states(tmp_path):
-    from experiments.evaluate import evaluate_checkpoint
-    from tests.eval_fixtures import untrained_bc, untrained_ppo
-
     store = write_traffic_store(tmp_path / "store", 2, "kl")
     ppo, bc = untrained_ppo(tmp_path / "ppo.pt"), untrained_bc(tmp_path / "bc.pt")
     spec = EvalSpec(split="train", episode_steps=20)
@@ -146,12 +153,8 @@ def test_kl_to_anchor_on_visited_states(tmp_path):
 
 
 def test_eval_bad_input_is_one_line_and_writes_nothing(tmp_path):
-    from tests.cli_helpers import tree_digest
-    from tests.eval_fixtures import untrained_bc, untrained_ppo
-
     store = write_traffic_store(tmp_path / "store", 2, "bad", fractions=(0.0, 0.0, 1.0))
     no_sdc = tmp_path / "nosdc"
-    from sim.data.store import write_store
 
     write_store([dataclasses.replace(traffic_scene(seed=1, scenario_id="nosdc-0"), sdc_index=-1)],
                 no_sdc, fractions=(0.0, 0.0, 1.0))
@@ -177,10 +180,6 @@ def test_sdc_scenes_only_skips_and_counts_the_scenes_without_an_sdc(tmp_path):
     """What a sweep's eval stage does on a store mixing scenes with and without an SDC (real
     WOMD and GPUDrive/Nocturne JSON scenes): the modes that drive the SDC evaluate the scenes
     that have one and count the rest; `spiced eval` itself still refuses the mix."""
-    from experiments.evaluate import evaluate_checkpoint
-    from sim.data.store import write_store
-    from sim.errors import SpicedError
-
     scenes = [traffic_scene(seed=k, scenario_id=f"mix-{k}") for k in range(3)]
     scenes[1] = dataclasses.replace(scenes[1], sdc_index=-1)
     write_store(scenes, tmp_path / "mix", fractions=(0.0, 0.0, 1.0))
@@ -203,9 +202,6 @@ def test_sdc_scenes_only_skips_and_counts_the_scenes_without_an_sdc(tmp_path):
 def _queue_scene():
     """The SDC at 10 m/s behind three parked cars in its lane, then a road edge across the
     road at x = 80 m: flat out it rear-ends each car in turn and crosses the edge."""
-    from sim.data.scenario import RoadType
-    from tests.sim_fixtures import make_scenario, straight_track
-
     tracks = [straight_track(0.0, -2.0, 0.0, 10.0)]
     tracks += [straight_track(x, -2.0, 0.0, 0.0) for x in (20.0, 40.0, 60.0)]
     edge = (RoadType.ROAD_EDGE, np.array([[80.0, -8.0], [80.0, 8.0]]))
@@ -216,8 +212,6 @@ FLAT_OUT = ConstantActor((50, 25, 63))  # dx 3.5 m per step (speed limited by 8 
 
 
 def test_remove_at_collision_gives_one_event_per_agent_episode():
-    from experiments.evaluate import collect_episodes
-
     scene = [_queue_scene()]
     drive_on = collect_episodes(FLAT_OUT, scene, EvalSpec(collision="continue",
                                                           offroad="continue"))

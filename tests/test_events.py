@@ -22,8 +22,10 @@ from sim.core.events import (
 )
 from sim.core.world import WorldSettings, build_world
 from sim.data.scenario import AgentType
+from sim.data.womd import read_womd_file
 from tests import sim_twins as tw
 from tests.sim_fixtures import make_scenario, straight_road, straight_track
+from tests.sim_twins import rewards_np
 
 
 def _world(tracks, roads=None):
@@ -186,7 +188,6 @@ def test_done_agents_get_no_reward_and_weights_apply():
 def test_offroad_and_collisions_agree_with_shapely_on_real_scenes():
     import shapely
 
-    from sim.data.womd import read_womd_file
 
     data = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "womd"
     if not data.exists():
@@ -234,8 +235,6 @@ def test_penalty_is_paid_once_per_event():
 
 
 def test_rewards_match_the_twin_on_random_cases():
-    from tests.sim_twins import rewards_np
-
     rng = np.random.default_rng(0)
     for _ in range(50):
         n = 40

@@ -16,11 +16,14 @@ from sim.errors import SpicedError
 from sim.generator import (
     FAMILIES,
     GeneratorError,
+    driving,
     generate_scenarios,
     generate_scene,
     generate_store,
+    scene,
 )
 from sim.generator.layout import JunctionSpec, junction_layout
+from sim.generator.plausibility import red_light_runners
 from sim.generator.straight import StraightSpec, straight_layout
 from tests import generator_oracle as oracle
 from tests.cli_helpers import ROOT, assert_clean_error, spiced
@@ -347,8 +350,6 @@ def test_oracle_sees_planted_speeding(one):
 @pytest.mark.parametrize("family", FAMILIES)
 def test_traffic_kernel_matches_numpy_twin(family):
     """The numba step loop and its plain numpy twin give the same histories."""
-    from sim.generator import driving, scene
-
     switched, controls = 0, set()
     for index in range(6):
         # Seed 22 covers every junction control (two-way stop, all-way stop, lights).
@@ -402,8 +403,6 @@ def test_same_scenes_in_a_fresh_process():
 
 
 def test_generator_drops_red_light_runners_by_its_own_check():
-    from sim.generator.plausibility import red_light_runners
-
     s = np.array([[8.0, 9.0, 10.0, 11.0], [1.0, 2.0, 3.0, 4.0]])  # agent 0 reaches s=12 front
     paths = np.zeros((2, 4), np.int64)
     line = np.array([11.5])

@@ -9,12 +9,18 @@ A test asserts what code does, never how fast (that is `spiced bench ...`'s job:
 fails under load); a hang guard that compares the clock with a deadline set before a polling
 loop is not a timing claim and stays. Comments and docstrings say why, not which issue or
 older run something came from (the git log keeps that; docs/results are records, not code).
+A module imports the project modules it uses at its top, where a reader sees its dependencies;
+only the modules in `LAZY_PROJECT_IMPORTS` may import one inside a function, and only one that
+pulls a slow third-party library (`HEAVY`) in when imported, for the reason listed.
 """
 
 from __future__ import annotations
 
 import ast
+import functools
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,6 +31,23 @@ CLOCKS = {"time", "time_ns", "perf_counter", "perf_counter_ns", "monotonic", "mo
 # Names and keys that hold a duration when a test compares them with a bound.
 DURATION = re.compile(r"(^|_)(elapsed|duration|seconds|took|wall)(_|$)|(^|_)wall_s$")
 HISTORY = re.compile(r"\bissues?\s?#?\d+|\b(as|like) older\s+runs\b", re.IGNORECASE)
+# Third-party libraries slow enough to import that `spiced --help` must not wait for them.
+HEAVY = ("numpy", "numba", "pydantic", "pyarrow", "pandas", "shapely", "scipy", "torch",
+         "matplotlib", "ray", "mlflow", "gymnasium", "pettingzoo", "google.protobuf")
+# The modules (or packages) that may import a project module inside a function, and why; the
+# module imported there must pull one of HEAVY in (the rule checks it), any other goes on top.
+LAZY_PROJECT_IMPORTS = {
+    "spiced_cli": "`spiced --help` and the parsing of every command load none of HEAVY: a "
+                  "command imports what it runs (simulator, trainer, reports) when it runs",
+    "experiments.directories": "the CLI reads the run and sweep file names at start-up; the "
+                               "manifest names of the sim's stores come with pyarrow",
+    "experiments.stages": "a sweep's plans and keys are read without running anything, so each "
+                          "stage runner imports what pulls torch, numba or pyarrow itself",
+    "experiments.reports.report": "tables and their numbers need no matplotlib; only the "
+                                  "figures import it",
+    "tests.conftest": "it sets the thread counts of numpy and torch before anything imports "
+                      "them; its session fixtures import what they build with",
+}
 # Floor of each part of sim/ (a subpackage or a module directly in sim/), lowest first.
 SIM_FLOORS = (
     ("errors", "portable_math"),
@@ -193,3 +216,141 @@ def test_no_history_talk_in_code():
             if HISTORY.search(line):
                 talk.append(f"{rel}:{n}: {line.strip()}")
     assert not talk, talk
+
+
+def _module_of(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _file_of(module: str) -> Path | None:
+    base = ROOT.joinpath(*module.split("."))
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _is_project(module: str) -> bool:
+    return module.split(".")[0] in PACKAGES
+
+
+def _import_targets(node: ast.AST) -> list[str]:
+    """Dotted modules an absolute import statement loads (`from a import b`: a, and a.b when b
+    is a module of the project)."""
+    if isinstance(node, ast.Import):
+        return [alias.name for alias in node.names]
+    if not (isinstance(node, ast.ImportFrom) and node.level == 0 and node.module):
+        return []
+    subs = [f"{node.module}.{a.name}" for a in node.names if _is_project(node.module)
+            and _file_of(f"{node.module}.{a.name}") is not None]
+    return [node.module, *subs]
+
+
+def _is_type_checking(node: ast.AST) -> bool:
+    return isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
+
+
+def _top_level_imports(tree: ast.Module) -> list[str]:
+    """The modules an import of this module loads itself: imports outside functions (and
+    outside `if TYPE_CHECKING:`)."""
+    found, todo = [], list(tree.body)
+    while todo:
+        node = todo.pop()
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda) or \
+                _is_type_checking(node):
+            continue
+        found += _import_targets(node)
+        todo += list(ast.iter_child_nodes(node))
+    return found
+
+
+@functools.cache
+def _direct_imports(module: str) -> tuple[frozenset[str], frozenset[str]]:
+    """(HEAVY libraries, project modules) a project module imports at its top, its packages'
+    __init__ included."""
+    parts = module.split(".")
+    project = {".".join(parts[:n]) for n in range(1, len(parts))}
+    heavy: set[str] = set()
+    path = _file_of(module)
+    for target in _top_level_imports(ast.parse(path.read_text())) if path else []:
+        if _is_project(target):
+            project.add(target)
+        else:
+            heavy |= {h for h in HEAVY if target == h or target.startswith(h + ".")}
+    return frozenset(heavy), frozenset(project - {module})
+
+
+def _heavy_pulled_by(module: str) -> set[str]:
+    """The HEAVY libraries that importing a project module loads, through everything it and the
+    project modules it imports import at their tops."""
+    pulled, seen, todo = set(), {module}, [module]
+    while todo:
+        heavy, project = _direct_imports(todo.pop())
+        pulled |= heavy
+        todo += [m for m in project if m not in seen]
+        seen |= project
+    return pulled
+
+
+def _lazy_reason(importer: str) -> str | None:
+    for owner, reason in LAZY_PROJECT_IMPORTS.items():
+        if importer == owner or importer.startswith(owner + "."):
+            return reason
+    return None
+
+
+def _local_project_imports(tree: ast.Module):
+    """(line, function, module) of every import of a project module inside a function."""
+    for func in ast.walk(tree):
+        if isinstance(func, ast.FunctionDef | ast.AsyncFunctionDef):
+            for node in ast.walk(func):
+                for target in _import_targets(node)[:1]:
+                    if _is_project(target):
+                        yield node.lineno, func.name, target
+
+
+def _misplaced_imports(importer: str, tree: ast.Module) -> list[str]:
+    """The function-local project imports of a module that the rule refuses."""
+    wrong = []
+    for line, func, target in _local_project_imports(tree):
+        if _lazy_reason(importer) is None:
+            wrong.append(f"{importer}:{line} {func}() imports {target} (not a listed module)")
+        elif not _heavy_pulled_by(target):
+            wrong.append(f"{importer}:{line} {func}() imports {target}, which pulls none of "
+                         "HEAVY: import it at the top")
+    return wrong
+
+
+def test_project_imports_are_at_the_top_but_for_the_listed_heavy_ones():
+    wrong = [w for path in _sources()
+             for w in _misplaced_imports(_module_of(path), ast.parse(path.read_text()))]
+    assert not wrong, wrong
+
+
+def test_the_local_import_rule_refuses_what_it_should():
+    inside = "def f():\n    from {} import x\n"
+    assert _misplaced_imports("sim.core.env", ast.parse(inside.format("sim.errors")))
+    assert _misplaced_imports("tests.test_env", ast.parse(inside.format("experiments.ppo")))
+    # A listed module may delay a heavy import, never a light one.
+    assert not _misplaced_imports("spiced_cli.train", ast.parse(inside.format("experiments.ppo")))
+    assert _misplaced_imports("spiced_cli.train", ast.parse(inside.format("sim.errors")))
+    assert not _misplaced_imports("sim.core.env", ast.parse("from sim.errors import x\n"))
+    assert {"torch", "numpy"} <= _heavy_pulled_by("experiments.ppo")
+    assert not _heavy_pulled_by("sim.errors")
+
+
+def test_every_listed_lazy_importer_exists_and_delays_something():
+    idle = [owner for owner in LAZY_PROJECT_IMPORTS
+            if not any((m := _module_of(p)) == owner or m.startswith(owner + ".")
+                       for p in _sources()
+                       if any(True for _ in _local_project_imports(ast.parse(p.read_text()))))]
+    assert not idle, f"listed but delaying no import: {idle}"
+
+
+def test_the_cli_starts_without_the_heavy_libraries():
+    code = ("import sys, spiced_cli.app; "
+            f"print([h for h in {HEAVY!r} if h in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "[]", out

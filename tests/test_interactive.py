@@ -9,6 +9,7 @@ import pytest
 
 from sim.data.interactive import InteractionRule, interaction_score, segment_crossings
 from sim.data.store import ScenarioStore, write_store
+from sim.errors import SpicedError
 from tests.cli_helpers import assert_clean_error, spiced
 from tests.sim_fixtures import make_scenario, straight_road, straight_track, traffic_scene
 
@@ -73,8 +74,6 @@ def test_filter_interactive_cli(tmp_path):
 
 @pytest.mark.parametrize("bad", [{"window_s": -1.0}, {"min_angle_deg": 100.0}])
 def test_bad_rules_are_refused(bad):
-    from sim.errors import SpicedError
-
     with pytest.raises(SpicedError):
         InteractionRule(**bad)
 

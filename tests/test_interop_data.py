@@ -17,6 +17,7 @@ import pytest
 from sim.data.gpudrive_export import scenario_to_json
 from sim.data.gpudrive_json import read_json_file, scenario_from_json
 from sim.data.store import MANIFEST, OLD_MANIFEST, ScenarioStore, write_store
+from sim.generator import generate_store
 from tests.cli_helpers import assert_clean_error, spiced, tree_digest
 from tests.scenario_factory import random_scenarios
 from tests.test_gpudrive_json import _moving_heading_error
@@ -24,8 +25,6 @@ from tests.test_gpudrive_json import _moving_heading_error
 
 @pytest.fixture(scope="module")
 def generated(tmp_path_factory):
-    from sim.generator import generate_store
-
     path = tmp_path_factory.mktemp("interop") / "generated"
     generate_store(path, n=6, seed=0)
     return path

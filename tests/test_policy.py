@@ -14,6 +14,7 @@ from experiments.policy import (
     RecurrentActorCritic,
     parameter_count,
 )
+from sim.core.observe import LAYOUT
 
 SLICES = ObsSlices(ego_dim=11, num_partners=5, partner_dim=7, num_roads=6, road_dim=7)
 BINS = (5, 5, 9)
@@ -145,8 +146,6 @@ def test_unroll_equals_stepping_and_resets_at_episode_start():
 
 
 def test_slices_follow_the_simulator_layout():
-    from sim.core.observe import LAYOUT
-
     slices = ObsSlices.from_layout(LAYOUT)
     assert slices.obs_dim == LAYOUT.dim == 1124
     assert (slices.partners_start, slices.roads_start) == (LAYOUT.partner_slice.start,

@@ -8,8 +8,13 @@ import pytest
 import torch
 
 from experiments import policy
-from experiments.pooled_kernel import first_layer_norm_relu, fused_pooled_max, group_max
-from tests.pooled_twins import first_layer_norm_relu_np, group_max_np
+from experiments.pooled_kernel import (
+    first_layer_norm_relu,
+    fused_pooled_max,
+    group_max,
+    winner_rows,
+)
+from tests.pooled_twins import first_layer_norm_relu_np, group_max_np, winner_rows_np
 
 
 def _rows(rng, groups, per_group, features, present_share, classes):
@@ -106,9 +111,6 @@ def test_fused_and_torch_paths_of_pooled_encoding_agree(monkeypatch, classes):
 
 
 def test_winner_rows_gather_each_groups_distinct_winners_once():
-    from experiments.pooled_kernel import winner_rows
-    from tests.pooled_twins import winner_rows_np
-
     rng = np.random.default_rng(6)
     rows = torch.from_numpy(rng.standard_normal((5, 9, 4)).astype(np.float32))
     best_row = torch.from_numpy(rng.integers(0, 3, (5, 8)))  # few distinct rows per group

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.data.store import ScenarioStore
+
 ROOT = Path(__file__).resolve().parents[1]
 SECTION = "## Using spiced from other tools"
 SCENES = 6  # `spiced data generate scenes --n 6` in the first block
@@ -77,6 +79,4 @@ def test_every_block_runs_as_written(tmp_path, monkeypatch):
 
 
 def _train_count(store_parent: Path) -> int:
-    from sim.data.store import ScenarioStore
-
     return len(ScenarioStore(store_parent / "scenes").ids("train"))

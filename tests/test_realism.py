@@ -38,11 +38,14 @@ from sim.realism.map_features import (
     road_edge_index,
     signed_distance_to_road_edges,
 )
+from sim.realism.submission import load_scenarios, read_submission, score_submission
 from sim.realism.traffic_lights import lane_index, nearest_lane_segment, traffic_light_violation
 from tests.realism_twins import (
+    corners_2d,
     make_scene,
     nearest_lane_segment_np,
     nearest_object_np,
+    polygon_signed_distance,
     road_edge_distance_np,
 )
 
@@ -55,8 +58,6 @@ needs_data = pytest.mark.skipif(not FIXTURE.exists(), reason="../shared/data/wom
 
 @pytest.fixture(scope="module")
 def official_results():
-    from sim.realism.submission import load_scenarios, read_submission, score_submission
-
     submission = read_submission(DATA / "test_submission.binproto")
     scenes = load_scenarios(DATA / "motion_data_one_scenario.tfrecord")
     return {name: score_submission(submission, scenes, config)[0]
@@ -191,8 +192,6 @@ def test_box_distance_at_known_separations():
 
 
 def test_box_distance_kernel_equals_its_twin():
-    from tests.realism_twins import corners_2d, polygon_signed_distance
-
     rng = np.random.default_rng(11)
     scratch = np.empty(8), np.empty(8)
     for _ in range(300):

@@ -11,9 +11,15 @@ import numpy as np
 import pytest
 
 from experiments.evaluate import RandomActor
-from experiments.realism_rollouts import log_rollouts, policy_rollouts
+from experiments.realism_rollouts import (
+    hold_at_goal,
+    log_rollouts,
+    policy_rollouts,
+    realism_of_policy,
+)
 from experiments.specs import RealismSpec
-from sim.data.store import write_store
+from sim.data.store import ScenarioStore, write_store
+from sim.errors import SpicedError
 from tests.cli_helpers import assert_clean_error, spiced, tree_digest
 from tests.sim_fixtures import make_scenario, straight_road, straight_track
 
@@ -112,8 +118,6 @@ def test_pedestrians_at_constant_velocity_use_no_future():
 
 
 def test_baselines_under_stop_at_goal_hold_at_the_goal():
-    from experiments.realism_rollouts import hold_at_goal
-
     scene = goal_scene()
     c = scene.current_time_index
     log = log_rollouts(scene, 1)
@@ -157,8 +161,6 @@ def test_bad_realism_input(tmp_path):
 
 @needs_data
 def test_log_baseline_on_the_shared_scene(tmp_path):
-    from experiments.realism_rollouts import realism_of_policy
-
     result = realism_of_policy("log", SCENE, RealismSpec(protocol="drive-on"))
     # Log replay as stored scores 0.827 on this scene.
     assert result["scenes"][0]["metametric"] == pytest.approx(0.827, abs=5e-4)
@@ -172,8 +174,6 @@ def test_scenes_without_targets_are_skipped_and_counted_when_asked(tmp_path):
     such a scene is refused."""
     import dataclasses
 
-    from experiments.realism_rollouts import realism_of_policy
-    from sim.errors import SpicedError
 
     scored = short_log_scene("scored")
     blank = dataclasses.replace(short_log_scene("blank"), sdc_index=-1,
@@ -192,10 +192,6 @@ def test_scenes_without_targets_are_skipped_and_counted_when_asked(tmp_path):
 def test_a_split_takes_that_splits_scenes_of_a_store_in_order_and_reports_each(tmp_path):
     """What a sweep's realism stage asks: the first `limit` scenes of one split, with a progress
     report after each scene; a TFRecord file has no splits."""
-    from experiments.realism_rollouts import realism_of_policy
-    from sim.data.store import ScenarioStore
-    from sim.errors import SpicedError
-
     scenes = [short_log_scene(f"split-{k}") for k in range(6)]
     write_store(scenes, tmp_path / "store", fractions=(0.5, 0.0, 0.5))
     test_ids = ScenarioStore(tmp_path / "store").ids("test")

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from experiments.reports.layouts import map_scaling
+from experiments.reports.layouts import expert_replay, interactive, map_scaling
 from experiments.reports.report import build_report
 from experiments.reports.stats import clustered_mean, paired_gap
 from sweeps.results import load_study
@@ -80,8 +80,6 @@ def test_tables_count_the_scenes_on_a_stand_in_ego_and_the_event_behaviour(tmp_p
 
 
 def test_expert_and_interactive_tables_read_their_stages(tmp_path):
-    from experiments.reports.layouts import expert_replay, interactive
-
     w = SweepWriter(tmp_path / "sweep", grids=("map-scaling",))
     ppo = w.stage("ppo", {"train_scenarios": 10})
     w.history_done(ppo, "run/history.jsonl", ppo_history(kl=False))

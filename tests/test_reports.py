@@ -13,13 +13,28 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from experiments.reports.layouts import anchors, human_data, map_scaling
+from experiments.reports.figures import (
+    anchor_curves_figure,
+    delta_v_figure,
+    human_data_figure,
+    map_scaling_figure,
+    training_curves_figure,
+)
+from experiments.reports.layouts import (
+    INTERACTIVE,
+    anchors,
+    displacement,
+    human_data,
+    map_scaling,
+    realism,
+    single_vs_multi,
+)
 from experiments.reports.records import StageRecord
 from experiments.reports.render import latex, latex_escape, latex_table, markdown_table
 from experiments.reports.report import build_report, render_report
 from experiments.reports.stats import clustered_mean, paired_gap, severity, survival
 from experiments.reports.tables import Column, Row, Table, Value
-from sweeps.results import load_study
+from sweeps.results import SweepError, load_study, read_plan
 from tests.cli_helpers import assert_clean_error, spiced, tree_digest
 from tests.sweep_factory import (
     ANCHORED,
@@ -359,8 +374,6 @@ def _labels(ax) -> list[str]:
 
 
 def test_human_data_figure_axes_and_series(tmp_path):
-    from experiments.reports.figures import human_data_figure
-
     sweep = write_tiny_sweep(tmp_path / "sweep", {"eval/self-play": "failed"})
     fig = human_data_figure(load_study([sweep]))
     sp_collision, hr_collision = fig.axes[0], fig.axes[3]
@@ -377,8 +390,6 @@ def test_human_data_figure_axes_and_series(tmp_path):
 
 
 def test_map_scaling_figure_has_three_log_panels(tmp_path):
-    from experiments.reports.figures import map_scaling_figure
-
     fig = map_scaling_figure(load_study([write_map_sweep(tmp_path / "map")]))
     assert len(fig.axes) == 3
     assert [ax.get_xscale() for ax in fig.axes] == ["log"] * 3
@@ -390,8 +401,6 @@ def test_map_scaling_figure_has_three_log_panels(tmp_path):
 
 
 def test_no_map_scaling_figure_before_a_self_play_evaluation_finishes(tmp_path):
-    from experiments.reports.figures import map_scaling_figure
-
     root = write_map_sweep(tmp_path / "map")
     for cell in load_study([root]).cells:
         (root / "stages" / cell.stage("eval/self-play").key / "done.json").unlink()
@@ -399,8 +408,6 @@ def test_no_map_scaling_figure_before_a_self_play_evaluation_finishes(tmp_path):
 
 
 def test_delta_v_figure_ecdf_and_survival(tiny):
-    from experiments.reports.figures import delta_v_figure
-
     fig = delta_v_figure(load_study([tiny]))
     ecdf, surv = fig.axes
     (base_ecdf, anchored_ecdf) = [ln for ln in ecdf.lines if ln.get_label() in _labels(ecdf)]
@@ -414,8 +421,6 @@ def test_delta_v_figure_ecdf_and_survival(tiny):
 
 
 def test_anchor_and_training_curves(tiny):
-    from experiments.reports.figures import anchor_curves_figure, training_curves_figure
-
     study = load_study([tiny])
     fig = anchor_curves_figure(study)
     assert [ax.get_title() for ax in fig.axes] == ["head dx", "head dy", "head dpsi"]
@@ -440,8 +445,6 @@ def test_anchor_and_training_curves(tiny):
 def test_curves_from_todays_trainer_histories(tmp_path):
     """bc.py logs only the mean within-5 and ppo.py logs `kl_to_anchor` and a score only in
     updates where episodes ended: the figures fall back and skip the gaps."""
-    from experiments.reports.figures import anchor_curves_figure, training_curves_figure
-
     w = SweepWriter(tmp_path / "sweep")
     bc = w.stage("bc", {})
     w.history_done(bc, "history.jsonl", [{"epoch": e, "train_nll": 1.0, "val_nll": 1.0,
@@ -516,8 +519,6 @@ def test_cli_bad_input(tiny, tmp_path):
 
 
 def test_malformed_plans_are_refused(tmp_path):
-    from sweeps.results import SweepError, read_plan
-
     (tmp_path / "sweep.json").write_text(json.dumps({"format": 7, "cells": [], "stages": {}}))
     assert_clean_error(spiced("report", "tables", tmp_path), "unknown sweep format 7")
     for plan, message in (([], "not a sweep plan"), ({"format": 1, "stages": {}}, "`cells`"),
@@ -533,8 +534,6 @@ def test_stage_record_describes_itself():
 
 
 def test_realism_single_vs_multi_and_interactive_tables(tmp_path):
-    from experiments.reports.layouts import displacement, realism, single_vs_multi
-
     w = SweepWriter(tmp_path / "sweep", grids=("single-vs-multi",))
     for co_players in ("self-play", "human-replay"):
         ppo = w.stage("ppo", {"co_players": co_players})
@@ -570,8 +569,6 @@ def test_realism_single_vs_multi_and_interactive_tables(tmp_path):
 
 
 def test_displacement_reads_the_interactive_subset_when_planned(tiny):
-    from experiments.reports.layouts import INTERACTIVE, displacement
-
     plan = json.loads((tiny / "sweep.json").read_text())
     for cell in plan["cells"]:
         cell["stages"][INTERACTIVE] = cell["stages"]["eval/human-replay"]

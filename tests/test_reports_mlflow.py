@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import pytest
 
-from experiments.reports.tracking import MAX_METRIC_NAME, metric_name, metric_part
+from experiments.reports.report import build_report
+from experiments.reports.tracking import MAX_METRIC_NAME, log_tables, metric_name, metric_part
+from experiments.tracking import SweepTracker
+from sweeps.results import load_study
 from tests.cli_helpers import assert_clean_error, spiced
 from tests.sweep_factory import write_tiny_sweep
 
@@ -38,8 +41,6 @@ def test_metric_names_are_sanitised_for_mlflow():
 
 
 def test_report_logs_tables_and_figures_into_the_sweeps_parent_run(tmp_path):
-    from experiments.tracking import SweepTracker
-
     sweep = write_tiny_sweep(tmp_path / "sweep")
     db = tmp_path / "mlflow.db"
     # The parent run exactly as the sweep driver opens it (sweeps.driver.SweepTracking).
@@ -75,10 +76,6 @@ def test_report_logs_tables_and_figures_into_the_sweeps_parent_run(tmp_path):
 
 
 def test_an_untracked_sweep_gets_a_parent_run_and_a_bad_uri_is_refused_first(tmp_path):
-    from experiments.reports.report import build_report
-    from experiments.reports.tracking import log_tables
-    from sweeps.results import load_study
-
     sweep = write_tiny_sweep(tmp_path / "sweep")
     db = tmp_path / "mlflow.db"
     (logged,) = log_tables(str(db), [sweep], build_report(load_study([sweep])))

@@ -10,6 +10,7 @@ import torch
 
 from experiments import ppo
 from experiments.envs import TrainingEnv
+from experiments.ppo_state import spec_differences
 from experiments.specs import PPOSpec
 from sim.bench.harness import Stopwatch
 from sim.core.env import SimSettings, VecEnv
@@ -191,8 +192,6 @@ def test_rollout_forward_runs_on_live_rows_only(monkeypatch):
 
 
 def test_runs_stored_before_world_restarts_resume_without_them():
-    from experiments.ppo_state import spec_differences
-
     stored = PPOSpec(world_restarts=False).model_dump(mode="json")
     del stored["world_restarts"]  # a stored spec may lack the field: it reads as off
     assert spec_differences(stored, PPOSpec(world_restarts=False)) == []

@@ -11,8 +11,12 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from experiments.evaluate import evaluate_checkpoint
+from experiments.specs import EvalSpec
+from sim.data.importer import import_scenarios
 from sim.data.stand_in import fully_valid_vehicles, stand_in_ego, with_stand_in_ego
 from sim.data.store import ScenarioStore, write_store
+from sim.realism.metric import evaluated_agent_indices
 from tests.sim_fixtures import Track, make_scenario, straight_road, straight_track
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -84,8 +88,6 @@ def test_store_keeps_the_sdc_source_and_reads_stores_from_before_the_column(tmp_
 
 
 def test_realism_evaluates_the_stand_in_and_the_fully_valid_vehicles():
-    from sim.realism.metric import evaluated_agent_indices
-
     s = with_stand_in_ego(_scene())
     assert evaluated_agent_indices(s).tolist() == [0, 1, 4, 5]
     logged = dataclasses.replace(_scene(sdc_index=4))
@@ -95,10 +97,6 @@ def test_realism_evaluates_the_stand_in_and_the_fully_valid_vehicles():
 @pytest.mark.shared_data
 @pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data is absent")
 def test_real_store_gives_most_scenes_an_ego_and_human_replay_skips_none(tmp_path):
-    from experiments.evaluate import evaluate_checkpoint
-    from experiments.specs import EvalSpec
-    from sim.data.importer import import_scenarios
-
     import_scenarios([DATA], tmp_path / "real")
     store = ScenarioStore(tmp_path / "real")
     counts = store.counts

@@ -13,6 +13,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from sim.data.importer import import_scenarios
 from sim.data.store import ScenarioStore, write_store
 from sim.errors import StoreError
 from tests.cli_helpers import spiced
@@ -146,8 +147,6 @@ def test_bench_digest_reports_seconds_and_the_digest(base):
 @pytest.mark.shared_data
 @pytest.mark.skipif(not GPUDRIVE.is_dir(), reason="../shared/data is absent")
 def test_the_same_files_imported_from_two_folders_have_one_digest(tmp_path):
-    from sim.data.importer import import_scenarios
-
     files = sorted(GPUDRIVE.glob("*.json"))[:3]
     stores = []
     for folder in ("a", "b/deeper"):

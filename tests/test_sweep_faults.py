@@ -10,17 +10,19 @@ from pathlib import Path
 
 import pytest
 
+from experiments.checkpoints import git_revision
 from experiments.specs import SpecError
+from sim.data.store import write_store
+from sweeps.driver import StoreFacts, SweepRequest, check_budgets, collect_garbage, plan_sweep
 from sweeps.ledger import Ledger
-from sweeps.paper import SCALES, build_plan
+from sweeps.paper import SCALES, ScaleSpec, build_plan, resolve_scale
+from sweeps.scheduler import execute_stage, ray_error_text
 from tests.cli_helpers import spiced
 from tests.test_sweeps import TINY_SCALE, _plan, _scenes_with_crossings
 
 
 @pytest.fixture(scope="module")
 def tiny_inputs(tmp_path_factory):
-    from sim.data.store import write_store
-
     root = tmp_path_factory.mktemp("sweep_faults")
     fractions = (0.67, 0.0, 0.33)
     write_store(_scenes_with_crossings(fractions), root / "store", fractions=fractions)
@@ -31,8 +33,6 @@ def tiny_inputs(tmp_path_factory):
 def test_plan_changes_are_validated_and_scale_values_have_ranges(tmp_path):
     """Grid changes go through validation (model_copy(update=...) skipped it) and every
     ScaleSpec field that counts or weighs something has a range."""
-    from sweeps.paper import ScaleSpec, resolve_scale
-
     bad = SCALES["smoke"].model_construct(**{**dict(SCALES["smoke"]), "kl_coef": -0.5})
     with pytest.raises(SpecError, match="kl_coef"):
         build_plan("human-data-scaling", bad, [0], "/data/store", "digest-0")
@@ -48,8 +48,6 @@ def test_plan_changes_are_validated_and_scale_values_have_ranges(tmp_path):
 
 
 def test_an_interactive_subset_without_test_scenes_is_refused_at_planning():
-    from sweeps.driver import StoreFacts, check_budgets
-
     plan = _plan("human-data-scaling", seeds=1)  # interactive_top 40
     facts = StoreFacts(Path("/s"), "d", train=500, train_with_sdc=500, test=50,
                        agents_per_scenario=5.0, test_fraction=0.02)
@@ -59,10 +57,6 @@ def test_an_interactive_subset_without_test_scenes_is_refused_at_planning():
 
 
 def test_a_worker_of_another_checkout_refuses_its_stage(tiny_inputs, tmp_path):
-    from experiments.checkpoints import git_revision
-    from sweeps.driver import SweepRequest, plan_sweep
-    from sweeps.scheduler import execute_stage
-
     store, scale = tiny_inputs
     if git_revision() == "unknown":
         pytest.skip("no git checkout: revisions cannot be compared")
@@ -78,8 +72,6 @@ def test_a_worker_of_another_checkout_refuses_its_stage(tiny_inputs, tmp_path):
 
 
 def test_gc_removes_only_stage_folders_no_plan_refers_to(tmp_path):
-    from sweeps.driver import collect_garbage
-
     plan = _plan("human-data-scaling", seeds=1)
     ledger = Ledger(tmp_path / "sweep")
     ledger.save_plan(plan)
@@ -99,8 +91,6 @@ def test_gc_removes_only_stage_folders_no_plan_refers_to(tmp_path):
 
 def test_a_stage_error_from_ray_is_one_plain_line():
     """Ray's raw text of a failed task (colour codes, traceback) becomes one plain line."""
-    from sweeps.scheduler import ray_error_text
-
     class TaskError(Exception):
         cause = SpecError("invalid stage spec: kl_coef\nInput should be >= 0")
 

@@ -16,6 +16,9 @@ import experiments.stages as stages_mod
 from experiments.specs import SpecError
 from experiments.stages import parse_stage, stage_key
 from experiments.vocabulary import StageKind
+from sim.data.store import write_store
+from spiced_cli.sweep import StageKind as CliStageKind
+from sweeps.driver import SweepRequest, plan_sweep
 from sweeps.grids import Plan
 from sweeps.ledger import Ledger
 from sweeps.paper import SCALES, build_plan
@@ -33,8 +36,6 @@ def _plan(grid: str = "human-data-scaling", seeds: int = 1) -> Plan:
 
 
 def test_every_stage_kind_has_a_code_version_in_its_spec_and_its_key():
-    from spiced_cli.sweep import StageKind as CliStageKind
-
     union = get_args(get_args(stages_mod.StageSpec)[0])  # Annotated[A | B | ..., Field]
     kinds = [get_args(model.model_fields["kind"].annotation)[0] for model in union]
     assert sorted(kinds) == sorted(get_args(StageKind)) == sorted(stages_mod.CODE_VERSIONS)
@@ -155,9 +156,6 @@ def test_plan_has_the_same_stage_keys_on_a_rewritten_copy_of_the_store(sweep_inp
 
 
 def test_a_sweep_directory_finds_its_stages_on_a_moved_rewritten_copy(sweep_inputs, tmp_path):
-    from sim.data.store import write_store
-    from sweeps.driver import SweepRequest, plan_sweep
-
     store, scale = sweep_inputs
     out = tmp_path / "sweep"
     plan, ledger, _ = plan_sweep(SweepRequest("human-data-scaling", store, str(scale), 1, out))

@@ -7,8 +7,10 @@ import json
 
 import pytest
 
+from experiments.directories import REPORT_READS
 from sweeps.ledger import Ledger, SweepError
 from sweeps.paper import SCALES, build_plan
+from sweeps.results import read_plan, stage_record
 
 
 def _plan(grid: str = "human-data-scaling"):
@@ -16,9 +18,6 @@ def _plan(grid: str = "human-data-scaling"):
 
 
 def test_the_reports_take_each_stage_state_and_its_reason_from_the_ledger(tmp_path):
-    from experiments.directories import REPORT_READS
-    from sweeps.results import stage_record
-
     plan = _plan()
     ledger = Ledger(tmp_path / "sweep")
     ledger.save_plan(plan)
@@ -50,8 +49,6 @@ def test_the_reports_take_each_stage_state_and_its_reason_from_the_ledger(tmp_pa
 
 
 def test_both_plan_readers_refuse_a_damaged_plan_with_a_sweep_error(tmp_path):
-    from sweeps.results import read_plan
-
     ledger = Ledger(tmp_path / "sweep")
     with pytest.raises(SweepError, match="not a sweep directory"):
         ledger.require_plan()

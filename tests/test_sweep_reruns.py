@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from sweeps.ledger import Ledger
+from sweeps.rerun import RERUN_FILE, covered
 from tests.cli_helpers import ROOT, spiced
 from tests.test_sweeps import _mlflow_runs, _sweep
 
@@ -53,8 +54,6 @@ def test_rerun_kind_and_bumped_code_version_rerun_once_and_the_rest_stays_done(
     """One run with `--rerun interactive` (the subset and its evaluations) and the realism
     code version bumped: those stages run, the other 13 stay done; a second run reruns
     nothing; each rerun stage gets a second MLflow child run."""
-    from sweeps.rerun import RERUN_FILE, covered
-
     store, scale = sweep_inputs
     out, db = _copy_of_finished(finished_sweep, tmp_path)
     old = Ledger(out).load_plan()
@@ -105,8 +104,6 @@ def test_rerun_kind_and_bumped_code_version_rerun_once_and_the_rest_stays_done(
 @pytest.mark.slow
 def test_an_interrupted_rerun_asked_again_continues_and_never_restarts(finished_sweep,
                                                                       sweep_inputs, tmp_path):
-    from sweeps.rerun import RERUN_FILE, covered
-
     store, scale = sweep_inputs
     out, _ = _copy_of_finished(finished_sweep, tmp_path)
     hit = covered(Ledger(out).load_plan(), "bc")

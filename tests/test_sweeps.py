@@ -16,11 +16,21 @@ import pytest
 
 from experiments.specs import SpecError
 from experiments.stages import BCStage, DemosStage, EvalStage, PPOStage, stage_key
+from sim.data.store import split_of
+from sweeps.driver import (
+    ASSUMED_TRAIN_RATE,
+    SweepRequest,
+    _bc_seconds,
+    plan_cost,
+    plan_sweep,
+    train_rates,
+)
 from sweeps.grids import Plan
 from sweeps.ledger import Ledger, SweepError
 from sweeps.paper import SCALES, build_plan
 from tests.cli_helpers import ROOT, assert_clean_error, spiced, tree_digest
 from tests.sim_fixtures import traffic_scene
+from tests.test_interactive import crossing_scene
 
 TINY_SCALE = """
 name = "tiny"
@@ -190,9 +200,6 @@ def test_plans_extend_but_not_across_stores_or_scales():
 
 def _scenes_with_crossings(fractions: tuple[float, float, float]) -> list:
     """Straight-road traffic plus crossing scenes in both splits (the interactive subset's)."""
-    from sim.data.store import split_of
-    from tests.test_interactive import crossing_scene
-
     scenes = [traffic_scene(seed=k, scenario_id=f"sw-{k:02d}") for k in range(12)]
     ids = [f"cross-{k:02d}" for k in range(40)]
     for split in ("train", "test"):
@@ -332,7 +339,6 @@ def test_bad_input_is_one_line_and_marks_nothing_done(sweep_inputs, tmp_path):
     proc = spiced("sweep", "kl-coef", store, "--scale", scale, "--out", other, "--plan")
     assert proc.returncode == 0, proc.stderr
     (other / "sweep.json").parent.mkdir(exist_ok=True)
-    from sweeps.driver import SweepRequest, plan_sweep
 
     plan, ledger, _ = plan_sweep(SweepRequest("kl-coef", store, str(scale), 1, other))
     ledger.save_plan(plan)
@@ -348,7 +354,6 @@ def test_cost_estimate_rates_per_ppo_kind_count_only_the_last_attempt_of_a_resum
     assumed rate for a kind with no finished stage."""
     from types import SimpleNamespace
 
-    from sweeps.driver import ASSUMED_TRAIN_RATE, train_rates
 
     def ppo(kl_coef):
         return SimpleNamespace(kind="ppo", spec=SimpleNamespace(
@@ -375,7 +380,6 @@ def test_cost_estimate_of_a_bc_stage_from_its_demonstrations_budget():
     minute (10 Hz) or 90 per scenario of a scenario budget."""
     from types import SimpleNamespace
 
-    from sweeps.driver import _bc_seconds
 
     def node(spec, inputs=None):
         return SimpleNamespace(spec=spec, inputs=inputs or {})
@@ -394,7 +398,6 @@ def test_cost_estimate_counts_bc_and_realism_stages_not_yet_done():
     realism stage costs nothing."""
     from types import SimpleNamespace
 
-    from sweeps.driver import plan_cost
 
     def node(kind, spec, inputs=None):
         return SimpleNamespace(kind=kind, spec=spec, inputs=inputs or {})

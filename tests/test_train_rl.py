@@ -8,7 +8,13 @@ import json
 import pytest
 import torch
 
-from tests.cli_helpers import assert_clean_error, spiced
+from experiments.bc import grid_dict
+from experiments.checkpoints import save_checkpoint
+from experiments.policy import BCNetwork, ObsSlices
+from experiments.specs import BCSpec
+from sim.core.dynamics import default_grid
+from sim.core.observe import LAYOUT
+from tests.cli_helpers import assert_clean_error, spiced, tree_digest
 from tests.sim_fixtures import write_traffic_store
 
 TINY = ("--agents", "8", "--seed", "3", "--json")
@@ -22,13 +28,6 @@ def store(tmp_path_factory):
 @pytest.fixture(scope="module")
 def anchor(tmp_path_factory):
     """An untrained BC checkpoint in the format `spiced train bc` writes (small width)."""
-    from experiments.bc import grid_dict
-    from experiments.checkpoints import save_checkpoint
-    from experiments.policy import BCNetwork, ObsSlices
-    from experiments.specs import BCSpec
-    from sim.core.dynamics import default_grid
-    from sim.core.observe import LAYOUT
-
     grid = default_grid("delta_local")
     spec = BCSpec(width=8, hidden=16)
     torch.manual_seed(0)
@@ -85,8 +84,6 @@ def test_tiny_run_then_resume(store, tmp_path):
 
 
 def test_resume_refuses_another_spec_and_writes_nothing(store, tmp_path):
-    from tests.cli_helpers import tree_digest
-
     out = tmp_path / "run"
     assert _train(store, out, "--steps", "100", "--episode-steps", "30").returncode == 0
     before = tree_digest(out)
@@ -113,7 +110,6 @@ def test_resume_of_an_empty_directory_starts_fresh(store, tmp_path):
 def test_a_checkpoint_with_a_pickle_payload_is_refused(store, tmp_path):
     import pickle
 
-    from experiments.checkpoints import save_checkpoint
 
     out = tmp_path / "run"
     assert _train(store, out, "--steps", "50").returncode == 0

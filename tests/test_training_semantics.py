@@ -16,11 +16,16 @@ import numpy as np
 import pytest
 import torch
 
+from experiments.bc import grid_dict
+from experiments.checkpoints import load_checkpoint
 from experiments.envs import TrainingEnv
+from experiments.policy import ObsSlices
+from experiments.ppo import train_ppo
 from experiments.rl_run import make_training_env
 from experiments.specs import ppo_preset
 from sim.core.env import SimSettings, VecEnv
 from sim.core.events import EventSettings
+from sim.core.observe import LAYOUT
 from tests.cli_helpers import ROOT, spiced
 from tests.sim_fixtures import traffic_scene, write_traffic_store
 
@@ -90,11 +95,6 @@ def test_groups_run_at_spread_phases():
 
 
 def _train(run_dir, spec, updates, resume=False, on_update=None):
-    from experiments.bc import grid_dict
-    from experiments.policy import ObsSlices
-    from experiments.ppo import train_ppo
-    from sim.core.observe import LAYOUT
-
     env = make_training_env(SCENES, spec)
     return train_ppo(env, spec, ObsSlices.from_layout(LAYOUT), env.env.grid.bins,
                      run_dir=run_dir, resume=resume, max_updates=updates, on_update=on_update,
@@ -123,8 +123,6 @@ def test_resume_on_the_real_environment_equals_an_uninterrupted_run(tmp_path):
 
 
 def test_ctrl_c_stops_after_the_update_with_a_checkpoint(tmp_path):
-    from experiments.checkpoints import load_checkpoint
-
     spec = ppo_preset("cpu", **SPEC)
     interrupt = lambda row: os.kill(os.getpid(), signal.SIGINT)  # noqa: E731
     result = _train(tmp_path / "run", spec, None, on_update=interrupt)

@@ -10,9 +10,13 @@ import pytest
 
 from sim.data.protos import sim_agents_submission_pb2 as pb
 from sim.data.scenario import RoadType
+from sim.data.store import write_store
+from sim.data.womd import read_womd_protos
 from sim.realism import realism_metrics
 from sim.realism.submission import (
     SubmissionError,
+    first_scenario,
+    load_scenarios,
     read_submission,
     rollout_arrays,
     scenario_rollouts,
@@ -139,9 +143,6 @@ def test_scores_need_every_submitted_scenario(tmp_path):
 
 
 def test_scenes_load_from_a_store(tmp_path):
-    from sim.data.store import write_store
-    from sim.realism.submission import load_scenarios
-
     scene, arrays = _scene(), _rollouts(_scene())
     write_store([scene], tmp_path / "store")
     loaded = load_scenarios(tmp_path / "store", ["hand-01", "absent"])
@@ -157,8 +158,6 @@ def test_scenes_load_from_a_store(tmp_path):
 @pytest.mark.shared_data
 @needs_data
 def test_the_official_test_submission_reads_and_validates():
-    from sim.realism.submission import load_scenarios
-
     sub = read_submission(SUBMISSION)
     (rollouts,) = sub.scenario_rollouts
     scene = load_scenarios(SCENES)[rollouts.scenario_id]
@@ -166,7 +165,6 @@ def test_the_official_test_submission_reads_and_validates():
     assert arrays["x"].shape == (32, scene.num_agents, 80)
     assert int(scene.valid[:, 10].sum()) == 50
     # Box sizes come from the current step (the official convention), not the track medians.
-    from sim.data.womd import read_womd_protos
 
     proto = next(read_womd_protos(SCENES))
     assert scene.length.tolist() == pytest.approx([t.states[10].length for t in proto.tracks])
@@ -223,8 +221,6 @@ def test_a_submission_cut_at_a_record_boundary_is_refused(tmp_path):
 
 def test_scenarios_of_another_format_are_named_so(tmp_path):
     """`eval realism --scenarios x.json` names the format, not a TFRecord header error."""
-    from sim.realism.submission import first_scenario, load_scenarios
-
     scenes = tmp_path / "x.json"
     scenes.write_text('{"scenario_id": "a"}')
     for read in (load_scenarios, first_scenario):

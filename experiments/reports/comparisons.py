@@ -16,11 +16,20 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from experiments.reports import paper_rows
+from experiments.reports.layouts import cell_label, cell_order
 from experiments.reports.paper_numbers import PaperValue
 from experiments.reports.records import CellRecord, Study
 from experiments.reports.runs import paired_over_runs, probability_of_improvement
 from experiments.reports.stats import Estimate, clustered_mean, paired_gap
-from experiments.reports.tables import Column, Row, Table, Value, run_frames, stage_missing
+from experiments.reports.tables import (
+    Column,
+    Row,
+    Table,
+    Value,
+    run_frames,
+    seed_groups,
+    stage_missing,
+)
 
 SP, HR = "eval/self-play", "eval/human-replay"
 
@@ -125,9 +134,6 @@ def paper_difference(table_key: str, first: CellRecord, second: CellRecord, key:
 def comparison_table(study: Study, grid: str, table_key: str, metrics: Sequence[Metric],
                      by_maps: bool) -> Table:
     """The grid's comparisons (module docstring) as a table: per metric Δ and P(better)."""
-    from experiments.reports.layouts import cell_label, cell_order
-    from experiments.reports.tables import seed_groups
-
     groups = seed_groups(study.grid(grid), cell_label, cell_order)
     cols = []
     for m in metrics:

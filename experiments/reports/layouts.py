@@ -6,11 +6,11 @@ the sweep layout (sweeps.paper: `eval/self-play`, `eval/human-replay`, `eval/idm
 
 from __future__ import annotations
 
-from dataclasses import replace
 from functools import partial
 
+from experiments.eval_stats import WEIGHTING_TEXT
 from experiments.reports import paper_numbers as paper
-from experiments.reports.paper_rows import scale_note, with_paper
+from experiments.reports.paper_rows import with_paper
 from experiments.reports.records import CellRecord, Study
 from experiments.reports.runs import across_runs, across_values
 from experiments.reports.stats import Estimate, clustered_mean, paired_gap, severity
@@ -20,9 +20,7 @@ from experiments.reports.tables import (
     Row,
     Table,
     Value,
-    clipped,
     count_span,
-    interval_notes,
     metric_rows,
     role_records,
     sample_note,
@@ -442,8 +440,6 @@ WEIGHTING_NOTES = {
 
 def weighting_note(key: str, weighting: str) -> str | None:
     """The line saying which estimand a table's values are."""
-    from experiments.eval_stats import WEIGHTING_TEXT
-
     if key in WEIGHTING_NOTES:
         return WEIGHTING_NOTES[key]
     return f"Weighting: {weighting}, {WEIGHTING_TEXT[weighting]}."
@@ -454,25 +450,3 @@ PAPER_ABSENT = {
            "interactive table",
     "kl-coef": "the paper ran lambda 0 and 0.075 only (Table 1)",
 }
-
-
-def build_tables(study: Study) -> list[Table]:
-    """Every table of the report, in the paper's order, each saying its weighting, its
-    intervals and the scales of ours and the paper's numbers."""
-    from experiments.reports.comparisons import comparison_tables
-
-    comparisons = comparison_tables(study)
-    tables = []
-    for build in ALL_TABLES:
-        tables.append(build(study))
-        if tables[-1].key in comparisons:
-            tables.append(comparisons[tables[-1].key])
-    out = []
-    for table in tables:
-        note = weighting_note(table.key, study.weighting)
-        head = (note,) if note else ()
-        tail = (*interval_notes(table, table.key not in
-                                {t.key for t in comparisons.values()}),
-                scale_note(study, table, PAPER_ABSENT.get(table.key, "")))
-        out.append(clipped(replace(table, notes=(*head, *table.notes, *tail))))
-    return out

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
-from experiments.reports.layouts import build_tables
+from experiments.reports.comparisons import comparison_tables
+from experiments.reports.layouts import ALL_TABLES, PAPER_ABSENT, weighting_note
+from experiments.reports.paper_rows import scale_note
 from experiments.reports.records import Study
 from experiments.reports.render import FORMATS, RENDERERS, SUFFIX, Report
-from experiments.reports.tables import stage_lines
+from experiments.reports.tables import Table, clipped, interval_notes, stage_lines
 from sim.errors import SpicedError
 from sim.files import atomic_path
 
@@ -24,11 +27,29 @@ ABSENT_BECAUSE = {"human-data": "no human-data-scaling cells",
                   "kl-coef-comparisons": "no kl-coef rows to compare"}
 
 
+def build_tables(study: Study) -> list[Table]:
+    """Every table of the report, in the paper's order, each saying its weighting, its
+    intervals and the scales of ours and the paper's numbers."""
+    comparisons = comparison_tables(study)
+    tables = []
+    for build in ALL_TABLES:
+        tables.append(build(study))
+        if tables[-1].key in comparisons:
+            tables.append(comparisons[tables[-1].key])
+    out = []
+    for table in tables:
+        note = weighting_note(table.key, study.weighting)
+        head = (note,) if note else ()
+        tail = (*interval_notes(table, table.key not in
+                                {t.key for t in comparisons.values()}),
+                scale_note(study, table, PAPER_ABSENT.get(table.key, "")))
+        out.append(clipped(replace(table, notes=(*head, *table.notes, *tail))))
+    return out
+
+
 def build_report(study: Study, weighting: str = "agents") -> Report:
     """Every table with at least one row, its per-agent estimates under `weighting` (agents:
     pooled over agent episodes; scenes: mean of scene means); the others are named as absent."""
-    from dataclasses import replace
-
     from experiments.eval_stats import check_weighting
 
     tables = build_tables(replace(study, weighting=check_weighting(weighting)))

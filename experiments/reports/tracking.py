@@ -20,7 +20,7 @@ import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from experiments.reports.render import Report
+from experiments.reports.render import FORMATS, RENDERERS, SUFFIX, Report
 from experiments.tracking import (
     SWEEP_EXPERIMENT,
     TrackingError,
@@ -131,7 +131,6 @@ def log_tables(tracking_uri: str, sweep_dirs: Sequence[Path], report: Report) ->
     each sweep's parent run."""
     import tempfile
 
-    from experiments.reports.render import FORMATS, RENDERERS, SUFFIX
 
     with tempfile.TemporaryDirectory(prefix="spiced-report-") as folder:
         paths = []

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from sim.bench.harness import Stopwatch, machine, median, peak_rss_mib, tick
+from sim.data.store import ScenarioStore
 from sim.errors import StoreError
 
 
@@ -13,8 +14,6 @@ def bench_digest(store: str | Path, repeats: int = 3, on_progress=None) -> dict:
     after an untimed warm-up read (which also brings the files into the page cache, so the
     repeats time decoding and hashing rather than the disk). `on_progress(done, repeats + 1)`
     is called after the warm-up and after each repeat."""
-    from sim.data.store import ScenarioStore
-
     handle = ScenarioStore(store)
     digest = handle.content_digest()
     tick(on_progress, 1, repeats + 1)

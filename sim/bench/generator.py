@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from sim.bench.harness import Stopwatch, machine, median, tick
+from sim.generator import generate_scenarios
 
 
 def bench_generator(n: int = 200, repeats: int = 5, seed: int = 0, on_progress=None) -> dict:
@@ -12,8 +13,6 @@ def bench_generator(n: int = 200, repeats: int = 5, seed: int = 0, on_progress=N
     The warm-up generates a full repeat's worth of scenes so that numba compilation and the
     per-process road-layout cache are built before timing.
     """
-    from sim.generator import generate_scenarios
-
     with Stopwatch() as warm:
         list(generate_scenarios(n, seed=seed + 10_000))
     tick(on_progress, 1, repeats + 1)

@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from sim.bench.harness import Stopwatch, machine, median, peak_rss_mib, tick
+from sim.core.env import SimSettings, VecEnv
+from sim.data.store import ScenarioStore
 
 
 def _threads() -> int:
@@ -36,9 +38,6 @@ def bench_sim(store_path: str | Path, agents: int = 1024, steps: int = 90, repea
     A warm-up episode (numba compilation or cache load) is excluded. `on_progress(done,
     repeats + 1)` is called after the warm-up and after each repeat.
     """
-    from sim.core.env import SimSettings, VecEnv
-    from sim.data.store import ScenarioStore
-
     store = ScenarioStore(store_path)
     ids = store.ids(split)
     scenarios = store.read(ids[:max_scenarios] if max_scenarios else ids)

@@ -33,6 +33,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from sim.data.scenario import SPLITS
 from sim.errors import StoreError
 
 if TYPE_CHECKING:
@@ -45,8 +46,6 @@ DIGEST_BATCH_ROWS = 64
 def content_digest(store: ScenarioStore,
                    on_progress: Callable[[int, int], None] | None = None) -> str:
     """The store's content digest (hex SHA-256); a damaged or inconsistent file -> StoreError."""
-    from sim.data.store import SPLITS
-
     total = sum(len(store.manifest["splits"][name]["ids"]) for name in SPLITS)
     done = 0
     splits = {}

@@ -29,8 +29,10 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from sim.data import gpudrive_json, womd
 from sim.data.scenario import STEPS_WOMD, Scenario
 from sim.data.stand_in import with_stand_in_ego
+from sim.data.store import write_store
 from sim.data.tfrecord import TFRecordError, read_records
 from sim.errors import ScenarioError, SourceError, SpicedError
 
@@ -156,8 +158,6 @@ def _womd_tasks(path: Path) -> Iterator[Task]:
 
 def _convert(task: Task) -> list[tuple[str, Scenario | Problem]]:
     """Run one task (in a worker process or inline); domain errors become Problems."""
-    from sim.data import gpudrive_json, womd
-
     kind, file, payload, _ = task
     if kind == "problem":
         return [(file, payload)]
@@ -292,8 +292,6 @@ def import_scenarios(
     (strict mode, or nothing importable) and `StoreError` (existing `out` without `overwrite`)
     before anything is written at `out`.
     """
-    from sim.data.store import write_store
-
     if fmt not in FORMATS:
         raise SpicedError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
     if min_steps < 1 or workers < 1:

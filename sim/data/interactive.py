@@ -29,6 +29,7 @@ import numpy as np
 
 from sim import portable_math as pm
 from sim.data.scenario import Scenario
+from sim.data.store import ScenarioStore, StoreError, write_store
 from sim.errors import SpicedError
 
 BACKWARD_RAY_M = 100.0
@@ -165,7 +166,6 @@ def filter_interactive(store_path, out, top: int = 200,
     `on_progress(scanned, total)` is called after each batch of scored scenes."""
     from pathlib import Path
 
-    from sim.data.store import ScenarioStore, StoreError, write_store
 
     store = ScenarioStore(store_path)
     out = Path(out)

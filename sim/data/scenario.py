@@ -21,6 +21,8 @@ from sim.errors import ScenarioError
 STEPS_WOMD = 91
 DT_S = 0.1
 CURRENT_TIME_INDEX = 10
+# The splits a scenario is assigned to, in the order a store lists them.
+SPLITS = ("train", "val", "test")
 
 
 class AgentType(IntEnum):

@@ -36,13 +36,13 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from sim.data.scenario import AgentType, RoadType, Scenario
+from sim.data.digest import content_digest
+from sim.data.scenario import SPLITS, AgentType, RoadType, Scenario
 from sim.errors import ScenarioError, StoreError
 
 FORMAT_VERSION = 1
 MANIFEST = "_manifest.json"
 OLD_MANIFEST = "manifest.json"
-SPLITS = ("train", "val", "test")
 DEFAULT_FRACTIONS = (0.8, 0.1, 0.1)
 ROW_GROUP_SCENARIOS = 16
 FILE_SCENARIOS = 4096
@@ -381,8 +381,6 @@ class ScenarioStore:
     def content_digest(self, on_progress: Callable[[int, int], None] | None = None) -> str:
         """SHA-256 of what the store means (`content_digest` has the rule); reads every row
         group once, a batch at a time. `on_progress(done, total)` counts scenarios."""
-        from sim.data.digest import content_digest
-
         return content_digest(self, on_progress)
 
     def _check_split(self, split: str) -> None:

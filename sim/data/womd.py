@@ -47,6 +47,7 @@ from sim.data.scenario import (
     last_valid_positions,
 )
 from sim.data.tfrecord import read_records
+from sim.data.womd_wire import map_points, track_states
 from sim.errors import ScenarioError, SourceError, SpicedError
 
 SOURCE = "womd"
@@ -201,8 +202,6 @@ def _tracks(proto: scenario_pb2.Scenario, where: str, keep_all_tracks: bool = Fa
 def _kept_states(proto, kept: list[int], steps: int, record: bytes | None) -> np.ndarray:
     """float64 [A, T, 10] of the kept tracks, from the wire bytes when given."""
     if record is not None:
-        from sim.data.womd_wire import track_states
-
         every = track_states(record, len(proto.tracks), steps)
         if every is not None:
             return every[kept]
@@ -280,8 +279,6 @@ def _point_count(feature, kind: str | None) -> int:
 def _all_points(features, kinds: list, counts: list[int], record: bytes | None) -> np.ndarray:
     """float64 [sum(counts), 3] of every feature's source points, from the wire when given."""
     if record is not None:
-        from sim.data.womd_wire import map_points
-
         points = map_points(record, np.array(counts, np.int64))
         if points is not None:
             return points

@@ -25,7 +25,14 @@ from sim.core.events import Events, EventSettings, box_radius, world_events
 from sim.core.observe import LAYOUT, Observer
 from sim.core.world import World, WorldSettings, build_world
 from sim.data.scenario import DT_S, AgentType, Scenario
-from sim.demos.store import Demonstrations, DemosError, budget_order, scenarios_for_minutes
+from sim.data.store import ScenarioStore
+from sim.demos.store import (
+    Demonstrations,
+    DemosError,
+    budget_order,
+    scenarios_for_minutes,
+    write_demos,
+)
 
 DemoAgents = Literal["sdc", "vehicles"]
 # A vehicle counts as moving when its logged path is at least this long.
@@ -160,8 +167,6 @@ def extract_from_store(store_path, out, *, minutes: float | None = None,
     """
     from pathlib import Path
 
-    from sim.data.store import ScenarioStore
-    from sim.demos.store import write_demos
 
     settings = settings or DemoSettings(agents=agents)
     out = Path(out)

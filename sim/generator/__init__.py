@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.data.scenario import Scenario
+from sim.data.store import write_store
 from sim.errors import SpicedError
 from sim.generator import scene
 from sim.generator.scene import GeneratedScene, build_scene
@@ -91,8 +92,6 @@ def generate_store(out, n: int, seed: int = 0, families=None, traffic_side: str 
     """Generate n scenes into a new store at `out`; returns its manifest. The manifest's
     metadata records the generator settings. `on_progress(done, n)` is called after each
     scene."""
-    from sim.data.store import write_store
-
     chosen = check_settings(n, seed, families, traffic_side)
     metadata = {"generator": {
         "version": GENERATOR_VERSION, "n": n, "seed": seed, "families": list(chosen),

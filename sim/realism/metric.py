@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.data.scenario import LaneSubtype, RoadType, Scenario
+from sim.data.stand_in import fully_valid_vehicles
 from sim.realism.config import (
     BUCKETS,
     CONFIG_2025,
@@ -90,8 +91,6 @@ def evaluated_agent_indices(scenario: Scenario) -> np.ndarray:
     """Agent indices [E] of the evaluated objects, sorted by track id: SDC + tracks_to_predict;
     in a scene whose SDC is a stand-in ego (`sim.data.stand_in`), which has no
     tracks_to_predict of its own, also every vehicle valid over the whole window."""
-    from sim.data.stand_in import fully_valid_vehicles
-
     chosen = set(int(i) for i in scenario.tracks_to_predict)
     if scenario.sdc_index >= 0:
         chosen.add(int(scenario.sdc_index))

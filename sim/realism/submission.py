@@ -27,6 +27,7 @@ from sim.data.protos import scenario_pb2
 from sim.data.protos import sim_agents_submission_pb2 as pb
 from sim.data.scenario import Scenario
 from sim.data.store import ScenarioStore
+from sim.data.tfrecord import starts_like_tfrecord
 from sim.data.womd import read_womd_protos, scenario_from_proto
 from sim.errors import SpicedError
 from sim.files import atomic_path
@@ -78,8 +79,6 @@ def load_scenarios(path: str | Path, ids: Sequence[str] | None = None) -> dict[s
 
 
 def _check_womd_file(path: Path) -> None:
-    from sim.data.tfrecord import starts_like_tfrecord
-
     if not starts_like_tfrecord(path):
         hint = (" (JSON scenes are imported into a store with `spiced data import`)"
                 if path.suffix == ".json" else "")

@@ -30,7 +30,7 @@ import torch
 import torch.nn as nn
 from torch.distributions import Categorical
 
-from experiments.gym_vector import SpicedVectorEnv
+from experiments.interop.gym_vector import SpicedVectorEnv
 from sim.core.dynamics import ActionGrid
 from sim.core.env import SimSettings
 from sim.core.observe import EGO_FIELDS

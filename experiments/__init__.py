@@ -1,1 +1,1 @@
-"""Learning: policies, losses, trainers, evaluation, tracking (torch; the only users of mlflow)."""
+"""Learning and evaluation on the simulator, in concept packages (torch; mlflow in tracking)."""

@@ -71,7 +71,7 @@ def bench_gym_cmd(
     json_output: JsonFlag = False,
 ) -> None:
     """Gymnasium vector env against the training env it wraps: agent-steps/s and cost ratio."""
-    from experiments.bench_gym import bench_gym
+    from experiments.bench.gym import bench_gym
 
     require_exists(store, "store")
     with progress_bar("warm-up, then repeats", quiet=json_output,

@@ -38,7 +38,7 @@ def bench_train_command(
     json_output: JsonFlag = False,
 ) -> None:
     """Self-play PPO throughput (agent steps/s) and steps/s of the network alone."""
-    from experiments.bench_train import TrainerOptions, bench_train
+    from experiments.bench.train import TrainerOptions, bench_train
 
     require_exists(store, "store")
     for path, flag in ((anchor, "anchor"), (policy, "policy")):

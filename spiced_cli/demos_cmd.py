@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from experiments.vocabulary import DemoAgents
+from experiments.pipeline.vocabulary import DemoAgents
 from sim.errors import SpicedError
 from spiced_cli.options import (
     JsonFlag,

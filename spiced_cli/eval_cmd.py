@@ -10,8 +10,8 @@ from typing import Annotated
 
 import typer
 
-from experiments.directories import EPISODES, REALISM_RESULTS, SUBMISSION, SUMMARY
-from experiments.vocabulary import (
+from experiments.pipeline.directories import EPISODES, REALISM_RESULTS, SUBMISSION, SUMMARY
+from experiments.pipeline.vocabulary import (
     RANDOM_POLICY,
     REALISM_BASELINES,
     EvalMode,
@@ -103,7 +103,7 @@ def eval_policy(
         require_exists(anchor, "anchor")
     if out is not None:
         check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
-    from experiments.specs import EvalSpec, build_spec  # pydantic: not for `spiced --help`
+    from experiments.pipeline.specs import EvalSpec, build_spec  # pydantic: not for `spiced --help`
 
     spec = build_spec(EvalSpec, {
         "mode": mode, "split": split, "rollouts": rollouts, "limit": limit, "seed": seed,
@@ -115,7 +115,7 @@ def eval_policy(
     run_name = f"{Path(checkpoint).stem}-{mode}"
     with open_logger(tracking_uri, "eval", run_name=run_name) as logger, \
             progress_bar("rolling out scenarios", json_output) as update:
-        from experiments.evaluate import evaluate_checkpoint, set_torch_threads
+        from experiments.evaluation.evaluate import evaluate_checkpoint, set_torch_threads
 
         logger.log_params(params)
         set_torch_threads(threads)
@@ -242,7 +242,10 @@ def eval_realism(
                           "constant-velocity")
     if out is not None and policy is None:
         raise SpicedError("--out is for --policy (a --submission is scored, not written)")
-    from experiments.specs import RealismSpec, build_spec  # pydantic: not for `spiced --help`
+    from experiments.pipeline.specs import (  # pydantic: not for `spiced --help`
+        RealismSpec,
+        build_spec,
+    )
 
     spec = build_spec(RealismSpec, {
         "limit": limit, "rollouts": rollouts, "config": config, "seed": seed,
@@ -264,8 +267,8 @@ def eval_realism(
             check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
         with open_logger(tracking_uri, "realism", run_name=Path(policy).stem) as logger, \
                 progress_bar("scoring scenes", json_output) as update:
-            from experiments.evaluate import set_torch_threads
-            from experiments.realism_rollouts import realism_of_policy
+            from experiments.evaluation.evaluate import set_torch_threads
+            from experiments.evaluation.realism_rollouts import realism_of_policy
 
             logger.log_params(params)
             set_torch_threads(threads)

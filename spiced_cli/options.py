@@ -17,7 +17,7 @@ from typing import Annotated, TypeVar
 import typer
 from typer.core import TyperGroup
 
-from experiments.vocabulary import Device, NetworkPreset, Split
+from experiments.pipeline.vocabulary import Device, NetworkPreset, Split
 from sim.errors import SpicedError
 from sim.files import nearest_existing, probe_writable
 
@@ -31,7 +31,7 @@ InferenceThreads = Annotated[int, typer.Option(
 Overwrite = Annotated[bool, typer.Option(
     "--overwrite", metavar="", help="Replace an existing output (never an input).")]
 
-# The CLI's names for the shared choices (experiments.vocabulary).
+# The CLI's names for the shared choices (experiments.pipeline.vocabulary).
 SplitName, DeviceName, PresetName = Split, Device, NetworkPreset
 
 LIMIT_HELP = "Use only the first N scenarios (of the split, in store order)."

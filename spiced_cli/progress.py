@@ -8,7 +8,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 
-from experiments.tracking import MLflowLogger, NoOpLogger, run_tags
+from experiments.pipeline.tracking import MLflowLogger, NoOpLogger, run_tags
 
 
 def _stderr_console():
@@ -139,7 +139,7 @@ def epoch_printer(max_epochs: int | None = None,
 def open_logger(tracking_uri: str | None, experiment: str, run_name: str | None = None,
                 run_id: str | None = None) -> Iterator:
     """An MLflow logger when a tracking URI is given, else a no-op. The run carries the tags of
-    `experiments.tracking.run_tags` (git revision, dirty tree, command line). It is closed
+    `experiments.pipeline.tracking.run_tags` (git revision, dirty tree, command line). It is closed
     FAILED on an error, KILLED on Ctrl-C, FINISHED otherwise (unless the body closed it
     already); `run_id` continues an existing run (a resumed training)."""
     if tracking_uri is None:

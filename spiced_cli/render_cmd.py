@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from experiments.vocabulary import EvalMode
+from experiments.pipeline.vocabulary import EvalMode
 from spiced_cli.options import (
     InferenceThreads,
     JsonFlag,
@@ -56,7 +56,7 @@ def render_rollout(
     one_scenario(scenario, index)
     inputs = [store] + ([Path(policy)] if policy not in ("log", "random") else [])
     check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
-    from experiments.videos import video_episode
+    from experiments.evaluation.videos import video_episode
     from sim.render_rollout import check_video_path, render_rollout_video
 
     check_video_path(out)

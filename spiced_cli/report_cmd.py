@@ -7,7 +7,7 @@ from typing import Annotated, Literal
 
 import typer
 
-from experiments.tracking import check_reachable, resolve_tracking_uri
+from experiments.pipeline.tracking import check_reachable, resolve_tracking_uri
 from sim.errors import SpicedError
 from spiced_cli.options import (
     WEIGHTING_HELP,
@@ -97,7 +97,8 @@ def tables(
 
 
 def _check_tracking(tracking_uri: str | None) -> None:
-    """Refuse an unusable tracking URI before any work (experiments.tracking.check_reachable)."""
+    """Refuse an unusable tracking URI before any work
+    (experiments.pipeline.tracking.check_reachable)."""
     if tracking_uri is not None:
         check_reachable(resolve_tracking_uri(tracking_uri))
 

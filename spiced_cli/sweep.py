@@ -14,7 +14,7 @@ from typing import Annotated, get_args
 
 import typer
 
-from experiments import vocabulary
+from experiments.pipeline import vocabulary
 from spiced_cli.options import JsonFlag, check_output_dir, group_with_default, print_json
 
 # The stage kinds, for the repeatable --rerun (Typer takes an Enum, not a Literal, in a list).

@@ -9,9 +9,9 @@ from typing import Annotated
 
 import typer
 
-from experiments.directories import RUN_CHECKPOINT, RUN_TRACKING
-from experiments.tracking import resolve_tracking_uri
-from experiments.vocabulary import CoPlayers, EventBehaviour
+from experiments.pipeline.directories import RUN_CHECKPOINT, RUN_TRACKING
+from experiments.pipeline.tracking import resolve_tracking_uri
+from experiments.pipeline.vocabulary import CoPlayers, EventBehaviour
 from sim.errors import SpicedError
 from spiced_cli.options import (
     DeviceName,
@@ -65,7 +65,7 @@ def train_bc(
     json_output: JsonFlag = False,
 ) -> None:
     """Fit the behavioural-cloning anchor to demonstrations (early stopping on validation)."""
-    from experiments.specs import BCSpec, build_spec
+    from experiments.pipeline.specs import BCSpec, build_spec
 
     spec = build_spec(BCSpec, {"max_epochs": max_epochs, "patience": patience, "seed": seed,
                                "batch_size": batch_size, "learning_rate": learning_rate,
@@ -84,7 +84,7 @@ def train_bc(
 def _fit_anchor(demos: Path, out: Path, spec, tracking_uri: str | None, quiet: bool) -> dict:
     with open_logger(tracking_uri, "bc", run_name=out.stem) as logger, \
             stage("loading torch", quiet) as startup:
-        from experiments.bc import fit_anchor
+        from experiments.training.bc import fit_anchor
 
         printer = epoch_printer(spec.max_epochs, startup.started)
 
@@ -175,12 +175,12 @@ def train_rl(
     # The spinner covers the start-up from the first import on (torch, MLflow, the store,
     # the environments, the first update's kernel compilation: 15-30 s on a small CPU).
     with stage("checking the inputs", json_output) as startup:
-        from experiments.specs import ppo_preset
+        from experiments.pipeline.specs import ppo_preset
 
         _check_run_dir(out, store, anchor, resume, overwrite)
         run_id = None
         if resume and (out / RUN_CHECKPOINT).exists():
-            from experiments.rl_run import resumed_spec
+            from experiments.training.rl_run import resumed_spec
 
             spec, stored = resumed_spec(out, given, preset, RL_FLAGS)
             anchor = anchor if anchor is not None else stored.get("anchor")
@@ -230,7 +230,7 @@ def _train(store, out, spec, anchor, modes, tracking, startup) -> dict:
         startup.set("opening MLflow tracking")
     with open_logger(tracking_uri, "ppo", run_name=out.name, run_id=run_id) as logger:
         startup.set("loading torch and the simulator")
-        from experiments.rl_run import run_rl
+        from experiments.training.rl_run import run_rl
 
         printer = None if startup.quiet else update_printer(spec.total_steps, startup.done,
                                                                startup.started)

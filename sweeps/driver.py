@@ -14,11 +14,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, get_args
 
-from experiments import directories as dirs
-from experiments.checkpoints import git_revision
-from experiments.specs import FrozenSpec, SpecError
-from experiments.tracking import SweepTracker, resolve_tracking_uri
-from experiments.tracking import check_reachable as check_tracking
+from experiments.pipeline import directories as dirs
+from experiments.pipeline.checkpoints import git_revision
+from experiments.pipeline.specs import FrozenSpec, SpecError
+from experiments.pipeline.tracking import SweepTracker, resolve_tracking_uri
+from experiments.pipeline.tracking import check_reachable as check_tracking
 from sim.data.store import ScenarioStore
 from sim.demos.store import scenarios_for_minutes
 from sim.files import JsonLines

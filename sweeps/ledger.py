@@ -1,12 +1,13 @@
 """The sweep directory: the plan and one folder per stage key, and what counts as done (the
-file names: experiments.directories).
+file names: experiments.pipeline.directories).
 
     SWEEP_DIR/sweep.json          the plan (sweeps.grids.Plan), rewritten atomically when extended
     SWEEP_DIR/driver.lock         the running driver (pid, host, command); one driver at a time
     SWEEP_DIR/rerun.json          open --rerun requests (sweeps.rerun)
     SWEEP_DIR/stages/KEY/
         stage.json                kind, spec, input keys (what the folder is for)
-        out/                      the stage's outputs (experiments.directories for the layout)
+        out/                      the stage's outputs (their layout:
+                                  experiments.pipeline.directories)
         log.txt                   what the stage printed
         progress.json             the running stage's last progress report
         failed.json               why the last attempt failed
@@ -33,14 +34,14 @@ import uuid
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
-from experiments import directories as dirs
-from experiments.specs import SpecError
-from experiments.vocabulary import StageStatus
+from experiments.pipeline import directories as dirs
+from experiments.pipeline.specs import SpecError
+from experiments.pipeline.vocabulary import StageStatus
 from sim.errors import SpicedError
 from sim.files import atomic_path, hash_file
 from sweeps.grids import Plan, StageNode
 
-Status = StageStatus  # done, stale, failed, partial or missing (experiments.vocabulary)
+Status = StageStatus  # done, stale, failed, partial or missing (experiments.pipeline.vocabulary)
 PLAN_FILE = dirs.PLAN
 LOCK_FILE = dirs.LOCK
 

@@ -40,7 +40,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, ValidationError
 
-from experiments.specs import (
+from experiments.pipeline.specs import (
     BCSpec,
     FrozenSpec,
     PPOSpec,
@@ -49,7 +49,7 @@ from experiments.specs import (
     load_spec,
     ppo_preset,
 )
-from experiments.stages import (
+from experiments.pipeline.stages import (
     BCStage,
     DemosStage,
     EvalStage,
@@ -57,7 +57,7 @@ from experiments.stages import (
     PPOStage,
     RealismStage,
 )
-from experiments.vocabulary import EVAL_MODES, GridName
+from experiments.pipeline.vocabulary import EVAL_MODES, GridName
 from sweeps.grids import Plan, PlanBuilder, format_number
 
 # The anchor's share of each minibatch. The KL term is an unbiased estimate of the

@@ -22,7 +22,7 @@ import time
 import uuid
 from collections.abc import Iterable, Sequence
 
-from experiments import directories as dirs
+from experiments.pipeline import directories as dirs
 from sweeps.grids import Plan
 from sweeps.ledger import Ledger, write_json_atomic
 

@@ -1,8 +1,8 @@
 """Reads sweep directories (the layout of sweeps.ledger) into a `Study` for the reports; no ray.
 
 A stage's state is the ledger's (`Ledger.state`: done, stale, failed, partial, missing), with
-the outputs the reports read (experiments.directories.REPORT_READS) required of a done stage.
-Every state other than done is named in the reports.
+the outputs the reports read (experiments.pipeline.directories.REPORT_READS) required of a done
+stage. Every state other than done is named in the reports.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from experiments import directories as dirs
+from experiments.pipeline import directories as dirs
 from experiments.reports.records import AnchorRecord, CellRecord, StageRecord, Study
 from sim.files import JsonLines
 from sweeps.ledger import Ledger, SweepError

@@ -24,8 +24,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from experiments.checkpoints import git_revision, package_versions
-from experiments.stages import StageContext, parse_stage, run_stage, set_thread_counts
+from experiments.pipeline.checkpoints import git_revision, package_versions
+from experiments.pipeline.stages import StageContext, parse_stage, run_stage, set_thread_counts
 from sweeps.grids import Plan, StageNode
 from sweeps.ledger import Ledger, SweepError
 

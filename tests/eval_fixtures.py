@@ -6,10 +6,10 @@ from pathlib import Path
 
 import torch
 
-from experiments.bc import grid_dict
-from experiments.checkpoints import save_checkpoint
-from experiments.policy import BCNetwork, ObsSlices, RecurrentActorCritic
-from experiments.specs import BCSpec, ppo_preset
+from experiments.pipeline.checkpoints import save_checkpoint
+from experiments.pipeline.specs import BCSpec, ppo_preset
+from experiments.training.bc import grid_dict
+from experiments.training.policy import BCNetwork, ObsSlices, RecurrentActorCritic
 from sim.core.dynamics import default_grid
 from sim.core.observe import LAYOUT
 

@@ -1,4 +1,4 @@
-"""Plain numpy twins of `experiments.pooled_kernel`'s numba kernels, for equivalence tests:
+"""Plain numpy twins of `experiments.training.pooled_kernel`'s numba kernels, for equivalence tests:
 whole-array operations (one-hot matrix product, vectorised layer norm, masked argmax)
 instead of per-row loops."""
 

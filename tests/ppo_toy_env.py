@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from experiments.policy import ObsSlices
+from experiments.training.policy import ObsSlices
 
 SLICES = ObsSlices(ego_dim=11, num_partners=2, partner_dim=7, num_roads=3, road_dim=7)
 BINS = (3, 2, 2)

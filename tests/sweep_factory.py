@@ -128,7 +128,7 @@ def ppo_history(updates: int = 4, score0: float = 0.1, kl: bool = True) -> list[
 
 
 def fit_summary(within5: float, top1: float = 0.4) -> dict:
-    """The BC stage's done.json metrics: experiments.bc.fit_anchor's summary shape."""
+    """The BC stage's done.json metrics: experiments.training.bc.fit_anchor's summary shape."""
     val = {**{f"top1_{h}": top1 + 0.01 * h for h in range(3)},
            **{f"within5_{h}": within5 + 0.01 * h for h in range(3)}}
     val |= {"top1": top1 + 0.01, "within5": within5 + 0.01, "nll": 4.0}

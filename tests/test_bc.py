@@ -6,9 +6,15 @@ import numpy as np
 import pytest
 import torch
 
-from experiments.bc import FrozenAnchor, evaluate_bc, head_metrics, split_by_scenario, train_bc
-from experiments.policy import BCNetwork, ObsSlices
-from experiments.specs import BCSpec
+from experiments.pipeline.specs import BCSpec
+from experiments.training.bc import (
+    FrozenAnchor,
+    evaluate_bc,
+    head_metrics,
+    split_by_scenario,
+    train_bc,
+)
+from experiments.training.policy import BCNetwork, ObsSlices
 from sim.core.observe import LAYOUT
 from sim.demos.store import (
     Demonstrations,

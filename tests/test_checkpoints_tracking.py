@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-import experiments.tracking as tracking
-from experiments.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
-from experiments.tracking import (
+import experiments.pipeline.tracking as tracking
+from experiments.pipeline.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
+from experiments.pipeline.tracking import (
     Logger,
     MLflowLogger,
     NoOpLogger,

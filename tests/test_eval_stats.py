@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from experiments.eval_stats import clustered_mean_se, stratified_bootstrap_ci, summarise
+from experiments.evaluation.eval_stats import clustered_mean_se, stratified_bootstrap_ci, summarise
 from sim.errors import SpicedError
 
 

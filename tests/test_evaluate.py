@@ -9,8 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from experiments.eval_records import REPORTED
-from experiments.evaluate import (
+from experiments.evaluation.eval_records import REPORTED
+from experiments.evaluation.evaluate import (
     RandomActor,
     collect_episodes,
     evaluate,
@@ -18,7 +18,7 @@ from experiments.evaluate import (
     evaluate_expert,
     mean_se,
 )
-from experiments.specs import EvalSpec, ExpertEvalSpec
+from experiments.pipeline.specs import EvalSpec, ExpertEvalSpec
 from sim.core.events import EVENT_NAMES, Events
 from sim.core.metrics import METRICS, Rollout
 from sim.data.scenario import RoadType

@@ -13,9 +13,9 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode
 from pettingzoo.test import parallel_api_test
 
-from experiments.envs import TrainingEnv
-from experiments.gym_scene import SceneParallelEnv, SdcEnv
-from experiments.gym_vector import SpicedVectorEnv
+from experiments.interop.gym_scene import SceneParallelEnv, SdcEnv
+from experiments.interop.gym_vector import SpicedVectorEnv
+from experiments.training.envs import TrainingEnv
 from sim.core.env import SimSettings
 from sim.core.events import EventSettings
 from sim.errors import SpicedError

@@ -12,6 +12,7 @@ older run something came from (the git log keeps that; docs/results are records,
 A module imports the project modules it uses at its top, where a reader sees its dependencies;
 only the modules in `LAZY_PROJECT_IMPORTS` may import one inside a function, and only one that
 pulls a slow third-party library (`HEAVY`) in when imported, for the reason listed.
+Infrastructure stays at the edges: one module imports mlflow, one imports ray (`EDGE_OWNERS`).
 """
 
 from __future__ import annotations
@@ -39,15 +40,18 @@ HEAVY = ("numpy", "numba", "pydantic", "pyarrow", "pandas", "shapely", "scipy", 
 LAZY_PROJECT_IMPORTS = {
     "spiced_cli": "`spiced --help` and the parsing of every command load none of HEAVY: a "
                   "command imports what it runs (simulator, trainer, reports) when it runs",
-    "experiments.directories": "the CLI reads the run and sweep file names at start-up; the "
-                               "manifest names of the sim's stores come with pyarrow",
-    "experiments.stages": "a sweep's plans and keys are read without running anything, so each "
-                          "stage runner imports what pulls torch, numba or pyarrow itself",
+    "experiments.pipeline.directories": "the CLI reads the run and sweep file names at "
+                                        "start-up; the sim's store manifests come with pyarrow",
+    "experiments.pipeline.stages": "a sweep's plans and keys are read without running "
+                                   "anything, so each stage runner imports what pulls torch, "
+                                   "numba or pyarrow itself",
     "experiments.reports.report": "tables and their numbers need no matplotlib; only the "
                                   "figures import it",
     "tests.conftest": "it sets the thread counts of numpy and torch before anything imports "
                       "them; its session fixtures import what they build with",
 }
+# The one module of the packages (tests aside) that may import each infrastructure library.
+EDGE_OWNERS = {"mlflow": "experiments/pipeline/tracking.py", "ray": "sweeps/scheduler.py"}
 # Floor of each part of sim/ (a subpackage or a module directly in sim/), lowest first.
 SIM_FLOORS = (
     ("errors", "portable_math"),
@@ -331,12 +335,13 @@ def test_project_imports_are_at_the_top_but_for_the_listed_heavy_ones():
 def test_the_local_import_rule_refuses_what_it_should():
     inside = "def f():\n    from {} import x\n"
     assert _misplaced_imports("sim.core.env", ast.parse(inside.format("sim.errors")))
-    assert _misplaced_imports("tests.test_env", ast.parse(inside.format("experiments.ppo")))
+    ppo = "experiments.training.ppo"
+    assert _misplaced_imports("tests.test_env", ast.parse(inside.format(ppo)))
     # A listed module may delay a heavy import, never a light one.
-    assert not _misplaced_imports("spiced_cli.train", ast.parse(inside.format("experiments.ppo")))
+    assert not _misplaced_imports("spiced_cli.train", ast.parse(inside.format(ppo)))
     assert _misplaced_imports("spiced_cli.train", ast.parse(inside.format("sim.errors")))
     assert not _misplaced_imports("sim.core.env", ast.parse("from sim.errors import x\n"))
-    assert {"torch", "numpy"} <= _heavy_pulled_by("experiments.ppo")
+    assert {"torch", "numpy"} <= _heavy_pulled_by(ppo)
     assert not _heavy_pulled_by("sim.errors")
 
 
@@ -354,3 +359,22 @@ def test_the_cli_starts_without_the_heavy_libraries():
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                          check=True).stdout
     assert out.strip() == "[]", out
+
+
+def _edge_importers(tree: ast.Module) -> set[str]:
+    """The EDGE_OWNERS libraries a module imports anywhere (top or inside a function)."""
+    found = set()
+    for node in ast.walk(tree):
+        for target in _import_targets(node):
+            found |= {lib for lib in EDGE_OWNERS if target == lib or target.startswith(lib + ".")}
+    return found
+
+
+def test_only_the_edge_modules_import_mlflow_and_ray():
+    wrong = [f"{path.relative_to(ROOT)} imports {lib} (only {EDGE_OWNERS[lib]} may)"
+             for path in _sources() if path.relative_to(ROOT).parts[0] != "tests"
+             for lib in _edge_importers(ast.parse(path.read_text()))
+             if str(path.relative_to(ROOT)) != EDGE_OWNERS[lib]]
+    assert not wrong, wrong
+    assert all((ROOT / owner).is_file() for owner in EDGE_OWNERS.values())
+    assert _edge_importers(ast.parse("def f():\n    from mlflow.entities import Metric\n"))

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from experiments.losses import (
+from experiments.training.losses import (
     clip_fraction,
     clipped_surrogate,
     clipped_value_loss,

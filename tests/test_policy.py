@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from experiments import policy
-from experiments.policy import (
+from experiments.training import policy
+from experiments.training.policy import (
     ROAD_CLASSES,
     BCNetwork,
     Encoders,

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from experiments import policy
-from experiments.pooled_kernel import (
+from experiments.training import policy
+from experiments.training.pooled_kernel import (
     first_layer_norm_relu,
     fused_pooled_max,
     group_max,
@@ -70,7 +70,7 @@ def test_group_max_equals_its_twin_ties_and_empty_groups_included():
 
 @pytest.mark.parametrize("classes", [0, 7])
 def test_fused_pooled_max_is_the_mlp_max_without_the_last_bias(monkeypatch, classes):
-    monkeypatch.setattr("experiments.pooled_kernel.CHUNK_ROWS", 20)  # several chunks
+    monkeypatch.setattr("experiments.training.pooled_kernel.CHUNK_ROWS", 20)  # several chunks
     torch.manual_seed(2)
     rng = np.random.default_rng(2)
     features = 7

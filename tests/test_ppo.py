@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from experiments import ppo
-from experiments.policy import BCNetwork
-from experiments.ppo import EpisodeTally, train_ppo
-from experiments.specs import PPOSpec, SpecError
+from experiments.pipeline.specs import PPOSpec, SpecError
+from experiments.training import ppo
+from experiments.training.policy import BCNetwork
+from experiments.training.ppo import EpisodeTally, train_ppo
 from sim.bench.harness import Stopwatch
 from tests.ppo_toy_env import BINS, SLICES, ChainEnv, ToyEnv
 

@@ -10,14 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments.evaluate import RandomActor
-from experiments.realism_rollouts import (
+from experiments.evaluation.evaluate import RandomActor
+from experiments.evaluation.realism_rollouts import (
     hold_at_goal,
     log_rollouts,
     policy_rollouts,
     realism_of_policy,
 )
-from experiments.specs import RealismSpec
+from experiments.pipeline.specs import RealismSpec
 from sim.data.store import ScenarioStore, write_store
 from sim.errors import SpicedError
 from tests.cli_helpers import assert_clean_error, spiced, tree_digest

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from experiments.videos import video_episode
+from experiments.evaluation.videos import video_episode
 from sim.render_rollout import render_rollout_video
 from tests.cli_helpers import assert_clean_error, spiced, tree_digest
 from tests.sim_fixtures import traffic_scene, write_traffic_store

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import pytest
 
+from experiments.pipeline.tracking import SweepTracker
 from experiments.reports.report import build_report
 from experiments.reports.tracking import MAX_METRIC_NAME, log_tables, metric_name, metric_part
-from experiments.tracking import SweepTracker
 from sweeps.results import load_study
 from tests.cli_helpers import assert_clean_error, spiced
 from tests.sweep_factory import write_tiny_sweep

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from experiments import ppo
-from experiments.envs import TrainingEnv
-from experiments.ppo_state import spec_differences
-from experiments.specs import PPOSpec
+from experiments.pipeline.specs import PPOSpec
+from experiments.training import ppo
+from experiments.training.envs import TrainingEnv
+from experiments.training.ppo_state import spec_differences
 from sim.bench.harness import Stopwatch
 from sim.core.env import SimSettings, VecEnv
 from sim.core.events import EventSettings

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pydantic
 import pytest
 
-from experiments.specs import (
+from experiments.pipeline.specs import (
     BCSpec,
     EvalSpec,
     ExpertEvalSpec,
@@ -17,7 +17,7 @@ from experiments.specs import (
     resolve_device,
     spec_hash,
 )
-from experiments.stages import EvalStage
+from experiments.pipeline.stages import EvalStage
 
 
 def test_every_field_is_described():

@@ -11,8 +11,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from experiments.evaluate import evaluate_checkpoint
-from experiments.specs import EvalSpec
+from experiments.evaluation.evaluate import evaluate_checkpoint
+from experiments.pipeline.specs import EvalSpec
 from sim.data.importer import import_scenarios
 from sim.data.stand_in import fully_valid_vehicles, stand_in_ego, with_stand_in_ego
 from sim.data.store import ScenarioStore, write_store

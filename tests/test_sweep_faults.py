@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from experiments.checkpoints import git_revision
-from experiments.specs import SpecError
+from experiments.pipeline.checkpoints import git_revision
+from experiments.pipeline.specs import SpecError
 from sim.data.store import write_store
 from sweeps.driver import StoreFacts, SweepRequest, check_budgets, collect_garbage, plan_sweep
 from sweeps.ledger import Ledger

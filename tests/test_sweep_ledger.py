@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from experiments.directories import REPORT_READS
+from experiments.pipeline.directories import REPORT_READS
 from sweeps.ledger import Ledger, SweepError
 from sweeps.paper import SCALES, build_plan
 from sweeps.results import read_plan, stage_record

@@ -8,10 +8,10 @@ import json
 import pytest
 import torch
 
-from experiments.bc import grid_dict
-from experiments.checkpoints import save_checkpoint
-from experiments.policy import BCNetwork, ObsSlices
-from experiments.specs import BCSpec
+from experiments.pipeline.checkpoints import save_checkpoint
+from experiments.pipeline.specs import BCSpec
+from experiments.training.bc import grid_dict
+from experiments.training.policy import BCNetwork, ObsSlices
 from sim.core.dynamics import default_grid
 from sim.core.observe import LAYOUT
 from tests.cli_helpers import assert_clean_error, spiced, tree_digest

@@ -16,13 +16,13 @@ import numpy as np
 import pytest
 import torch
 
-from experiments.bc import grid_dict
-from experiments.checkpoints import load_checkpoint
-from experiments.envs import TrainingEnv
-from experiments.policy import ObsSlices
-from experiments.ppo import train_ppo
-from experiments.rl_run import make_training_env
-from experiments.specs import ppo_preset
+from experiments.pipeline.checkpoints import load_checkpoint
+from experiments.pipeline.specs import ppo_preset
+from experiments.training.bc import grid_dict
+from experiments.training.envs import TrainingEnv
+from experiments.training.policy import ObsSlices
+from experiments.training.ppo import train_ppo
+from experiments.training.rl_run import make_training_env
 from sim.core.env import SimSettings, VecEnv
 from sim.core.events import EventSettings
 from sim.core.observe import LAYOUT

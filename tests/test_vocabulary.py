@@ -1,11 +1,11 @@
-"""experiments.vocabulary: the shared choices, and where the simulator spells the same word
+"""experiments.pipeline.vocabulary: the shared choices, and where the simulator spells the same word
 (sim/ cannot import experiments/), that both list the same choices."""
 
 from __future__ import annotations
 
 from typing import get_args
 
-from experiments import vocabulary as v
+from experiments.pipeline import vocabulary as v
 from sim.core.events import EventBehaviour as SimEventBehaviour
 
 

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.envs import TrainingEnv
-from experiments.gym_vector import SpicedVectorEnv
+from experiments.interop.gym_vector import SpicedVectorEnv
+from experiments.training.envs import TrainingEnv
 from sim.bench.harness import Stopwatch, machine, median, peak_rss_mib, tick
 from sim.core.env import SimSettings
 from sim.data.store import ScenarioStore

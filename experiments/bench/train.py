@@ -25,12 +25,12 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from experiments import ppo
-from experiments.bc import load_anchor
-from experiments.policy import ObsSlices, parameter_count
-from experiments.ppo_state import load_ppo_checkpoint
-from experiments.rl_run import make_training_env, training_scenarios
-from experiments.specs import ppo_preset
+from experiments.pipeline.specs import ppo_preset
+from experiments.training import ppo
+from experiments.training.bc import load_anchor
+from experiments.training.policy import ObsSlices, parameter_count
+from experiments.training.ppo_state import load_ppo_checkpoint
+from experiments.training.rl_run import make_training_env, training_scenarios
 from sim.bench.harness import Stopwatch, machine, median, tick
 from sim.core.observe import LAYOUT
 
@@ -45,7 +45,7 @@ class TrainerOptions:
     kl_sample: float | None = None    # the anchor's share of each minibatch (None: preset's)
     policy: Path | None = None        # PPO checkpoint whose weights drive the rollouts
     kl_coef: float = 0.075            # lambda when anchored
-    world_restarts: bool = True       # stream worlds through the slots (experiments/envs.py)
+    world_restarts: bool = True       # stream worlds through the slots (training/envs.py)
 
 
 def bench_train(store, preset: str = "cpu", agents: int = 1024, repeats: int = 3,

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.directories import EPISODES, SUMMARY
-from experiments.eval_stats import DEFAULT_WEIGHTING, Weighting, summarise
+from experiments.evaluation.eval_stats import DEFAULT_WEIGHTING, Weighting, summarise
+from experiments.pipeline.directories import EPISODES, SUMMARY
 from sim.core.metrics import Rollout, episode_metrics
 from sim.core.severity import at_fault_delta_v_events, severity_summary
 from sim.errors import SpicedError
@@ -84,7 +84,7 @@ def batch_records(r: Rollout, chosen: np.ndarray, kl_to_anchor: np.ndarray | Non
 def summarise_records(records: EpisodeRecords, with_kl: bool,
                       weighting: Weighting = DEFAULT_WEIGHTING) -> dict:
     """{'agents', 'weighting', 'metrics': {name: summary}, 'severity'} from the records
-    (clustered by scenario under `weighting`, `experiments.eval_stats`).
+    (clustered by scenario under `weighting`, `experiments.evaluation.eval_stats`).
     `at_fault_delta_v_mps` in metrics is over events (pooled under `agents`)."""
     c = records.columns
     names = list(REPORTED) + (["kl_to_anchor"] if with_kl else [])

@@ -33,7 +33,7 @@ from typing import get_args
 
 import numpy as np
 
-from experiments.vocabulary import Weighting
+from experiments.pipeline.vocabulary import Weighting
 from sim.errors import SpicedError
 
 WEIGHTINGS: tuple[str, ...] = get_args(Weighting)

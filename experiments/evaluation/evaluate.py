@@ -8,11 +8,11 @@ Each scenario is rolled out `rollouts` times with different seeds. At its first 
 (off-road event) a policy agent is removed from the scene by default (`collision`, `offroad`:
 remove, stop or continue, as in training), so an agent episode holds at most one of each and
 severity counts one event per at-fault collision episode. Every (scenario, rollout,
-policy-driven agent) episode gives one record (`experiments.eval_records`): the simulator's
-per-agent episode metrics (`sim.core.metrics`), the delta-v of each at-fault collision event
-(`sim.core.severity`) and, with an anchor, the mean KL(anchor || policy) over the agent's visited
-states. Summaries pool agent episodes (or average scene means) with scenarios as clusters
-(`experiments.eval_stats`).
+policy-driven agent) episode gives one record (`experiments.evaluation.eval_records`): the
+simulator's per-agent episode metrics (`sim.core.metrics`), the delta-v of each at-fault collision
+event (`sim.core.severity`) and, with an anchor, the mean KL(anchor || policy) over the agent's
+visited states. Summaries pool agent episodes (or average scene means) with scenarios as clusters
+(`experiments.evaluation.eval_stats`).
 """
 
 from __future__ import annotations
@@ -25,25 +25,25 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from experiments.bc import load_anchor
-from experiments.checkpoints import load_checkpoint
-from experiments.eval_records import REPORTED as REPORTED
-from experiments.eval_records import (
+from experiments.evaluation.eval_records import REPORTED as REPORTED
+from experiments.evaluation.eval_records import (
     EpisodeRecords,
     batch_records,
     check_out_dir,
     summarise_records,
     write_records,
 )
-from experiments.eval_stats import check_weighting
-from experiments.policy import ObsSlices, RecurrentActorCritic
-from experiments.specs import EvalSpec, ExpertEvalSpec
-from experiments.vocabulary import (
+from experiments.evaluation.eval_stats import check_weighting
+from experiments.pipeline.checkpoints import load_checkpoint
+from experiments.pipeline.specs import EvalSpec, ExpertEvalSpec
+from experiments.pipeline.vocabulary import (
     RANDOM_POLICY,
     SDC_MODES,
     EvalMode,
     Weighting,
 )
+from experiments.training.bc import load_anchor
+from experiments.training.policy import ObsSlices, RecurrentActorCritic
 from sim.core.dynamics import DELTA_LOCAL_GRID
 from sim.core.env import ROLE_POLICY, SimSettings, VecEnv
 from sim.core.events import EventSettings
@@ -269,7 +269,8 @@ def evaluate(actor: Actor, scenarios, spec: EvalSpec = DEFAULT_EVAL,
              anchor: torch.nn.Module | None = None,
              on_progress: Progress | None = None) -> dict:
     """Every reported metric over policy agents and rollouts under `spec.weighting`, clustered
-    by scenario (`experiments.eval_stats`), and the at-fault collision severity summary."""
+    by scenario (`experiments.evaluation.eval_stats`), and the at-fault collision severity
+    summary."""
     check_weighting(spec.weighting)
     records = collect_episodes(actor, scenarios, spec, anchor, on_progress)
     return _result(records, spec.mode, scenarios, spec.rollouts, spec.episode_steps,
@@ -306,9 +307,9 @@ def evaluate_checkpoint(checkpoint, store_path, spec: EvalSpec = DEFAULT_EVAL, o
 
     `anchor`: a BC checkpoint; adds `kl_to_anchor` (mean KL(anchor || policy) over each policy
     agent's visited states) and needs a PPO policy. `out_dir`: also write episodes.parquet and
-    summary.json there (the format of experiments.eval_records), atomically. Torch runs with the
-    threads the caller set (`set_torch_threads`). `on_progress(done, total)` follows the
-    scenario rollouts.
+    summary.json there (the format of experiments.evaluation.eval_records), atomically. Torch runs
+    with the threads the caller set (`set_torch_threads`). `on_progress(done, total)` follows
+    the scenario rollouts.
     """
     if out_dir is not None:
         check_out_dir(out_dir)

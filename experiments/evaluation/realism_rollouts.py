@@ -39,11 +39,11 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.directories import REALISM_RESULTS, SUBMISSION
-from experiments.eval_records import check_out_dir
-from experiments.evaluate import load_actor
-from experiments.specs import RealismSpec
-from experiments.vocabulary import (
+from experiments.evaluation.eval_records import check_out_dir
+from experiments.evaluation.evaluate import load_actor
+from experiments.pipeline.directories import REALISM_RESULTS, SUBMISSION
+from experiments.pipeline.specs import RealismSpec
+from experiments.pipeline.vocabulary import (
     PEDESTRIAN_CYCLIST_DRIVERS,
     REALISM_BASELINES,
     REALISM_PROTOCOLS,

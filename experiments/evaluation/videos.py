@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from experiments.evaluate import check_evaluable, load_actor, rollout_batch, set_torch_threads
-from experiments.specs import EvalSpec, build_spec
+from experiments.evaluation.evaluate import (
+    check_evaluable,
+    load_actor,
+    rollout_batch,
+    set_torch_threads,
+)
+from experiments.pipeline.specs import EvalSpec, build_spec
 from sim.core.env import SimSettings, VecEnv
 from sim.core.events import EventSettings
 from sim.errors import SpicedError

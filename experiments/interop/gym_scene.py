@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from experiments.gym_vector import action_space, observation_space
+from experiments.interop.gym_vector import action_space, observation_space
 from sim.core.env import SimSettings, VecEnv
 from sim.core.events import EVENT_NAMES
 from sim.data.scenario import Scenario

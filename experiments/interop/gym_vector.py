@@ -1,7 +1,7 @@
 """The training environment as a Gymnasium 1.x vector env (optional group `[gym]`).
 
-`SpicedVectorEnv` is a thin layer over `experiments.envs.TrainingEnv`: one sub-environment per
-agent slot (`num_envs` = slots), each slot's observation a Box(1124,) float32 row and its action
+`SpicedVectorEnv` is a thin layer over `experiments.training.envs.TrainingEnv`: one sub-environment
+per agent slot (`num_envs` = slots), each slot's observation a Box(1124,) float32 row and its action
 a MultiDiscrete over the action grid's bins. Autoreset is `AutoresetMode.SAME_STEP`, as
 Gymnasium documents it: on the step where a slot's episode ends (`terminated` or `truncated`)
 its last observation is `infos["final_obs"][i]` with `infos["_final_obs"][i]` set, and the
@@ -29,7 +29,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from experiments.envs import TrainingEnv
+from experiments.training.envs import TrainingEnv
 from sim.core.env import SimSettings
 from sim.core.events import EVENT_NAMES
 from sim.data.scenario import Scenario

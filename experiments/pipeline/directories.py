@@ -2,20 +2,20 @@
 directory, in one place. Plain names only (no torch, no pyarrow): the trainer, the stages, the
 ledger, the results reader and the CLI import it, the CLI before any heavy import.
 
-Run directory (`spiced train rl --out DIR`; a PPO stage's out/run/), experiments.rl_run:
+Run directory (`spiced train rl --out DIR`; a PPO stage's out/run/), experiments.training.rl_run:
     latest.pt       resumable checkpoint, also the final policy
     spec.json       the resolved spec, store and anchor
     history.jsonl   one JSON object per update (sim.files.JsonLines)
     summary.json    final metrics
     tracking.json   the MLflow run's id, so a resume continues the same run
 
-A stage's output folder by kind (experiments.stages.run_stage):
+A stage's output folder by kind (experiments.pipeline.stages.run_stage):
     demos        demos/        a demonstration set (sim.demos.store)
     bc           anchor.pt, history.jsonl (one JSON object per epoch)
     ppo          run/          a run directory, as above
-    eval         eval/         episodes.parquet, summary.json (experiments.eval_records)
+    eval         eval/         episodes.parquet, summary.json (experiments.evaluation.eval_records)
     interactive  store/        a scenario store of the most interactive scenes (sim.data.store)
-    realism      realism.json, submission.binproto (experiments.realism_rollouts)
+    realism      realism.json, submission.binproto (experiments.evaluation.realism_rollouts)
 
 Sweep directory (sweeps.ledger):
     sweep.json      the plan

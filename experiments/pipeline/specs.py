@@ -21,7 +21,7 @@ from typing import TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from experiments.vocabulary import (
+from experiments.pipeline.vocabulary import (
     CoPlayers,
     Device,
     EvalMode,
@@ -170,8 +170,8 @@ def ppo_preset(name: str, flags: Mapping[str, str] | None = None, **overrides) -
 
 class EvalSpec(FrozenSpec):
     """What a closed-loop evaluation of a policy computes (DESIGN section 7): the scenes, the
-    rollouts and the rules; `experiments.evaluate.evaluate_checkpoint` takes it, `spiced eval`
-    builds it from its options and an eval stage from its fields (the paper's defaults)."""
+    rollouts and the rules; `experiments.evaluation.evaluate.evaluate_checkpoint` takes it, `spiced
+    eval` builds it from its options and an eval stage from its fields (the paper's defaults)."""
 
     mode: EvalMode = Field("human-replay", description="Who the policy drives: every "
                            "controllable agent (self-play), or the SDC among logged agents "
@@ -200,7 +200,7 @@ class EvalSpec(FrozenSpec):
 class ExpertEvalSpec(FrozenSpec):
     """What an evaluation of the inferred expert computes (the demonstration-quality table):
     the SDC of each scene driven by its inferred actions, every other agent replaying its log;
-    `experiments.evaluate.evaluate_expert` takes it, an expert eval stage builds it."""
+    `experiments.evaluation.evaluate.evaluate_expert` takes it, an expert eval stage builds it."""
 
     mode: ExpertMode = Field("expert-discrete", description="The SDC's inferred actions "
                              "snapped to the action bins (discrete) or as inferred (continuous).")
@@ -213,8 +213,8 @@ class ExpertEvalSpec(FrozenSpec):
 
 class RealismSpec(FrozenSpec):
     """What a WOSAC realism evaluation of a policy's own rollouts computes
-    (`experiments.realism_rollouts.realism_of_policy`; `spiced eval realism --policy` and the
-    realism stage build it)."""
+    (`experiments.evaluation.realism_rollouts.realism_of_policy`; `spiced eval realism --policy` and
+    the realism stage build it)."""
 
     split: Split | None = Field(None, description="Only the scenes of this split of a store; "
                                 "None = every scene of the source (a TFRecord has no splits).")

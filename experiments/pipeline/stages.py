@@ -9,8 +9,8 @@ its kind's code version, see CODE_VERSIONS; the revision is recorded beside it i
 and leaves out where the work runs (threads, device).
 
 `run_stage` computes one stage into an output folder, given the output folders of its inputs
-(the folder's layout by kind: experiments.directories). This module is also the spec side of a
-sweep (plans and keys, read without running anything), so the runners import what pulls in
+(the folder's layout by kind: experiments.pipeline.directories). This module is also the spec side
+of a sweep (plans and keys, read without running anything), so the runners import what pulls in
 torch, numba or pyarrow inside themselves.
 """
 
@@ -26,8 +26,8 @@ from typing import Annotated, Literal
 
 from pydantic import Field, TypeAdapter
 
-from experiments import directories as dirs
-from experiments.specs import (
+from experiments.pipeline import directories as dirs
+from experiments.pipeline.specs import (
     BCSpec,
     EvalSpec,
     ExpertEvalSpec,
@@ -36,7 +36,7 @@ from experiments.specs import (
     RealismSpec,
     SpecError,
 )
-from experiments.vocabulary import (
+from experiments.pipeline.vocabulary import (
     AnyEvalMode,
     DemoAgents,
     EventBehaviour,
@@ -55,12 +55,12 @@ Progress = Callable[[dict], None]
 # fixed bug, a new default that the spec does not hold, a changed kernel or metric) bumps that
 # kind's entry, so every sweep keys those stages anew and reruns them, and with them everything
 # downstream (their keys are inputs of their dependents' keys). What each kind's numbers come
-# from: demos sim.demos (teleporting the SDC, observations) and sim.core; bc experiments.bc,
-# policy, losses; ppo experiments.ppo, rl_run, envs, policy, losses and sim.core; eval
-# experiments.evaluate and sim.core (events, metrics, control); interactive
-# sim.data.interactive; realism experiments.realism_rollouts and sim.realism. A change to the
-# store's content needs no bump (the store's content digest is in the keys), nor does one that
-# changes only speed, logging or messages.
+# from: demos sim.demos (teleporting the SDC, observations) and sim.core; bc
+# experiments.training.bc, policy, losses; ppo experiments.training.ppo, rl_run, envs, policy,
+# losses and sim.core; eval experiments.evaluation.evaluate and sim.core (events, metrics, control);
+# interactive sim.data.interactive; realism experiments.evaluation.realism_rollouts and sim.realism.
+# A change to the store's content needs no bump (the store's content digest is in the keys), nor
+# does one that changes only speed, logging or messages.
 CODE_VERSIONS: dict[str, int] = {"demos": 1, "bc": 1, "ppo": 1, "eval": 1, "interactive": 1,
                                  "realism": 1}
 
@@ -70,7 +70,7 @@ def code_version_field(kind: str):
     the spec (a stored plan) says which version its stage was planned at."""
     return Field(default_factory=lambda: CODE_VERSIONS[kind], ge=1,
                  description=f"Version of the code behind {kind} stages' numbers "
-                             f"(experiments.stages.CODE_VERSIONS; part of the key).")
+                             f"(experiments.pipeline.stages.CODE_VERSIONS; part of the key).")
 
 
 class DemosStage(FrozenSpec):
@@ -109,8 +109,8 @@ class EvalStage(FrozenSpec):
     skipped and counted (`skipped_without_sdc`): a store of real scenes mixes WOMD scenes with
     GPUDrive/Nocturne JSON ones that flag none (the importer gives most of them a stand-in ego,
     `sim.data.stand_in`). The expert modes take no policy: they replay the SDC's inferred
-    actions (`experiments.evaluate.evaluate_expert`, the demonstration-quality table), one per
-    store."""
+    actions (`experiments.evaluation.evaluate.evaluate_expert`, the demonstration-quality table),
+    one per store."""
 
     kind: Literal["eval"] = Field("eval", description="Stage kind (discriminator).")
     code_version: int = code_version_field("eval")
@@ -154,8 +154,9 @@ class InteractiveStage(FrozenSpec):
 
 
 class RealismStage(FrozenSpec):
-    """WOSAC realism of a policy's own rollouts on a split (experiments.realism_rollouts); scenes
-    with no SDC and no tracks_to_predict, which the metric cannot score, are skipped and counted."""
+    """WOSAC realism of a policy's own rollouts on a split
+    (experiments.evaluation.realism_rollouts); scenes with no SDC and no tracks_to_predict, which
+    the metric cannot score, are skipped and counted."""
 
     kind: Literal["realism"] = Field("realism", description="Stage kind (discriminator).")
     code_version: int = code_version_field("realism")
@@ -166,7 +167,8 @@ class RealismStage(FrozenSpec):
     seed: int = Field(0, description="Seed of the first scene's rollouts.")
     protocol: RealismProtocol = Field(
         "stop-at-goal", description="At goals: hold the agent there (one that starts there is "
-                                    "parked), or drive on (experiments.realism_rollouts).")
+                                    "parked), or drive on "
+                                    "(experiments.evaluation.realism_rollouts).")
     pedestrians_cyclists: PedestrianCyclistDriver = Field(
         "policy", description="Who moves pedestrians and cyclists: the policy or constant "
                               "velocity from the current step.")
@@ -254,7 +256,7 @@ def _run_demos(spec: DemosStage, ctx: StageContext) -> dict:
 
 
 def _run_bc(spec: BCStage, ctx: StageContext) -> dict:
-    from experiments.bc import fit_anchor
+    from experiments.training.bc import fit_anchor
 
     history = JsonLines(ctx.out / dirs.HISTORY, fresh=True)
 
@@ -270,7 +272,7 @@ def _run_bc(spec: BCStage, ctx: StageContext) -> dict:
 
 
 def _run_ppo(spec: PPOStage, ctx: StageContext) -> dict:
-    from experiments.rl_run import run_rl
+    from experiments.training.rl_run import run_rl
 
     run_dir = ctx.out / dirs.RUN_DIR
     anchor = _anchor_of(ctx)
@@ -301,7 +303,11 @@ def _anchor_of(ctx: StageContext) -> Path | None:
 
 
 def _run_eval(spec: EvalStage, ctx: StageContext) -> dict:
-    from experiments.evaluate import evaluate_checkpoint, evaluate_expert, set_torch_threads
+    from experiments.evaluation.evaluate import (
+        evaluate_checkpoint,
+        evaluate_expert,
+        set_torch_threads,
+    )
 
     ctx.progress({"done": 0, "total": spec.rollouts, "unit": "rollouts"})
     set_torch_threads(ctx.num_cpus)
@@ -340,8 +346,8 @@ def _run_interactive(spec: InteractiveStage, ctx: StageContext) -> dict:
 
 
 def _run_realism(spec: RealismStage, ctx: StageContext) -> dict:
-    from experiments.evaluate import set_torch_threads
-    from experiments.realism_rollouts import realism_of_policy
+    from experiments.evaluation.evaluate import set_torch_threads
+    from experiments.evaluation.realism_rollouts import realism_of_policy
 
     set_torch_threads(ctx.num_cpus)
 

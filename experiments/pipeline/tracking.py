@@ -17,11 +17,12 @@ import os
 import shlex
 import sys
 import tempfile
+import time
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
-from experiments.checkpoints import git_state
+from experiments.pipeline.checkpoints import git_state
 from sim.errors import SpicedError
 from sim.files import nearest_existing, probe_writable
 
@@ -195,6 +196,16 @@ def flatten_params(params: Mapping[str, Any], prefix: str = "") -> dict[str, str
     return flat
 
 
+def metric_items(metrics: Mapping[str, float | None], step: int) -> list:
+    """MLflow Metric entities of the finite values of `metrics` at `step`, stamped now (missing
+    and non-finite values are left out: MLflow refuses NaN)."""
+    from mlflow.entities import Metric
+
+    now = int(time.time() * 1000)
+    return [Metric(k, float(v), now, int(step)) for k, v in metrics.items()
+            if v is not None and math.isfinite(float(v))]
+
+
 class RunLogger:
     """Logs into one existing MLflow run: params (flattened), metrics per step, tags,
     artifacts."""
@@ -214,13 +225,7 @@ class RunLogger:
             self._client.log_batch(self.run_id, params=items[start : start + 100])
 
     def log_metrics(self, metrics: Mapping[str, float], step: int) -> None:
-        import time
-
-        from mlflow.entities import Metric
-
-        now = int(time.time() * 1000)
-        items = [Metric(k, float(v), now, int(step)) for k, v in metrics.items()
-                 if v is not None and math.isfinite(float(v))]
+        items = metric_items(metrics, step)
         if items:
             self._client.log_batch(self.run_id, metrics=items)
 

@@ -40,7 +40,7 @@ RANDOM_POLICY = "random"
 RealismBaseline = Literal["log", "constant-velocity"]
 REALISM_BASELINES: tuple[str, ...] = get_args(RealismBaseline)
 
-# WOSAC realism of a policy's own rollouts (experiments.realism_rollouts).
+# WOSAC realism of a policy's own rollouts (experiments.evaluation.realism_rollouts).
 RealismConfig = Literal["2024", "2025"]
 RealismProtocol = Literal["stop-at-goal", "drive-on"]
 PedestrianCyclistDriver = Literal["policy", "constant-velocity"]

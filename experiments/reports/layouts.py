@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from functools import partial
 
-from experiments.eval_stats import WEIGHTING_TEXT
+from experiments.evaluation.eval_stats import WEIGHTING_TEXT
 from experiments.reports import paper_numbers as paper
 from experiments.reports.paper_rows import with_paper
 from experiments.reports.records import CellRecord, Study
@@ -230,8 +230,8 @@ def idm_mode(study: Study) -> Table:
 
 
 def _head_value(metrics: dict, name: str) -> float | None:
-    # The fit summary keeps validation metrics under "val" (experiments.bc.fit_anchor); a flat
-    # `val_<name>` is accepted too.
+    # The fit summary keeps validation metrics under "val" (experiments.training.bc.fit_anchor); a
+    # flat `val_<name>` is accepted too.
     val = metrics.get("val") if isinstance(metrics.get("val"), dict) else {}
     value = val.get(name, metrics.get(f"val_{name}"))
     return None if value is None else float(value)

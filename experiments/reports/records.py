@@ -11,7 +11,7 @@ from typing import Protocol
 
 import pandas as pd
 
-from experiments.vocabulary import StageStatus
+from experiments.pipeline.vocabulary import StageStatus
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,7 @@ class RecordReader(Protocol):
     """Reads a finished stage's outputs (only called for stages whose state is done)."""
 
     def episodes(self, stage: StageRecord) -> pd.DataFrame:
-        """The eval stage's episodes.parquet (the format of experiments.eval_records)."""
+        """The eval stage's episodes.parquet (the format of experiments.evaluation.eval_records)."""
 
     def metrics(self, stage: StageRecord) -> dict:
         """done.json's `metrics`."""
@@ -83,7 +83,7 @@ class RecordReader(Protocol):
 @dataclass(frozen=True)
 class Study:
     """Everything the reports draw on: cells and anchors of one or more sweeps, and how the
-    per-agent estimates weigh them (`experiments.eval_stats`: agents or scenes)."""
+    per-agent estimates weigh them (`experiments.evaluation.eval_stats`: agents or scenes)."""
 
     sources: tuple[str, ...]
     cells: tuple[CellRecord, ...]

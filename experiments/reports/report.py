@@ -50,7 +50,7 @@ def build_tables(study: Study) -> list[Table]:
 def build_report(study: Study, weighting: str = "agents") -> Report:
     """Every table with at least one row, its per-agent estimates under `weighting` (agents:
     pooled over agent episodes; scenes: mean of scene means); the others are named as absent."""
-    from experiments.eval_stats import check_weighting
+    from experiments.evaluation.eval_stats import check_weighting
 
     tables = build_tables(replace(study, weighting=check_weighting(weighting)))
     shown = tuple(t for t in tables if t.rows)

@@ -5,7 +5,7 @@ cluster of every standard error. A per-agent metric's estimate is, under the def
 weighting (the paper's estimand), the mean pooled over agent episodes with the cluster-robust
 (linearised ratio) standard error; under `scenes`, the mean of the scenario means (each scenario
 weighted once) with the standard deviation of those means over sqrt(#scenarios)
-(`experiments.eval_stats` states both). Event-level quantities (mean delta-v of at-fault
+(`experiments.evaluation.eval_stats` states both). Event-level quantities (mean delta-v of at-fault
 collisions, shares above a threshold) always pool the events of all scenarios, with the same
 cluster-robust standard error.
 """
@@ -18,7 +18,12 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from experiments.eval_stats import DEFAULT_WEIGHTING, Weighting, check_weighting, pooled_ratio_se
+from experiments.evaluation.eval_stats import (
+    DEFAULT_WEIGHTING,
+    Weighting,
+    check_weighting,
+    pooled_ratio_se,
+)
 
 MPH_MPS = 0.44704
 

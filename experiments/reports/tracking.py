@@ -1,8 +1,8 @@
 """A report into MLflow: tables and figures as artifacts of each sweep's parent run, every table
 value as a metric of that run.
 
-The parent run is the one `experiments.tracking.SweepTracker` opens for a sweep directory (tags
-`spiced.sweep_dir` = the directory's absolute path, `spiced.role` = `sweep`, experiment
+The parent run is the one `experiments.pipeline.tracking.SweepTracker` opens for a sweep directory
+(tags `spiced.sweep_dir` = the directory's absolute path, `spiced.role` = `sweep`, experiment
 `sweeps`); a sweep run without tracking gets one made here with the same tags, so a later
 tracked run of the sweep reuses it. Artifacts go under `report/`; metrics are named
 `report/TABLE/ROW/COLUMN` (the mean, rates as fractions) with `.../ci95_low`, `.../ci95_high`,
@@ -13,22 +13,21 @@ characters MLflow allows in a metric name.
 from __future__ import annotations
 
 import hashlib
-import math
 import os
 import re
-import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from experiments.reports.render import FORMATS, RENDERERS, SUFFIX, Report
-from experiments.tracking import (
+from experiments.pipeline.tracking import (
     SWEEP_EXPERIMENT,
     TrackingError,
     _experiment_id,
+    metric_items,
     open_client,
     opening_timeouts,
     resolve_tracking_uri,
 )
+from experiments.reports.render import FORMATS, RENDERERS, SUFFIX, Report
 
 ARTIFACT_DIR = "report"
 METRIC_PREFIX = "report"
@@ -100,12 +99,9 @@ def log_to_sweeps(tracking_uri: str, sweep_dirs: Sequence[Path], artifacts: Sequ
                   metrics: Mapping[str, float]) -> list[dict]:
     """Log `artifacts` (under report/) and `metrics` into the parent run of each sweep; ->
     per sweep {sweep_dir, run_id, created}. Refused in one line when MLflow fails."""
-    from mlflow.entities import Metric
-
     uri = resolve_tracking_uri(tracking_uri)
     client = open_client(uri)
-    now = int(time.time() * 1000)
-    items = [Metric(k, float(v), now, 0) for k, v in metrics.items() if math.isfinite(v)]
+    items = metric_items(metrics, 0)
     logged = []
     try:
         with opening_timeouts():

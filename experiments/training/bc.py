@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from experiments.checkpoints import load_checkpoint, save_checkpoint
-from experiments.policy import BCNetwork, ObsSlices
-from experiments.specs import BCSpec, resolve_device, resolved_values
-from experiments.tracking import Logger, NoOpLogger
+from experiments.pipeline.checkpoints import load_checkpoint, save_checkpoint
+from experiments.pipeline.specs import BCSpec, resolve_device, resolved_values
+from experiments.pipeline.tracking import Logger, NoOpLogger
+from experiments.training.policy import BCNetwork, ObsSlices
 from sim.core.observe import LAYOUT
 from sim.demos.store import Demonstrations, DemosError, read_demos
 

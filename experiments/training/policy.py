@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from experiments.pooled_kernel import fused_pooled_max, winner_rows
+from experiments.training.pooled_kernel import fused_pooled_max, winner_rows
 
 ROAD_CLASSES = 7
 
@@ -87,7 +87,7 @@ def one_hot_last(rows: torch.Tensor, classes: int) -> torch.Tensor:
     return out.scatter_(1, row_class.add_(features), 1.0)
 
 
-# On CPU (float32) the autograd-free part runs in `experiments.pooled_kernel`; the torch
+# On CPU (float32) the autograd-free part runs in `experiments.training.pooled_kernel`; the torch
 # path below serves other devices and dtypes, and is the kernels' reference in the tests.
 FUSED_ON_CPU = True
 

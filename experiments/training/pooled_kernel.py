@@ -1,6 +1,6 @@
 """CPU kernels for the max-pooled stream encoders, without autograd.
 
-The partner and road encoders of `experiments.policy` compute, for every group of N rows,
+The partner and road encoders of `experiments.training.policy` compute, for every group of N rows,
 the per-channel max over the group's present rows of
 
     Linear2(ReLU(LayerNorm(Linear1(x))))

@@ -7,9 +7,9 @@ Read top to bottom like CleanRL, in short named pieces:
     update_policy      minibatches of whole agent sequences, clipped PPO + value + entropy
                        + lambda * KL(anchor || policy) on the visited states, grad clipping
     train_ppo          the loop: anneal lr, rollout, update, log, checkpoint; resumable
-                       (experiments/ppo_state.py), stops at `total_steps` (the last rollout is
-                       cut short at the step that reaches it) or, on Ctrl-C, after the update
-                       in progress, with a checkpoint
+                       (experiments/training/ppo_state.py), stops at `total_steps` (the last rollout
+                       is cut short at the step that reaches it) or, on Ctrl-C, after the
+                       update in progress, with a checkpoint
 
 The environment is any `RolloutEnv`: N agent slots, autoreset. A slot is *active* at a step when
 it acts (its agent is controlled and not done); only active transitions enter the loss, so agents
@@ -36,8 +36,10 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from experiments.directories import RUN_CHECKPOINT
-from experiments.losses import (
+from experiments.pipeline.directories import RUN_CHECKPOINT
+from experiments.pipeline.specs import PPOSpec, SpecError, resolve_device
+from experiments.pipeline.tracking import Logger, NoOpLogger
+from experiments.training.losses import (
     clip_fraction,
     clipped_surrogate,
     clipped_value_loss,
@@ -47,16 +49,14 @@ from experiments.losses import (
     log_prob,
     masked_mean,
 )
-from experiments.policy import BCNetwork, ObsSlices, RecurrentActorCritic
-from experiments.ppo_state import restore, save
-from experiments.specs import PPOSpec, SpecError, resolve_device
-from experiments.tracking import Logger, NoOpLogger
+from experiments.training.policy import BCNetwork, ObsSlices, RecurrentActorCritic
+from experiments.training.ppo_state import restore, save
 from sim.bench.harness import Stopwatch
 
 
 class RolloutEnv(Protocol):
     """What the trainer needs of a vector environment: fixed agent slots that reset
-    themselves, with resumable state. `experiments.envs.TrainingEnv` provides it on top of
+    themselves, with resumable state. `experiments.training.envs.TrainingEnv` provides it on top of
     `sim.core.env.VecEnv` (which has neither fixed slots, autoreset nor `state_dict`);
     tests/ppo_toy_env.py's ToyEnv is a small one for the trainer's tests.
 
@@ -148,7 +148,7 @@ class EpisodeTally:
         self.offroad |= info["offroad"] & active
         ended = ended & (active | self.goal | self.collision | self.offroad)
         # Episodes the env flags `unscored` are trained on but not counted (see
-        # experiments/envs.py: the score must not lean toward short episodes).
+        # experiments/training/envs.py: the score must not lean toward short episodes).
         unscored = info.get("unscored")
         scored = ended if unscored is None else ended & ~np.asarray(unscored, bool)
         if scored.any():

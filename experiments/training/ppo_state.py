@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from experiments.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
-from experiments.specs import PPOSpec
+from experiments.pipeline.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
+from experiments.pipeline.specs import PPOSpec
 
 MAY_CHANGE_ON_RESUME = ("total_steps", "checkpoint_every", "torch_threads")
 # Fields added after runs were stored, with the value those runs trained with.

@@ -20,9 +20,8 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
-from experiments.bc import grid_dict, load_anchor
-from experiments.checkpoints import CheckpointError, UnreadableCheckpointError
-from experiments.directories import (
+from experiments.pipeline.checkpoints import CheckpointError, UnreadableCheckpointError
+from experiments.pipeline.directories import (
     HISTORY,
     RUN_CHECKPOINT,
     RUN_FILES,
@@ -30,12 +29,13 @@ from experiments.directories import (
     RUN_TRACKING,
     SUMMARY,
 )
-from experiments.envs import TrainingEnv
-from experiments.policy import ObsSlices
-from experiments.ppo import train_ppo
-from experiments.ppo_state import LEGACY_VALUES, check_same_run, load_ppo_checkpoint
-from experiments.specs import PPO_PRESETS, PPOSpec, SpecError, build_spec, resolved_values
-from experiments.tracking import Logger, NoOpLogger
+from experiments.pipeline.specs import PPO_PRESETS, PPOSpec, SpecError, build_spec, resolved_values
+from experiments.pipeline.tracking import Logger, NoOpLogger
+from experiments.training.bc import grid_dict, load_anchor
+from experiments.training.envs import TrainingEnv
+from experiments.training.policy import ObsSlices
+from experiments.training.ppo import train_ppo
+from experiments.training.ppo_state import LEGACY_VALUES, check_same_run, load_ppo_checkpoint
 from sim.core.env import SimSettings
 from sim.core.events import EventSettings
 from sim.core.observe import LAYOUT

@@ -1,0 +1,1 @@
+"""Benchmark bodies of `spiced bench train` and `spiced bench gym` (torch, Gymnasium)."""

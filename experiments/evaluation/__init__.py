@@ -1,0 +1,1 @@
+"""Closed-loop evaluation of policies: rollouts, episode records and statistics, realism, videos."""

@@ -1,0 +1,1 @@
+"""Run plumbing: vocabulary, specs, stages and keys, file layouts, checkpoints, tracking."""

@@ -14,13 +14,14 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 
 # A finished tiny sweep on a real local Ray, built once per test session: the sweep tests of
-# several modules (tests/test_sweeps.py, tests/test_sweep_reruns.py) start from copies of it.
+# several modules (tests/sweeps/test_sweeps.py, tests/sweeps/test_sweep_reruns.py) start from copies
+# of it.
 
 
 @pytest.fixture(scope="session")
 def sweep_inputs(tmp_path_factory):
     from sim.data.store import write_store
-    from tests.test_sweeps import TINY_SCALE, _scenes_with_crossings
+    from tests.sweeps.test_sweeps import TINY_SCALE, _scenes_with_crossings
 
     root = tmp_path_factory.mktemp("sweeps")
     fractions = (0.67, 0.0, 0.33)
@@ -33,7 +34,7 @@ def sweep_inputs(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def finished_sweep(sweep_inputs, tmp_path_factory):
-    from tests.test_sweeps import _sweep
+    from tests.sweeps.test_sweeps import _sweep
 
     store, scale = sweep_inputs
     out = tmp_path_factory.mktemp("finished") / "sweep"

@@ -135,8 +135,9 @@ def fit_summary(within5: float, top1: float = 0.4) -> dict:
     return {"rows": 900, "scenarios": 10, "best_epoch": 3, "epochs_run": 3, "val": val}
 
 
-# The tiny human-data sweep whose tables tests/test_reports.py works out by hand: two test
-# scenarios; self-play has two agents per scenario, human-replay the SDC over two rollouts.
+# The tiny human-data sweep whose tables tests/experiments/reports/test_reports.py works out by
+# hand: two test scenarios; self-play has two agents per scenario, human-replay the SDC over two
+# rollouts.
 TINY = {
     "anchored": {
         "self-play": {"s0": {"collision": [1, 0], "offroad": [0, 0], "route_progress": [.8, .6]},

@@ -336,7 +336,7 @@ def test_the_local_import_rule_refuses_what_it_should():
     inside = "def f():\n    from {} import x\n"
     assert _misplaced_imports("sim.core.env", ast.parse(inside.format("sim.errors")))
     ppo = "experiments.training.ppo"
-    assert _misplaced_imports("tests.test_env", ast.parse(inside.format(ppo)))
+    assert _misplaced_imports("tests.sim.core.test_env", ast.parse(inside.format(ppo)))
     # A listed module may delay a heavy import, never a light one.
     assert not _misplaced_imports("spiced_cli.train", ast.parse(inside.format(ppo)))
     assert _misplaced_imports("spiced_cli.train", ast.parse(inside.format("sim.errors")))

@@ -3,7 +3,8 @@ and realism entry points, the CLI's options and the sweeps import them from here
 
 Plain `typing` only (no torch, no pydantic), so the CLI imports it without slowing `--help`.
 `sim/` cannot import this package; where the simulator has the same word (`sim.core.events.
-EventBehaviour`), tests/test_vocabulary.py checks that both list the same choices.
+EventBehaviour`), tests/experiments/pipeline/test_vocabulary.py checks that both list the same
+choices.
 """
 
 from __future__ import annotations

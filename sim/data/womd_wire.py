@@ -5,7 +5,7 @@ protobuf runtime was the slowest part of a WOMD import (~15 ms per scene); walki
 wire format in a compiled loop gives the same float64 values in about a millisecond. Used only
 on bytes that the protobuf runtime has already parsed (so they are well-formed), and only where
 the counts agree with the runtime's; the runtime path in `sim.data.womd` is the reference twin, and
-`tests/test_womd.py` checks that both agree bit for bit.
+`tests/sim/data/test_womd.py` checks that both agree bit for bit.
 
 Public: `track_states(record, num_tracks, steps)`, `map_points(record, expected_counts)`.
 

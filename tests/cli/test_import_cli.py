@@ -20,8 +20,9 @@ from sim.data.store import ScenarioStore
 from sim.data.tfrecord import read_records, write_records
 from sim.data.womd import read_womd_file
 from tests.cli_helpers import ROOT, assert_clean_error, spiced, tree_digest
+from tests.paths import SHARED_DATA
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+DATA = SHARED_DATA
 WOMD = DATA / "womd"
 GPUDRIVE = DATA / "gpudrive_json"
 NOCTURNE = DATA / "nocturne_json"

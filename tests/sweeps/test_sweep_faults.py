@@ -1,7 +1,7 @@
 """Faults of the sweep ledger that need no finished sweep: plans validated before
 they exist, the interactive subset's test split checked at planning, a worker of another
 checkout refusing its stage, and `sweep gc`. The faults that need a finished sweep (a bad scale
-file, two drivers, interrupts, damaged stages, MLflow) are in tests/test_sweeps.py."""
+file, two drivers, interrupts, damaged stages, MLflow) are in tests/sweeps/test_sweeps.py."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from sweeps.ledger import Ledger
 from sweeps.paper import SCALES, ScaleSpec, build_plan, resolve_scale
 from sweeps.scheduler import execute_stage, ray_error_text
 from tests.cli_helpers import spiced
-from tests.test_sweeps import TINY_SCALE, _plan, _scenes_with_crossings
+from tests.sweeps.test_sweeps import TINY_SCALE, _plan, _scenes_with_crossings
 
 
 @pytest.fixture(scope="module")

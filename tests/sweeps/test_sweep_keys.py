@@ -1,7 +1,7 @@
 """How stage keys are formed (spec with its kind's code_version, inputs' keys, the store's content
 digest) and `--rerun KIND`: pure checks of the keys and the rerun requests, and `--plan --json`
 on a store and its rewritten copy. The runs on a real local Ray (a rerun kind and a bumped
-code_version rerun, the rest stays done) are in tests/test_sweeps.py, beside its finished
+code_version rerun, the rest stays done) are in tests/sweeps/test_sweeps.py, beside its finished
 tiny sweep."""
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ from sweeps.ledger import Ledger
 from sweeps.paper import SCALES, build_plan
 from sweeps.rerun import RERUN_FILE, covered, finish_reruns, open_requests, start_reruns
 from tests.cli_helpers import spiced
-from tests.test_store_digest import rewrite
-from tests.test_sweeps import _scenes_with_crossings
+from tests.sim.data.test_store_digest import rewrite
+from tests.sweeps.test_sweeps import _scenes_with_crossings
 
 
 def _plan(grid: str = "human-data-scaling", seeds: int = 1) -> Plan:

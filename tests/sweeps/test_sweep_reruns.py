@@ -1,5 +1,5 @@
 """`spiced sweep --rerun KIND` and a bumped `code_version` on a real local Ray, from copies of
-the session's finished tiny sweep (the pure checks are in tests/test_sweep_keys.py)."""
+the session's finished tiny sweep (the pure checks are in tests/sweeps/test_sweep_keys.py)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import pytest
 from sweeps.ledger import Ledger
 from sweeps.rerun import RERUN_FILE, covered
 from tests.cli_helpers import ROOT, spiced
-from tests.test_sweeps import _mlflow_runs, _sweep
+from tests.sweeps.test_sweeps import _mlflow_runs, _sweep
 
 
 def _records(sweep_dir: Path) -> dict[str, str]:

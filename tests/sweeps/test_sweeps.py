@@ -29,8 +29,8 @@ from sweeps.grids import Plan
 from sweeps.ledger import Ledger, SweepError
 from sweeps.paper import SCALES, build_plan
 from tests.cli_helpers import ROOT, assert_clean_error, spiced, tree_digest
+from tests.sim.data.test_interactive import crossing_scene
 from tests.sim_fixtures import traffic_scene
-from tests.test_interactive import crossing_scene
 
 TINY_SCALE = """
 name = "tiny"

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,9 +20,10 @@ from experiments.pipeline.specs import RealismSpec
 from sim.data.store import ScenarioStore, write_store
 from sim.errors import SpicedError
 from tests.cli_helpers import assert_clean_error, spiced, tree_digest
+from tests.paths import SHARED_DATA
 from tests.sim_fixtures import make_scenario, straight_road, straight_track
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "womd"
+DATA = SHARED_DATA / "womd"
 SCENE = DATA / "motion_data_one_scenario.tfrecord"
 SKIP = RealismSpec(rollouts=2, skip_without_targets=True)
 needs_data = pytest.mark.skipif(not SCENE.exists(), reason="../shared/data/womd is absent")

@@ -62,7 +62,8 @@ def test_report_logs_tables_and_figures_into_the_sweeps_parent_run(tmp_path):
                                            str(tmp_path / "downloaded"))
     assert open(local).read() == (out / "tables.md").read_text()
     metrics = parent.data.metrics
-    # tests/test_reports.py works these out by hand: HR score 0.75 (30 min) and 0.5 (lambda 0).
+    # tests/experiments/reports/test_reports.py works these out by hand: HR score 0.75 (30 min) and
+    # 0.5 (lambda 0).
     assert metrics[metric_name("human-data", "30 min · λ=0.075", "hr_score")] == (
         pytest.approx(0.75))
     assert metrics[metric_name("human-data", "λ=0 (no anchor)", "hr_score")] == (

@@ -4,7 +4,6 @@ hand-made study records, with both scales named, and the data matches ../shared/
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import pytest
 
@@ -12,6 +11,7 @@ from experiments.reports import paper_numbers as paper
 from experiments.reports.render import markdown_table
 from experiments.reports.report import build_report
 from sweeps.results import load_study
+from tests.paths import SHARED
 from tests.sweep_factory import (
     SweepWriter,
     episodes,
@@ -20,7 +20,7 @@ from tests.sweep_factory import (
     write_tiny_sweep,
 )
 
-PAPER_MD = Path(__file__).resolve().parents[1].parent / "shared" / "PAPER.md"
+PAPER_MD = SHARED / "PAPER.md"
 
 
 def _tables(study) -> dict[str, str]:

@@ -43,7 +43,8 @@ def _random_actions(rng, env, n):
 
 
 def test_autoreset_contract_and_final_observation():
-    # The lock-step contract (restart_worlds=False); tests/test_slots.py covers the default.
+    # The lock-step contract (restart_worlds=False); tests/sim/core/test_slots.py covers the
+    # default.
     env = TrainingEnv(SCENES, _settings(12, "remove"), 8, restart_worlds=False)
     # The same first episode, stepped by hand on a bare simulator.
     bare = VecEnv(SCENES, SimSettings(**{**vars(_settings(12, "remove")), "target_agents": 8}))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,10 +29,11 @@ from sim.data.womd import read_womd_file
 from sim.demos.replay import replay_report
 from sim.errors import SpicedError
 from tests.cli_helpers import assert_clean_error, spiced
+from tests.paths import SHARED_DATA
 from tests.sim_fixtures import make_scenario, straight_road, straight_track, traffic_scene
 from tests.sim_twins import expert_np, idm_accel_np, idm_step_np, replay_log_np
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+DATA = SHARED_DATA
 
 
 def _pool(n=4):

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -24,6 +22,7 @@ from sim.core.world import WorldSettings, build_world
 from sim.data.scenario import AgentType
 from sim.data.womd import read_womd_file
 from tests import sim_twins as tw
+from tests.paths import SHARED_DATA
 from tests.sim_fixtures import make_scenario, straight_road, straight_track
 from tests.sim_twins import rewards_np
 
@@ -189,7 +188,7 @@ def test_offroad_and_collisions_agree_with_shapely_on_real_scenes():
     import shapely
 
 
-    data = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "womd"
+    data = SHARED_DATA / "womd"
     if not data.exists():
         pytest.skip(f"real data not found at {data}")
     checked = 0

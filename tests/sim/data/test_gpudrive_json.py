@@ -16,8 +16,9 @@ import pytest
 from sim.data.gpudrive_json import read_json_file, scenario_from_json
 from sim.data.scenario import AgentType, RoadEdgeSubtype, RoadLineSubtype, RoadType, SignalState
 from sim.errors import ScenarioError, SourceError
+from tests.paths import SHARED_DATA
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+DATA = SHARED_DATA
 GPUDRIVE = DATA / "gpudrive_json"
 NOCTURNE = DATA / "nocturne_json"
 INDEX = DATA / "gpudrive_json_index.tsv"

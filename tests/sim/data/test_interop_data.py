@@ -20,7 +20,7 @@ from sim.data.store import MANIFEST, OLD_MANIFEST, ScenarioStore, write_store
 from sim.generator import generate_store
 from tests.cli_helpers import assert_clean_error, spiced, tree_digest
 from tests.scenario_factory import random_scenarios
-from tests.test_gpudrive_json import _moving_heading_error
+from tests.sim.data.test_gpudrive_json import _moving_heading_error
 
 
 @pytest.fixture(scope="module")

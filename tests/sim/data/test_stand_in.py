@@ -5,7 +5,6 @@ part skips cleanly without it)."""
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -17,9 +16,10 @@ from sim.data.importer import import_scenarios
 from sim.data.stand_in import fully_valid_vehicles, stand_in_ego, with_stand_in_ego
 from sim.data.store import ScenarioStore, write_store
 from sim.realism.metric import evaluated_agent_indices
+from tests.paths import SHARED_DATA
 from tests.sim_fixtures import Track, make_scenario, straight_road, straight_track
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+DATA = SHARED_DATA
 
 
 def _scene(sdc_index: int = -1):

@@ -17,9 +17,8 @@ import pytest
 from sim.data import store as store_mod
 from sim.data.store import SPLITS, ScenarioStore, split_of, store_info, write_store
 from sim.errors import ScenarioError, StoreError
+from tests.paths import ROOT
 from tests.scenario_factory import random_scenario, random_scenarios
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")

@@ -17,9 +17,10 @@ from sim.data.importer import import_scenarios
 from sim.data.store import ScenarioStore, write_store
 from sim.errors import StoreError
 from tests.cli_helpers import spiced
+from tests.paths import SHARED_DATA
 from tests.scenario_factory import random_scenarios
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+DATA = SHARED_DATA
 GPUDRIVE = DATA / "gpudrive_json"
 
 

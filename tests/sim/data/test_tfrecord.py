@@ -14,8 +14,9 @@ from sim.data.tfrecord import (
     read_records,
     write_records,
 )
+from tests.paths import SHARED_DATA
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+DATA = SHARED_DATA
 PAYLOADS = [b"", b"a", b"hello tfrecord", bytes(range(256)) * 40]
 
 

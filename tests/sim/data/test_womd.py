@@ -28,8 +28,9 @@ from sim.data.womd import (
 )
 from sim.data.womd_wire import map_points, track_states
 from sim.errors import ScenarioError, SourceError
+from tests.paths import SHARED_DATA
 
-WOMD = Path(__file__).resolve().parents[2] / "shared" / "data" / "womd"
+WOMD = SHARED_DATA / "womd"
 ONE = WOMD / "motion_data_one_scenario.tfrecord"
 INPUT = WOMD / "womd_scenario_input.tfrecord"
 

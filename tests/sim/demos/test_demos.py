@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,9 +16,10 @@ from sim.data.womd import read_womd_file
 from sim.demos.extract import DemoSettings, budget_size, demonstrators, extract, extract_from_store
 from sim.demos.store import DemosError, read_demos
 from sim.generator import generate_store
+from tests.paths import SHARED_DATA
 from tests.sim_fixtures import traffic_scene
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+DATA = SHARED_DATA
 
 
 def _real_scenes():

@@ -394,8 +394,9 @@ def test_same_scenes_in_a_fresh_process():
     import subprocess
     import sys
 
-    code = ("from sim.generator import generate_scenarios; from tests.test_generator import "
-            "_digest; print(_digest(generate_scenarios(4, seed=13)))")
+    code = ("from sim.generator import generate_scenarios; "
+            "from tests.sim.generator.test_generator import _digest; "
+            "print(_digest(generate_scenarios(4, seed=13)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
                          timeout=300, env={**os.environ, "PYTHONHASHSEED": "123"})
     assert out.returncode == 0, out.stderr

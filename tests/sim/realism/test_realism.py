@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -40,6 +39,7 @@ from sim.realism.map_features import (
 )
 from sim.realism.submission import load_scenarios, read_submission, score_submission
 from sim.realism.traffic_lights import lane_index, nearest_lane_segment, traffic_light_violation
+from tests.paths import SHARED_DATA
 from tests.realism_twins import (
     corners_2d,
     make_scene,
@@ -49,7 +49,7 @@ from tests.realism_twins import (
     road_edge_distance_np,
 )
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "womd"
+DATA = SHARED_DATA / "womd"
 FIXTURE = DATA / "wosac_fixture_official.json"
 needs_data = pytest.mark.skipif(not FIXTURE.exists(), reason="../shared/data/womd is absent")
 

@@ -24,9 +24,10 @@ from sim.realism.submission import (
     write_submission,
 )
 from tests.cli_helpers import assert_clean_error, spiced
+from tests.paths import SHARED_DATA
 from tests.realism_twins import make_scene
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "womd"
+DATA = SHARED_DATA / "womd"
 SCENES = DATA / "motion_data_one_scenario.tfrecord"
 SUBMISSION = DATA / "test_submission.binproto"
 FIXTURE = DATA / "wosac_fixture_official.json"

@@ -70,7 +70,7 @@ def code_version_field(kind: str):
     the spec (a stored plan) says which version its stage was planned at."""
     return Field(default_factory=lambda: CODE_VERSIONS[kind], ge=1,
                  description=f"Version of the code behind {kind} stages' numbers "
-                             f"(experiments.pipeline.stages.CODE_VERSIONS; part of the key).")
+                             f"(experiments.stages.CODE_VERSIONS; part of the key).")
 
 
 class DemosStage(FrozenSpec):

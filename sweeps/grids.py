@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from experiments.pipeline.specs import FrozenSpec, SpecError
-from experiments.pipeline.stages import CODE_VERSIONS, parse_stage, stage_key
+from experiments.stages import CODE_VERSIONS, parse_stage, stage_key
 
 PLAN_FORMAT = 1
 
@@ -102,7 +102,7 @@ class Plan:
 
     def with_current_code(self) -> Plan:
         """This plan with every stage at the current code version of its kind
-        (`experiments.pipeline.stages.CODE_VERSIONS`), its key and its dependents' keys computed
+        (`experiments.stages.CODE_VERSIONS`), its key and its dependents' keys computed
         anew; cells keep their names. A stored plan's cells that the request at hand does not
         rebuild (other seeds, other grids) so follow a bumped kind too."""
         renamed: dict[str, str] = {}

@@ -49,7 +49,8 @@ from experiments.pipeline.specs import (
     load_spec,
     ppo_preset,
 )
-from experiments.pipeline.stages import (
+from experiments.pipeline.vocabulary import EVAL_MODES, GridName
+from experiments.stages import (
     BCStage,
     DemosStage,
     EvalStage,
@@ -57,7 +58,6 @@ from experiments.pipeline.stages import (
     PPOStage,
     RealismStage,
 )
-from experiments.pipeline.vocabulary import EVAL_MODES, GridName
 from sweeps.grids import Plan, PlanBuilder, format_number
 
 # The anchor's share of each minibatch. The KL term is an unbiased estimate of the

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from experiments.pipeline.checkpoints import git_revision, package_versions
-from experiments.pipeline.stages import StageContext, parse_stage, run_stage, set_thread_counts
+from experiments.stages import StageContext, parse_stage, run_stage, set_thread_counts
 from sweeps.grids import Plan, StageNode
 from sweeps.ledger import Ledger, SweepError
 

@@ -1,10 +1,12 @@
-"""House rules that a review checks: module length, parameter counts, the floors of sim/, no
-timing assertion in tests and no history talk in code.
+"""House rules that a review checks: module length, parameter counts, the floors of sim/ and
+experiments/, no timing assertion in tests and no history talk in code.
 
 No module over 600 lines; no Python function over 12 parameters (Typer commands aside, whose
 parameters are the command's options) and no numba kernel over 20. The parts of `sim/` stand on
 floors (`SIM_FLOORS`, as drawn in the README's layout): an import from one part to another goes
-to a strictly lower floor, so the data formats never depend on the simulator built on them.
+to a strictly lower floor, so the data formats never depend on the simulator built on them;
+so do the packages of `experiments/` (`EXPERIMENTS_FLOORS`): the plumbing, then training, then
+what evaluates or wraps a policy, then what runs, benchmarks or reports them.
 A test asserts what code does, never how fast (that is `spiced bench ...`'s job: wall time
 fails under load); a hang guard that compares the clock with a deadline set before a polling
 loop is not a timing claim and stays. Comments and docstrings say why, not which issue or
@@ -24,6 +26,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("sim", "experiments", "sweeps", "spiced_cli", "tests")
 MAX_LINES, MAX_PARAMS, MAX_KERNEL_PARAMS = 600, 12, 20
@@ -42,7 +46,7 @@ LAZY_PROJECT_IMPORTS = {
                   "command imports what it runs (simulator, trainer, reports) when it runs",
     "experiments.pipeline.directories": "the CLI reads the run and sweep file names at "
                                         "start-up; the sim's store manifests come with pyarrow",
-    "experiments.pipeline.stages": "a sweep's plans and keys are read without running "
+    "experiments.stages": "a sweep's plans and keys are read without running "
                                    "anything, so each stage runner imports what pulls torch, "
                                    "numba or pyarrow itself",
     "experiments.reports.report": "tables and their numbers need no matplotlib; only the "
@@ -60,6 +64,13 @@ SIM_FLOORS = (
     ("core", "generator", "realism", "render"),
     ("demos", "bench", "render_rollout"),
 )
+EXPERIMENTS_FLOORS = (
+    ("pipeline",),
+    ("training",),
+    ("evaluation", "interop"),
+    ("bench", "reports", "stages"),
+)
+FLOORS = {"sim": SIM_FLOORS, "experiments": EXPERIMENTS_FLOORS}
 
 
 def _sources():
@@ -102,10 +113,11 @@ def test_no_function_over_12_parameters_and_no_kernel_over_20():
     assert not over, over
 
 
-def _sim_part(module: str) -> str | None:
-    """The part of sim/ a dotted module name lies in (`sim.core.env` -> `core`), or None."""
+def _part(module: str, package: str) -> str | None:
+    """The part of a floored package a dotted module name lies in (`sim.core.env` -> `core`),
+    or None."""
     parts = module.split(".")
-    return parts[1] if parts[0] == "sim" and len(parts) > 1 else None
+    return parts[1] if parts[0] == package and len(parts) > 1 else None
 
 
 def _imported_modules(tree: ast.Module):
@@ -115,30 +127,32 @@ def _imported_modules(tree: ast.Module):
             for alias in node.names:
                 yield node.lineno, alias.name
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            if node.module == "sim":
+            if node.module in FLOORS:
                 for alias in node.names:
-                    yield node.lineno, f"sim.{alias.name}"
+                    yield node.lineno, f"{node.module}.{alias.name}"
             else:
                 yield node.lineno, node.module
 
 
-def test_sim_floors_list_every_part_once():
-    listed = [part for floor in SIM_FLOORS for part in floor]
-    present = {p.stem for p in (ROOT / "sim").iterdir()
+@pytest.mark.parametrize("package", FLOORS)
+def test_floors_list_every_part_once(package):
+    listed = [part for floor in FLOORS[package] for part in floor]
+    present = {p.stem for p in (ROOT / package).iterdir()
                if (p.suffix == ".py" and p.stem != "__init__") or (p / "__init__.py").exists()}
     assert len(listed) == len(set(listed)), listed
     assert set(listed) == present, f"parts without a floor: {present - set(listed)}; " \
                                    f"floors naming no part: {set(listed) - present}"
 
 
-def test_no_import_in_sim_goes_up_or_sideways_a_floor():
-    floor_of = {part: n for n, floor in enumerate(SIM_FLOORS) for part in floor}
+@pytest.mark.parametrize("package", FLOORS)
+def test_no_import_goes_up_or_sideways_a_floor(package):
+    floor_of = {part: n for n, floor in enumerate(FLOORS[package]) for part in floor}
     wrong = []
-    for path in sorted((ROOT / "sim").rglob("*.py")):
+    for path in sorted((ROOT / package).rglob("*.py")):
         module = ".".join(path.relative_to(ROOT).with_suffix("").parts)
-        here = _sim_part(module)
+        here = _part(module, package)
         for line, target in _imported_modules(ast.parse(path.read_text())):
-            there = _sim_part(target)
+            there = _part(target, package)
             if here in floor_of and there is not None and there != here and (
                     there not in floor_of or floor_of[there] >= floor_of[here]):
                 wrong.append(f"{path.relative_to(ROOT)}:{line} {here} (floor {floor_of[here]}) "

@@ -1,1 +1,1 @@
-"""Run plumbing: vocabulary, specs, stages and keys, file layouts, checkpoints, tracking."""
+"""Run plumbing: shared vocabulary, specs, file layouts, checkpoints, tracking."""

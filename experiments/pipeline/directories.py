@@ -9,7 +9,7 @@ Run directory (`spiced train rl --out DIR`; a PPO stage's out/run/), experiments
     summary.json    final metrics
     tracking.json   the MLflow run's id, so a resume continues the same run
 
-A stage's output folder by kind (experiments.pipeline.stages.run_stage):
+A stage's output folder by kind (experiments.stages.run_stage):
     demos        demos/        a demonstration set (sim.demos.store)
     bc           anchor.pt, history.jsonl (one JSON object per epoch)
     ppo          run/          a run directory, as above

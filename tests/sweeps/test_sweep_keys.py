@@ -12,10 +12,10 @@ from typing import get_args
 
 import pytest
 
-import experiments.pipeline.stages as stages_mod
+import experiments.stages as stages_mod
 from experiments.pipeline.specs import SpecError
-from experiments.pipeline.stages import parse_stage, stage_key
 from experiments.pipeline.vocabulary import StageKind
+from experiments.stages import parse_stage, stage_key
 from sim.data.store import write_store
 from spiced_cli.sweep import StageKind as CliStageKind
 from sweeps.driver import SweepRequest, plan_sweep

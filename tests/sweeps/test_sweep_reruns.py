@@ -69,7 +69,7 @@ def test_rerun_kind_and_bumped_code_version_rerun_once_and_the_rest_stays_done(
         rerun)
     assert _records(out) == before  # --plan writes nothing
 
-    bump = "import experiments.pipeline.stages as s; s.CODE_VERSIONS['realism'] += 1"
+    bump = "import experiments.stages as s; s.CODE_VERSIONS['realism'] += 1"
     proc = _sweep_with_code(bump, store, scale, out, "--rerun", "interactive",
                             "--tracking-uri", db)
     assert proc.returncode == 0, proc.stderr[-3000:]

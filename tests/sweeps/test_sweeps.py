@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from experiments.pipeline.specs import SpecError
-from experiments.pipeline.stages import BCStage, DemosStage, EvalStage, PPOStage, stage_key
+from experiments.stages import BCStage, DemosStage, EvalStage, PPOStage, stage_key
 from sim.data.store import split_of
 from sweeps.driver import (
     ASSUMED_TRAIN_RATE,

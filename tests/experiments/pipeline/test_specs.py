@@ -17,7 +17,7 @@ from experiments.pipeline.specs import (
     resolve_device,
     spec_hash,
 )
-from experiments.pipeline.stages import EvalStage
+from experiments.stages import EvalStage
 
 
 def test_every_field_is_described():

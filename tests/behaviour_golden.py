@@ -33,7 +33,10 @@ import numpy as np
 
 from sim.core.env import SimSettings, VecEnv
 from sim.core.metrics import episode_metrics
+from sim.data.gpudrive_json import read_json_file
 from sim.data.scenario import Scenario
+from sim.data.womd import read_womd_file
+from sim.generator import generate_scene
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
@@ -52,15 +55,10 @@ TOLERANCE: dict[str, tuple[float, float]] = {
 # ----------------------------------------------------------------------------- fixtures
 
 def generated_fixture() -> list[Scenario]:
-    from sim.generator import generate_scene
-
     return [generate_scene(i, seed=GENERATED_SEED).scenario for i in GENERATED_INDICES]
 
 
 def real_fixture() -> list[Scenario]:
-    from sim.data.gpudrive_json import read_json_file
-    from sim.data.womd import read_womd_file
-
     files = sorted((DATA / "womd").glob("*.tfrecord"))
     scenarios = list(read_womd_file(files[0]))[:2]
     json_files = sorted((DATA / "gpudrive_json").glob("*.json"))[:2]
@@ -133,9 +131,9 @@ def simulate(scenarios: list[Scenario]) -> tuple[dict[str, np.ndarray], dict[str
         keep("obs", "obs", obs)
         keep_state()
         for name, value in (("reward", reward), ("terminated", terminated),
-                            ("truncated", truncated), ("collided", ev.collided),
+                            ("truncated", truncated), ("collided", ev.collision),
                             ("offroad", ev.offroad), ("goal_reached", ev.goal_reached),
-                            ("at_fault", ev.at_fault), ("partner", ev.partner)):
+                            ("at_fault", ev.at_fault_collision), ("partner", ev.partner)):
             keep(name, "exact", value)
         keep("delta_v_mps", "float", ev.delta_v_mps)
         keep("at_fault_delta_v_mps", "float", ev.at_fault_delta_v_mps)

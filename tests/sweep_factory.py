@@ -128,15 +128,16 @@ def ppo_history(updates: int = 4, score0: float = 0.1, kl: bool = True) -> list[
 
 
 def fit_summary(within5: float, top1: float = 0.4) -> dict:
-    """The BC stage's done.json metrics: experiments.bc.fit_anchor's summary shape."""
+    """The BC stage's done.json metrics: experiments.training.bc.fit_anchor's summary shape."""
     val = {**{f"top1_{h}": top1 + 0.01 * h for h in range(3)},
            **{f"within5_{h}": within5 + 0.01 * h for h in range(3)}}
     val |= {"top1": top1 + 0.01, "within5": within5 + 0.01, "nll": 4.0}
     return {"rows": 900, "scenarios": 10, "best_epoch": 3, "epochs_run": 3, "val": val}
 
 
-# The tiny human-data sweep whose tables tests/test_reports.py works out by hand: two test
-# scenarios; self-play has two agents per scenario, human-replay the SDC over two rollouts.
+# The tiny human-data sweep whose tables tests/experiments/reports/test_reports.py works out by
+# hand: two test scenarios; self-play has two agents per scenario, human-replay the SDC over two
+# rollouts.
 TINY = {
     "anchored": {
         "self-play": {"s0": {"collision": [1, 0], "offroad": [0, 0], "route_progress": [.8, .6]},

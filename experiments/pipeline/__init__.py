@@ -1,0 +1,1 @@
+"""Run plumbing: shared vocabulary, specs, file layouts, checkpoints, tracking."""

@@ -147,6 +147,12 @@ class StepTimes:
     observations_s: float = 0.0
 
 
+# Episode-state fields saved by checkpoints written before the events took the names of
+# `EVENT_NAMES` (`collided`, `at_fault`): a run saved then resumes under today's names.
+RENAMED_STATE = {"was_collided": "was_collision", "events.collided": "events.collision",
+                 "events.at_fault": "events.at_fault_collision"}
+
+
 class VecEnv:
     """Batched driving environment over a pool of scenarios (see the module docstring)."""
 
@@ -423,7 +429,9 @@ class VecEnv:
         return state
 
     def load_episode_state(self, state: dict[str, np.ndarray]) -> None:
-        """Put an `episode_state()` back, after `reset(seed)` with the seed of its episode."""
+        """Put an `episode_state()` back, after `reset(seed)` with the seed of its episode.
+        States saved under the events' earlier names (`RENAMED_STATE`) read as today's."""
+        state = {RENAMED_STATE.get(k, k): v for k, v in state.items()}
         expected = self.episode_state()
         wrong = sorted(set(expected) ^ set(state))
         wrong += [k for k in expected if k in state and (np.shape(state[k]) != expected[k].shape

@@ -470,3 +470,27 @@ def test_expert_leaves_when_its_log_ends():
     r = env.rollout()
     assert r.present[:30, 0].all() and not r.present[30:, 0].any() and r.done_step[0] == 30
     assert r.present[:, 1].all() and env.t == 90
+
+
+def test_an_episode_state_saved_under_the_earlier_event_names_loads():
+    """A checkpoint's episode state names the events `collided` and `at_fault` where today's
+    say `collision` and `at_fault_collision`: it loads and continues the same episode."""
+    settings = SimSettings(mode="self-play", episode_steps=20)
+    env = VecEnv(_pool(), settings)
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        env.step(rng.integers(0, [51, 51, 127], (env.num_policy_agents, 3)))
+    saved = env.episode_state()
+    old_names = {"was_collision": "was_collided", "events.collision": "events.collided",
+                 "events.at_fault_collision": "events.at_fault"}
+    assert set(old_names) <= set(saved)
+    older = {old_names.get(k, k): v for k, v in saved.items()}
+    again = VecEnv(_pool(), settings)
+    again.reset(seed=3)
+    again.load_episode_state(older)
+    loaded = again.episode_state()
+    assert sorted(loaded) == sorted(saved)
+    assert all(np.array_equal(loaded[k], saved[k]) for k in saved)
+    with pytest.raises(SpicedError, match="does not fit"):
+        again.load_episode_state({k: v for k, v in older.items() if k != "events.collided"})

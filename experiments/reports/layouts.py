@@ -430,7 +430,7 @@ def expert_replay(study: Study) -> Table:
 
 
 TRAINING_COLUMNS = (
-    Column("steps", "steps (M)", "steps"),
+    Column("steps", "agent steps", "count"),
     Column("final", "final training score (%)", "percent", "high"),
     Column("gain", "last-quarter gain (pp)", "percent", None, (-1.0, 1.0)),
     Column("largest_gain", "largest gain of a run (pp)", "percent", None, (-1.0, 1.0)))
@@ -470,7 +470,7 @@ def _training_row(study: Study, label: str, cells: list[CellRecord]) -> Row:
     incomplete = bool(missing)
     gains = [p.gain for p in runs.values() if p.gain is not None]
     values = {
-        "steps": Value(_plain(max((p.steps for p in runs.values()), default=None), 1e-6,
+        "steps": Value(_plain(max((p.steps for p in runs.values()), default=None), 1.0,
                               len(runs)), incomplete),
         "final": Value(across_values([p.final_score for p in runs.values()]), incomplete),
         "gain": Value(across_values(gains), incomplete),

@@ -66,7 +66,7 @@ def test_training_table_across_two_seeds(tmp_path):
     assert row.values["gain"].estimate.mean == pytest.approx(0.025)
     assert row.values["largest_gain"].estimate.mean == pytest.approx(0.05)
     assert row.values["largest_gain"].estimate.ci95 is None
-    assert row.values["steps"].estimate.mean == pytest.approx(0.002)  # millions
+    assert row.values["steps"].estimate.mean == 2000
 
 
 def test_training_table_in_the_report_says_what_it_is(tmp_path):

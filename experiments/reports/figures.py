@@ -17,13 +17,14 @@ from experiments.reports.layouts import (
     anchor_label,
     cell_label,
     cell_order,
+    grid_groups,
     minutes_label,
 )
 from experiments.reports.records import CellRecord, Study
 from experiments.reports.runs import across_runs
 from experiments.reports.stats import MPH_MPS, clustered_mean, events, paired_gap, survival
 from experiments.reports.tables import role_records, run_frames, seed_groups
-from experiments.reports.training import FINAL_SHARE, GAIN_LAG
+from experiments.reports.training import gain_windows
 
 SCALING_PANELS = ((SP, "collision", "self-play collision (%)"),
                   (SP, "offroad", "self-play off-road (%)"),
@@ -240,8 +241,7 @@ def training_curves_figure(study: Study):
     per seed, a seed's colour the same in every panel."""
     configs = []
     cells = [c for c in study.cells if c.stage("ppo") is not None]
-    for label, group in seed_groups(cells, lambda c: f"{c.grid}: {cell_label(c)}",
-                                    lambda c: (c.grid, *cell_order(c))):
+    for label, group in grid_groups(cells):
         runs = [(cell.params.get("seed"), study.reader.history(cell.stage("ppo")))
                 for cell in group if cell.stage("ppo").done]
         if runs := [(seed, rows) for seed, rows in runs if rows]:
@@ -282,8 +282,7 @@ def _training_panel(ax, label: str, runs: list[tuple[object, list[dict]]], color
                          linewidth=0.8, alpha=0.6)
     # The windows the training table compares (experiments.reports.training), shaded.
     end = max(float(r.get("global_step", 0.0)) for _, rows in runs for r in rows)
-    lag_end = (1.0 - GAIN_LAG) * end
-    for low, high in ((lag_end - FINAL_SHARE * end, lag_end), ((1.0 - FINAL_SHARE) * end, end)):
+    for low, high in gain_windows(end):
         ax.axvspan(low, high, color="0.9", zorder=0)
     ax.set_title(label, fontsize=8)
     ax.set_xlabel("agent steps", fontsize=8)

@@ -27,7 +27,7 @@ from experiments.reports.tables import (
     sample_text,
     seed_groups,
 )
-from experiments.reports.training import FINAL_SHARE, GAIN_LAG, Plateau, plateau
+from experiments.reports.training import Plateau, gain_windows, plateau
 
 SP, HR, IDM = "eval/self-play", "eval/human-replay", "eval/idm"
 INTERACTIVE = "eval/human-replay/interactive"
@@ -68,6 +68,13 @@ def cell_order(cell: CellRecord) -> tuple:
     minutes = p.get("anchor_minutes")
     return (p.get("train_scenarios") or 0, str(p.get("co_players")), minutes is not None,
             minutes or 0.0, p.get("kl_coef") or 0.0, p.get("seed") or 0)
+
+
+def grid_groups(cells: list[CellRecord]) -> list[tuple[str, list[CellRecord]]]:
+    """Cells of several grids grouped by `grid: label` (cells differing only by seed share one),
+    grid by grid in `cell_order`."""
+    return seed_groups(cells, lambda c: f"{c.grid}: {cell_label(c)}",
+                       lambda c: (c.grid, *cell_order(c)))
 
 
 def mean_of(name: str):
@@ -224,8 +231,7 @@ def idm_mode(study: Study) -> Table:
              rate("progress", "IDM route progress (%)", IDM, "route_progress", "high"),
              *_completion_specs("idm", "IDM", IDM)]
     cells = [c for c in study.cells if c.stage(IDM)]
-    groups = seed_groups(cells, lambda c: f"{c.grid}: {cell_label(c)}",
-                         lambda c: (c.grid, *cell_order(c)))
+    groups = grid_groups(cells)
     return _grouped(study, "idm", "IDM co-players (the SDC is the policy, others follow their "
                     "paths with IDM)", cells, groups, specs, ())
 
@@ -300,8 +306,7 @@ REALISM_FIELDS = (("metametric", "meta-metric"), ("kinematic_metrics", "kinemati
 def realism(study: Study) -> Table:
     cols = tuple(Column(k, h, "number", "high") for k, h in REALISM_FIELDS)
     cells = [c for c in study.cells if c.stage(REALISM)]
-    groups = seed_groups(cells, lambda c: f"{c.grid}: {cell_label(c)}",
-                         lambda c: (c.grid, *cell_order(c)))
+    groups = grid_groups(cells)
     rows = tuple(_realism_row(study, label, group, cols) for label, group in groups)
     notes = ["WOSAC-style realism of the policy's own rollouts; standard errors over scenes. "
              "Protocol: " + _realism_protocols(study, cells) + ".",
@@ -387,8 +392,7 @@ def interactive(study: Study) -> Table:
              rate("hr_collision", "HR collision (%)", INTERACTIVE, "collision"),
              *_completion_specs("hr", "HR", INTERACTIVE)]
     cells = [c for c in study.cells if c.stage(INTERACTIVE) or c.stage(IDM_INTERACTIVE)]
-    groups = seed_groups(cells, lambda c: f"{c.grid}: {cell_label(c)}",
-                         lambda c: (c.grid, *cell_order(c)))
+    groups = grid_groups(cells)
     notes = ["Paper rows: its map-scaling checkpoints (training scenes × anchor); SMART on the "
              "same subset, HR score: " + ", ".join(f"{d} {v:.3f}" for d, v in
                                                    paper.INTERACTIVE_SMART_HR_SCORE) + "."]
@@ -441,15 +445,13 @@ def training(study: Study) -> Table:
     final training score and its gain over the last quarter of training (did every seed
     plateau? `experiments.reports.training`)."""
     cells = [c for c in study.cells if c.stage("ppo") is not None]
-    groups = seed_groups(cells, lambda c: f"{c.grid}: {cell_label(c)}",
-                         lambda c: (c.grid, *cell_order(c)))
+    groups = grid_groups(cells)
     rows = tuple(_training_row(study, label, group) for label, group in groups)
-    final_from = f"{1 - FINAL_SHARE:.0%}"
-    lag_end = 1 - GAIN_LAG
+    (earlier_from, earlier_to), (final_from, _) = gain_windows(1.0)
     notes = (f"Final training score: the episode-weighted training score of the updates in the "
-             f"last {FINAL_SHARE:.0%} of a run's steps (from {final_from} of them on). Gain: the "
-             f"final score minus the score of the window a quarter of the run earlier "
-             f"({lag_end - FINAL_SHARE:.0%}-{lag_end:.0%} of the steps); near zero once a run "
+             f"last {1 - final_from:.0%} of a run's steps (from {final_from:.0%} of them on). "
+             f"Gain: the final score minus the score of the window a quarter of the run earlier "
+             f"({earlier_from:.0%}-{earlier_to:.0%} of the steps); near zero once a run "
              "has plateaued. Largest gain: the run still rising most (the worst seed).",
              "Values: the mean over runs (seeds) with its 95 % t-interval across the runs "
              "(‡ 1 run: its value alone, without an interval); steps and the largest gain are "
@@ -470,21 +472,21 @@ def _training_row(study: Study, label: str, cells: list[CellRecord]) -> Row:
     incomplete = bool(missing)
     gains = [p.gain for p in runs.values() if p.gain is not None]
     values = {
-        "steps": Value(_plain(max((p.steps for p in runs.values()), default=None), 1.0,
-                              len(runs)), incomplete),
+        "steps": Value(_plain(max((p.steps for p in runs.values()), default=None), len(runs)),
+                       incomplete),
         "final": Value(across_values([p.final_score for p in runs.values()]), incomplete),
         "gain": Value(across_values(gains), incomplete),
-        "largest_gain": Value(_plain(max(gains, default=None), 1.0, len(gains)), incomplete),
+        "largest_gain": Value(_plain(max(gains, default=None), len(gains)), incomplete),
     }
     seeds = len({c.params.get("seed") for c in cells})
     return Row(label, seeds, values, missing=tuple(missing))
 
 
-def _plain(value: float | None, scale: float, runs: int) -> Estimate | None:
+def _plain(value: float | None, runs: int) -> Estimate | None:
     """A number shown without an interval (a maximum, a count), over `runs` runs."""
     if value is None:
         return None
-    return Estimate(value * scale, None, max(runs, 1), 0, runs=max(runs, 1))
+    return Estimate(value, None, max(runs, 1), 0, runs=max(runs, 1))
 
 
 ALL_TABLES = (human_data, collision_severity, displacement, map_scaling, interactive, anchors,

@@ -1,5 +1,5 @@
 """Whether a PPO run plateaued: its final training score and its gain over the last quarter of
-training, from the run's history (one row per update, `experiments.ppo` logs `global_step`,
+training, from the run's history (one row per update, `experiments.training.ppo` logs `global_step`,
 `score` and `episodes`).
 
   final score   the episode-weighted training score of the updates in the last 10 % of the
@@ -33,6 +33,14 @@ class Plateau:
     gain: float | None
 
 
+def gain_windows(end_step: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The (start, end] step windows a run of `end_step` steps compares: the one a quarter of
+    the run before its end, then the final one."""
+    earlier_end = (1.0 - GAIN_LAG) * end_step
+    return ((earlier_end - FINAL_SHARE * end_step, earlier_end),
+            ((1.0 - FINAL_SHARE) * end_step, end_step))
+
+
 def window_score(rows: Sequence[dict], start_step: float, end_step: float) -> float | None:
     """The episode-weighted mean training score of the updates with start < global_step <= end
     (an update without `episodes` weighs one); None when none of them has a score."""
@@ -55,8 +63,6 @@ def plateau(rows: Sequence[dict]) -> Plateau | None:
     if not steps:
         return None
     end = max(steps)
-    final = window_score(rows, (1.0 - FINAL_SHARE) * end, end)
-    earlier_end = (1.0 - GAIN_LAG) * end
-    earlier = window_score(rows, earlier_end - FINAL_SHARE * end, earlier_end)
+    earlier, final = (window_score(rows, low, high) for low, high in gain_windows(end))
     gain = final - earlier if final is not None and earlier is not None else None
     return Plateau(end, final, gain)

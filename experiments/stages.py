@@ -235,6 +235,10 @@ class StageContext:
     num_cpus: int = 1
     device: ResolvedDevice = "cpu"
     progress: Progress = field(default=lambda row: None)
+    # A sweep's budget and storage: a PPO stage stops (checkpointed) once `should_stop()`, and
+    # `on_checkpoint()` follows each checkpoint it writes (the sweep publishes it).
+    should_stop: Callable[[], bool] = field(default=lambda: False)
+    on_checkpoint: Callable[[], None] = field(default=lambda: None)
 
 
 def run_stage(spec, ctx: StageContext) -> dict:
@@ -289,7 +293,8 @@ def _run_ppo(spec: PPOStage, ctx: StageContext) -> dict:
     # a sweep directory that moved resumes too.
     summary = run_rl(ctx.store, run_dir, ppo, anchor_path=anchor,
                      resume=(run_dir / dirs.RUN_CHECKPOINT).exists(), on_update=on_update,
-                     on_phase=_say_restart, restart_if_damaged=True, inputs_keyed=True)
+                     on_phase=_say_restart, restart_if_damaged=True, inputs_keyed=True,
+                     should_stop=ctx.should_stop, on_checkpoint=ctx.on_checkpoint)
     return _plain(summary)
 
 

@@ -21,17 +21,41 @@ from spiced_cli.progress import status
 
 report_app = typer.Typer(help="Reports: the paper's tables and figures from sweep directories.",
                          no_args_is_help=True)
-SweepDirs = Annotated[list[Path], typer.Argument(
+SweepDirs = Annotated[list[Path] | None, typer.Argument(
     help="Sweep directories (each holds sweep.json and stages/).")]
+StorageUris = Annotated[list[str] | None, typer.Option(
+    "--storage", metavar="URI",
+    help="A sweep's storage (sweep --storage) to report on, instead of or beside sweep "
+         "directories (repeatable); what the reports read is fetched into "
+         "runs/storage-cache/.")]
 TrackingUri = Annotated[str | None, typer.Option(
     "--tracking-uri", help="MLflow tracking URI or SQLite file: also log the report into each "
     "sweep's parent run (artifacts under report/, every table value as a metric).")]
 
 
-def _study(sweep_dirs: list[Path]):
+def _sources(sweep_dirs: list[Path] | None, storage: list[str] | None
+             ) -> tuple[list[Path], list[str]]:
+    """(local sweep directories to read, the names the report gives them): each storage URI
+    is read through a local view of it (sweeps.results.storage_view)."""
+    if not sweep_dirs and not storage:
+        raise typer.BadParameter("give sweep directories or --storage URI")
+    import hashlib
+
+    from sweeps.results import storage_view
+
+    dirs, names = list(sweep_dirs or []), [str(d) for d in sweep_dirs or []]
+    for uri in storage or []:
+        cache = Path("runs") / "storage-cache" / hashlib.sha256(uri.encode()).hexdigest()[:12]
+        with status(f"fetching what the reports read from {uri}"):
+            dirs.append(storage_view(uri, cache))
+        names.append(uri)
+    return dirs, names
+
+
+def _study(sweep_dirs: list[Path], names: list[str] | None = None):
     from sweeps.results import finished_evaluations, load_study
 
-    study = load_study(sweep_dirs)
+    study = load_study(sweep_dirs, names)
     if finished_evaluations(study) == 0:
         raise SpicedError(f"no finished evaluation in {', '.join(map(str, sweep_dirs))}")
     return study
@@ -56,6 +80,7 @@ def tables(
         "--weighting", help=WEIGHTING_HELP)] = "agents",
     overwrite: Overwrite = False,
     tracking_uri: TrackingUri = None,
+    storage: StorageUris = None,
     json_output: JsonFlag = False,
 ) -> None:
     """The paper's tables from the sweeps' per-episode evaluation records.
@@ -74,15 +99,17 @@ def tables(
 
     check_format(fmt)
     _check_tracking(tracking_uri)
+    sweep_dirs, names = _sources(sweep_dirs, storage)
     if out is not None:
         _check_outputs([tables_path(out, fmt)], overwrite, sweep_dirs)
     with status("reading the sweeps' records", quiet=json_output):
-        report = build_report(_study(sweep_dirs), weighting)
+        report = build_report(_study(sweep_dirs, names), weighting)
     text = render_report(report, fmt)
     path = None if out is None else tables_path(out, fmt)
     if path is not None:
         write_text_atomic(path, text)
-    logged = _log(tracking_uri, sweep_dirs, report=report, quiet=json_output)
+    logged = _log(tracking_uri, _tracked(sweep_dirs, names, storage), report=report,
+                  quiet=json_output)
     if json_output:
         print_json({"out": None if path is None else str(path), "format": fmt,
                     "tables": len(report.tables), "unfinished": len(report.unfinished),
@@ -94,6 +121,12 @@ def tables(
               f"{plural(len(report.unfinished), 'unfinished stage')})")
     if not json_output:
         _print_logged(logged)
+
+
+def _tracked(sweep_dirs: list[Path], names: list[str], storage: list[str] | None) -> list:
+    """What each sweep's parent run is known by: its directory, or its storage URI."""
+    stored = set(storage or [])
+    return [name if name in stored else d for d, name in zip(sweep_dirs, names, strict=True)]
 
 
 def _check_tracking(tracking_uri: str | None) -> None:
@@ -129,6 +162,7 @@ def figures(
         "--out", help="Directory for the PNGs (default: FIRST_SWEEP_DIR/report).")] = None,
     overwrite: Overwrite = False,
     tracking_uri: TrackingUri = None,
+    storage: StorageUris = None,
     json_output: JsonFlag = False,
 ) -> None:
     """The paper's figures as PNG files.
@@ -137,15 +171,17 @@ def figures(
     """
     from experiments.reports.report import figure_paths, write_figures
 
-    out = out if out is not None else sweep_dirs[0] / "report"
     _check_tracking(tracking_uri)
+    sweep_dirs, names = _sources(sweep_dirs, storage)
+    out = out if out is not None else sweep_dirs[0] / "report"
     _check_outputs(figure_paths(out), overwrite, sweep_dirs)
     with status("reading the sweeps' records", quiet=json_output):
-        study = _study(sweep_dirs)
+        study = _study(sweep_dirs, names)
     with status("drawing figures", quiet=json_output):
         written, skipped = write_figures(study, out)
     unfinished = study.unfinished()
-    logged = _log(tracking_uri, sweep_dirs, figures=written, quiet=json_output)
+    logged = _log(tracking_uri, _tracked(sweep_dirs, names, storage), figures=written,
+                  quiet=json_output)
     if json_output:
         print_json({"out": str(out), "written": [str(p) for p in written], "no_data": skipped,
                     "unfinished": len(unfinished), "mlflow": logged})

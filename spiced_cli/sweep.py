@@ -21,6 +21,14 @@ from spiced_cli.options import JsonFlag, check_output_dir, group_with_default, p
 StageKind = StrEnum("StageKind", {kind: kind for kind in get_args(vocabulary.StageKind)})
 
 
+StorageUri = Annotated[str | None, typer.Option(
+    "--storage", metavar="URI",
+    help="Where the sweep's record of truth lives: a folder, file://, s3://bucket/prefix "
+         "(AWS_* variables, AWS_ENDPOINT_URL for MinIO/R2/Ceph), gs://, hdfs://; the sweep "
+         "directory is then a working copy that may be deleted at any time.")]
+SweepDirArg = Annotated[Path | None, typer.Argument(
+    help="A sweep directory (with --storage: the working copy; optional).")]
+
 sweep_app = typer.Typer(cls=group_with_default("run"), no_args_is_help=True,
                         help="Sweeps: the paper's grids as stages on Ray (resumable, tracked).")
 
@@ -62,14 +70,22 @@ def sweep_run(
         "--max-retries", min=0,
         help="Retries of a stage whose worker died for a system reason (killed, out of "
              "memory, node lost); a stage that raised is not retried.")] = 1,
+    storage: StorageUri = None,
+    budget: Annotated[str | None, typer.Option(
+        "--budget", metavar="DURATION",
+        help="Launch no stage that cannot finish within this (e.g. 2h30m, 45m); at its end "
+             "running PPO stages publish their state and stop; exit 0 with the resume line.")]
+    = None,
     json_output: JsonFlag = False,
 ) -> None:
     """Run a grid's missing stages (skipping finished ones) and track them in MLflow."""
     from sweeps.driver import SweepCallbacks, SweepRequest, plan_sweep, run_sweep
     from sweeps.ledger import SweepError
+    from sweeps.storage import StorageError
 
+    budget_s = parse_duration(budget, "--budget") if budget is not None else None
     request = SweepRequest(grid, store, scale, seeds, out, allow_short, add,
-                           tuple(k.value for k in rerun or ()))
+                           tuple(k.value for k in rerun or ()), storage, budget_s)
     if plan_only:
         plan, ledger, notes = plan_sweep(request)
         _show_plan(plan, ledger, request, notes, json_output)
@@ -86,13 +102,21 @@ def sweep_run(
         with contextlib.redirect_stdout(sys.stderr):
             summary = run_sweep(request, address, num_cpus, tracking_uri, callbacks,
                                 max_retries, command)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         if live:
             live.stop()
             live = None
-        print(f"interrupted: no stage of the attempt was marked done; resume with: {command}",
-              file=sys.stderr, flush=True)
+        finished = getattr(exc, "finished", 0)
+        print(f"interrupted: {finished} stage(s) of this run finished and are kept, the "
+              f"running ones were stopped; resume with: {command}", file=sys.stderr,
+              flush=True)
         raise typer.Exit(130) from None
+    except StorageError as exc:
+        if live:
+            live.stop()
+            live = None
+        raise StorageError(f"{exc}; the finished stages are kept in storage; once it is back, "
+                           f"resume with: {command}") from None
     finally:
         if live:
             live.stop()
@@ -100,28 +124,35 @@ def sweep_run(
         print_json(summary)
     else:
         _print_summary(summary)
+    if "budget" in summary and not json_output:
+        print(summary["budget"]["line"])
     if summary["failed"]:
         raise SweepError(f"{summary['failed']} stage(s) failed; their logs are listed above")
 
 
 @sweep_app.command("status")
 def sweep_status(
-    sweep_dir: Annotated[Path, typer.Argument(help="A sweep directory.")],
+    sweep_dir: SweepDirArg = None,
+    storage: StorageUri = None,
     json_output: JsonFlag = False,
 ) -> None:
-    """Cells and stages of a sweep directory with their status (done, missing, stale ...)."""
-    from sweeps.driver import stage_statuses  # pydantic and pyarrow: not for `spiced --help`
-    from sweeps.ledger import Ledger
+    """Cells and stages of a sweep with their status (done, missing, stale ...), from its
+    storage alone with --storage (on any machine); --json adds the bytes storage holds per
+    stage and the trained policies."""
+    from sweeps.driver import open_ledger, stage_statuses
 
-    ledger = Ledger(sweep_dir)
+    ledger = open_ledger(_work_dir(sweep_dir, storage), storage)
     plan = ledger.require_plan()
     statuses = stage_statuses(plan, ledger)
     if json_output:
-        print_json({"sweep_dir": str(ledger.root.resolve()), "grids": plan.grids,
-                    "scale": plan.scale, "stages": statuses, "cells": _cell_states(plan,
-                                                                                   statuses)})
+        stored = {key: ledger.stored_bytes(key) for key in plan.order()}
+        print_json({"sweep_dir": ledger.where, "grids": plan.grids,
+                    "scale": plan.scale, "stages": statuses,
+                    "cells": _cell_states(plan, statuses),
+                    "stored_bytes": stored, "stored_bytes_total": sum(stored.values()),
+                    "policies": _policies(plan, ledger, statuses)})
         return
-    title = f"{sweep_dir}: {', '.join(plan.grids)}, scale {plan.scale}"
+    title = f"{ledger.where}: {', '.join(plan.grids)}, scale {plan.scale}"
     _print_cell_table(plan, statuses, title)
     _print_stage_table(plan, ledger, statuses, "stages")
     counts: dict[str, int] = {}
@@ -130,9 +161,32 @@ def sweep_status(
     print(", ".join(f"{n} {state}" for state, n in sorted(counts.items())))
 
 
+@sweep_app.command("log")
+def sweep_log(
+    sweep_dir: SweepDirArg = None,
+    storage: StorageUri = None,
+    tracking_uri: Annotated[str, typer.Option(
+        "--tracking-uri", help="MLflow tracking URI or SQLite file to log into.")] = ...,
+    json_output: JsonFlag = False,
+) -> None:
+    """Log every stage finished in storage that the tracking server does not hold yet (one
+    parent for the sweep, one child per stage); run twice, it logs nothing new."""
+    from experiments.pipeline.tracking import check_reachable, resolve_tracking_uri
+    from sweeps.driver import log_sweep
+
+    check_reachable(resolve_tracking_uri(tracking_uri))
+    result = log_sweep(storage, _work_dir(sweep_dir, storage), tracking_uri)
+    if json_output:
+        print_json(result)
+        return
+    print(f"{result['storage']}: {result['done']} of {result['stages']} stages done; "
+          f"{result['logged']} logged to {result['tracking_uri']} now")
+
+
 @sweep_app.command("gc")
 def sweep_gc(
-    sweep_dir: Annotated[Path, typer.Argument(help="A sweep directory.")],
+    sweep_dir: SweepDirArg = None,
+    storage: StorageUri = None,
     dry_run: Annotated[bool, typer.Option(
         "--dry-run", metavar="", help="List what would go; remove nothing.")] = False,
     json_output: JsonFlag = False,
@@ -140,15 +194,61 @@ def sweep_gc(
     """Remove the stage folders no plan in the directory refers to; say how much it frees."""
     from sweeps.driver import collect_garbage
 
-    result = collect_garbage(sweep_dir, dry_run, _command_line(), _print_line)
+    result = collect_garbage(_work_dir(sweep_dir, storage), dry_run, _command_line(),
+                             _print_line, storage)
     if json_output:
         print_json(result)
         return
     verb = "would free" if dry_run else "freed"
-    print(f"{sweep_dir}: {len(result['stages'])} stage folder(s) no plan refers to, {verb} "
-          f"{result['bytes'] / 1e6:.1f} MB; {result['kept']} planned stage(s) kept")
+    print(f"{result['sweep_dir']}: {len(result['stages'])} stage folder(s) no plan refers to, "
+          f"{verb} {result['bytes'] / 1e6:.1f} MB; {result['kept']} planned stage(s) kept")
     for key in result["stages"]:
         print(f"  {'would remove' if dry_run else 'removed'} stages/{key}")
+
+
+def _work_dir(sweep_dir: Path | None, storage: str | None) -> Path:
+    """The working copy: the directory given, or (a sweep read from storage) a cache folder
+    of its own, so that reading a sweep's storage never writes into a directory by chance."""
+    if sweep_dir is not None:
+        return sweep_dir
+    if storage is None:
+        raise typer.BadParameter("give a sweep directory or --storage URI")
+    import hashlib
+
+    return Path("runs") / "storage-cache" / hashlib.sha256(storage.encode()).hexdigest()[:12]
+
+
+def _policies(plan, ledger, statuses) -> list[dict]:
+    """The trained policies a sweep holds (done PPO and BC stages): cell, kind, where."""
+    from experiments.pipeline import directories as dirs
+
+    policies = []
+    for key, state in statuses.items():
+        node = plan.stages[key]
+        if state != "done" or node.kind not in ("ppo", "bc"):
+            continue
+        rel = f"{dirs.RUN_DIR}/{dirs.RUN_CHECKPOINT}" if node.kind == "ppo" else dirs.ANCHOR
+        policies.append({"key": key, "kind": node.kind, "cells": plan.cells_of(key),
+                         "checkpoint": f"{ledger.where.rstrip('/')}/{dirs.STAGES}/{key}/"
+                                       f"{dirs.STAGE_OUT}/{rel}"})
+    return policies
+
+
+def parse_duration(text: str, flag: str) -> float:
+    """'2h30m', '45m', '90s', '1.5h' -> seconds; anything else -> one-line error."""
+    import re
+
+    parts = re.fullmatch(r"\s*(?:(\d+(?:\.\d+)?)h)?\s*(?:(\d+(?:\.\d+)?)m)?\s*"
+                         r"(?:(\d+(?:\.\d+)?)s)?\s*", text.lower())
+    if not text.strip() or parts is None or not any(parts.groups()):
+        raise typer.BadParameter(f"{text!r} is not a duration like 2h30m, 45m or 90s",
+                                 param_hint=flag)
+    hours, minutes, seconds = (float(g) if g else 0.0 for g in parts.groups())
+    total = hours * 3600 + minutes * 60 + seconds
+    if not 0 < total <= 365 * 86400:
+        raise typer.BadParameter(f"{text!r} must be more than 0 s and at most a year",
+                                 param_hint=flag)
+    return total
 
 
 def _cell_states(plan, statuses) -> dict[str, str]:

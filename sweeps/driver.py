@@ -5,10 +5,11 @@ missing stages on Ray, and track the sweep in MLflow from the driver (the only w
 from __future__ import annotations
 
 import contextlib
-import shutil
+import hashlib
 import signal
 import statistics
 import threading
+import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,12 +22,19 @@ from experiments.pipeline.tracking import SweepTracker, resolve_tracking_uri
 from experiments.pipeline.tracking import check_reachable as check_tracking
 from sim.data.store import ScenarioStore
 from sim.demos.store import scenarios_for_minutes
-from sim.files import JsonLines
+from sim.files import JsonLines, nearest_existing, probe_writable
 from sweeps.grids import Plan, StageNode
 from sweeps.ledger import Ledger, SweepError
 from sweeps.paper import SCALES, ScaleSpec, build_plan, resolve_scale
 from sweeps.rerun import finish_reruns, open_requests, planned_reruns, start_reruns
-from sweeps.scheduler import RayRunner, check_reachable, run_plan
+from sweeps.scheduler import (
+    STORE_CACHE,
+    Budget,
+    RayRunner,
+    check_reachable,
+    run_plan,
+)
+from sweeps.storage import TMP_MARK, Storage, StorageError, fetch_tree, open_storage
 
 DEFAULT_ROOT = Path("runs") / "sweeps"
 SECONDS_PER_SCENARIO = 9.0
@@ -51,6 +59,23 @@ ROWS_PER_DEMO_MINUTE = 600  # 10 Hz
 # A realism stage per scene and rollout (rollouts and the WOSAC metric together): the small
 # sweep's realism stages, 50 scenes x 32 rollouts, took 95-130 s at load 2-4 (up to 358 s loaded).
 ASSUMED_REALISM_S_PER_ROLLOUT = 0.0625
+ASSUMED_SMALL_STAGE_S = 60.0  # demonstrations and the interactive filter at small scale
+# What storage holds of a finished stage, in bytes (compacted: sweeps.ledger): the policy's
+# weights by network preset (the cpu network's state dict is 0.78 MB), the BC anchor (width
+# 128), one history row per PPO update or BC epoch, an evaluation's records per episode row
+# and per stage (summary, Parquet footer), a realism stage's per-scene results, and the
+# records, log and progress of any stage. Uncompacted, a PPO checkpoint carries its optimiser
+# and environment state too (about 3x the weights at 1,024 agents). Measured on smoke and
+# small stages (docs/results/durable-storage.md).
+STORED_POLICY_BYTES = {"cpu": 0.80e6, "paper": 2.65e6}
+STORED_RESUME_FACTOR = 4.0
+STORED_ANCHOR_BYTES = 3.2e6
+STORED_HISTORY_ROW_BYTES = {"ppo": 1_400.0, "bc": 700.0}
+STORED_EPISODE_ROW_BYTES = 12.0
+STORED_EVAL_FIXED_BYTES = 12_000.0
+STORED_REALISM_SCENE_BYTES = 600.0
+STORED_RECORD_BYTES = 8_000.0
+STORED_DEMO_MINUTE_BYTES = 2.8e6
 
 
 @dataclass(frozen=True)
@@ -65,6 +90,8 @@ class SweepRequest:
     allow_short: bool = False
     add: bool = False
     rerun: tuple[str, ...] = ()  # stage kinds to run again (sweeps.rerun)
+    storage: str | None = None  # the record of truth (sweeps.storage); None: the directory
+    budget_s: float | None = None  # stop launching what cannot finish within this (--budget)
 
     @property
     def root(self) -> Path:
@@ -74,7 +101,8 @@ class SweepRequest:
 
 @dataclass(frozen=True)
 class StoreFacts:
-    """What planning needs to know of the store: its digest and what its splits can give."""
+    """What planning needs to know of the store: its digest and what its splits can give
+    (`path`: a local folder holding it; `source`: what the plan records, the folder or a URI)."""
 
     path: Path
     digest: str
@@ -83,21 +111,34 @@ class StoreFacts:
     test: int
     agents_per_scenario: float
     test_fraction: float = 1.0
+    source: str = ""
 
 
 _DIGESTS: dict[tuple, str] = {}
 
 
-def store_facts(path: Path) -> StoreFacts:
-    if not Path(path).exists():
+def store_facts(path: Path | str, work: Path | None = None) -> StoreFacts:
+    """The facts of a store folder, or of a store at a URI (copied into `work` first)."""
+    source = str(path)
+    if "://" in source:
+        cache = (work or DEFAULT_ROOT) / STORE_CACHE / f"uri-{_short_hash(source)}"
+        path = fetch_tree(source, cache.resolve())
+    elif not Path(path).exists():
         raise SpecError(f"store {path} does not exist")
+    else:
+        source = str(Path(path).resolve())
     store = ScenarioStore(path)
     sdc = store.scalar_column("train", "sdc_index")
     counts = store.counts
     return StoreFacts(Path(path).resolve(), _content_digest(store), len(store.ids("train")),
                       int((sdc >= 0).sum()), len(store.ids("test")),
                       counts.get("agents", 0) / max(1, counts.get("scenarios", 1)),
-                      float(store.manifest.get("split_fractions", {}).get("test", 1.0)))
+                      float(store.manifest.get("split_fractions", {}).get("test", 1.0)),
+                      source)
+
+
+def _short_hash(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
 def _content_digest(store) -> str:
@@ -117,13 +158,16 @@ def plan_sweep(request: SweepRequest) -> tuple[Plan, Ledger, list[str]]:
     if request.seeds < 1:
         raise SpecError(f"--seeds must be at least 1, got {request.seeds}")
     scale = resolve_scale(request.scale)
-    facts = store_facts(request.store)
-    plan = build_plan(request.grid, scale, range(request.seeds), str(facts.path), facts.digest)
+    facts = store_facts(request.store, request.root)
+    plan = build_plan(request.grid, scale, range(request.seeds), facts.source, facts.digest)
     notes = check_budgets(plan, facts, request.allow_short)
-    ledger = Ledger(request.root)
+    ledger = open_ledger(request.root, request.storage)
     stored = ledger.load_plan()
     if stored is None:
-        if ledger.root.exists() and any(ledger.root.iterdir()):
+        if ledger.remote and ledger.holds_other_things():
+            raise SweepError(f"storage {ledger.storage.uri} holds other things and no sweep "
+                             f"plan: give an empty or a sweep's storage")
+        if not ledger.remote and ledger.root.exists() and _holds_more_than_litter(ledger.root):
             raise SweepError(f"{ledger.root} exists and is not a sweep directory")
         return plan, ledger, notes
     if request.grid not in stored.grids and not request.add:
@@ -137,6 +181,16 @@ def plan_sweep(request: SweepRequest) -> tuple[Plan, Ledger, list[str]]:
                             f"{' ...' if len(changed) > 6 else ''} (use that scale file, or "
                             f"choose another --out)")
     return stored.with_current_code().merged(plan), ledger, notes
+
+
+def open_ledger(root: Path, storage: str | None) -> Ledger:
+    """The ledger of a sweep: its storage (the directory itself without one)."""
+    return Ledger(root, open_storage(storage, root))
+
+
+def _holds_more_than_litter(folder: Path) -> bool:
+    """A folder holds something besides the temporary files a killed driver may leave."""
+    return any(TMP_MARK not in child.name for child in folder.iterdir())
 
 
 def scale_differences(stored: Mapping, scale: ScaleSpec) -> list[str]:
@@ -210,26 +264,100 @@ def plan_cost(plan: Plan, ledger: Ledger, facts_test: int, agents_per_scenario: 
               rerun: frozenset[str] = frozenset()) -> dict:
     """Agent steps of the stages not yet done (or to `rerun`), and hours at the measured (else
     assumed) rates: PPO stages at the rate of their kind (lambda 0 or anchored), evaluations at
-    one rate, BC and realism stages at assumed CPU costs."""
+    one rate, BC and realism stages at assumed CPU costs; and the bytes storage will hold of
+    the whole plan once every stage is done (`storage_estimate`)."""
     statuses = stage_statuses(plan, ledger)
     todo = [plan.stages[k] for k, s in statuses.items() if s != "done" or k in rerun]
     ppo = [n for n in todo if n.kind == "ppo"]
     eval_steps = sum(_eval_steps(n, facts_test, agents_per_scenario) for n in todo
                      if n.kind == "eval")
     rates = train_rates(plan, ledger)
-    train_s = sum(n.spec.ppo.total_steps / rates[ppo_kind(n)][0] for n in ppo)
-    bc_s = sum(_bc_seconds(plan, n) for n in todo if n.kind == "bc")
-    realism_s = sum(_scenes(n.spec, facts_test) * n.spec.rollouts
-                    for n in todo if n.kind == "realism") * ASSUMED_REALISM_S_PER_ROLLOUT
-    hours = (train_s + bc_s + realism_s + eval_steps / ASSUMED_EVAL_RATE) / 3600.0
+    seconds = stage_seconds(plan, ledger, facts_test, agents_per_scenario, todo)
+    by_kind = {kind: sum(s for k, s in seconds.items() if plan.stages[k].kind == kind)
+               for kind in ("bc", "realism")}
     return {"stages": len(statuses), "to_run": len(todo),
             "train_agent_steps": sum(n.spec.ppo.total_steps for n in ppo),
-            "eval_agent_steps": int(eval_steps), "bc_hours": round(bc_s / 3600.0, 3),
-            "realism_hours": round(realism_s / 3600.0, 3),
+            "eval_agent_steps": int(eval_steps), "bc_hours": round(by_kind["bc"] / 3600.0, 3),
+            "realism_hours": round(by_kind["realism"] / 3600.0, 3),
             "train_steps_per_s": {kind: round(rate) for kind, (rate, _) in rates.items()},
             "rate_source": {kind: "measured in this sweep" if measured else "assumed"
                             for kind, (_, measured) in rates.items()},
-            "hours_serial": round(hours, 3)}
+            "hours_serial": round(sum(seconds.values()) / 3600.0, 3),
+            "storage_estimate": storage_estimate(plan, facts_test, agents_per_scenario,
+                                                 compact=ledger.remote)}
+
+
+def stage_seconds(plan: Plan, ledger: Ledger, facts_test: int, agents_per_scenario: float,
+                  nodes) -> dict[str, float]:
+    """Estimated seconds of each stage on one worker (the cost model of `plan_cost`); a PPO
+    stage that published resumable state counts only the steps it has left."""
+    rates = train_rates(plan, ledger)
+    seconds = {}
+    for node in nodes:
+        if node.kind == "ppo":
+            left = node.spec.ppo.total_steps - _steps_published(ledger, node.key)
+            seconds[node.key] = max(0, left) / rates[ppo_kind(node)][0]
+        elif node.kind == "bc":
+            seconds[node.key] = _bc_seconds(plan, node)
+        elif node.kind == "realism":
+            seconds[node.key] = (_scenes(node.spec, facts_test) * node.spec.rollouts
+                                 * ASSUMED_REALISM_S_PER_ROLLOUT)
+        elif node.kind == "eval":
+            seconds[node.key] = (_eval_steps(node, facts_test, agents_per_scenario)
+                                 / ASSUMED_EVAL_RATE)
+        else:
+            seconds[node.key] = ASSUMED_SMALL_STAGE_S
+    return seconds
+
+
+def _steps_published(ledger: Ledger, key: str) -> float:
+    """Training steps a PPO stage that is not done has behind it (its last progress report,
+    kept in storage when it stopped at a budget or was killed)."""
+    if ledger.done_record(key) is not None:
+        return 0.0
+    row = ledger.progress(key) or {}
+    return float(row.get("done", 0)) if row.get("unit") == "steps" else 0.0
+
+
+def storage_estimate(plan: Plan, facts_test: int, agents_per_scenario: float,
+                     compact: bool = True) -> dict:
+    """Bytes storage holds of the plan once every stage is done, by kind and in all (the
+    model: sweeps.driver's STORED_* constants, measured on smoke and small stages)."""
+    by_kind: dict[str, float] = {}
+    for node in plan.stages.values():
+        by_kind[node.kind] = by_kind.get(node.kind, 0.0) + _stored_bytes(
+            plan, node, facts_test, agents_per_scenario, compact)
+    return {"bytes": int(sum(by_kind.values())),
+            "mb": round(sum(by_kind.values()) / 1e6, 1),
+            "mb_by_kind": {k: round(v / 1e6, 2) for k, v in sorted(by_kind.items())},
+            "largest_ppo_stage_mb": round(max((_stored_bytes(plan, n, facts_test,
+                                                             agents_per_scenario, compact)
+                                               for n in plan.stages.values()
+                                               if n.kind == "ppo"), default=0.0) / 1e6, 3)}
+
+
+def _stored_bytes(plan: Plan, node: StageNode, test: int, agents_per_scenario: float,
+                  compact: bool) -> float:
+    spec = node.spec
+    records = STORED_RECORD_BYTES
+    if node.kind == "ppo":
+        p = spec.ppo
+        updates = p.total_steps / max(1, p.num_agents * p.horizon)
+        weights = STORED_POLICY_BYTES.get(p.network, STORED_POLICY_BYTES["paper"])
+        state = 1.0 if compact else STORED_RESUME_FACTOR
+        return records + weights * state + updates * STORED_HISTORY_ROW_BYTES["ppo"]
+    if node.kind == "bc":
+        return records + STORED_ANCHOR_BYTES + spec.bc.max_epochs * STORED_HISTORY_ROW_BYTES["bc"]
+    if node.kind == "eval":
+        per_scene = agents_per_scenario if spec.mode == "self-play" else 1.0
+        rows = _scenes(spec, test) * spec.rollouts * per_scene
+        return records + STORED_EVAL_FIXED_BYTES + rows * STORED_EPISODE_ROW_BYTES
+    if node.kind == "realism":
+        return records + _scenes(spec, test) * STORED_REALISM_SCENE_BYTES
+    if node.kind == "demos":
+        minutes = spec.minutes or (spec.scenarios or 0) * SECONDS_PER_SCENARIO / 60.0
+        return records + (0.0 if compact else minutes * STORED_DEMO_MINUTE_BYTES)
+    return records
 
 
 def _scenes(spec, test: int) -> int:
@@ -335,9 +463,10 @@ class SweepTracking:
 
     def __init__(self, tracking_uri: str | None, plan: Plan, ledger: Ledger):
         self.plan, self.ledger = plan, ledger
-        self.tracker = SweepTracker(tracking_uri, ledger.root, {
+        self.tracker = SweepTracker(tracking_uri, ledger.where, {
             "spiced.grids": ", ".join(plan.grids), "spiced.scale": plan.scale,
-            "spiced.store": plan.store, "spiced.git_revision": git_revision()})
+            "spiced.store": plan.store, "spiced.git_revision": git_revision(),
+            **({"spiced.storage": ledger.storage.uri} if ledger.remote else {})})
         self.runs = self.tracker.stage_runs()
         self.logged_now: set[str] = set()
 
@@ -349,7 +478,9 @@ class SweepTracking:
         node, record = self.plan.stages[key], self.ledger.done_record(key)
         if record is None or key in self.logged_now:
             return
-        out = self.ledger.out_dir(key)
+        if self.runs.get(key) and any(_of_record(run, record) for run in self.runs[key]):
+            return  # logged before (by this or another machine's driver)
+        out = self.ledger.fetch_outputs(key) if self.ledger.remote else self.ledger.out_dir(key)
         params = {"kind": node.kind, "spec": node.spec.model_dump(mode="json"),
                   "inputs": dict(node.inputs), "key": key}
         artifacts = [out / rel for rel in dirs.stage_artifacts(node.kind)]
@@ -362,6 +493,30 @@ class SweepTracking:
 
     def close(self, status: str) -> None:
         self.tracker.close(status)
+
+
+def _of_record(run, record: Mapping) -> bool:
+    """A finished child run that logged this done record's attempt."""
+    from experiments.pipeline.tracking import ATTEMPT, SUPERSEDED
+
+    return (run.info.status == "FINISHED" and run.data.tags.get(SUPERSEDED) != "true"
+            and run.data.tags.get(ATTEMPT, "").startswith(str(record.get("finished_at", "?"))))
+
+
+def log_sweep(storage: str | None, work: Path, tracking_uri: str) -> dict:
+    """`spiced sweep log`: log every stage done in storage that the tracking server does not
+    hold yet (one parent for the sweep, one child per stage); -> counts."""
+    ledger = open_ledger(work, storage)
+    plan = ledger.require_plan()
+    tracking = SweepTracking(tracking_uri, plan, ledger)
+    done = [key for key in plan.order() if ledger.status(key) == "done"]
+    try:
+        for key in done:
+            tracking.log(key)
+    finally:
+        tracking.close("FINISHED" if len(done) == len(plan.stages) else "KILLED")
+    return {"storage": ledger.where, "tracking_uri": tracking.tracker.uri,
+            "stages": len(plan.stages), "done": len(done), "logged": tracking.logged}
 
 
 # ---------------------------------------------------------------------------- running
@@ -410,13 +565,16 @@ def run_sweep(request: SweepRequest, address: str | None = None, num_cpus: int |
               tracking_uri: str | None = None,
               callbacks: SweepCallbacks | None = None, max_retries: int = 1,
               command: str = "spiced sweep") -> dict:
-    """Plan, then run what is missing; -> the summary (stage counts, failures with logs).
+    """Plan, then run what is missing; -> the summary (stage counts, failures with logs, and
+    with a budget what is left and the command that resumes it).
 
-    Nothing is written before the plan, the address and the tracking URI are checked and the
-    directory's lock is held; `sweep.json` (and a `--rerun` request) is written once Ray and
-    MLflow are open."""
+    Nothing is written before the plan, the storage, the address and the tracking URI are
+    checked and the sweep's lock is held; `sweep.json` (and a `--rerun` request) is written
+    once Ray and MLflow are open."""
     callbacks = callbacks or SweepCallbacks()
+    started = time.time()
     plan, ledger, notes = plan_sweep(request)
+    check_storage(ledger)
     check_reachable_early(address, tracking_uri)
     with ledger.driver_lock(command, callbacks.on_note or (lambda line: None)):
         statuses = {key: ledger.status(key) for key in plan.order()}
@@ -431,11 +589,49 @@ def run_sweep(request: SweepRequest, address: str | None = None, num_cpus: int |
             if runner:
                 runner.shutdown()
             raise
-        return _run_planned(plan, ledger, notes, runner, tracking, callbacks, request.rerun)
+        facts = store_facts(request.store, request.root) if request.budget_s else None
+        budget = None
+        if facts is not None:
+            todo = [n for k, n in plan.stages.items() if statuses[k] != "done"]
+            budget = Budget(started + request.budget_s, stage_seconds(
+                plan, ledger, facts.test, facts.agents_per_scenario, todo))
+        summary = _run_planned(plan, ledger, notes, runner, tracking, callbacks, request.rerun,
+                               budget)
+    if budget is not None:
+        summary["budget"] = budget_report(plan, ledger, facts, summary, command)
+    return summary
+
+
+def check_storage(ledger: Ledger) -> None:
+    """Storage reachable and writable, before anything is written: a local folder by a probe
+    in its nearest existing ancestor, an object store by a probe object (removed again)."""
+    try:
+        if ledger.storage.is_local:
+            probe_writable(nearest_existing(ledger.storage.base))
+        else:
+            ledger.storage.check_writable()
+    except OSError as exc:
+        raise StorageError(f"storage {ledger.storage.uri} is not writable: "
+                           f"{exc.strerror or exc}") from None
+
+
+def budget_report(plan: Plan, ledger: Ledger, facts: StoreFacts, summary: dict,
+                  command: str) -> dict:
+    """What a budgeted run leaves: stages done and left, the estimate of the rest, the
+    command that resumes it (the same one)."""
+    statuses = stage_statuses(plan, ledger)
+    left = [plan.stages[k] for k, s in statuses.items() if s != "done"]
+    hours = sum(stage_seconds(plan, ledger, facts.test, facts.agents_per_scenario,
+                              left).values()) / 3600.0
+    done = sum(s == "done" for s in statuses.values())
+    return {"done": done, "left": len(left), "hours_left_serial": round(hours, 2),
+            "resume": command,
+            "line": f"budget: {done} of {len(statuses)} stages done, {len(left)} left "
+                    f"(~{hours:.1f} h on one worker); resume with: {command}"}
 
 
 def _run_planned(plan: Plan, ledger: Ledger, notes: list[str], runner, tracking,
-                 callbacks: SweepCallbacks, rerun_kinds) -> dict:
+                 callbacks: SweepCallbacks, rerun_kinds, budget: Budget | None = None) -> dict:
     def on_result(result) -> None:
         if tracking and result.status == "done":
             tracking.log(result.key)
@@ -449,14 +645,17 @@ def _run_planned(plan: Plan, ledger: Ledger, notes: list[str], runner, tracking,
             notes += start_reruns(plan, ledger, rerun_kinds)
             for key in plan.order():  # progress of an attempt killed earlier is not "running"
                 if ledger.status(key) != "done":
-                    (ledger.stage_dir(key) / dirs.PROGRESS).unlink(missing_ok=True)
+                    if not _resumable_progress(plan, ledger, key):
+                        ledger.clear_progress(key)
                 elif tracking:
-                    tracking.log(key)  # finished while an earlier driver was being killed
+                    tracking.log(key)  # finished elsewhere, or while a driver was killed
             outcome = run_plan(plan, ledger, runner,
                                ppo_cpus=plan.scale_spec.get("num_cpus_per_ppo", 1),
-                               on_poll=callbacks.on_poll, on_result=on_result)
+                               on_poll=callbacks.on_poll, on_result=on_result, budget=budget)
         finish_reruns(plan, ledger)
         status = "FINISHED" if not outcome.count("failed") else "FAILED"
+        if outcome.count("deferred") or outcome.count("paused"):
+            status = "KILLED"  # stopped at the budget: resumed later
     except KeyboardInterrupt:
         status = "KILLED"
         raise
@@ -468,26 +667,40 @@ def _run_planned(plan: Plan, ledger: Ledger, notes: list[str], runner, tracking,
     return sweep_summary(plan, ledger, outcome, notes, tracking.logged if tracking else 0)
 
 
+def _resumable_progress(plan: Plan, ledger: Ledger, key: str) -> bool:
+    """A PPO stage's last progress is kept while storage holds its resumable state (the cost
+    model counts the steps it has left)."""
+    return plan.stages[key].kind == "ppo" and ledger.status(key) == "partial"
+
+
 def collect_garbage(sweep_dir: Path, dry_run: bool = False, command: str = "spiced sweep gc",
-                    on_note: Callable[[str], None] | None = None) -> dict:
-    """Remove (or with `dry_run` only list) the stage folders the directory's plan does not
-    refer to (left by cells that changed), holding the directory's lock; -> what and how much."""
-    ledger = Ledger(sweep_dir)
+                    on_note: Callable[[str], None] | None = None,
+                    storage: str | None = None) -> dict:
+    """Remove (or with `dry_run` only list) the stage folders the plan does not refer to
+    (left by cells that changed), in storage and in the working copy, holding the sweep's
+    lock; links are removed, never followed. A dry run takes no lock and writes nothing.
+    -> what and how much."""
+    ledger = open_ledger(sweep_dir, storage)
     plan = ledger.require_plan()
-    with ledger.driver_lock(command, on_note or (lambda line: None)):
-        stages = ledger.root / dirs.STAGES
-        unused = sorted(p for p in stages.iterdir() if p.is_dir() and p.name not in plan.stages) \
-            if stages.is_dir() else []
-        sizes = {p.name: _tree_bytes(p) for p in unused}
+    lock = (contextlib.nullcontext() if dry_run
+            else ledger.driver_lock(command, on_note or (lambda line: None)))
+    with lock:
+        unused = sorted(k for k in ledger.stage_keys() if k not in plan.stages)
+        sizes = {key: _unused_bytes(ledger, key) for key in unused}
         if not dry_run:
-            for folder in unused:
-                shutil.rmtree(folder)
-    return {"sweep_dir": str(ledger.root), "dry_run": dry_run, "stages": sorted(sizes),
+            for key in unused:
+                ledger.storage.delete_tree(f"{dirs.STAGES}/{key}")
+                if ledger.remote and ledger.stage_dir(key).exists():
+                    Storage(ledger.root).delete_tree(f"{dirs.STAGES}/{key}")
+    return {"sweep_dir": ledger.where, "dry_run": dry_run, "stages": sorted(sizes),
             "bytes": sum(sizes.values()), "kept": len(plan.stages)}
 
 
-def _tree_bytes(folder: Path) -> int:
-    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+def _unused_bytes(ledger: Ledger, key: str) -> int:
+    """Bytes of a stage folder, links not followed (a link counts as nothing)."""
+    if ledger.storage.is_local and ledger.storage.local_path(f"{dirs.STAGES}/{key}").is_symlink():
+        return 0
+    return ledger.stored_bytes(key)
 
 
 def _result_line(plan: Plan, ledger: Ledger, result) -> str:
@@ -503,11 +716,12 @@ def sweep_summary(plan: Plan, ledger: Ledger, outcome, notes: list[str], logged:
     failures = [{"key": k, "kind": plan.stages[k].kind, "cells": plan.cells_of(k),
                  "error": r.error, "log": str(ledger.log_path(k))}
                 for k, r in outcome.results.items() if r.status == "failed"]
-    return {"sweep_dir": str(ledger.root), "grids": plan.grids, "scale": plan.scale,
-            "cells": len(plan.cells), "stages": len(plan.stages),
+    return {"sweep_dir": str(ledger.root), "storage": ledger.where, "grids": plan.grids,
+            "scale": plan.scale, "cells": len(plan.cells), "stages": len(plan.stages),
             "already_done": len(outcome.skipped_done), "ran": outcome.count("done"),
             "failed": len(failures), "skipped": outcome.count("skipped"),
-            "cancelled": outcome.count("cancelled"), "seconds": round(outcome.seconds, 1),
+            "cancelled": outcome.count("cancelled"), "deferred": outcome.count("deferred"),
+            "paused": outcome.count("paused"), "seconds": round(outcome.seconds, 1),
             "mlflow_runs_logged": logged, "notes": notes, "failures": failures}
 
 

@@ -1,24 +1,34 @@
-"""The sweep directory: the plan and one folder per stage key, and what counts as done (the
+"""The sweep's records: the plan and one folder per stage key, and what counts as done (the
 file names: experiments.pipeline.directories).
 
-    SWEEP_DIR/sweep.json          the plan (sweeps.grids.Plan), rewritten atomically when extended
-    SWEEP_DIR/driver.lock         the running driver (pid, host, command); one driver at a time
-    SWEEP_DIR/rerun.json          open --rerun requests (sweeps.rerun)
-    SWEEP_DIR/stages/KEY/
-        stage.json                kind, spec, input keys (what the folder is for)
-        out/                      the stage's outputs (their layout:
-                                  experiments.pipeline.directories)
-        log.txt                   what the stage printed
-        progress.json             the running stage's last progress report
-        failed.json               why the last attempt failed
-        done.json                 written last, atomically: output digests, final metrics, git
-                                  revision, package versions, duration
+    sweep.json          the plan (sweeps.grids.Plan), rewritten atomically when extended
+    driver.lock         the running driver (pid, host, command, heartbeat); one at a time
+    rerun.json          open --rerun requests (sweeps.rerun)
+    stages/KEY/
+        stage.json      kind, spec, input keys (what the folder is for)
+        out/            the stage's outputs (their layout: experiments.pipeline.directories)
+        log.txt         what the stage printed
+        progress.json   the running stage's last progress report
+        failed.json     why the last attempt failed
+        done.json       written last: output digests and sizes, the digests of what it read
+                        of its inputs, final metrics, git revision, package versions, duration
 
-A stage is done iff `done.json` exists and every output it lists exists with that digest: a
-stage killed half-way has no `done.json`, and an output changed later makes the stage stale, so
-it runs again. Nothing is marked done before its outputs are complete. `Ledger.state` is the one
-reading of a stage folder: the driver, `spiced sweep status` and the reports (sweeps.results)
-all take their stage states from it.
+These records live in **storage** (sweeps.storage: a folder, S3, GCS, HDFS), the record of
+truth. The sweep directory given as `--out` is the **working copy** where stages run: their
+outputs are written there, then published to storage before `done.json`. Without `--storage`
+the sweep directory is its own storage and nothing is copied.
+
+A stage is done iff `done.json` exists, every output it lists is in storage (with its digest:
+checked in full on a local filesystem, by size on an object store, and in full when a worker
+fetches it) and every input it read still holds what it read then. A stage killed half-way has
+no `done.json`; an input retrained since makes it stale ("input KEY changed"), so it runs again.
+`Ledger.state` is the one reading of a stage: the driver, `spiced sweep status` and the reports
+(sweeps.results) take their stage states from it.
+
+Storage keeps of a finished stage what downstream stages, reports and users read (weights,
+records, histories): a PPO checkpoint loses its optimiser and resumable state, outputs that are
+recomputed exactly from the store (directories.RECOMPUTED) are kept as digests only, and
+directories.WORKING_COPY_ONLY stays in the working copy.
 """
 
 from __future__ import annotations
@@ -29,9 +39,10 @@ import json
 import os
 import shutil
 import socket
+import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 
 from experiments.pipeline import directories as dirs
@@ -40,10 +51,15 @@ from experiments.pipeline.vocabulary import StageStatus
 from sim.errors import SpicedError
 from sim.files import atomic_path, hash_file
 from sweeps.grids import Plan, StageNode
+from sweeps.storage import Storage, StorageError
 
 Status = StageStatus  # done, stale, failed, partial or missing (experiments.pipeline.vocabulary)
 PLAN_FILE = dirs.PLAN
 LOCK_FILE = dirs.LOCK
+# A lock whose heartbeat is older than this belongs to a driver that is gone (a machine lost);
+# a live driver rewrites its heartbeat every LOCK_HEARTBEAT_S.
+LOCK_STALE_S = 300.0
+LOCK_HEARTBEAT_S = 30.0
 
 
 class SweepError(SpicedError):
@@ -63,14 +79,32 @@ def file_digest(path: Path) -> str:
 def output_digests(out: Path) -> dict[str, str]:
     """sha256 of every file under an output folder, by path relative to it."""
     return {p.relative_to(out).as_posix(): file_digest(p)
-            for p in sorted(out.rglob("*")) if p.is_file()}
+            for p in sorted(out.rglob("*")) if p.is_file() and not p.is_symlink()}
+
+
+def consumed_digest(record: Mapping) -> str:
+    """One digest of what a done stage holds (its outputs, recomputed ones included): what a
+    dependent records of it, and compares with to tell that the input was retrained."""
+    held = {"outputs": record.get("outputs") or {}, "recomputed": record.get("recomputed") or {}}
+    return hashlib.sha256(json.dumps(held, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _under(rel: str, prefixes: Sequence[str]) -> bool:
+    return any(rel == p or rel.startswith(f"{p}/") for p in prefixes)
 
 
 class Ledger:
-    """Reads and writes one sweep directory."""
+    """Reads and writes one sweep's records in storage, with a working copy at `root`."""
 
-    def __init__(self, root: str | Path):
+    def __init__(self, root: str | Path, storage: Storage | None = None):
         self.root = Path(root)
+        self.storage = storage if storage is not None else Storage(self.root)
+        self.remote = not self.storage.same_folder(self.root)
+
+    @property
+    def where(self) -> str:
+        """How a message names the sweep: its storage URI, or the directory."""
+        return self.storage.uri if self.remote else str(self.root.resolve())
 
     # ------------------------------------------------------------------ the plan
 
@@ -79,28 +113,52 @@ class Ledger:
         return self.root / PLAN_FILE
 
     def load_plan(self) -> Plan | None:
-        """The stored plan, None when the directory holds none; unreadable -> SweepError."""
-        if not self.plan_path.exists():
+        """The stored plan, None when storage holds none; unreadable -> SweepError."""
+        data = self.storage.read_bytes(PLAN_FILE)
+        if data is None:
             return None
         try:
-            return Plan.from_json(json.loads(self.plan_path.read_text()))
-        except (OSError, ValueError, KeyError, TypeError, SpecError) as exc:
-            raise SweepError(f"{self.plan_path} is not a readable sweep plan: {exc}") from exc
+            payload = json.loads(data)
+            if not isinstance(payload, dict):
+                raise ValueError("not a JSON object")
+            return Plan.from_json(payload)
+        except (ValueError, KeyError, TypeError, AttributeError, SpecError) as exc:
+            raise SweepError(f"{self._name(PLAN_FILE)} is not a readable sweep plan: "
+                             f"{' '.join(str(exc).split())[:300]}") from exc
 
     def require_plan(self) -> Plan:
-        """The stored plan; a directory without one -> SweepError."""
+        """The stored plan; storage without one -> SweepError."""
         plan = self.load_plan()
         if plan is None:
-            raise SweepError(f"{self.root} is not a sweep directory (no {PLAN_FILE})")
+            raise SweepError(f"{self.where} is not a sweep directory (no {PLAN_FILE})")
         return plan
+
+    def holds_other_things(self) -> bool:
+        """Storage holds objects but no plan (not a sweep's storage)."""
+        return bool(self.storage.children("")) and self.storage.read_bytes(PLAN_FILE) is None
 
     def save_plan(self, plan: Plan) -> None:
         """Write the plan atomically, only once it reads back (every stage spec valid)."""
         payload = plan.to_json()
         Plan.from_json(json.loads(json.dumps(payload)))
         self.root.mkdir(parents=True, exist_ok=True)
-        (self.root / dirs.STAGES).mkdir(exist_ok=True)
-        write_json_atomic(self.plan_path, payload)
+        if not self.remote:
+            (self.root / dirs.STAGES).mkdir(exist_ok=True)
+        self.storage.write_json(PLAN_FILE, payload)
+
+    def read_object(self, name: str) -> dict | None:
+        """A JSON object at the top of the sweep's storage (rerun.json), None when absent."""
+        payload = self.storage.read_json(name)
+        return payload if isinstance(payload, dict) else None
+
+    def write_object(self, name: str, payload: dict) -> None:
+        self.storage.write_json(name, payload)
+
+    def delete_object(self, name: str) -> None:
+        self.storage.delete(name)
+
+    def _name(self, rel: str) -> str:
+        return f"{self.storage.uri.rstrip('/')}/{rel}" if self.remote else str(self.root / rel)
 
     # ------------------------------------------------------------------ the driver's lock
 
@@ -108,54 +166,97 @@ class Ledger:
     def driver_lock(self, command: str,
                     on_note: Callable[[str], None] = lambda line: None) -> Iterator[None]:
         """Hold `driver.lock` within: a second driver is refused in one line naming the holder;
-        a lock whose pid is dead on this host is taken over (`on_note` says so). A directory
-        the lock had to make is removed again when it is still empty at the end."""
-        made = not self.root.exists()
-        self.root.mkdir(parents=True, exist_ok=True)
+        a lock whose pid is dead on this host, or whose heartbeat is older than LOCK_STALE_S,
+        is taken over (`on_note` says so). A local directory the lock had to make is removed
+        again when it is still empty at the end."""
+        made = not self.remote and not self.root.exists()
         mine = {"pid": os.getpid(), "host": socket.gethostname(), "command": command,
                 "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                "token": uuid.uuid4().hex}
+                "token": uuid.uuid4().hex, "heartbeat_unix_s": time.time()}
+        if not self.remote:
+            self.root.mkdir(parents=True, exist_ok=True)
         self._take_lock(mine, on_note)
+        beat = _Heartbeat(self, mine)
         try:
             yield
         finally:
-            if _read_lock(self.root / LOCK_FILE).get("token") == mine["token"]:
-                (self.root / LOCK_FILE).unlink(missing_ok=True)
+            beat.stop()
+            if self._read_lock().get("token") == mine["token"]:
+                with contextlib.suppress(StorageError):
+                    self.storage.delete(LOCK_FILE)
             if made:
                 with contextlib.suppress(OSError):
                     self.root.rmdir()  # only when empty: nothing but the lock was written
 
+    def _read_lock(self) -> dict:
+        holder = self.storage.read_json(LOCK_FILE)
+        return holder if isinstance(holder, dict) else {}
+
     def _take_lock(self, mine: dict, on_note: Callable[[str], None]) -> None:
-        path = self.root / LOCK_FILE
         for _ in range(3):
-            tmp = path.with_name(f".{LOCK_FILE}.{mine['token']}")
-            tmp.write_text(json.dumps(mine))
-            try:
-                os.link(tmp, path)  # creates the lock with its content, or fails: atomic
+            if self._create_lock(mine):
                 return
+            holder = self._read_lock()
+            if not _lock_is_stale(holder):
+                raise SweepError(f"{self.where} is being run by another driver: "
+                                 f"{_holder_text(holder)}; wait for it to end or stop it (only "
+                                 f"one driver may run a sweep; if none runs, delete "
+                                 f"{self._name(LOCK_FILE)})")
+            if self._replace_lock(holder, mine):
+                on_note(f"taking over the lock of {_holder_text(holder)}: "
+                        f"{_why_stale(holder)}")
+                return
+        raise SweepError(f"cannot take {self._name(LOCK_FILE)}: other drivers keep taking it")
+
+    def _create_lock(self, mine: dict) -> bool:
+        """Create the lock if there is none; -> whether this driver holds it now."""
+        if self.storage.is_local:
+            path = self.storage.local_path(LOCK_FILE)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{LOCK_FILE}.tmp-{mine['token']}")
+            try:
+                tmp.write_text(json.dumps(mine))
+                os.link(tmp, path)  # creates the lock with its content, or fails: atomic
+                return True
             except FileExistsError:
-                holder = _read_lock(path)
+                return False
+            except OSError as exc:
+                raise SweepError(f"cannot write {path}: {exc.strerror or exc}") from None
             finally:
                 tmp.unlink(missing_ok=True)
-            if not _lock_is_stale(holder):
-                raise SweepError(f"{self.root} is being run by another driver: "
-                                f"{_holder_text(holder, path)}; wait for it to end or stop "
-                                f"it (only one driver may run a sweep directory; if none "
-                                f"runs, delete {path})")
+        # An object store has no create-if-absent here: write, then read back after a pause
+        # so that of two drivers starting together the later writer wins and the other sees it.
+        if self.storage.read_bytes(LOCK_FILE) is not None:
+            return False
+        self.storage.write_json(LOCK_FILE, mine)
+        time.sleep(0.5)
+        return self._read_lock().get("token") == mine["token"]
+
+    def _replace_lock(self, holder: dict, mine: dict) -> bool:
+        if self.storage.is_local:
+            path = self.storage.local_path(LOCK_FILE)
             stale = path.with_name(f".{LOCK_FILE}.stale-{mine['token']}")
-            with contextlib.suppress(FileNotFoundError):
+            try:
                 os.rename(path, stale)
-                if _read_lock(stale).get("token") != holder.get("token"):
-                    os.rename(stale, path)  # another driver took it over first
-                    continue
-                stale.unlink()
-                on_note(f"taking over the lock of {_holder_text(holder, path)}: that process "
-                        f"is no longer running")
-        raise SweepError(f"cannot take {path}: other drivers keep taking it")
+            except FileNotFoundError:
+                return False
+            if _read_file(stale).get("token") != holder.get("token"):
+                os.rename(stale, path)  # another driver took it over first
+                return False
+            stale.unlink()
+            return self._create_lock(mine)
+        self.storage.delete(LOCK_FILE)
+        return self._create_lock(mine)
+
+    def refresh_lock(self, mine: dict) -> None:
+        """Rewrite this driver's heartbeat, if the lock is still its own."""
+        if self._read_lock().get("token") == mine["token"]:
+            self.storage.write_json(LOCK_FILE, {**mine, "heartbeat_unix_s": time.time()})
 
     # ------------------------------------------------------------------ stage folders
 
     def stage_dir(self, key: str) -> Path:
+        """The stage's folder in the working copy."""
         return self.root / dirs.STAGES / key
 
     def out_dir(self, key: str) -> Path:
@@ -164,13 +265,24 @@ class Ledger:
     def log_path(self, key: str) -> Path:
         return self.stage_dir(key) / dirs.STAGE_LOG
 
+    @staticmethod
+    def _rel(key: str, name: str = "") -> str:
+        return f"{dirs.STAGES}/{key}/{name}" if name else f"{dirs.STAGES}/{key}"
+
+    @classmethod
+    def _out_rel(cls, key: str, rel: str = "") -> str:
+        return cls._rel(key, f"{dirs.STAGE_OUT}/{rel}" if rel else dirs.STAGE_OUT)
+
+    def _read_record(self, key: str, name: str) -> dict | None:
+        payload = self.storage.read_json(self._rel(key, name))
+        return payload if isinstance(payload, dict) else None
+
     def done_record(self, key: str) -> dict | None:
-        path = self.stage_dir(key) / dirs.DONE
-        try:
-            record = json.loads(path.read_text())
-        except (OSError, ValueError):
-            return None
-        return record if isinstance(record, dict) else None
+        return self._read_record(key, dirs.DONE)
+
+    def stage_keys(self) -> list[str]:
+        """Every stage folder storage holds (planned or not)."""
+        return self.storage.children(dirs.STAGES)
 
     def status(self, key: str, required: Sequence[str] = ()) -> Status:
         """The stage's status (see `Status`); `required`: outputs (relative to out/) a done
@@ -179,89 +291,305 @@ class Ledger:
 
     def state(self, key: str, required: Sequence[str] = ()) -> tuple[Status, str]:
         """(status, why it is not done in one line; '' when done)."""
-        folder = self.stage_dir(key)
-        if (folder / dirs.DONE).exists():
-            record = self.done_record(key)
+        done = self.storage.read_bytes(self._rel(key, dirs.DONE))
+        if done is not None:
+            record = _object_of(done)
             if record is None:
                 return "stale", f"{dirs.DONE} unreadable"
-            damage = self._output_damage(key, record, required)
+            damage = self._output_damage(key, record, required) or self._changed_input(record)
             return ("stale", damage) if damage else ("done", "")
-        if (folder / dirs.FAILED).exists():
+        if self.storage.info(self._rel(key, dirs.FAILED)) is not None:
             return "failed", _last_error_line(self.failure(key))
-        out = self.out_dir(key)
-        if out.is_dir() and any(out.iterdir()):
+        if self.storage.sizes(self._out_rel(key)) or self._local_outputs(key):
             return "partial", "not finished (outputs of an interrupted attempt)"
         return "missing", "not finished"
+
+    def _local_outputs(self, key: str) -> bool:
+        out = self.out_dir(key)
+        return self.remote and out.is_dir() and any(out.iterdir())
 
     def _output_damage(self, key: str, record: dict, required: Sequence[str]) -> str:
         """'' when every listed output is intact and every required one listed; else why."""
         outputs = record.get("outputs") or {}
-        if not isinstance(outputs, dict) or not outputs:
+        held = {**outputs, **(record.get("recomputed") or {}),
+                **(record.get("working_copy_only") or {})}
+        if not isinstance(outputs, dict) or not held:
             return f"{dirs.DONE} lists no outputs"
         for rel in required:
-            if rel not in outputs:
+            if rel not in held:
                 return f"{dirs.STAGE_OUT}/{rel} is missing"
-        out = self.out_dir(key)
+        sizes = self.storage.sizes(self._out_rel(key))
+        recorded_sizes = record.get("sizes") or {}
         for rel, digest in outputs.items():
-            path = out / rel
-            if not path.is_file():
+            if rel not in sizes:
                 return f"{dirs.STAGE_OUT}/{rel} is missing"
-            if file_digest(path) != digest:
+            if rel in recorded_sizes and recorded_sizes[rel] != sizes[rel]:
+                return f"{dirs.STAGE_OUT}/{rel} differs from its size in {dirs.DONE}"
+            if self.storage.is_local and self.storage.digest(self._out_rel(key, rel)) != digest:
                 return f"{dirs.STAGE_OUT}/{rel} differs from its digest in {dirs.DONE}"
         return ""
 
+    def _changed_input(self, record: dict) -> str:
+        """'' when every input still holds what the stage read of it (records written before
+        stages recorded their inputs are taken as they are); else which input changed."""
+        consumed = record.get("inputs")
+        if not isinstance(consumed, dict):
+            return ""
+        for role, seen in sorted(consumed.items()):
+            if not isinstance(seen, dict) or "key" not in seen:
+                continue
+            now = self.done_record(seen["key"])
+            if now is None:
+                return f"input {seen['key']} ({role}) is not done"
+            if consumed_digest(now) != seen.get("held"):
+                return f"input {seen['key']} ({role}) changed"
+        return ""
+
     def prepare(self, node: StageNode) -> Path:
-        """Make a stage's folder ready for a (new) attempt: stale records and outputs of an
-        earlier attempt go, except what the kind resumes from; -> the output folder."""
-        folder = self.stage_dir(node.key)
-        folder.mkdir(parents=True, exist_ok=True)
+        """Make a stage ready for a (new) attempt: stale records and outputs of an earlier
+        attempt go, except what the kind resumes from (and only when no attempt finished: a
+        stage that was done and is stale starts afresh); storage's resumable state, if any,
+        replaces the working copy's. -> the output folder in the working copy."""
+        was_done = self.storage.info(self._rel(node.key, dirs.DONE)) is not None
         for name in dirs.ATTEMPT_RECORDS:
-            (folder / name).unlink(missing_ok=True)
+            self.storage.delete(self._rel(node.key, name))
+        keep = () if was_done else dirs.KEEP_ON_RETRY.get(node.kind, ())
         out = self.out_dir(node.key)
-        keep = dirs.KEEP_ON_RETRY.get(node.kind, ())
+        if self.remote:
+            for rel in self.storage.sizes(self._out_rel(node.key)):
+                if not _under(rel, keep):
+                    self.storage.delete(self._out_rel(node.key, rel))
         if out.exists():
             for child in out.iterdir():
-                if child.name not in keep:
-                    shutil.rmtree(child) if child.is_dir() else child.unlink()
-        out.mkdir(exist_ok=True)
-        write_json_atomic(folder / dirs.STAGE_RECORD, {"key": node.key, **node.to_json()})
+                if child.name not in keep or child.is_symlink():
+                    _remove(child)
+        out.mkdir(parents=True, exist_ok=True)
+        if self.remote:
+            self._fetch_resumable(node)
+        self.storage.write_json(self._rel(node.key, dirs.STAGE_RECORD),
+                                {"key": node.key, **node.to_json()})
         return out
+
+    def _fetch_resumable(self, node: StageNode) -> None:
+        """The resumable state storage holds replaces the working copy's (storage is the record
+        of truth: a working copy's unpublished state may belong to another attempt)."""
+        names = dirs.RESUMABLE.get(node.kind, ())
+        if not names:
+            return
+        held = self.storage.sizes(self._out_rel(node.key))
+        for rel in names:
+            local = self.out_dir(node.key) / rel
+            if rel in held:
+                self.storage.get_file(self._out_rel(node.key, rel), local)
+            else:
+                local.unlink(missing_ok=True)
+
+    def publish_resumable(self, key: str, kind: str) -> None:
+        """Copy a running stage's resumable state to storage (history first, checkpoint last)."""
+        if not self.remote:
+            return
+        for rel in dirs.RESUMABLE.get(kind, ()):
+            local = self.out_dir(key) / rel
+            if local.is_file():
+                self.storage.put_file(local, self._out_rel(key, rel))
 
     def mark_done(self, node: StageNode, metrics: dict, duration_s: float,
                   provenance: dict) -> dict:
-        """Write `done.json` last, with the digests of the outputs as they are now."""
-        record = {"key": node.key, "kind": node.kind, "outputs": output_digests(self.out_dir(
-                  node.key)), "metrics": metrics, "duration_s": round(duration_s, 3),
+        """Publish the outputs as they are now, then write `done.json` last, with their
+        digests and sizes and the digests of what the stage read of its inputs."""
+        out = self.out_dir(node.key)
+        digests = output_digests(out)
+        recomputed, local_only = {}, {}
+        if self.remote:
+            recomputed = {rel: d for rel, d in digests.items()
+                          if _under(rel, dirs.RECOMPUTED.get(node.kind, ()))
+                          and Path(rel).name not in dirs.VOLATILE}
+            local_only = {rel: d for rel, d in digests.items()
+                          if _under(rel, dirs.WORKING_COPY_ONLY.get(node.kind, ()))}
+            digests = {rel: d for rel, d in digests.items()
+                       if not _under(rel, dirs.RECOMPUTED.get(node.kind, ()))
+                       and rel not in local_only}
+        sizes = {rel: (out / rel).stat().st_size for rel in digests}
+        if self.remote:
+            for rel in digests:
+                self.storage.put_file(out / rel, self._out_rel(node.key, rel))
+            for rel in set(self.storage.sizes(self._out_rel(node.key))) - set(digests):
+                self.storage.delete(self._out_rel(node.key, rel))  # an earlier attempt's
+            self.publish_log(node.key)
+        record = {"key": node.key, "kind": node.kind, "outputs": digests, "sizes": sizes,
+                  **({"recomputed": recomputed} if recomputed else {}),
+                  **({"working_copy_only": local_only} if local_only else {}),
+                  "inputs": self._consumed(node), "metrics": metrics,
+                  "duration_s": round(duration_s, 3),
                   "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                   **provenance}
-        write_json_atomic(self.stage_dir(node.key) / dirs.DONE, record)
+        self.storage.write_json(self._rel(node.key, dirs.DONE), record)
         return record
+
+    def _consumed(self, node: StageNode) -> dict:
+        """What the stage read of each input: the input's holdings digest (inputs run before
+        their dependents, so each has a done record; one without is left unrecorded)."""
+        return {role: {"key": key, "held": consumed_digest(record)}
+                for role, key in sorted(node.inputs.items())
+                if (record := self.done_record(key)) is not None}
+
+    def publish_log(self, key: str) -> None:
+        if self.remote and self.log_path(key).is_file():
+            self.storage.put_file(self.log_path(key), self._rel(key, dirs.STAGE_LOG))
 
     def mark_failed(self, node: StageNode, error: str) -> None:
         """Record why a stage failed (by the stage itself, or by the driver when its task
         died before it could)."""
-        folder = self.stage_dir(node.key)
-        folder.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(folder / dirs.FAILED, {"key": node.key, "kind": node.kind,
-                                                 "error": error,
-                                                 "log": str(self.log_path(node.key))})
+        if not self.remote:
+            self.stage_dir(node.key).mkdir(parents=True, exist_ok=True)
+        with contextlib.suppress(StorageError):
+            self.publish_log(node.key)
+        self.storage.write_json(self._rel(node.key, dirs.FAILED),
+                                {"key": node.key, "kind": node.kind, "error": error,
+                                 "log": self._name(self._rel(node.key, dirs.STAGE_LOG))})
+
+    def mark_paused(self, node: StageNode) -> None:
+        """A stage stopped at the budget: its resumable state is published, its records go."""
+        self.publish_resumable(node.key, node.kind)
+        with contextlib.suppress(StorageError):
+            self.publish_log(node.key)
+        self.storage.delete(self._rel(node.key, dirs.PROGRESS))
 
     def failure(self, key: str) -> dict | None:
-        return _read_object(self.stage_dir(key) / dirs.FAILED)
+        return self._read_record(key, dirs.FAILED)
 
     def progress(self, key: str) -> dict | None:
-        return _read_object(self.stage_dir(key) / dirs.PROGRESS)
+        return self._read_record(key, dirs.PROGRESS)
+
+    def clear_progress(self, key: str) -> None:
+        self.storage.delete(self._rel(key, dirs.PROGRESS))
 
     def report_progress(self, key: str, row: dict) -> None:
-        write_json_atomic(self.stage_dir(key) / dirs.PROGRESS, {**row, "at": time.time()})
+        self.storage.write_json(self._rel(key, dirs.PROGRESS), {**row, "at": time.time()})
+
+    def forget(self, key: str) -> None:
+        """A stage's results go: its done record first (a kill then leaves a stage missing or
+        partial, never one done with half its outputs), then its outputs and other records."""
+        self.storage.delete(self._rel(key, dirs.DONE))
+        if self.remote:
+            self.storage.delete_tree(self._out_rel(key))
+        folder = self.stage_dir(key)
+        out = self.out_dir(key)
+        for leftover in folder.glob(".out.forgotten-*"):
+            shutil.rmtree(leftover, ignore_errors=True)
+        aside = folder / f".out.forgotten-{uuid.uuid4().hex[:8]}"
+        if out.exists():
+            out.rename(aside)
+        for name in dirs.ATTEMPT_RECORDS:
+            self.storage.delete(self._rel(key, name))
+        shutil.rmtree(aside, ignore_errors=True)
+
+    def stored_bytes(self, key: str) -> int:
+        """What storage holds of a stage, in bytes."""
+        return sum(self.storage.sizes(self._rel(key)).values())
+
+    # ------------------------------------------------------------------ the working copy
+
+    def fetch_outputs(self, key: str, recompute: Callable[[Path], None] | None = None) -> Path:
+        """Make the working copy hold a done stage's outputs as its record lists them (fetched
+        from storage and checked against their digests); recomputed outputs are computed by
+        `recompute(out)` where they are missing or differ, and must match their digests
+        (without `recompute` they are left out: a report or a tracking view needs none).
+        -> the output folder."""
+        record = self.done_record(key)
+        if record is None:
+            raise SweepError(f"stage {key} is not done in {self.where}")
+        out = self.out_dir(key)
+        if not self.remote:
+            return out
+        for rel, digest in sorted((record.get("outputs") or {}).items()):
+            local = out / rel
+            if local.is_file() and file_digest(local) == digest:
+                continue
+            self.storage.get_file(self._out_rel(key, rel), local)
+            if file_digest(local) != digest:
+                local.unlink()
+                raise SweepError(f"{self._name(self._out_rel(key, rel))} differs from its "
+                                 f"digest in {dirs.DONE} (damaged in storage): rerun stage "
+                                 f"{key} (`--rerun {record.get('kind')}`)")
+        wanted = record.get("recomputed") or {}
+        if wanted and recompute is not None and _digests_differ(out, wanted):
+            self._recompute(key, out, wanted, recompute)
+        return out
+
+    def _recompute(self, key: str, out: Path, wanted: Mapping[str, str],
+                   recompute: Callable[[Path], None]) -> None:
+        scratch = out.parent / f".out.recompute-{uuid.uuid4().hex[:8]}"
+        try:
+            scratch.mkdir(parents=True)
+            recompute(scratch)
+            differ = _digests_differ(scratch, wanted)
+            if differ:
+                raise SweepError(f"recomputing stage {key}'s {differ} gave other bytes than "
+                                 f"its record in {dirs.DONE} (another store, or other code): "
+                                 f"rerun the stage (`--rerun`) or use the store it was run on")
+            out.mkdir(parents=True, exist_ok=True)
+            for top in _tops(wanted):
+                target = out / top
+                if target.exists():
+                    _remove(target)
+                os.replace(scratch / top, target)
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
 
 
-def _read_object(path: Path) -> dict | None:
+def _tops(rels: Mapping[str, str]) -> set[str]:
+    return {rel.split("/", 1)[0] for rel in rels}
+
+
+def _digests_differ(out: Path, wanted: Mapping[str, str]) -> str:
+    """The first file under `out` whose digest is not the wanted one ('' when all match)."""
+    for rel, digest in sorted(wanted.items()):
+        path = out / rel
+        if not path.is_file() or file_digest(path) != digest:
+            return rel
+    return ""
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        path.unlink(missing_ok=True)
+
+
+class _Heartbeat:
+    """Rewrites the driver's lock every LOCK_HEARTBEAT_S while the driver runs."""
+
+    def __init__(self, ledger: Ledger, mine: dict):
+        self.ledger, self.mine = ledger, mine
+        self.stopped = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True, name="spiced-lock")
+        self.thread.start()
+
+    def _run(self) -> None:
+        while not self.stopped.wait(LOCK_HEARTBEAT_S):
+            with contextlib.suppress(SpicedError, OSError):
+                self.ledger.refresh_lock(self.mine)
+
+    def stop(self) -> None:
+        self.stopped.set()
+        self.thread.join(timeout=5)
+
+
+def _object_of(data: bytes) -> dict | None:
     try:
-        payload = json.loads(path.read_text())
-    except (OSError, ValueError):
+        payload = json.loads(data)
+    except (ValueError, UnicodeDecodeError):
         return None
     return payload if isinstance(payload, dict) else None
+
+
+def _read_file(path: Path) -> dict:
+    try:
+        return _object_of(path.read_bytes()) or {}
+    except OSError:
+        return {}
 
 
 def _last_error_line(failure: dict | None) -> str:
@@ -271,16 +599,11 @@ def _last_error_line(failure: dict | None) -> str:
     return lines[-1] if lines else ""
 
 
-def _read_lock(path: Path) -> dict:
-    try:
-        holder = json.loads(path.read_text())
-        return holder if isinstance(holder, dict) else {}
-    except (OSError, ValueError):
-        return {}
-
-
 def _lock_is_stale(holder: dict) -> bool:
-    """A lock of a process of this host that no longer runs (another host's cannot be told)."""
+    """A lock of a process of this host that no longer runs, or whose heartbeat stopped."""
+    beat = holder.get("heartbeat_unix_s")
+    if isinstance(beat, int | float) and time.time() - beat > LOCK_STALE_S:
+        return True
     pid = holder.get("pid")
     if holder.get("host") != socket.gethostname() or not isinstance(pid, int) or pid <= 0:
         return False
@@ -293,8 +616,15 @@ def _lock_is_stale(holder: dict) -> bool:
     return False
 
 
-def _holder_text(holder: dict, path: Path) -> str:
+def _why_stale(holder: dict) -> str:
+    beat = holder.get("heartbeat_unix_s")
+    if isinstance(beat, int | float) and time.time() - beat > LOCK_STALE_S:
+        return f"its heartbeat stopped {time.time() - beat:.0f} s ago"
+    return "that process is no longer running"
+
+
+def _holder_text(holder: dict) -> str:
     if not holder:
-        return f"unknown (an unreadable {path.name})"
+        return f"unknown (an unreadable {LOCK_FILE})"
     return (f"pid {holder.get('pid')} on {holder.get('host')} since {holder.get('since')} "
             f"({holder.get('command', '?')})")

@@ -1,11 +1,11 @@
 """`spiced sweep ... --rerun KIND`: run every stage of a kind again, once, and what depends on it.
 
-A rerun is a request recorded in the sweep directory (`SWEEP_DIR/rerun.json`, kind ->
-the keys it covers and when it was asked for). Asking for it forgets the covered stages'
-results (their `done.json` and outputs, a PPO stage's checkpoint included, so it trains from
-the start); then the ordinary machinery runs them, since they are missing. The stages covered
-are the kind's stages in the plan and every stage downstream of one (an evaluation of a
-retrained policy is not the evaluation of the old one).
+A rerun is a request recorded in the sweep's storage (`rerun.json`, kind -> the keys it
+covers and when it was asked for). Asking for it forgets the covered stages' results (their
+`done.json` and outputs, a PPO stage's checkpoint included, so it trains from the start); then
+the ordinary machinery runs them, since they are missing. The stages covered are the kind's
+stages in the plan and every stage downstream of one (an evaluation of a retrained policy is
+not the evaluation of the old one).
 
 "Once": the request stays in `rerun.json` until every stage it covers is done again, and is
 dropped then. While it is open, `--rerun` of the same kind continues it (stages already redone
@@ -16,15 +16,12 @@ else. Only a `--rerun` given after the request was completed reruns the kind aga
 
 from __future__ import annotations
 
-import json
-import shutil
 import time
-import uuid
 from collections.abc import Iterable, Sequence
 
 from experiments.pipeline import directories as dirs
 from sweeps.grids import Plan
-from sweeps.ledger import Ledger, write_json_atomic
+from sweeps.ledger import Ledger
 
 RERUN_FILE = dirs.RERUN
 
@@ -41,12 +38,10 @@ def covered(plan: Plan, kind: str) -> list[str]:
 
 def open_requests(ledger: Ledger) -> dict[str, dict]:
     """The rerun requests of a sweep directory not yet completed, by kind."""
-    try:
-        return dict(json.loads((ledger.root / RERUN_FILE).read_text())["requests"])
-    except FileNotFoundError:
-        return {}
-    except (OSError, ValueError, KeyError, TypeError):
-        return {}  # unreadable: as if none were open (the stages' own records decide)
+    payload = ledger.read_object(RERUN_FILE) or {}
+    requests = payload.get("requests")
+    # unreadable: as if none were open (the stages' own records decide)
+    return dict(requests) if isinstance(requests, dict) else {}
 
 
 def planned_reruns(plan: Plan, ledger: Ledger, kinds: Iterable[str]) -> dict[str, list[str]]:
@@ -87,10 +82,10 @@ def _forget_all(ledger: Ledger, requests: dict, kind: str, keys: list[str]) -> N
     """Record the request as forgetting, forget its stages, then record it open."""
     for state in ("forgetting", "open"):
         requests[kind]["state"] = state
-        write_json_atomic(ledger.root / RERUN_FILE, {"requests": requests})
+        ledger.write_object(RERUN_FILE, {"requests": requests})
         if state == "forgetting":
             for key in keys:
-                forget(ledger, key)
+                ledger.forget(key)
 
 
 def finish_reruns(plan: Plan, ledger: Ledger) -> None:
@@ -101,22 +96,7 @@ def finish_reruns(plan: Plan, ledger: Ledger) -> None:
     if still == requests:
         return
     if still:
-        write_json_atomic(ledger.root / RERUN_FILE, {"requests": still})
+        ledger.write_object(RERUN_FILE, {"requests": still})
     else:
-        (ledger.root / RERUN_FILE).unlink(missing_ok=True)
-
-
-def forget(ledger: Ledger, key: str) -> None:
-    """A stage's results go: its outputs are moved aside first (a kill then leaves a stage that
-    is stale or missing, never one done with half its outputs), then its records."""
-    folder = ledger.stage_dir(key)
-    out = ledger.out_dir(key)
-    for leftover in folder.glob(".out.forgotten-*"):
-        shutil.rmtree(leftover, ignore_errors=True)
-    aside = folder / f".out.forgotten-{uuid.uuid4().hex[:8]}"
-    if out.exists():
-        out.rename(aside)
-    for name in dirs.ATTEMPT_RECORDS:
-        (folder / name).unlink(missing_ok=True)
-    shutil.rmtree(aside, ignore_errors=True)
+        ledger.delete_object(RERUN_FILE)
 

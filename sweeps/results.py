@@ -17,6 +17,7 @@ from experiments.pipeline import directories as dirs
 from experiments.reports.records import AnchorRecord, CellRecord, StageRecord, Study
 from sim.files import JsonLines
 from sweeps.ledger import Ledger, SweepError
+from sweeps.storage import Storage
 
 PLAN = dirs.PLAN
 REALISM_ROLE = "eval/realism"
@@ -49,6 +50,27 @@ def read_plan(sweep_dir: Path) -> dict:
     if not all(isinstance(v, dict) for v in [*plan["cells"], *plan["stages"].values()]):
         raise SweepError(f"{path}: every cell and stage must be a JSON object")
     return plan
+
+
+def storage_view(uri: str, view: Path) -> Path:
+    """A local sweep directory holding what a sweep's storage holds (its records and the
+    outputs storage keeps), brought up to date, for the reports; -> `view`."""
+    storage = Storage(uri)
+    ledger = Ledger(view, storage)
+    plan = ledger.require_plan()
+    local = Storage(view)
+    local.write_bytes(PLAN, storage.read_bytes(PLAN) or b"")
+    for key in plan.stages:
+        for name in (dirs.STAGE_RECORD, dirs.DONE, dirs.FAILED, dirs.STAGE_LOG):
+            rel = f"{dirs.STAGES}/{key}/{name}"
+            data = storage.read_bytes(rel)
+            if data is None:
+                local.delete(rel)
+            else:
+                local.write_bytes(rel, data)
+        if ledger.done_record(key) is not None:
+            ledger.fetch_outputs(key)
+    return view
 
 
 def stage_record(sweep_dir: Path, name: str, key: str, kind: str) -> StageRecord:
@@ -109,7 +131,7 @@ def _read_json(path: Path) -> dict:
         raise SweepError(f"{path}: unreadable ({exc})") from None
 
 
-def load_study(sweep_dirs: list[Path]) -> Study:
+def load_study(sweep_dirs: list[Path], names: list[str] | None = None) -> Study:
     """Cells, anchors and stage states of the given sweep directories."""
     cells: dict[str, CellRecord] = {}
     stage_dirs: dict[str, Path] = {}
@@ -124,7 +146,8 @@ def load_study(sweep_dirs: list[Path]) -> Study:
             cells.setdefault(cell.name, cell)
     cell_list = tuple(cells.values())
     anchors = _anchors(cell_list, plans, sweep_dirs, stage_dirs)
-    return Study(tuple(map(str, sweep_dirs)), cell_list, anchors, SweepReader(stage_dirs))
+    return Study(tuple(names or map(str, sweep_dirs)), cell_list, anchors,
+                 SweepReader(stage_dirs))
 
 
 def _cells(sweep_dir: Path, plan: dict, stage_dirs: dict[str, Path]) -> list[CellRecord]:

@@ -24,10 +24,15 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from experiments.pipeline import directories as dirs
 from experiments.pipeline.checkpoints import git_revision, package_versions
 from experiments.stages import StageContext, parse_stage, run_stage, set_thread_counts
 from sweeps.grids import Plan, StageNode
 from sweeps.ledger import Ledger, SweepError
+from sweeps.storage import Storage, fetch_tree
+
+WORK_DIR_ENV = "SPICED_WORK_DIR"  # a node's own working copy (node-local disk), if it sets one
+STORE_CACHE = ".stores"  # a store given as a URI is copied into the working copy here
 
 POLL_S = 0.5
 # GPU share per kind on a cluster with GPUs: PPO and BC train on CUDA; demonstrations, the
@@ -36,12 +41,20 @@ GPU_SHARE = {"ppo": 1.0, "bc": 0.5, "eval": 0.0, "demos": 0.0, "interactive": 0.
              "realism": 0.0}
 
 
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM stopped the driver; `finished`: stages marked done before it."""
+
+    def __init__(self, finished: int = 0):
+        super().__init__(finished)
+        self.finished = finished
+
+
 @dataclass
 class StageResult:
     """What one stage's task returns to the driver."""
 
     key: str
-    status: str  # done | failed | skipped | cancelled
+    status: str  # done | failed | skipped | cancelled | deferred | paused (sweeps.driver)
     error: str | None = None
     record: dict | None = None
 
@@ -67,10 +80,15 @@ def stage_resources(node: StageNode, ppo_cpus: int, cluster_cpus: float,
     return cpus, gpus
 
 
-def execute_stage(root: str, node_json: dict, key: str, num_cpus: int, device: str,
-                  *upstream: StageResult, driver_revision: str = "unknown") -> StageResult:
-    """The body of a stage's Ray task: run it into the ledger, never raise for the stage's own
-    errors (they become `failed.json`). Each task runs in a fresh worker process
+def execute_stage(work: str, storage_uri: str, node_json: dict, key: str, num_cpus: int,
+                  device: str, *upstream: StageResult, driver_revision: str = "unknown",
+                  deadline_unix_s: float | None = None, estimate_s: float = 0.0) -> StageResult:
+    """The body of a stage's Ray task: fetch what it reads from storage into this node's
+    working copy (`work`, or `$SPICED_WORK_DIR` where a node sets it), run it there, publish
+    its outputs, then its done record; never raise for the stage's own errors (they become
+    `failed.json`). A stage that the budget cannot fit (`estimate_s` past `deadline_unix_s`)
+    does not start ("deferred"); a PPO stage still running at the deadline publishes its
+    resumable state and stops ("paused"). Each task runs in a fresh worker process
     (`max_calls=1`), so the code it imports is the checkout's at its start, and that is the
     revision recorded beside its outputs; a worker whose revision is not the driver's refuses
     the stage (a retry after a checkout changed would run new code on old arguments)."""
@@ -79,7 +97,9 @@ def execute_stage(root: str, node_json: dict, key: str, num_cpus: int, device: s
     blocked = [u for u in upstream if u.status != "done"]
     if blocked:
         return StageResult(key, "skipped", f"input stage {blocked[0].key} {blocked[0].status}")
-    ledger = Ledger(root)
+    if deadline_unix_s is not None and time.time() + estimate_s > deadline_unix_s:
+        return StageResult(key, "deferred", f"needs ~{estimate_s / 60:.0f} min, past the budget")
+    ledger = Ledger(os.environ.get(WORK_DIR_ENV) or work, Storage(storage_uri))
     node = StageNode(key, parse_stage(node_json["spec"]), dict(node_json["inputs"]))
     recorded = provenance()
     if "unknown" not in (driver_revision, recorded["git_revision"]) \
@@ -91,27 +111,81 @@ def execute_stage(root: str, node_json: dict, key: str, num_cpus: int, device: s
         return StageResult(key, "failed", message)
     out = ledger.prepare(node)
     ledger.report_progress(key, {"phase": "starting"})
-    inputs = {role: ledger.out_dir(k) for role, k in node.inputs.items()}
     plan = ledger.load_plan()
     started = time.time()
     set_thread_counts(num_cpus)
+    ledger.log_path(key).parent.mkdir(parents=True, exist_ok=True)
     with open(ledger.log_path(key), "a") as log, contextlib.redirect_stdout(log), \
             contextlib.redirect_stderr(log):
         node_id = ray.get_runtime_context().get_node_id()
         print(f"== stage {key} ({node.kind}) on {os.uname().nodename}, Ray node {node_id}, "
-              f"pid {os.getpid()}, {num_cpus} CPU(s), {device}", flush=True)
+              f"pid {os.getpid()}, {num_cpus} CPU(s), {device}, working copy {ledger.root}",
+              flush=True)
         try:
-            ctx = StageContext(Path(plan.store), inputs, out, num_cpus, device,
-                               lambda row: ledger.report_progress(key, row))
+            store = working_store(plan, ledger)
+            inputs = {role: fetch_input(ledger, plan, k, store, num_cpus, device)
+                      for role, k in node.inputs.items()}
+            ctx = StageContext(store, inputs, out, num_cpus, device,
+                               lambda row: ledger.report_progress(key, row),
+                               should_stop=lambda: deadline_unix_s is not None
+                               and time.time() >= deadline_unix_s,
+                               on_checkpoint=lambda: ledger.publish_resumable(key, node.kind))
             metrics = run_stage(node.spec, ctx)
+            if metrics.get("interrupted"):
+                print("stopped at the budget: resumable state published", flush=True)
+            elif ledger.remote:
+                compact_outputs(node.kind, out)
         except Exception as exc:  # the stage's own failure: recorded, the grid goes on
             traceback.print_exc(file=log)
             message = f"{type(exc).__name__}: {exc}".splitlines()[0][:500]
+            log.flush()
             ledger.mark_failed(node, message)
             return StageResult(key, "failed", message)
+    if metrics.get("interrupted"):
+        ledger.mark_paused(node)
+        return StageResult(key, "paused", "stopped at the budget")
     record = ledger.mark_done(node, metrics, time.time() - started,
                               {**recorded, "ray_node": node_id})
     return StageResult(key, "done", record=record)
+
+
+def working_store(plan, ledger: Ledger) -> Path:
+    """The plan's scenario store as a local folder: the path itself, or (a URI) a copy in the
+    working copy, checked against the plan's content digest."""
+    if "://" not in plan.store:
+        return Path(plan.store)
+    from sim.data.store import ScenarioStore
+
+    def check(folder: Path) -> None:
+        digest = ScenarioStore(folder).content_digest()
+        if digest != plan.store_digest:
+            raise SweepError(f"the store at {plan.store} has content digest {digest[:12]}, "
+                             f"the sweep was planned on {plan.store_digest[:12]}")
+
+    return fetch_tree(plan.store, ledger.root / STORE_CACHE / plan.store_digest[:16], check)
+
+
+def fetch_input(ledger: Ledger, plan, key: str, store: Path, num_cpus: int,
+                device: str) -> Path:
+    """An input stage's outputs in the working copy (fetched from storage; what storage keeps
+    as digests only is recomputed from the store and checked)."""
+    node = plan.stages[key]
+
+    def recompute(scratch: Path) -> None:
+        inputs = {role: fetch_input(ledger, plan, k, store, num_cpus, device)
+                  for role, k in node.inputs.items()}
+        print(f"recomputing the {node.kind} outputs of input {key} from the store", flush=True)
+        run_stage(node.spec, StageContext(store, inputs, scratch, num_cpus, device))
+
+    return ledger.fetch_outputs(key, recompute)
+
+
+def compact_outputs(kind: str, out: Path) -> None:
+    """What storage keeps of a finished stage: a PPO checkpoint without its resumable state."""
+    if kind == "ppo":
+        from experiments.training.ppo_state import compact_checkpoint
+
+        compact_checkpoint(out / dirs.RUN_DIR / dirs.RUN_CHECKPOINT)
 
 
 @contextlib.contextmanager
@@ -173,15 +247,18 @@ class RayRunner:
         self.gpus = float(resources.get("GPU", 0))
         self._remote = ray.remote(max_calls=1)(execute_stage)
 
-    def submit(self, root: str, node: StageNode, resources: tuple[int, float], upstream: list):
+    def submit(self, ledger: Ledger, node: StageNode, resources: tuple[int, float],
+               upstream: list, budget: Budget | None = None):
         cpus, gpus = resources
         device = "cuda" if gpus > 0 else "cpu"
         # max_retries counts system failures only (a worker killed, out of memory, a node
         # lost); a stage that raised wrote failed.json and returned, so it is not retried.
         task = self._remote.options(num_cpus=cpus, num_gpus=gpus, max_retries=self.max_retries,
                                     retry_exceptions=False, name=f"stage-{node.kind}-{node.key}")
-        return task.remote(root, node.to_json(), node.key, cpus, device, *upstream,
-                           driver_revision=self.revision)
+        return task.remote(str(ledger.root), ledger.storage.uri, node.to_json(), node.key,
+                           cpus, device, *upstream, driver_revision=self.revision,
+                           deadline_unix_s=budget.deadline_unix_s if budget else None,
+                           estimate_s=budget.estimates_s.get(node.key, 0.0) if budget else 0.0)
 
     def wait(self, refs: list, timeout_s: float) -> list:
         ready, _ = self.ray.wait(refs, num_returns=len(refs), timeout=timeout_s,
@@ -206,11 +283,22 @@ class RayRunner:
             self.ray.shutdown()
 
 
+@dataclass(frozen=True)
+class Budget:
+    """A sweep's time budget: when it ends, and each stage's estimated seconds."""
+
+    deadline_unix_s: float
+    estimates_s: Mapping[str, float]
+
+
 def run_plan(plan: Plan, ledger: Ledger, runner: RayRunner | None,
              ppo_cpus: int = 1,
              on_poll: Callable[[Mapping[str, str], Mapping[str, dict]], None] | None = None,
-             on_result: Callable[[StageResult], None] | None = None) -> SweepOutcome:
-    """Submit every stage that is not done, in dependency order; wait for all.
+             on_result: Callable[[StageResult], None] | None = None,
+             budget: Budget | None = None) -> SweepOutcome:
+    """Submit every stage that is not done, in dependency order; wait for all. With a
+    `budget`, a stage that cannot finish by its deadline does not start ("deferred"), a PPO
+    stage running at the deadline stops ("paused"), and their dependents are skipped.
 
     `on_poll(states, progress)` is called about twice a second with each stage's state
     (queued, running, done, failed, skipped) and the running stages' last progress reports;
@@ -230,12 +318,15 @@ def run_plan(plan: Plan, ledger: Ledger, runner: RayRunner | None,
         node = plan.stages[key]
         upstream = [refs[k] for k in node.inputs.values() if k in refs]
         resources = stage_resources(node, ppo_cpus, runner.cpus, runner.gpus)
-        refs[key] = runner.submit(str(ledger.root), node, resources, upstream)
+        refs[key] = runner.submit(ledger, node, resources, upstream, budget)
         states[key] = "queued"
     pending = dict(refs)
     try:
         while pending:
-            progress = {key: ledger.progress(key) for key in pending}
+            # Only a stage whose inputs have finished can be running: the others are not read
+            # (each read is a request on an object store).
+            progress = {key: ledger.progress(key) for key in pending
+                        if not any(k in pending for k in plan.stages[key].inputs.values())}
             for key, row in progress.items():
                 states[key] = "running" if row else states[key]
             if on_poll:
@@ -254,7 +345,7 @@ def run_plan(plan: Plan, ledger: Ledger, runner: RayRunner | None,
     except KeyboardInterrupt:
         if pending:
             runner.cancel(list(pending.values()))
-        raise
+        raise SweepInterrupted(outcome.count("done")) from None
     if on_poll:
         on_poll(states, {})
     outcome.seconds = time.time() - started

@@ -22,6 +22,10 @@ Sweep directory (sweeps.ledger):
     driver.lock     the running driver
     rerun.json      open --rerun requests (sweeps.rerun)
     stages/KEY/     stage.json, out/ (as above), log.txt, progress.json, failed.json, done.json
+
+With `--storage URI` the same layout lives in storage (sweeps.storage), the record of truth, and
+the sweep directory is a working copy; storage holds of a finished stage what RECOMPUTED and
+WORKING_COPY_ONLY leave, and a PPO checkpoint without its optimiser (sweeps.ledger).
 """
 
 from __future__ import annotations
@@ -49,6 +53,18 @@ REPORT_READS = {"eval": (f"{EVAL_DIR}/{EPISODES}",), "bc": (HISTORY,),
                 "ppo": (f"{RUN_DIR}/{HISTORY}",), "realism": (REALISM_RESULTS,)}
 # What an attempt keeps of an earlier one's outputs: a PPO stage resumes its own run.
 KEEP_ON_RETRY = {"ppo": (RUN_DIR,)}
+# What a running stage publishes to storage as it goes (sweeps.ledger): a PPO stage its
+# resumable state, in this order (the history first, so it never lags the checkpoint).
+RESUMABLE = {"ppo": tuple(f"{RUN_DIR}/{name}" for name in (HISTORY, RUN_SPEC, RUN_CHECKPOINT))}
+# Outputs that storage holds as a record and a digest only, per kind, by folder or file: they
+# are large and recomputed exactly from the store by a consumer that needs them (demonstrations:
+# a 180-minute set is about 0.5 GB; the interactive subset is a store of real scenes), or they
+# are the rollouts themselves (a realism submission: Waymo-derived trajectories of real scenes).
+RECOMPUTED = {"demos": (DEMOS_DIR,), "interactive": (STORE_DIR,)}
+WORKING_COPY_ONLY = {"realism": (SUBMISSION,)}
+# Files of a recomputed output whose bytes differ between two computations of the same content
+# (a store's manifest records when it was written); the digests compared leave them out.
+VOLATILE = ("_manifest.json",)
 
 # ---------------------------------------------------------------- a sweep directory
 PLAN = "sweep.json"

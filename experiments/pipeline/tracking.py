@@ -316,14 +316,20 @@ class SweepTracker:
     ends with exactly one finished child run that is not superseded: its latest attempt's.
     """
 
-    def __init__(self, tracking_uri: str | None, sweep_dir: Path, tags: Mapping[str, str]):
+    def __init__(self, tracking_uri: str | None, sweep_dir: Path | str,
+                 tags: Mapping[str, str]):
+        """`sweep_dir`: what the parent run stands for, a sweep directory or (a sweep in
+        storage) its storage URI."""
         self.uri = resolve_tracking_uri(tracking_uri)
-        self.sweep_dir = str(Path(sweep_dir).resolve())
+        self.sweep_dir = (str(sweep_dir) if "://" in str(sweep_dir)
+                          else str(Path(sweep_dir).resolve()))
         self._client = open_client(self.uri)
         try:
             with opening_timeouts():
                 self._experiment = _experiment_id(self._client, SWEEP_EXPERIMENT, self.uri)
-                self.parent_id = self._open_parent(Path(sweep_dir).name, tags)
+                self.parent_id = self._open_parent(
+                    tags.get("spiced.parent_name") or self.sweep_dir.rstrip("/").rsplit("/")[-1],
+                    tags)
                 self._client.update_run(self.parent_id, status="RUNNING")
         except TrackingError:
             raise
@@ -376,7 +382,12 @@ class SweepTracker:
         for run in live:  # half-logged by a driver that was killed
             if run.info.status != "FINISHED":
                 self._client.delete_run(run.info.run_id)
-        run = self._client.create_run(self._experiment, run_name=tags.get("spiced.stage", key),
+        # A name unique within the parent after any reruns: later attempts are numbered.
+        name = tags.get("spiced.stage", key)
+        attempts = len([r for r in existing if r.info.status == "FINISHED"]) + 1
+        run = self._client.create_run(self._experiment,
+                                      run_name=name if attempts == 1 else
+                                      f"{name} (attempt {attempts})",
                                       tags={**{k: str(v) for k, v in tags.items()},
                                             "mlflow.parentRunId": self.parent_id,
                                             "spiced.stage_key": key,

@@ -76,9 +76,14 @@ def report_metrics(report: Report) -> dict[str, float]:
     return out
 
 
-def find_parent(client, experiment_id: str, sweep_dir: Path) -> str | None:
+def sweep_identity(sweep_dir: Path | str) -> str:
+    """What a sweep's parent run is tagged with: its directory, or its storage URI."""
+    return str(sweep_dir) if "://" in str(sweep_dir) else str(Path(sweep_dir).resolve())
+
+
+def find_parent(client, experiment_id: str, sweep_dir: Path | str) -> str | None:
     """The sweep's parent run id, or None when the sweep was never tracked at this URI."""
-    path = str(Path(sweep_dir).resolve())
+    path = sweep_identity(sweep_dir)
     found = client.search_runs([experiment_id], filter_string=(
         f"tags.`spiced.sweep_dir` = '{path}' and tags.`spiced.role` = 'sweep'"))
     return found[0].info.run_id if found else None
@@ -89,8 +94,9 @@ def _parent(client, experiment_id: str, sweep_dir: Path) -> tuple[str, bool]:
     run_id = find_parent(client, experiment_id, sweep_dir)
     if run_id is not None:
         return run_id, False
-    run = client.create_run(experiment_id, run_name=Path(sweep_dir).resolve().name, tags={
-        "spiced.sweep_dir": str(Path(sweep_dir).resolve()), "spiced.role": "sweep"})
+    identity = sweep_identity(sweep_dir)
+    run = client.create_run(experiment_id, run_name=identity.rstrip("/").rsplit("/")[-1], tags={
+        "spiced.sweep_dir": identity, "spiced.role": "sweep"})
     client.set_terminated(run.info.run_id, status="FINISHED")
     return run.info.run_id, True
 

@@ -459,10 +459,13 @@ def train_ppo(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bins: Se
               resume: bool = False, logger: Logger | None = None,
               on_update: Callable[[dict[str, float]], None] | None = None,
               obs_layout: dict | None = None, action_grid: dict | None = None,
-              max_updates: int | None = None) -> PPOResult:
+              max_updates: int | None = None, should_stop: Callable[[], bool] | None = None,
+              on_checkpoint: Callable[[], None] | None = None) -> PPOResult:
     """Train to `spec.total_steps` agent transitions (exactly, to within the last env step);
     checkpoint to `run_dir` every `spec.checkpoint_every` updates, at the end, and when a
-    Ctrl-C stops training after the update in progress (`PPOResult.interrupted`)."""
+    Ctrl-C or `should_stop()` (a sweep's budget) stops training after the update in progress
+    (`PPOResult.interrupted`); `on_checkpoint()` follows every checkpoint written (a sweep
+    publishes it to storage)."""
     logger = logger or NoOpLogger()
     device = torch.device(resolve_device(spec.device))
     if spec.torch_threads is not None:
@@ -486,6 +489,8 @@ def train_ppo(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bins: Se
     def checkpoint() -> None:
         if run_dir is not None:
             save(run_dir / RUN_CHECKPOINT, env, state, generator, spec, obs_layout, action_grid)
+            if on_checkpoint:
+                on_checkpoint()
 
     interrupted = False
     with deferred_interrupt() as stop_requested:
@@ -496,7 +501,7 @@ def train_ppo(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bins: Se
             logger.log_metrics(row, step=state.global_step)
             if on_update:
                 on_update(row)
-            if stop_requested():
+            if stop_requested() or (should_stop is not None and should_stop()):
                 interrupted = True
                 checkpoint()
                 break

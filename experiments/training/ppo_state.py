@@ -25,6 +25,7 @@ from experiments.pipeline.specs import PPOSpec
 MAY_CHANGE_ON_RESUME = ("total_steps", "checkpoint_every", "torch_threads")
 # Fields added after runs were stored, with the value those runs trained with.
 LEGACY_VALUES = {"world_restarts": False}
+COMPACTED = "compacted"  # the `extra` flag of a checkpoint holding the policy's weights only
 
 
 def spec_differences(stored: dict, spec: PPOSpec) -> list[str]:
@@ -55,10 +56,24 @@ def load_ppo_checkpoint(path: Path, obs_layout=None, action_grid=None):
     """Read a PPO checkpoint with `weights_only`; refuse one that carries a pickle payload."""
     ckpt = load_checkpoint(path, kind="ppo", obs_layout=obs_layout or None,
                            action_grid=action_grid or None)
-    if "env" in ckpt.extra or "env_meta" not in ckpt.extra:
+    if "env" in ckpt.extra or ("env_meta" not in ckpt.extra and not ckpt.extra.get(COMPACTED)):
         raise CheckpointError(f"{path} stores its environment as a pickle (written by an older "
                               "spiced); resume refuses to unpickle it: start a new run")
     return ckpt
+
+
+def compact_checkpoint(path: Path) -> None:
+    """Rewrite a finished run's checkpoint with the policy's weights and counters only: the
+    optimiser, the RNGs and the environment's state (most of its bytes) are what a resume
+    needs, and a finished run is not resumed. It still loads as a policy everywhere; a resume
+    of it starts afresh (experiments.training.rl_run)."""
+    ckpt = load_ppo_checkpoint(path)
+    if ckpt.extra.get(COMPACTED):
+        return
+    extra = {"update": int(ckpt.extra["update"]), "global_step": int(ckpt.extra["global_step"]),
+             COMPACTED: True}
+    save_checkpoint(path, kind="ppo", state_dict=ckpt.state_dict, spec=ckpt.spec,
+                    obs_layout=ckpt.obs_layout, action_grid=ckpt.action_grid, extra=extra)
 
 
 def save(path: Path, env, state, generator: torch.Generator, spec: PPOSpec, obs_layout,

@@ -35,7 +35,12 @@ from experiments.training.bc import grid_dict, load_anchor
 from experiments.training.envs import TrainingEnv
 from experiments.training.policy import ObsSlices
 from experiments.training.ppo import train_ppo
-from experiments.training.ppo_state import LEGACY_VALUES, check_same_run, load_ppo_checkpoint
+from experiments.training.ppo_state import (
+    COMPACTED,
+    LEGACY_VALUES,
+    check_same_run,
+    load_ppo_checkpoint,
+)
 from sim.core.env import SimSettings
 from sim.core.events import EventSettings
 from sim.core.observe import LAYOUT
@@ -126,6 +131,9 @@ def _check_resume(run_dir: Path, spec: PPOSpec, store_path, anchor_path, obs_lay
         ckpt = load_ppo_checkpoint(run_dir / RUN_CHECKPOINT, obs_layout, action_grid)
     except (SpecError, UnreadableCheckpointError) as exc:
         raise DamagedRunError(str(exc)) from exc
+    if ckpt.extra.get(COMPACTED):
+        raise DamagedRunError(f"{run_dir / RUN_CHECKPOINT} is a finished run's compacted "
+                              f"checkpoint (the policy's weights only)")
     check_same_run(run_dir / RUN_CHECKPOINT, ckpt.spec, spec)
     for what, given in (("store", store_path), ("anchor", anchor_path)) if check_paths else ():
         if stored.get(what) is not None and stored[what] != _path_text(given):
@@ -192,7 +200,9 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
            logger: Logger | None = None,
            on_update: Callable[[dict], None] | None = None, overwrite: bool = False,
            on_phase: Callable[[str], None] | None = None,
-           restart_if_damaged: bool = False, inputs_keyed: bool = False) -> dict:
+           restart_if_damaged: bool = False, inputs_keyed: bool = False,
+           should_stop: Callable[[], bool] | None = None,
+           on_checkpoint: Callable[[], None] | None = None) -> dict:
     """Train PPO (+ KL to the anchor when given) on a store's training split; return a summary.
 
     With `resume` and a checkpoint in `run_dir`, continue it (after the checks above); with
@@ -261,7 +271,7 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
     result = train_ppo(env, spec, ObsSlices.from_layout(LAYOUT), env.env.grid.bins,
                        run_dir=run_dir, anchor=anchor, resume=resumed_at is not None,
                        logger=logger, on_update=each_update, obs_layout=layout,
-                       action_grid=grid)
+                       action_grid=grid, should_stop=should_stop, on_checkpoint=on_checkpoint)
     kept = _kept_summary(run_dir, result.global_step) if not result.history else None
     if kept is not None:  # resumed with nothing left to train: the run's summary stands
         return kept

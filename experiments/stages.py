@@ -27,6 +27,7 @@ from typing import Annotated, Literal
 from pydantic import Field, TypeAdapter
 
 from experiments.pipeline import directories as dirs
+from experiments.pipeline import limits
 from experiments.pipeline.specs import (
     BCSpec,
     EvalSpec,
@@ -82,8 +83,9 @@ class DemosStage(FrozenSpec):
     agents: DemoAgents = Field(
         "sdc", description="sdc: one trajectory per scene; vehicles: every fully valid moving "
                            "vehicle (for stores with too few SDC logs).")
-    minutes: float | None = Field(None, gt=0, description="Budget in minutes of driving.")
-    scenarios: int | None = Field(None, ge=1,
+    minutes: float | None = Field(None, gt=0, le=limits.MINUTES_MAX,
+                                  description="Budget in minutes of driving.")
+    scenarios: int | None = Field(None, ge=1, le=limits.COUNT_MAX,
                                   description="Budget as a number of scenarios (when no minutes).")
 
 
@@ -116,11 +118,12 @@ class EvalStage(FrozenSpec):
     code_version: int = code_version_field("eval")
     mode: AnyEvalMode = Field(description="Who the policy drives.")
     split: Split = Field("test", description="Split of the store evaluated on.")
-    limit: int | None = Field(None, ge=1, description="First N scenarios of the split; None = all.")
-    rollouts: int = Field(1, ge=1, description="Rollouts per scenario.")
-    episode_steps: int | None = Field(None, ge=1,
+    limit: int | None = Field(None, ge=1, le=limits.COUNT_MAX,
+                              description="First N scenarios of the split; None = all.")
+    rollouts: int = Field(1, ge=1, le=limits.ROLLOUTS_MAX, description="Rollouts per scenario.")
+    episode_steps: int | None = Field(None, ge=1, le=limits.EPISODE_STEPS_MAX,
                                       description="Steps per episode; None = to the log's end.")
-    seed: int = Field(0, description="Seed of the first rollout batch.")
+    seed: int = Field(0, ge=0, le=limits.SEED_MAX, description="Seed of the first rollout batch.")
     deterministic: bool = Field(False, description="Most likely bins instead of sampling.")
     collision: EventBehaviour = Field(
         "remove", description="A policy agent at its first collision: removed (one event per "
@@ -147,8 +150,10 @@ class InteractiveStage(FrozenSpec):
 
     kind: Literal["interactive"] = Field("interactive", description="Stage kind (discriminator).")
     code_version: int = code_version_field("interactive")
-    top: int = Field(ge=1, description="Scenes kept, the most interactive first (all splits).")
-    window_s: float = Field(3.0, ge=0, description="Time window of a crossing or merge (s).")
+    top: int = Field(ge=1, le=limits.COUNT_MAX,
+                     description="Scenes kept, the most interactive first (all splits).")
+    window_s: float = Field(3.0, ge=0, le=limits.WINDOW_S_MAX,
+                            description="Time window of a crossing or merge (s).")
     min_angle_deg: float = Field(0.0, ge=0, le=90,
                                  description="Smallest crossing angle that counts (degrees).")
 
@@ -161,10 +166,13 @@ class RealismStage(FrozenSpec):
     kind: Literal["realism"] = Field("realism", description="Stage kind (discriminator).")
     code_version: int = code_version_field("realism")
     split: Split = Field("test", description="Split whose scenes are rolled out.")
-    limit: int | None = Field(None, ge=1, description="First N scenes of the split; None = all.")
-    rollouts: int = Field(32, ge=1, description="Rollouts per scene (the challenge: 32).")
+    limit: int | None = Field(None, ge=1, le=limits.COUNT_MAX,
+                              description="First N scenes of the split; None = all.")
+    rollouts: int = Field(32, ge=1, le=limits.ROLLOUTS_MAX,
+                          description="Rollouts per scene (the challenge: 32).")
     config: RealismConfig = Field("2025", description="Challenge config.")
-    seed: int = Field(0, description="Seed of the first scene's rollouts.")
+    seed: int = Field(0, ge=0, le=limits.SEED_MAX,
+                      description="Seed of the first scene's rollouts.")
     protocol: RealismProtocol = Field(
         "stop-at-goal", description="At goals: hold the agent there (one that starts there is "
                                     "parked), or drive on "

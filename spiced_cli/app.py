@@ -21,6 +21,7 @@ from spiced_cli.bench import bench_app
 from spiced_cli.data import data_app
 from spiced_cli.demos_cmd import demos_app
 from spiced_cli.eval_cmd import eval_app
+from spiced_cli.options import TYPED_COMMAND
 from spiced_cli.render_cmd import render_app
 from spiced_cli.report_cmd import report_app
 from spiced_cli.sim_cmd import sim_app
@@ -47,7 +48,8 @@ EXIT_INTERRUPTED = 130
 def error_line(exc: BaseException) -> str:
     """The one line an expected failure prints: what failed and the flag or path it concerns."""
     if isinstance(exc, click_errors.UsageError):
-        where = f"{exc.ctx.command_path}: " if exc.ctx is not None else ""
+        where = ("" if exc.ctx is None else
+                 f"{exc.ctx.meta.get(TYPED_COMMAND, exc.ctx.command_path)}: ")
         return f"error: {where}{_one_line(exc.format_message())}"
     if isinstance(exc, OSError):
         path = f"{exc.filename}: " if exc.filename is not None else ""

@@ -7,10 +7,18 @@ from typing import Annotated
 
 import typer
 
+from experiments.pipeline import limits
 from spiced_cli.bench_import import bench_import_command
 from spiced_cli.bench_realism import bench_realism_command
 from spiced_cli.bench_train import bench_train_command
-from spiced_cli.options import JsonFlag, LimitOpt, StorePath, print_json, require_exists
+from spiced_cli.options import (
+    JsonFlag,
+    LimitOpt,
+    StorePath,
+    count_option,
+    print_json,
+    require_exists,
+)
 from spiced_cli.progress import progress_bar
 from spiced_cli.sim_cmd import bench_sim_cmd
 
@@ -20,9 +28,9 @@ bench_app = typer.Typer(help="Benchmarks (JSON output with --json; memory in MiB
 
 @bench_app.command("generate")
 def bench_generate(
-    n: Annotated[int, typer.Option(
-        "--n", min=1, help="Scenarios to generate per repeat.")] = 200,
-    repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed repeats.")] = 5,
+    n: Annotated[int, count_option(
+        "--n", "Scenarios to generate per repeat.")] = 200,
+    repeats: Annotated[int, count_option("--repeats", "Timed repeats.")] = 5,
     json_output: JsonFlag = False,
 ) -> None:
     """Procedural generator throughput (scenarios/s on one core), median over repeats."""
@@ -41,7 +49,7 @@ def bench_generate(
 @bench_app.command("digest")
 def bench_digest(
     store: Annotated[Path, typer.Argument(help="Scenario store to digest.")],
-    repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed repeats.")] = 3,
+    repeats: Annotated[int, count_option("--repeats", "Timed repeats.")] = 3,
     json_output: JsonFlag = False,
 ) -> None:
     """Seconds to compute a store's content digest (every row group read and hashed), median
@@ -62,11 +70,12 @@ def bench_digest(
 @bench_app.command("gym")
 def bench_gym_cmd(
     store: StorePath,
-    agents: Annotated[int, typer.Option("--agents", min=1, help="Agent slots (num_envs).")] = 1024,
-    steps: Annotated[int, typer.Option("--steps", min=1, help="Steps per repeat.")] = 90,
-    repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed repeats.")] = 3,
-    phases: Annotated[int, typer.Option("--phases", min=1,
-                                        help="Episode phases of the training env.")] = 1,
+    agents: Annotated[int, count_option("--agents", "Agent slots (num_envs).",
+                                        high=limits.AGENTS_MAX)] = 1024,
+    steps: Annotated[int, count_option("--steps", "Steps per repeat.",
+                                       high=limits.EPISODE_STEPS_MAX)] = 90,
+    repeats: Annotated[int, count_option("--repeats", "Timed repeats.")] = 3,
+    phases: Annotated[int, count_option("--phases", "Episode phases of the training env.")] = 1,
     limit: LimitOpt = None,
     json_output: JsonFlag = False,
 ) -> None:

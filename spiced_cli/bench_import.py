@@ -6,19 +6,20 @@ from typing import Annotated
 
 import typer
 
+from experiments.pipeline import limits
 from spiced_cli.data_import import FORMAT_HELP, SourceFormat
-from spiced_cli.options import JsonFlag, print_json
+from spiced_cli.options import JsonFlag, count_option, print_json
 from spiced_cli.progress import progress_bar
 
 
 def bench_import_command(
     sources: Annotated[list[str], typer.Argument(help="Source files, directories or globs.")],
     fmt: Annotated[SourceFormat, typer.Option("--format", help=FORMAT_HELP)] = "auto",
-    min_steps: Annotated[int, typer.Option(
-        "--min-steps", min=1, help="Skip scenarios with fewer steps (WOMD has 91).")] = 91,
-    workers: Annotated[int, typer.Option(
-        "--workers", min=1, help="Worker processes converting files.")] = 1,
-    repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed repeats.")] = 3,
+    min_steps: Annotated[int, count_option(
+        "--min-steps", "Skip scenarios with fewer steps (WOMD has 91).")] = 91,
+    workers: Annotated[int, count_option(
+        "--workers", "Worker processes converting files.", high=limits.THREADS_MAX)] = 1,
+    repeats: Annotated[int, count_option("--repeats", "Timed repeats.")] = 3,
     json_output: JsonFlag = False,
 ) -> None:
     """Scenarios/s of `spiced data import` (into a temporary store) and peak memory (MiB)."""

@@ -7,7 +7,8 @@ from typing import Annotated
 
 import typer
 
-from spiced_cli.options import JsonFlag, print_json, require_exists
+from experiments.pipeline import limits
+from spiced_cli.options import JsonFlag, count_option, print_json, require_exists
 from spiced_cli.progress import progress_bar
 
 
@@ -17,9 +18,9 @@ def bench_realism_command(
     submission: Annotated[Path | None, typer.Option(
         "--submission", help="Score this submission's rollouts of the scene instead of "
                              "constant-velocity ones.")] = None,
-    rollouts: Annotated[int, typer.Option("--rollouts", min=1,
-                                          help="Constant-velocity rollouts.")] = 32,
-    repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed repeats.")] = 7,
+    rollouts: Annotated[int, count_option("--rollouts", "Constant-velocity rollouts.",
+                                          high=limits.ROLLOUTS_MAX)] = 32,
+    repeats: Annotated[int, count_option("--repeats", "Timed repeats.")] = 7,
     json_output: JsonFlag = False,
 ) -> None:
     """Median wall time of `realism_metrics` for one scene (after one warm-up call)."""

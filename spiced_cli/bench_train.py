@@ -7,7 +7,8 @@ from typing import Annotated
 
 import typer
 
-from spiced_cli.options import JsonFlag, PresetName, print_json, require_exists
+from experiments.pipeline import limits
+from spiced_cli.options import JsonFlag, PresetName, count_option, print_json, require_exists
 from spiced_cli.progress import progress_bar
 
 
@@ -15,14 +16,13 @@ def bench_train_command(
     store: Annotated[Path, typer.Argument(help="Scenario store (its training split is used).")],
     preset: Annotated[PresetName, typer.Option(
         "--preset", help="PPO preset whose network and horizon are timed.")] = "cpu",
-    agents: Annotated[int, typer.Option("--agents", min=1,
-                                        help="Controlled agents per step.")] = 1024,
-    repeats: Annotated[int, typer.Option("--repeats", min=1,
-                                         help="Timed PPO updates (medians).")] = 3,
-    minibatch: Annotated[int, typer.Option("--minibatch", min=1,
-                                           help="Transitions per minibatch.")] = 4096,
-    threads: Annotated[int | None, typer.Option(
-        "--threads", min=1, help="Torch CPU threads (default: the preset's).")] = None,
+    agents: Annotated[int, count_option("--agents", "Controlled agents per step.",
+                                        high=limits.AGENTS_MAX)] = 1024,
+    repeats: Annotated[int, count_option("--repeats", "Timed PPO updates (medians).")] = 3,
+    minibatch: Annotated[int, count_option("--minibatch", "Transitions per minibatch.")] = 4096,
+    threads: Annotated[int | None, count_option(
+        "--threads", "Torch CPU threads (default: the preset's).",
+        high=limits.THREADS_MAX)] = None,
     anchor: Annotated[Path | None, typer.Option(
         "--anchor", help="BC checkpoint: time the anchored trainer (lambda 0.075).")] = None,
     kl_sample: Annotated[float | None, typer.Option(

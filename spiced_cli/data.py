@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 
 import typer
 
+from experiments.pipeline import limits
 from sim.errors import SpicedError
 from spiced_cli.data_import import import_command
 from spiced_cli.options import (
@@ -22,6 +23,7 @@ from spiced_cli.options import (
     StorePath,
     check_output,
     check_store_output,
+    count_option,
     one_scenario,
     pick_scenario,
     plural,
@@ -48,7 +50,7 @@ class Family(StrEnum):
 def generate(
     out: Annotated[Path, typer.Argument(
         help="Output store directory (refused if it exists, unless --overwrite).")],
-    n: Annotated[int, typer.Option("--n", min=1, help="Number of scenarios to generate.")] = 100,
+    n: Annotated[int, count_option("--n", "Number of scenarios to generate.")] = 100,
     seed: Seed = 0,
     family: Annotated[list[Family] | None, typer.Option(
         "--family", help="Scene family (repeatable); default: all families.")] = None,
@@ -167,7 +169,8 @@ def render(
     scenario: SceneIdOpt = None,
     index: SceneIndexOpt = None,
     step: Annotated[int | None, typer.Option(
-        "--step", min=0, help="Step whose boxes are drawn (default: the current time index).")]
+        "--step", min=0, max=limits.COUNT_MAX,
+        help="Step whose boxes are drawn (default: the current time index).")]
     = None,
     overwrite: Overwrite = False,
     json_output: JsonFlag = False,
@@ -195,10 +198,11 @@ def filter_interactive_cmd(
     store: StorePath,
     out: Annotated[Path, typer.Argument(
         help="Output store directory (refused if it exists, unless --overwrite).")],
-    top: Annotated[int, typer.Option("--top", min=1, help="Number of scenes to keep.")] = 200,
+    top: Annotated[int, count_option("--top", "Number of scenes to keep.")] = 200,
     window_s: Annotated[float, typer.Option(
-        "--window-s", min=0.0,
-        help="The two must pass the meeting point within this many seconds.")] = 3.0,
+        "--window-s", min=0.0, max=limits.WINDOW_S_MAX,
+        help=f"The two must pass the meeting point within this many seconds (at most "
+             f"{limits.WINDOW_S_MAX:g}).")] = 3.0,
     min_angle_deg: Annotated[float, typer.Option(
         "--min-angle-deg", min=0.0, max=90.0,
         help="Count only crossings at least this steep, 0-90 (0: any).")] = 15.0,

@@ -9,8 +9,16 @@ from typing import Annotated, Literal
 
 import typer
 
+from experiments.pipeline import limits
 from sim.errors import SpicedError
-from spiced_cli.options import JsonFlag, Overwrite, check_store_output, plural, print_json
+from spiced_cli.options import (
+    JsonFlag,
+    Overwrite,
+    check_store_output,
+    count_option,
+    plural,
+    print_json,
+)
 from spiced_cli.progress import progress_bar, status
 
 SourceFormat = Literal["auto", "womd", "gpudrive-json"]
@@ -23,13 +31,13 @@ def import_command(
              "(a new one, or an existing store with --overwrite).",
         metavar="SRC... OUT")],
     fmt: Annotated[SourceFormat, typer.Option("--format", help=FORMAT_HELP)] = "auto",
-    min_steps: Annotated[int, typer.Option(
-        "--min-steps", min=1, help="Skip scenarios with fewer steps (WOMD has 91).")] = 91,
+    min_steps: Annotated[int, count_option(
+        "--min-steps", "Skip scenarios with fewer steps (WOMD has 91).")] = 91,
     strict: Annotated[bool, typer.Option(
         "--strict", metavar="",
         help="Any bad file or scenario is an error; nothing is written.")] = False,
-    workers: Annotated[int, typer.Option(
-        "--workers", min=1, help="Worker processes converting files.")] = 1,
+    workers: Annotated[int, count_option(
+        "--workers", "Worker processes converting files.", high=limits.THREADS_MAX)] = 1,
     overwrite: Overwrite = False,
     json_output: JsonFlag = False,
 ) -> None:

@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from experiments.pipeline import limits
 from experiments.pipeline.vocabulary import DemoAgents
 from sim.errors import SpicedError
 from spiced_cli.options import (
@@ -15,6 +16,7 @@ from spiced_cli.options import (
     SplitName,
     StorePath,
     check_output,
+    count_option,
     plural,
     print_json,
     renamed_flag,
@@ -31,12 +33,13 @@ def extract(
     store: StorePath,
     out: Annotated[Path, typer.Argument(help="Output demonstration set (directory).")],
     minutes: Annotated[float | None, typer.Option(
-        "--minutes", help="Budget in minutes of human driving (10, 30, 180, 1800 ...).")] = None,
-    limit: Annotated[int | None, typer.Option(
-        "--limit", min=1, help="Budget as a number of scenarios instead of minutes: the first "
-                               "N with a demonstrator, in the nested budget order (so a "
-                               "smaller set is inside a larger one).")] = None,
-    scenarios: Annotated[int | None, typer.Option("--scenarios", min=1, hidden=True)] = None,
+        "--minutes", min=0.0, max=limits.MINUTES_MAX,
+        help="Budget in minutes of human driving (10, 30, 180, 1800 ...).")] = None,
+    limit: Annotated[int | None, count_option(
+        "--limit", "Budget as a number of scenarios instead of minutes: the first N with a "
+                   "demonstrator, in the nested budget order (so a smaller set is inside a "
+                   "larger one).")] = None,
+    scenarios: Annotated[int | None, count_option("--scenarios", None, hidden=True)] = None,
     split: Annotated[SplitName, typer.Option("--split", help="Split of the store to use.")]
     = "train",
     agents: Annotated[DemoAgents, typer.Option(

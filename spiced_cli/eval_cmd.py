@@ -10,6 +10,7 @@ from typing import Annotated
 
 import typer
 
+from experiments.pipeline import limits
 from experiments.pipeline.directories import EPISODES, REALISM_RESULTS, SUBMISSION, SUMMARY
 from experiments.pipeline.vocabulary import (
     RANDOM_POLICY,
@@ -25,15 +26,17 @@ from experiments.pipeline.vocabulary import (
 from sim.errors import SpicedError
 from spiced_cli.options import (
     EVENT_HELP,
-    LIMIT_HELP,
     WEIGHTING_HELP,
     InferenceThreads,
     JsonFlag,
+    LimitOpt,
     Overwrite,
     check_output,
+    count_option,
     group_with_default,
     print_json,
     require_exists,
+    seed_option,
 )
 from spiced_cli.progress import open_logger, progress_bar
 
@@ -61,20 +64,19 @@ def eval_policy(
     mode: Annotated[EvalMode, typer.Option("--mode", help=MODE_HELP)] = "human-replay",
     split: Annotated[Split, typer.Option("--split", help="Split of the store to use.")]
     = "test",
-    rollouts: Annotated[int, typer.Option("--rollouts", min=1,
-                                          help="Rollouts per scenario.")] = 1,
-    limit: Annotated[int | None, typer.Option("--limit", min=1, help=LIMIT_HELP)] = None,
+    rollouts: Annotated[int, count_option("--rollouts", "Rollouts per scenario.",
+                                          high=limits.ROLLOUTS_MAX)] = 1,
+    limit: LimitOpt = None,
     deterministic: Annotated[bool, typer.Option(
         "--deterministic", metavar="", help="Take the most likely bins instead of sampling.")]
     = False,
-    seed: Annotated[int, typer.Option(
-        "--seed", help="Seed of the rollouts (rollout k of a batch starting at scenario i "
-                       "uses seed + 1000 k + i).")] = 0,
-    episode_steps: Annotated[int | None, typer.Option(
-        "--episode-steps", min=1,
-        help="Steps per episode (default: to the end of the logs, 90 for WOMD); e.g. the "
-             "length a self-play policy was trained with (`train rl --episode-steps`).")]
-    = None,
+    seed: Annotated[int, seed_option(
+        "Seed of the rollouts (rollout k of a batch starting at scenario i uses seed + 1000 k "
+        "+ i).")] = 0,
+    episode_steps: Annotated[int | None, count_option(
+        "--episode-steps", "Steps per episode (default: to the end of the logs, 90 for WOMD); "
+                           "e.g. the length a self-play policy was trained with (`train rl "
+                           "--episode-steps`).", high=limits.EPISODE_STEPS_MAX)] = None,
     anchor: Annotated[Path | None, typer.Option(
         "--anchor", help="BC anchor checkpoint: also report the mean KL(anchor || policy) "
                          "over the PPO policy's visited states.")] = None,
@@ -206,17 +208,17 @@ def eval_realism(
         "--policy", help="Roll out and score a BC or PPO checkpoint ('random': uniform "
                          "bins), or the 'log' or 'constant-velocity' baseline (WOSAC "
                          "protocol).")] = None,
-    rollouts: Annotated[int, typer.Option(
-        "--rollouts", min=1, help="Rollouts per scene (the challenge: 32; with --submission, "
-                                  "the number it must hold).")] = 32,
+    rollouts: Annotated[int, count_option(
+        "--rollouts", "Rollouts per scene (the challenge: 32; with --submission, the number it "
+                      "must hold).", high=limits.ROLLOUTS_MAX)] = 32,
     config: Annotated[RealismConfig, typer.Option("--config", help="Challenge config.")] = "2025",
     out: Annotated[Path | None, typer.Option(
         "--out", help="With --policy: directory for submission.binproto and realism.json.")]
     = None,
-    limit: Annotated[int | None, typer.Option(
-        "--limit", min=1, help="With --policy: only the first N scenes.")] = None,
-    seed: Annotated[int, typer.Option(
-        "--seed", help="With --policy: seed of the rollouts (scene k uses seed + k).")] = 0,
+    limit: Annotated[int | None, count_option(
+        "--limit", "With --policy: only the first N scenes.")] = None,
+    seed: Annotated[int, seed_option(
+        "With --policy: seed of the rollouts (scene k uses seed + k).")] = 0,
     deterministic: Annotated[bool, typer.Option(
         "--deterministic", metavar="",
         help="Most likely bins instead of sampling (all rollouts equal).")] = False,

@@ -12,11 +12,12 @@ from __future__ import annotations
 import sys
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Annotated, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import typer
 from typer.core import TyperGroup
 
+from experiments.pipeline import limits
 from experiments.pipeline.vocabulary import Device, NetworkPreset, Split
 from sim.errors import SpicedError
 from sim.files import nearest_existing, probe_writable
@@ -25,9 +26,24 @@ T = TypeVar("T")
 
 StorePath = Annotated[Path, typer.Argument(help="Scenario store directory.")]
 JsonFlag = Annotated[bool, typer.Option("--json", metavar="", help="Print machine-readable JSON.")]
-Seed = Annotated[int, typer.Option("--seed", help="Random seed.")]
+
+
+def seed_option(help: str = "Random seed.") -> Any:
+    """`--seed`, from 0 to 2**32 - 1 (the bounds of every number option: limits)."""
+    return typer.Option("--seed", min=0, max=limits.SEED_MAX, help=f"{help} (0 to 2**32 - 1)")
+
+
+def count_option(flag: str, help: str | None, *, high: int = limits.COUNT_MAX, low: int = 1,
+                 hidden: bool = False) -> Any:
+    """An option counting something, from `low` to `high` (experiments.pipeline.limits)."""
+    return typer.Option(flag, min=low, max=high, help=help, hidden=hidden)
+
+
+Seed = Annotated[int, seed_option()]
 InferenceThreads = Annotated[int, typer.Option(
-    "--threads", min=1, help="Torch CPU threads for the policy (1: best on a shared CPU).")]
+    "--threads", min=1, max=limits.THREADS_MAX,
+    help=f"Torch CPU threads for the policy (1: best on a shared CPU; at most "
+         f"{limits.THREADS_MAX}, 4 per core).")]
 Overwrite = Annotated[bool, typer.Option(
     "--overwrite", metavar="", help="Replace an existing output (never an input).")]
 
@@ -104,13 +120,23 @@ def plural(count: int, noun: str, plural_noun: str | None = None) -> str:
     return f"{count:,} {noun if count == 1 else plural_noun or noun + 's'}"
 
 
-def group_with_default(command: str) -> type[TyperGroup]:
+# Context meta key: the command as the user typed it, when a group's default command was
+# implied (`spiced sweep kl-coef ...` runs `spiced sweep run kl-coef ...`), so an error names
+# what the user typed rather than the command it stands for.
+TYPED_COMMAND = "spiced.typed_command"
+
+
+def group_with_default(command: str, *, named_by_argument: bool = False) -> type[TyperGroup]:
     """A Typer group class whose first argument, when it is not one of its command names,
-    starts `command` (so `spiced eval CKPT STORE` is `spiced eval policy CKPT STORE`)."""
+    starts `command` (so `spiced eval CKPT STORE` is `spiced eval policy CKPT STORE`). Errors
+    then name the group (`spiced eval`), or with `named_by_argument` the group and that first
+    argument (`spiced sweep kl-coef`, where the grid reads as the command)."""
 
     class DefaultCommandGroup(TyperGroup):
         def parse_args(self, ctx, args):
             if args and args[0] not in self.commands and not args[0].startswith("-"):
+                ctx.meta[TYPED_COMMAND] = (f"{ctx.command_path} {args[0]}" if named_by_argument
+                                           else ctx.command_path)
                 args = [command, *args]
             return super().parse_args(ctx, args)
 
@@ -170,7 +196,7 @@ def pick_scenario(store: Path, scenario: str | None, index: int | None):
 SceneIdOpt = Annotated[str | None, typer.Option(
     "--scenario", help="Scenario id (or give --index).")]
 SceneIndexOpt = Annotated[int | None, typer.Option(
-    "--index", min=0, help="Scenario position in the store: train, val, then test order "
-                           "(or give --scenario).")]
-LimitOpt = Annotated[int | None, typer.Option("--limit", min=1, help=LIMIT_HELP)]
-OldLimitOpt = Annotated[int | None, typer.Option("--n", min=1, hidden=True)]
+    "--index", min=0, max=limits.COUNT_MAX,
+    help="Scenario position in the store: train, val, then test order (or give --scenario).")]
+LimitOpt = Annotated[int | None, count_option("--limit", LIMIT_HELP)]
+OldLimitOpt = Annotated[int | None, count_option("--n", None, hidden=True)]

@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from experiments.pipeline import limits
 from experiments.pipeline.vocabulary import EvalMode
 from spiced_cli.options import (
     InferenceThreads,
@@ -16,10 +17,12 @@ from spiced_cli.options import (
     SceneIndexOpt,
     StorePath,
     check_output,
+    count_option,
     one_scenario,
     pick_scenario,
     print_json,
     require_exists,
+    seed_option,
 )
 from spiced_cli.progress import progress_bar, status
 
@@ -40,11 +43,10 @@ def render_rollout(
     index: SceneIndexOpt = None,
     mode: Annotated[EvalMode, typer.Option(
         "--mode", help=MODE_HELP)] = "self-play",
-    episode_steps: Annotated[int | None, typer.Option(
-        "--episode-steps", min=1, help="Steps to simulate (default: to the end of the log).")]
-    = None,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the policy's action sampling.")]
-    = 0,
+    episode_steps: Annotated[int | None, count_option(
+        "--episode-steps", "Steps to simulate (default: to the end of the log).",
+        high=limits.EPISODE_STEPS_MAX)] = None,
+    seed: Annotated[int, seed_option("Seed of the policy's action sampling.")] = 0,
     deterministic: Annotated[bool, typer.Option(
         "--deterministic", metavar="", help="Most likely bins instead of sampling.")] = False,
     threads: InferenceThreads = 1,

@@ -7,12 +7,14 @@ from typing import Annotated, Literal
 
 import typer
 
+from experiments.pipeline import limits
 from spiced_cli.options import (
     JsonFlag,
     LimitOpt,
     OldLimitOpt,
     SplitName,
     StorePath,
+    count_option,
     plural,
     print_json,
     renamed_flag,
@@ -75,9 +77,10 @@ def replay(
     store: StorePath,
     mode: ReplayModeOpt = "expert-discrete",
     agents: ReplayAgentsOpt = None,
-    box_scale: Annotated[float, typer.Option("--box-scale", min=0.01,
-                                             help="Scale of collision boxes (GPUDrive: 0.7).")
-                         ] = 1.0,
+    box_scale: Annotated[float, typer.Option(
+        "--box-scale", min=0.01, max=limits.BOX_SCALE_MAX,
+        help=f"Scale of collision boxes (GPUDrive: 0.7; 0.01 to {limits.BOX_SCALE_MAX:g}).")]
+    = 1.0,
     split: SplitOpt = None,
     limit: LimitOpt = None,
     old_n: OldLimitOpt = None,
@@ -105,11 +108,12 @@ def replay(
 
 def bench_sim_cmd(
     store: StorePath,
-    agents: Annotated[int, typer.Option(
-        "--agents", min=1, help="Controlled agents (scenes are drawn until there are this many)."
-    )] = 1024,
-    steps: Annotated[int, typer.Option("--steps", min=1, help="Steps per repeat.")] = 90,
-    repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed repeats.")] = 3,
+    agents: Annotated[int, count_option(
+        "--agents", "Controlled agents (scenes are drawn until there are this many).",
+        high=limits.AGENTS_MAX)] = 1024,
+    steps: Annotated[int, count_option("--steps", "Steps per repeat.",
+                                       high=limits.EPISODE_STEPS_MAX)] = 90,
+    repeats: Annotated[int, count_option("--repeats", "Timed repeats.")] = 3,
     split: SplitOpt = None,
     limit: LimitOpt = None,
     old_n: OldLimitOpt = None,

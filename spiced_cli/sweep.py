@@ -14,14 +14,21 @@ from typing import Annotated, get_args
 
 import typer
 
-from experiments.pipeline import vocabulary
-from spiced_cli.options import JsonFlag, check_output_dir, group_with_default, print_json
+from experiments.pipeline import limits, vocabulary
+from spiced_cli.options import (
+    JsonFlag,
+    check_output_dir,
+    count_option,
+    group_with_default,
+    print_json,
+)
 
 # The stage kinds, for the repeatable --rerun (Typer takes an Enum, not a Literal, in a list).
 StageKind = StrEnum("StageKind", {kind: kind for kind in get_args(vocabulary.StageKind)})
 
 
-sweep_app = typer.Typer(cls=group_with_default("run"), no_args_is_help=True,
+sweep_app = typer.Typer(cls=group_with_default("run", named_by_argument=True),
+                        no_args_is_help=True,
                         help="Sweeps: the paper's grids as stages on Ray (resumable, tracked).")
 
 
@@ -33,14 +40,16 @@ def sweep_run(
         "--scale", metavar="smoke|small|paper|FILE",
         help="smoke (minutes), small (hours on a CPU), paper (a GPU cluster), or a scale file "
              "(.toml/.yaml/.json of sweeps.paper.ScaleSpec fields).")] = "smoke",
-    seeds: Annotated[int, typer.Option("--seeds", min=1, help="Seeds per cell (0..N-1).")] = 1,
+    seeds: Annotated[int, count_option(
+        "--seeds", f"Seeds per cell (0..N-1; at most {limits.SWEEP_SEEDS_MAX}).",
+        high=limits.SWEEP_SEEDS_MAX)] = 1,
     out: Annotated[Path | None, typer.Option(
         "--out", help="Sweep directory (default runs/sweeps/GRID-SCALE); an existing one is "
                       "resumed (finished stages are skipped).")] = None,
     address: Annotated[str | None, typer.Option(
         "--address", help="Ray cluster to join (host:port); default: a local Ray.")] = None,
-    num_cpus: Annotated[int | None, typer.Option(
-        "--num-cpus", min=1, help="CPUs of the local Ray (default: all).")] = None,
+    num_cpus: Annotated[int | None, count_option(
+        "--num-cpus", "CPUs of the local Ray (default: all).", high=limits.THREADS_MAX)] = None,
     plan_only: Annotated[bool, typer.Option(
         "--plan", metavar="",
         help="Print cells, stages, status and cost; run nothing.")] = False,
@@ -59,9 +68,10 @@ def sweep_run(
         "--tracking-uri", help="MLflow tracking URI or SQLite file; default: no tracking.")]
     = None,
     max_retries: Annotated[int, typer.Option(
-        "--max-retries", min=0,
-        help="Retries of a stage whose worker died for a system reason (killed, out of "
-             "memory, node lost); a stage that raised is not retried.")] = 1,
+        "--max-retries", min=0, max=limits.RETRIES_MAX,
+        help=f"Retries of a stage whose worker died for a system reason (killed, out of "
+             f"memory, node lost; at most {limits.RETRIES_MAX}); a stage that raised is not "
+             f"retried.")] = 1,
     json_output: JsonFlag = False,
 ) -> None:
     """Run a grid's missing stages (skipping finished ones) and track them in MLflow."""

@@ -9,6 +9,7 @@ from typing import Annotated
 
 import typer
 
+from experiments.pipeline import limits
 from experiments.pipeline.directories import RUN_CHECKPOINT, RUN_TRACKING
 from experiments.pipeline.tracking import resolve_tracking_uri
 from experiments.pipeline.vocabulary import CoPlayers, EventBehaviour
@@ -20,9 +21,11 @@ from spiced_cli.options import (
     Overwrite,
     PresetName,
     check_output,
+    count_option,
     print_json,
     renamed_flag,
     require_exists,
+    seed_option,
 )
 from spiced_cli.progress import epoch_printer, open_logger, stage, update_printer
 
@@ -47,17 +50,17 @@ RL_FLAGS = {"kl_coef": "--kl-coef", "kl_sample_fraction": "--kl-sample", "seed":
 def train_bc(
     demos: Annotated[Path, typer.Argument(help="Demonstration set (spiced demos extract).")],
     out: Annotated[Path, typer.Option("--out", help="Checkpoint file to write.")],
-    max_epochs: Annotated[int, typer.Option(
-        "--max-epochs", min=1, help="Upper bound on passes over the training part.")] = 200,
-    patience: Annotated[int, typer.Option(
-        "--patience", min=1, help="Stop after this many epochs without a better validation "
-                                  "NLL (the best epoch's weights are kept).")] = 10,
-    batch_size: Annotated[int, typer.Option(
-        "--batch-size", min=1, help="Demonstration rows per gradient step.")] = 2048,
-    learning_rate: Annotated[float, typer.Option("--lr", help="Adam learning rate (> 0).")]
-    = 1e-4,
-    seed: Annotated[int, typer.Option(
-        "--seed", help="Seed of initialisation, the validation split and batching.")] = 0,
+    max_epochs: Annotated[int, count_option(
+        "--max-epochs", "Upper bound on passes over the training part.")] = 200,
+    patience: Annotated[int, count_option(
+        "--patience", "Stop after this many epochs without a better validation NLL (the best "
+                      "epoch's weights are kept).")] = 10,
+    batch_size: Annotated[int, count_option(
+        "--batch-size", "Demonstration rows per gradient step.")] = 2048,
+    learning_rate: Annotated[float, typer.Option(
+        "--lr", min=0.0, max=1.0, help="Adam learning rate (> 0, at most 1).")] = 1e-4,
+    seed: Annotated[int, seed_option(
+        "Seed of initialisation, the validation split and batching.")] = 0,
     device: Annotated[DeviceName, typer.Option(
         "--device", help="auto: CUDA when present, else CPU.")] = "auto",
     tracking_uri: TrackingUri = None,
@@ -104,36 +107,37 @@ def train_rl(
     anchor: Annotated[Path | None, typer.Option(
         "--anchor", help="BC anchor checkpoint for the KL penalty.")] = None,
     kl_coef: Annotated[float | None, typer.Option(
-        "--kl-coef", min=0.0, help="lambda; 0.075 in the paper, 0 = plain self-play "
-                                   "(default 0).")] = None,
+        "--kl-coef", min=0.0, max=limits.LOSS_WEIGHT_MAX,
+        help=f"lambda; 0.075 in the paper, 0 = plain self-play (default 0; at most "
+             f"{limits.LOSS_WEIGHT_MAX:g}).")] = None,
     kl_sample: Annotated[float | None, typer.Option(
-        "--kl-sample", max=1.0,
+        "--kl-sample", min=0.0, max=1.0,
         help="Share (> 0) of each minibatch's transitions the anchor is run on for the KL "
              "(uniform draw; default 1 = all).")] = None,
     preset: Annotated[PresetName | None, typer.Option(
         "--preset", help="Hyperparameter preset (default cpu: batch 16,384; paper: the "
                          "paper's GPU settings).")] = None,
-    steps: Annotated[int | None, typer.Option(
-        "--steps", min=1, help="Agent transitions to train on (default: the preset's); "
-                               "training stops at the env step that reaches it.")] = None,
-    agents: Annotated[int | None, typer.Option(
-        "--agents", min=1, help="Controlled agents per step (default: the preset's).")] = None,
+    steps: Annotated[int | None, count_option(
+        "--steps", "Agent transitions to train on (default: the preset's); training stops at "
+                   "the env step that reaches it.", high=limits.TOTAL_STEPS_MAX)] = None,
+    agents: Annotated[int | None, count_option(
+        "--agents", "Controlled agents per step (default: the preset's).",
+        high=limits.AGENTS_MAX)] = None,
     co_players: Annotated[CoPlayers | None, typer.Option(
         "--co-players", help="self-play: the policy drives all agents (default); "
                              "human-replay: the SDC only, others follow their logs.")] = None,
-    limit: Annotated[int | None, typer.Option(
-        "--limit", min=1, help="Use only the first N training scenarios (in store "
-                               "order).")] = None,
-    train_scenarios: Annotated[int | None, typer.Option(
-        "--train-scenarios", min=1, hidden=True)] = None,
-    episode_steps: Annotated[int | None, typer.Option(
-        "--episode-steps", min=1,
-        help="Episode length in transitions (default 90, the whole log; self-play may run "
-             "longer, e.g. 150, after which logged co-players are gone).")] = None,
-    episode_phases: Annotated[int | None, typer.Option(
-        "--episode-phases", min=1,
-        help="Groups of worlds whose episodes run at spread phases (default 4); 1 = "
-             "lock-step resets (every world at once).")] = None,
+    limit: Annotated[int | None, count_option(
+        "--limit", "Use only the first N training scenarios (in store order).")] = None,
+    train_scenarios: Annotated[int | None, count_option(
+        "--train-scenarios", None, hidden=True)] = None,
+    episode_steps: Annotated[int | None, count_option(
+        "--episode-steps", "Episode length in transitions (default 90, the whole log; "
+                           "self-play may run longer, e.g. 150, after which logged co-players "
+                           "are gone).", high=limits.EPISODE_STEPS_MAX)] = None,
+    episode_phases: Annotated[int | None, count_option(
+        "--episode-phases", "Groups of worlds whose episodes run at spread phases (default "
+                            "4); 1 = lock-step resets (every world at once).",
+        high=limits.AGENTS_MAX)] = None,
     world_restarts: Annotated[bool | None, typer.Option(
         "--world-restarts/--no-world-restarts", metavar="",
         help="Stream worlds through the slots: a finished agent's slot goes at once to the "
@@ -145,13 +149,13 @@ def train_rl(
     offroad: Annotated[EventBehaviour | None, typer.Option(
         "--offroad", help="After going off-road, as for --collision (default remove).")]
     = None,
-    checkpoint_every: Annotated[int | None, typer.Option(
-        "--checkpoint-every", min=1, help="Updates between checkpoints (default 50); one is "
-                                          "also written at the end and on Ctrl-C.")] = None,
-    threads: Annotated[int | None, typer.Option(
-        "--threads", min=1, help="Torch CPU threads (default: one per core; 1 per run when "
-                                 "several runs share the CPU).")] = None,
-    seed: Annotated[int | None, typer.Option("--seed", help="Random seed (default 0).")] = None,
+    checkpoint_every: Annotated[int | None, count_option(
+        "--checkpoint-every", "Updates between checkpoints (default 50); one is also written "
+                              "at the end and on Ctrl-C.")] = None,
+    threads: Annotated[int | None, count_option(
+        "--threads", "Torch CPU threads (default: one per core; 1 per run when several runs "
+                     "share the CPU).", high=limits.THREADS_MAX)] = None,
+    seed: Annotated[int | None, seed_option("Random seed (default 0).")] = None,
     resume: Annotated[bool, typer.Option(
         "--resume", metavar="", help="Continue from the latest checkpoint in --out; options "
                                      "not given keep the run's stored values.")] = False,

@@ -40,6 +40,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, ValidationError
 
+from experiments.pipeline import limits
 from experiments.pipeline.specs import (
     BCSpec,
     FrozenSpec,
@@ -82,9 +83,9 @@ KL_SAMPLE_FRACTION = 0.25
 # what the 8-hour budget of the two main grids allows; training_curves.png shows, one line per
 # seed, whether each lambda 0 run plateaued.
 PPO_STEPS_SMALL = 10_000_000
-PositiveMinutes = Annotated[float, Field(gt=0)]
-ScenarioCount = Annotated[int, Field(ge=1)]
-KlCoef = Annotated[float, Field(ge=0)]
+PositiveMinutes = Annotated[float, Field(gt=0, le=limits.MINUTES_MAX)]
+ScenarioCount = Annotated[int, Field(ge=1, le=limits.COUNT_MAX)]
+KlCoef = Annotated[float, Field(ge=0, le=limits.LOSS_WEIGHT_MAX)]
 
 
 class ScaleSpec(FrozenSpec):
@@ -95,24 +96,32 @@ class ScaleSpec(FrozenSpec):
     anchor_minutes: tuple[PositiveMinutes, ...] = Field(
         min_length=1, description="Human-data budgets of the anchors (minutes of SDC driving).")
     reference_minutes: float = Field(
-        gt=0, description="The anchor budget of the grids that fix one (the paper's 30 minutes).")
+        gt=0, le=limits.MINUTES_MAX,
+        description="The anchor budget of the grids that fix one (the paper's 30 minutes).")
     map_train_scenarios: tuple[ScenarioCount, ...] = Field(
         min_length=1, description="Training-scenario counts of the map-scaling grid.")
-    kl_coef: float = Field(0.075, gt=0, description="lambda of the regularised cells.")
+    kl_coef: float = Field(0.075, gt=0, le=limits.LOSS_WEIGHT_MAX,
+                           description="lambda of the regularised cells.")
     kl_coefs: tuple[KlCoef, ...] = Field((0.0, 0.01, 0.025, 0.075, 0.2), min_length=1,
                                          description="lambda values of the kl-coef grid.")
     demo_agents: Literal["sdc", "vehicles"] = Field(
         "sdc", description="Who gives demonstrations (vehicles where SDC logs are too few).")
     bc: BCSpec = Field(description="BC trainer spec of every anchor.")
     ppo: PPOSpec = Field(description="PPO spec of every cell before the grid's own changes.")
-    eval_limit: int | None = Field(ge=1, description="Test scenarios per evaluation (None: all).")
-    eval_rollouts: int = Field(ge=1, description="Rollouts per test scenario.")
+    eval_limit: int | None = Field(ge=1, le=limits.COUNT_MAX,
+                                   description="Test scenarios per evaluation (None: all).")
+    eval_rollouts: int = Field(ge=1, le=limits.ROLLOUTS_MAX,
+                               description="Rollouts per test scenario.")
     interactive_top: int = Field(
-        ge=1, description="Scenes of the interactive subset (the most interactive of the whole "
-                          "store; its test part is evaluated in human-replay).")
-    realism_limit: int = Field(ge=1, description="Test scenes of the realism evaluation.")
-    realism_rollouts: int = Field(32, ge=1, description="Rollouts per realism scene (WOSAC: 32).")
-    num_cpus_per_ppo: int = Field(1, ge=1, description="CPUs the scheduler gives a PPO stage.")
+        ge=1, le=limits.COUNT_MAX,
+        description="Scenes of the interactive subset (the most interactive of the whole "
+                    "store; its test part is evaluated in human-replay).")
+    realism_limit: int = Field(ge=1, le=limits.COUNT_MAX,
+                               description="Test scenes of the realism evaluation.")
+    realism_rollouts: int = Field(32, ge=1, le=limits.ROLLOUTS_MAX,
+                                  description="Rollouts per realism scene (WOSAC: 32).")
+    num_cpus_per_ppo: int = Field(1, ge=1, le=limits.THREAD_POOL_MAX,
+                                  description="CPUs the scheduler gives a PPO stage.")
 
 
 SCALES: dict[str, ScaleSpec] = {

@@ -17,10 +17,22 @@ import json
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TypeVar
+from typing import Annotated, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from experiments.pipeline.limits import (
+    AGENTS_MAX,
+    COUNT_MAX,
+    EPISODE_STEPS_MAX,
+    HORIZON_MAX,
+    LOSS_WEIGHT_MAX,
+    ROLLOUTS_MAX,
+    SEED_MAX,
+    THREAD_POOL_MAX,
+    TOTAL_STEPS_MAX,
+    WIDTH_MAX,
+)
 from experiments.pipeline.vocabulary import (
     CoPlayers,
     Device,
@@ -53,22 +65,32 @@ class SpecError(SpicedError):
     """A spec file is missing, unreadable, or has invalid or unknown fields."""
 
 
-class FrozenSpec(BaseModel):
-    """Base of every spec: immutable, unknown fields rejected."""
+AdamBeta = Annotated[float, Field(ge=0, lt=1)]
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+
+class FrozenSpec(BaseModel):
+    """Base of every spec: immutable, unknown fields rejected, every float finite (a NaN or
+    infinite learning rate, lambda or budget would train on NaN or overflow a count); the
+    bounds of the numbers come from experiments.pipeline.limits."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class BCSpec(FrozenSpec):
     """Behavioural cloning of SDC demonstrations (DESIGN section 5)."""
 
-    seed: int = Field(0, description="Seed of initialisation, the validation split and batching.")
-    width: int = Field(128, ge=8, description="Hidden width of each per-stream encoder MLP.")
-    hidden: int = Field(512, ge=8, description="Width of the two shared layers after pooling.")
-    learning_rate: float = Field(1e-4, gt=0, description="Adam learning rate.")
-    batch_size: int = Field(2048, ge=1, description="Samples per gradient step.")
-    max_epochs: int = Field(200, ge=1, description="Upper bound on passes over the training part.")
-    patience: int = Field(10, ge=1, description="Epochs without validation improvement to stop.")
+    seed: int = Field(0, ge=0, le=SEED_MAX,
+                      description="Seed of initialisation, the validation split and batching.")
+    width: int = Field(128, ge=8, le=WIDTH_MAX,
+                       description="Hidden width of each per-stream encoder MLP.")
+    hidden: int = Field(512, ge=8, le=WIDTH_MAX,
+                        description="Width of the two shared layers after pooling.")
+    learning_rate: float = Field(1e-4, gt=0, le=1, description="Adam learning rate.")
+    batch_size: int = Field(2048, ge=1, le=COUNT_MAX, description="Samples per gradient step.")
+    max_epochs: int = Field(200, ge=1, le=COUNT_MAX,
+                            description="Upper bound on passes over the training part.")
+    patience: int = Field(10, ge=1, le=COUNT_MAX,
+                          description="Epochs without validation improvement to stop.")
     val_fraction: float = Field(0.1, gt=0, lt=1,
                                 description="Share of demonstration scenarios held out for "
                                             "validation (split by scenario, not by step).")
@@ -79,23 +101,28 @@ class PPOSpec(FrozenSpec):
     """Self-play PPO with a KL penalty toward a frozen BC anchor (DESIGN section 6)."""
 
     network: NetworkPreset = Field("cpu", description="RL network preset (see policy.py).")
-    total_steps: int = Field(2_000_000, ge=1,
+    total_steps: int = Field(2_000_000, ge=1, le=TOTAL_STEPS_MAX,
                              description="Agent transitions to train on (every controlled agent "
                                          "counts once per environment step).")
-    num_agents: int = Field(512, ge=1,
+    num_agents: int = Field(512, ge=1, le=AGENTS_MAX,
                             description="Target number of controlled agents across worlds.")
-    horizon: int = Field(32, ge=1, description="Rollout steps per update (BPTT length).")
-    minibatch_size: int = Field(4096, ge=1, description="Transitions per minibatch.")
-    update_epochs: int = Field(1, ge=1, description="Passes over each rollout batch.")
-    learning_rate: float = Field(4.26e-3, gt=0, description="Adam learning rate at the start.")
+    horizon: int = Field(32, ge=1, le=HORIZON_MAX,
+                         description="Rollout steps per update (BPTT length).")
+    minibatch_size: int = Field(4096, ge=1, le=COUNT_MAX,
+                                description="Transitions per minibatch.")
+    update_epochs: int = Field(1, ge=1, le=HORIZON_MAX,
+                               description="Passes over each rollout batch.")
+    learning_rate: float = Field(4.26e-3, gt=0, le=1,
+                                 description="Adam learning rate at the start.")
     anneal_lr: bool = Field(True, description="Anneal the learning rate linearly to zero.")
-    adam_betas: tuple[float, float] = Field((0.9, 0.999), description="Adam betas.")
-    adam_eps: float = Field(1e-8, gt=0, description="Adam epsilon.")
+    adam_betas: tuple[AdamBeta, AdamBeta] = Field((0.9, 0.999), description="Adam betas.")
+    adam_eps: float = Field(1e-8, gt=0, le=1, description="Adam epsilon.")
     clip_coef: float = Field(0.2, gt=0, description="PPO ratio clip epsilon.")
     value_clip: float = Field(0.2, gt=0, description="Value-function clip around old values.")
-    entropy_coef: float = Field(0.001, ge=0, description="Entropy bonus weight c_H.")
-    value_coef: float = Field(2.0, ge=0, description="Value loss weight c_v.")
-    kl_coef: float = Field(0.0, ge=0,
+    entropy_coef: float = Field(0.001, ge=0, le=LOSS_WEIGHT_MAX,
+                                description="Entropy bonus weight c_H.")
+    value_coef: float = Field(2.0, ge=0, le=LOSS_WEIGHT_MAX, description="Value loss weight c_v.")
+    kl_coef: float = Field(0.0, ge=0, le=LOSS_WEIGHT_MAX,
                            description="lambda, weight of KL(anchor || policy); 0.075 in the "
                                        "paper, 0 = unregularised self-play.")
     kl_sample_fraction: float = Field(
@@ -106,7 +133,7 @@ class PPOSpec(FrozenSpec):
     gamma: float = Field(0.99, gt=0, le=1, description="Discount factor.")
     gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda.")
     max_grad_norm: float = Field(1.0, gt=0, description="Global gradient-norm clip.")
-    episode_steps: int = Field(90, ge=1,
+    episode_steps: int = Field(90, ge=1, le=EPISODE_STEPS_MAX,
                                description="Self-play episode length in transitions (90 = the "
                                            "whole 91-step log; longer episodes drop logged "
                                            "co-players at the log's end).")
@@ -119,11 +146,12 @@ class PPOSpec(FrozenSpec):
         "remove", description="After crossing a road edge: continue, stop or remove, as for "
                               "collisions; the penalty is paid once per event.")
     episode_phases: int = Field(
-        4, ge=1, description="Groups of worlds whose episodes run at evenly spread phases (the "
-                             "first episode of group g is cut short by g/phases of its "
-                             "length), so each rollout mixes early and late steps; 1 = "
-                             "lock-step, every world resets at once (as runs before this "
-                             "field did). At most one group per agent.")
+        4, ge=1, le=AGENTS_MAX,
+        description="Groups of worlds whose episodes run at evenly spread phases (the "
+                    "first episode of group g is cut short by g/phases of its "
+                    "length), so each rollout mixes early and late steps; 1 = "
+                    "lock-step, every world resets at once (as runs before this "
+                    "field did). At most one group per agent.")
     world_restarts: bool = Field(
         True, description="A world none of whose controlled agents is live starts its next "
                           "episode at once (same scenario), so its slots keep learning; the "
@@ -132,16 +160,19 @@ class PPOSpec(FrozenSpec):
     co_players: CoPlayers = Field("self-play",
                                   description="self-play: the policy drives every controllable "
                                               "agent; human-replay: the SDC only, others logged.")
-    train_scenarios: int | None = Field(None, ge=1,
+    train_scenarios: int | None = Field(None, ge=1, le=COUNT_MAX,
                                         description="Use only the first N training scenarios "
                                                     "(map-scaling); None = all.")
-    checkpoint_every: int = Field(50, ge=1, description="Updates between checkpoints.")
-    seed: int = Field(0, description="Seed of initialisation, scenario sampling and actions.")
+    checkpoint_every: int = Field(50, ge=1, le=COUNT_MAX,
+                                  description="Updates between checkpoints.")
+    seed: int = Field(0, ge=0, le=SEED_MAX,
+                      description="Seed of initialisation, scenario sampling and actions.")
     device: Device = Field("auto", description="auto = CUDA when present, else CPU.")
     torch_threads: int | None = Field(
-        None, ge=1, description="CPU threads for torch (None: torch's default, one per core). "
-                                "On a CPU shared with other jobs 1 can beat 2: idle threads "
-                                "of a busy core stall every matmul.")
+        None, ge=1, le=THREAD_POOL_MAX,
+        description="CPU threads for torch (None: torch's default, one per core). "
+                    "On a CPU shared with other jobs 1 can beat 2: idle threads "
+                    "of a busy core stall every matmul.")
 
     @property
     def batch_size(self) -> int:
@@ -177,13 +208,14 @@ class EvalSpec(FrozenSpec):
                            "controllable agent (self-play), or the SDC among logged agents "
                            "(human-replay) or IDM-driven ones (idm).")
     split: Split = Field("test", description="Split of the store evaluated on.")
-    limit: int | None = Field(None, ge=1,
+    limit: int | None = Field(None, ge=1, le=COUNT_MAX,
                               description="First N scenarios of the split; None = all.")
-    rollouts: int = Field(1, ge=1, description="Rollouts per scenario.")
-    seed: int = Field(0, description="Seed of the rollouts: batch b of rollout k uses seed + "
-                                     "1000 k + the index of b's first scenario.")
+    rollouts: int = Field(1, ge=1, le=ROLLOUTS_MAX, description="Rollouts per scenario.")
+    seed: int = Field(0, ge=0, le=SEED_MAX,
+                      description="Seed of the rollouts: batch b of rollout k uses seed + 1000 k "
+                                  "+ the index of b's first scenario.")
     deterministic: bool = Field(False, description="Most likely bins instead of sampling.")
-    episode_steps: int | None = Field(None, ge=1,
+    episode_steps: int | None = Field(None, ge=1, le=EPISODE_STEPS_MAX,
                                       description="Steps per episode; None = to the log's end.")
     weighting: Weighting = Field("agents", description="agents: every metric pooled over agent "
                                  "episodes (the paper's); scenes: mean of scene means.")
@@ -205,7 +237,7 @@ class ExpertEvalSpec(FrozenSpec):
     mode: ExpertMode = Field("expert-discrete", description="The SDC's inferred actions "
                              "snapped to the action bins (discrete) or as inferred (continuous).")
     split: Split = Field("test", description="Split of the store evaluated on.")
-    limit: int | None = Field(None, ge=1,
+    limit: int | None = Field(None, ge=1, le=COUNT_MAX,
                               description="First N scenarios of the split; None = all.")
     weighting: Weighting = Field("agents", description="agents: every metric pooled over agent "
                                  "episodes (the paper's); scenes: mean of scene means.")
@@ -218,10 +250,12 @@ class RealismSpec(FrozenSpec):
 
     split: Split | None = Field(None, description="Only the scenes of this split of a store; "
                                 "None = every scene of the source (a TFRecord has no splits).")
-    limit: int | None = Field(None, ge=1, description="First N scenes; None = all.")
-    rollouts: int = Field(32, ge=1, description="Rollouts per scene (the challenge: 32).")
+    limit: int | None = Field(None, ge=1, le=COUNT_MAX, description="First N scenes; None = all.")
+    rollouts: int = Field(32, ge=1, le=ROLLOUTS_MAX,
+                          description="Rollouts per scene (the challenge: 32).")
     config: RealismConfig = Field("2025", description="Challenge config.")
-    seed: int = Field(0, description="Seed of the first scene's rollouts (scene k: seed + k).")
+    seed: int = Field(0, ge=0, le=SEED_MAX,
+                      description="Seed of the first scene's rollouts (scene k: seed + k).")
     deterministic: bool = Field(False, description="Most likely bins instead of sampling (all "
                                                    "rollouts equal).")
     protocol: RealismProtocol = Field("stop-at-goal", description="At goals: hold the agent "

@@ -118,6 +118,7 @@ def load_checkpoint(path: str | Path, *, kind: str | None = None,
         raise CheckpointError(f"{path} is a {payload['kind']!r} checkpoint, expected {kind!r}")
     _check_same(path, "observation layout", payload["obs_layout"], obs_layout)
     _check_same(path, "action grid", payload["action_grid"], action_grid)
+    _check_finite(path, payload["state_dict"])
     return Checkpoint(kind=payload["kind"], state_dict=payload["state_dict"],
                       spec=payload["spec"], obs_layout=payload["obs_layout"],
                       action_grid=payload["action_grid"], versions=payload["versions"],
@@ -139,6 +140,18 @@ def _unreadable_reason(path: Path, exc: Exception) -> str:
     text = " ".join(str(exc).split())
     first = text.split(". ")[0] if text else type(exc).__name__
     return f"the file is damaged (cut or corrupted: {first})"
+
+
+def _check_finite(path: Path, state_dict: Mapping) -> None:
+    """Refuse weights that hold NaN or infinity (a diverged run): a policy or anchor built from
+    them acts on NaN logits, and a KL toward such an anchor is NaN for the whole run."""
+    import torch
+
+    for name, value in state_dict.items():
+        if (isinstance(value, torch.Tensor) and value.is_floating_point()
+                and not bool(torch.isfinite(value).all())):
+            raise CheckpointError(f"checkpoint {path}: its weights {name} hold NaN or infinite "
+                                  f"values (the run that wrote it diverged); it cannot be used")
 
 
 def _check_same(path: Path, what: str, stored: Mapping, expected: Mapping | None) -> None:

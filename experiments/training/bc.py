@@ -21,7 +21,8 @@ from experiments.pipeline.specs import BCSpec, resolve_device, resolved_values
 from experiments.pipeline.tracking import Logger, NoOpLogger
 from experiments.training.policy import BCNetwork, ObsSlices
 from sim.core.observe import LAYOUT
-from sim.demos.store import Demonstrations, DemosError, read_demos
+from sim.demos.store import DATA_FILE, Demonstrations, DemosError, read_demos
+from sim.errors import SpicedError
 
 WITHIN_BINS = 5
 EVAL_BATCH = 8192
@@ -91,16 +92,47 @@ def _seed_everything(seed: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
 
 
+def check_demonstrations(demos: Demonstrations, slices: ObsSlices, action_bins: Sequence[int],
+                         source: str) -> None:
+    """Refuse, in one line naming `source`, demonstrations BC cannot learn from: no rows, the
+    wrong observation width, an action index outside its axis's bins (an IndexError deep in
+    the loss otherwise) or a NaN or infinite observation (it would train to NLL nan and save
+    NaN weights)."""
+    if len(demos) == 0:
+        raise DemosError(f"{source}: the demonstration table is empty (no rows)")
+    if demos.obs.shape[1] != slices.obs_dim:
+        raise DemosError(f"{source}: observations of {demos.obs.shape[1]} values, the layout "
+                         f"expects {slices.obs_dim}")
+    if demos.action.ndim != 2 or demos.action.shape[1] != len(action_bins):
+        raise DemosError(f"{source}: actions of {demos.action.shape[1:]} axes, the action grid "
+                         f"has {len(action_bins)}")
+    for axis, bins in enumerate(action_bins):
+        column = demos.action[:, axis]
+        bad = np.flatnonzero((column < 0) | (column >= bins))
+        if bad.size:
+            raise DemosError(f"{source}: row {bad[0]} has action index {column[bad[0]]} on axis "
+                             f"{axis}, outside the grid's bins 0 to {bins - 1} "
+                             f"({plural_rows(bad.size)} so)")
+    finite = np.isfinite(demos.obs).all(axis=1)
+    if not finite.all():
+        bad = np.flatnonzero(~finite)
+        raise DemosError(f"{source}: row {bad[0]} has a NaN or infinite observation "
+                         f"({plural_rows(bad.size)} so)")
+
+
+def plural_rows(count: int) -> str:
+    return f"{count:,} row{'' if count == 1 else 's'}"
+
+
 def train_bc(demos: Demonstrations, spec: BCSpec, slices: ObsSlices,
              action_bins: Sequence[int], logger: Logger | None = None,
-             on_epoch: Callable[[dict[str, float]], None] | None = None) -> BCResult:
-    """Fit the anchor; early-stop on validation NLL; return the best model and its metrics."""
+             on_epoch: Callable[[dict[str, float]], None] | None = None,
+             source: str = "demonstrations") -> BCResult:
+    """Fit the anchor; early-stop on validation NLL; return the best model and its metrics.
+    Demonstrations BC cannot learn from are refused first, naming `source`
+    (`check_demonstrations`)."""
     logger = logger or NoOpLogger()
-    if len(demos) == 0:
-        raise DemosError("the demonstration set is empty")
-    if demos.obs.shape[1] != slices.obs_dim:
-        raise DemosError(f"demonstrations have observations of {demos.obs.shape[1]} values, "
-                         f"the layout expects {slices.obs_dim}")
+    check_demonstrations(demos, slices, action_bins, source)
     device = torch.device(resolve_device(spec.device))
     generator = _seed_everything(spec.seed)
     train_rows, val_rows = split_by_scenario(demos.scenario_id, spec.val_fraction, spec.seed)
@@ -172,7 +204,9 @@ def fit_anchor(demos_dir, out, spec: BCSpec, logger: Logger | None = None,
     if on_phase:
         on_phase("reading the demonstrations")
     demos, manifest = read_demos(demos_dir, obs_layout=LAYOUT.describe())
-    grid = manifest["action_grid"]
+    grid, source = manifest["action_grid"], str(Path(demos_dir) / DATA_FILE)
+    # Before anything is logged: a refused set leaves no tracked parameters behind.
+    check_demonstrations(demos, ObsSlices.from_layout(LAYOUT), grid["bins"], source)
     logger = logger or NoOpLogger()
     params = resolved_values(spec) | {"torch_threads": torch.get_num_threads()}
     logger.log_params({"bc": params, "demos": str(Path(demos_dir).resolve()),
@@ -181,7 +215,12 @@ def fit_anchor(demos_dir, out, spec: BCSpec, logger: Logger | None = None,
     if on_phase:
         on_phase(f"first epoch over {len(demos):,} rows")
     result = train_bc(demos, spec, ObsSlices.from_layout(LAYOUT), grid["bins"], logger,
-                      on_epoch)
+                      on_epoch, source=source)
+    if result.best_epoch == 0:
+        # No epoch's validation NLL was a number below infinity: the loss went NaN.
+        raise SpicedError(f"BC on {source} diverged (validation NLL "
+                          f"{result.history[0]['val_nll'] if result.history else 'nan'}); "
+                          f"{out} was not written (try a smaller --lr)")
     summary = {
         "checkpoint": str(out), "rows": len(demos), "scenarios": manifest["scenarios"],
         "minutes_covered": manifest.get("minutes_covered"), "best_epoch": result.best_epoch,

@@ -171,6 +171,8 @@ def read_demos(path: str | Path, obs_layout: Mapping | None = None) -> tuple[Dem
         raise DemosError(f"cannot read {path / DATA_FILE}: {' '.join(str(exc).split())}") from exc
     _check_columns(path / DATA_FILE, table)
     n = table.num_rows
+    if n == 0:  # the columns' shapes cannot be read off no rows
+        raise DemosError(f"{path / DATA_FILE}: the demonstration table is empty (no rows)")
 
     def fixed(name: str, dtype) -> np.ndarray:
         col = table.column(name).combine_chunks()

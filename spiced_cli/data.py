@@ -201,8 +201,7 @@ def filter_interactive_cmd(
     top: Annotated[int, count_option("--top", "Number of scenes to keep.")] = 200,
     window_s: Annotated[float, typer.Option(
         "--window-s", min=0.0, max=limits.WINDOW_S_MAX,
-        help=f"The two must pass the meeting point within this many seconds (at most "
-             f"{limits.WINDOW_S_MAX:g}).")] = 3.0,
+        help="The two must pass the meeting point within this many seconds.")] = 3.0,
     min_angle_deg: Annotated[float, typer.Option(
         "--min-angle-deg", min=0.0, max=90.0,
         help="Count only crossings at least this steep, 0-90 (0: any).")] = 15.0,

@@ -30,7 +30,7 @@ JsonFlag = Annotated[bool, typer.Option("--json", metavar="", help="Print machin
 
 def seed_option(help: str = "Random seed.") -> Any:
     """`--seed`, from 0 to 2**32 - 1 (the bounds of every number option: limits)."""
-    return typer.Option("--seed", min=0, max=limits.SEED_MAX, help=f"{help} (0 to 2**32 - 1)")
+    return typer.Option("--seed", min=0, max=limits.SEED_MAX, help=help)
 
 
 def count_option(flag: str, help: str | None, *, high: int = limits.COUNT_MAX, low: int = 1,
@@ -42,8 +42,7 @@ def count_option(flag: str, help: str | None, *, high: int = limits.COUNT_MAX, l
 Seed = Annotated[int, seed_option()]
 InferenceThreads = Annotated[int, typer.Option(
     "--threads", min=1, max=limits.THREADS_MAX,
-    help=f"Torch CPU threads for the policy (1: best on a shared CPU; at most "
-         f"{limits.THREADS_MAX}, 4 per core).")]
+    help="Torch CPU threads for the policy (1: best on a shared CPU; at most 4 per core).")]
 Overwrite = Annotated[bool, typer.Option(
     "--overwrite", metavar="", help="Replace an existing output (never an input).")]
 

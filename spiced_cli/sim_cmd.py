@@ -79,7 +79,7 @@ def replay(
     agents: ReplayAgentsOpt = None,
     box_scale: Annotated[float, typer.Option(
         "--box-scale", min=0.01, max=limits.BOX_SCALE_MAX,
-        help=f"Scale of collision boxes (GPUDrive: 0.7; 0.01 to {limits.BOX_SCALE_MAX:g}).")]
+        help="Scale of collision boxes (GPUDrive: 0.7).")]
     = 1.0,
     split: SplitOpt = None,
     limit: LimitOpt = None,

@@ -41,8 +41,7 @@ def sweep_run(
         help="smoke (minutes), small (hours on a CPU), paper (a GPU cluster), or a scale file "
              "(.toml/.yaml/.json of sweeps.paper.ScaleSpec fields).")] = "smoke",
     seeds: Annotated[int, count_option(
-        "--seeds", f"Seeds per cell (0..N-1; at most {limits.SWEEP_SEEDS_MAX}).",
-        high=limits.SWEEP_SEEDS_MAX)] = 1,
+        "--seeds", "Seeds per cell (0..N-1).", high=limits.SWEEP_SEEDS_MAX)] = 1,
     out: Annotated[Path | None, typer.Option(
         "--out", help="Sweep directory (default runs/sweeps/GRID-SCALE); an existing one is "
                       "resumed (finished stages are skipped).")] = None,
@@ -69,9 +68,8 @@ def sweep_run(
     = None,
     max_retries: Annotated[int, typer.Option(
         "--max-retries", min=0, max=limits.RETRIES_MAX,
-        help=f"Retries of a stage whose worker died for a system reason (killed, out of "
-             f"memory, node lost; at most {limits.RETRIES_MAX}); a stage that raised is not "
-             f"retried.")] = 1,
+        help="Retries of a stage whose worker died for a system reason (killed, out of "
+             "memory, node lost); a stage that raised is not retried.")] = 1,
     json_output: JsonFlag = False,
 ) -> None:
     """Run a grid's missing stages (skipping finished ones) and track them in MLflow."""

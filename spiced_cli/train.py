@@ -108,8 +108,7 @@ def train_rl(
         "--anchor", help="BC anchor checkpoint for the KL penalty.")] = None,
     kl_coef: Annotated[float | None, typer.Option(
         "--kl-coef", min=0.0, max=limits.LOSS_WEIGHT_MAX,
-        help=f"lambda; 0.075 in the paper, 0 = plain self-play (default 0; at most "
-             f"{limits.LOSS_WEIGHT_MAX:g}).")] = None,
+        help="lambda; 0.075 in the paper, 0 = plain self-play (default 0).")] = None,
     kl_sample: Annotated[float | None, typer.Option(
         "--kl-sample", min=0.0, max=1.0,
         help="Share (> 0) of each minibatch's transitions the anchor is run on for the KL "
@@ -154,7 +153,7 @@ def train_rl(
                               "at the end and on Ctrl-C.")] = None,
     threads: Annotated[int | None, count_option(
         "--threads", "Torch CPU threads (default: one per core; 1 per run when several runs "
-                     "share the CPU).", high=limits.THREADS_MAX)] = None,
+                     "share the CPU; at most 4 per core).", high=limits.THREADS_MAX)] = None,
     seed: Annotated[int | None, seed_option("Random seed (default 0).")] = None,
     resume: Annotated[bool, typer.Option(
         "--resume", metavar="", help="Continue from the latest checkpoint in --out; options "

@@ -25,11 +25,12 @@ THREAD_POOL_MAX = 1024
 # Steps of one episode. Arrays of (steps + 1) x agents are recorded per scene; 10,000 steps is
 # 110 WOMD logs (91 steps each) and 17 minutes of driving at 10 Hz.
 EPISODE_STEPS_MAX = 10_000
-# Rollouts of one scene (WOSAC: 32): a realism evaluation holds all of a scene's at once.
-ROLLOUTS_MAX = 10_000
-# Controlled agents of one update, 64 x the paper's 16,384: the rollout buffer holds agents x
-# horizon observations.
-AGENTS_MAX = 2**20
+# Rollouts of one scene (WOSAC: 32, the paper's evaluation: 10): a realism evaluation holds
+# all of a scene's rollouts at once.
+ROLLOUTS_MAX = 1000
+# Controlled agents of one update, 8 x the paper's 16,384: the rollout buffer holds agents x
+# horizon observations of ~1,100 float32 each, 19 GB at horizon 32.
+AGENTS_MAX = 2**17
 # Agent transitions of a training run: 500 x the paper's 20 billion.
 TOTAL_STEPS_MAX = 10**13
 # Rollout steps per update and passes over a batch, both held or repeated in memory.

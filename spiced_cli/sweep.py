@@ -14,8 +14,14 @@ from typing import Annotated, get_args
 
 import typer
 
-from experiments.pipeline import vocabulary
-from spiced_cli.options import JsonFlag, check_output_dir, group_with_default, print_json
+from experiments.pipeline import limits, vocabulary
+from spiced_cli.options import (
+    JsonFlag,
+    check_output_dir,
+    count_option,
+    group_with_default,
+    print_json,
+)
 
 # The stage kinds, for the repeatable --rerun (Typer takes an Enum, not a Literal, in a list).
 StageKind = StrEnum("StageKind", {kind: kind for kind in get_args(vocabulary.StageKind)})
@@ -29,7 +35,8 @@ StorageUri = Annotated[str | None, typer.Option(
 SweepDirArg = Annotated[Path | None, typer.Argument(
     help="A sweep directory (with --storage: the working copy; optional).")]
 
-sweep_app = typer.Typer(cls=group_with_default("run"), no_args_is_help=True,
+sweep_app = typer.Typer(cls=group_with_default("run", named_by_argument=True),
+                        no_args_is_help=True,
                         help="Sweeps: the paper's grids as stages on Ray (resumable, tracked).")
 
 
@@ -41,14 +48,15 @@ def sweep_run(
         "--scale", metavar="smoke|small|paper|FILE",
         help="smoke (minutes), small (hours on a CPU), paper (a GPU cluster), or a scale file "
              "(.toml/.yaml/.json of sweeps.paper.ScaleSpec fields).")] = "smoke",
-    seeds: Annotated[int, typer.Option("--seeds", min=1, help="Seeds per cell (0..N-1).")] = 1,
+    seeds: Annotated[int, count_option(
+        "--seeds", "Seeds per cell (0..N-1).", high=limits.SWEEP_SEEDS_MAX)] = 1,
     out: Annotated[Path | None, typer.Option(
         "--out", help="Sweep directory (default runs/sweeps/GRID-SCALE); an existing one is "
                       "resumed (finished stages are skipped).")] = None,
     address: Annotated[str | None, typer.Option(
         "--address", help="Ray cluster to join (host:port); default: a local Ray.")] = None,
-    num_cpus: Annotated[int | None, typer.Option(
-        "--num-cpus", min=1, help="CPUs of the local Ray (default: all).")] = None,
+    num_cpus: Annotated[int | None, count_option(
+        "--num-cpus", "CPUs of the local Ray (default: all).", high=limits.THREADS_MAX)] = None,
     plan_only: Annotated[bool, typer.Option(
         "--plan", metavar="",
         help="Print cells, stages, status and cost; run nothing.")] = False,
@@ -67,7 +75,7 @@ def sweep_run(
         "--tracking-uri", help="MLflow tracking URI or SQLite file; default: no tracking.")]
     = None,
     max_retries: Annotated[int, typer.Option(
-        "--max-retries", min=0,
+        "--max-retries", min=0, max=limits.RETRIES_MAX,
         help="Retries of a stage whose worker died for a system reason (killed, out of "
              "memory, node lost); a stage that raised is not retried.")] = 1,
     storage: StorageUri = None,

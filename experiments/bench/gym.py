@@ -1,12 +1,12 @@
 """`spiced bench gym`: the Gymnasium vector env's stepping cost against the training env it wraps.
 
 The training env and the adapter (copying observations, the default, and `copy=False`) run the
-same self-play worlds (same store, seeds and actions, so the same trajectories) in lock-step:
-each step of the repeat steps all three, in an order that rotates from step to step, so a change
-in machine load reaches them alike. Only `step` is timed; agent-steps count the slots live before
-each step, as `bench sim` counts agents still running. `cost_ratio` = the training env's
-agent-steps/s over the adapter's (1.0: free; the issue's target is <= 1.15), from wall time and
-from CPU time.
+same self-play worlds (the adapter with `shared_worlds`, the training env's own set-up; same
+store, seeds and actions, so the same trajectories) in lock-step: each step of the repeat steps
+all three, in an order that rotates from step to step, so a change in machine load reaches them
+alike. Only `step` is timed; agent-steps count the slots live before each step, as `bench sim`
+counts agents still running. `cost_ratio` = the training env's agent-steps/s over the adapter's
+(1.0: free; the issue's target is <= 1.15), from wall time and from CPU time.
 """
 
 from __future__ import annotations
@@ -58,8 +58,9 @@ def bench_gym(store_path: str | Path, agents: int = 1024, steps: int = 90, repea
     scenarios = store.read(ids[:max_scenarios] if max_scenarios else ids)
     settings = SimSettings(mode="self-play")
     envs = {"native": TrainingEnv(scenarios, settings, agents, phases),
-            "adapter": SpicedVectorEnv(scenarios, agents, settings, phases),
-            "adapter_no_copy": SpicedVectorEnv(scenarios, agents, settings, phases, copy=False)}
+            "adapter": SpicedVectorEnv(scenarios, agents, settings, phases, shared_worlds=True),
+            "adapter_no_copy": SpicedVectorEnv(scenarios, agents, settings, phases, copy=False,
+                                               shared_worlds=True)}
     bins = np.asarray(envs["native"].env.grid.bins)
     rng = np.random.default_rng(seed)
 

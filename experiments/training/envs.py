@@ -31,7 +31,8 @@ does (PufferDrive's, gym's): by time, so a world whose agents finish fast contri
 episode starts per period than one whose agents drive on (without `restart_worlds` each drawn
 world gives one episode per period and its finished slots idle). Value targets are the same
 either way (a truncation bootstraps, a termination does not). `info["next_active"]` is the
-slots that act next.
+slots that act next; `world_agents` caps each world's controlled agents (1: one per world
+among logged co-players, and no slot ever waits: `sim.core.slots`).
 
 `state_dict()` / `load_state_dict()` save and restore everything an exact continuation needs as
 plain arrays and JSON (generator state, each group's episode seed, cut and simulator state): no
@@ -64,7 +65,8 @@ class TrainingEnv:
     """Autoreset wrapper with `num_agents` fixed slots (see the module docstring)."""
 
     def __init__(self, scenarios: Sequence[Scenario], settings: SimSettings, num_agents: int,
-                 phases: int = 1, restart_worlds: bool = True, fresh_obs: bool = False):
+                 phases: int = 1, restart_worlds: bool = True, fresh_obs: bool = False,
+                 world_agents: int | None = None):
         sizes = group_sizes(num_agents, phases)
         # With fresh_obs every reset and step writes its observations into a new array, which
         # the caller may keep (the Gymnasium adapter's copy=True), at no cost of a second copy.
@@ -73,7 +75,7 @@ class TrainingEnv:
         self.restart_worlds = restart_worlds
         for size in sizes:
             if restart_worlds:
-                group = SlotEnv(scenarios, settings, size)
+                group = SlotEnv(scenarios, settings, size, world_agents=world_agents)
             else:
                 group = VecEnv(scenarios, dataclasses.replace(settings, target_agents=size,
                                                               resample=True))
@@ -200,7 +202,8 @@ class TrainingEnv:
         if info["episode_done"] or cut_now:
             truncated[slots] = here & ~terminated[slots]
             self._final[slots] = obs
-        self._final[slots][trunc] = info["final_obs"][trunc]
+        ended = term | trunc
+        self._final[slots][ended] = info["final_obs"][ended]
         if info["episode_done"] or cut_now:
             self.cut[g] = 0
             self._new_episode(g)

@@ -4,7 +4,9 @@
 so under the `remove` behaviours the slots of agents that left idle until the last world ends.
 `SlotEnv` keeps `slots` policy slots busy instead. It batches a pool of worlds holding about
 `pool_factor` times as many controlled agents as slots (each scenario capped at `slots`
-agents), and runs each world's episodes on the world's own clock:
+agents, or `world_agents` where given: `world_agents=1` makes every world a single controlled agent
+among logged co-players, so a freed slot is refilled in the same step and no slot ever waits),
+and runs each world's episodes on the world's own clock:
   - a world is *running* (its agents in the scene, its logged agents replaying its log from its
     own start step) or *parked* (every agent of it out of the scene and done);
   - parked worlds wait in one first-in first-out queue; whenever the free slots can hold the
@@ -25,7 +27,8 @@ Arrays over slots: `step(actions [S, H])` -> obs [S, D], reward [S], terminated 
 truncated [S], info with per-slot `collision`, `offroad`, `goal_reached`, `at_fault_collision`,
 `started` (a new episode's agent took the slot at this step: its row is that episode's first
 observation), `first_of_world` (that episode is its world's first since the reset), `live`
-(the slot acts at the next step) and `final_obs` [S, D] (rows of the truncated slots); free
+(the slot acts at the next step) and `final_obs` [S, D] (rows of the slots whose agent ended at
+this step, terminated or truncated: its observation at its last state); free
 slots have zero rows and ignore their actions. Penalties
 are paid once per event as in `VecEnv` (a world's event history restarts with its episode).
 """
@@ -54,18 +57,21 @@ class SlotEnv(VecEnv):
     _world_clocks = True
 
     def __init__(self, scenarios: Sequence[Scenario], settings: SimSettings, slots: int,
-                 pool_factor: float = 4.0, period_episodes: int = 2):
+                 pool_factor: float = 4.0, period_episodes: int = 2,
+                 world_agents: int | None = None):
         if settings.mode not in ("self-play", "human-replay") or settings.record:
             raise SpicedError("SlotEnv runs self-play or human-replay without recording, got "
                               f"mode {settings.mode!r}, record {settings.record}")
-        if slots < 1 or pool_factor < 1 or period_episodes < 1:
-            raise SpicedError(f"SlotEnv needs slots >= 1, pool_factor >= 1 and period_episodes "
-                              f">= 1, got {slots}, {pool_factor}, {period_episodes}")
+        if slots < 1 or pool_factor < 1 or period_episodes < 1 or (world_agents or 1) < 1:
+            raise SpicedError(f"SlotEnv needs slots >= 1, pool_factor >= 1, period_episodes "
+                              f">= 1 and world_agents >= 1, got {slots}, {pool_factor}, "
+                              f"{period_episodes}, {world_agents}")
         pool = max(slots, round(pool_factor * slots))
         super().__init__(scenarios, dataclasses.replace(settings, target_agents=pool,
                                                         resample=True))
-        # A world must fit the slots on its own.
-        self._counts = [min(c, slots) for c in self._counts]
+        # A world must fit the slots on its own (its agents beyond the cap replay their log).
+        cap = min(slots, world_agents or slots)
+        self._counts = [min(c, cap) for c in self._counts]
         self.slots, self.period_episodes = slots, period_episodes
         self.agent_of = np.full(slots, -1, np.int64)  # policy row of each slot's agent
         self.live_slots = np.zeros(slots, np.bool_)
@@ -233,7 +239,7 @@ class SlotEnv(VecEnv):
         clock = self.t - self.world_start
         out_of_time = np.flatnonzero(self.running & (clock >= self.episode_steps))
         truncated[mapped] = np.isin(self._policy_world[rows], out_of_time) & ~done_now
-        info["final_obs"] = self._last_observations(np.flatnonzero(truncated))
+        info["final_obs"] = self._last_observations(np.flatnonzero(terminated | truncated))
         self._release(mapped[done_now])
         self._release(np.flatnonzero(truncated))
         live = np.bincount(self._policy_world, weights=(~self.done[p]).astype(np.float64),
@@ -245,10 +251,12 @@ class SlotEnv(VecEnv):
 
     def _last_observations(self, slots: np.ndarray) -> np.ndarray:
         """Rows `slots` of `_final_obs`: their agents' observations now, before their world
-        parks (a separate observer, so the slots' own road-window caches stay as they are)."""
+        parks (a separate observer, so the slots' own road-window caches stay as they are).
+        A terminated agent is observed too, at the state it ended in (done, or out of the scene
+        when removed), as Gymnasium's final observation is the ended episode's last."""
         if len(slots):
             agents = self.policy_agents[self.agent_of[slots]]
-            observed = self.world.present[agents] & ~self.done[agents]
+            observed = np.ones(len(slots), np.bool_)
             rows = Observer(agents)(self.world, observed, self.events.collision, self.kl_coef,
                                     self.w_collision, self.w_offroad, self.w_goal)
             self._final_obs[slots] = rows

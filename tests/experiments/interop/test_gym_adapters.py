@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode
+from gymnasium.wrappers.vector import RecordEpisodeStatistics
 from pettingzoo.test import parallel_api_test
 
 from experiments.interop.gym_scene import SceneParallelEnv, SdcEnv
@@ -80,24 +81,67 @@ def test_vector_env_spaces_and_autoreset_mode(scenes):
     assert env.action_space.shape == (10, 3)
     obs, info = env.reset(seed=0)
     assert obs in env.observation_space and info["live"].all()
-    with pytest.raises(SpicedError, match="one int seed"):
-        env.reset(seed=[0, 1])
     with pytest.raises(SpicedError, match="shape"):
         env.step(np.zeros((9, 3), np.int64))
 
 
-@pytest.mark.parametrize("copy", [True, False])
-def test_vector_env_steps_as_the_training_env_it_wraps(scenes, copy):
+def test_vector_env_reset_takes_a_seed_list_as_gymnasium_does(scenes):
+    env = SpicedVectorEnv(scenes, 8, SETTINGS)
+    first, _ = env.reset(seed=list(range(8)))
+    again, _ = env.reset(seed=list(range(8)))
+    other, _ = env.reset(seed=[1] * 8)
+    np.testing.assert_array_equal(first, again)
+    assert not np.array_equal(first, other)
+    for bad in ([0, 1], [0.5] * 8, [-1] * 8, "0"):
+        with pytest.raises(SpicedError, match="seed"):
+            env.reset(seed=bad)
+
+
+@pytest.mark.parametrize("phases", [1, 2])
+def test_vector_env_keeps_gymnasiums_episode_statistics(scenes, phases):
+    """Gymnasium's own RecordEpisodeStatistics counts every step of every row toward an episode
+    (SAME_STEP): no episode is longer than the limit, and its return is the sum of the row's
+    rewards since the last one ended. Every row is live at every step, reset included."""
+    num_envs = 16
+    env = RecordEpisodeStatistics(SpicedVectorEnv(scenes, num_envs, SETTINGS, phases=phases))
+    _, infos = env.reset(seed=1)
+    assert infos["live"].all()
+    env.action_space.seed(0)
+    running, length, lengths, terminated_rows = np.zeros(num_envs), np.zeros(num_envs, int), [], 0
+    for _ in range(5 * SETTINGS.episode_steps):
+        _, reward, term, trunc, infos = env.step(env.action_space.sample())
+        assert infos["live"].all()
+        running += reward
+        length += 1
+        ended = term | trunc
+        if ended.any():
+            episode = infos["episode"]
+            np.testing.assert_array_equal(infos["_episode"], ended)
+            np.testing.assert_allclose(episode["r"][ended], running[ended], atol=1e-6)
+            np.testing.assert_array_equal(episode["l"][ended], length[ended])
+            lengths += episode["l"][ended].tolist()
+            # The last observation, for terminated rows too (an agent at its goal or removed).
+            assert infos["final_obs"][ended].any(axis=1).all()
+            terminated_rows += int(term.sum())
+            running[ended], length[ended] = 0.0, 0
+    assert lengths and max(lengths) <= SETTINGS.episode_steps
+    assert terminated_rows > 0 and min(lengths) < SETTINGS.episode_steps
+
+
+@pytest.mark.parametrize(("copy", "shared"), [(True, False), (False, False), (True, True)])
+def test_vector_env_steps_as_the_training_env_it_wraps(scenes, copy, shared):
     """Same seed, same actions: the adapter's rows are the native env's, with SAME_STEP's
     final_obs for ended episodes and the live mask of the native `done` flags."""
     num_envs, seed = 10, 5
-    env = SpicedVectorEnv(scenes, num_envs, SETTINGS, phases=2, copy=copy)
-    native = TrainingEnv(scenes, SETTINGS, num_envs, 2)
-    obs, _ = env.reset(seed=seed)
-    native_obs = native.reset(int(np.random.default_rng(seed).integers(2**31)))
-    np.testing.assert_array_equal(obs, native_obs)
+    env = SpicedVectorEnv(scenes, num_envs, SETTINGS, phases=2, copy=copy, shared_worlds=shared)
+    native = TrainingEnv(scenes, SETTINGS, num_envs, 2, world_agents=None if shared else 1)
+    obs, infos = env.reset(seed=seed)
+    native_obs = native.reset(int(np.random.default_rng([seed]).integers(2**31)))
+    np.testing.assert_array_equal(obs[infos["live"]], native_obs[~native.done])
+    np.testing.assert_array_equal(infos["live"], ~native.done)
     env.action_space.seed(0)
-    counts = {"terminated": 0, "truncated": 0, "dead_rows": 0, "restarts": 0}
+    counts = {"terminated": 0, "truncated": 0, "restarts": 0} | ({"dead_rows": 0} if shared
+                                                                  else {})
     for _ in range(40):
         actions = env.action_space.sample()
         obs, reward, term, trunc, infos = env.step(actions)
@@ -107,28 +151,30 @@ def test_vector_env_steps_as_the_training_env_it_wraps(scenes, copy):
         np.testing.assert_array_equal(reward, n_reward)
         np.testing.assert_array_equal(term, n_term)
         np.testing.assert_array_equal(trunc, n_trunc)
-        np.testing.assert_array_equal(infos["live"], ~native.done)
+        np.testing.assert_array_equal(infos["live"], live)
         ended = term | trunc
         if ended.any():
             np.testing.assert_array_equal(infos["_final_obs"], ended)
-            np.testing.assert_array_equal(infos["final_obs"][trunc], out["final_obs"][trunc])
-            assert not infos["final_obs"][term].any()
+            np.testing.assert_array_equal(infos["final_obs"][ended], out["final_obs"][ended])
+            assert infos["final_obs"][ended].any(axis=1).all()
         else:
             assert "final_obs" not in infos
         dead = ~infos["live"]
         assert not obs[dead].any() and not reward[dead & ~term].any()
+        assert shared or not dead.any()
         counts["terminated"] += int(term.sum())
         counts["truncated"] += int(trunc.sum())
-        counts["dead_rows"] += int(dead.sum())
         counts["restarts"] += int(infos["episode_start"].sum())
+        if shared:
+            counts["dead_rows"] += int(dead.sum())
     # The run exercised every case it checks.
     assert all(v > 0 for v in counts.values()), counts
 
 
-def test_vector_env_slot_is_dead_until_its_world_restarts(scenes):
-    env = SpicedVectorEnv(scenes, 6, SETTINGS, phases=1)
-    env.reset(seed=2)
-    live_before = np.ones(6, bool)
+def test_vector_env_shared_slot_is_dead_until_a_world_starts_in_it(scenes):
+    env = SpicedVectorEnv(scenes, 6, SETTINGS, phases=1, shared_worlds=True)
+    _, infos = env.reset(seed=2)
+    live_before = infos["live"]
     revived = 0
     for _ in range(30):
         _, _, term, trunc, infos = env.step(np.tile([50, 25, 126], (6, 1)))

@@ -15,6 +15,8 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet torch==2.13.0
 	$(BIN)/pip install --quiet -c constraints.txt -e '.[dev,gym]'
+	# [sb3] without its dependencies: they are installed, and pip would replace the CPU torch.
+	$(BIN)/pip install --quiet --no-deps -c constraints.txt stable-baselines3
 	touch $(STAMP)
 
 test: $(STAMP)

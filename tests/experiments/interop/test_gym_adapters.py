@@ -15,7 +15,7 @@ from gymnasium.wrappers.vector import RecordEpisodeStatistics
 from pettingzoo.test import parallel_api_test
 
 from experiments.interop.gym_scene import SceneParallelEnv, SdcEnv
-from experiments.interop.gym_vector import SpicedVectorEnv
+from experiments.interop.gym_vector import SpicedVectorEnv, stand_still_action
 from experiments.training.envs import TrainingEnv
 from sim.core.env import SimSettings
 from sim.core.events import EventSettings
@@ -208,3 +208,106 @@ def test_vector_env_step_results_are_not_overwritten_by_the_next_step(scenes):
             np.testing.assert_array_equal(before, now)
         for k, v in result[4].items():
             np.testing.assert_array_equal(kept_infos[k], v)
+
+
+def _drive_off(env: SdcEnv, seed: int):
+    """Hard left at full speed from reset(seed) until the episode ends; -> (steps, infos)."""
+    env.reset(seed=seed)
+    infos, done = [], False
+    while not done:
+        _, _, terminated, truncated, info = env.step(np.array([50, 25, 126]))
+        infos.append(info)
+        done = terminated or truncated
+    return infos, terminated
+
+
+def test_sdc_env_ends_the_episode_at_an_event_by_default(scenes):
+    # The settings' own behaviour (continue) is replaced by the env's default, remove.
+    continuing = SimSettings(episode_steps=40)
+    default, kept_on = SdcEnv(scenes, "log", continuing), SdcEnv(scenes, "log", continuing,
+                                                                  collision="continue",
+                                                                  offroad="continue")
+    stopped = SdcEnv(scenes, "log", continuing, collision="stop", offroad="stop")
+    for seed in range(3):
+        infos, terminated = _drive_off(default, seed)
+        event = infos[-1]["offroad"] or infos[-1]["collision"]
+        assert terminated and event and not infos[-1]["goal_reached"]
+        assert not any(i["offroad"] or i["collision"] for i in infos[:-1])
+        assert _drive_off(stopped, seed)[1]
+        # Under continue the SDC drives on past its first event, to the time limit.
+        infos, terminated = _drive_off(kept_on, seed)
+        assert len(infos) == continuing.episode_steps and not terminated
+    with pytest.raises(SpicedError, match="offroad must be one of"):
+        SdcEnv(scenes, offroad="ignore")
+
+
+def test_sdc_env_passes_stable_baselines3_check_env(scenes):
+    sb3_checker = pytest.importorskip(
+        "stable_baselines3.common.env_checker",
+        reason="stable-baselines3 is not installed (optional group [sb3])")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sb3_checker.check_env(SdcEnv(scenes, "log", SETTINGS), warn=True)
+
+
+def test_parallel_env_refuses_a_step_without_every_live_agent(scenes):
+    env = SceneParallelEnv(scenes[0], SETTINGS)
+    env.reset(seed=0)
+    still = stand_still_action(SETTINGS.resolved_grid())
+    assert still.tolist() == [25, 25, 63]
+    actions = {a: still for a in env.agents}
+    left_out = env.agents[2]
+    del actions[left_out]
+    with pytest.raises(SpicedError, match=f"no action for live agent {left_out}"):
+        env.step(actions)
+    # Standing still for a step: nobody moves, nobody leaves.
+    obs, *_ = env.step({a: still for a in env.agents})
+    assert set(obs) == set(env.agents) == set(env.possible_agents)
+
+
+@pytest.mark.parametrize("action", [999, -1])
+def test_every_adapter_refuses_out_of_range_actions(scenes, action):
+    grid = SETTINGS.resolved_grid()
+    vector = SpicedVectorEnv(scenes, 4, SETTINGS)
+    vector.reset(seed=0)
+    bad = np.tile(stand_still_action(grid), (4, 1))
+    bad[1, 2] = action
+    with pytest.raises(SpicedError, match=f"bin {action} at index \\(1, 2\\) is out of range "
+                                          f"0..{grid.bins[2] - 1}"):
+        vector.step(bad)
+    sdc = SdcEnv(scenes, "log", SETTINGS)
+    sdc.reset(seed=0)
+    with pytest.raises(SpicedError, match=f"bin {action} at index \\(0,\\) is out of range"):
+        sdc.step(np.array([action, 25, 63]))
+    scene = SceneParallelEnv(scenes[0], SETTINGS)
+    scene.reset(seed=0)
+    actions = {a: stand_still_action(grid) for a in scene.agents}
+    actions[scene.agents[0]] = np.array([25, action, 63])
+    with pytest.raises(SpicedError, match=f"action of {scene.agents[0]}: bin {action}"):
+        scene.step(actions)
+    with pytest.raises(SpicedError, match="integer bin indices"):
+        sdc.step(np.array([25.0, 25.0, 63.0]))
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"num_envs": 0}, "num_envs must be a whole number >= 1, got 0"),
+    ({"num_envs": 2.5}, "num_envs must be a whole number >= 1, got 2.5"),
+    ({"num_envs": True}, "num_envs must be a whole number >= 1, got True"),
+    ({"num_envs": 4, "phases": 5}, "phases must be at most num_envs 4, got 5"),
+    ({"num_envs": 4, "scenarios": "scenes/"}, "got the path 'scenes/'"),
+    ({"num_envs": 4, "scenarios": None}, "non-empty list of Scenario objects, got None"),
+    ({"num_envs": 4, "scenarios": []}, "non-empty list of Scenario objects, got \\[\\]"),
+    ({"num_envs": 4, "scenarios": [1, 2]}, "must be Scenario objects, got int"),
+])
+def test_vector_env_validates_its_arguments(scenes, kwargs, message):
+    kwargs = {"scenarios": scenes} | kwargs
+    with pytest.raises(SpicedError, match=message):
+        SpicedVectorEnv(kwargs.pop("scenarios"), kwargs.pop("num_envs"), SETTINGS, **kwargs)
+
+
+@pytest.mark.parametrize("given", ["scenes/", None, []])
+def test_scene_envs_validate_their_scenes(scenes, given):
+    with pytest.raises(SpicedError, match="Scenario"):
+        SdcEnv(given)
+    with pytest.raises(SpicedError, match="SceneParallelEnv takes one Scenario"):
+        SceneParallelEnv(given)

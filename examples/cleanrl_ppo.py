@@ -2,11 +2,14 @@
 
     python examples/cleanrl_ppo.py STORE [--total-timesteps N] [--num-envs N] ...
 
-One vector env of `--num-envs` agent slots over the train split of STORE (self-play: every
-controlled agent is a slot). The policy is an MLP with one categorical head per action axis.
-Two things differ from CleanRL's ppo.py because the slots are agents of shared worlds:
-  - the live mask: a slot whose agent reached its goal is not live until its world restarts;
-    its rows are left out of every loss and statistic (`infos["live"]`);
+One vector env of `--num-envs` agent slots over the train split of STORE: by default one
+controlled agent per world (the SDC where it is eligible) among logged co-players, so every row
+is a live agent at every step (Gymnasium's SAME_STEP contract; experiments/interop/gym_vector.py).
+A collision or off-road crossing removes the agent and ends its episode, the project's default.
+The policy is an MLP with one categorical head per action axis. Two things differ from CleanRL's
+ppo.py:
+  - the live mask: with `shared_worlds=True` (self-play in shared worlds) a slot waiting for a
+    world is left out of every loss and statistic (`infos["live"]`; by default all are live);
   - truncation bootstraps: when a world's time runs out, the value of the ended episode's last
     observation (`infos["final_obs"]`) is added to the last reward (SAME_STEP autoreset: the
     returned observation is already the next episode's).
@@ -33,6 +36,7 @@ from torch.distributions import Categorical
 from experiments.interop.gym_vector import SpicedVectorEnv
 from sim.core.dynamics import ActionGrid
 from sim.core.env import SimSettings
+from sim.core.events import EventSettings
 from sim.core.observe import EGO_FIELDS
 from sim.data.store import ScenarioStore
 
@@ -69,7 +73,11 @@ def make_env(args) -> SpicedVectorEnv:
     scenes = ScenarioStore(args.store).read_split("train", args.scenes)
     # A coarser grid than the paper's 51 x 51 x 127 bins: fewer choices to search on a CPU.
     grid = ActionGrid(low=(-3.5, -0.1, -0.5), high=(3.5, 0.1, 0.5), bins=(15, 3, 9))
-    settings = SimSettings(mode="self-play", episode_steps=args.episode_steps, grid=grid)
+    # The project's event default: an agent that collides or leaves the road is removed, and
+    # its episode ends there.
+    events = EventSettings(collision_behaviour="remove", offroad_behaviour="remove")
+    settings = SimSettings(mode="self-play", episode_steps=args.episode_steps, grid=grid,
+                           events=events)
     return SpicedVectorEnv(scenes, args.num_envs, settings, phases=4)
 
 

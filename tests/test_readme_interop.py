@@ -38,7 +38,8 @@ def test_the_section_has_the_blocks_it_promises():
     joined = "\n".join(code for _, code in blocks)
     for needed in ("spiced data generate", "pd.read_parquet", "duckdb.sql", "SpicedVectorEnv",
                    "parallel_api_test", "check_env", "examples/cleanrl_ppo.py",
-                   "spiced data export", "spiced data import"):
+                   "spiced data export", "spiced data import", "EndTogether",
+                   "stand_still_action"):
         assert needed in joined, needed
 
 
@@ -67,6 +68,8 @@ def test_every_block_runs_as_written(tmp_path, monkeypatch):
     # What the blocks print is computed from the store they made.
     assert outputs[0].split()[-1] == str(SCENES)
     assert "train" in outputs[1] and outputs[2].split() == [str(SCENES)] * 2
+    # The SuperSuit work-around flags every agent both ways at the scene's end.
+    assert "True {True}" in [o.strip() for o in outputs]
     assert len(list((tmp_path / "exported").glob("*.json"))) == min(4, _train_count(tmp_path))
     # The example's smoke run (the default suite's run of it): a random baseline, a curve of
     # finite numbers, and a summary.

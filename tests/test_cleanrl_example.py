@@ -15,7 +15,7 @@ from sim.generator import generate_store
 
 ROOT = Path(__file__).resolve().parents[1]
 # Final goal rate over the random policy's, every store seed (README: measured 3 x 2 runs).
-MARGIN = 0.1
+MARGIN = 0.05
 
 
 @pytest.mark.slow

@@ -64,7 +64,8 @@ def test_a_worker_of_another_checkout_refuses_its_stage(tiny_inputs, tmp_path):
                                               tmp_path / "sweep"))
     ledger.save_plan(plan)
     node = next(n for n in plan.stages.values() if n.kind == "demos")
-    result = execute_stage(str(ledger.root), node.to_json(), node.key, 1, "cpu",
+    result = execute_stage(str(ledger.root), ledger.storage.uri, node.to_json(), node.key, 1,
+                           "cpu",
                            driver_revision="0" * 40)
     assert result.status == "failed" and "0" * 40 in result.error
     assert git_revision() in result.error

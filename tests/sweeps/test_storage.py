@@ -1,0 +1,254 @@
+"""Sweeps that outlive their machine: storage through pyarrow.fs (a folder, and a real S3 API
+served by moto on 127.0.0.1), the ledger's records in storage with separate working copies,
+inputs fetched and recomputed by digest, a retrained input making its dependents stale, the
+lock's heartbeat, and --budget's parsing. The end-to-end runs on Ray are in
+tests/sweeps/test_storage_sweeps.py."""
+
+from __future__ import annotations
+
+import json
+import socket
+import time
+
+import pytest
+import typer
+
+from spiced_cli.sweep import parse_duration
+from sweeps.grids import StageNode
+from sweeps.ledger import LOCK_STALE_S, Ledger, SweepError, consumed_digest
+from sweeps.paper import SCALES, build_plan
+from sweeps.storage import Storage, StorageError
+
+
+def _plan():
+    return build_plan("human-data-scaling", SCALES["smoke"], range(1), "/data/store", "d-0")
+
+
+def _node(plan, kind: str) -> StageNode:
+    return next(n for n in plan.stages.values() if n.kind == kind)
+
+
+# ------------------------------------------------------------------------------- storage
+
+
+def test_folder_storage_writes_whole_objects_and_lists_without_temporaries(tmp_path):
+    storage = Storage(tmp_path / "bucket")
+    storage.write_json("a/b.json", {"x": 1})
+    storage.write_bytes("a/c.bin", b"123")
+    (tmp_path / "bucket" / "a" / ".d.bin.tmp-1234").write_bytes(b"half")  # a killed write
+    assert storage.read_json("a/b.json") == {"x": 1}
+    assert storage.sizes("a") == {"b.json": len(b"{\n \"x\": 1\n}"), "c.bin": 3}
+    assert storage.read_bytes("a/missing") is None and storage.info("a/missing") is None
+    storage.delete("a/c.bin")
+    storage.delete("a/c.bin")  # absent: nothing to do
+    assert set(storage.sizes("a")) == {"b.json"}
+    assert storage.uri == str((tmp_path / "bucket").resolve())
+
+
+def test_a_failed_write_leaves_the_old_object_and_no_temporary(tmp_path):
+    storage = Storage(tmp_path)
+    storage.write_bytes("x.bin", b"old")
+
+    def broken(stream) -> None:
+        stream.write(b"ne")
+        raise OSError(28, "No space left on device")
+
+    with pytest.raises(StorageError, match="cannot write x.bin to storage"):
+        storage._write("x.bin", broken)
+    assert storage.read_bytes("x.bin") == b"old"
+    assert [p.name for p in tmp_path.iterdir()] == ["x.bin"]
+
+
+def test_unwritable_storage_is_one_line(tmp_path):
+    locked = tmp_path / "ro"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        if _can_write(locked):
+            pytest.skip("running as a user that writes into read-only folders")
+        with pytest.raises(StorageError, match="cannot write sweep.json to storage"):
+            Storage(locked).write_json("sweep.json", {})
+    finally:
+        locked.chmod(0o700)
+
+
+def _can_write(folder) -> bool:
+    try:
+        (folder / "probe").write_bytes(b"")
+        (folder / "probe").unlink()
+        return True
+    except OSError:
+        return False
+
+
+def test_delete_tree_removes_a_link_not_its_target(tmp_path):
+    target = tmp_path / "precious"
+    target.mkdir()
+    (target / "keep.txt").write_text("keep")
+    storage = Storage(tmp_path / "s")
+    storage.write_bytes("stages/k/out/a.bin", b"a")
+    (tmp_path / "s" / "stages" / "k" / "link").symlink_to(target)
+    storage.delete_tree("stages/k")
+    assert not (tmp_path / "s" / "stages" / "k").exists()
+    assert (target / "keep.txt").read_text() == "keep"
+
+
+# ------------------------------------------------------------------------------- S3 (moto)
+
+
+@pytest.fixture(scope="module")
+def s3_server():
+    """A real S3 API over HTTP on 127.0.0.1 (moto's server), one bucket."""
+    moto_server = pytest.importorskip("moto.server", reason="moto[s3] is not installed")
+    boto3 = pytest.importorskip("boto3")
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
+    server.start()
+    endpoint = f"http://127.0.0.1:{port}"
+    boto3.client("s3", endpoint_url=endpoint, region_name="us-east-1",
+                 aws_access_key_id="test", aws_secret_access_key="test"
+                 ).create_bucket(Bucket="sweeps")
+    yield endpoint
+    server.stop()
+
+
+@pytest.fixture
+def s3_env(s3_server, monkeypatch):
+    for name, value in {"AWS_ACCESS_KEY_ID": "test", "AWS_SECRET_ACCESS_KEY": "test",
+                        "AWS_DEFAULT_REGION": "us-east-1", "AWS_REGION": "us-east-1",
+                        "AWS_ENDPOINT_URL": s3_server}.items():
+        monkeypatch.setenv(name, value)
+    return s3_server
+
+
+def test_s3_storage_through_pyarrow_with_the_endpoint_in_the_uri_or_the_environment(s3_env):
+    explicit = Storage(f"s3://sweeps/a?endpoint_override={s3_env}&scheme=http"
+                       f"&region=us-east-1")
+    explicit.write_json("sweep.json", {"format": 1})
+    from_env = Storage("s3://sweeps/a")  # AWS_ENDPOINT_URL, as MinIO/R2/Ceph users set it
+    assert from_env.read_json("sweep.json") == {"format": 1}
+    from_env.put_file(_file(s3_env, b"x" * 3000), "stages/k/out/w.bin")
+    assert explicit.sizes("stages/k") == {"out/w.bin": 3000}
+    assert explicit.digest("stages/k/out/w.bin") == Storage(_file(s3_env, b"x" * 3000).parent
+                                                            ).digest("w.bin")
+    from_env.check_writable()
+    assert set(from_env.children("")) == {"sweep.json", "stages"}
+
+
+_FILES: dict = {}
+
+
+def _file(key, data: bytes):
+    import tempfile
+    from pathlib import Path
+
+    if (key, data) not in _FILES:
+        folder = Path(tempfile.mkdtemp())
+        (folder / "w.bin").write_bytes(data)
+        _FILES[(key, data)] = folder / "w.bin"
+    return _FILES[(key, data)]
+
+
+def test_ledger_in_s3_publishes_and_a_second_working_copy_fetches(s3_env, tmp_path):
+    storage = Storage("s3://sweeps/ledger")
+    plan = _plan()
+    first = Ledger(tmp_path / "machine-a", storage)
+    first.save_plan(plan)
+    demos, bc = _node(plan, "demos"), _node(plan, "bc")
+    out = first.prepare(demos)
+    (out / "demos").mkdir()
+    (out / "demos" / "demos.parquet").write_bytes(b"rows" * 100)
+    first.mark_done(demos, {}, 1.0, {})
+    out = first.prepare(bc)
+    (out / "anchor.pt").write_bytes(b"weights")
+    (out / "history.jsonl").write_text('{"epoch": 1}\n')
+    first.mark_done(bc, {"val": 1.0}, 1.0, {})
+    assert storage.sizes(f"stages/{demos.key}/out") == {}  # demonstrations: a digest only
+    second = Ledger(tmp_path / "machine-b", Storage("s3://sweeps/ledger"))
+    assert second.status(bc.key) == "done" and second.status(demos.key) == "done"
+    fetched = second.fetch_outputs(bc.key)
+    assert (fetched / "anchor.pt").read_bytes() == b"weights"
+
+    def recompute(scratch) -> None:
+        (scratch / "demos").mkdir()
+        (scratch / "demos" / "demos.parquet").write_bytes(b"rows" * 100)
+
+    assert (second.fetch_outputs(demos.key, recompute) / "demos" / "demos.parquet").exists()
+
+    def recompute_other(scratch) -> None:
+        (scratch / "demos").mkdir()
+        (scratch / "demos" / "demos.parquet").write_bytes(b"other")
+
+    third = Ledger(tmp_path / "machine-c", Storage("s3://sweeps/ledger"))
+    with pytest.raises(SweepError, match="gave other bytes than its record"):
+        third.fetch_outputs(demos.key, recompute_other)
+    storage.write_bytes(f"stages/{bc.key}/out/anchor.pt", b"weightz")  # damaged, same size
+    with pytest.raises(SweepError, match="differs from its digest"):
+        Ledger(tmp_path / "machine-d", storage).fetch_outputs(bc.key)
+
+
+def test_the_lock_in_s3_refuses_a_second_driver_and_a_dead_heartbeat_is_taken_over(s3_env,
+                                                                                     tmp_path):
+    storage = Storage("s3://sweeps/lock")
+    ledger = Ledger(tmp_path / "w", storage)
+    with ledger.driver_lock("first"):
+        with pytest.raises(SweepError, match="being run by another driver: pid"), \
+                Ledger(tmp_path / "w2", storage).driver_lock("second"):
+            pass
+    assert storage.read_bytes("driver.lock") is None
+    storage.write_json("driver.lock", {"pid": 1, "host": "gone-machine", "command": "x",
+                                       "heartbeat_unix_s": time.time() - LOCK_STALE_S - 5})
+    notes = []
+    with Ledger(tmp_path / "w3", storage).driver_lock("third", notes.append):
+        assert storage.read_json("driver.lock")["command"] == "third"
+    assert "heartbeat stopped" in notes[0] and "gone-machine" in notes[0]
+
+
+# ------------------------------------------------------------------------------- the ledger
+
+
+def test_a_retrained_input_makes_its_dependents_stale(tmp_path):
+    plan = _plan()
+    ledger = Ledger(tmp_path / "sweep")
+    ledger.save_plan(plan)
+    demos, bc = _node(plan, "demos"), _node(plan, "bc")
+    ppo = next(n for n in plan.stages.values() if n.kind == "ppo" and n.inputs)
+    for node, payload in ((demos, b"demos-1"), (bc, b"anchor-1"), (ppo, b"policy-1")):
+        (ledger.prepare(node) / "a.bin").write_bytes(payload)
+        ledger.mark_done(node, {}, 1.0, {})
+    assert {ledger.status(n.key) for n in (demos, bc, ppo)} == {"done"}
+    record = ledger.done_record(ppo.key)
+    assert record["inputs"]["anchor"] == {"key": bc.key,
+                                          "held": consumed_digest(ledger.done_record(bc.key))}
+    (ledger.prepare(bc) / "a.bin").write_bytes(b"anchor-2")  # the anchor trained again
+    ledger.mark_done(bc, {}, 1.0, {})
+    state, why = ledger.state(ppo.key)
+    assert state == "stale" and why == f"input {bc.key} (anchor) changed"
+    assert ledger.status(bc.key) == "done"
+    out = ledger.prepare(ppo)  # a done stage that is stale starts afresh: nothing kept
+    assert list(out.iterdir()) == []
+
+
+def test_a_plan_of_the_wrong_shape_is_one_line(tmp_path):
+    ledger = Ledger(tmp_path)
+    for payload in ("[]", "null", json.dumps({"format": 1, "stages": 5})):
+        (tmp_path / "sweep.json").write_text(payload)
+        with pytest.raises(SweepError, match="is not a readable sweep plan"):
+            ledger.load_plan()
+
+
+# ------------------------------------------------------------------------------- --budget
+
+
+@pytest.mark.parametrize(("text", "seconds"), [("2h30m", 9000), ("45m", 2700), ("90s", 90),
+                                               ("1.5h", 5400), ("1h 5m 3s", 3903)])
+def test_budget_durations(text, seconds):
+    assert parse_duration(text, "--budget") == seconds
+
+
+@pytest.mark.parametrize("text", ["", "2x", "0m", "-5m", "h", "400d"])
+def test_bad_budget_durations_are_refused(text):
+    with pytest.raises(typer.BadParameter):
+        parse_duration(text, "--budget")

@@ -64,13 +64,14 @@ ASSUMED_SMALL_STAGE_S = 60.0  # demonstrations and the interactive filter at sma
 # weights by network preset (the cpu network's state dict is 0.78 MB), the BC anchor (width
 # 128), one history row per PPO update or BC epoch, an evaluation's records per episode row
 # and per stage (summary, Parquet footer), a realism stage's per-scene results, and the
-# records, log and progress of any stage. Uncompacted, a PPO checkpoint carries its optimiser
+# records, log and progress of any stage; histories are kept gzip-compressed (a PPO row is about
+# 800 bytes of JSON, 250 compressed). Uncompacted, a PPO checkpoint carries its optimiser
 # and environment state too (about 3x the weights at 1,024 agents). Measured on smoke and
 # small stages (docs/results/durable-storage.md).
 STORED_POLICY_BYTES = {"cpu": 0.80e6, "paper": 2.65e6}
 STORED_RESUME_FACTOR = 4.0
 STORED_ANCHOR_BYTES = 3.2e6
-STORED_HISTORY_ROW_BYTES = {"ppo": 1_400.0, "bc": 700.0}
+STORED_HISTORY_ROW_BYTES = {"ppo": 250.0, "bc": 120.0}  # gzip-compressed in storage
 STORED_EPISODE_ROW_BYTES = 12.0
 STORED_EVAL_FIXED_BYTES = 12_000.0
 STORED_REALISM_SCENE_BYTES = 600.0

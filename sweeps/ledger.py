@@ -34,6 +34,7 @@ directories.WORKING_COPY_ONLY stays in the working copy.
 from __future__ import annotations
 
 import contextlib
+import gzip
 import hashlib
 import json
 import os
@@ -60,6 +61,10 @@ LOCK_FILE = dirs.LOCK
 # a live driver rewrites its heartbeat every LOCK_HEARTBEAT_S.
 LOCK_STALE_S = 300.0
 LOCK_HEARTBEAT_S = 30.0
+# Outputs storage keeps gzip-compressed (as NAME.gz; their digests are of the plain bytes):
+# JSON-lines histories, a third of a small-scale PPO stage's bytes in plain text.
+COMPRESSED_SUFFIXES = (".jsonl",)
+GZ = ".gz"
 
 
 class SweepError(SpicedError):
@@ -87,6 +92,17 @@ def consumed_digest(record: Mapping) -> str:
     dependent records of it, and compares with to tell that the input was retrained."""
     held = {"outputs": record.get("outputs") or {}, "recomputed": record.get("recomputed") or {}}
     return hashlib.sha256(json.dumps(held, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _stored_name(rel: str, compressed: Sequence[str]) -> str:
+    """The name storage keeps an output under."""
+    return f"{rel}{GZ}" if rel in compressed else rel
+
+
+def _gzip(data: bytes) -> bytes:
+    """gzip without a timestamp: the same output gives the same object (a storage committed
+    to git does not change when a stage is published again)."""
+    return gzip.compress(data, compresslevel=9, mtime=0)
 
 
 def _under(rel: str, prefixes: Sequence[str]) -> bool:
@@ -320,14 +336,26 @@ class Ledger:
                 return f"{dirs.STAGE_OUT}/{rel} is missing"
         sizes = self.storage.sizes(self._out_rel(key))
         recorded_sizes = record.get("sizes") or {}
+        compressed = record.get("compressed") or ()
         for rel, digest in outputs.items():
-            if rel not in sizes:
-                return f"{dirs.STAGE_OUT}/{rel} is missing"
-            if rel in recorded_sizes and recorded_sizes[rel] != sizes[rel]:
-                return f"{dirs.STAGE_OUT}/{rel} differs from its size in {dirs.DONE}"
-            if self.storage.is_local and self.storage.digest(self._out_rel(key, rel)) != digest:
-                return f"{dirs.STAGE_OUT}/{rel} differs from its digest in {dirs.DONE}"
+            stored = _stored_name(rel, compressed)
+            if stored not in sizes:
+                return f"{dirs.STAGE_OUT}/{stored} is missing"
+            if rel in recorded_sizes and recorded_sizes[rel] != sizes[stored]:
+                return f"{dirs.STAGE_OUT}/{stored} differs from its size in {dirs.DONE}"
+            if self.storage.is_local and self._stored_digest(key, rel, compressed) != digest:
+                return f"{dirs.STAGE_OUT}/{stored} differs from its digest in {dirs.DONE}"
         return ""
+
+    def _stored_digest(self, key: str, rel: str, compressed: Sequence[str]) -> str | None:
+        """sha256 of an output's plain bytes as storage holds it."""
+        if rel not in compressed:
+            return self.storage.digest(self._out_rel(key, rel))
+        data = self.storage.read_bytes(self._out_rel(key, rel + GZ))
+        try:
+            return None if data is None else hashlib.sha256(gzip.decompress(data)).hexdigest()
+        except (OSError, EOFError):
+            return None
 
     def _changed_input(self, record: dict) -> str:
         """'' when every input still holds what the stage read of it (records written before
@@ -409,14 +437,24 @@ class Ledger:
             digests = {rel: d for rel, d in digests.items()
                        if not _under(rel, dirs.RECOMPUTED.get(node.kind, ()))
                        and rel not in local_only}
+        compressed = sorted(rel for rel in digests if self.remote
+                            and rel.endswith(COMPRESSED_SUFFIXES))
         sizes = {rel: (out / rel).stat().st_size for rel in digests}
         if self.remote:
             for rel in digests:
-                self.storage.put_file(out / rel, self._out_rel(node.key, rel))
-            for rel in set(self.storage.sizes(self._out_rel(node.key))) - set(digests):
+                target = self._out_rel(node.key, _stored_name(rel, compressed))
+                if rel in compressed:
+                    packed = _gzip((out / rel).read_bytes())
+                    self.storage.write_bytes(target, packed)
+                    sizes[rel] = len(packed)
+                else:
+                    self.storage.put_file(out / rel, target)
+            stored = {_stored_name(rel, compressed) for rel in digests}
+            for rel in set(self.storage.sizes(self._out_rel(node.key))) - stored:
                 self.storage.delete(self._out_rel(node.key, rel))  # an earlier attempt's
             self.publish_log(node.key)
         record = {"key": node.key, "kind": node.kind, "outputs": digests, "sizes": sizes,
+                  **({"compressed": compressed} if compressed else {}),
                   **({"recomputed": recomputed} if recomputed else {}),
                   **({"working_copy_only": local_only} if local_only else {}),
                   "inputs": self._consumed(node), "metrics": metrics,
@@ -502,16 +540,20 @@ class Ledger:
         out = self.out_dir(key)
         if not self.remote:
             return out
+        compressed = record.get("compressed") or ()
         for rel, digest in sorted((record.get("outputs") or {}).items()):
             local = out / rel
             if local.is_file() and file_digest(local) == digest:
                 continue
-            self.storage.get_file(self._out_rel(key, rel), local)
-            if file_digest(local) != digest:
-                local.unlink()
-                raise SweepError(f"{self._name(self._out_rel(key, rel))} differs from its "
-                                 f"digest in {dirs.DONE} (damaged in storage): rerun stage "
-                                 f"{key} (`--rerun {record.get('kind')}`)")
+            stored = self._out_rel(key, _stored_name(rel, compressed))
+            self.storage.get_file(stored, local)
+            if rel in compressed:
+                _gunzip_in_place(local)
+            if not local.is_file() or file_digest(local) != digest:
+                local.unlink(missing_ok=True)
+                raise SweepError(f"{self._name(stored)} differs from its digest in "
+                                 f"{dirs.DONE} (damaged in storage): rerun stage {key} "
+                                 f"(`--rerun {record.get('kind')}`)")
         wanted = record.get("recomputed") or {}
         if wanted and recompute is not None and _digests_differ(out, wanted):
             self._recompute(key, out, wanted, recompute)
@@ -536,6 +578,17 @@ class Ledger:
                 os.replace(scratch / top, target)
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _gunzip_in_place(path: Path) -> None:
+    """Replace a fetched gzip file by its plain bytes (removed when it is not gzip)."""
+    try:
+        data = gzip.decompress(path.read_bytes())
+    except (OSError, EOFError):
+        path.unlink(missing_ok=True)
+        return
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def _tops(rels: Mapping[str, str]) -> set[str]:

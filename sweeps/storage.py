@@ -5,8 +5,10 @@ environment variables, `AWS_ENDPOINT_URL` for MinIO, R2 or Ceph), `gs://`, `hdfs
 Objects are named by paths relative to the storage root with `/` separators, the sweep
 directory's own layout (sweeps.ledger). Every write is whole or absent: on a local filesystem
 it goes to a temporary name beside its target (`.NAME.tmp-TOKEN`, git-ignored) and is renamed;
-an object store makes a single object visible only once its upload completes. Every failure of
-the filesystem becomes a `StorageError` of one line naming the URI and the object.
+an object store makes a single object visible only once its upload completes. Streams are
+opened with `compression=None` (pyarrow would otherwise (de)compress by the name's extension).
+Every failure of the filesystem becomes a `StorageError` of one line naming the URI and the
+object.
 """
 
 from __future__ import annotations
@@ -70,7 +72,7 @@ class Storage:
     def read_bytes(self, rel: str) -> bytes | None:
         """An object's bytes, None when it does not exist."""
         try:
-            with self.fs.open_input_stream(self.path(rel)) as stream:
+            with self.fs.open_input_stream(self.path(rel), compression=None) as stream:
                 return stream.read()
         except FileNotFoundError:
             return None
@@ -132,7 +134,7 @@ class Storage:
             return hash_file(path, hashlib.sha256()).hexdigest() if path.is_file() else None
         sha = hashlib.sha256()
         try:
-            with self.fs.open_input_stream(self.path(rel)) as stream:
+            with self.fs.open_input_stream(self.path(rel), compression=None) as stream:
                 for block in iter(lambda: stream.read(BLOCK_BYTES), b""):
                     sha.update(block)
         except FileNotFoundError:
@@ -166,7 +168,8 @@ class Storage:
         local.parent.mkdir(parents=True, exist_ok=True)
         tmp = local.with_name(f".{local.name}{TMP_MARK}{uuid.uuid4().hex[:8]}")
         try:
-            with self.fs.open_input_stream(self.path(rel)) as stream, open(tmp, "wb") as sink:
+            with self.fs.open_input_stream(self.path(rel), compression=None) as stream, \
+                    open(tmp, "wb") as sink:
                 for block in iter(lambda: stream.read(BLOCK_BYTES), b""):
                     sink.write(block)
             os.replace(tmp, local)
@@ -180,14 +183,14 @@ class Storage:
         target = self.path(rel)
         try:
             if not self.is_local:  # an object appears only when its upload completes
-                with self.fs.open_output_stream(target) as stream:
+                with self.fs.open_output_stream(target, compression=None) as stream:
                     fill(stream)
                 return
             parent, name = target.rsplit("/", 1)
             self.fs.create_dir(parent, recursive=True)
             tmp = f"{parent}/.{name}{TMP_MARK}{uuid.uuid4().hex[:8]}"
             try:
-                with self.fs.open_output_stream(tmp) as stream:
+                with self.fs.open_output_stream(tmp, compression=None) as stream:
                     fill(stream)
                 self.fs.move(tmp, target)
             finally:

@@ -6,6 +6,7 @@ tests/sweeps/test_storage_sweeps.py."""
 
 from __future__ import annotations
 
+import gzip
 import json
 import socket
 import time
@@ -167,7 +168,7 @@ def test_ledger_in_s3_publishes_and_a_second_working_copy_fetches(s3_env, tmp_pa
     first.mark_done(bc, {"val": 1.0}, 1.0, {})
     assert storage.sizes(f"stages/{demos.key}/out") == {}  # demonstrations: a digest only
     second = Ledger(tmp_path / "machine-b", Storage("s3://sweeps/ledger"))
-    assert second.status(bc.key) == "done" and second.status(demos.key) == "done"
+    assert second.state(bc.key) == ("done", "") and second.status(demos.key) == "done"
     fetched = second.fetch_outputs(bc.key)
     assert (fetched / "anchor.pt").read_bytes() == b"weights"
 
@@ -229,6 +230,25 @@ def test_a_retrained_input_makes_its_dependents_stale(tmp_path):
     assert ledger.status(bc.key) == "done"
     out = ledger.prepare(ppo)  # a done stage that is stale starts afresh: nothing kept
     assert list(out.iterdir()) == []
+
+
+def test_storage_keeps_histories_compressed_and_checks_their_plain_digest(tmp_path):
+    plan = _plan()
+    ledger = Ledger(tmp_path / "work", Storage(tmp_path / "storage"))
+    bc = _node(plan, "bc")
+    out = ledger.prepare(bc)
+    rows = "".join(json.dumps({"epoch": e, "val_loss": 1.0 / e}) + "\n" for e in range(1, 200))
+    (out / "history.jsonl").write_text(rows)
+    (out / "anchor.pt").write_bytes(b"w" * 100)
+    ledger.mark_done(bc, {}, 1.0, {})
+    stored = tmp_path / "storage" / "stages" / bc.key / "out"
+    assert sorted(p.name for p in stored.iterdir()) == ["anchor.pt", "history.jsonl.gz"]
+    assert (stored / "history.jsonl.gz").stat().st_size < len(rows) / 3
+    assert ledger.status(bc.key) == "done"
+    copy = Ledger(tmp_path / "other", Storage(tmp_path / "storage")).fetch_outputs(bc.key)
+    assert (copy / "history.jsonl").read_text() == rows
+    (stored / "history.jsonl.gz").write_bytes(gzip.compress(rows.replace("1.0", "2.0").encode()))
+    assert ledger.state(bc.key)[0] == "stale"
 
 
 def test_a_plan_of_the_wrong_shape_is_one_line(tmp_path):

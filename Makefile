@@ -38,7 +38,7 @@ demo: $(STAMP)
 	cat $(DEMO_DIR)/report/tables.md
 	@echo "demo done: outputs in $(DEMO_DIR) (picture scenario.png, sweep in sweep/, tables and figures in report/, MLflow runs in mlflow.db: the sweep's parent run holds the tables and figures under report/)"
 
-# make reproduce-paper SCALE=smoke|small|paper [STORE=...]: the paper's grids at that scale in one
+# make reproduce-paper SCALE=smoke|small|paper [STORE=...] [STORAGE=URI]: the paper's grids at that scale in one
 # sweep directory (shared stages run once), then tables and figures with an index. SCALE=paper
 # needs STORE (real scenes) and RAY_ADDRESS (a cluster); without RAY_ADDRESS it prints the plan.
 SCALE ?= smoke
@@ -58,6 +58,10 @@ REPRO_SEEDS_MORE_paper := 1
 REPRO_GRIDS_paper := human-data-scaling map-scaling single-vs-multi kl-coef
 REPRO_STORE = $(if $(STORE),$(STORE),$(REPRO_DIR)/scenarios)
 REPRO_ADDRESS = $(if $(RAY_ADDRESS),--address $(RAY_ADDRESS),)
+# STORAGE=URI: the sweep's record of truth (README: Sweeps that outlive their machine); the
+# sweep directory is then its working copy, and the reports read from storage.
+REPRO_STORAGE = $(if $(STORAGE),--storage $(STORAGE),)
+REPRO_SOURCE = $(if $(STORAGE),--storage $(STORAGE),$(REPRO_DIR)/sweep)
 
 reproduce-paper: $(STAMP)
 	@case "$(SCALE)" in smoke|small|paper) ;; *) echo "error: SCALE must be smoke, small or paper, got '$(SCALE)'" >&2; exit 1;; esac
@@ -73,11 +77,11 @@ reproduce-paper: $(STAMP)
 	for grid in $(REPRO_GRIDS_$(SCALE)); do \
 		case $$grid in single-vs-multi|kl-coef) seeds=$(REPRO_SEEDS_MORE_$(SCALE));; *) seeds=$(REPRO_SEEDS_$(SCALE));; esac; \
 		$(BIN)/spiced sweep $$grid $(REPRO_STORE) --scale $(SCALE) --seeds $$seeds --out $(REPRO_DIR)/sweep --add \
-			--tracking-uri $(REPRO_DIR)/mlflow.db $(REPRO_ADDRESS) || exit 1; done
-	$(BIN)/spiced report tables $(REPRO_DIR)/sweep --out $(REPRO_DIR)/report --overwrite \
+			--tracking-uri $(REPRO_DIR)/mlflow.db $(REPRO_ADDRESS) $(REPRO_STORAGE) || exit 1; done
+	$(BIN)/spiced report tables $(REPRO_SOURCE) --out $(REPRO_DIR)/report --overwrite \
 		--tracking-uri $(REPRO_DIR)/mlflow.db
-	$(BIN)/spiced report tables $(REPRO_DIR)/sweep --format latex --out $(REPRO_DIR)/report --overwrite
-	$(BIN)/spiced report figures $(REPRO_DIR)/sweep --out $(REPRO_DIR)/report --overwrite \
+	$(BIN)/spiced report tables $(REPRO_SOURCE) --format latex --out $(REPRO_DIR)/report --overwrite
+	$(BIN)/spiced report figures $(REPRO_SOURCE) --out $(REPRO_DIR)/report --overwrite \
 		--tracking-uri $(REPRO_DIR)/mlflow.db
 	@{ echo "# spiced: reproduce-paper at scale $(SCALE)"; echo; \
 	   echo "Command: \`make reproduce-paper SCALE=$(SCALE)$(if $(STORE), STORE=$(STORE),)\` at git revision $$(git rev-parse HEAD 2>/dev/null || echo unknown)."; echo; \

@@ -70,12 +70,12 @@ ASSUMED_SMALL_STAGE_S = 60.0  # demonstrations and the interactive filter at sma
 # small stages (docs/results/durable-storage.md).
 STORED_POLICY_BYTES = {"cpu": 0.80e6, "paper": 2.65e6}
 STORED_RESUME_FACTOR = 4.0
-STORED_ANCHOR_BYTES = 3.2e6
+STORED_ANCHOR_BYTES = 2.55e6
 STORED_HISTORY_ROW_BYTES = {"ppo": 250.0, "bc": 120.0}  # gzip-compressed in storage
 STORED_EPISODE_ROW_BYTES = 12.0
 STORED_EVAL_FIXED_BYTES = 12_000.0
 STORED_REALISM_SCENE_BYTES = 600.0
-STORED_RECORD_BYTES = 8_000.0
+STORED_RECORD_BYTES = 5_000.0
 STORED_DEMO_MINUTE_BYTES = 2.8e6
 
 
@@ -160,7 +160,8 @@ def plan_sweep(request: SweepRequest) -> tuple[Plan, Ledger, list[str]]:
         raise SpecError(f"--seeds must be at least 1, got {request.seeds}")
     scale = resolve_scale(request.scale)
     facts = store_facts(request.store, request.root)
-    plan = build_plan(request.grid, scale, range(request.seeds), facts.source, facts.digest)
+    plan = build_plan(request.grid, scale, range(request.seeds), facts.source, facts.digest,
+                      facts.train)
     notes = check_budgets(plan, facts, request.allow_short)
     ledger = open_ledger(request.root, request.storage)
     stored = ledger.load_plan()
@@ -273,7 +274,9 @@ def plan_cost(plan: Plan, ledger: Ledger, facts_test: int, agents_per_scenario: 
     eval_steps = sum(_eval_steps(n, facts_test, agents_per_scenario) for n in todo
                      if n.kind == "eval")
     rates = train_rates(plan, ledger)
-    seconds = stage_seconds(plan, ledger, facts_test, agents_per_scenario, todo)
+    seconds = stage_seconds(plan, ledger, facts_test, agents_per_scenario,
+                            {k: plan.stages[k] for k, s in statuses.items()
+                             if s != "done" or k in rerun})
     by_kind = {kind: sum(s for k, s in seconds.items() if plan.stages[k].kind == kind)
                for kind in ("bc", "realism")}
     return {"stages": len(statuses), "to_run": len(todo),
@@ -289,25 +292,24 @@ def plan_cost(plan: Plan, ledger: Ledger, facts_test: int, agents_per_scenario: 
 
 
 def stage_seconds(plan: Plan, ledger: Ledger, facts_test: int, agents_per_scenario: float,
-                  nodes) -> dict[str, float]:
-    """Estimated seconds of each stage on one worker (the cost model of `plan_cost`); a PPO
-    stage that published resumable state counts only the steps it has left."""
+                  nodes: Mapping[str, StageNode]) -> dict[str, float]:
+    """Estimated seconds of each stage (by key) on one worker (the cost model of `plan_cost`);
+    a PPO stage that published resumable state counts only the steps it has left."""
     rates = train_rates(plan, ledger)
     seconds = {}
-    for node in nodes:
+    for key, node in nodes.items():
         if node.kind == "ppo":
-            left = node.spec.ppo.total_steps - _steps_published(ledger, node.key)
-            seconds[node.key] = max(0, left) / rates[ppo_kind(node)][0]
+            left = node.spec.ppo.total_steps - _steps_published(ledger, key)
+            seconds[key] = max(0, left) / rates[ppo_kind(node)][0]
         elif node.kind == "bc":
-            seconds[node.key] = _bc_seconds(plan, node)
+            seconds[key] = _bc_seconds(plan, node)
         elif node.kind == "realism":
-            seconds[node.key] = (_scenes(node.spec, facts_test) * node.spec.rollouts
-                                 * ASSUMED_REALISM_S_PER_ROLLOUT)
+            seconds[key] = (_scenes(node.spec, facts_test) * node.spec.rollouts
+                            * ASSUMED_REALISM_S_PER_ROLLOUT)
         elif node.kind == "eval":
-            seconds[node.key] = (_eval_steps(node, facts_test, agents_per_scenario)
-                                 / ASSUMED_EVAL_RATE)
+            seconds[key] = _eval_steps(node, facts_test, agents_per_scenario) / ASSUMED_EVAL_RATE
         else:
-            seconds[node.key] = ASSUMED_SMALL_STAGE_S
+            seconds[key] = ASSUMED_SMALL_STAGE_S
     return seconds
 
 
@@ -593,7 +595,7 @@ def run_sweep(request: SweepRequest, address: str | None = None, num_cpus: int |
         facts = store_facts(request.store, request.root) if request.budget_s else None
         budget = None
         if facts is not None:
-            todo = [n for k, n in plan.stages.items() if statuses[k] != "done"]
+            todo = {k: n for k, n in plan.stages.items() if statuses[k] != "done"}
             budget = Budget(started + request.budget_s, stage_seconds(
                 plan, ledger, facts.test, facts.agents_per_scenario, todo))
         summary = _run_planned(plan, ledger, notes, runner, tracking, callbacks, request.rerun,
@@ -621,7 +623,7 @@ def budget_report(plan: Plan, ledger: Ledger, facts: StoreFacts, summary: dict,
     """What a budgeted run leaves: stages done and left, the estimate of the rest, the
     command that resumes it (the same one)."""
     statuses = stage_statuses(plan, ledger)
-    left = [plan.stages[k] for k, s in statuses.items() if s != "done"]
+    left = {k: plan.stages[k] for k, s in statuses.items() if s != "done"}
     hours = sum(stage_seconds(plan, ledger, facts.test, facts.agents_per_scenario,
                               left).values()) / 3600.0
     done = sum(s == "done" for s in statuses.values())

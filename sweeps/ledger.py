@@ -375,13 +375,14 @@ class Ledger:
 
     def prepare(self, node: StageNode) -> Path:
         """Make a stage ready for a (new) attempt: stale records and outputs of an earlier
-        attempt go, except what the kind resumes from (and only when no attempt finished: a
-        stage that was done and is stale starts afresh); storage's resumable state, if any,
-        replaces the working copy's. -> the output folder in the working copy."""
-        was_done = self.storage.info(self._rel(node.key, dirs.DONE)) is not None
+        attempt go, except what the kind resumes from (unless an input was retrained since:
+        then nothing of the old attempt is kept); storage's resumable state, if any, replaces
+        the working copy's. -> the output folder in the working copy."""
+        record = self.done_record(node.key)
+        retrained_input = record is not None and bool(self._changed_input(record))
         for name in dirs.ATTEMPT_RECORDS:
             self.storage.delete(self._rel(node.key, name))
-        keep = () if was_done else dirs.KEEP_ON_RETRY.get(node.kind, ())
+        keep = () if retrained_input else dirs.KEEP_ON_RETRY.get(node.kind, ())
         out = self.out_dir(node.key)
         if self.remote:
             for rel in self.storage.sizes(self._out_rel(node.key)):
@@ -462,6 +463,7 @@ class Ledger:
                   "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                   **provenance}
         self.storage.write_json(self._rel(node.key, dirs.DONE), record)
+        self.storage.delete(self._rel(node.key, dirs.PROGRESS))  # the attempt is over
         return record
 
     def _consumed(self, node: StageNode) -> dict:

@@ -154,9 +154,10 @@ SCALES: dict[str, ScaleSpec] = {
 class _Cells:
     """Adds the stages of the paper's cells to a builder: anchors, PPO, evaluations."""
 
-    def __init__(self, builder: PlanBuilder, scale: ScaleSpec):
+    def __init__(self, builder: PlanBuilder, scale: ScaleSpec, train_count: int | None = None):
         self.b = builder
         self.scale = scale
+        self.train_count = train_count
 
     def anchor(self, minutes: float, seed: int) -> dict[str, str]:
         """The anchor of a cell of `seed`: the budget's demonstrations (shared by all seeds)
@@ -198,6 +199,11 @@ class _Cells:
         # Validated (model_copy(update=...) would not be): a grid value out of range is a
         # SpecError naming it, before any stage of the plan exists.
         ppo = build_spec(PPOSpec, {**self.scale.ppo.model_dump(), **ppo_changes})
+        if self.train_count is not None and ppo.train_scenarios == self.train_count:
+            # Every training scene is the same work as no limit: one stage for the map grid's
+            # largest count and the other grids' cells (the cell keeps its count).
+            params = {"train_scenarios": ppo.train_scenarios, **params}
+            ppo = ppo.model_copy(update={"train_scenarios": None})
         anchor = self.anchor(minutes, ppo.seed) if minutes is not None else None
         full = {"anchor_minutes": minutes, "kl_coef": ppo.kl_coef, "seed": ppo.seed,
                 "train_scenarios": ppo.train_scenarios, "co_players": ppo.co_players, **params}
@@ -276,8 +282,10 @@ def resolve_scale(value: str) -> ScaleSpec:
 
 
 def build_plan(grid: str, scale: ScaleSpec, seeds: Sequence[int], store: str,
-               store_digest: str) -> Plan:
-    """The plan of one grid at one scale over seeds (pure: no file is read)."""
+               store_digest: str, train_count: int | None = None) -> Plan:
+    """The plan of one grid at one scale over seeds (pure: no file is read). `train_count`:
+    the store's training scenes, so that a cell asking for all of them shares the stages of
+    one asking for no limit."""
     if grid not in GRIDS:
         raise SpecError(f"unknown grid {grid!r}; choose one of {', '.join(GRIDS)}")
     if not seeds:
@@ -285,7 +293,7 @@ def build_plan(grid: str, scale: ScaleSpec, seeds: Sequence[int], store: str,
     builder = PlanBuilder(grid, scale.name, store, store_digest,
                           scale.model_dump(mode="json"))
     try:
-        GRIDS[grid](_Cells(builder, scale), list(seeds))
+        GRIDS[grid](_Cells(builder, scale, train_count), list(seeds))
     except ValidationError as exc:  # a stage spec the scale's values make invalid
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"])

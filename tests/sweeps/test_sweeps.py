@@ -409,7 +409,8 @@ def test_cost_estimate_counts_bc_and_realism_stages_not_yet_done():
               "realism": node("realism", realism), "realism-done": node("realism", realism)}
     plan = SimpleNamespace(stages=stages, order=lambda: list(stages))
     ledger = SimpleNamespace(status=lambda k: "done" if k in ("demos", "realism-done")
-                             else "missing", done_record=lambda k: None)
+                             else "missing", done_record=lambda k: None,
+                             progress=lambda k: None, remote=False)
     cost = plan_cost(plan, ledger, facts_test=50, agents_per_scenario=10.0)
     assert cost["to_run"] == 2
     assert cost["bc_hours"] == round(255 / 3600, 3)

@@ -211,11 +211,37 @@ def check_reachable(address: str, timeout_s: float = 3.0) -> None:
     if not host or not port.isdigit():
         raise SweepError(f"--address {address!r} is not HOST:PORT (e.g. 10.0.0.5:6379)")
     try:
-        with socket.create_connection((host, int(port)), timeout=timeout_s):
-            pass
+        with socket.create_connection((host, int(port)), timeout=timeout_s) as conn:
+            speaks = _speaks_grpc(conn, timeout_s)
     except OSError as exc:
         raise SweepError(f"cannot reach a Ray cluster at {address}: "
                         f"{exc.strerror or exc}") from exc
+    if not speaks:
+        raise SweepError(f"{address} accepts connections but does not answer as a Ray cluster "
+                         f"does (gRPC) within {timeout_s:g} s: is it the head node's port "
+                         f"(`ray start --head --port`)?")
+
+
+# HTTP/2's client preface and an empty SETTINGS frame: Ray's GCS and its client server speak
+# gRPC, which answers with a SETTINGS frame of its own (frame type 4 in byte 3 of the header).
+HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+HTTP2_SETTINGS = 4
+
+
+def _speaks_grpc(conn: socket.socket, timeout_s: float) -> bool:
+    """Whether the peer answers an HTTP/2 preface with a SETTINGS frame within `timeout_s`."""
+    conn.settimeout(timeout_s)
+    try:
+        conn.sendall(HTTP2_PREFACE)
+        header = b""
+        while len(header) < 9:
+            chunk = conn.recv(9 - len(header))
+            if not chunk:
+                return False
+            header += chunk
+    except (TimeoutError, ConnectionError):
+        return False
+    return header[3] == HTTP2_SETTINGS
 
 
 class RayRunner:

@@ -42,6 +42,8 @@ class Family(StrEnum):
     straight = "straight"
     four_way = "four_way"
     t_junction = "t_junction"
+    curved = "curved"
+    on_ramp = "on_ramp"
 
 
 @data_app.command("generate")
@@ -51,7 +53,8 @@ def generate(
     n: Annotated[int, typer.Option("--n", min=1, help="Number of scenarios to generate.")] = 100,
     seed: Seed = 0,
     family: Annotated[list[Family] | None, typer.Option(
-        "--family", help="Scene family (repeatable); default: all families.")] = None,
+        "--family", help="Scene family (repeatable); default: the generator version's mix.")]
+        = None,
     traffic_side: Annotated[Literal["right", "left"], typer.Option(
         "--traffic-side", help="Driving convention of the generated traffic.")] = "right",
     overwrite: Overwrite = False,

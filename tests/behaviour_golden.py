@@ -55,7 +55,9 @@ TOLERANCE: dict[str, tuple[float, float]] = {
 # ----------------------------------------------------------------------------- fixtures
 
 def generated_fixture() -> list[Scenario]:
-    return [generate_scene(i, seed=GENERATED_SEED).scenario for i in GENERATED_INDICES]
+    # Version 1's family mix: the scenes these indices give were recorded under it.
+    return [generate_scene(i, seed=GENERATED_SEED, version=1).scenario
+            for i in GENERATED_INDICES]
 
 
 def real_fixture() -> list[Scenario]:

@@ -29,7 +29,7 @@ from sim.generator.driving import (
     Drivers,
     speed_envelope,
 )
-from sim.generator.layout import Layout, path_samples
+from sim.generator.layout import Layout
 
 MAX_ACCEL_MPS2 = 4.0
 SPEED_TOLERANCE = 1.1
@@ -202,8 +202,7 @@ class _Sim:
         self.L, self.d, self.steps = layout, d, steps
         self.path_signal = path_signal
         self.env2 = speed_envelope(layout, limits_mps)
-        self.sample_x = np.ascontiguousarray(layout.sample_xyhk[:, 0])
-        self.sample_y = np.ascontiguousarray(layout.sample_xyhk[:, 1])
+        self.sample_x, self.sample_y = layout.frame_xy()
         self.path, self.s, self.v = d.path.copy(), d.s.astype(float), d.v.astype(float)
         self.A = len(self.s)
         self.hl = d.length / 2
@@ -237,8 +236,6 @@ class _Sim:
 
     def step(self, t: int) -> None:
         L, d = self.L, self.d
-        env = np.sqrt(np.maximum(L.interp(self.path, self.s, self.env2), 0.0))
-        v_des = np.minimum(d.speed_factor * env, d.v_max)
         if self.junction:
             gap_lead, v_lead, pos = self._leaders_on_segments()
             gap_stop = self._junction_control(t, pos)
@@ -248,6 +245,9 @@ class _Sim:
             gap_lead, v_lead = self._leaders_geometric(xs, ys)
             self._lane_changes(t, xs, ys)
             gap_stop = self._lane_drop_stop()
+        # Desired speeds on the path driven after this step's lane changes (as the kernel).
+        env = np.sqrt(np.maximum(L.interp(self.path, self.s, self.env2), 0.0))
+        v_des = np.minimum(d.speed_factor * env, d.v_max)
         inter = np.maximum(idm_interaction(self.v, v_lead, gap_lead, d),
                            idm_interaction(self.v, 0.0, gap_stop, d))
         r2 = _sq(self.v / np.maximum(v_des, 0.1))
@@ -383,7 +383,7 @@ class _Sim:
 
     def _safe_change(self, a: int, xs: np.ndarray, ys: np.ndarray) -> bool:
         L, d = self.L, self.d
-        target_y = path_samples(L, int(d.lc_target[a]))[0][0, 1]
+        target_y = self.sample_y[L.path_first[int(d.lc_target[a])]]
         direction = L.path_direction[self.path]
         others = self.active & (direction == direction[a]) & (np.arange(self.A) != a)
         others &= np.abs(ys - target_y) < (d.width + d.width[a]) / 2 + LATERAL_CLEARANCE_M

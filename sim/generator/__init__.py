@@ -1,9 +1,12 @@
 """Procedural scenarios: the embedded default data source (no download needed).
 
-Scene families (`FAMILIES`): a straight multi-lane two-way road with lane changes and sometimes a
-lane drop that forces merges, a 4-way junction (two-way stop, all-way stop or traffic lights)
-and a T-junction (stop sign on the stem). Roads carry lanes, road lines and road edges (curbs
-with rounded corners); junctions also crosswalks, and stop signs or light states per lane.
+Scene families (`FAMILIES`): a straight multi-lane two-way road with lane changes and sometimes
+a lane drop that forces merges, a 4-way junction (two-way stop, all-way stop or traffic lights),
+a T-junction (stop sign on the stem), a curved road (clothoid bends and S-bends, 1-3 lanes each
+way) and an on-ramp whose acceleration lane ends (its drivers merge into gaps). Which families a
+plain call draws from depends on the generator version (`DEFAULT_FAMILIES`). Roads carry lanes,
+road lines and road edges (curbs with rounded corners); junctions also crosswalks, and stop
+signs or light states per lane.
 Traffic comes from a rule-based "human" driver population (see `sim.generator.driving`):
 vehicles, cyclists and pedestrians whose logged tracks never overlap, stay off the curbs, keep
 |acceleration| <= 4 m/s^2 and speeds within the lane limit + 10 %. Scenes have the WOMD shape:
@@ -30,9 +33,19 @@ from sim.errors import SpicedError
 from sim.generator import scene
 from sim.generator.scene import GeneratedScene, build_scene
 
-FAMILIES: tuple[str, ...] = ("straight", "four_way", "t_junction")
+FAMILIES: tuple[str, ...] = ("straight", "four_way", "t_junction", "curved", "on_ramp")
 TRAFFIC_SIDES: tuple[str, ...] = ("right", "left")
-GENERATOR_VERSION = 1
+# The version a store's manifest records. Each version fixes the default family mix; a
+# family's scenes are the same under every version, so scene i of a seed changes between
+# versions only through the family drawn for it (version-1 stores regenerate with version=1).
+GENERATOR_VERSION = 2
+DEFAULT_FAMILIES: dict[int, tuple[str, ...]] = {
+    1: ("straight", "four_way", "t_junction"),
+    2: ("straight", "four_way", "t_junction", "curved", "on_ramp"),
+}
+# The generator version that introduced each family.
+FAMILY_SINCE: dict[str, int] = {"straight": 1, "four_way": 1, "t_junction": 1, "curved": 2,
+                                "on_ramp": 2}
 MAX_ATTEMPTS = 8
 
 
@@ -41,8 +54,11 @@ class GeneratorError(SpicedError):
 
 
 def check_settings(n: int, seed: int, families: Sequence[str] | None,
-                   traffic_side: str) -> tuple[str, ...]:
-    """Validate settings; returns the families to draw from."""
+                   traffic_side: str, version: int = GENERATOR_VERSION) -> tuple[str, ...]:
+    """Validate settings; returns the families to draw from (by default the version's mix)."""
+    if version not in DEFAULT_FAMILIES:
+        raise GeneratorError(f"unknown generator version {version}; choose one of "
+                             f"{', '.join(map(str, DEFAULT_FAMILIES))}")
     if n < 0:
         raise GeneratorError(f"number of scenarios must be >= 0, got {n}")
     if seed < 0:
@@ -52,11 +68,15 @@ def check_settings(n: int, seed: int, families: Sequence[str] | None,
                              f"{', '.join(TRAFFIC_SIDES)}")
     if isinstance(families, str):
         families = [families]
-    chosen = tuple(families) if families else FAMILIES
+    chosen = tuple(families) if families else DEFAULT_FAMILIES[version]
     unknown = [f for f in chosen if f not in FAMILIES]
     if unknown:
         raise GeneratorError(f"unknown scene family {unknown[0]!r}; choose from "
                              f"{', '.join(FAMILIES)}")
+    newer = [f for f in chosen if FAMILY_SINCE[f] > version]
+    if newer:
+        raise GeneratorError(f"scene family {newer[0]!r} needs generator version "
+                             f">= {FAMILY_SINCE[newer[0]]}, not {version}")
     return tuple(dict.fromkeys(chosen))
 
 
@@ -66,9 +86,11 @@ def scenario_id(family: str, seed: int, index: int, traffic_side: str) -> str:
 
 
 def generate_scene(index: int, seed: int = 0, families: Sequence[str] | None = None,
-                   traffic_side: str = "right") -> GeneratedScene:
-    """Scene `index` of `seed` with its lane speed limits (what `Scenario` cannot hold)."""
-    chosen = check_settings(0, seed, families, traffic_side)
+                   traffic_side: str = "right",
+                   version: int = GENERATOR_VERSION) -> GeneratedScene:
+    """Scene `index` of `seed` with its lane speed limits (what `Scenario` cannot hold);
+    `version` picks the default family mix."""
+    chosen = check_settings(0, seed, families, traffic_side, version)
     family = chosen[int(np.random.default_rng([seed, index]).integers(len(chosen)))]
     sid = scenario_id(family, seed, index, traffic_side)
     for attempt in range(MAX_ATTEMPTS):
@@ -79,29 +101,35 @@ def generate_scene(index: int, seed: int = 0, families: Sequence[str] | None = N
 
 
 def generate_scenarios(n: int, seed: int = 0, families: Sequence[str] | None = None,
-                       traffic_side: str = "right") -> Iterator[Scenario]:
+                       traffic_side: str = "right",
+                       version: int = GENERATOR_VERSION) -> Iterator[Scenario]:
     """Scenes 0..n-1 of `seed`, lazily; deterministic, and scene i does not depend on n."""
-    chosen = check_settings(n, seed, families, traffic_side)
+    chosen = check_settings(n, seed, families, traffic_side, version)
     for i in range(n):
         yield generate_scene(i, seed, chosen, traffic_side).scenario
 
 
 def generate_store(out, n: int, seed: int = 0, families=None, traffic_side: str = "right",
                    overwrite: bool = False,
-                   on_progress: Callable[[int, int], None] | None = None) -> dict:
+                   on_progress: Callable[[int, int], None] | None = None,
+                   version: int = GENERATOR_VERSION) -> dict:
     """Generate n scenes into a new store at `out`; returns its manifest. The manifest's
-    metadata records the generator settings. `on_progress(done, n)` is called after each
-    scene."""
-    chosen = check_settings(n, seed, families, traffic_side)
+    metadata records the generator settings, its version included (version=1 rewrites a
+    version-1 store scene for scene). `on_progress(done, n)` is called after each scene."""
+    chosen = check_settings(n, seed, families, traffic_side, version)
     metadata = {"generator": {
-        "version": GENERATOR_VERSION, "n": n, "seed": seed, "families": list(chosen),
+        "version": version, "n": n, "seed": seed, "families": list(chosen),
         "traffic_side": traffic_side,
         # Per-lane limits are not part of the scenario format; these are the values drawn from.
         "speed_limits_mph": {"straight": list(scene.STRAIGHT_LIMITS_MPH),
                              "junction_main_road": list(scene.MAIN_LIMITS_MPH),
                              "junction_side_road": list(scene.SIDE_LIMITS_MPH)},
     }}
-    scenes = _counted(generate_scenarios(n, seed, chosen, traffic_side), n, on_progress)
+    if version >= 2:
+        metadata["generator"]["speed_limits_mph"]["curved_and_on_ramp"] = list(
+            scene.STRAIGHT_LIMITS_MPH)
+    scenes = _counted(generate_scenarios(n, seed, chosen, traffic_side, version), n,
+                      on_progress)
     return write_store(scenes, Path(out), overwrite=overwrite, metadata=metadata)
 
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.generator import kernels
-from sim.generator.layout import Layout, path_samples
+from sim.generator.layout import Layout
 
 DT_S = 0.1
 MAX_BRAKE_MPS2 = 3.5
@@ -100,7 +100,7 @@ def simulate(layout: Layout, drivers: Drivers, limits_mps: np.ndarray, steps: in
     paths = kernels.PathTable(
         path_signal, L.path_segments, L.path_seg_start, L.seg_offset, L.path_first,
         L.path_length / (count - 1), count - 2, L.path_length, speed_envelope(L, limits_mps),
-        *_sample_xy(L), L.path_direction, L.conn_start, L.conn_end, L.stop_controlled, L.rank,
+        *L.frame_xy(), L.path_direction, L.conn_start, L.conn_end, L.stop_controlled, L.rank,
         L.conflict, L.shadow, L.path_segments[:, 0].copy())
     drivers = kernels.DriverParams(
         hl, d.width, d.length, d.speed_factor, d.v_max, d.a_max, d.b_comf, d.headway_s,
@@ -114,14 +114,6 @@ def simulate(layout: Layout, drivers: Drivers, limits_mps: np.ndarray, steps: in
                                b1(), np.zeros(A, np.int64))
     kernels.run_traffic(rules, paths, drivers, state, work, s_hist, p_hist)
     return s_hist, p_hist
-
-
-def _sample_xy(L: Layout) -> tuple[np.ndarray, np.ndarray]:
-    """Contiguous copies of the sample x and y columns (cached on the layout)."""
-    if "xy" not in L.envelopes:
-        L.envelopes["xy"] = (np.ascontiguousarray(L.sample_xyhk[:, 0]),
-                             np.ascontiguousarray(L.sample_xyhk[:, 1]))
-    return L.envelopes["xy"]
 
 
 def _lane_change_table(L: Layout, d: Drivers):
@@ -140,5 +132,5 @@ def _lane_change_table(L: Layout, d: Drivers):
         for k, (s_d, lc) in enumerate(r):
             lc_s[a, k], lc_path[a, k] = s_d, lc
         if r:
-            target_y[a] = path_samples(L, int(d.lc_target[a]))[0][0, 1]
+            target_y[a] = L.frame_xy()[1][L.path_first[int(d.lc_target[a])]]
     return lc_s, lc_path, np.array([len(r) for r in rows], np.int64), target_y

@@ -57,6 +57,9 @@ class Segment:
     arm: int = -1
     lane: int = -1
     direction: int = 0            # +1 / -1 along x on the straight road (0 elsewhere)
+    # Road-frame coordinates [n, 2] (station along the road, lateral offset) on curved
+    # corridors; None where the layout frame itself is the road frame (straight roads).
+    frame: np.ndarray | None = None
 
 
 @dataclass
@@ -105,6 +108,9 @@ class Layout:
     rejected_paths: list[int] = field(default_factory=list)
     setback_violations: int = 0
     envelopes: dict = field(default_factory=dict)   # cache: speed limits -> envelope, ...
+    # Road-frame coordinates [N, 2] of the samples (station, offset) where the road curves:
+    # drivers on corridors find leaders and gaps in this frame. None: the layout frame.
+    sample_frame: np.ndarray | None = None
     _spacing: np.ndarray | None = None
     _last: np.ndarray | None = None
 
@@ -122,6 +128,14 @@ class Layout:
         """Linear interpolation of per-sample `values` [N] at arc length s on `path`."""
         idx, w = self.sample_index(path, s)
         return values[idx] * (1.0 - w) + values[idx + 1] * w
+
+    def frame_xy(self) -> tuple[np.ndarray, np.ndarray]:
+        """Contiguous road-frame x and y columns of the samples (cached)."""
+        if "xy" not in self.envelopes:
+            xy = self.sample_xyhk if self.sample_frame is None else self.sample_frame
+            self.envelopes["xy"] = (np.ascontiguousarray(xy[:, 0]),
+                                    np.ascontiguousarray(xy[:, 1]))
+        return self.envelopes["xy"]
 
     @property
     def num_paths(self) -> int:
@@ -176,7 +190,7 @@ class _Builder:
         path_segments = np.full((P, 3), -1, np.int64)
         path_seg_start = np.full((P, 3), np.inf)
         seg_offset = np.full((P, nseg), np.nan)
-        samples, classes, S, first, length, g0 = [], [], [], [], [], []
+        samples, classes, S, first, length, g0, frames = [], [], [], [], [], [], []
         cursor, n_total = 0.0, 0
         for p, segs in enumerate(self.paths):
             pieces, s0 = [], 0.0
@@ -187,7 +201,13 @@ class _Builder:
                 seg_offset[p, sid] = s0
                 pieces.append(seg.samples)
                 s0 += _length(seg.samples)
-            xyhk, s = _uniform(*g.join_pieces(pieces))
+            joined, s_joined = g.join_pieces(pieces)
+            xyhk, s = _uniform(joined, s_joined)
+            if self.segments[segs[0]].frame is not None:
+                frame = np.concatenate([self.segments[sid].frame[(k > 0):]
+                                        for k, sid in enumerate(segs)])
+                frames.append(np.column_stack([np.interp(s, s_joined, frame[:, k])
+                                               for k in range(2)]))
             cls = np.zeros((len(s), 2), np.int64)
             for k, sid in enumerate(segs):
                 cls[s >= path_seg_start[p, k] - 1e-9] = self.segments[sid].limit_classes
@@ -219,6 +239,7 @@ class _Builder:
             road_classes=np.array([c for _, _, _, c in self.lines], np.int64).reshape(-1, 2),
             blocks=self.blocks, segment_road=np.array(self.segment_road, np.int64),
             path_arm=np.full(P, -1, np.int64),
+            sample_frame=np.concatenate(frames) if frames else None,
         )
 
 
@@ -400,12 +421,14 @@ def _corner(b: _Builder, d, n, w_in, w_out, a: int, c: int, alpha: float, rc: fl
     return centre, rc, ta, tc, start, sweep
 
 
-def _close_mouth(b: _Builder, p0: np.ndarray, p1: np.ndarray, outward: np.ndarray) -> None:
+def _close_mouth(b: _Builder, p0: np.ndarray, p1: np.ndarray, outward: np.ndarray,
+                 big: float = 1000.0) -> None:
     """Road edge across the open end of a road (so the edges enclose the drivable surface) and
-    the half-plane beyond it as a block. Paths end MOUTH_M before it, so boxes never reach it."""
+    the region beyond it (a half-plane, or a square of side 2 `big` on curving roads, which a
+    half-plane could reach around) as a block. Paths end MOUTH_M before it, so boxes never
+    reach it."""
     b.feature(g.line_piece(p0, p1, spacing=2.0)[:, :2], RoadType.ROAD_EDGE,
               RoadEdgeSubtype.BOUNDARY, coarse=False)
-    big = 1000.0
     side = g.left_normal(outward)
     mid = (p0 + p1) / 2
     poly = np.array([mid - big * side, mid + big * side, mid + big * side + big * outward,
@@ -529,13 +552,16 @@ def _any_overlap(a: np.ndarray, b: np.ndarray) -> bool:
     return bool(ia.size) and bool(g.convex_overlap(a[ia], b[ib]).any())
 
 
-def check_layout_clearance(layout: Layout) -> None:
+def check_layout_clearance(layout: Layout, stride: int = 1) -> None:
     """Reject paths on which a largest box (vehicle on roads, pedestrian on sidewalks) would
     touch a curb: road boxes must keep `SWEEP_MARGIN_M` outside every block, sidewalk boxes
-    that far inside their block."""
+    that far inside their block. Boxes at every `stride`-th sample and the last (long gently
+    curving roads use a stride of a metre: their curbs bend far less over it than the margin)."""
     rejected = []
     for p in range(layout.num_paths):
         xyhk, s = path_samples(layout, p)
+        if stride > 1:
+            xyhk = np.vstack([xyhk[:-1:stride], xyhk[-1:]])
         if layout.path_kind[p] == KIND_ROAD:
             boxes = box_corners(xyhk[:, 0], xyhk[:, 1], xyhk[:, 2],
                                   MAX_VEHICLE_LENGTH_M + 2 * SWEEP_MARGIN_M,

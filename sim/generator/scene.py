@@ -22,6 +22,7 @@ from sim.data.scenario import (
     last_valid_positions,
 )
 from sim.generator import plausibility as check
+from sim.generator.corridor import CorridorSpec, corridor_layout
 from sim.generator.driving import DT_S, Drivers, simulate, speed_envelope
 from sim.generator.layout import (
     KIND_SIDEWALK,
@@ -47,6 +48,11 @@ WALK_LIMIT_MPS = 2.0
 YELLOW_S = 4.0
 ALL_RED_S = 1.5
 WORLD_OFFSET_M = 1000.0
+CORRIDOR_FAMILIES = ("curved", "on_ramp")
+# Curved roads: bend radii, clothoid length, and the stations a road's bends must fit in.
+CURVE_RADII_M = (90.0, 140.0, 220.0, 350.0)
+CLOTHOID_M = 30.0
+CURVE_ROOM_M = 260.0
 
 
 @dataclass
@@ -70,6 +76,10 @@ def choose_layout(family: str, rng: np.random.Generator) -> tuple[Layout, np.nda
                             lane_drop=bool(rng.random() < 0.5))
         main = float(rng.choice(STRAIGHT_LIMITS_MPH)) * MPH
         return straight_layout(spec), np.array([main, main, WALK_LIMIT_MPS])
+    if family in CORRIDOR_FAMILIES:
+        main = float(rng.choice(STRAIGHT_LIMITS_MPH)) * MPH
+        spec = (_curved_spec if family == "curved" else _ramp_spec)(rng, w)
+        return corridor_layout(spec), np.array([main, main, WALK_LIMIT_MPS])
     rc = float(rng.choice([6.0, 9.0]))
     main = float(rng.choice(MAIN_LIMITS_MPH)) * MPH
     side = min(main, float(rng.choice(SIDE_LIMITS_MPH)) * MPH)
@@ -88,6 +98,49 @@ def choose_layout(family: str, rng: np.random.Generator) -> tuple[Layout, np.nda
     else:
         raise ValueError(family)
     return junction_layout(spec), np.array([main, side, WALK_LIMIT_MPS])
+
+
+def _bend_knots(start: float, radius: float, sweep_deg: float) -> list[tuple[float, float]]:
+    """Curvature knots of one bend from station `start`: a clothoid in, an arc, a clothoid out,
+    turning by sweep_deg in all (signed, left positive)."""
+    kappa = np.sign(sweep_deg) / radius
+    arc = np.deg2rad(abs(sweep_deg)) * radius - CLOTHOID_M
+    return [(start, 0.0), (start + CLOTHOID_M, kappa), (start + CLOTHOID_M + arc, kappa),
+            (start + 2 * CLOTHOID_M + arc, 0.0)]
+
+
+def _bend_span(radius: float, sweep_deg: float) -> float:
+    return np.deg2rad(abs(sweep_deg)) * radius + CLOTHOID_M
+
+
+def _curved_spec(rng: np.random.Generator, w: float) -> CorridorSpec:
+    """One bend or an S-bend (two opposite bends), radius 90-350 m, 1-3 lanes each way."""
+    forward = int(rng.choice([1, 2, 3]))
+    backward = forward if rng.random() < 0.6 else int(rng.choice([1, 2, 3]))
+    radius = float(rng.choice(CURVE_RADII_M))
+    side = float(rng.choice([-1.0, 1.0]))
+    lead = float(rng.choice([30.0, 50.0]))
+    room = CURVE_ROOM_M - lead
+    if rng.random() < 0.4:
+        sweeps = [s for s in (25, 35, 45) if 2 * _bend_span(radius, s) + 10.0 <= room]
+        sweep = float(rng.choice(sweeps or [15])) * side
+        second = lead + _bend_span(radius, sweep) + CLOTHOID_M + 10.0
+        knots = _bend_knots(lead, radius, sweep) + _bend_knots(second, radius, -sweep)
+    else:
+        sweeps = [s for s in (30, 45, 60, 75) if _bend_span(radius, s) <= room]
+        knots = _bend_knots(lead, radius, float(rng.choice(sweeps or [20])) * side)
+    return CorridorSpec("curved", forward, backward, w, tuple(knots))
+
+
+def _ramp_spec(rng: np.random.Generator, w: float) -> CorridorSpec:
+    """A straight or gently curving road whose forward side an on-ramp joins."""
+    forward = int(rng.choice([1, 2, 3]))
+    backward = int(rng.choice([1, 2]))
+    radius = float(rng.choice([np.inf, 400.0, 600.0]))
+    kappa = float(rng.choice([-1.0, 1.0])) / radius
+    ramp = (float(rng.choice([12.0, 20.0])), float(rng.choice([90.0, 120.0])),
+            float(rng.choice([75.0, 100.0])))
+    return CorridorSpec("on_ramp", forward, backward, w, ((0.0, kappa),), ramp=ramp)
 
 
 # ----------------------------------------------------------------------------- population
@@ -252,6 +305,14 @@ def populate_straight(layout: Layout, limits: np.ndarray, pop: _Population) -> N
     _add_pedestrians(layout, pop, int(r.integers(1, 6)))
 
 
+def populate(family: str, layout: Layout, limits: np.ndarray, pop: _Population) -> None:
+    """Place the family's traffic: lane traffic on roads, queues at junctions."""
+    if family == "straight" or family in CORRIDOR_FAMILIES:
+        populate_straight(layout, limits, pop)
+    else:
+        populate_junction(layout, limits, pop)
+
+
 def _is_lane_path(layout: Layout, p: int) -> bool:
     return layout.path_segments[p, 1] < 0 and layout.segments[layout.path_segments[p, 0]].lane >= 0
 
@@ -274,10 +335,7 @@ def build_scene(family: str, seed: int, index: int, attempt: int, traffic_side: 
     rng = np.random.default_rng([seed, index, attempt])
     layout, limits = choose_layout(family, rng)
     pop = _Population(rng)
-    if family == "straight":
-        populate_straight(layout, limits, pop)
-    else:
-        populate_junction(layout, limits, pop)
+    populate(family, layout, limits, pop)
     _cap_agents(pop)
     drivers, col = pop.drivers()
     steps = BURN_IN_STEPS + STEPS_WOMD

@@ -14,7 +14,9 @@ from sim.data.scenario import AgentType, RoadLineSubtype, RoadType
 from sim.data.store import ScenarioStore
 from sim.errors import SpicedError
 from sim.generator import (
+    DEFAULT_FAMILIES,
     FAMILIES,
+    GENERATOR_VERSION,
     GeneratorError,
     driving,
     generate_scenarios,
@@ -29,6 +31,7 @@ from tests import generator_oracle as oracle
 from tests.cli_helpers import ROOT, assert_clean_error, spiced
 
 ORACLE_SCENES = 240
+JUNCTIONS = ("four_way", "t_junction")
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +46,7 @@ def test_every_scene_passes_the_independent_oracle(scenes):
         if problems:
             found[g.scenario.scenario_id] = problems[:3]
     assert not found, found
-    assert {g.family for g in scenes} == set(FAMILIES)
+    assert {g.family for g in scenes} == set(DEFAULT_FAMILIES[GENERATOR_VERSION])
 
 
 @pytest.mark.slow
@@ -117,7 +120,7 @@ def test_traffic_moves_and_stops(scenes):
         car = np.flatnonzero((s.agent_type == AgentType.VEHICLE) & s.valid.all(1))
         speed = np.hypot(s.vx[car], s.vy[car])
         moving.append(speed.max(1) > 3.0)
-        if g.family != "straight":
+        if g.family in JUNCTIONS:
             stopped.append(speed.min(1) < 0.3)
     assert np.mean(np.concatenate(moving)) > 0.7
     assert np.mean(np.concatenate(stopped)) > 0.1
@@ -130,7 +133,7 @@ def test_road_graph_uses_womd_subtypes(scenes):
         assert RoadLineSubtype.SOLID_DOUBLE_YELLOW in lines
         assert (s.road_subtype[s.road_type == RoadType.ROAD_EDGE] == 1).all()  # BOUNDARY
         assert (s.road_subtype[s.road_type == RoadType.LANE] == 2).all()  # SURFACE_STREET
-        if g.family != "straight":
+        if g.family in JUNCTIONS:
             assert s.count_roads(RoadType.CROSSWALK) >= 3
             assert s.count_roads(RoadType.STOP_SIGN) >= 1 or s.tl_lane_id.size > 0
 
@@ -213,7 +216,9 @@ def test_left_hand_ids_differ():
 
 
 @pytest.mark.parametrize("kwargs, fragment", [
-    ({"families": ["roundabout"]}, "straight, four_way, t_junction"),
+    ({"families": ["hovercraft_lane"]}, "straight, four_way, t_junction"),
+    ({"families": ["curved"], "version": 1}, "version >= 2"),
+    ({"version": 7}, "version 7"),
     ({"traffic_side": "middle"}, "right, left"),
     ({"seed": -1}, "seed"),
 ])
@@ -241,8 +246,9 @@ def test_cli_generate_and_bad_family(tmp_path):
                   "--family", "t_junction", "--traffic-side", "left")
     assert proc.returncode == 0, proc.stderr
     assert len(ScenarioStore(tmp_path / "ok").ids()) == 3
-    bad = spiced("data", "generate", tmp_path / "bad", "--n", "3", "--family", "roundabout")
-    assert_clean_error(bad, "roundabout", "four_way")
+    bad = spiced("data", "generate", tmp_path / "bad", "--n", "3", "--family",
+                 "hovercraft_lane")
+    assert_clean_error(bad, "hovercraft_lane", "four_way")
     assert not (tmp_path / "bad").exists()
 
 
@@ -356,22 +362,19 @@ def test_traffic_kernel_matches_numpy_twin(family):
         rng = np.random.default_rng([22, index, 0])
         layout, limits = scene.choose_layout(family, rng)
         pop = scene._Population(rng)
-        if family == "straight":
-            scene.populate_straight(layout, limits, pop)
-        else:
-            scene.populate_junction(layout, limits, pop)
+        scene.populate(family, layout, limits, pop)
         drivers, _ = pop.drivers()
         signal = scene.signal_plan(layout, rng, 111)
         s_fast, p_fast = driving.simulate(layout, drivers, limits, 111, signal)
         s_slow, p_slow = oracle.simulate_numpy(layout, drivers, limits, 111, signal)
-        if family != "straight":
+        if family in JUNCTIONS:
             controls.add("signal" if layout.signalised else
                          "all" if layout.stop_controlled[layout.path_arm >= 0].all()
                          else "two_way")
         np.testing.assert_array_equal(p_fast, p_slow)
         np.testing.assert_allclose(s_fast, s_slow, rtol=0, atol=1e-9)
         switched += int((p_fast[:, -1] != p_fast[:, 0]).sum())
-    if family == "straight":
+    if family in ("straight", "curved", "on_ramp"):
         assert switched > 0  # lane changes happened, so their branch was compared too
     if family == "four_way":
         assert controls == {"signal", "all", "two_way"}
@@ -412,3 +415,18 @@ def test_generator_drops_red_light_runners_by_its_own_check():
     half = np.array([1.0, 1.0])
     assert red_light_runners(s, paths, line, red_late, half).tolist() == [True, False]
     assert red_light_runners(s, paths, line, red_early, half).tolist() == [False, False]
+
+
+def test_version_1_stores_regenerate_scene_for_scene(tmp_path):
+    """A store made with version 1 records it, and draws from version 1's families only; its
+    scenes (so its content digest) are those the old three families give under any version."""
+    v1 = generate_store(tmp_path / "v1", n=8, seed=4, version=1)
+    assert v1["metadata"]["generator"]["version"] == 1
+    assert v1["metadata"]["generator"]["families"] == list(DEFAULT_FAMILIES[1])
+    pinned = generate_store(tmp_path / "pinned", n=8, seed=4, families=DEFAULT_FAMILIES[1])
+    assert pinned["metadata"]["generator"]["version"] == GENERATOR_VERSION == 2
+    a, b = ScenarioStore(tmp_path / "v1"), ScenarioStore(tmp_path / "pinned")
+    assert a.content_digest() == b.content_digest()
+    fresh = generate_store(tmp_path / "v2", n=8, seed=4)
+    assert fresh["metadata"]["generator"]["families"] == list(DEFAULT_FAMILIES[2])
+    assert ScenarioStore(tmp_path / "v2").content_digest() != a.content_digest()

@@ -1,0 +1,111 @@
+"""The generator's newer families (version 2 on), each on the scene contract: the independent
+shapely oracle (no overlap, no curb touched, plausible speeds and accelerations, no red-light
+crossing), road edges that enclose every on-road track, log replay in the simulator without a
+collision or an off-road event, an SDC valid throughout, and family-specific geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from sim.core.env import SimSettings, VecEnv
+from sim.core.metrics import episode_metrics
+from sim.data.scenario import AgentType, RoadType
+from sim.generator import FAMILY_SINCE, generate_scene
+from tests import generator_oracle as oracle
+
+NEW_FAMILIES = tuple(f for f, since in FAMILY_SINCE.items() if since >= 2)
+SCENES = 10
+
+
+@pytest.fixture(scope="module", params=NEW_FAMILIES)
+def family_scenes(request):
+    family = request.param
+    return family, [generate_scene(i, seed=21, families=[family]) for i in range(SCENES)]
+
+
+def test_oracle_finds_nothing(family_scenes):
+    family, scenes = family_scenes
+    found = {g.scenario.scenario_id: p[:3] for g in scenes
+             if (p := oracle.violations(g.scenario, g.lane_speed_limit_mps))}
+    assert not found, found
+    assert all(g.scenario.scenario_id.startswith(f"gen-{family}-s21-") for g in scenes)
+
+
+def test_contract_shape_and_sdc(family_scenes):
+    _, scenes = family_scenes
+    for g in scenes:
+        s = g.scenario.validate()
+        assert s.num_steps == 91 and s.current_time_index == 10
+        assert s.agent_type[s.sdc_index] == AgentType.VEHICLE and s.valid[s.sdc_index].all()
+        assert s.tracks_to_predict[0] == s.sdc_index
+    counts = np.array([g.scenario.num_agents for g in scenes])
+    assert counts.max() <= 40 and np.mean(counts >= 10) >= 0.8, counts
+
+
+def test_road_edges_enclose_every_on_road_track(family_scenes):
+    """The edges polygonise into the drivable area (holes, such as a roundabout's island,
+    are its interior rings): every vehicle and cyclist centre lies inside, no pedestrian."""
+    _, scenes = family_scenes
+    for g in scenes:
+        s = g.scenario
+        edges = [shapely.LineString(p[:, :2].astype(float))
+                 for p in s.roads_of_type(RoadType.ROAD_EDGE)]
+        areas = sorted(shapely.polygonize(edges).geoms, key=lambda a: -a.area)
+        outer = areas[0]
+        holes = [a for a in areas[1:] if outer.contains(a.representative_point())]
+        assert len(areas) == 1 + len(holes), (s.scenario_id, len(areas))
+        drivable = shapely.Polygon(outer.exterior, [h.exterior for h in holes])
+        on_road = s.agent_type != AgentType.PEDESTRIAN
+        for who, expected in ((on_road, True), (~on_road, False)):
+            a, t = np.nonzero(s.valid & who[:, None])
+            inside = shapely.contains_xy(drivable, s.x[a, t].astype(float),
+                                         s.y[a, t].astype(float))
+            assert (inside == expected).all(), s.scenario_id
+
+
+def test_log_replay_has_no_collision_or_off_road(family_scenes):
+    _, scenes = family_scenes
+    env = VecEnv([g.scenario for g in scenes], SimSettings(mode="log-replay", record=True))
+    env.reset(0)
+    while not env.step(None)[-1]["episode_done"]:
+        pass
+    r = env.rollout()
+    metrics = episode_metrics(r)
+    on_road = r.agent_type != AgentType.PEDESTRIAN
+    for name in ("collision", "offroad"):
+        value, defined = metrics[name]
+        assert defined[on_road].any()
+        assert (value[defined & on_road] == 0).all(), name
+
+
+def _lane_heading_span(s) -> float:
+    """Largest heading change (deg) along one lane polyline of the scene."""
+    spans = []
+    for pts in s.roads_of_type(RoadType.LANE):
+        d = np.diff(pts[:, :2].astype(float), axis=0)
+        h = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+        spans.append(np.ptp(h))
+    return float(np.rad2deg(max(spans)))
+
+
+def test_curved_roads_bend():
+    spans = [_lane_heading_span(generate_scene(i, seed=2, families=["curved"]).scenario)
+             for i in range(8)]
+    assert min(spans) > 10.0 and max(spans) > 40.0, spans
+
+
+def test_on_ramp_vehicles_merge():
+    """Some vehicle starts far to the side of the road's lanes (on the ramp) and ends within a
+    lane's width of a through lane's centre line."""
+    merged = 0
+    for i in range(6):
+        s = generate_scene(i, seed=2, families=["on_ramp"]).scenario
+        lanes = shapely.MultiLineString([p[:, :2].astype(float)
+                                         for p in s.roads_of_type(RoadType.LANE)[:-1]])
+        for a in np.flatnonzero(s.valid[:, 0] & s.valid[:, -1]):
+            start = shapely.Point(float(s.x[a, 0]), float(s.y[a, 0]))
+            end = shapely.Point(float(s.x[a, -1]), float(s.y[a, -1]))
+            merged += lanes.distance(start) > 5.0 and lanes.distance(end) < 1.0
+    assert merged > 0

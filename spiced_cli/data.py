@@ -44,6 +44,7 @@ class Family(StrEnum):
     t_junction = "t_junction"
     curved = "curved"
     on_ramp = "on_ramp"
+    skewed = "skewed"
 
 
 @data_app.command("generate")

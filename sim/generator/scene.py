@@ -49,6 +49,10 @@ YELLOW_S = 4.0
 ALL_RED_S = 1.5
 WORLD_OFFSET_M = 1000.0
 CORRIDOR_FAMILIES = ("curved", "on_ramp")
+# Skewed junctions: angles (deg) of the side road to the main road, and how many draws may be
+# tried for a layout that is clear everywhere.
+SKEW_DEG = (60.0, 70.0, 80.0, 100.0, 110.0, 120.0)
+SKEW_DRAWS = 6
 # Curved roads: bend radii, clothoid length, and the stations a road's bends must fit in.
 CURVE_RADII_M = (90.0, 140.0, 220.0, 350.0)
 CLOTHOID_M = 30.0
@@ -91,6 +95,8 @@ def choose_layout(family: str, rng: np.random.Generator) -> tuple[Layout, np.nda
         spec = JunctionSpec("four_way", (0.0, 90.0, 180.0, 270.0), lanes, lanes,
                             (True, False, True, False), all_stop=control == "all_way_stop",
                             lane_width_m=w, corner_radius_m=rc, signal=control == "signal")
+    elif family == "skewed":
+        spec = _skewed_spec(rng, w, rc, n_main)
     elif family == "t_junction":
         spec = JunctionSpec("t_junction", (0.0, 180.0, 270.0), (n_main, n_main, 1),
                             (n_main, n_main, 1), (True, True, False), all_stop=False,
@@ -98,6 +104,30 @@ def choose_layout(family: str, rng: np.random.Generator) -> tuple[Layout, np.nda
     else:
         raise ValueError(family)
     return junction_layout(spec), np.array([main, side, WALK_LIMIT_MPS])
+
+
+def _skewed_spec(rng: np.random.Generator, w: float, rc: float, n_main: int) -> JunctionSpec:
+    """A junction whose side road meets the main road at 60-120 degrees, the main road kinked
+    by up to 15 degrees, three or four arms with their own lane counts; the first draw whose
+    layout keeps every path clear of the curbs and the stop lines (most do)."""
+    for _ in range(SKEW_DRAWS):
+        skew = float(rng.choice(SKEW_DEG))
+        kink = float(rng.choice([0.0, 10.0, 15.0])) * float(rng.choice([-1.0, 1.0]))
+        four = rng.random() < 0.65
+        arms = [0.0, 180.0 + kink, skew] + ([180.0 + skew + kink] if four else [])
+        sides = [int(rng.choice([1, 2])) for _ in arms[2:]]
+        order = np.argsort(np.mod(arms, 360.0), kind="stable")
+        arm_deg = tuple(float(np.mod(arms[i], 360.0)) for i in order)
+        lanes = tuple(([n_main, n_main] + sides)[i] for i in order)
+        main = tuple(bool(i < 2) for i in order)
+        control = rng.choice(["two_way_stop", "all_way_stop", "signal"], p=[0.4, 0.25, 0.35])
+        spec = JunctionSpec("skewed", arm_deg, lanes, lanes, main,
+                            all_stop=control == "all_way_stop", lane_width_m=w,
+                            corner_radius_m=rc, signal=control == "signal" and four)
+        layout = junction_layout(spec)
+        if not layout.rejected_paths and layout.setback_violations == 0:
+            break
+    return spec
 
 
 def _bend_knots(start: float, radius: float, sweep_deg: float) -> list[tuple[float, float]]:

@@ -12,7 +12,7 @@ import shapely
 from sim.core.env import SimSettings, VecEnv
 from sim.core.metrics import episode_metrics
 from sim.data.scenario import AgentType, RoadType
-from sim.generator import FAMILY_SINCE, generate_scene
+from sim.generator import FAMILY_SINCE, generate_scene, scene
 from tests import generator_oracle as oracle
 
 NEW_FAMILIES = tuple(f for f, since in FAMILY_SINCE.items() if since >= 2)
@@ -109,3 +109,19 @@ def test_on_ramp_vehicles_merge():
             end = shapely.Point(float(s.x[a, -1]), float(s.y[a, -1]))
             merged += lanes.distance(start) > 5.0 and lanes.distance(end) < 1.0
     assert merged > 0
+
+
+def test_skewed_junctions_meet_at_60_to_120_degrees_with_own_lane_counts():
+    """The side road crosses the main road (its arm at 0 degrees) at 60-120 degrees; a kinked
+    main road turns the far side arm by up to 15 more."""
+    mixed, skews = 0, set()
+    for i in range(8):
+        rng = np.random.default_rng([4, i])
+        spec = scene._skewed_spec(rng, 3.5, 6.0, int(rng.choice([1, 2])))
+        assert spec.arm_deg[0] == 0.0 and spec.main[0]
+        side = [a % 180.0 for a, m in zip(spec.arm_deg, spec.main, strict=True) if not m]
+        assert all(45.0 <= a <= 135.0 for a in side), spec.arm_deg
+        assert any(60.0 <= a <= 120.0 for a in side), spec.arm_deg
+        skews.update(side)
+        mixed += len(set(spec.lanes_in)) > 1
+    assert mixed > 0 and len(skews) > 3

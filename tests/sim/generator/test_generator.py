@@ -31,7 +31,7 @@ from tests import generator_oracle as oracle
 from tests.cli_helpers import ROOT, assert_clean_error, spiced
 
 ORACLE_SCENES = 240
-JUNCTIONS = ("four_way", "t_junction")
+JUNCTIONS = ("four_way", "t_junction", "skewed")
 
 
 @pytest.fixture(scope="module")

@@ -45,6 +45,7 @@ class Family(StrEnum):
     curved = "curved"
     on_ramp = "on_ramp"
     skewed = "skewed"
+    roundabout = "roundabout"
 
 
 @data_app.command("generate")

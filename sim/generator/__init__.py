@@ -4,7 +4,8 @@ Scene families (`FAMILIES`): a straight multi-lane two-way road with lane change
 a lane drop that forces merges, a 4-way junction (two-way stop, all-way stop or traffic lights),
 a T-junction (stop sign on the stem), a curved road (clothoid bends and S-bends, 1-3 lanes each
 way), an on-ramp whose acceleration lane ends (its drivers merge into gaps) and a skewed
-junction (side road at 60-120 degrees, kinked main road, 3-4 arms with their own lane counts).
+junction (side road at 60-120 degrees, kinked main road, 3-4 arms with their own lane counts)
+and a one-lane roundabout (3-5 arms, yield on entry).
 Which families a plain call draws from depends on the generator version (`DEFAULT_FAMILIES`).
 Roads carry lanes, road lines and road edges (curbs with rounded corners); junctions also
 crosswalks, and stop signs or light states per lane.
@@ -35,7 +36,7 @@ from sim.generator import scene
 from sim.generator.scene import GeneratedScene, build_scene
 
 FAMILIES: tuple[str, ...] = ("straight", "four_way", "t_junction", "curved", "on_ramp",
-                             "skewed")
+                             "skewed", "roundabout")
 TRAFFIC_SIDES: tuple[str, ...] = ("right", "left")
 # The version a store's manifest records. Each version fixes the default family mix; a
 # family's scenes are the same under every version, so scene i of a seed changes between
@@ -43,11 +44,11 @@ TRAFFIC_SIDES: tuple[str, ...] = ("right", "left")
 GENERATOR_VERSION = 2
 DEFAULT_FAMILIES: dict[int, tuple[str, ...]] = {
     1: ("straight", "four_way", "t_junction"),
-    2: ("straight", "four_way", "t_junction", "curved", "on_ramp", "skewed"),
+    2: ("straight", "four_way", "t_junction", "curved", "on_ramp", "skewed", "roundabout"),
 }
 # The generator version that introduced each family.
 FAMILY_SINCE: dict[str, int] = {"straight": 1, "four_way": 1, "t_junction": 1, "curved": 2,
-                                "on_ramp": 2, "skewed": 2}
+                                "on_ramp": 2, "skewed": 2, "roundabout": 2}
 MAX_ATTEMPTS = 8
 
 

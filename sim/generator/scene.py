@@ -33,6 +33,7 @@ from sim.generator.layout import (
     junction_layout,
     path_samples,
 )
+from sim.generator.roundabout import RoundaboutSpec, roundabout_layout
 from sim.generator.straight import StraightSpec, straight_layout
 from sim.geometry import wrap_angle
 
@@ -53,6 +54,7 @@ CORRIDOR_FAMILIES = ("curved", "on_ramp")
 # tried for a layout that is clear everywhere.
 SKEW_DEG = (60.0, 70.0, 80.0, 100.0, 110.0, 120.0)
 SKEW_DRAWS = 6
+ROUNDABOUT_RADII_M = (14.0, 17.0, 20.0)
 # Curved roads: bend radii, clothoid length, and the stations a road's bends must fit in.
 CURVE_RADII_M = (90.0, 140.0, 220.0, 350.0)
 CLOTHOID_M = 30.0
@@ -84,6 +86,11 @@ def choose_layout(family: str, rng: np.random.Generator) -> tuple[Layout, np.nda
         main = float(rng.choice(STRAIGHT_LIMITS_MPH)) * MPH
         spec = (_curved_spec if family == "curved" else _ramp_spec)(rng, w)
         return corridor_layout(spec), np.array([main, main, WALK_LIMIT_MPS])
+    if family == "roundabout":
+        main = float(rng.choice(MAIN_LIMITS_MPH)) * MPH
+        side = min(main, float(rng.choice(SIDE_LIMITS_MPH)) * MPH)
+        return roundabout_layout(_roundabout_spec(rng, w)), np.array([main, side,
+                                                                      WALK_LIMIT_MPS])
     rc = float(rng.choice([6.0, 9.0]))
     main = float(rng.choice(MAIN_LIMITS_MPH)) * MPH
     side = min(main, float(rng.choice(SIDE_LIMITS_MPH)) * MPH)
@@ -128,6 +135,18 @@ def _skewed_spec(rng: np.random.Generator, w: float, rc: float, n_main: int) -> 
         if not layout.rejected_paths and layout.setback_violations == 0:
             break
     return spec
+
+
+def _roundabout_spec(rng: np.random.Generator, w: float) -> RoundaboutSpec:
+    """3-5 arms, evenly spread give or take 15 degrees (never more than 180 apart), a ring of
+    radius 14-20 m; the first two arms (opposite each other) form the main road."""
+    m = int(rng.choice([3, 4, 5], p=[0.3, 0.5, 0.2]))
+    base = np.arange(m) * 360.0 / m
+    jitter = rng.choice([-15.0, -10.0, 0.0, 10.0, 15.0], size=m) * (np.arange(m) > 0)
+    arm_deg = tuple(float(a) for a in np.sort(np.mod(base + jitter, 360.0)))
+    main = tuple(bool(k in (0, m // 2)) for k in range(m))
+    return RoundaboutSpec("roundabout", arm_deg, main, w,
+                          float(rng.choice(ROUNDABOUT_RADII_M)))
 
 
 def _bend_knots(start: float, radius: float, sweep_deg: float) -> list[tuple[float, float]]:

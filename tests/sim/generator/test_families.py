@@ -54,7 +54,8 @@ def test_road_edges_enclose_every_on_road_track(family_scenes):
                  for p in s.roads_of_type(RoadType.ROAD_EDGE)]
         areas = sorted(shapely.polygonize(edges).geoms, key=lambda a: -a.area)
         outer = areas[0]
-        holes = [a for a in areas[1:] if outer.contains(a.representative_point())]
+        hull = shapely.Polygon(outer.exterior)
+        holes = [a for a in areas[1:] if hull.contains(a.representative_point())]
         assert len(areas) == 1 + len(holes), (s.scenario_id, len(areas))
         drivable = shapely.Polygon(outer.exterior, [h.exterior for h in holes])
         on_road = s.agent_type != AgentType.PEDESTRIAN
@@ -125,3 +126,23 @@ def test_skewed_junctions_meet_at_60_to_120_degrees_with_own_lane_counts():
         skews.update(side)
         mixed += len(set(spec.lanes_in)) > 1
     assert mixed > 0 and len(skews) > 3
+
+
+def test_roundabout_traffic_circulates_counter_clockwise_around_an_island():
+    """Right-hand traffic: near the island, vehicles turn counter-clockwise about its centre
+    (a closed road edge inside the drivable area)."""
+    turning = []
+    for i in range(4):
+        s = generate_scene(i, seed=2, families=["roundabout"]).scenario
+        rings = [p[:, :2].astype(float) for p in s.roads_of_type(RoadType.ROAD_EDGE)
+                 if np.allclose(p[0, :2], p[-1, :2])]
+        assert len(rings) == 1
+        centre = rings[0].mean(0)
+        radius = np.hypot(*(rings[0] - centre).T).mean()
+        car = s.agent_type == AgentType.VEHICLE
+        dx, dy = s.x[car] - centre[0], s.y[car] - centre[1]
+        near = s.valid[car] & (np.hypot(dx, dy) < radius + 6.0)
+        angular = dx * s.vy[car] - dy * s.vx[car]
+        turning.append(angular[near & (np.hypot(s.vx[car], s.vy[car]) > 1.0)])
+    turning = np.concatenate(turning)
+    assert turning.size > 50 and (turning > 0).all()

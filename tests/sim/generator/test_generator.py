@@ -142,6 +142,8 @@ def test_road_edges_enclose_the_drivable_surface(scenes):
     """Road edges (curbs, curb returns, the closed road ends) form a closed boundary: they
     polygonise into one area holding every vehicle and cyclist, and no pedestrian."""
     for g in scenes[:60]:
+        if g.family == "roundabout":
+            continue  # its island is a second area (test_families checks it as a hole)
         s = g.scenario
         edges = [shapely.LineString(p[:, :2].astype(float))
                  for p in s.roads_of_type(RoadType.ROAD_EDGE)]

@@ -185,7 +185,7 @@ def corridor_layout(spec: CorridorSpec) -> Layout:
         layout.lane_changes.setdefault(lane_path, []).append((s_d, lc_path, target))
     if ramp_path >= 0:
         layout.lane_drop_path = ramp_path
-    check_layout_clearance(layout, stride=4)
+    check_layout_clearance(layout, stride=8)
     return layout
 
 

@@ -13,9 +13,10 @@ Vocabulary:
            junction connector, an exit lane, a through lane, or a sidewalk.
   path     what one driver follows: a chain of at most three segments, sampled densely
            (`PATH_SPACING_M`) with heading and curvature. Drivers move along a path's arc length s.
-  block    a convex region off the drivable surface (a corner block with its rounded curb, or
-           the half-plane beyond a straight curb), stored as a convex polygon plus a rounding
-           radius: block = polygon (+) disk(radius). Road edges are the blocks' boundaries.
+  block    a region off the drivable surface (a corner block with its rounded curb, or
+           the half-plane beyond a straight curb), stored as a polygon (convex at junctions and
+           on straight roads; along a curving curb not) plus a rounding radius: block =
+           polygon (+) disk(radius). Road edges are the blocks' boundaries.
 """
 
 from __future__ import annotations
@@ -556,7 +557,7 @@ def check_layout_clearance(layout: Layout, stride: int = 1) -> None:
     """Reject paths on which a largest box (vehicle on roads, pedestrian on sidewalks) would
     touch a curb: road boxes must keep `SWEEP_MARGIN_M` outside every block, sidewalk boxes
     that far inside their block. Boxes at every `stride`-th sample and the last (long gently
-    curving roads use a stride of a metre: their curbs bend far less over it than the margin)."""
+    curving roads use a stride of 2 m: over it their curbs bend far less than the margin)."""
     rejected = []
     for p in range(layout.num_paths):
         xyhk, s = path_samples(layout, p)

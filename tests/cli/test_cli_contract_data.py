@@ -61,7 +61,7 @@ CASES = [
     ("generate-n-0", ["data", "generate", "{w}/new", "--n", "0"], ["--n"]),
     ("generate-side", ["data", "generate", "{w}/new", "--traffic-side", "up"],
      ["--traffic-side", "right"]),
-    ("generate-family", ["data", "generate", "{w}/new", "--family", "roundabout"],
+    ("generate-family", ["data", "generate", "{w}/new", "--family", "hovercraft_lane"],
      ["--family", "four_way"]),
     # data import
     ("import-below-file", ["data", "import", "{w}/a.tfrecord", BLOCKED + "/new"],

@@ -33,6 +33,16 @@ def test_oracle_finds_nothing(family_scenes):
     assert all(g.scenario.scenario_id.startswith(f"gen-{family}-s21-") for g in scenes)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("family", NEW_FAMILIES)
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_many_scenes_of_each_family_pass_the_oracle(family, side):
+    for i in range(300):
+        g = generate_scene(i, seed=31, families=[family], traffic_side=side)
+        problems = oracle.violations(g.scenario, g.lane_speed_limit_mps)
+        assert not problems, (g.scenario.scenario_id, problems[:3])
+
+
 def test_contract_shape_and_sdc(family_scenes):
     _, scenes = family_scenes
     for g in scenes:

@@ -44,6 +44,10 @@ class Family(StrEnum):
     straight = "straight"
     four_way = "four_way"
     t_junction = "t_junction"
+    curved = "curved"
+    on_ramp = "on_ramp"
+    skewed = "skewed"
+    roundabout = "roundabout"
 
 
 @data_app.command("generate")
@@ -53,7 +57,8 @@ def generate(
     n: Annotated[int, count_option("--n", "Number of scenarios to generate.")] = 100,
     seed: Seed = 0,
     family: Annotated[list[Family] | None, typer.Option(
-        "--family", help="Scene family (repeatable); default: all families.")] = None,
+        "--family", help="Scene family (repeatable); default: the generator version's mix.")]
+        = None,
     traffic_side: Annotated[Literal["right", "left"], typer.Option(
         "--traffic-side", help="Driving convention of the generated traffic.")] = "right",
     overwrite: Overwrite = False,

@@ -22,6 +22,7 @@ from sim.data.scenario import (
     last_valid_positions,
 )
 from sim.generator import plausibility as check
+from sim.generator.corridor import CorridorSpec, corridor_layout
 from sim.generator.driving import DT_S, Drivers, simulate, speed_envelope
 from sim.generator.layout import (
     KIND_SIDEWALK,
@@ -32,6 +33,7 @@ from sim.generator.layout import (
     junction_layout,
     path_samples,
 )
+from sim.generator.roundabout import RoundaboutSpec, roundabout_layout
 from sim.generator.straight import StraightSpec, straight_layout
 from sim.geometry import wrap_angle
 
@@ -47,6 +49,16 @@ WALK_LIMIT_MPS = 2.0
 YELLOW_S = 4.0
 ALL_RED_S = 1.5
 WORLD_OFFSET_M = 1000.0
+CORRIDOR_FAMILIES = ("curved", "on_ramp")
+# Skewed junctions: angles (deg) of the side road to the main road, and how many draws may be
+# tried for a layout that is clear everywhere.
+SKEW_DEG = (60.0, 70.0, 80.0, 100.0, 110.0, 120.0)
+SKEW_DRAWS = 6
+ROUNDABOUT_RADII_M = (14.0, 17.0, 20.0)
+# Curved roads: bend radii, clothoid length, and the stations a road's bends must fit in.
+CURVE_RADII_M = (90.0, 140.0, 220.0, 350.0)
+CLOTHOID_M = 30.0
+CURVE_ROOM_M = 260.0
 
 
 @dataclass
@@ -70,6 +82,15 @@ def choose_layout(family: str, rng: np.random.Generator) -> tuple[Layout, np.nda
                             lane_drop=bool(rng.random() < 0.5))
         main = float(rng.choice(STRAIGHT_LIMITS_MPH)) * MPH
         return straight_layout(spec), np.array([main, main, WALK_LIMIT_MPS])
+    if family in CORRIDOR_FAMILIES:
+        main = float(rng.choice(STRAIGHT_LIMITS_MPH)) * MPH
+        spec = (_curved_spec if family == "curved" else _ramp_spec)(rng, w)
+        return corridor_layout(spec), np.array([main, main, WALK_LIMIT_MPS])
+    if family == "roundabout":
+        main = float(rng.choice(MAIN_LIMITS_MPH)) * MPH
+        side = min(main, float(rng.choice(SIDE_LIMITS_MPH)) * MPH)
+        return roundabout_layout(_roundabout_spec(rng, w)), np.array([main, side,
+                                                                      WALK_LIMIT_MPS])
     rc = float(rng.choice([6.0, 9.0]))
     main = float(rng.choice(MAIN_LIMITS_MPH)) * MPH
     side = min(main, float(rng.choice(SIDE_LIMITS_MPH)) * MPH)
@@ -81,6 +102,8 @@ def choose_layout(family: str, rng: np.random.Generator) -> tuple[Layout, np.nda
         spec = JunctionSpec("four_way", (0.0, 90.0, 180.0, 270.0), lanes, lanes,
                             (True, False, True, False), all_stop=control == "all_way_stop",
                             lane_width_m=w, corner_radius_m=rc, signal=control == "signal")
+    elif family == "skewed":
+        spec = _skewed_spec(rng, w, rc, n_main)
     elif family == "t_junction":
         spec = JunctionSpec("t_junction", (0.0, 180.0, 270.0), (n_main, n_main, 1),
                             (n_main, n_main, 1), (True, True, False), all_stop=False,
@@ -88,6 +111,85 @@ def choose_layout(family: str, rng: np.random.Generator) -> tuple[Layout, np.nda
     else:
         raise ValueError(family)
     return junction_layout(spec), np.array([main, side, WALK_LIMIT_MPS])
+
+
+def _skewed_spec(rng: np.random.Generator, w: float, rc: float, n_main: int) -> JunctionSpec:
+    """A junction whose side road meets the main road at 60-120 degrees, the main road kinked
+    by up to 15 degrees, three or four arms with their own lane counts; the first draw whose
+    layout keeps every path clear of the curbs and the stop lines (most do)."""
+    for _ in range(SKEW_DRAWS):
+        skew = float(rng.choice(SKEW_DEG))
+        kink = float(rng.choice([0.0, 10.0, 15.0])) * float(rng.choice([-1.0, 1.0]))
+        four = rng.random() < 0.65
+        arms = [0.0, 180.0 + kink, skew] + ([180.0 + skew + kink] if four else [])
+        sides = [int(rng.choice([1, 2])) for _ in arms[2:]]
+        order = np.argsort(np.mod(arms, 360.0), kind="stable")
+        arm_deg = tuple(float(np.mod(arms[i], 360.0)) for i in order)
+        lanes = tuple(([n_main, n_main] + sides)[i] for i in order)
+        main = tuple(bool(i < 2) for i in order)
+        control = rng.choice(["two_way_stop", "all_way_stop", "signal"], p=[0.4, 0.25, 0.35])
+        spec = JunctionSpec("skewed", arm_deg, lanes, lanes, main,
+                            all_stop=control == "all_way_stop", lane_width_m=w,
+                            corner_radius_m=rc, signal=control == "signal" and four)
+        layout = junction_layout(spec)
+        if not layout.rejected_paths and layout.setback_violations == 0:
+            break
+    return spec
+
+
+def _roundabout_spec(rng: np.random.Generator, w: float) -> RoundaboutSpec:
+    """3-5 arms, evenly spread give or take 15 degrees (never more than 180 apart), a ring of
+    radius 14-20 m; the first two arms (opposite each other) form the main road."""
+    m = int(rng.choice([3, 4, 5], p=[0.3, 0.5, 0.2]))
+    base = np.arange(m) * 360.0 / m
+    jitter = rng.choice([-15.0, -10.0, 0.0, 10.0, 15.0], size=m) * (np.arange(m) > 0)
+    arm_deg = tuple(float(a) for a in np.sort(np.mod(base + jitter, 360.0)))
+    main = tuple(bool(k in (0, m // 2)) for k in range(m))
+    return RoundaboutSpec("roundabout", arm_deg, main, w,
+                          float(rng.choice(ROUNDABOUT_RADII_M)))
+
+
+def _bend_knots(start: float, radius: float, sweep_deg: float) -> list[tuple[float, float]]:
+    """Curvature knots of one bend from station `start`: a clothoid in, an arc, a clothoid out,
+    turning by sweep_deg in all (signed, left positive)."""
+    kappa = np.sign(sweep_deg) / radius
+    arc = np.deg2rad(abs(sweep_deg)) * radius - CLOTHOID_M
+    return [(start, 0.0), (start + CLOTHOID_M, kappa), (start + CLOTHOID_M + arc, kappa),
+            (start + 2 * CLOTHOID_M + arc, 0.0)]
+
+
+def _bend_span(radius: float, sweep_deg: float) -> float:
+    return np.deg2rad(abs(sweep_deg)) * radius + CLOTHOID_M
+
+
+def _curved_spec(rng: np.random.Generator, w: float) -> CorridorSpec:
+    """One bend or an S-bend (two opposite bends), radius 90-350 m, 1-3 lanes each way."""
+    forward = int(rng.choice([1, 2, 3]))
+    backward = forward if rng.random() < 0.6 else int(rng.choice([1, 2, 3]))
+    radius = float(rng.choice(CURVE_RADII_M))
+    side = float(rng.choice([-1.0, 1.0]))
+    lead = float(rng.choice([30.0, 50.0]))
+    room = CURVE_ROOM_M - lead
+    if rng.random() < 0.4:
+        sweeps = [s for s in (25, 35, 45) if 2 * _bend_span(radius, s) + 10.0 <= room]
+        sweep = float(rng.choice(sweeps or [15])) * side
+        second = lead + _bend_span(radius, sweep) + CLOTHOID_M + 10.0
+        knots = _bend_knots(lead, radius, sweep) + _bend_knots(second, radius, -sweep)
+    else:
+        sweeps = [s for s in (30, 45, 60, 75) if _bend_span(radius, s) <= room]
+        knots = _bend_knots(lead, radius, float(rng.choice(sweeps or [20])) * side)
+    return CorridorSpec("curved", forward, backward, w, tuple(knots))
+
+
+def _ramp_spec(rng: np.random.Generator, w: float) -> CorridorSpec:
+    """A straight or gently curving road whose forward side an on-ramp joins."""
+    forward = int(rng.choice([1, 2, 3]))
+    backward = int(rng.choice([1, 2]))
+    radius = float(rng.choice([np.inf, 400.0, 600.0]))
+    kappa = float(rng.choice([-1.0, 1.0])) / radius
+    ramp = (float(rng.choice([12.0, 20.0])), float(rng.choice([90.0, 120.0])),
+            float(rng.choice([75.0, 100.0])))
+    return CorridorSpec("on_ramp", forward, backward, w, ((0.0, kappa),), ramp=ramp)
 
 
 # ----------------------------------------------------------------------------- population
@@ -252,6 +354,14 @@ def populate_straight(layout: Layout, limits: np.ndarray, pop: _Population) -> N
     _add_pedestrians(layout, pop, int(r.integers(1, 6)))
 
 
+def populate(family: str, layout: Layout, limits: np.ndarray, pop: _Population) -> None:
+    """Place the family's traffic: lane traffic on roads, queues at junctions."""
+    if family == "straight" or family in CORRIDOR_FAMILIES:
+        populate_straight(layout, limits, pop)
+    else:
+        populate_junction(layout, limits, pop)
+
+
 def _is_lane_path(layout: Layout, p: int) -> bool:
     return layout.path_segments[p, 1] < 0 and layout.segments[layout.path_segments[p, 0]].lane >= 0
 
@@ -274,10 +384,7 @@ def build_scene(family: str, seed: int, index: int, attempt: int, traffic_side: 
     rng = np.random.default_rng([seed, index, attempt])
     layout, limits = choose_layout(family, rng)
     pop = _Population(rng)
-    if family == "straight":
-        populate_straight(layout, limits, pop)
-    else:
-        populate_junction(layout, limits, pop)
+    populate(family, layout, limits, pop)
     _cap_agents(pop)
     drivers, col = pop.drivers()
     steps = BURN_IN_STEPS + STEPS_WOMD

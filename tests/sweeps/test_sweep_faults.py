@@ -99,3 +99,26 @@ def test_a_stage_error_from_ray_is_one_plain_line():
     assert ray_error_text(worker_died) == "(raylet) A worker died while executing"
     assert ray_error_text(TaskError("Traceback ...")) == (
         "SpecError: invalid stage spec: kl_coef Input should be >= 0")
+
+
+def test_an_address_that_accepts_but_is_not_ray_fails_in_seconds(tiny_inputs, tmp_path):
+    """A port that accepts TCP but does not speak gRPC (Ray's protocol) is refused in one line
+    within seconds; before the check a sweep waited on it for minutes without a word."""
+    import socket
+    import threading
+    import time
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(4)
+    accepted = []
+    threading.Thread(target=lambda: accepted.append(server.accept()), daemon=True).start()
+    store, scale = tiny_inputs
+    port = server.getsockname()[1]
+    started = time.time()
+    proc = spiced("sweep", "human-data-scaling", store, "--scale", scale, "--out",
+                  tmp_path / "sweep", "--address", f"127.0.0.1:{port}", timeout_s=120)
+    server.close()
+    assert proc.returncode == 1 and proc.stderr.count("\n") == 1, proc.stderr
+    assert "does not answer as a Ray cluster does" in proc.stderr
+    assert time.time() - started < 60 and not (tmp_path / "sweep").exists()

@@ -147,18 +147,19 @@ def sweep_status(
     """Cells and stages of a sweep with their status (done, missing, stale ...), from its
     storage alone with --storage (on any machine); --json adds the bytes storage holds per
     stage and the trained policies."""
-    from sweeps.driver import open_ledger, stage_statuses
+    from sweeps.driver import open_ledger, progress_of, stage_statuses
 
     ledger = open_ledger(_work_dir(sweep_dir, storage), storage)
     plan = ledger.require_plan()
     statuses = stage_statuses(plan, ledger)
+    progress = progress_of(plan, ledger)
     if json_output:
         stored = {key: ledger.stored_bytes(key) for key in plan.order()}
         print_json({"sweep_dir": ledger.where, "grids": plan.grids,
                     "scale": plan.scale, "stages": statuses,
                     "cells": _cell_states(plan, statuses),
                     "stored_bytes": stored, "stored_bytes_total": sum(stored.values()),
-                    "policies": _policies(plan, ledger, statuses)})
+                    "policies": _policies(plan, ledger, statuses), "progress": progress})
         return
     title = f"{ledger.where}: {', '.join(plan.grids)}, scale {plan.scale}"
     _print_cell_table(plan, statuses, title)
@@ -167,6 +168,11 @@ def sweep_status(
     for state in statuses.values():
         counts[state] = counts.get(state, 0) + 1
     print(", ".join(f"{n} {state}" for state, n in sorted(counts.items())))
+    if progress["left"]:
+        resume = f"; resume with: {progress['resume']}" if progress["resume"] else ""
+        print(f"{progress['done']} of {progress['done'] + progress['left']} stages done, "
+              f"{progress['left']} left (~{progress['hours_left_serial']:.1f} h on one "
+              f"worker){resume}")
 
 
 @sweep_app.command("log")

@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import signal
+import socket
 import statistics
 import threading
 import time
@@ -37,6 +38,7 @@ from sweeps.scheduler import (
 from sweeps.storage import TMP_MARK, Storage, StorageError, fetch_tree, open_storage
 
 DEFAULT_ROOT = Path("runs") / "sweeps"
+LAST_RUN = "last_run.json"  # in storage: the command that ran the sweep last (it resumes it)
 SECONDS_PER_SCENARIO = 9.0
 # Rates assumed for the cost estimate until the sweep has finished PPO stages of its own, in
 # agent steps/s of one PPO stage, for lambda 0 and for anchored stages. cpu: one torch thread
@@ -580,6 +582,9 @@ def run_sweep(request: SweepRequest, address: str | None = None, num_cpus: int |
     check_storage(ledger)
     check_reachable_early(address, tracking_uri)
     with ledger.driver_lock(command, callbacks.on_note or (lambda line: None)):
+        ledger.write_object(LAST_RUN, {"command": command, "host": socket.gethostname(),
+                                       "started_at": time.strftime("%Y-%m-%dT%H:%M:%SZ",
+                                                                   time.gmtime(started))})
         statuses = {key: ledger.status(key) for key in plan.order()}
         reruns = any(planned_reruns(plan, ledger, request.rerun).values()) or \
             bool(open_requests(ledger))
@@ -603,6 +608,26 @@ def run_sweep(request: SweepRequest, address: str | None = None, num_cpus: int |
     if budget is not None:
         summary["budget"] = budget_report(plan, ledger, facts, summary, command)
     return summary
+
+
+def progress_of(plan: Plan, ledger: Ledger) -> dict:
+    """What `sweep status` says of a sweep from its storage alone: stages done and left, the
+    estimate of the rest on one worker (test scenes from the store where it is here, else the
+    stages' own limits), and the command that ran it last (which resumes it)."""
+    statuses = stage_statuses(plan, ledger)
+    left = {k: plan.stages[k] for k, s in statuses.items() if s != "done"}
+    try:
+        facts = store_facts(plan.store, ledger.root) if "://" in plan.store or Path(
+            plan.store).exists() else None
+    except (SpecError, StorageError, OSError):
+        facts = None
+    test = facts.test if facts else max((n.spec.limit or 0 for n in plan.stages.values()
+                                         if n.kind in ("eval", "realism")), default=0)
+    agents = facts.agents_per_scenario if facts else 1.0
+    hours = sum(stage_seconds(plan, ledger, test, agents, left).values()) / 3600.0
+    last = ledger.read_object(LAST_RUN) or {}
+    return {"done": len(statuses) - len(left), "left": len(left),
+            "hours_left_serial": round(hours, 2), "resume": last.get("command")}
 
 
 def check_storage(ledger: Ledger) -> None:
@@ -661,6 +686,11 @@ def _run_planned(plan: Plan, ledger: Ledger, notes: list[str], runner, tracking,
             status = "KILLED"  # stopped at the budget: resumed later
     except KeyboardInterrupt:
         status = "KILLED"
+        if tracking:  # what finished before the interrupt reaches MLflow now, not next time
+            with contextlib.suppress(Exception):
+                for key in plan.order():
+                    if ledger.status(key) == "done":
+                        tracking.log(key)
         raise
     finally:
         if runner:

@@ -22,7 +22,7 @@ from sweeps.storage import Storage
 from tests.cli_helpers import ROOT, assert_clean_error, spiced
 from tests.sweeps.test_sweeps import TINY_SCALE, _mlflow_runs
 
-LONG_PPO_SCALE = TINY_SCALE.replace("total_steps = 256", "total_steps = 60000").replace(
+LONG_PPO_SCALE = TINY_SCALE.replace("total_steps = 256", "total_steps = 100000").replace(
     "checkpoint_every = 1", "checkpoint_every = 5")
 
 
@@ -85,7 +85,7 @@ def test_a_sweep_survives_its_budget_a_kill_and_the_loss_of_its_working_copy(swe
             str(storage), "--num-cpus", "2"]
     # 1. A budget: the lambda 0 PPO stage starts (its estimate fits), is stopped at the
     #    budget with its state published, and the driver exits 0 with the resume line.
-    first = spiced(*base, "--out", tmp_path / "work-1", "--budget", "75s", timeout_s=600)
+    first = spiced(*base, "--out", tmp_path / "work-1", "--budget", "60s", timeout_s=600)
     assert first.returncode == 0, first.stderr[-2000:]
     assert "resume with: spiced sweep" in first.stdout
     plan = Ledger(tmp_path / "w", Storage(storage)).require_plan()

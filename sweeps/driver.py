@@ -731,8 +731,6 @@ def collect_garbage(sweep_dir: Path, dry_run: bool = False, command: str = "spic
 
 def _unused_bytes(ledger: Ledger, key: str) -> int:
     """Bytes of a stage folder, links not followed (a link counts as nothing)."""
-    if ledger.storage.is_local and ledger.storage.local_path(f"{dirs.STAGES}/{key}").is_symlink():
-        return 0
     return ledger.stored_bytes(key)
 
 

@@ -525,7 +525,10 @@ class Ledger:
         shutil.rmtree(aside, ignore_errors=True)
 
     def stored_bytes(self, key: str) -> int:
-        """What storage holds of a stage, in bytes."""
+        """What storage holds of a stage, in bytes (a link counts as nothing: on a local
+        filesystem its target is not the stage's)."""
+        if self.storage.is_local:
+            return _tree_bytes(self.storage.local_path(self._rel(key)))
         return sum(self.storage.sizes(self._rel(key)).values())
 
     # ------------------------------------------------------------------ the working copy
@@ -604,6 +607,19 @@ def _digests_differ(out: Path, wanted: Mapping[str, str]) -> str:
         if not path.is_file() or file_digest(path) != digest:
             return rel
     return ""
+
+
+def _tree_bytes(folder: Path) -> int:
+    """Bytes of the regular files under a folder, links not followed."""
+    if folder.is_symlink() or not folder.is_dir():
+        return 0
+    total = 0
+    for parent, _subfolders, files in os.walk(folder):  # os.walk does not follow links
+        for name in files:
+            path = Path(parent) / name
+            if not path.is_symlink():
+                total += path.lstat().st_size
+    return total
 
 
 def _remove(path: Path) -> None:

@@ -122,3 +122,30 @@ def test_an_address_that_accepts_but_is_not_ray_fails_in_seconds(tiny_inputs, tm
     assert proc.returncode == 1 and proc.stderr.count("\n") == 1, proc.stderr
     assert "does not answer as a Ray cluster does" in proc.stderr
     assert time.time() - started < 60 and not (tmp_path / "sweep").exists()
+
+
+def test_gc_removes_links_not_their_targets_and_a_dry_run_writes_nothing(tmp_path):
+    """A link inside stages/ (to a folder or a file elsewhere) is removed, never followed:
+    its target's bytes are not counted and its target stays; --dry-run takes no lock, so it
+    works on a read-only sweep directory."""
+    plan = _plan("human-data-scaling", seeds=1)
+    ledger = Ledger(tmp_path / "sweep")
+    ledger.save_plan(plan)
+    precious = tmp_path / "precious"
+    precious.mkdir()
+    (precious / "data.bin").write_bytes(b"p" * 5000)
+    orphan = ledger.root / "stages" / "0123456789abcdef"
+    (orphan / "out").mkdir(parents=True)
+    (orphan / "out" / "y.bin").write_bytes(b"o" * 100)
+    (orphan / "out" / "to-folder").symlink_to(precious)
+    (ledger.root / "stages" / "fedcba9876543210").symlink_to(precious)
+    ledger.root.chmod(0o500)
+    try:
+        dry = collect_garbage(ledger.root, dry_run=True)
+    finally:
+        ledger.root.chmod(0o700)
+    assert dry["bytes"] == 100 and len(dry["stages"]) == 2
+    assert not (ledger.root / "driver.lock").exists()
+    collect_garbage(ledger.root)
+    assert not orphan.exists() and not (ledger.root / "stages" / "fedcba9876543210").exists()
+    assert (precious / "data.bin").stat().st_size == 5000

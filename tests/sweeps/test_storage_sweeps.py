@@ -107,12 +107,12 @@ def test_a_sweep_survives_its_budget_a_kill_and_the_loss_of_its_working_copy(swe
     finally:
         os.killpg(driver.pid, signal.SIGKILL)  # the driver and the Ray workers it started
         driver.wait(timeout=60)
-    subprocess.run(["ray", "stop", "--force"], capture_output=True, check=False)
+    subprocess.run([str(Path(sys.executable).parent / "ray"), "stop", "--force"],
+                   capture_output=True, check=False)
     done_before = {p.parent.name: json.loads(p.read_text())["finished_at"]
                    for p in storage.glob("stages/*/done.json")}
     shutil.rmtree(tmp_path / "work-1")
     shutil.rmtree(tmp_path / "work-2")
-    assert not (storage / "driver.lock").exists() or True  # a killed driver leaves its lock
     # 3. Resume from storage alone in a new working copy: the dead lock is taken over (same
     #    host, pid gone), every stage ends done, and none that was done is run again.
     third = spiced(*base, "--out", tmp_path / "work-3", "--json", timeout_s=900)

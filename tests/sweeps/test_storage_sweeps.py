@@ -107,8 +107,8 @@ def test_a_sweep_survives_its_budget_a_kill_and_the_loss_of_its_working_copy(swe
     finally:
         os.killpg(driver.pid, signal.SIGKILL)  # the driver and the Ray workers it started
         driver.wait(timeout=60)
-    subprocess.run([str(Path(sys.executable).parent / "ray"), "stop", "--force"],
-                   capture_output=True, check=False)
+    # The private Ray the driver started shares its fate (never `ray stop`: it would stop every
+    # Ray of this machine's user, other sweeps' too).
     done_before = {p.parent.name: json.loads(p.read_text())["finished_at"]
                    for p in storage.glob("stages/*/done.json")}
     shutil.rmtree(tmp_path / "work-1")

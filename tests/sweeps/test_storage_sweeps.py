@@ -96,7 +96,6 @@ def test_a_sweep_survives_its_budget_a_kill_and_the_loss_of_its_working_copy(swe
     args = [sys.executable, "-m", "spiced_cli", *base, "--out", str(tmp_path / "work-2")]
     driver = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL, start_new_session=True)
-    done_before = set()
     try:
         stamp = {k: (storage / "stages" / k / "out" / "run" / "latest.pt").stat().st_mtime
                  for k in ppo if _ppo_published(storage, k)}
@@ -111,6 +110,8 @@ def test_a_sweep_survives_its_budget_a_kill_and_the_loss_of_its_working_copy(swe
     # Ray of this machine's user, other sweeps' too).
     done_before = {p.parent.name: json.loads(p.read_text())["finished_at"]
                    for p in storage.glob("stages/*/done.json")}
+    published = {k for k in ppo if k not in done_before and _ppo_published(storage, k)}
+    assert published
     shutil.rmtree(tmp_path / "work-1")
     shutil.rmtree(tmp_path / "work-2")
     # 3. Resume from storage alone in a new working copy: the dead lock is taken over (same
@@ -123,8 +124,8 @@ def test_a_sweep_survives_its_budget_a_kill_and_the_loss_of_its_working_copy(swe
         assert json.loads((storage / "stages" / key / "done.json").read_text())[
             "finished_at"] == finished, key
     resumed = [json.loads((storage / "stages" / k / "done.json").read_text())["metrics"]
-               for k in ppo if k not in done_before]
-    assert resumed and all((m.get("resumed_from_update") or 0) > 0 for m in resumed)
+               for k in published]  # continued from storage, not from the start
+    assert all((m.get("resumed_from_update") or 0) > 0 for m in resumed), resumed
     assert all(size <= 1_000_000 for k, size in status["stored_bytes"].items()
                if plan.stages[k].kind == "ppo")
     # 4. MLflow as a view of storage: a new database gets one parent and a child per stage.

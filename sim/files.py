@@ -11,7 +11,7 @@ import json
 import os
 import tempfile
 import uuid
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -25,6 +25,31 @@ def nearest_existing(path: str | Path) -> Path:
     while not path.exists():
         path = path.parent
     return path
+
+
+class OverlapError(SpicedError):
+    """An output that is one of a command's inputs, lies inside one or holds one."""
+
+
+def refuse_overlap(output: str | Path, inputs: Iterable[str | Path], flag: str,
+                   role: str = "input") -> None:
+    """An output is never an input, a path inside one, nor a folder holding one: writing it
+    would replace what the command reads, or nest new files into a dataset (which Parquet
+    readers of the folder then read as data). `flag` names the output ("OUT", "--out");
+    `role` what the inputs are. Paths are compared resolved, so links and `..` do not hide an
+    overlap."""
+    target = Path(output).resolve()
+    for source in inputs:
+        resolved = Path(source).resolve()
+        if target == resolved:
+            raise OverlapError(f"{flag} {output} is an input of this command ({source}); "
+                               f"choose another output")
+        if target.is_relative_to(resolved):
+            raise OverlapError(f"{flag} {output} is inside {role} {source}; choose an output "
+                               f"outside it")
+        if resolved.is_relative_to(target):
+            raise OverlapError(f"{flag} {output} holds {role} {source}; choose an output that "
+                               f"does not contain it")
 
 
 def probe_writable(folder: str | Path) -> None:

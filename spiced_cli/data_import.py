@@ -39,6 +39,9 @@ def import_command(
     *sources, out = paths
     _check_out_name(out)
     from sim.data.importer import find_sources, import_scenarios
+    from sim.data.store import refuse_overlapping_output
+
+    refuse_overlapping_output(out, sources, "OUT")
 
     with status("finding sources", quiet=json_output):
         files = [f for f in find_sources(sources) if Path(out).resolve() not in f.parents]

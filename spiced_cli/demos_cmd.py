@@ -53,6 +53,9 @@ def extract(
     if (minutes is None) == (limit is None):
         raise SpicedError("give exactly one budget: --minutes M or --limit N")
     require_exists(store, "store")
+    from sim.data.store import refuse_overlapping_output
+
+    refuse_overlapping_output(out, [store], "OUT")
     check_output(out, overwrite=overwrite, flag="OUT", inputs=[store])
     with progress_bar("extracting scenarios", json_output) as update:
         from sim.demos.extract import extract_from_store

@@ -102,6 +102,9 @@ def eval_policy(
     if anchor is not None:
         require_exists(anchor, "anchor")
     if out is not None:
+        from sim.data.store import refuse_overlapping_output
+
+        refuse_overlapping_output(out, inputs, "--out")
         check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
     from experiments.pipeline.specs import EvalSpec, build_spec  # pydantic: not for `spiced --help`
 
@@ -264,6 +267,9 @@ def eval_realism(
         if policy not in POLICY_WORDS:
             inputs.append(require_exists(Path(policy), "checkpoint"))
         if out is not None:
+            from sim.data.store import refuse_overlapping_output
+
+            refuse_overlapping_output(out, inputs, "--out")
             check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
         with open_logger(tracking_uri, "realism", run_name=Path(policy).stem) as logger, \
                 progress_bar("scoring scenes", json_output) as update:

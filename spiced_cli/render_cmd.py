@@ -55,6 +55,9 @@ def render_rollout(
     off-road events highlighted, goals marked, a clock."""
     one_scenario(scenario, index)
     inputs = [store] + ([Path(policy)] if policy not in ("log", "random") else [])
+    from sim.data.store import refuse_overlapping_output
+
+    refuse_overlapping_output(out, inputs, "--out")
     check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
     from experiments.evaluation.videos import video_episode
     from sim.render_rollout import check_video_path, render_rollout_video

@@ -70,6 +70,9 @@ def train_bc(
     spec = build_spec(BCSpec, {"max_epochs": max_epochs, "patience": patience, "seed": seed,
                                "batch_size": batch_size, "learning_rate": learning_rate,
                                "device": device}, BC_FLAGS)
+    from sim.data.store import refuse_overlapping_output
+
+    refuse_overlapping_output(out, [demos], "--out")
     check_output(out, overwrite=overwrite, flag="--out", inputs=[demos])
     summary = _fit_anchor(demos, out, spec, tracking_uri, json_output)
     if json_output:
@@ -205,6 +208,9 @@ def _check_run_dir(out: Path, store: Path, anchor: Path | None, resume: bool,
     if anchor is not None:
         require_exists(anchor, "--anchor")
     inputs = [store] if anchor is None else [store, anchor]
+    from sim.data.store import refuse_overlapping_output
+
+    refuse_overlapping_output(out, inputs, "--out")
     check_output(out, overwrite=True, flag="--out", inputs=inputs)
     if out.exists() and not out.is_dir():
         raise OutputError(f"--out {out} exists and is not a directory")

@@ -13,7 +13,10 @@ NaN), which become GPUDrive's fill value -10000; they are never used. JSON has n
 current time index: the importer assumes 0.1 s and step 10 (WOMD's), which every store holds.
 
 `export_store` writes one `<scenario id>.json` per scene into a new directory, atomically (a
-hidden temporary directory renamed into place when complete).
+hidden temporary directory renamed into place when complete), with a marker file
+`EXPORT_MARKER` (no `.json` suffix, so readers globbing `*.json` skip it). `--overwrite`
+replaces only a directory holding that marker (or an empty one): never a source tree of JSON
+files that the store was imported from.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ _CODE_BASE = {RoadType.LANE: 0, RoadType.ROAD_LINE: 5, RoadType.ROAD_EDGE: 14,
               RoadType.DRIVEWAY: 20}
 _SUBTYPED = (RoadType.LANE, RoadType.ROAD_LINE, RoadType.ROAD_EDGE)
 _SIGNAL_NAMES = {s.value: s.name.lower() for s in SignalState}
+EXPORT_MARKER = ".spiced-export"
 
 
 def _points(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray | None = None) -> list[dict]:
@@ -140,7 +144,7 @@ def export_store(store_path: str | Path, out: str | Path, *, split: str | None =
                  on_progress: Callable[[int, int], None] | None = None) -> dict:
     """Write the store's scenes (of `split`, the first `limit`) as GPUDrive JSON files into the
     new directory `out`; -> {"out", "files", "scenarios"}. With `overwrite`, an existing `out`
-    is replaced only if it holds nothing but .json files (never a store or a source tree)."""
+    is replaced only if an earlier export wrote it (its `EXPORT_MARKER`) or it is empty."""
     store, out = ScenarioStore(store_path), Path(out)
     _check_out(out, overwrite)
     ids = store.ids(split)[:limit] if limit else store.ids(split)
@@ -155,6 +159,9 @@ def export_store(store_path: str | Path, out: str | Path, *, split: str | None =
                 (tmp / name).write_text(text)
             if on_progress is not None:
                 on_progress(min(start + 64, len(ids)), len(ids))
+        (tmp / EXPORT_MARKER).write_text(json.dumps(
+            {"format": "gpudrive-json", "store": str(store.path.resolve()),
+             "scenarios": len(ids)}) + "\n")
         replace_directory(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -169,6 +176,6 @@ def _check_out(out: Path, overwrite: bool) -> None:
         return
     if not overwrite:
         raise SpicedError(f"{out} exists (pass --overwrite to replace it)")
-    if not out.is_dir() or any(p.suffix != ".json" or p.is_dir() for p in out.iterdir()):
-        raise SpicedError(f"{out} is not a GPUDrive JSON export (it holds other than .json "
-                          f"files); refusing to replace it")
+    if not out.is_dir() or not ((out / EXPORT_MARKER).is_file() or not any(out.iterdir())):
+        raise SpicedError(f"{out} is not a GPUDrive JSON export written by spiced (no "
+                          f"{EXPORT_MARKER} marker); refusing to replace it")

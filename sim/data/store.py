@@ -39,6 +39,7 @@ import pyarrow.parquet as pq
 from sim.data.digest import content_digest
 from sim.data.scenario import SPLITS, AgentType, RoadType, Scenario
 from sim.errors import ScenarioError, StoreError
+from sim.files import refuse_overlap
 
 FORMAT_VERSION = 1
 MANIFEST = "_manifest.json"
@@ -210,6 +211,7 @@ def write_store(
     """
     path = Path(path)
     fractions = _check_fractions(fractions)
+    refuse_inside_store(path)
     if path.exists() and not overwrite:
         raise StoreError(f"{path} already exists (use --overwrite to replace it)")
     refuse_replacing_non_store(path)
@@ -265,6 +267,36 @@ def _write_into(scenarios: Iterable[Scenario], tmp: Path, fractions, metadata: d
 def _accumulate(into: dict[str, int], counts: dict[str, int]) -> None:
     for k, v in counts.items():
         into[k] = into.get(k, 0) + v
+
+
+def enclosing_stores(path: str | Path) -> list[Path]:
+    """The scenario stores that hold `path` (its existing ancestors with a manifest): a file
+    written there would be read as part of that store by a Parquet reader of the folder."""
+    return [p for p in Path(path).resolve().parents if _is_store(p)]
+
+
+def _is_store(path: Path) -> bool:
+    """Whether `path` is a store directory: its manifest says so (a stray `manifest.json` of
+    another tool in a folder does not make it one)."""
+    mpath = manifest_path(path) if path.is_dir() else None
+    try:
+        return mpath is not None and json.loads(mpath.read_text()).get("format") == (
+            "spiced-scenario-store")
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+        return False
+
+
+def refuse_inside_store(path: str | Path, flag: str = "OUT") -> None:
+    """No output goes inside a scenario store (see `enclosing_stores`)."""
+    refuse_overlap(path, enclosing_stores(path), flag, role="scenario store")
+
+
+def refuse_overlapping_output(path: str | Path, inputs: Iterable[str | Path],
+                              flag: str) -> None:
+    """The overlap rule every command applies to each output before any work: not an input,
+    not inside one nor holding one, and not inside any scenario store."""
+    refuse_overlap(path, inputs, flag)
+    refuse_inside_store(path, flag)
 
 
 def refuse_replacing_non_store(path: Path, flag: str = "") -> None:
@@ -372,7 +404,8 @@ class ScenarioStore:
         for entry in self.manifest["splits"][split]["files"]:
             target = self.path / entry["file"]
             try:
-                parts.append(pq.read_table(target, columns=[name]).column(name).to_numpy())
+                table = pq.read_table(target, columns=[name], page_checksum_verification=True)
+                parts.append(table.column(name).to_numpy())
             except (OSError, KeyError, pa.ArrowException) as exc:
                 raise StoreError(f"cannot read column {name!r} of {target}: "
                                  f"{_one_line(exc)}") from exc
@@ -421,9 +454,13 @@ class ScenarioStore:
     def _read_row_groups(self, file: str, groups: list[int]) -> pa.Table:
         target = self.path / file
         try:
-            return pq.ParquetFile(target).read_row_groups(groups)
+            # Page CRCs on: a flipped byte that zstd's raw blocks pass on fails here, never
+            # reaches a caller as a wrong number.
+            handle = pq.ParquetFile(target, page_checksum_verification=True)
+            return handle.read_row_groups(groups)
         except (OSError, pa.ArrowException) as exc:
-            raise StoreError(f"cannot read {target}: {_one_line(exc)}") from exc
+            raise StoreError(f"cannot read {target} (damaged? `spiced data info --check` tells "
+                             f"more): {_one_line(exc)}") from exc
 
 
 def _group_by_file(wanted: dict[tuple[str, int], list[int]]) -> Iterator[tuple[str, list[int]]]:

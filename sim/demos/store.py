@@ -90,10 +90,12 @@ def write_demos(demos: Demonstrations, out: str | Path, manifest: Mapping,
         raise DemosError(f"{out} already exists (use --overwrite to replace it)")
     if not out.parent.exists():
         raise DemosError(f"parent directory {out.parent} does not exist")
+    _refuse_replacing_other(out)
     tmp = out.parent / f".{out.name}.tmp-{uuid.uuid4().hex[:8]}"
     tmp.mkdir()
     try:
-        pq.write_table(_table(demos), tmp / DATA_FILE, compression="zstd")
+        pq.write_table(_table(demos), tmp / DATA_FILE, compression="zstd",
+                       write_page_checksum=True)
         full = {"format": "spiced-demonstrations", "format_version": FORMAT_VERSION,
                 "rows": len(demos), "scenarios": int(len(np.unique(demos.scenario_id))),
                 **dict(manifest)}
@@ -103,6 +105,22 @@ def write_demos(demos: Demonstrations, out: str | Path, manifest: Mapping,
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return full
+
+
+def _refuse_replacing_other(out: Path) -> None:
+    """--overwrite replaces a demonstration set (its manifest says so) or an empty folder,
+    never another file or tree that happens to be at `out`."""
+    if not out.exists():
+        return
+    if out.is_dir() and not any(out.iterdir()):
+        return
+    try:
+        ours = json.loads((out / MANIFEST).read_text()).get("format") == "spiced-demonstrations"
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+        ours = False
+    if not ours:
+        raise DemosError(f"{out} is not a demonstration set (no spiced {MANIFEST}); refusing "
+                         f"to replace it")
 
 
 def _table(d: Demonstrations) -> pa.Table:
@@ -166,7 +184,8 @@ def read_demos(path: str | Path, obs_layout: Mapping | None = None) -> tuple[Dem
                          f"(version {manifest.get('obs_layout', {}).get('version')!r}); "
                          f"extract the demonstrations again")
     try:
-        table = pq.read_table(path / DATA_FILE)
+        # Page CRCs (where the file has them): a flipped byte fails here, not in training.
+        table = pq.read_table(path / DATA_FILE, page_checksum_verification=True)
     except (OSError, pa.ArrowException) as exc:
         raise DemosError(f"cannot read {path / DATA_FILE}: {' '.join(str(exc).split())}") from exc
     _check_columns(path / DATA_FILE, table)

@@ -210,3 +210,24 @@ def test_missing_and_non_directory_paths(tmp_path):
     (tmp_path / "file").write_text("x")
     with pytest.raises(StoreError, match="not a directory"):
         ScenarioStore(tmp_path / "file")
+
+
+def _flip_middle(path: Path) -> None:
+    """Invert 32 bytes in the middle of a file: inside a data page, which zstd's raw blocks
+    would decode to other numbers without a page checksum."""
+    data = bytearray(path.read_bytes())
+    middle = len(data) // 2
+    data[middle:middle + 32] = bytes(b ^ 0xFF for b in data[middle:middle + 32])
+    path.write_bytes(bytes(data))
+
+
+def test_every_read_verifies_page_checksums(tmp_path):
+    path = tmp_path / "s"
+    write_store(random_scenarios(20, seed=9), path, fractions=(1.0, 0.0, 0.0))
+    victim = path / "train-00000.parquet"
+    _flip_middle(victim)
+    store = ScenarioStore(path)
+    with pytest.raises(StoreError, match=r"train-00000\.parquet"):
+        store.read(store.ids("train"))
+    with pytest.raises(StoreError, match=r"train-00000\.parquet"):
+        list(store.iter_split("train"))

@@ -7,8 +7,11 @@ the commands, so `spiced --help` stays fast.
 
 from __future__ import annotations
 
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 import typer
 
@@ -42,6 +45,34 @@ for group, name in ((data_app, "data"), (demos_app, "demos"), (train_app, "train
 
 EXIT_ERROR = 1
 EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 128 + signal.SIGTERM
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (`kill`, a scheduler's preemption), raised where Ctrl-C would be, so every
+    clean-up that Ctrl-C runs (temporary outputs removed, checkpoints written) runs too."""
+
+
+@contextmanager
+def _sigterm_as_interrupt() -> Iterator[list[int]]:
+    """Within: SIGTERM raises `Terminated`; yields the list of signals received (Typer turns
+    the interrupt into a silent exit 130, so the caller reads the list to report it).
+    Commands that stop gracefully (training, sweeps) install their own handlers inside and
+    restore this one. No-op outside the main thread, where signals cannot be caught."""
+    received: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield received
+        return
+
+    def terminate(signum, frame) -> None:
+        received.append(signum)
+        raise Terminated
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield received
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def error_line(exc: BaseException) -> str:
@@ -62,12 +93,14 @@ def _one_line(text: str) -> str:
 def run(argv: Sequence[str] | None = None) -> int:
     """Run the CLI on `argv` (default: sys.argv) and return its exit code. Usage errors, domain
     errors (SpicedError) and file-system errors print one `error:` line and give 1; Ctrl-C
-    gives 130. Anything else is a bug and keeps its traceback."""
+    gives 130, SIGTERM 143 (after the same clean-up). Anything else is a bug and keeps its
+    traceback."""
     command = typer.main.get_command(app)
     _blank_help_metavars(command)
     try:
-        result = command.main(args=list(argv) if argv is not None else None,
-                              prog_name="spiced", standalone_mode=False)
+        with _sigterm_as_interrupt() as terminated:
+            result = command.main(args=list(argv) if argv is not None else None,
+                                  prog_name="spiced", standalone_mode=False)
     except click_errors.NoArgsIsHelpError as exc:
         exc.show()
         return 0
@@ -77,9 +110,14 @@ def run(argv: Sequence[str] | None = None) -> int:
     except click_errors.ClickException as exc:
         print(f"error: {_one_line(exc.format_message())}", file=sys.stderr)
         return EXIT_ERROR
+    except Terminated:  # raised outside Typer's own handling (it is a KeyboardInterrupt)
+        result = EXIT_INTERRUPTED
     except (typer.Abort, KeyboardInterrupt):
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    if terminated and result == EXIT_INTERRUPTED:
+        print("terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     return result if isinstance(result, int) else 0
 
 

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -32,6 +33,7 @@ from spiced_cli.options import (
     Overwrite,
     check_output,
     group_with_default,
+    plural,
     print_json,
     require_exists,
 )
@@ -233,6 +235,10 @@ def eval_realism(
                                        "cyclists, the policy or constant velocity from step 10.")]
     = "policy",
     threads: InferenceThreads = 1,
+    allow_missing: Annotated[bool, typer.Option(
+        "--allow-missing", metavar="",
+        help="With --submission: score it even when it lacks scenes of --scenarios that have "
+             "agents to score (else refused; the challenge scores every scene).")] = False,
     tracking_uri: TrackingUri = None,
     overwrite: Overwrite = False,
     json_output: JsonFlag = False,
@@ -260,7 +266,8 @@ def eval_realism(
     if submission is not None:
         with open_logger(tracking_uri, "realism", run_name=submission.stem) as logger:
             logger.log_params(params)
-            payload = _score_submission(scenarios, submission, config, rollouts)
+            payload = _score_submission(scenarios, submission, (config, rollouts),
+                                        allow_missing)
             _log_realism(logger, payload, None)
     else:
         inputs = [scenarios]
@@ -304,15 +311,33 @@ def _log_realism(logger, payload: dict, out: Path | None) -> None:
         logger.log_artifact(out / name)
 
 
-def _score_submission(scenarios: Path, submission: Path, config: str, rollouts: int) -> dict:
+def _score_submission(scenarios: Path, submission: Path, settings: tuple[str, int],
+                      allow_missing: bool) -> dict:
+    """Score a submission file; one that lacks scorable scenes of `scenarios` is refused unless
+    `allow_missing` (then a note on stderr says how many)."""
     from sim.realism import aggregate_results, get_config
-    from sim.realism.submission import load_scenarios, read_submission, score_submission
+    from sim.realism.submission import (
+        load_scenarios,
+        read_submission,
+        score_submission,
+        unsubmitted_scenarios,
+    )
 
+    config, rollouts = settings
     parsed = read_submission(require_exists(submission, "submission"))
-    scenes = load_scenarios(scenarios, [r.scenario_id for r in parsed.scenario_rollouts])
+    submitted = [r.scenario_id for r in parsed.scenario_rollouts]
+    missing = unsubmitted_scenarios(scenarios, submitted)
+    if missing and not allow_missing:
+        raise SpicedError(f"submission {submission} lacks {plural(len(missing), 'scene')} of "
+                          f"{scenarios} (first: {missing[0]}); pass --allow-missing to score "
+                          f"the scenes it holds")
+    if missing:
+        print(f"note: scoring {submission} without {plural(len(missing), 'scene')} of "
+              f"{scenarios} that it lacks", file=sys.stderr)
+    scenes = load_scenarios(scenarios, submitted)
     results = score_submission(parsed, scenes, get_config(config), expected_rollouts=rollouts)
     return {"config": config, "scenes": [r.to_dict() for r in results],
-            "mean": aggregate_results(results)}
+            "mean": aggregate_results(results), "scenes_missing": len(missing)}
 
 
 def _print_realism(payload: dict) -> None:

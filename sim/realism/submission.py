@@ -32,6 +32,7 @@ from sim.data.womd import read_womd_protos, scenario_from_proto
 from sim.errors import SpicedError
 from sim.files import atomic_path
 from sim.realism import CONFIG_2025, RealismConfig, RealismResult, SceneMaps, realism_metrics
+from sim.realism.metric import evaluated_agent_indices
 
 N_ROLLOUTS = 32
 
@@ -76,6 +77,23 @@ def load_scenarios(path: str | Path, ids: Sequence[str] | None = None) -> dict[s
     wanted_set = set(ids) if ids is not None else None
     return {p.scenario_id: wosac_scenario(p) for p in read_womd_protos(path)
             if wanted_set is None or p.scenario_id in wanted_set}
+
+
+def unsubmitted_scenarios(path: str | Path, submitted: Iterable[str]) -> list[str]:
+    """Ids of the scenes of `path` (store or WOMD TFRecord file) that have agents to score but
+    that a submission holding `submitted` lacks, in file order (a scene without an SDC or
+    tracks_to_predict cannot be scored, so it is never missing). Only the absent scenes are
+    converted."""
+    path = Path(path)
+    given = set(submitted)
+    if path.is_dir():
+        ids = ScenarioStore(path).ids()
+    else:
+        _check_womd_file(path)
+        ids = [p.scenario_id for p in read_womd_protos(path)]
+    absent = [i for i in ids if i not in given]
+    scenes = load_scenarios(path, absent) if absent else {}
+    return [i for i in absent if evaluated_agent_indices(scenes[i]).size > 0]
 
 
 def _check_womd_file(path: Path) -> None:

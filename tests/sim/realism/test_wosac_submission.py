@@ -21,6 +21,7 @@ from sim.realism.submission import (
     rollout_arrays,
     scenario_rollouts,
     score_submission,
+    unsubmitted_scenarios,
     write_submission,
 )
 from tests.cli_helpers import assert_clean_error, spiced
@@ -228,3 +229,23 @@ def test_scenarios_of_another_format_are_named_so(tmp_path):
         with pytest.raises(SubmissionError, match="neither a WOMD TFRecord file nor a scenario "
                                                   "store.*spiced data import"):
             read(scenes)
+
+
+def test_a_submission_lacking_a_scene_is_refused_unless_allowed(tmp_path):
+    """A well-formed submission that covers one of the store's two scenes: refused in one line
+    naming the absent scene, scored on the one it holds with --allow-missing (and a note)."""
+    scene = _scene()
+    other = make_scene(scene.x, scene.y, valid=scene.valid, sdc=0, tracks_to_predict=[1],
+                       scenario_id="hand-02")
+    write_store([scene, other], tmp_path / "store")
+    path = _written(tmp_path, scene, _rollouts(scene))
+    assert unsubmitted_scenarios(tmp_path / "store", ["hand-01"]) == ["hand-02"]
+    assert unsubmitted_scenarios(tmp_path / "store", ["hand-01", "hand-02"]) == []
+    base = ("eval", "realism", "--scenarios", tmp_path / "store", "--submission", path,
+            "--rollouts", 4, "--json")
+    assert_clean_error(spiced(*base), "lacks 1 scene", "hand-02", "--allow-missing")
+    proc = spiced(*base, "--allow-missing")
+    assert proc.returncode == 0, proc.stderr
+    payload = json.loads(proc.stdout)
+    assert [s["scenario_id"] for s in payload["scenes"]] == ["hand-01"]
+    assert payload["scenes_missing"] == 1 and "without 1 scene" in proc.stderr

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 import uuid
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -68,17 +69,48 @@ def hash_file(path: str | Path, digest):
 
 
 @contextmanager
+def naming_path(path: str | Path, *aliases: str | Path) -> Iterator[None]:
+    """Within: an OSError that names no file (a write's "No space left on device", pyarrow's
+    I/O errors) or names one of `aliases` (a hidden temporary) is given `path`, so its one
+    `error:` line says where the write failed."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.filename is None or str(exc.filename) in {str(a) for a in aliases}:
+            exc.filename = str(path)
+        raise
+
+
+@contextmanager
 def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
     """A temporary path next to `path` to write to; it replaces `path` when the block ends
     without an exception and is removed otherwise. `suffix` keeps an extension that writers
-    read the format from (matplotlib: ".png")."""
+    read the format from (matplotlib: ".png"). A failed write names `path` (`naming_path`)."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}{suffix}")
     try:
-        yield tmp
-        os.replace(tmp, path)
+        with naming_path(path, tmp):
+            yield tmp
+            os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+@contextmanager
+def made_directory(path: str | Path) -> Iterator[Path]:
+    """Make the directory `path` if absent (its parent must exist); a failure within removes it
+    again, with what was written into it, when this made it, so a retry does not find a
+    half-written output that it must refuse as existing. A folder that existed is kept."""
+    path = Path(path)
+    made = not path.exists()
+    with naming_path(path):
+        path.mkdir(exist_ok=True)
+    try:
+        yield path
+    except BaseException:
+        if made:
+            shutil.rmtree(path, ignore_errors=True)
+        raise
 
 
 class JsonLinesError(SpicedError):
@@ -112,7 +144,7 @@ class JsonLines:
             self._rewrite(rows)
 
     def append(self, row: Mapping) -> None:
-        with self.path.open("a") as f:
+        with naming_path(self.path), self.path.open("a") as f:
             f.write(json.dumps(dict(row), default=float) + "\n")
 
     @classmethod

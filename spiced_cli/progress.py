@@ -7,8 +7,15 @@ import contextlib
 import sys
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
-from experiments.pipeline.tracking import MLflowLogger, NoOpLogger, run_tags
+from experiments.pipeline.tracking import (
+    MLflowLogger,
+    NoOpLogger,
+    TrackingError,
+    resolve_tracking_uri,
+    run_tags,
+)
 
 
 def _stderr_console():
@@ -145,17 +152,53 @@ def open_logger(tracking_uri: str | None, experiment: str, run_name: str | None 
     if tracking_uri is None:
         yield NoOpLogger()
         return
-    logger = MLflowLogger(tracking_uri, experiment=experiment, run_name=run_name,
-                          tags=run_tags(), run_id=run_id)
+    database = _database_file(tracking_uri)
+    existed = database is not None and database.exists()
+    try:
+        logger = MLflowLogger(tracking_uri, experiment=experiment, run_name=run_name,
+                              tags=run_tags(), run_id=run_id)
+    except Exception as exc:
+        if database is not None and not existed and database.is_file():
+            database.unlink()  # a half-made database: a retry starts clean
+        _raise_tracking_failure(exc, tracking_uri)
+        raise
     try:
         yield logger
     except KeyboardInterrupt:
-        logger.close("KILLED")
+        _close(logger, "KILLED", tracking_uri)
+        raise
+    except Exception as exc:
+        _close(logger, "FAILED", tracking_uri)
+        _raise_tracking_failure(exc, tracking_uri)
         raise
     except BaseException:
-        logger.close("FAILED")
+        _close(logger, "FAILED", tracking_uri)
         raise
-    logger.close()
+    _close(logger, "FINISHED", tracking_uri)
+
+
+def _database_file(tracking_uri: str) -> Path | None:
+    """The SQLite file a tracking URI names (None for a server)."""
+    uri = resolve_tracking_uri(tracking_uri)
+    return Path(uri.removeprefix("sqlite:///")) if uri.startswith("sqlite:///") else None
+
+
+def _close(logger, status: str, tracking_uri: str) -> None:
+    try:
+        logger.close(status)
+    except Exception as exc:
+        _raise_tracking_failure(exc, tracking_uri)
+        raise
+
+
+def _raise_tracking_failure(exc: Exception, tracking_uri: str) -> None:
+    """MLflow's database failing (a full disk, a read-only or locked file) raises SQLAlchemy's
+    errors, whose text is many lines of SQL: raise one line naming the URI instead. Any other
+    exception is left to the caller to re-raise."""
+    if type(exc).__module__.startswith("sqlalchemy"):
+        reason = " ".join(str(getattr(exc, "orig", None) or exc).split())
+        raise TrackingError(f"--tracking-uri {tracking_uri}: cannot write MLflow's database "
+                            f"({reason})") from exc
 
 
 def compact(count: float) -> str:

@@ -22,7 +22,7 @@ from experiments.pipeline.directories import EPISODES, SUMMARY
 from sim.core.metrics import Rollout, episode_metrics
 from sim.core.severity import at_fault_delta_v_events, severity_summary
 from sim.errors import SpicedError
-from sim.files import atomic_path
+from sim.files import atomic_path, made_directory
 
 REPORTED = ("score", "goal_reached", "safe_task_completion", "collision", "at_fault_collision",
             "offroad", "route_progress", "ade", "lateral_deviation", "longitudinal_deviation",
@@ -129,10 +129,11 @@ def write_records(out_dir: str | Path, records: EpisodeRecords, summary: dict) -
     import pyarrow.parquet as pq
 
     out_dir = check_out_dir(out_dir)
-    out_dir.mkdir(exist_ok=True)
     episodes, summary_path = out_dir / EPISODES, out_dir / SUMMARY
-    # Nested so that episodes.parquet is renamed into place first, then summary.json.
-    with atomic_path(summary_path) as tmp_summary, atomic_path(episodes) as tmp_episodes:
+    # Nested so that episodes.parquet is renamed into place first, then summary.json; a
+    # failed write (a full disk) leaves no empty folder that a retry would refuse.
+    with made_directory(out_dir), atomic_path(summary_path) as tmp_summary, \
+            atomic_path(episodes) as tmp_episodes:
         pq.write_table(records_table(records), tmp_episodes, compression="zstd")
         tmp_summary.write_text(json.dumps(summary, indent=2))
     return [episodes, summary_path]

@@ -56,7 +56,7 @@ from sim.core.world import WorldSettings
 from sim.data.scenario import Scenario
 from sim.data.store import ScenarioStore
 from sim.errors import SpicedError
-from sim.files import atomic_path
+from sim.files import atomic_path, made_directory
 from sim.realism import (
     SceneMaps,
     aggregate_results,
@@ -277,8 +277,11 @@ def _realism_scenes(scenarios_path, spec: RealismSpec) -> tuple[list[Scenario], 
 
 
 def _write_outputs(out_dir: Path, protos, result: dict, policy: str) -> None:
-    out_dir.mkdir(exist_ok=True)
-    write_submission(out_dir / SUBMISSION, protos, method_name=f"spiced-{Path(policy).stem}",
-                     description="spiced closed-loop rollouts (spiced eval realism --policy)")
-    with atomic_path(out_dir / REALISM_RESULTS) as tmp:
-        tmp.write_text(json.dumps(result, indent=2))
+    """submission.binproto, then realism.json; a failed write (a full disk) leaves no empty
+    folder that a retry would refuse."""
+    with made_directory(out_dir):
+        write_submission(out_dir / SUBMISSION, protos,
+                         method_name=f"spiced-{Path(policy).stem}",
+                         description="spiced closed-loop rollouts (spiced eval realism --policy)")
+        with atomic_path(out_dir / REALISM_RESULTS) as tmp:
+            tmp.write_text(json.dumps(result, indent=2))

@@ -7,6 +7,7 @@ with a clear message instead of silently feeding a policy inputs it never saw.
 
 from __future__ import annotations
 
+import io
 import platform
 import subprocess
 from collections.abc import Mapping
@@ -90,8 +91,12 @@ def save_checkpoint(path: str | Path, *, kind: str, state_dict: Mapping, spec: M
         "spec": dict(spec), "obs_layout": dict(obs_layout), "action_grid": dict(action_grid),
         "versions": package_versions(), "extra": dict(extra or {}),
     }
+    # Serialised in memory first: torch's own file writer reports a full disk as a
+    # RuntimeError naming no file; a plain write raises OSError(ENOSPC) naming `path`.
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
     with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+        tmp.write_bytes(buffer.getbuffer())
     return path
 
 

@@ -17,7 +17,8 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-from collections.abc import Callable
+import shutil
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from experiments.pipeline.checkpoints import CheckpointError, UnreadableCheckpointError
@@ -240,43 +241,57 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
         logger.log_params(run_params(spec, store_path, anchor_path, run_dir))
     else:
         logger.set_tags({"resumed_at_update": str(resumed_at)})
+    with _removed_unless_resumable(run_dir):
+        if overwrite:
+            for name in RUN_FILES:
+                (run_dir / name).unlink(missing_ok=True)
+        write_json(run_dir / RUN_SPEC, {"spec": spec.model_dump(mode="json"),
+                                           "store": _path_text(store_path),
+                                           "anchor": _path_text(anchor_path)})
+        if getattr(logger, "run_id", None):
+            write_json(run_dir / RUN_TRACKING, {"tracking_uri": logger.tracking_uri,
+                                            "run_id": logger.run_id})
+        history = HistoryWriter(run_dir / HISTORY, resumed_at)
+
+        def each_update(row: dict) -> None:
+            history(row)
+            if on_update:
+                on_update(row)
+
+        phase("first update (the simulator's kernels compile on first use)")
+        result = train_ppo(env, spec, ObsSlices.from_layout(LAYOUT), env.env.grid.bins,
+                           run_dir=run_dir, anchor=anchor, resume=resumed_at is not None,
+                           logger=logger, on_update=each_update, obs_layout=layout,
+                           action_grid=grid)
+        kept = _kept_summary(run_dir, result.global_step) if not result.history else None
+        if kept is not None:  # resumed with nothing left to train: the run's summary stands
+            return kept
+        last = result.history[-1] if result.history else _last_history_row(run_dir / HISTORY)
+        summary = {"run_dir": str(run_dir), "updates": result.updates,
+                   "global_step": result.global_step, "requested_steps": spec.total_steps,
+                   "resumed_from_update": resumed_at, "interrupted": result.interrupted,
+                   "final": last}
+        if restarted:
+            summary["restarted_from_scratch"] = restarted
+        write_json(run_dir / SUMMARY, summary)
+        for name in (RUN_CHECKPOINT, RUN_SPEC, SUMMARY, HISTORY):
+            if (run_dir / name).exists():
+                logger.log_artifact(run_dir / name)
+        return summary
+
+
+@contextlib.contextmanager
+def _removed_unless_resumable(run_dir: Path) -> Iterator[None]:
+    """Make `run_dir`; a failure within (a full disk at its first write) removes it again when
+    this made it and it holds no checkpoint to resume, so a retry starts clean."""
+    made = not run_dir.exists()
     run_dir.mkdir(parents=True, exist_ok=True)
-    if overwrite:
-        for name in RUN_FILES:
-            (run_dir / name).unlink(missing_ok=True)
-    write_json(run_dir / RUN_SPEC, {"spec": spec.model_dump(mode="json"),
-                                       "store": _path_text(store_path),
-                                       "anchor": _path_text(anchor_path)})
-    if getattr(logger, "run_id", None):
-        write_json(run_dir / RUN_TRACKING, {"tracking_uri": logger.tracking_uri,
-                                        "run_id": logger.run_id})
-    history = HistoryWriter(run_dir / HISTORY, resumed_at)
-
-    def each_update(row: dict) -> None:
-        history(row)
-        if on_update:
-            on_update(row)
-
-    phase("first update (the simulator's kernels compile on first use)")
-    result = train_ppo(env, spec, ObsSlices.from_layout(LAYOUT), env.env.grid.bins,
-                       run_dir=run_dir, anchor=anchor, resume=resumed_at is not None,
-                       logger=logger, on_update=each_update, obs_layout=layout,
-                       action_grid=grid)
-    kept = _kept_summary(run_dir, result.global_step) if not result.history else None
-    if kept is not None:  # resumed with nothing left to train: the run's summary stands
-        return kept
-    last = result.history[-1] if result.history else _last_history_row(run_dir / HISTORY)
-    summary = {"run_dir": str(run_dir), "updates": result.updates,
-               "global_step": result.global_step, "requested_steps": spec.total_steps,
-               "resumed_from_update": resumed_at, "interrupted": result.interrupted,
-               "final": last}
-    if restarted:
-        summary["restarted_from_scratch"] = restarted
-    write_json(run_dir / SUMMARY, summary)
-    for name in (RUN_CHECKPOINT, RUN_SPEC, SUMMARY, HISTORY):
-        if (run_dir / name).exists():
-            logger.log_artifact(run_dir / name)
-    return summary
+    try:
+        yield
+    except BaseException:
+        if made and not (run_dir / RUN_CHECKPOINT).exists():
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
 
 
 def run_params(spec: PPOSpec, store_path, anchor_path, run_dir) -> dict:

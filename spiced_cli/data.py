@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 
 import typer
 
+from sim.data.store_places import refuse_overlapping_output
 from sim.errors import SpicedError
 from spiced_cli.data_import import import_command
 from spiced_cli.options import (
@@ -58,8 +59,6 @@ def generate(
     json_output: JsonFlag = False,
 ) -> None:
     """Generate procedural scenarios (with rule-based human-like drivers) into a new store."""
-    from sim.data.store import refuse_overlapping_output
-
     refuse_overlapping_output(out, [], "OUT")
     check_store_output(out, overwrite=overwrite, flag="OUT")
     from sim.generator import generate_store
@@ -177,8 +176,6 @@ def render(
 ) -> None:
     """Top-down picture of one scenario: roads, every agent's box and logged path, the SDC."""
     one_scenario(scenario, index)
-    from sim.data.store import refuse_overlapping_output
-
     refuse_overlapping_output(out, [store], "--out")
     check_output(out, overwrite=overwrite, flag="--out", inputs=[store])
     if out.suffix.lower() != ".png":
@@ -214,8 +211,6 @@ def filter_interactive_cmd(
     """Keep the scenes whose SDC path most strongly crosses or merges with other agents' paths
     (rule: sim/data/interactive.py)."""
     require_exists(store, "store")
-    from sim.data.store import refuse_overlapping_output
-
     refuse_overlapping_output(out, [store], "OUT")
     check_store_output(out, overwrite=overwrite, flag="OUT", inputs=[store])
     from sim.data.interactive import InteractionRule, filter_interactive
@@ -248,8 +243,6 @@ def export_cmd(
 ) -> None:
     """Write a store's scenes as files other simulators read (GPUDrive JSON)."""
     require_exists(store, "store")
-    from sim.data.store import refuse_overlapping_output
-
     refuse_overlapping_output(out, [store], "OUT")
     check_output(out, overwrite=overwrite, flag="OUT", inputs=[store])
     from sim.data.gpudrive_export import export_store

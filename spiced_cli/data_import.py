@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 
 import typer
 
+from sim.data.store_places import refuse_overlapping_output
 from sim.errors import SpicedError
 from spiced_cli.options import JsonFlag, Overwrite, check_store_output, plural, print_json
 from spiced_cli.progress import progress_bar, status
@@ -39,8 +40,6 @@ def import_command(
     *sources, out = paths
     _check_out_name(out)
     from sim.data.importer import find_sources, import_scenarios
-    from sim.data.store import refuse_overlapping_output
-
     refuse_overlapping_output(out, sources, "OUT")
 
     with status("finding sources", quiet=json_output):

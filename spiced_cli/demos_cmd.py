@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from experiments.pipeline.vocabulary import DemoAgents
+from sim.data.store_places import refuse_overlapping_output
 from sim.errors import SpicedError
 from spiced_cli.options import (
     JsonFlag,
@@ -53,8 +54,6 @@ def extract(
     if (minutes is None) == (limit is None):
         raise SpicedError("give exactly one budget: --minutes M or --limit N")
     require_exists(store, "store")
-    from sim.data.store import refuse_overlapping_output
-
     refuse_overlapping_output(out, [store], "OUT")
     check_output(out, overwrite=overwrite, flag="OUT", inputs=[store])
     with progress_bar("extracting scenarios", json_output) as update:

@@ -23,6 +23,7 @@ from experiments.pipeline.vocabulary import (
     Split,
     Weighting,
 )
+from sim.data.store_places import refuse_overlapping_output
 from sim.errors import SpicedError
 from spiced_cli.options import (
     EVENT_HELP,
@@ -104,8 +105,6 @@ def eval_policy(
     if anchor is not None:
         require_exists(anchor, "anchor")
     if out is not None:
-        from sim.data.store import refuse_overlapping_output
-
         refuse_overlapping_output(out, inputs, "--out")
         check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
     from experiments.pipeline.specs import EvalSpec, build_spec  # pydantic: not for `spiced --help`
@@ -274,8 +273,6 @@ def eval_realism(
         if policy not in POLICY_WORDS:
             inputs.append(require_exists(Path(policy), "checkpoint"))
         if out is not None:
-            from sim.data.store import refuse_overlapping_output
-
             refuse_overlapping_output(out, inputs, "--out")
             check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
         with open_logger(tracking_uri, "realism", run_name=Path(policy).stem) as logger, \

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from experiments.pipeline.vocabulary import EvalMode
+from sim.data.store_places import refuse_overlapping_output
 from spiced_cli.options import (
     InferenceThreads,
     JsonFlag,
@@ -55,8 +56,6 @@ def render_rollout(
     off-road events highlighted, goals marked, a clock."""
     one_scenario(scenario, index)
     inputs = [store] + ([Path(policy)] if policy not in ("log", "random") else [])
-    from sim.data.store import refuse_overlapping_output
-
     refuse_overlapping_output(out, inputs, "--out")
     check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
     from experiments.evaluation.videos import video_episode

@@ -12,6 +12,7 @@ import typer
 from experiments.pipeline.directories import RUN_CHECKPOINT, RUN_TRACKING
 from experiments.pipeline.tracking import resolve_tracking_uri
 from experiments.pipeline.vocabulary import CoPlayers, EventBehaviour
+from sim.data.store_places import refuse_overlapping_output
 from sim.errors import SpicedError
 from spiced_cli.options import (
     DeviceName,
@@ -70,8 +71,6 @@ def train_bc(
     spec = build_spec(BCSpec, {"max_epochs": max_epochs, "patience": patience, "seed": seed,
                                "batch_size": batch_size, "learning_rate": learning_rate,
                                "device": device}, BC_FLAGS)
-    from sim.data.store import refuse_overlapping_output
-
     refuse_overlapping_output(out, [demos], "--out")
     check_output(out, overwrite=overwrite, flag="--out", inputs=[demos])
     summary = _fit_anchor(demos, out, spec, tracking_uri, json_output)
@@ -208,8 +207,6 @@ def _check_run_dir(out: Path, store: Path, anchor: Path | None, resume: bool,
     if anchor is not None:
         require_exists(anchor, "--anchor")
     inputs = [store] if anchor is None else [store, anchor]
-    from sim.data.store import refuse_overlapping_output
-
     refuse_overlapping_output(out, inputs, "--out")
     check_output(out, overwrite=True, flag="--out", inputs=inputs)
     if out.exists() and not out.is_dir():

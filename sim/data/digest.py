@@ -1,7 +1,9 @@
 """The content digest of a scenario store: a SHA-256 of what its scenarios mean, not of its bytes.
 
 What the digest covers, in a canonical order:
-- the store format version;
+- the store's content version (`CONTENT_VERSION` of its format version: format 2 only adds the
+  derived `split` column and the files' column descriptions, so a store keeps its digest when
+  written again in format 2);
 - per split (train, val, test, in that order) the number of scenarios and, for every column the
   files hold (sorted by name, whatever the schema: a column added later is covered without a
   change here), its logical type and its values row after row in the split's stored order
@@ -11,7 +13,9 @@ What the digest covers, in a canonical order:
   numbers and booleans their little-endian values; nulls, if any, their positions.
 
 What it never covers: file bytes, file names, compression, page checksums, row-group or file
-layout, the Arrow list-item name, column order in the schema, the manifest (its file name,
+layout, the Arrow list-item name, column order in the schema, the files' key-value and field
+metadata, the derived columns (`DERIVED_FIELDS`: the `split` column repeats the split, which
+the per-split streams cover already), the manifest (its file name,
 creation time, sources, counts, importer paths or other metadata). The manifest is read only to
 find the files of each split and to check that they hold the scenario ids it lists.
 
@@ -34,12 +38,15 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from sim.data.scenario import SPLITS
+from sim.data.store_schema import DERIVED_FIELDS
 from sim.errors import StoreError
 
 if TYPE_CHECKING:
     from sim.data.store import ScenarioStore
 
 DIGEST_FORMAT = "spiced-content-digest/1"
+# Store format version -> the version of what its scenarios mean (what the digest covers).
+CONTENT_VERSION = {1: 1, 2: 1}
 DIGEST_BATCH_ROWS = 64
 
 
@@ -62,7 +69,8 @@ def content_digest(store: ScenarioStore,
             raise StoreError(f"{store.path}: the {name} split's files hold other scenarios than "
                              f"the manifest lists")
         splits[name] = streams.summary()
-    document = {"digest": DIGEST_FORMAT, "format_version": store.manifest["format_version"],
+    version = store.manifest["format_version"]
+    document = {"digest": DIGEST_FORMAT, "format_version": CONTENT_VERSION.get(version, version),
                 "splits": splits}
     return hashlib.sha256(json.dumps(document, sort_keys=True).encode()).hexdigest()
 
@@ -94,7 +102,8 @@ class _SplitStreams:
         self.rows = 0
 
     def add(self, batch: pa.RecordBatch, target: Path) -> None:
-        types = {f.name: canonical_type(f.type) for f in batch.schema}
+        types = {f.name: canonical_type(f.type) for f in batch.schema
+                 if f.name not in DERIVED_FIELDS}
         if self.types is None:
             self.types = types
         elif types != self.types:

@@ -4,11 +4,15 @@ Layout of a store directory:
     _manifest.json           format version, sources, counts, split fractions, per-split index
     <split>-<k>.parquet      one row per scenario, list columns, zstd, page CRCs; row groups of
                              `ROW_GROUP_SCENARIOS` scenarios, so a partial read touches only the
-                             row groups it needs
+                             row groups it needs; a `split` column; every column's unit, meaning
+                             and code labels in the file's metadata (`sim.data.store_schema`)
 
 The manifest's name starts with an underscore so that Parquet dataset readers (pandas,
-pyarrow.dataset, polars, duckdb) skip it and read the folder as one table; stores written before
-that (`manifest.json`) still open.
+pyarrow.dataset, duckdb) skip it and read the folder as one table; stores written before that
+(`manifest.json`) still open. polars refuses a folder holding any file that is not Parquet
+(`scan_parquet(STORE)` fails on the manifest): give it the files, `scan_parquet(f"{STORE}/
+*.parquet")`. Stores of format version 1 (no `split` column, no descriptions) still open and
+keep their content digest.
 
 Each scenario goes to a split by a stable hash of its id (`split_of`), so the same scene lands in
 the same split in every store, whatever else the store holds. The manifest lists, per split, the
@@ -38,47 +42,23 @@ import pyarrow.parquet as pq
 
 from sim.data.digest import content_digest
 from sim.data.scenario import SPLITS, AgentType, RoadType, Scenario
+from sim.data.store_places import MANIFEST, STORE_FORMAT, manifest_path, refuse_inside_store
+from sim.data.store_schema import ARRAY_FIELDS as _ARRAY_FIELDS
+from sim.data.store_schema import SCALAR_FIELDS as _SCALAR_FIELDS
+from sim.data.store_schema import TRACK_FIELDS as _TRACK_FIELDS
+from sim.data.store_schema import store_schema
 from sim.errors import ScenarioError, StoreError
-from sim.files import refuse_overlap
 
-FORMAT_VERSION = 1
-MANIFEST = "_manifest.json"
-OLD_MANIFEST = "manifest.json"
+FORMAT_VERSION = 2
+# Versions this code reads: 1 lacks the `split` column and the files' column descriptions.
+READABLE_VERSIONS = (1, 2)
 DEFAULT_FRACTIONS = (0.8, 0.1, 0.1)
 ROW_GROUP_SCENARIOS = 16
 FILE_SCENARIOS = 4096
 
-# Per-agent-step arrays stored flattened row-major [A * T].
-_TRACK_FIELDS = {
-    "x": np.float32, "y": np.float32, "z": np.float32, "heading": np.float32,
-    "vx": np.float32, "vy": np.float32, "valid": np.bool_,
-}
-# Other arrays, stored flattened; their trailing shape is rebuilt on read.
-_ARRAY_FIELDS = {
-    "length": np.float32, "width": np.float32, "height": np.float32,
-    "agent_type": np.int8, "agent_id": np.int64, "goal": np.float32,
-    "tracks_to_predict": np.int32, "objects_of_interest": np.int32,
-    "road_points": np.float32, "road_offsets": np.int32, "road_type": np.int8,
-    "road_subtype": np.int8, "road_id": np.int64,
-    "tl_lane_id": np.int64, "tl_state": np.int8, "tl_stop_point": np.float32,
-}
-_SCALAR_FIELDS = {
-    "scenario_id": pa.string(), "source": pa.string(), "num_agents": pa.int32(),
-    "num_steps": pa.int32(), "sdc_index": pa.int32(), "current_time_index": pa.int32(),
-    "dt_s": pa.float64(), "sdc_source": pa.string(),
-}
 # Scalar columns a store written before they existed may lack (read as derived defaults).
 _OPTIONAL_SCALARS = ("sdc_source",)
-
-
-def _arrow_type(dtype: type) -> pa.DataType:
-    return pa.from_numpy_dtype(np.dtype(dtype))
-
-
-SCHEMA = pa.schema(
-    [pa.field(k, v) for k, v in _SCALAR_FIELDS.items()]
-    + [pa.field(k, pa.list_(_arrow_type(v))) for k, v in {**_TRACK_FIELDS, **_ARRAY_FIELDS}.items()]
-)
+SCHEMA = store_schema(FORMAT_VERSION)
 
 
 def split_of(scenario_id: str, fractions: Sequence[float] = DEFAULT_FRACTIONS) -> str:
@@ -129,7 +109,7 @@ def scenario_counts(s: Scenario) -> dict[str, int]:
 # ----------------------------------------------------------------------------- writing
 
 
-def _table(scenarios: list[Scenario]) -> pa.Table:
+def _table(scenarios: list[Scenario], split: str) -> pa.Table:
     scalars = {
         "scenario_id": [s.scenario_id for s in scenarios],
         "source": [s.source for s in scenarios],
@@ -147,6 +127,7 @@ def _table(scenarios: list[Scenario]) -> pa.Table:
         offsets[1:] = np.cumsum([f.size for f in flats])
         values = np.concatenate(flats).astype(dtype, copy=False) if flats else np.zeros(0, dtype)
         columns[name] = pa.ListArray.from_arrays(pa.array(offsets), pa.array(values))
+    columns["split"] = pa.array([split] * len(scenarios), pa.string())
     return pa.table(columns, schema=SCHEMA)
 
 
@@ -177,7 +158,8 @@ class _SplitWriter:
             self._writer = pq.ParquetWriter(self.directory / name, SCHEMA, compression="zstd",
                                             write_page_checksum=True)
             self.files.append({"file": name, "scenarios": 0})
-        self._writer.write_table(_table(self._buffer), row_group_size=len(self._buffer))
+        self._writer.write_table(_table(self._buffer, self.split),
+                                row_group_size=len(self._buffer))
         self.files[-1]["scenarios"] += len(self._buffer)
         self._in_file += len(self._buffer)
         self._buffer = []
@@ -250,7 +232,7 @@ def _write_into(scenarios: Iterable[Scenario], tmp: Path, fractions, metadata: d
     if not seen:
         raise StoreError("no scenarios to write")
     manifest = {
-        "format": "spiced-scenario-store",
+        "format": STORE_FORMAT,
         "format_version": FORMAT_VERSION,
         "created_unix_s": time.time(),
         "split_fractions": dict(zip(SPLITS, fractions, strict=True)),
@@ -267,36 +249,6 @@ def _write_into(scenarios: Iterable[Scenario], tmp: Path, fractions, metadata: d
 def _accumulate(into: dict[str, int], counts: dict[str, int]) -> None:
     for k, v in counts.items():
         into[k] = into.get(k, 0) + v
-
-
-def enclosing_stores(path: str | Path) -> list[Path]:
-    """The scenario stores that hold `path` (its existing ancestors with a manifest): a file
-    written there would be read as part of that store by a Parquet reader of the folder."""
-    return [p for p in Path(path).resolve().parents if _is_store(p)]
-
-
-def _is_store(path: Path) -> bool:
-    """Whether `path` is a store directory: its manifest says so (a stray `manifest.json` of
-    another tool in a folder does not make it one)."""
-    mpath = manifest_path(path) if path.is_dir() else None
-    try:
-        return mpath is not None and json.loads(mpath.read_text()).get("format") == (
-            "spiced-scenario-store")
-    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
-        return False
-
-
-def refuse_inside_store(path: str | Path, flag: str = "OUT") -> None:
-    """No output goes inside a scenario store (see `enclosing_stores`)."""
-    refuse_overlap(path, enclosing_stores(path), flag, role="scenario store")
-
-
-def refuse_overlapping_output(path: str | Path, inputs: Iterable[str | Path],
-                              flag: str) -> None:
-    """The overlap rule every command applies to each output before any work: not an input,
-    not inside one nor holding one, and not inside any scenario store."""
-    refuse_overlap(path, inputs, flag)
-    refuse_inside_store(path, flag)
 
 
 def refuse_replacing_non_store(path: Path, flag: str = "") -> None:
@@ -474,14 +426,6 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
-def manifest_path(path: Path) -> Path | None:
-    """The manifest file of a store directory (the old name `manifest.json` too), or None."""
-    for name in (MANIFEST, OLD_MANIFEST):
-        if (path / name).is_file():
-            return path / name
-    return None
-
-
 def _read_manifest(path: Path) -> dict:
     if not path.exists():
         raise StoreError(f"{path} does not exist")
@@ -499,12 +443,13 @@ def _read_manifest(path: Path) -> dict:
 
 
 def _check_manifest(manifest, mpath: Path) -> None:
-    if not isinstance(manifest, dict) or manifest.get("format") != "spiced-scenario-store":
+    if not isinstance(manifest, dict) or manifest.get("format") != STORE_FORMAT:
         raise StoreError(f"corrupted manifest {mpath}: not a spiced scenario store manifest")
     version = manifest.get("format_version")
-    if version != FORMAT_VERSION:
+    if version not in READABLE_VERSIONS:
         raise StoreError(f"{mpath}: store format version {version!r} is not supported "
-                         f"(this spiced reads version {FORMAT_VERSION})")
+                         f"(this spiced reads versions "
+                         f"{', '.join(map(str, READABLE_VERSIONS))})")
     try:
         for name in SPLITS:
             split = manifest["splits"][name]
@@ -567,6 +512,9 @@ def check_store(store: ScenarioStore,
         listed = _listed_ids(store, split, entry)
         start = 0
         for group, table in _row_groups(target, entry):
+            if "split" in table.column_names and set(table.column("split").to_pylist()) != {
+                    split}:
+                raise StoreError(f"{target}: row group {group}'s split column is not {split}")
             found = [s.scenario_id for s in _decoded(target, group, table)]
             if found != listed[start:start + len(found)]:
                 raise StoreError(f"{target}: row group {group} holds other scenarios than the "

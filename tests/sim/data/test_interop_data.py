@@ -12,11 +12,13 @@ import numpy as np
 import pandas as pd
 import polars as pl
 import pyarrow.dataset as ds
+import pyarrow.parquet as pq
 import pytest
 
 from sim.data.gpudrive_export import scenario_to_json
 from sim.data.gpudrive_json import read_json_file, scenario_from_json
-from sim.data.store import MANIFEST, OLD_MANIFEST, ScenarioStore, write_store
+from sim.data.store import ScenarioStore, write_store
+from sim.data.store_places import MANIFEST, OLD_MANIFEST
 from sim.generator import generate_store
 from tests.cli_helpers import assert_clean_error, spiced, tree_digest
 from tests.scenario_factory import random_scenarios
@@ -68,6 +70,46 @@ def test_store_folder_reads_as_one_table_in_every_reader(which, request):
     assert set(frame["scenario_id"]) == ids
     agents = duckdb.sql(f"SELECT sum(num_agents) FROM '{store}/*.parquet'").fetchall()[0][0]
     assert agents == handle.counts["agents"]
+
+
+def test_the_split_is_a_column_in_every_reader(generated):
+    handle = ScenarioStore(generated)
+    want = {i: split for split in ("train", "val", "test") for i in handle.ids(split)}
+    frame = pd.read_parquet(generated, columns=["scenario_id", "split"])
+    assert dict(zip(frame["scenario_id"], frame["split"], strict=True)) == want
+    rows = duckdb.sql(f"SELECT scenario_id, split FROM '{generated}/*.parquet'").fetchall()
+    assert dict(rows) == want
+    lazy = pl.scan_parquet(f"{generated}/*.parquet").select("scenario_id", "split").collect()
+    assert dict(lazy.iter_rows()) == want
+
+
+def test_every_column_says_its_unit_meaning_and_labels_in_every_reader(generated):
+    """pyarrow's field metadata, pandas' attrs, duckdb's and polars' key-value metadata."""
+    file = sorted(generated.glob("*.parquet"))[0]
+    field = pq.read_schema(file).field("heading")
+    assert field.metadata[b"unit"] == b"rad" and b"yaw" in field.metadata[b"description"]
+    labels = json.loads(pq.read_schema(file).field("agent_type").metadata[b"labels"])
+    assert labels == {"1": "vehicle", "2": "pedestrian", "3": "cyclist"}
+    attrs = pd.read_parquet(generated, columns=["agent_type"]).attrs
+    assert attrs["columns"]["agent_type"]["labels"] == labels
+    assert attrs["columns"]["x"]["unit"] == "m" and attrs["format_version"] == 2
+    kv = dict(duckdb.sql(f"SELECT decode(key), decode(value) FROM parquet_kv_metadata("
+                         f"'{file}')").fetchall())
+    columns = json.loads(kv["spiced.columns"])
+    assert columns["tl_state"]["labels"]["6"] == "go"
+    assert columns["road_type"]["labels"]["2"] == "road_edge"
+    assert columns["road_subtype"]["labels"]["road_line"]["7"] == "solid_double_yellow"
+    assert json.loads(pl.read_parquet_metadata(file)["spiced.columns"]) == columns
+    assert set(columns) == set(pq.read_schema(file).names)
+    assert all(c["description"] for c in columns.values())
+
+
+def test_polars_reads_the_files_not_the_folder(generated):
+    """What the store's docstring and the README say: polars refuses a folder holding a file
+    that is not Parquet (the manifest), and reads the store given its files."""
+    with pytest.raises(pl.exceptions.InvalidOperationError, match="_manifest.json"):
+        pl.scan_parquet(generated).collect()
+    assert pl.scan_parquet(f"{generated}/*.parquet").select(pl.len()).collect().item() == 6
 
 
 def test_old_store_with_manifest_json_still_opens(tmp_path):

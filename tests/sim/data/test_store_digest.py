@@ -10,6 +10,7 @@ import json
 import shutil
 from pathlib import Path
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -161,3 +162,22 @@ def test_the_same_files_imported_from_two_folders_have_one_digest(tmp_path):
     assert manifests[0]["metadata"] != manifests[1]["metadata"]  # the source paths differ
     first, second = (ScenarioStore(s) for s in stores)
     assert len(first) == len(files) and first.content_digest() == second.content_digest()
+
+
+def test_a_format_1_store_of_the_same_scenarios_has_the_same_digest(base, tmp_path):
+    """Format 2 adds the `split` column and the column descriptions, which are not content: a
+    store of format 1 (neither) opens and keeps its digest."""
+    old = tmp_path / "old"
+    shutil.copytree(base, old)
+    for file in sorted(old.glob("*.parquet")):
+        table = pq.read_table(file)
+        assert "split" in table.column_names and table.schema.metadata
+        table = table.drop_columns(["split"]).replace_schema_metadata(None)
+        table = table.cast(pa.schema([f.remove_metadata() for f in table.schema]))
+        pq.write_table(table, file, compression="zstd")
+    manifest = json.loads(manifest_of(old).read_text())
+    manifest["format_version"] = 1
+    manifest_of(old).write_text(json.dumps(manifest))
+    store = ScenarioStore(old)
+    assert store.read(store.ids()[:3]) and store.manifest["format_version"] == 1
+    assert store.content_digest() == ScenarioStore(base).content_digest()

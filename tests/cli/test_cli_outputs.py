@@ -123,8 +123,23 @@ def damaged(tmp_path_factory) -> Path:
     ["data", "render", "{s}", "--index", "0", "--out", "{o}/x.png"],
     ["data", "filter-interactive", "{s}", "{o}/f"],
     ["demos", "extract", "{s}", "{o}/d", "--limit", "2"],
-], ids=["export", "render", "filter-interactive", "demos"])
+    ["eval", "random", "{s}", "--split", "train", "--rollouts", "1", "--out", "{o}/e"],
+    ["train", "rl", "{s}", "--agents", "8", "--steps", "64", "--out", "{o}/run"],
+], ids=["export", "render", "filter-interactive", "demos", "eval", "train-rl"])
 def test_every_reader_refuses_a_damaged_store(damaged, tmp_path, capsys, argv):
     err = _error(capsys, *(a.format(s=damaged / "store", o=tmp_path) for a in argv))
     assert "train-00000.parquet" in err, err
     assert not any(tmp_path.iterdir())
+
+
+def test_training_refuses_damaged_demonstrations(world, tmp_path, capsys):
+    demos = tmp_path / "demos"
+    extract_from_store(world / "store", demos, n_scenarios=3)
+    # One bit a tenth into the file: inside a compressed page whose zstd block still decodes,
+    # to other numbers, when page checksums are not verified.
+    data = bytearray((demos / "demos.parquet").read_bytes())
+    data[len(data) // 10] ^= 0x01
+    (demos / "demos.parquet").write_bytes(bytes(data))
+    err = _error(capsys, "train", "bc", demos, "--out", tmp_path / "bc.pt", "--max-epochs", "1")
+    assert "demos.parquet" in err, err
+    assert not (tmp_path / "bc.pt").exists()

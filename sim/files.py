@@ -7,6 +7,7 @@ never leaves its temporary behind when the writer fails with an exception.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
@@ -53,11 +54,23 @@ def refuse_overlap(output: str | Path, inputs: Iterable[str | Path], flag: str,
                                f"does not contain it")
 
 
-def probe_writable(folder: str | Path) -> None:
-    """Create and remove a temporary file in `folder`; raises OSError when that fails. A real
-    write, because `os.access` says yes to root even on a read-only mount."""
+# Below this much free space a disk is full for any output written here (a checkpoint, a
+# store's first row group, MLflow's database): the probe refuses it before the work starts.
+MIN_FREE_BYTES = 1 << 20
+
+
+def probe_writable(folder: str | Path, need_bytes: int | None = None) -> None:
+    """Create and remove a temporary file in `folder`, then check that its disk has
+    `need_bytes` free (default `MIN_FREE_BYTES`); raises OSError when either fails. A real
+    write, because `os.access` says yes to root even on a read-only mount; a free-space check,
+    because an empty file fits on a full disk."""
     with tempfile.TemporaryFile(dir=folder, prefix=".spiced-write-probe-"):
         pass
+    need = MIN_FREE_BYTES if need_bytes is None else need_bytes
+    free = shutil.disk_usage(folder).free
+    if free < need:
+        raise OSError(errno.ENOSPC, f"No space left on device ({free:,} bytes free, "
+                                    f"{need:,} needed)", str(folder))
 
 
 def hash_file(path: str | Path, digest):

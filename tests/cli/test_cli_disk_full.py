@@ -1,7 +1,8 @@
-"""A full disk at the end of a command: one `error:` line naming the path, exit 1, and nothing
-left there that a retry would refuse (no empty output folder, no half-made database, no
-temporary). The disk is a real 1 MiB tmpfs, filled before each command; where this machine does
-not allow mounting one (it needs root), the tests skip and say so."""
+"""A full disk: refused before any work when it is full already (the write probe checks free
+space); at the end of a command, one `error:` line naming the path, exit 1, and nothing left
+there that a retry would refuse (no empty output folder, no half-made database, no temporary).
+The disk is a real 1 MiB tmpfs, filled once; where this machine does not allow mounting one (it
+needs root), the tests skip and say so."""
 
 from __future__ import annotations
 
@@ -65,9 +66,24 @@ def _one_error_line(capsys, argv) -> str:
      "{f}/bc.pt"),
 ], ids=["eval-out", "realism-out", "tracking-db", "train-bc"])
 def test_a_full_disk_is_one_line_naming_the_path_and_leaves_nothing(inputs, full, capsys,
-                                                                    argv, named):
+                                                                    monkeypatch, argv, named):
+    """The disk fills only at the end: the start-up probe is told that no space is needed."""
+    monkeypatch.setattr("sim.files.MIN_FREE_BYTES", 0)
     line = _one_error_line(capsys, [a.format(i=inputs, f=full) for a in argv])
     assert named.format(f=full) in line and ("space" in line or "full" in line), line
+    assert [p.name for p in full.iterdir()] == ["filler"]
+
+
+@pytest.mark.parametrize("argv, named", [
+    (["train", "bc", "{i}/demos", "--out", "{f}/bc.pt"], "--out {f}/bc.pt"),
+    (["train", "rl", "{i}/store", "--out", "{f}/run"], "--out {f}/run"),
+    (["eval", "random", "{i}/store", "--out", "{f}/e"], "--out {f}/e"),
+    (["data", "generate", "{f}/g"], "OUT {f}/g"),
+    (["eval", "random", "{i}/store", "--tracking-uri", "{f}/ml.db"], "--tracking-uri {f}/ml.db"),
+], ids=["train-bc", "train-rl", "eval-out", "generate", "tracking-db"])
+def test_a_disk_already_full_is_refused_before_any_work(inputs, full, capsys, argv, named):
+    line = _one_error_line(capsys, [a.format(i=inputs, f=full) for a in argv])
+    assert named.format(f=full) in line and "bytes free" in line, line
     assert [p.name for p in full.iterdir()] == ["filler"]
 
 

@@ -1,8 +1,11 @@
 """Files: atomic replacement (write under a temporary name in the same folder, then rename),
-append-only JSON-lines files, streamed hashing, and write probes of output folders.
+output folders made for one write, append-only JSON-lines files, streamed hashing, write probes
+of output folders (a real write and the free space), and the rule that an output never overlaps
+an input.
 
-A killed or failed write never leaves a half-written file in place of an older good one, and
-never leaves its temporary behind when the writer fails with an exception.
+A killed or failed write never leaves a half-written file in place of an older good one, never
+leaves its temporary behind when the writer fails with an exception, and names the file it
+failed on (an OSError of a full disk names none by itself).
 """
 
 from __future__ import annotations

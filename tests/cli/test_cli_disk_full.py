@@ -7,6 +7,7 @@ needs root), the tests skip and say so."""
 from __future__ import annotations
 
 import errno
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -32,6 +33,8 @@ def full(inputs) -> Path:
     """A mounted 1 MiB tmpfs whose every block is taken by one filler file."""
     mount = inputs / "full"
     mount.mkdir()
+    if shutil.which("mount") is None:
+        pytest.skip("cannot mount a tmpfs here: no mount command")
     made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mount)],
                           capture_output=True, text=True)
     if made.returncode != 0:

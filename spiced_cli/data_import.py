@@ -10,6 +10,7 @@ from typing import Annotated, Literal
 import typer
 
 from experiments.pipeline import limits
+from sim.data.store_places import refuse_overlapping_output
 from sim.errors import SpicedError
 from spiced_cli.options import (
     JsonFlag,
@@ -47,6 +48,7 @@ def import_command(
     *sources, out = paths
     _check_out_name(out)
     from sim.data.importer import find_sources, import_scenarios
+    refuse_overlapping_output(out, sources, "OUT")
 
     with status("finding sources", quiet=json_output):
         files = [f for f in find_sources(sources) if Path(out).resolve() not in f.parents]

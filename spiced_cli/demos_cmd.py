@@ -9,6 +9,7 @@ import typer
 
 from experiments.pipeline import limits
 from experiments.pipeline.vocabulary import DemoAgents
+from sim.data.store_places import refuse_overlapping_output
 from sim.errors import SpicedError
 from spiced_cli.options import (
     JsonFlag,
@@ -56,6 +57,7 @@ def extract(
     if (minutes is None) == (limit is None):
         raise SpicedError("give exactly one budget: --minutes M or --limit N")
     require_exists(store, "store")
+    refuse_overlapping_output(out, [store], "OUT")
     check_output(out, overwrite=overwrite, flag="OUT", inputs=[store])
     with progress_bar("extracting scenarios", json_output) as update:
         from sim.demos.extract import extract_from_store

@@ -9,6 +9,7 @@ import typer
 
 from experiments.pipeline import limits
 from experiments.pipeline.vocabulary import EvalMode
+from sim.data.store_places import refuse_overlapping_output
 from spiced_cli.options import (
     InferenceThreads,
     JsonFlag,
@@ -57,6 +58,7 @@ def render_rollout(
     off-road events highlighted, goals marked, a clock."""
     one_scenario(scenario, index)
     inputs = [store] + ([Path(policy)] if policy not in ("log", "random") else [])
+    refuse_overlapping_output(out, inputs, "--out")
     check_output(out, overwrite=overwrite, flag="--out", inputs=inputs)
     from experiments.evaluation.videos import video_episode
     from sim.render_rollout import check_video_path, render_rollout_video

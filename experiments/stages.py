@@ -284,6 +284,7 @@ def _run_bc(spec: BCStage, ctx: StageContext) -> dict:
 
 
 def _run_ppo(spec: PPOStage, ctx: StageContext) -> dict:
+    from experiments.training.ppo import RunControl
     from experiments.training.rl_run import run_rl
 
     run_dir = ctx.out / dirs.RUN_DIR
@@ -302,7 +303,8 @@ def _run_ppo(spec: PPOStage, ctx: StageContext) -> dict:
     summary = run_rl(ctx.store, run_dir, ppo, anchor_path=anchor,
                      resume=(run_dir / dirs.RUN_CHECKPOINT).exists(), on_update=on_update,
                      on_phase=_say_restart, restart_if_damaged=True, inputs_keyed=True,
-                     should_stop=ctx.should_stop, on_checkpoint=ctx.on_checkpoint)
+                     control=RunControl(should_stop=ctx.should_stop,
+                                        on_checkpoint=ctx.on_checkpoint))
     return _plain(summary)
 
 
@@ -373,6 +375,15 @@ def _run_realism(spec: RealismStage, ctx: StageContext) -> dict:
                    "skipped_without_targets": result["skipped_without_targets"],
                    "protocol": spec.protocol, "stand_in_sdc_scenes":
                    result["stand_in_sdc_scenes"]})
+
+
+def compact_outputs(kind: str, out: Path) -> None:
+    """What storage keeps of a finished stage (sweeps.ledger): a PPO checkpoint without its
+    resumable state (the optimiser, the RNGs, the environment's state)."""
+    if kind == "ppo":
+        from experiments.training.ppo_state import compact_checkpoint
+
+        compact_checkpoint(out / dirs.RUN_DIR / dirs.RUN_CHECKPOINT)
 
 
 def policy_checkpoint(stage_out: Path) -> Path:

@@ -14,7 +14,9 @@ from typing import Annotated, get_args
 
 import typer
 
+from experiments.pipeline import directories as dirs
 from experiments.pipeline import limits, vocabulary
+from experiments.pipeline.tracking import check_reachable, resolve_tracking_uri
 from spiced_cli.options import (
     JsonFlag,
     check_output_dir,
@@ -147,7 +149,8 @@ def sweep_status(
     """Cells and stages of a sweep with their status (done, missing, stale ...), from its
     storage alone with --storage (on any machine); --json adds the bytes storage holds per
     stage and the trained policies."""
-    from sweeps.driver import open_ledger, progress_of, stage_statuses
+    from sweeps.costs import stage_statuses
+    from sweeps.driver import open_ledger, progress_of
 
     ledger = open_ledger(_work_dir(sweep_dir, storage), storage)
     plan = ledger.require_plan()
@@ -185,7 +188,6 @@ def sweep_log(
 ) -> None:
     """Log every stage finished in storage that the tracking server does not hold yet (one
     parent for the sweep, one child per stage); run twice, it logs nothing new."""
-    from experiments.pipeline.tracking import check_reachable, resolve_tracking_uri
     from sweeps.driver import log_sweep
 
     check_reachable(resolve_tracking_uri(tracking_uri))
@@ -234,8 +236,6 @@ def _work_dir(sweep_dir: Path | None, storage: str | None) -> Path:
 
 def _policies(plan, ledger, statuses) -> list[dict]:
     """The trained policies a sweep holds (done PPO and BC stages): cell, kind, where."""
-    from experiments.pipeline import directories as dirs
-
     policies = []
     for key, state in statuses.items():
         node = plan.stages[key]
@@ -275,7 +275,8 @@ def _cell_states(plan, statuses) -> dict[str, str]:
 
 
 def _show_plan(plan, ledger, request, notes, json_output: bool) -> None:
-    from sweeps.driver import plan_cost, stage_statuses, store_facts
+    from sweeps.costs import plan_cost, stage_statuses
+    from sweeps.driver import store_facts
     from sweeps.rerun import planned_reruns
 
     facts = store_facts(request.store)

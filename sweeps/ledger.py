@@ -39,8 +39,6 @@ import hashlib
 import json
 import os
 import shutil
-import socket
-import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -49,27 +47,18 @@ from pathlib import Path
 from experiments.pipeline import directories as dirs
 from experiments.pipeline.specs import SpecError
 from experiments.pipeline.vocabulary import StageStatus
-from sim.errors import SpicedError
 from sim.files import atomic_path, hash_file
 from sweeps.grids import Plan, StageNode
+from sweeps.lock import DriverLock, SweepError
 from sweeps.storage import Storage, StorageError
 
 Status = StageStatus  # done, stale, failed, partial or missing (experiments.pipeline.vocabulary)
 PLAN_FILE = dirs.PLAN
 LOCK_FILE = dirs.LOCK
-# A lock whose heartbeat is older than this belongs to a driver that is gone (a machine lost);
-# a live driver rewrites its heartbeat every LOCK_HEARTBEAT_S.
-LOCK_STALE_S = 300.0
-LOCK_HEARTBEAT_S = 30.0
 # Outputs storage keeps gzip-compressed (as NAME.gz; their digests are of the plain bytes):
 # JSON-lines histories, a third of a small-scale PPO stage's bytes in plain text.
 COMPRESSED_SUFFIXES = (".jsonl",)
 GZ = ".gz"
-
-
-class SweepError(SpicedError):
-    """A sweep cannot be read or run: no or an unreadable plan, a directory held by another
-    driver, no Ray cluster, stages that failed."""
 
 
 def write_json_atomic(path: Path, payload: dict) -> None:
@@ -181,93 +170,20 @@ class Ledger:
     @contextlib.contextmanager
     def driver_lock(self, command: str,
                     on_note: Callable[[str], None] = lambda line: None) -> Iterator[None]:
-        """Hold `driver.lock` within: a second driver is refused in one line naming the holder;
-        a lock whose pid is dead on this host, or whose heartbeat is older than LOCK_STALE_S,
-        is taken over (`on_note` says so). A local directory the lock had to make is removed
-        again when it is still empty at the end."""
+        """Hold the sweep's lock within (sweeps.lock: one driver at a time, a dead one's lock
+        taken over). A local directory the lock had to make is removed again when it is still
+        empty at the end."""
         made = not self.remote and not self.root.exists()
-        mine = {"pid": os.getpid(), "host": socket.gethostname(), "command": command,
-                "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                "token": uuid.uuid4().hex, "heartbeat_unix_s": time.time()}
         if not self.remote:
             self.root.mkdir(parents=True, exist_ok=True)
-        self._take_lock(mine, on_note)
-        beat = _Heartbeat(self, mine)
         try:
-            yield
+            with DriverLock(self.storage, self.where, self._name(LOCK_FILE)).held(command,
+                                                                                on_note):
+                yield
         finally:
-            beat.stop()
-            if self._read_lock().get("token") == mine["token"]:
-                with contextlib.suppress(StorageError):
-                    self.storage.delete(LOCK_FILE)
             if made:
                 with contextlib.suppress(OSError):
                     self.root.rmdir()  # only when empty: nothing but the lock was written
-
-    def _read_lock(self) -> dict:
-        holder = self.storage.read_json(LOCK_FILE)
-        return holder if isinstance(holder, dict) else {}
-
-    def _take_lock(self, mine: dict, on_note: Callable[[str], None]) -> None:
-        for _ in range(3):
-            if self._create_lock(mine):
-                return
-            holder = self._read_lock()
-            if not _lock_is_stale(holder):
-                raise SweepError(f"{self.where} is being run by another driver: "
-                                 f"{_holder_text(holder)}; wait for it to end or stop it (only "
-                                 f"one driver may run a sweep; if none runs, delete "
-                                 f"{self._name(LOCK_FILE)})")
-            if self._replace_lock(holder, mine):
-                on_note(f"taking over the lock of {_holder_text(holder)}: "
-                        f"{_why_stale(holder)}")
-                return
-        raise SweepError(f"cannot take {self._name(LOCK_FILE)}: other drivers keep taking it")
-
-    def _create_lock(self, mine: dict) -> bool:
-        """Create the lock if there is none; -> whether this driver holds it now."""
-        if self.storage.is_local:
-            path = self.storage.local_path(LOCK_FILE)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f".{LOCK_FILE}.tmp-{mine['token']}")
-            try:
-                tmp.write_text(json.dumps(mine))
-                os.link(tmp, path)  # creates the lock with its content, or fails: atomic
-                return True
-            except FileExistsError:
-                return False
-            except OSError as exc:
-                raise SweepError(f"cannot write {path}: {exc.strerror or exc}") from None
-            finally:
-                tmp.unlink(missing_ok=True)
-        # An object store has no create-if-absent here: write, then read back after a pause
-        # so that of two drivers starting together the later writer wins and the other sees it.
-        if self.storage.read_bytes(LOCK_FILE) is not None:
-            return False
-        self.storage.write_json(LOCK_FILE, mine)
-        time.sleep(0.5)
-        return self._read_lock().get("token") == mine["token"]
-
-    def _replace_lock(self, holder: dict, mine: dict) -> bool:
-        if self.storage.is_local:
-            path = self.storage.local_path(LOCK_FILE)
-            stale = path.with_name(f".{LOCK_FILE}.stale-{mine['token']}")
-            try:
-                os.rename(path, stale)
-            except FileNotFoundError:
-                return False
-            if _read_file(stale).get("token") != holder.get("token"):
-                os.rename(stale, path)  # another driver took it over first
-                return False
-            stale.unlink()
-            return self._create_lock(mine)
-        self.storage.delete(LOCK_FILE)
-        return self._create_lock(mine)
-
-    def refresh_lock(self, mine: dict) -> None:
-        """Rewrite this driver's heartbeat, if the lock is still its own."""
-        if self._read_lock().get("token") == mine["token"]:
-            self.storage.write_json(LOCK_FILE, {**mine, "heartbeat_unix_s": time.time()})
 
     # ------------------------------------------------------------------ stage folders
 
@@ -629,25 +545,6 @@ def _remove(path: Path) -> None:
         path.unlink(missing_ok=True)
 
 
-class _Heartbeat:
-    """Rewrites the driver's lock every LOCK_HEARTBEAT_S while the driver runs."""
-
-    def __init__(self, ledger: Ledger, mine: dict):
-        self.ledger, self.mine = ledger, mine
-        self.stopped = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True, name="spiced-lock")
-        self.thread.start()
-
-    def _run(self) -> None:
-        while not self.stopped.wait(LOCK_HEARTBEAT_S):
-            with contextlib.suppress(SpicedError, OSError):
-                self.ledger.refresh_lock(self.mine)
-
-    def stop(self) -> None:
-        self.stopped.set()
-        self.thread.join(timeout=5)
-
-
 def _object_of(data: bytes) -> dict | None:
     try:
         payload = json.loads(data)
@@ -656,46 +553,8 @@ def _object_of(data: bytes) -> dict | None:
     return payload if isinstance(payload, dict) else None
 
 
-def _read_file(path: Path) -> dict:
-    try:
-        return _object_of(path.read_bytes()) or {}
-    except OSError:
-        return {}
-
-
 def _last_error_line(failure: dict | None) -> str:
     if failure is None:
         return f"{dirs.FAILED} unreadable"
     lines = str(failure.get("error", "")).strip().splitlines()
     return lines[-1] if lines else ""
-
-
-def _lock_is_stale(holder: dict) -> bool:
-    """A lock of a process of this host that no longer runs, or whose heartbeat stopped."""
-    beat = holder.get("heartbeat_unix_s")
-    if isinstance(beat, int | float) and time.time() - beat > LOCK_STALE_S:
-        return True
-    pid = holder.get("pid")
-    if holder.get("host") != socket.gethostname() or not isinstance(pid, int) or pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    except PermissionError:  # alive, another user's
-        return False
-    return False
-
-
-def _why_stale(holder: dict) -> str:
-    beat = holder.get("heartbeat_unix_s")
-    if isinstance(beat, int | float) and time.time() - beat > LOCK_STALE_S:
-        return f"its heartbeat stopped {time.time() - beat:.0f} s ago"
-    return "that process is no longer running"
-
-
-def _holder_text(holder: dict) -> str:
-    if not holder:
-        return f"unknown (an unreadable {LOCK_FILE})"
-    return (f"pid {holder.get('pid')} on {holder.get('host')} since {holder.get('since')} "
-            f"({holder.get('command', '?')})")

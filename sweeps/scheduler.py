@@ -24,9 +24,15 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from experiments.pipeline import directories as dirs
 from experiments.pipeline.checkpoints import git_revision, package_versions
-from experiments.stages import StageContext, parse_stage, run_stage, set_thread_counts
+from experiments.stages import (
+    StageContext,
+    compact_outputs,
+    parse_stage,
+    run_stage,
+    set_thread_counts,
+)
+from sim.data.store import ScenarioStore
 from sweeps.grids import Plan, StageNode
 from sweeps.ledger import Ledger, SweepError
 from sweeps.storage import Storage, fetch_tree
@@ -154,7 +160,6 @@ def working_store(plan, ledger: Ledger) -> Path:
     working copy, checked against the plan's content digest."""
     if "://" not in plan.store:
         return Path(plan.store)
-    from sim.data.store import ScenarioStore
 
     def check(folder: Path) -> None:
         digest = ScenarioStore(folder).content_digest()
@@ -178,14 +183,6 @@ def fetch_input(ledger: Ledger, plan, key: str, store: Path, num_cpus: int,
         run_stage(node.spec, StageContext(store, inputs, scratch, num_cpus, device))
 
     return ledger.fetch_outputs(key, recompute)
-
-
-def compact_outputs(kind: str, out: Path) -> None:
-    """What storage keeps of a finished stage: a PPO checkpoint without its resumable state."""
-    if kind == "ppo":
-        from experiments.training.ppo_state import compact_checkpoint
-
-        compact_checkpoint(out / dirs.RUN_DIR / dirs.RUN_CHECKPOINT)
 
 
 @contextlib.contextmanager

@@ -25,6 +25,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from experiments.pipeline.limits import TOTAL_STEPS_MAX
 from experiments.pipeline.specs import ppo_preset
 from experiments.training import ppo
 from experiments.training.bc import load_anchor
@@ -66,7 +67,8 @@ def bench_train(store, preset: str = "cpu", agents: int = 1024, repeats: int = 3
         overrides["kl_sample_fraction"] = options.kl_sample
     if trained is not None:
         overrides["network"] = trained.spec["network"]
-    spec = ppo_preset(preset, num_agents=agents, minibatch_size=minibatch, total_steps=10**15,
+    spec = ppo_preset(preset, num_agents=agents, minibatch_size=minibatch,
+                      total_steps=TOTAL_STEPS_MAX,
                       device="cpu", seed=seed, torch_threads=threads, **overrides)
     threads = spec.torch_threads or os.cpu_count()
     torch.set_num_threads(threads)

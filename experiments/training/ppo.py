@@ -421,6 +421,17 @@ def _learning_rate(spec: PPOSpec, global_step: int) -> float:
     return spec.learning_rate * max(0.0, 1.0 - global_step / spec.total_steps)
 
 
+@dataclass(frozen=True)
+class RunControl:
+    """What a caller asks of a training run besides its spec: at most `max_updates` updates,
+    a stop after the update in progress once `should_stop()` (a sweep's budget), and
+    `on_checkpoint()` after each checkpoint written (a sweep publishes it to storage)."""
+
+    max_updates: int | None = None
+    should_stop: Callable[[], bool] = lambda: False
+    on_checkpoint: Callable[[], None] = lambda: None
+
+
 @dataclass
 class PPOResult:
     policy: RecurrentActorCritic
@@ -459,13 +470,13 @@ def train_ppo(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bins: Se
               resume: bool = False, logger: Logger | None = None,
               on_update: Callable[[dict[str, float]], None] | None = None,
               obs_layout: dict | None = None, action_grid: dict | None = None,
-              max_updates: int | None = None, should_stop: Callable[[], bool] | None = None,
-              on_checkpoint: Callable[[], None] | None = None) -> PPOResult:
+              control: RunControl | None = None) -> PPOResult:
     """Train to `spec.total_steps` agent transitions (exactly, to within the last env step);
     checkpoint to `run_dir` every `spec.checkpoint_every` updates, at the end, and when a
-    Ctrl-C or `should_stop()` (a sweep's budget) stops training after the update in progress
-    (`PPOResult.interrupted`); `on_checkpoint()` follows every checkpoint written (a sweep
-    publishes it to storage)."""
+    Ctrl-C or `control.should_stop()` (a sweep's budget) stops training after the update in
+    progress (`PPOResult.interrupted`); `control.on_checkpoint()` follows every checkpoint
+    written (a sweep publishes it to storage), and `control.max_updates` caps the updates."""
+    control = control or RunControl()
     logger = logger or NoOpLogger()
     device = torch.device(resolve_device(spec.device))
     if spec.torch_threads is not None:
@@ -489,19 +500,18 @@ def train_ppo(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bins: Se
     def checkpoint() -> None:
         if run_dir is not None:
             save(run_dir / RUN_CHECKPOINT, env, state, generator, spec, obs_layout, action_grid)
-            if on_checkpoint:
-                on_checkpoint()
+            control.on_checkpoint()
 
     interrupted = False
     with deferred_interrupt() as stop_requested:
-        while state.global_step < spec.total_steps and (max_updates is None
-                                                        or len(history) < max_updates):
+        while state.global_step < spec.total_steps and (control.max_updates is None
+                                                        or len(history) < control.max_updates):
             row = _one_update(env, state, anchor, buf, spec, generator)
             history.append(row)
             logger.log_metrics(row, step=state.global_step)
             if on_update:
                 on_update(row)
-            if stop_requested() or (should_stop is not None and should_stop()):
+            if stop_requested() or control.should_stop():
                 interrupted = True
                 checkpoint()
                 break

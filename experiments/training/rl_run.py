@@ -35,7 +35,7 @@ from experiments.pipeline.tracking import Logger, NoOpLogger
 from experiments.training.bc import grid_dict, load_anchor
 from experiments.training.envs import TrainingEnv
 from experiments.training.policy import ObsSlices
-from experiments.training.ppo import train_ppo
+from experiments.training.ppo import RunControl, train_ppo
 from experiments.training.ppo_state import (
     COMPACTED,
     LEGACY_VALUES,
@@ -202,8 +202,7 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
            on_update: Callable[[dict], None] | None = None, overwrite: bool = False,
            on_phase: Callable[[str], None] | None = None,
            restart_if_damaged: bool = False, inputs_keyed: bool = False,
-           should_stop: Callable[[], bool] | None = None,
-           on_checkpoint: Callable[[], None] | None = None) -> dict:
+           control: RunControl | None = None) -> dict:
     """Train PPO (+ KL to the anchor when given) on a store's training split; return a summary.
 
     With `resume` and a checkpoint in `run_dir`, continue it (after the checks above); with
@@ -272,8 +271,7 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
         result = train_ppo(env, spec, ObsSlices.from_layout(LAYOUT), env.env.grid.bins,
                            run_dir=run_dir, anchor=anchor, resume=resumed_at is not None,
                            logger=logger, on_update=each_update, obs_layout=layout,
-                           action_grid=grid, should_stop=should_stop,
-                           on_checkpoint=on_checkpoint)
+                           action_grid=grid, control=control)
         kept = _kept_summary(run_dir, result.global_step) if not result.history else None
         if kept is not None:  # resumed with nothing left to train: the run's summary stands
             return kept

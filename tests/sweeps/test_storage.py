@@ -16,7 +16,8 @@ import typer
 
 from spiced_cli.sweep import parse_duration
 from sweeps.grids import StageNode
-from sweeps.ledger import LOCK_STALE_S, Ledger, SweepError, consumed_digest
+from sweeps.ledger import Ledger, SweepError, consumed_digest
+from sweeps.lock import LOCK_STALE_S
 from sweeps.paper import SCALES, build_plan
 from sweeps.storage import Storage, StorageError
 

@@ -17,14 +17,8 @@ import pytest
 from experiments.pipeline.specs import SpecError
 from experiments.stages import BCStage, DemosStage, EvalStage, PPOStage, stage_key
 from sim.data.store import split_of
-from sweeps.driver import (
-    ASSUMED_TRAIN_RATE,
-    SweepRequest,
-    _bc_seconds,
-    plan_cost,
-    plan_sweep,
-    train_rates,
-)
+from sweeps.costs import ASSUMED_TRAIN_RATE, _bc_seconds, plan_cost, train_rates
+from sweeps.driver import SweepRequest, plan_sweep
 from sweeps.grids import Plan
 from sweeps.ledger import Ledger, SweepError
 from sweeps.paper import SCALES, build_plan

@@ -9,7 +9,7 @@ import torch
 from experiments.pipeline.specs import PPOSpec, SpecError
 from experiments.training import ppo
 from experiments.training.policy import BCNetwork
-from experiments.training.ppo import EpisodeTally, train_ppo
+from experiments.training.ppo import EpisodeTally, RunControl, train_ppo
 from sim.bench.harness import Stopwatch
 from tests.ppo_toy_env import BINS, SLICES, ChainEnv, ToyEnv
 
@@ -73,10 +73,12 @@ def test_kl_coef_pulls_the_policy_toward_the_anchor():
 
 def test_resume_gives_the_same_next_update(tmp_path):
     spec = _spec(total_steps=4_000)
-    straight = train_ppo(ToyEnv(), spec, SLICES, BINS, run_dir=tmp_path / "a", max_updates=3)
-    train_ppo(ToyEnv(), spec, SLICES, BINS, run_dir=tmp_path / "b", max_updates=2)
+    straight = train_ppo(ToyEnv(), spec, SLICES, BINS, run_dir=tmp_path / "a",
+                         control=RunControl(max_updates=3))
+    train_ppo(ToyEnv(), spec, SLICES, BINS, run_dir=tmp_path / "b",
+              control=RunControl(max_updates=2))
     resumed = train_ppo(ToyEnv(), spec, SLICES, BINS, run_dir=tmp_path / "b", resume=True,
-                        max_updates=1)
+                        control=RunControl(max_updates=1))
     assert resumed.updates == 3 and resumed.global_step == straight.global_step
     assert resumed.history[0]["loss"] == straight.history[2]["loss"]
     for a, b in zip(straight.policy.state_dict().values(), resumed.policy.state_dict().values(),

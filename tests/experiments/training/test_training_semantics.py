@@ -21,7 +21,7 @@ from experiments.pipeline.specs import ppo_preset
 from experiments.training.bc import grid_dict
 from experiments.training.envs import TrainingEnv
 from experiments.training.policy import ObsSlices
-from experiments.training.ppo import train_ppo
+from experiments.training.ppo import RunControl, train_ppo
 from experiments.training.rl_run import make_training_env
 from sim.core.env import SimSettings, VecEnv
 from sim.core.events import EventSettings
@@ -98,7 +98,8 @@ def test_groups_run_at_spread_phases():
 def _train(run_dir, spec, updates, resume=False, on_update=None):
     env = make_training_env(SCENES, spec)
     return train_ppo(env, spec, ObsSlices.from_layout(LAYOUT), env.env.grid.bins,
-                     run_dir=run_dir, resume=resume, max_updates=updates, on_update=on_update,
+                     run_dir=run_dir, resume=resume, control=RunControl(max_updates=updates),
+                     on_update=on_update,
                      obs_layout=LAYOUT.describe(), action_grid=grid_dict(env.env.grid))
 
 

@@ -36,6 +36,16 @@ class Report:
     tables: tuple[Table, ...]
     absent: tuple[str, ...]
     unfinished: tuple[str, ...]
+    stages_done: tuple[int, int] = (0, 0)  # (done, all) of the distinct stages the cells use
+
+
+def partial_line(report: Report) -> str:
+    """'partial: k of n stages done ...' while a study is unfinished, else ''."""
+    done, total = report.stages_done
+    if not total or done == total:
+        return ""
+    return (f"partial: {done} of {total} stages done; each table shows what has finished, and "
+            f"the Completeness section names the rest.")
 
 
 def _cells(table: Table) -> tuple[list[tuple[str, Column | None, str | None]], list[list]]:
@@ -91,6 +101,8 @@ def markdown(report: Report) -> str:
            "its 95 % interval [low, high] across runs; rates in %. Bold: best complete value "
            "per column. Paper columns: the paper's numbers as printed (mean ± s.e.).",
            ""]
+    if partial_line(report):
+        out += [f"**{partial_line(report)}**", ""]
     if report.revisions:
         shown = ", ".join(f"{rev} ({n} stages)" for rev, n in report.revisions.items())
         out += [f"Finished stages ran at git revision {shown}.", ""]
@@ -141,6 +153,8 @@ def latex_table(table: Table) -> str:
 def latex(report: Report) -> str:
     out = [f"% spiced report from {latex_escape(', '.join(report.sources))}",
            f"% scale: {', '.join(report.scales)}; mean over runs [95 % interval]", ""]
+    if partial_line(report):
+        out += [f"% {partial_line(report)}", ""]
     if report.unfinished:
         out += [r"\paragraph{Completeness} Unfinished stages:", r"\begin{itemize}",
                 *[rf"\item {latex_escape(line)}" for line in report.unfinished],

@@ -62,8 +62,10 @@ def build_report(study: Study, weighting: str = "agents") -> Report:
     shown = tuple(t for t in tables if t.rows)
     absent = tuple(f"{t.key} ({ABSENT_BECAUSE.get(t.key, 'no rows')})"
                    for t in tables if not t.rows)
+    stages = {stage.key: stage.done for cell in study.cells for stage in cell.stages.values()}
     return Report(study.sources, tuple(study.scales), study.revisions(), shown, absent,
-                  tuple(stage_lines(study.unfinished())))
+                  tuple(stage_lines(study.unfinished())),
+                  (sum(stages.values()), len(stages)))
 
 
 def check_format(fmt: str) -> None:

@@ -582,3 +582,13 @@ def test_report_header_names_revisions_and_sources(tiny):
     text = render_report(build_report(load_study([tiny])), "md")
     assert f"Sweeps: {tiny}; scale: smoke." in text
     assert "git revision synthetic (" in text
+
+
+def test_an_unfinished_study_says_partial_k_of_n_in_its_header():
+    from experiments.reports.render import Report, latex, markdown
+
+    partial = Report(("docs/results/small/storage",), ("small",), {}, (), (), (), (3, 5))
+    assert "**partial: 3 of 5 stages done;" in markdown(partial)
+    assert "% partial: 3 of 5 stages done;" in latex(partial)
+    complete = Report(("s",), ("small",), {}, (), (), (), (5, 5))
+    assert "partial" not in markdown(complete) and "partial" not in latex(complete)

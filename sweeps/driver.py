@@ -555,7 +555,8 @@ def sweep_summary(plan: Plan, ledger: Ledger, outcome, notes: list[str], logged:
                 for k, r in outcome.results.items() if r.status == "failed"]
     return {"sweep_dir": str(ledger.root), "storage": ledger.where, "grids": plan.grids,
             "scale": plan.scale, "cells": len(plan.cells), "stages": len(plan.stages),
-            "already_done": len(outcome.skipped_done), "ran": outcome.count("done"),
+            "already_done": len(outcome.skipped_done) + outcome.count("kept"),
+            "ran": outcome.count("done"),
             "failed": len(failures), "skipped": outcome.count("skipped"),
             "cancelled": outcome.count("cancelled"), "deferred": outcome.count("deferred"),
             "paused": outcome.count("paused"), "seconds": round(outcome.seconds, 1),

@@ -77,10 +77,19 @@ def output_digests(out: Path) -> dict[str, str]:
 
 
 def consumed_digest(record: Mapping) -> str:
-    """One digest of what a done stage holds (its outputs, recomputed ones included): what a
-    dependent records of it, and compares with to tell that the input was retrained."""
+    """One digest of everything a done stage holds (its outputs, recomputed ones included):
+    what dependents recorded of their inputs before they recorded what they read (`read_of`);
+    such records are still checked against it."""
     held = {"outputs": record.get("outputs") or {}, "recomputed": record.get("recomputed") or {}}
     return hashlib.sha256(json.dumps(held, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def read_of(record: Mapping) -> dict[str, str]:
+    """The digests of what dependents read of a done stage (directories.READ_BY_DEPENDENTS
+    of its kind, recomputed outputs included; every output for a kind not listed)."""
+    held = {**(record.get("outputs") or {}), **(record.get("recomputed") or {})}
+    read = dirs.READ_BY_DEPENDENTS.get(str(record.get("kind")))
+    return held if read is None else {rel: d for rel, d in held.items() if _under(rel, read)}
 
 
 def _stored_name(rel: str, compressed: Sequence[str]) -> str:
@@ -285,7 +294,9 @@ class Ledger:
             now = self.done_record(seen["key"])
             if now is None:
                 return f"input {seen['key']} ({role}) is not done"
-            if consumed_digest(now) != seen.get("held"):
+            changed = (read_of(now) != seen["read"] if isinstance(seen.get("read"), dict)
+                       else consumed_digest(now) != seen.get("held"))
+            if changed:
                 return f"input {seen['key']} ({role}) changed"
         return ""
 
@@ -383,9 +394,10 @@ class Ledger:
         return record
 
     def _consumed(self, node: StageNode) -> dict:
-        """What the stage read of each input: the input's holdings digest (inputs run before
-        their dependents, so each has a done record; one without is left unrecorded)."""
-        return {role: {"key": key, "held": consumed_digest(record)}
+        """What the stage read of each input: the digests of the input's outputs that
+        dependents read (inputs run before their dependents, so each has a done record; one
+        without is left unrecorded)."""
+        return {role: {"key": key, "read": read_of(record)}
                 for role, key in sorted(node.inputs.items())
                 if (record := self.done_record(key)) is not None}
 

@@ -60,7 +60,7 @@ class StageResult:
     """What one stage's task returns to the driver."""
 
     key: str
-    status: str  # done | failed | skipped | cancelled | deferred | paused (sweeps.driver)
+    status: str  # done | kept | failed | skipped | cancelled | deferred | paused (sweeps.driver)
     error: str | None = None
     record: dict | None = None
 
@@ -100,12 +100,14 @@ def execute_stage(work: str, storage_uri: str, node_json: dict, key: str, num_cp
     the stage (a retry after a checkout changed would run new code on old arguments)."""
     import ray
 
-    blocked = [u for u in upstream if u.status != "done"]
+    blocked = [u for u in upstream if u.status not in ("done", "kept")]
     if blocked:
         return StageResult(key, "skipped", f"input stage {blocked[0].key} {blocked[0].status}")
+    ledger = Ledger(os.environ.get(WORK_DIR_ENV) or work, Storage(storage_uri))
+    if ledger.status(key) == "done":  # submitted after an input that reran: still what it read
+        return StageResult(key, "kept", "its inputs hold what it read", ledger.done_record(key))
     if deadline_unix_s is not None and time.time() + estimate_s > deadline_unix_s:
         return StageResult(key, "deferred", f"needs ~{estimate_s / 60:.0f} min, past the budget")
-    ledger = Ledger(os.environ.get(WORK_DIR_ENV) or work, Storage(storage_uri))
     node = StageNode(key, parse_stage(node_json["spec"]), dict(node_json["inputs"]))
     recorded = provenance()
     if "unknown" not in (driver_revision, recorded["git_revision"]) \
@@ -334,7 +336,10 @@ def run_plan(plan: Plan, ledger: Ledger, runner: RayRunner | None,
     refs: dict[str, object] = {}
     states: dict[str, str] = {}
     for key in plan.order():
-        if ledger.status(key) == "done":
+        # A done stage whose input runs again is submitted after it: once the input is done,
+        # the stage's task reruns it if the input changed, and keeps it if not.
+        if ledger.status(key) == "done" and not any(k in refs for k in
+                                                    plan.stages[key].inputs.values()):
             outcome.skipped_done.append(key)
             states[key] = "done"
             continue

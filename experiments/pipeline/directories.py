@@ -51,6 +51,13 @@ STAGE_HISTORY = {"bc": HISTORY, "ppo": f"{RUN_DIR}/{HISTORY}"}
 # The outputs the reports read, per stage kind: a done stage lacking one is stale.
 REPORT_READS = {"eval": (f"{EVAL_DIR}/{EPISODES}",), "bc": (HISTORY,),
                 "ppo": (f"{RUN_DIR}/{HISTORY}",), "realism": (REALISM_RESULTS,)}
+# What a dependent reads of an input stage, per the input's kind (relative to its output
+# folder, a file or a folder): a policy's checkpoint, an anchor's weights, the demonstrations,
+# the interactive store. A dependent's done record keeps a digest of these as they were, and an
+# input whose digest changed since makes it stale (sweeps.ledger); a rewritten history or
+# summary does not.
+READ_BY_DEPENDENTS = {"ppo": (f"{RUN_DIR}/{RUN_CHECKPOINT}",), "bc": (ANCHOR,),
+                      "demos": (DEMOS_DIR,), "interactive": (STORE_DIR,)}
 # What an attempt keeps of an earlier one's outputs: a PPO stage resumes its own run.
 KEEP_ON_RETRY = {"ppo": (RUN_DIR,)}
 # What a running stage publishes to storage as it goes (sweeps.ledger): a PPO stage its

@@ -217,20 +217,51 @@ def test_a_retrained_input_makes_its_dependents_stale(tmp_path):
     ledger.save_plan(plan)
     demos, bc = _node(plan, "demos"), _node(plan, "bc")
     ppo = next(n for n in plan.stages.values() if n.kind == "ppo" and n.inputs)
-    for node, payload in ((demos, b"demos-1"), (bc, b"anchor-1"), (ppo, b"policy-1")):
-        (ledger.prepare(node) / "a.bin").write_bytes(payload)
+
+    def finish(node, files: dict) -> None:
+        out = ledger.prepare(node)
+        for rel, data in files.items():
+            (out / rel).parent.mkdir(parents=True, exist_ok=True)
+            (out / rel).write_bytes(data)
         ledger.mark_done(node, {}, 1.0, {})
+
+    finish(demos, {"demos/demos.parquet": b"demos-1"})
+    finish(bc, {"anchor.pt": b"anchor-1", "history.jsonl": b"{}\n"})
+    finish(ppo, {"run/latest.pt": b"policy-1"})
     assert {ledger.status(n.key) for n in (demos, bc, ppo)} == {"done"}
     record = ledger.done_record(ppo.key)
-    assert record["inputs"]["anchor"] == {"key": bc.key,
-                                          "held": consumed_digest(ledger.done_record(bc.key))}
-    (ledger.prepare(bc) / "a.bin").write_bytes(b"anchor-2")  # the anchor trained again
-    ledger.mark_done(bc, {}, 1.0, {})
+    assert record["inputs"]["anchor"] == {"key": bc.key, "read": {"anchor.pt": _sha(b"anchor-1")}}
+    finish(bc, {"anchor.pt": b"anchor-1", "history.jsonl": b"{}\n{}\n"})  # what PPO reads: same
+    assert ledger.state(ppo.key) == ("done", "")
+    finish(bc, {"anchor.pt": b"anchor-2", "history.jsonl": b"{}\n"})  # the anchor trained again
     state, why = ledger.state(ppo.key)
     assert state == "stale" and why == f"input {bc.key} (anchor) changed"
     assert ledger.status(bc.key) == "done"
-    out = ledger.prepare(ppo)  # a done stage that is stale starts afresh: nothing kept
+    out = ledger.prepare(ppo)  # an input retrained: nothing of the old run is resumed
     assert list(out.iterdir()) == []
+
+
+def test_records_of_inputs_from_before_read_digests_are_checked_by_everything_held(tmp_path):
+    plan = _plan()
+    ledger = Ledger(tmp_path / "sweep")
+    demos, bc = _node(plan, "demos"), _node(plan, "bc")
+    (ledger.prepare(demos) / "a.bin").write_bytes(b"1")
+    ledger.mark_done(demos, {}, 1.0, {})
+    (ledger.prepare(bc) / "anchor.pt").write_bytes(b"w")
+    record = ledger.mark_done(bc, {}, 1.0, {})
+    legacy = {**record, "inputs": {"demos": {"key": demos.key, "held": consumed_digest(
+        ledger.done_record(demos.key))}}}
+    (tmp_path / "sweep" / "stages" / bc.key / "done.json").write_text(json.dumps(legacy))
+    assert ledger.status(bc.key) == "done"
+    (ledger.prepare(demos) / "a.bin").write_bytes(b"2")
+    ledger.mark_done(demos, {}, 1.0, {})
+    assert ledger.state(bc.key)[1] == f"input {demos.key} (demos) changed"
+
+
+def _sha(data: bytes) -> str:
+    import hashlib
+
+    return hashlib.sha256(data).hexdigest()
 
 
 def test_storage_keeps_histories_compressed_and_checks_their_plain_digest(tmp_path):

@@ -531,7 +531,10 @@ def test_damaged_ppo_stages_recover_and_mlflow_follows_the_ledger(finished_sweep
     again = _sweep(store, scale, sweep, "--tracking-uri", db)
     assert again.returncode == 0, again.stderr
     summary = json.loads(again.stdout)
-    assert summary["ran"] == 2 and summary["mlflow_runs_logged"] == 2
+    # The cut stage trained a new policy: its evaluations ran again in the same run (they
+    # read its checkpoint). The other's checkpoint is the one its evaluations read: kept.
+    fed = {k for k, n in plan.stages.items() if cut in n.inputs.values()}
+    assert fed and summary["ran"] == 2 + len(fed) == summary["mlflow_runs_logged"]
     cut_done = json.loads((sweep / "stages" / cut / "done.json").read_text())["metrics"]
     assert "latest.pt" in cut_done["restarted_from_scratch"]
     assert "restarting from scratch" in (sweep / "stages" / cut / "log.txt").read_text()
@@ -544,7 +547,8 @@ def test_damaged_ppo_stages_recover_and_mlflow_follows_the_ledger(finished_sweep
     current = [r for r in children if r.data.tags.get("spiced.superseded") != "true"]
     assert sorted(r.data.tags["spiced.stage_key"] for r in current) == sorted(plan.stages)
     superseded = [r for r in children if r.data.tags.get("spiced.superseded") == "true"]
-    assert sorted(r.data.tags["spiced.stage_key"] for r in superseded) == sorted([cut, stale])
+    assert sorted(r.data.tags["spiced.stage_key"] for r in superseded) == sorted([cut, stale,
+                                                                                  *fed])
     names = [r.info.run_name for r in current]
     assert len(set(names)) == len(names)
     assert any(n.startswith("eval/human-replay:human-data/") for n in names)

@@ -279,6 +279,7 @@ class SweepTracking:
         self.tracker = SweepTracker(tracking_uri, ledger.where, {
             "spiced.grids": ", ".join(plan.grids), "spiced.scale": plan.scale,
             "spiced.store": plan.store, "spiced.git_revision": git_revision(),
+            "spiced.parent_name": parent_name(plan, ledger),
             **({"spiced.storage": ledger.storage.uri} if ledger.remote else {})})
         self.runs = self.tracker.stage_runs()
         self.logged_now: set[str] = set()
@@ -306,6 +307,15 @@ class SweepTracking:
 
     def close(self, status: str) -> None:
         self.tracker.close(status)
+
+
+def parent_name(plan: Plan, ledger: Ledger) -> str:
+    """The sweep's parent run name: its grids, scale and where it lives, e.g.
+    `human-data-scaling + map-scaling @ small: docs/results/small/storage`."""
+    where = ledger.where
+    with contextlib.suppress(ValueError):
+        where = str(Path(where).relative_to(Path.cwd()))
+    return f"{' + '.join(plan.grids)} @ {plan.scale}: {where}"
 
 
 def _of_record(run, record: Mapping) -> bool:

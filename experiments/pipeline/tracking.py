@@ -284,6 +284,10 @@ class MLflowLogger(RunLogger):
 SWEEP_EXPERIMENT = "sweeps"
 SUPERSEDED = "spiced.superseded"  # "true" on a stage's child run of an earlier attempt
 ATTEMPT = "spiced.attempt"  # which attempt of its stage a child run logged
+# MLflow 3 tells model training from GenAI work by this experiment tag; its UI opens a
+# training experiment on the runs table.
+EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
+EXPERIMENT_KIND = "custom_model_development"
 
 
 def _attempt_text(attempt: tuple[str, float]) -> str:
@@ -345,6 +349,8 @@ class SweepTracker:
         if found:
             run_id = found[0].info.run_id
             self.set_tags(tags, run_id)
+            if found[0].info.run_name != name:
+                self._client.update_run(run_id, name=name)
             return run_id
         run = self._client.create_run(self._experiment, run_name=name, tags={
             **{k: str(v) for k, v in tags.items()}, "spiced.sweep_dir": self.sweep_dir,
@@ -413,11 +419,16 @@ def _short(exc: Exception) -> str:
 
 
 def _experiment_id(client, name: str, uri: str) -> str:
+    """The experiment's id (made when absent), tagged as model training (MLflow 3's
+    experiment kind), so that MLflow's UI opens on its runs table, not on GenAI traces."""
     found = client.get_experiment_by_name(name)
     if found is not None:
+        if found.tags.get(EXPERIMENT_KIND_TAG) != EXPERIMENT_KIND:
+            client.set_experiment_tag(found.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
         return found.experiment_id
     location = None
     if uri.startswith("sqlite:///"):
         db = Path(uri.removeprefix("sqlite:///"))
         location = db.with_name(db.stem + "-artifacts").as_uri()
-    return client.create_experiment(name, artifact_location=location)
+    return client.create_experiment(name, artifact_location=location,
+                                    tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND})

@@ -304,3 +304,23 @@ def test_budget_durations(text, seconds):
 def test_bad_budget_durations_are_refused(text):
     with pytest.raises(typer.BadParameter):
         parse_duration(text, "--budget")
+
+
+def test_the_tracking_experiment_is_model_training_and_the_parent_says_what_it_holds(tmp_path):
+    """MLflow 3's experiment kind (the UI opens on the runs table) and a parent run named by
+    its grids, scale and storage."""
+    import mlflow
+
+    from experiments.pipeline.tracking import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG
+    from sweeps.driver import SweepTracking
+
+    ledger = Ledger(tmp_path / "work", Storage(tmp_path / "storage"))
+    plan = _plan()
+    ledger.save_plan(plan)
+    SweepTracking(str(tmp_path / "ml.db"), plan, ledger).close("FINISHED")
+    client = mlflow.MlflowClient(f"sqlite:///{tmp_path / 'ml.db'}")
+    experiment = client.get_experiment_by_name("sweeps")
+    assert experiment.tags[EXPERIMENT_KIND_TAG] == EXPERIMENT_KIND
+    (parent,) = client.search_runs([experiment.experiment_id])
+    assert parent.info.run_name == (f"human-data-scaling @ smoke: "
+                                    f"{(tmp_path / 'storage').resolve()}")

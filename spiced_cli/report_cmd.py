@@ -71,7 +71,7 @@ def _check_outputs(paths: list[Path], overwrite: bool, sweep_dirs: list[Path]) -
 
 @report_app.command("tables")
 def tables(
-    sweep_dirs: SweepDirs,
+    sweep_dirs: SweepDirs = None,
     fmt: Annotated[Literal["md", "latex", "csv"], typer.Option(
         "--format", help="Markdown, LaTeX or CSV.")] = "md",
     out: Annotated[Path | None, typer.Option(
@@ -157,7 +157,7 @@ def _print_logged(logged: list[dict]) -> None:
 
 @report_app.command("figures")
 def figures(
-    sweep_dirs: SweepDirs,
+    sweep_dirs: SweepDirs = None,
     out: Annotated[Path | None, typer.Option(
         "--out", help="Directory for the PNGs (default: FIRST_SWEEP_DIR/report).")] = None,
     overwrite: Overwrite = False,

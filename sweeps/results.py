@@ -68,9 +68,20 @@ def storage_view(uri: str, view: Path) -> Path:
                 local.delete(rel)
             else:
                 local.write_bytes(rel, data)
-        if ledger.done_record(key) is not None:
-            ledger.fetch_outputs(key)
+        record = ledger.done_record(key)
+        if record is not None:
+            out = ledger.fetch_outputs(key)
+            local.write_json(f"{dirs.STAGES}/{key}/{dirs.DONE}", as_fetched(record, out))
     return view
+
+
+def as_fetched(record: dict, out: Path) -> dict:
+    """A done record as the view holds the stage: its outputs plain (storage's compressed
+    ones fetched and decompressed), their sizes as they are in the view."""
+    plain = {k: v for k, v in record.items() if k != "compressed"}
+    plain["sizes"] = {rel: (out / rel).stat().st_size for rel in record.get("outputs") or {}
+                      if (out / rel).is_file()}
+    return plain
 
 
 def stage_record(sweep_dir: Path, name: str, key: str, kind: str) -> StageRecord:

@@ -324,3 +324,22 @@ def test_the_tracking_experiment_is_model_training_and_the_parent_says_what_it_h
     (parent,) = client.search_runs([experiment.experiment_id])
     assert parent.info.run_name == (f"human-data-scaling @ smoke: "
                                     f"{(tmp_path / 'storage').resolve()}")
+
+
+def test_a_local_view_of_storage_holds_its_done_stages_as_done(tmp_path):
+    """What the reports read (`report --storage`): records and outputs in a local sweep
+    directory, compressed histories plain again, every done stage still done there."""
+    from sweeps.results import storage_view
+
+    plan = _plan()
+    ledger = Ledger(tmp_path / "work", Storage(tmp_path / "storage"))
+    ledger.save_plan(plan)
+    bc = _node(plan, "bc")
+    out = ledger.prepare(bc)
+    (out / "history.jsonl").write_text('{"epoch": 1}\n' * 50)
+    (out / "anchor.pt").write_bytes(b"w")
+    ledger.mark_done(bc, {}, 1.0, {})
+    view = storage_view(str(tmp_path / "storage"), tmp_path / "view")
+    assert Ledger(view).state(bc.key, ("history.jsonl",)) == ("done", "")
+    assert (view / "stages" / bc.key / "out" / "history.jsonl").read_text().count("\n") == 50
+    assert Ledger(view).status(_node(plan, "demos").key) == "missing"

@@ -343,3 +343,49 @@ def test_a_local_view_of_storage_holds_its_done_stages_as_done(tmp_path):
     assert Ledger(view).state(bc.key, ("history.jsonl",)) == ("done", "")
     assert (view / "stages" / bc.key / "out" / "history.jsonl").read_text().count("\n") == 50
     assert Ledger(view).status(_node(plan, "demos").key) == "missing"
+
+
+def test_a_store_given_as_a_uri_is_copied_into_the_working_copy_and_checked(tmp_path):
+    """A cluster needs no shared disk: the plan records the store's URI, planning and each
+    worker copy it into their working copy, and a copy whose content is not the plan's is
+    refused."""
+    from sim.data.store import write_store
+    from sweeps.driver import SweepRequest, plan_sweep
+    from sweeps.scheduler import working_store
+    from tests.sweeps.test_sweeps import TINY_SCALE, _scenes_with_crossings
+
+    fractions = (0.67, 0.0, 0.33)
+    write_store(_scenes_with_crossings(fractions), tmp_path / "store", fractions=fractions)
+    (tmp_path / "tiny.toml").write_text(TINY_SCALE)
+    uri = (tmp_path / "store").as_uri()
+    plan, ledger, _ = plan_sweep(SweepRequest("human-data-scaling", uri, str(tmp_path /
+                                              "tiny.toml"), 1, tmp_path / "work",
+                                              storage=str(tmp_path / "storage")))
+    assert plan.store == uri
+    worker = Ledger(tmp_path / "node", Storage(tmp_path / "storage"))
+    local = working_store(plan, worker)
+    assert local.is_relative_to(tmp_path / "node") and (local / "_manifest.json").exists()
+    other = type(plan)(plan.grids, plan.scale, plan.store, "f" * 64, plan.scale_spec,
+                       plan.cells, plan.stages)
+    with pytest.raises(SweepError, match="content digest"):
+        working_store(other, Ledger(tmp_path / "node-2", Storage(tmp_path / "storage")))
+
+
+def test_storage_lost_while_a_stage_publishes_is_one_line(tmp_path):
+    """Storage gone in the middle (here its folder replaced by a file, as an unmounted or
+    revoked bucket): the publish fails with one line naming the object, nothing is marked
+    done."""
+    import shutil
+
+    plan = _plan()
+    storage_root = tmp_path / "storage"
+    ledger = Ledger(tmp_path / "work", Storage(storage_root))
+    ledger.save_plan(plan)
+    bc = _node(plan, "bc")
+    (ledger.prepare(bc) / "anchor.pt").write_bytes(b"w")
+    shutil.rmtree(storage_root)
+    storage_root.write_text("gone")
+    with pytest.raises(StorageError, match=f"cannot write stages/{bc.key}/out/anchor.pt"):
+        ledger.mark_done(bc, {}, 1.0, {})
+    storage_root.unlink()
+    assert ledger.done_record(bc.key) is None  # nothing was marked done

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -20,7 +21,7 @@ from sim.data.store import split_of
 from sweeps.costs import ASSUMED_TRAIN_RATE, _bc_seconds, plan_cost, train_rates
 from sweeps.driver import SweepRequest, plan_sweep
 from sweeps.grids import Plan
-from sweeps.ledger import Ledger, SweepError
+from sweeps.ledger import Ledger, SweepError, file_digest
 from sweeps.paper import SCALES, build_plan
 from tests.cli_helpers import ROOT, assert_clean_error, spiced, tree_digest
 from tests.sim.data.test_interactive import crossing_scene
@@ -521,6 +522,8 @@ def test_damaged_ppo_stages_recover_and_mlflow_follows_the_ledger(finished_sweep
     cut, stale = sorted(k for k, n in plan.stages.items() if n.kind == "ppo")
     run_of = {k: sweep / "stages" / k / "out" / "run" for k in (cut, stale)}
     final = json.loads((run_of[stale] / "summary.json").read_text())["final"]
+    before = {k: json.loads((sweep / "stages" / k / "done.json").read_text())["outputs"][
+        "run/latest.pt"] for k in (cut, stale)}
     checkpoint = (run_of[cut] / "latest.pt").read_bytes()
     (run_of[cut] / "latest.pt").write_bytes(checkpoint[: len(checkpoint) // 3])
     (run_of[stale] / "summary.json").write_text(
@@ -531,10 +534,14 @@ def test_damaged_ppo_stages_recover_and_mlflow_follows_the_ledger(finished_sweep
     again = _sweep(store, scale, sweep, "--tracking-uri", db)
     assert again.returncode == 0, again.stderr
     summary = json.loads(again.stdout)
-    # The cut stage trained a new policy: its evaluations ran again in the same run (they
-    # read its checkpoint). The other's checkpoint is the one its evaluations read: kept.
+    # The cut stage trained again from scratch. Its evaluations read its checkpoint: they ran
+    # again in the same run if the retrained checkpoint differs, and are kept if training
+    # reproduced it bit for bit (deterministic on one CPU). The other's checkpoint is the one
+    # its evaluations read: kept.
     fed = {k for k, n in plan.stages.items() if cut in n.inputs.values()}
-    assert fed and summary["ran"] == 2 + len(fed) == summary["mlflow_runs_logged"]
+    retrained = json.loads((sweep / "stages" / cut / "done.json").read_text())["outputs"][
+        "run/latest.pt"] != before[cut]
+    assert fed and summary["ran"] == 2 + len(fed) * retrained == summary["mlflow_runs_logged"]
     cut_done = json.loads((sweep / "stages" / cut / "done.json").read_text())["metrics"]
     assert "latest.pt" in cut_done["restarted_from_scratch"]
     assert "restarting from scratch" in (sweep / "stages" / cut / "log.txt").read_text()
@@ -547,12 +554,26 @@ def test_damaged_ppo_stages_recover_and_mlflow_follows_the_ledger(finished_sweep
     current = [r for r in children if r.data.tags.get("spiced.superseded") != "true"]
     assert sorted(r.data.tags["spiced.stage_key"] for r in current) == sorted(plan.stages)
     superseded = [r for r in children if r.data.tags.get("spiced.superseded") == "true"]
-    assert sorted(r.data.tags["spiced.stage_key"] for r in superseded) == sorted([cut, stale,
-                                                                                  *fed])
+    assert sorted(r.data.tags["spiced.stage_key"] for r in superseded) == sorted(
+        [cut, stale, *(fed if retrained else ())])
     names = [r.info.run_name for r in current]
     assert len(set(names)) == len(names)
     assert any(n.startswith("eval/human-replay:human-data/") for n in names)
     assert all(r.info.status == "FINISHED" for r in children)
+
+    # A policy trained again elsewhere with other bytes (here: the other PPO stage's weights
+    # put in its place, its done record written to match, as another machine's run would):
+    # every stage that read it is stale, and the next run reruns exactly those.
+    shutil.copy(run_of[stale] / "latest.pt", run_of[cut] / "latest.pt")
+    record = json.loads((sweep / "stages" / cut / "done.json").read_text())
+    record["outputs"]["run/latest.pt"] = file_digest(run_of[cut] / "latest.pt")
+    record["sizes"]["run/latest.pt"] = (run_of[cut] / "latest.pt").stat().st_size
+    (sweep / "stages" / cut / "done.json").write_text(json.dumps(record))
+    assert {Ledger(sweep).state(k)[1] for k in fed} == {f"input {cut} (policy) changed"}
+    third = _sweep(store, scale, sweep)
+    assert third.returncode == 0, third.stderr
+    assert json.loads(third.stdout)["ran"] == len(fed)
+    assert all(Ledger(sweep).status(k) == "done" for k in plan.stages)
 
 
 @pytest.mark.slow

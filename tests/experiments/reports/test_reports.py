@@ -30,7 +30,14 @@ from experiments.reports.layouts import (
     single_vs_multi,
 )
 from experiments.reports.records import StageRecord
-from experiments.reports.render import latex, latex_escape, latex_table, markdown_table
+from experiments.reports.render import (
+    Report,
+    latex,
+    latex_escape,
+    latex_table,
+    markdown,
+    markdown_table,
+)
 from experiments.reports.report import build_report, render_report
 from experiments.reports.stats import clustered_mean, paired_gap, severity, survival
 from experiments.reports.tables import Column, Row, Table, Value
@@ -585,8 +592,6 @@ def test_report_header_names_revisions_and_sources(tiny):
 
 
 def test_an_unfinished_study_says_partial_k_of_n_in_its_header():
-    from experiments.reports.render import Report, latex, markdown
-
     partial = Report(("docs/results/small/storage",), ("small",), {}, (), (), (), (3, 5))
     assert "**partial: 3 of 5 stages done;" in markdown(partial)
     assert "% partial: 3 of 5 stages done;" in latex(partial)

@@ -24,11 +24,14 @@ from tests.cli_helpers import assert_clean_error, spiced, tree_digest
 from tests.scenario_factory import random_scenarios
 from tests.sim.data.test_gpudrive_json import _moving_heading_error
 
+SCENES = 8
 
 @pytest.fixture(scope="module")
 def generated(tmp_path_factory):
     path = tmp_path_factory.mktemp("interop") / "generated"
-    generate_store(path, n=6, seed=0)
+    # Junctions with lights, and the curved and roundabout families through the round trip.
+    generate_store(path, n=SCENES, seed=0, families=("four_way", "skewed", "roundabout",
+                                                      "curved"))
     return path
 
 
@@ -37,7 +40,7 @@ def exported(generated):
     out = generated.parent / "exported"
     proc = spiced("data", "export", generated, out, "--format", "gpudrive-json", "--json")
     assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout)["files"] == 6
+    assert json.loads(proc.stdout)["files"] == SCENES
     return out
 
 
@@ -63,7 +66,7 @@ def test_store_folder_reads_as_one_table_in_every_reader(which, request):
     handle = ScenarioStore(store)
     assert (store / MANIFEST).is_file() and not (store / OLD_MANIFEST).exists()
     ids = set(handle.ids())
-    assert _count_with_pandas(store) == len(ids) == 6
+    assert _count_with_pandas(store) == len(ids) == SCENES
     assert set(pd.read_parquet(store, columns=["scenario_id"])["scenario_id"]) == ids
     assert ds.dataset(store, format="parquet").count_rows() == len(ids)
     frame = pl.read_parquet(f"{store}/*.parquet")
@@ -109,7 +112,7 @@ def test_polars_reads_the_files_not_the_folder(generated):
     that is not Parquet (the manifest), and reads the store given its files."""
     with pytest.raises(pl.exceptions.InvalidOperationError, match="_manifest.json"):
         pl.scan_parquet(generated).collect()
-    assert pl.scan_parquet(f"{generated}/*.parquet").select(pl.len()).collect().item() == 6
+    assert pl.scan_parquet(f"{generated}/*.parquet").select(pl.len()).collect().item() == SCENES
 
 
 def test_old_store_with_manifest_json_still_opens(tmp_path):
@@ -154,7 +157,7 @@ def test_export_then_import_gives_the_same_scenarios(generated, reimported):
 
 def test_exported_file_passes_the_json_readers_checks(exported):
     files = sorted(exported.glob("*.json"))
-    assert len(files) == 6
+    assert len(files) == SCENES
     for path in files:
         s = read_json_file(path)  # validates, as for GPUDrive's own files
         assert s.source == "gpudrive-json" and path.stem == s.scenario_id

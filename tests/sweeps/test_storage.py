@@ -14,12 +14,18 @@ import time
 import pytest
 import typer
 
+from experiments.pipeline.tracking import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG
+from sim.data.store import write_store
 from spiced_cli.sweep import parse_duration
+from sweeps.driver import SweepRequest, SweepTracking, plan_sweep
 from sweeps.grids import StageNode
 from sweeps.ledger import Ledger, SweepError, consumed_digest
 from sweeps.lock import LOCK_STALE_S
 from sweeps.paper import SCALES, build_plan
+from sweeps.results import storage_view
+from sweeps.scheduler import working_store
 from sweeps.storage import Storage, StorageError
+from tests.sweeps.test_sweeps import TINY_SCALE, _scenes_with_crossings
 
 
 def _plan():
@@ -311,8 +317,6 @@ def test_the_tracking_experiment_is_model_training_and_the_parent_says_what_it_h
     its grids, scale and storage."""
     import mlflow
 
-    from experiments.pipeline.tracking import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG
-    from sweeps.driver import SweepTracking
 
     ledger = Ledger(tmp_path / "work", Storage(tmp_path / "storage"))
     plan = _plan()
@@ -329,7 +333,6 @@ def test_the_tracking_experiment_is_model_training_and_the_parent_says_what_it_h
 def test_a_local_view_of_storage_holds_its_done_stages_as_done(tmp_path):
     """What the reports read (`report --storage`): records and outputs in a local sweep
     directory, compressed histories plain again, every done stage still done there."""
-    from sweeps.results import storage_view
 
     plan = _plan()
     ledger = Ledger(tmp_path / "work", Storage(tmp_path / "storage"))
@@ -349,10 +352,6 @@ def test_a_store_given_as_a_uri_is_copied_into_the_working_copy_and_checked(tmp_
     """A cluster needs no shared disk: the plan records the store's URI, planning and each
     worker copy it into their working copy, and a copy whose content is not the plan's is
     refused."""
-    from sim.data.store import write_store
-    from sweeps.driver import SweepRequest, plan_sweep
-    from sweeps.scheduler import working_store
-    from tests.sweeps.test_sweeps import TINY_SCALE, _scenes_with_crossings
 
     fractions = (0.67, 0.0, 0.33)
     write_store(_scenes_with_crossings(fractions), tmp_path / "store", fractions=fractions)

@@ -349,7 +349,9 @@ def _print_line(line: str) -> None:
 def _print_summary(summary: dict) -> None:
     print(f"sweep {summary['sweep_dir']}: {summary['stages']} stages of {summary['cells']} "
           f"cells; {summary['already_done']} already done, {summary['ran']} ran, "
-          f"{summary['failed']} failed, {summary['skipped']} skipped "
+          f"{summary['failed']} failed, {summary['skipped']} skipped"
+          + "".join(f", {summary[k]} {k}" for k in ("deferred", "paused") if summary.get(k))
+          + " "
           f"({summary['seconds']:.0f} s; {summary['mlflow_runs_logged']} MLflow runs logged)")
     for note in summary["notes"]:
         print(note)

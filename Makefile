@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_DIR ?= runs/demo
 
-.PHONY: install test demo bench clean reproduce-paper
+.PHONY: install test test-slow demo bench clean reproduce-paper
 
 install: $(STAMP)
 
@@ -22,6 +22,10 @@ $(STAMP): pyproject.toml constraints.txt
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/pytest -q --durations=15
+
+# The tests marked slow (minutes each: long trainings, kills and resumes, multi-node clusters).
+test-slow: $(STAMP)
+	$(BIN)/pytest -q -m slow --durations=15
 
 demo: $(STAMP)
 	rm -rf $(DEMO_DIR)

@@ -507,11 +507,11 @@ def _junction_conflicts(layout: Layout) -> None:
     L = MAX_VEHICLE_LENGTH_M + 2 * SWEEP_MARGIN_M
     W = MAX_VEHICLE_WIDTH_M + 2 * SWEEP_MARGIN_M
     hl = MAX_VEHICLE_LENGTH_M / 2
-    sweeps = [_sweep_boxes(layout, p, layout.conn_start[p] - hl, layout.conn_end[p] + hl, L, W)
-              for p in roads]
+    sweeps = [_Sweep(_sweep_boxes(layout, p, layout.conn_start[p] - hl,
+                                  layout.conn_end[p] + hl, L, W)) for p in roads]
     # Vehicles waiting at the stop line: centre from hl + 0.3 m to 20 m before it.
-    waiting = [_sweep_boxes(layout, p, layout.conn_start[p] - 20.0,
-                            layout.conn_start[p] - hl - 0.3, L, W) for p in roads]
+    waiting = [_Sweep(_sweep_boxes(layout, p, layout.conn_start[p] - 20.0,
+                                   layout.conn_start[p] - hl - 0.3, L, W)) for p in roads]
     first_seg = layout.path_segments[:, 0]
     for i, p in enumerate(roads):
         for j in range(i + 1, len(roads)):
@@ -528,66 +528,145 @@ def _junction_conflicts(layout: Layout) -> None:
         for i, p in enumerate(roads) for j, q in enumerate(roads))
 
 
-def _shadow(layout: Layout, q: int, sweep_p: np.ndarray, length: float, width: float) -> float:
+def _shadow(layout: Layout, q: int, sweep_p: _Sweep, length: float, width: float) -> float:
     """How far (m, centre along q's connector) a largest box on q still overlaps path p's sweep
     (the overlapping positions form a prefix because sibling connectors only diverge)."""
     conn_len = layout.conn_end[q] - layout.conn_start[q]
     u = np.arange(0.0, conn_len + 1e-9, 0.5)
     boxes = _sweep_boxes(layout, q, layout.conn_start[q], layout.conn_end[q], length, width)
-    hit = [_any_overlap(boxes[k:k + 1], sweep_p) for k in range(len(boxes))]
-    last = np.flatnonzero(hit)
+    last = np.flatnonzero(_overlap_each(boxes, sweep_p))
     return float(u[last[-1]] + 0.5) if last.size else 0.0
 
 
-def _any_overlap(a: np.ndarray, b: np.ndarray) -> bool:
-    """Whether some box of a [n, 4, 2] overlaps some box of b [m, 4, 2]."""
-    ca, cb = a.mean(1), b.mean(1)
-    inner = np.linalg.norm(a[:, 1] - a[:, 2], axis=-1).min() / 2 + \
-        np.linalg.norm(b[:, 1] - b[:, 2], axis=-1).min() / 2
-    outer = np.linalg.norm(a - ca[:, None], axis=-1).max() + \
-        np.linalg.norm(b - cb[:, None], axis=-1).max()
-    d = np.linalg.norm(ca[:, None] - cb[None], axis=-1)
-    if (d < inner).any():
+class _Sweep:
+    """Boxes [n, 4, 2] with what every overlap test of them needs, computed once: their centres,
+    the smallest half-width (inscribed circles), the largest circumradius and the centres'
+    bounds. One junction layout tests each sweep against dozens of others."""
+
+    def __init__(self, boxes: np.ndarray):
+        self.boxes = boxes
+        self.centres = boxes.mean(1)
+        self.inner = _norm(boxes[:, 1] - boxes[:, 2]).min() / 2
+        self.outer = _norm(boxes - self.centres[:, None]).max()
+        self.lo, self.hi = self.centres.min(0), self.centres.max(0)
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    """Euclidean length over the last axis (of size 2), as `np.linalg.norm` computes it."""
+    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1])
+
+
+def _any_overlap(a: _Sweep, b: _Sweep) -> bool:
+    """Whether some box of a overlaps some box of b."""
+    outer = a.outer + b.outer
+    if (np.maximum(a.lo - b.hi, b.lo - a.hi) > outer).any():
+        return False  # every pair of centres is farther apart than the boxes reach
+    d = _norm(a.centres[:, None] - b.centres[None])
+    if (d < a.inner + b.inner).any():
         return True  # inscribed circles overlap
     ia, ib = np.nonzero(d <= outer)
-    return bool(ia.size) and bool(g.convex_overlap(a[ia], b[ib]).any())
+    return bool(ia.size) and bool(g.convex_overlap(a.boxes[ia], b.boxes[ib]).any())
+
+
+def _overlap_each(a: np.ndarray, b: _Sweep) -> np.ndarray:
+    """Per box of a [n, 4, 2]: whether it overlaps some box of b (`_any_overlap` of each box
+    alone, in one pass: a call per box was most of a junction layout's cost)."""
+    ca = a.mean(1)
+    inner = _norm(a[:, 1] - a[:, 2]) / 2 + b.inner
+    outer = _norm(a - ca[:, None]).max(1) + b.outer
+    d = _norm(ca[:, None] - b.centres[None])
+    hit = (d < inner[:, None]).any(1)  # inscribed circles overlap
+    ia, ib = np.nonzero((d <= outer[:, None]) & ~hit[:, None])
+    hit[ia[g.convex_overlap(a[ia], b.boxes[ib])]] = True
+    return hit
 
 
 def check_layout_clearance(layout: Layout, stride: int = 1) -> None:
     """Reject paths on which a largest box (vehicle on roads, pedestrian on sidewalks) would
     touch a curb: road boxes must keep `SWEEP_MARGIN_M` outside every block, sidewalk boxes
     that far inside their block. Boxes at every `stride`-th sample and the last (long gently
-    curving roads use a stride of 2 m: over it their curbs bend far less than the margin)."""
-    rejected = []
+    curving roads use a stride of 2 m: over it their curbs bend far less than the margin).
+
+    All paths' boxes go to each (prepared) block in one call: distances to curbs of hundreds of
+    vertices, box by box, were most of a curved layout's cost."""
+    road, walk = [], []
     for p in range(layout.num_paths):
-        xyhk, s = path_samples(layout, p)
+        xyhk, _ = path_samples(layout, p)
         if stride > 1:
             xyhk = np.vstack([xyhk[:-1:stride], xyhk[-1:]])
         if layout.path_kind[p] == KIND_ROAD:
-            boxes = box_corners(xyhk[:, 0], xyhk[:, 1], xyhk[:, 2],
-                                  MAX_VEHICLE_LENGTH_M + 2 * SWEEP_MARGIN_M,
-                                  MAX_VEHICLE_WIDTH_M + 2 * SWEEP_MARGIN_M)
-            ok = all(_clear_of_block(boxes, poly, r) for poly, r in layout.blocks)
+            road.append((p, box_corners(xyhk[:, 0], xyhk[:, 1], xyhk[:, 2],
+                                        MAX_VEHICLE_LENGTH_M + 2 * SWEEP_MARGIN_M,
+                                        MAX_VEHICLE_WIDTH_M + 2 * SWEEP_MARGIN_M)))
         else:
             size = MAX_PEDESTRIAN_SIZE_M + 2 * SWEEP_MARGIN_M
-            boxes = box_corners(xyhk[:, 0], xyhk[:, 1], xyhk[:, 2], size, size)
-            ok = any(_inside_block(boxes, poly, r) for poly, r in layout.blocks)
-        if not ok:
-            rejected.append(p)
-    layout.rejected_paths = rejected
+            walk.append((p, box_corners(xyhk[:, 0], xyhk[:, 1], xyhk[:, 2], size, size)))
+    blocks = [(shapely.Polygon(poly), r) for poly, r in layout.blocks]
+    shapely.prepare([block for block, _ in blocks])
+    rejected = _touching_a_block(road, blocks) | _outside_every_block(walk, blocks)
+    layout.rejected_paths = sorted(rejected)
 
 
-def _clear_of_block(boxes: np.ndarray, poly: np.ndarray, radius: float) -> bool:
-    """Whether every box [N, 4, 2] keeps clear of the block polygon (+) disk(radius)."""
-    dist = shapely.distance(shapely.polygons(boxes), shapely.Polygon(poly))
-    return bool((dist > radius + 1e-6).all())
+def _touching_a_block(paths: list[tuple[int, np.ndarray]], blocks) -> set[int]:
+    """Paths some of whose boxes [n, 4, 2] come within a block's rounding radius + 1e-6 of its
+    polygon (a block is polygon (+) disk(radius)). A box is that near when it is that near one
+    edge of the polygon or lies inside it (then so does its first corner): a tree of the boxes
+    gives each edge the few boxes around it, instead of every box every polygon."""
+    if not paths:
+        return set()
+    corners = np.concatenate([b for _, b in paths])
+    owner = np.repeat(np.arange(len(paths)), [len(b) for _, b in paths])
+    near = np.zeros(len(corners), bool)
+    edges, reach = [], []
+    for block, radius in blocks:
+        near |= shapely.intersects_xy(block, corners[:, 0, 0], corners[:, 0, 1])
+        pieces = _short_edges(shapely.get_coordinates(block.exterior))
+        edges.append(pieces)
+        reach.append(np.full(len(pieces), radius + 1e-6))
+    tree = shapely.STRtree(shapely.polygons(corners))
+    _, hit = tree.query(shapely.linestrings(np.concatenate(edges)), predicate="dwithin",
+                        distance=np.concatenate(reach))
+    near[hit] = True
+    return {paths[i][0] for i in np.unique(owner[near])}
 
 
-def _inside_block(boxes: np.ndarray, poly: np.ndarray, radius: float) -> bool:
-    """Whether every corner of the boxes [N, 4, 2] lies inside polygon (+) disk(radius)."""
-    block = shapely.Polygon(poly)
-    corners = shapely.points(boxes.reshape(-1, 2))
-    # Signed distance to the convex polygon: negative inside (to its boundary), positive out.
-    signed = np.where(shapely.intersects(corners, block),
-                      -shapely.distance(corners, block.exterior), shapely.distance(corners, block))
-    return bool((signed <= radius - 1e-6).all())
+def _short_edges(ring: np.ndarray, longest: float = 10.0) -> np.ndarray:
+    """The edges [k, 2, 2] of a closed ring [n + 1, 2], those longer than `longest` m cut into
+    equal pieces (so that each piece's bounding box holds few boxes)."""
+    a, b = ring[:-1], ring[1:]
+    count = np.maximum(1, np.ceil(np.hypot(*(b - a).T) / longest)).astype(np.int64)
+    edge = np.repeat(np.arange(len(a)), count)
+    k = np.arange(len(edge)) - np.repeat(np.cumsum(count) - count, count)
+    t0, t1 = k / count[edge], (k + 1) / count[edge]
+    d = (b - a)[edge]
+    return np.stack([a[edge] + t0[:, None] * d, a[edge] + t1[:, None] * d], 1)
+
+
+def _outside_every_block(paths: list[tuple[int, np.ndarray]], blocks) -> set[int]:
+    """Paths no single block holds every box corner of (within its radius - 1e-6)."""
+    held = set()
+    for p, boxes in paths:
+        corners = boxes.reshape(-1, 2)
+        lo, hi = corners.min(0), corners.max(0)
+        for block, radius in blocks:
+            x0, y0, x1, y1 = shapely.bounds(block)
+            # The corners' bounds must lie within the block's (grown by the radius) first.
+            if (lo >= np.array([x0, y0]) - radius).all() and \
+                    (hi <= np.array([x1, y1]) + radius).all() and \
+                    _inside_block(corners, block, radius):
+                held.add(p)
+                break
+    return {p for p, _ in paths} - held
+
+
+def _inside_block(corners: np.ndarray, block, radius: float) -> bool:
+    """Whether every point [N, 2] lies inside the (prepared) polygon (+) disk(radius), by at
+    least 1e-6: the signed distance (negative inside) is <= radius - 1e-6."""
+    points = shapely.points(corners)
+    inside = shapely.intersects(block, points)
+    if radius < 1e-6 and inside.any() and \
+            shapely.dwithin(points[inside], block.exterior, 1e-6 - radius).any():
+        return False
+    outside = points[~inside]
+    return outside.size == 0 or (
+        radius > 1e-6 and bool(shapely.dwithin(block, outside, radius - 1e-6).all()))

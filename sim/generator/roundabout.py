@@ -66,14 +66,19 @@ class RoundaboutSpec:
 def roundabout_layout(spec: RoundaboutSpec) -> Layout:
     """The first entry angle (`ENTRY_DEG`) that keeps every path clear of the curbs and every
     connector clear of the vehicles waiting at the other yield lines."""
-    for entry in ENTRY_DEG:
-        layout = _roundabout_layout(spec, entry)
+    for k, entry in enumerate(ENTRY_DEG):
+        last = k == len(ENTRY_DEG) - 1
+        layout = _roundabout_layout(spec, entry, conflicts_if_rejected=last)
         if not layout.rejected_paths and layout.setback_violations == 0:
             return layout
     return layout
 
 
-def _roundabout_layout(spec: RoundaboutSpec, entry_deg: float) -> Layout:
+def _roundabout_layout(spec: RoundaboutSpec, entry_deg: float,
+                       conflicts_if_rejected: bool = True) -> Layout:
+    """The layout at one entry angle; its connector conflicts are left out when a path is
+    rejected unless `conflicts_if_rejected` (the angle is then passed over: they would cost
+    half the build for nothing)."""
     m, w, far = len(spec.arm_deg), spec.lane_width_m, spec.arm_length_m
     phi = np.deg2rad(np.array(spec.arm_deg))
     d = np.stack([pm.cos(phi), pm.sin(phi)], 1)
@@ -119,8 +124,9 @@ def _roundabout_layout(spec: RoundaboutSpec, entry_deg: float) -> Layout:
     layout.conn_start[road] = layout.path_seg_start[road, 1]
     layout.conn_end[road] = layout.path_seg_start[road, 2]
     layout.path_arm[road] = arms
-    _junction_conflicts(layout)
     check_layout_clearance(layout)
+    if conflicts_if_rejected or not layout.rejected_paths:
+        _junction_conflicts(layout)
     return layout
 
 

@@ -24,13 +24,12 @@ from sim.data.scenario import (
 from sim.generator import plausibility as check
 from sim.generator.corridor import CorridorSpec, corridor_layout
 from sim.generator.driving import DT_S, Drivers, simulate, speed_envelope
+from sim.generator.junction import JunctionSpec, junction_layout
 from sim.generator.layout import (
     KIND_SIDEWALK,
     SEG_APPROACH,
     SEG_EXIT,
-    JunctionSpec,
     Layout,
-    junction_layout,
     path_samples,
 )
 from sim.generator.roundabout import RoundaboutSpec, roundabout_layout

@@ -24,7 +24,7 @@ from sim.generator import (
     generate_store,
     scene,
 )
-from sim.generator.layout import JunctionSpec, junction_layout
+from sim.generator.junction import JunctionSpec, junction_layout
 from sim.generator.plausibility import red_light_runners
 from sim.generator.straight import StraightSpec, straight_layout
 from tests import generator_oracle as oracle

@@ -10,7 +10,8 @@ import shapely
 
 from sim.generator import layout as lay
 from sim.generator.corridor import CorridorSpec, corridor_layout
-from sim.generator.layout import JunctionSpec, junction_layout, path_samples
+from sim.generator.junction import JunctionSpec, junction_layout
+from sim.generator.layout import path_samples
 from sim.generator.roundabout import RoundaboutSpec, roundabout_layout
 from sim.geometry import box_corners
 

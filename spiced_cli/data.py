@@ -100,6 +100,7 @@ def info(
 ) -> None:
     """Counts of a store (scenarios, agents by type, road features, splits, sources) from its
     manifest, and its content digest (what sweeps key stages by), which reads the scenarios."""
+    from sim.data.diversity import store_diversity
     from sim.data.store import ScenarioStore, check_store, store_info
 
     handle = ScenarioStore(store)
@@ -109,6 +110,7 @@ def info(
             payload["check"] = check_store(handle, on_progress=on_progress)
     with progress_bar("digest", quiet=json_output) as on_progress:
         payload["content_digest"] = handle.content_digest(on_progress)
+    payload["diversity"] = store_diversity(handle)
     if json_output:
         print_json(payload)
         return
@@ -136,13 +138,16 @@ def _info_rows(payload: dict) -> list[tuple[str, str]]:
     steps = (str(payload["steps"]) if payload["steps"] == payload["steps_min"]
              else f"{payload['steps_min']}-{payload['steps']}")
     rows.append(("steps per scenario", steps))
-    skip = {"path", "metadata", "scenarios", "steps", "steps_min", "splits", "sources", "check"}
+    skip = {"path", "metadata", "scenarios", "steps", "steps_min", "splits", "sources", "check",
+            "diversity"}
     rows += [(key.replace("_", " "), f"{value:,}" if isinstance(value, int) else str(value))
              for key, value in payload.items() if key not in skip]
     rows.append(("splits", ", ".join(f"{k} {v:,}" for k, v in payload["splits"].items())))
     rows.append(("sources", "; ".join(
         f"{name}: {plural(c['scenarios'], 'scenario')}, {plural(c['agents'], 'agent')}"
         for name, c in payload["sources"].items())))
+    if "diversity" in payload:
+        rows.append(("layouts", _diversity_line(payload["diversity"])))
     made_by = _made_by(payload.get("metadata") or {})
     if made_by:
         rows.append(("made by", made_by))
@@ -152,6 +157,16 @@ def _info_rows(payload: dict) -> list[tuple[str, str]]:
                               f"{plural(c['row_groups'], 'row group')}, "
                               f"{plural(c['scenarios'], 'scenario')}"))
     return rows
+
+
+def _diversity_line(d: dict) -> str:
+    """Distinct layout signatures and how close test scenes come to training ones."""
+    line = f"{d['distinct']:,} distinct signatures of {d['signatures']:,}"
+    near = d.get("test_nearest_train")
+    if near:
+        line += (f"; test to nearest train: mean {near['mean']:.2f}, median "
+                 f"{near['median']:g}, {100 * near['zero_share']:.0f} % at 0")
+    return line
 
 
 def _made_by(metadata: dict) -> str:

@@ -35,6 +35,9 @@ def test_info_json_has_the_documented_keys(store):
     assert info["scenarios"] == 30
     assert set(info["splits"]) == {"train", "val", "test"}
     assert sum(info["splits"].values()) == 30
+    diversity = info["diversity"]
+    assert diversity["signatures"] == 30 and 1 <= diversity["distinct"] <= 30
+    assert set(diversity["test_nearest_train"]) == {"mean", "median", "zero_share", "max"}
 
 
 def test_info_table(store):

@@ -52,16 +52,28 @@ def signature(road_points: np.ndarray, road_offsets: np.ndarray,
     xy = np.asarray(road_points, np.float64)[:, :2]
     offsets = np.asarray(road_offsets, np.int64)
     types = np.asarray(road_type)
-    lanes = [xy[offsets[r]:offsets[r + 1]] for r in np.flatnonzero(types == RoadType.LANE)]
-    lanes = [p for p in lanes if len(p) >= 2]
+    pts, counts = _lane_points(xy, offsets, types)
     n_edges = int(np.sum(types == RoadType.ROAD_EDGE))
-    length, turning, orient = _lane_measures(lanes)
+    length, turning, orient = _lane_measures(pts, counts)
     total = float(length.sum())
     gentle = float(length[(turning > GENTLE_CURVATURE) & (turning <= SHARP_CURVATURE)].sum())
     sharp = float(length[turning > SHARP_CURVATURE].sum())
-    return (_log_bin(len(lanes)), _log_bin(n_edges), min(_junctions(lanes), MAX_JUNCTIONS),
+    ends = np.cumsum(counts)
+    junctions = _junctions(np.concatenate([pts[ends - counts], pts[ends - 1]]))
+    return (_log_bin(len(counts)), _log_bin(n_edges), min(junctions, MAX_JUNCTIONS),
             int(np.floor(np.log1p(total / 50.0) / np.log(LENGTH_STEP))),
             _quarters(gentle, total), _quarters(sharp, total), *_orientation(orient, total))
+
+
+def _lane_points(xy: np.ndarray, offsets: np.ndarray,
+                 types: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The points of the lane polylines of two or more points, one after the other [n, 2], and
+    each one's point count (gathered by index arithmetic: a scene has hundreds of lanes)."""
+    lane = np.flatnonzero(types == RoadType.LANE)
+    counts = offsets[lane + 1] - offsets[lane]
+    lane, counts = lane[counts >= 2], counts[counts >= 2]
+    within = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+    return xy[np.repeat(offsets[lane], counts) + within], counts
 
 
 def _log_bin(count: int) -> int:
@@ -72,13 +84,14 @@ def _quarters(part: float, whole: float) -> int:
     return int(np.round(4.0 * part / whole)) if whole > 0 else 0
 
 
-def _lane_measures(lanes: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per lane: length (m) and mean |curvature| (total turning / length); per lane segment:
-    (direction, length)."""
-    if not lanes:
-        return np.zeros(0), np.zeros(0), np.zeros((0, 2))
-    pts = np.concatenate(lanes)
-    ends = np.cumsum([len(p) for p in lanes])
+def _lane_measures(pts: np.ndarray,
+                   counts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per lane (points `pts` [n, 2], `counts` per lane): length (m) and mean |curvature|
+    (total turning / length); per lane segment: (unit direction as a complex number, length)."""
+    n_lanes = len(counts)
+    if n_lanes == 0:
+        return np.zeros(0), np.zeros(0), np.zeros((0, 2), complex)
+    ends = np.cumsum(counts)
     d = np.diff(pts, axis=0)
     inside = np.ones(len(d), bool)
     inside[ends[:-1] - 1] = False  # the step from one lane's last point to the next lane's first
@@ -86,37 +99,46 @@ def _lane_measures(lanes: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.
     heading = np.arctan2(d[:, 1], d[:, 0])
     turn = np.abs((np.diff(heading) + np.pi) % (2 * np.pi) - np.pi)
     turn_ok = inside[1:] & inside[:-1] & (seg_len[1:] > 0) & (seg_len[:-1] > 0)
-    lane_of_seg = np.repeat(np.arange(len(lanes)), [len(p) - 1 for p in lanes])
+    lane_of_seg = np.repeat(np.arange(n_lanes), counts - 1)
     # Turn j is at the point between segments j and j + 1, which starts in lane k when
     # ends[k - 1] <= j < ends[k].
     lane_of_turn = np.searchsorted(ends, np.arange(len(d) - 1), side="right")
-    length = np.bincount(lane_of_seg, seg_len[inside], len(lanes))
-    turning = np.bincount(lane_of_turn[turn_ok], turn[turn_ok], len(lanes))
-    mean_curv = np.divide(turning, length, out=np.zeros(len(lanes)), where=length > 0)
-    orient = np.column_stack([heading[inside], seg_len[inside]])
+    length = np.bincount(lane_of_seg, seg_len[inside], n_lanes)
+    turning = np.bincount(lane_of_turn[turn_ok], turn[turn_ok], n_lanes)
+    mean_curv = np.divide(turning, length, out=np.zeros(n_lanes), where=length > 0)
+    keep = inside & (seg_len > 0)
+    unit = (d[keep, 0] + 1j * d[keep, 1]) / seg_len[keep]
+    orient = np.column_stack([unit, seg_len[keep]])
     return length, mean_curv, orient
 
 
 def _orientation(orient: np.ndarray, total: float) -> list[int]:
     """Length-weighted circular moments of the lane directions (`ORIENTATION_ORDERS`), in
-    quarters."""
+    quarters. `orient` holds each segment's unit direction as a complex number and its
+    length; powers of the direction replace trigonometry (real maps have 10^5 segments)."""
     if total <= 0:
         return [0] * len(ORIENTATION_ORDERS)
-    theta, weight = orient[:, 0], orient[:, 1]
-    return [_quarters(float(np.hypot(np.dot(weight, np.cos(k * theta)),
-                                     np.dot(weight, np.sin(k * theta)))), total)
+    z2 = orient[:, 0] * orient[:, 0]
+    z4 = z2 * z2
+    powers = {2: z2, 4: z4, 6: z4 * z2}
+    weight = orient[:, 1].real
+    return [_quarters(float(np.hypot((weight * powers[k].real).sum(),
+                                     (weight * powers[k].imag).sum())), total)
             for k in ORIENTATION_ORDERS]
 
 
-def _junctions(lanes: list[np.ndarray]) -> int:
-    """Branch points of the lane graph (a node where three or more lane ends meet), counted as
-    groups of branch points chained within `JUNCTION_LINK_M` of each other."""
-    if not lanes:
+def _junctions(ends: np.ndarray) -> int:
+    """Branch points of the lane graph (a node where three or more of the lane ends [k, 2]
+    meet), counted as groups of branch points chained within `JUNCTION_LINK_M` of each
+    other."""
+    if len(ends) == 0:
         return 0
-    ends = np.concatenate([[p[0] for p in lanes], [p[-1] for p in lanes]])
-    cells, degree = np.unique(np.round(ends / ENDPOINT_CELL_M).astype(np.int64), axis=0,
-                              return_counts=True)
-    branch = cells[degree >= 3] * ENDPOINT_CELL_M
+    cells = np.round(ends / ENDPOINT_CELL_M).astype(np.int64)
+    # One integer per cell (|cell| < 2^31 for maps within 1000 km), which np.unique sorts
+    # far faster than rows.
+    _, first, degree = np.unique(cells[:, 0] * (1 << 32) + cells[:, 1], return_index=True,
+                                 return_counts=True)
+    branch = cells[first[degree >= 3]] * ENDPOINT_CELL_M
     return _groups(branch, JUNCTION_LINK_M)
 
 

@@ -39,15 +39,13 @@ def _sources(sweep_dirs: list[Path] | None, storage: list[str] | None
     is read through a local view of it (sweeps.results.storage_view)."""
     if not sweep_dirs and not storage:
         raise typer.BadParameter("give sweep directories or --storage URI")
-    import hashlib
-
     from sweeps.results import storage_view
+    from sweeps.storage import storage_cache
 
     dirs, names = list(sweep_dirs or []), [str(d) for d in sweep_dirs or []]
     for uri in storage or []:
-        cache = Path("runs") / "storage-cache" / hashlib.sha256(uri.encode()).hexdigest()[:12]
         with status(f"fetching what the reports read from {uri}"):
-            dirs.append(storage_view(uri, cache))
+            dirs.append(storage_view(uri, storage_cache(uri)))
         names.append(uri)
     return dirs, names
 

@@ -229,9 +229,9 @@ def _work_dir(sweep_dir: Path | None, storage: str | None) -> Path:
         return sweep_dir
     if storage is None:
         raise typer.BadParameter("give a sweep directory or --storage URI")
-    import hashlib
+    from sweeps.storage import storage_cache
 
-    return Path("runs") / "storage-cache" / hashlib.sha256(storage.encode()).hexdigest()[:12]
+    return storage_cache(storage)
 
 
 def _policies(plan, ledger, statuses) -> list[dict]:

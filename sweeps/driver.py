@@ -422,21 +422,23 @@ def run_sweep(request: SweepRequest, address: str | None = None, num_cpus: int |
         summary = _run_planned(plan, ledger, notes, runner, tracking, callbacks, request.rerun,
                                budget)
     if budget is not None:
-        summary["budget"] = budget_report(plan, ledger, facts, summary, command)
+        summary["budget"] = budget_report(plan, ledger, facts, command)
     return summary
 
 
-def progress_of(plan: Plan, ledger: Ledger) -> dict:
+def progress_of(plan: Plan, ledger: Ledger, facts: StoreFacts | None = None) -> dict:
     """What `sweep status` says of a sweep from its storage alone: stages done and left, the
-    estimate of the rest on one worker (test scenes from the store where it is here, else the
-    stages' own limits), and the command that ran it last (which resumes it)."""
+    estimate of the rest on one worker (test scenes from `facts`, else from the store where it
+    is here, else from the stages' own limits), and the command that ran it last (which
+    resumes it)."""
     statuses = stage_statuses(plan, ledger)
     left = {k: plan.stages[k] for k, s in statuses.items() if s != "done"}
-    try:
-        facts = store_facts(plan.store, ledger.root) if "://" in plan.store or Path(
-            plan.store).exists() else None
-    except (SpecError, StorageError, OSError):
-        facts = None
+    if facts is None:
+        try:
+            facts = store_facts(plan.store, ledger.root) if "://" in plan.store or Path(
+                plan.store).exists() else None
+        except (SpecError, StorageError, OSError):
+            facts = None
     test = facts.test if facts else max((n.spec.limit or 0 for n in plan.stages.values()
                                          if n.kind in ("eval", "realism")), default=0)
     agents = facts.agents_per_scenario if facts else 1.0
@@ -459,19 +461,14 @@ def check_storage(ledger: Ledger) -> None:
                            f"{exc.strerror or exc}") from None
 
 
-def budget_report(plan: Plan, ledger: Ledger, facts: StoreFacts, summary: dict,
-                  command: str) -> dict:
-    """What a budgeted run leaves: stages done and left, the estimate of the rest, the
-    command that resumes it (the same one)."""
-    statuses = stage_statuses(plan, ledger)
-    left = {k: plan.stages[k] for k, s in statuses.items() if s != "done"}
-    hours = sum(stage_seconds(plan, ledger, facts.test, facts.agents_per_scenario,
-                              left).values()) / 3600.0
-    done = sum(s == "done" for s in statuses.values())
-    return {"done": done, "left": len(left), "hours_left_serial": round(hours, 2),
-            "resume": command,
-            "line": f"budget: {done} of {len(statuses)} stages done, {len(left)} left "
-                    f"(~{hours:.1f} h on one worker); resume with: {command}"}
+def budget_report(plan: Plan, ledger: Ledger, facts: StoreFacts, command: str) -> dict:
+    """What a budgeted run leaves (`progress_of`), the command that resumes it (the same
+    one), and the line that says so."""
+    progress = {**progress_of(plan, ledger, facts), "resume": command}
+    total = progress["done"] + progress["left"]
+    return {**progress, "line": f"budget: {progress['done']} of {total} stages done, "
+                                f"{progress['left']} left (~{progress['hours_left_serial']:.1f} h "
+                                f"on one worker); resume with: {command}"}
 
 
 def _run_planned(plan: Plan, ledger: Ledger, notes: list[str], runner, tracking,
@@ -535,7 +532,7 @@ def collect_garbage(sweep_dir: Path, dry_run: bool = False, command: str = "spic
             else ledger.driver_lock(command, on_note or (lambda line: None)))
     with lock:
         unused = sorted(k for k in ledger.stage_keys() if k not in plan.stages)
-        sizes = {key: _unused_bytes(ledger, key) for key in unused}
+        sizes = {key: ledger.stored_bytes(key) for key in unused}  # links count as nothing
         if not dry_run:
             for key in unused:
                 ledger.storage.delete_tree(f"{dirs.STAGES}/{key}")
@@ -543,11 +540,6 @@ def collect_garbage(sweep_dir: Path, dry_run: bool = False, command: str = "spic
                     Storage(ledger.root).delete_tree(f"{dirs.STAGES}/{key}")
     return {"sweep_dir": ledger.where, "dry_run": dry_run, "stages": sorted(sizes),
             "bytes": sum(sizes.values()), "kept": len(plan.stages)}
-
-
-def _unused_bytes(ledger: Ledger, key: str) -> int:
-    """Bytes of a stage folder, links not followed (a link counts as nothing)."""
-    return ledger.stored_bytes(key)
 
 
 def _result_line(plan: Plan, ledger: Ledger, result) -> str:

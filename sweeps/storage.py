@@ -17,7 +17,6 @@ import hashlib
 import json
 import os
 import uuid
-from collections.abc import Iterator
 from pathlib import Path
 
 import pyarrow.fs as pafs
@@ -71,9 +70,13 @@ class Storage:
 
     def read_bytes(self, rel: str) -> bytes | None:
         """An object's bytes, None when it does not exist."""
+        return self._read(rel, lambda stream: stream.read())
+
+    def _read(self, rel: str, consume):
+        """`consume(stream)` of an object opened for reading; None when it does not exist."""
         try:
             with self.fs.open_input_stream(self.path(rel), compression=None) as stream:
-                return stream.read()
+                return consume(stream)
         except FileNotFoundError:
             return None
         except OSError as exc:
@@ -132,19 +135,13 @@ class Storage:
         if self.is_local:
             path = self.local_path(rel)
             return hash_file(path, hashlib.sha256()).hexdigest() if path.is_file() else None
-        sha = hashlib.sha256()
-        try:
-            with self.fs.open_input_stream(self.path(rel), compression=None) as stream:
-                for block in iter(lambda: stream.read(BLOCK_BYTES), b""):
-                    sha.update(block)
-        except FileNotFoundError:
-            return None
-        except OSError as exc:
-            if _not_found(exc):
-                return None
-            raise StorageError(f"cannot read {rel} from storage {self.uri}: "
-                               f"{_one_line(exc)}") from None
-        return sha.hexdigest()
+        def stream_digest(stream) -> str:
+            sha = hashlib.sha256()
+            for block in iter(lambda: stream.read(BLOCK_BYTES), b""):
+                sha.update(block)
+            return sha.hexdigest()
+
+        return self._read(rel, stream_digest)
 
     # ------------------------------------------------------------------ writing
 
@@ -231,9 +228,6 @@ class Storage:
         finally:
             self.delete(rel)
 
-    def walk_files(self, prefix: str) -> Iterator[tuple[str, int]]:
-        yield from sorted(self.sizes(prefix).items())
-
 
 def _not_found(exc: OSError) -> bool:
     text = str(exc)
@@ -265,6 +259,12 @@ def _remove_local_tree(path: Path) -> None:
         path.rmdir()
     except OSError as exc:
         raise StorageError(f"cannot remove {path}: {exc.strerror or exc}") from None
+
+
+def storage_cache(uri: str) -> Path:
+    """The local folder where commands that only read a sweep's storage (status, log, gc,
+    reports) keep what they fetch, one per storage URI."""
+    return Path("runs") / "storage-cache" / hashlib.sha256(uri.encode()).hexdigest()[:12]
 
 
 def open_storage(uri: str | Path | None, work: Path) -> Storage:

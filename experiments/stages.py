@@ -36,6 +36,7 @@ from experiments.pipeline.specs import (
     PPOSpec,
     RealismSpec,
     SpecError,
+    key_values,
 )
 from experiments.pipeline.vocabulary import (
     AnyEvalMode,
@@ -215,7 +216,7 @@ def stage_key(spec: FrozenSpec, inputs: Mapping[str, str], store_digest: str | N
     unknown = sorted(set(inputs) - INPUT_ROLES[kind])
     if unknown:
         raise SpecError(f"{kind} stage cannot take inputs {unknown}")
-    payload = {"spec": spec.model_dump(mode="json"), "inputs": dict(sorted(inputs.items())),
+    payload = {"spec": key_values(spec), "inputs": dict(sorted(inputs.items())),
                "store": store_digest if kind in READS_STORE else None}
     text = json.dumps(payload, sort_keys=True)
     return hashlib.sha256(f"spiced-stage:{text}".encode()).hexdigest()[:16]

@@ -34,7 +34,8 @@ from sweeps.costs import (
 )
 from sweeps.grids import Plan, StageNode
 from sweeps.ledger import Ledger, SweepError
-from sweeps.paper import SCALES, ScaleSpec, build_plan, resolve_scale
+from sweeps.paper import SCALES, ScaleSpec, resolve_scale
+from sweeps.plans import build_plan
 from sweeps.rerun import finish_reruns, open_requests, planned_reruns, start_reruns
 from sweeps.scheduler import (
     STORE_CACHE,

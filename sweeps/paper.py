@@ -38,7 +38,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, ValidationError
+from pydantic import Field
 
 from experiments.pipeline import limits
 from experiments.pipeline.specs import (
@@ -59,7 +59,7 @@ from experiments.stages import (
     PPOStage,
     RealismStage,
 )
-from sweeps.grids import Plan, PlanBuilder, format_number
+from sweeps.grids import PlanBuilder, format_number
 
 # The anchor's share of each minibatch. The KL term is an unbiased estimate of the
 # mean KL at any share, so the share only trades its noise for the anchor's cost. Measured with
@@ -151,7 +151,7 @@ SCALES: dict[str, ScaleSpec] = {
 }
 
 
-class _Cells:
+class Cells:
     """Adds the stages of the paper's cells to a builder: anchors, PPO, evaluations."""
 
     def __init__(self, builder: PlanBuilder, scale: ScaleSpec, train_count: int | None = None):
@@ -210,7 +210,7 @@ class _Cells:
         self.b.cell(name, full, self.trained(ppo, anchor))
 
 
-def human_data_scaling(cells: _Cells, seeds: Sequence[int]) -> None:
+def human_data_scaling(cells: Cells, seeds: Sequence[int]) -> None:
     """Anchor budgets at lambda = kl_coef, plus the unregularised baseline."""
     lam = cells.scale.kl_coef
     for seed in seeds:
@@ -221,7 +221,7 @@ def human_data_scaling(cells: _Cells, seeds: Sequence[int]) -> None:
                   {"kl_coef": 0.0, "seed": seed}, None)
 
 
-def map_scaling(cells: _Cells, seeds: Sequence[int]) -> None:
+def map_scaling(cells: Cells, seeds: Sequence[int]) -> None:
     """Training-scenario counts x (lambda 0, lambda = kl_coef with the reference anchor)."""
     lam, ref = cells.scale.kl_coef, cells.scale.reference_minutes
     for seed in seeds:
@@ -232,7 +232,7 @@ def map_scaling(cells: _Cells, seeds: Sequence[int]) -> None:
                       f"/seed={seed}", {}, {**base, "kl_coef": lam}, ref)
 
 
-def single_vs_multi(cells: _Cells, seeds: Sequence[int]) -> None:
+def single_vs_multi(cells: Cells, seeds: Sequence[int]) -> None:
     """Co-players self-play (multi-agent) vs human-replay (single-agent: the SDC among logged
     agents), lambda 0 and kl_coef. The self-play cells are the other grids' cells (same stages)."""
     lam, ref = cells.scale.kl_coef, cells.scale.reference_minutes
@@ -248,7 +248,7 @@ def single_vs_multi(cells: _Cells, seeds: Sequence[int]) -> None:
                       f"/kl={format_number(lam)}/seed={seed}", {}, {**base, "kl_coef": lam}, ref)
 
 
-def kl_coef(cells: _Cells, seeds: Sequence[int]) -> None:
+def kl_coef(cells: Cells, seeds: Sequence[int]) -> None:
     """lambda over kl_coefs with the reference anchor (lambda 0 trains without one)."""
     ref = cells.scale.reference_minutes
     for seed in seeds:
@@ -259,7 +259,8 @@ def kl_coef(cells: _Cells, seeds: Sequence[int]) -> None:
                       {"kl_coef": lam, "seed": seed}, anchor)
 
 
-GRIDS: dict[GridName, Callable[[_Cells, Sequence[int]], None]] = {
+# The paper's grids; sweeps.plans adds the beyond-the-paper ones (sweeps.beyond).
+GRIDS: dict[GridName, Callable[[Cells, Sequence[int]], None]] = {
     "human-data-scaling": human_data_scaling,
     "map-scaling": map_scaling,
     "single-vs-multi": single_vs_multi,
@@ -279,24 +280,3 @@ def resolve_scale(value: str) -> ScaleSpec:
             raise SpecError(text if value in text else f"--scale {value}: {text}") from exc
     raise SpecError(f"unknown scale {value!r}; choose one of {', '.join(SCALES)} or give a "
                     f"scale file (.toml, .yaml, .json)")
-
-
-def build_plan(grid: str, scale: ScaleSpec, seeds: Sequence[int], store: str,
-               store_digest: str, train_count: int | None = None) -> Plan:
-    """The plan of one grid at one scale over seeds (pure: no file is read). `train_count`:
-    the store's training scenes, so that a cell asking for all of them shares the stages of
-    one asking for no limit."""
-    if grid not in GRIDS:
-        raise SpecError(f"unknown grid {grid!r}; choose one of {', '.join(GRIDS)}")
-    if not seeds:
-        raise SpecError("a sweep needs at least one seed")
-    builder = PlanBuilder(grid, scale.name, store, store_digest,
-                          scale.model_dump(mode="json"))
-    try:
-        GRIDS[grid](_Cells(builder, scale, train_count), list(seeds))
-    except ValidationError as exc:  # a stage spec the scale's values make invalid
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"])
-        raise SpecError(f"scale {scale.name!r} gives grid {grid} an invalid "
-                        f"{exc.title} ({where}: {first['msg']})") from exc
-    return builder.plan

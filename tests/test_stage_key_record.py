@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import pytest
 
-from sweeps.paper import GRIDS, SCALES, build_plan
+from sweeps.paper import GRIDS, SCALES
+from sweeps.plans import build_plan
 
 RECORDED_KEYS = {
     "smoke": [

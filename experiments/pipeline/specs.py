@@ -76,6 +76,27 @@ class FrozenSpec(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
+# Marks a field added after stage keys were first recorded: at its default it is left out of a
+# stage's key and a spec's hash (`key_values`), so the stages that seeded studies already hold
+# keep their keys and stay done when a later feature adds a field; any other value is keyed.
+KEY_NEUTRAL = {"key_neutral_default": True}
+
+
+def key_values(spec: FrozenSpec) -> dict:
+    """The spec's dump (JSON mode) without the KEY_NEUTRAL fields that hold their default,
+    nested specs included: what stage keys and spec hashes digest."""
+    values = spec.model_dump(mode="json")
+    for name, info in type(spec).model_fields.items():
+        value = getattr(spec, name)
+        extra = info.json_schema_extra
+        if isinstance(extra, dict) and extra.get("key_neutral_default") and \
+                value == info.default:
+            del values[name]
+        elif isinstance(value, FrozenSpec):
+            values[name] = key_values(value)
+    return values
+
+
 class BCSpec(FrozenSpec):
     """Behavioural cloning of SDC demonstrations (DESIGN section 5)."""
 
@@ -317,7 +338,7 @@ def load_spec(path: str | Path, cls: type[SpecT]) -> SpecT:
 
 def spec_hash(spec: FrozenSpec) -> str:
     """Stable 16-hex digest of a spec's resolved fields (key order does not matter)."""
-    payload = json.dumps(spec.model_dump(mode="json"), sort_keys=True)
+    payload = json.dumps(key_values(spec), sort_keys=True)
     return hashlib.sha256(f"{type(spec).__name__}:{payload}".encode()).hexdigest()[:16]
 
 

@@ -21,7 +21,8 @@ from sweeps.driver import SweepRequest, SweepTracking, plan_sweep
 from sweeps.grids import StageNode
 from sweeps.ledger import Ledger, SweepError, consumed_digest
 from sweeps.lock import LOCK_STALE_S
-from sweeps.paper import SCALES, build_plan
+from sweeps.paper import SCALES
+from sweeps.plans import build_plan
 from sweeps.results import storage_view
 from sweeps.scheduler import working_store
 from sweeps.storage import Storage, StorageError

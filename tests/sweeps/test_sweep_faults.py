@@ -15,7 +15,8 @@ from experiments.pipeline.specs import SpecError
 from sim.data.store import write_store
 from sweeps.driver import StoreFacts, SweepRequest, check_budgets, collect_garbage, plan_sweep
 from sweeps.ledger import Ledger
-from sweeps.paper import SCALES, ScaleSpec, build_plan, resolve_scale
+from sweeps.paper import SCALES, ScaleSpec, resolve_scale
+from sweeps.plans import build_plan
 from sweeps.scheduler import execute_stage, ray_error_text
 from tests.cli_helpers import spiced
 from tests.sweeps.test_sweeps import TINY_SCALE, _plan, _scenes_with_crossings

@@ -11,9 +11,10 @@ from pathlib import Path
 from typing import get_args
 
 import pytest
+from pydantic import Field
 
 import experiments.stages as stages_mod
-from experiments.pipeline.specs import SpecError
+from experiments.pipeline.specs import KEY_NEUTRAL, FrozenSpec, SpecError, key_values, spec_hash
 from experiments.pipeline.vocabulary import StageKind
 from experiments.stages import parse_stage, stage_key
 from sim.data.store import write_store
@@ -21,7 +22,8 @@ from spiced_cli.sweep import StageKind as CliStageKind
 from sweeps.driver import SweepRequest, plan_sweep
 from sweeps.grids import Plan
 from sweeps.ledger import Ledger
-from sweeps.paper import SCALES, build_plan
+from sweeps.paper import SCALES
+from sweeps.plans import build_plan
 from sweeps.rerun import RERUN_FILE, covered, finish_reruns, open_requests, start_reruns
 from tests.cli_helpers import spiced
 from tests.sim.data.test_store_digest import rewrite
@@ -169,3 +171,22 @@ def test_a_sweep_directory_finds_its_stages_on_a_moved_rewritten_copy(sweep_inpu
                 fractions=(0.67, 0.0, 0.33))
     with pytest.raises(SpecError, match="different scenario store"):
         plan_sweep(SweepRequest("human-data-scaling", other, str(scale), 1, out))
+
+
+class _Inner(FrozenSpec):
+    width: int = Field(8, description="A keyed field.")
+    later: int = Field(0, description="A field added later.", json_schema_extra=KEY_NEUTRAL)
+
+
+class _Outer(FrozenSpec):
+    inner: _Inner = Field(_Inner(), description="A nested spec.")
+    mode: str = Field("a", description="Added later too.", json_schema_extra=KEY_NEUTRAL)
+
+
+def test_key_neutral_fields_leave_the_key_at_their_default_only():
+    """A field added later keeps every recorded key while it holds its default, nested
+    specs included, and is keyed as soon as it holds another value."""
+    assert key_values(_Outer()) == {"inner": {"width": 8}}
+    assert key_values(_Outer(mode="b")) == {"inner": {"width": 8}, "mode": "b"}
+    assert key_values(_Outer(inner=_Inner(later=3))) == {"inner": {"width": 8, "later": 3}}
+    assert spec_hash(_Outer()) != spec_hash(_Outer(mode="b"))

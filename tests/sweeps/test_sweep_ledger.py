@@ -9,7 +9,8 @@ import pytest
 
 from experiments.pipeline.directories import REPORT_READS
 from sweeps.ledger import Ledger, SweepError
-from sweeps.paper import SCALES, build_plan
+from sweeps.paper import SCALES
+from sweeps.plans import build_plan
 from sweeps.results import read_plan, stage_record
 
 

@@ -21,7 +21,8 @@ from sim.data.store import split_of
 from sweeps.driver import SweepRequest, plan_sweep
 from sweeps.grids import Plan
 from sweeps.ledger import Ledger, SweepError, file_digest
-from sweeps.paper import SCALES, build_plan
+from sweeps.paper import SCALES
+from sweeps.plans import build_plan
 from tests.cli_helpers import ROOT, assert_clean_error, spiced, tree_digest
 from tests.sim.data.test_interactive import crossing_scene
 from tests.sim_fixtures import traffic_scene

@@ -1,0 +1,11 @@
+"""Grids beyond the paper: experiments built from the parts the paper's grids use
+(anchors, PPO, evaluations, the ledger), each a function Cells x seeds -> None like those of
+sweeps.paper. sweeps.plans registers them beside the paper's."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+from sweeps.paper import Cells
+
+GRIDS: dict[str, Callable[[Cells, Sequence[int]], None]] = {}

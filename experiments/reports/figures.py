@@ -21,7 +21,7 @@ from experiments.reports.layouts import (
     minutes_label,
 )
 from experiments.reports.records import CellRecord, Study
-from experiments.reports.runs import across_runs
+from experiments.reports.runs import across_runs, bounded
 from experiments.reports.stats import MPH_MPS, clustered_mean, events, paired_gap, survival
 from experiments.reports.tables import role_records, run_frames, seed_groups
 from experiments.reports.training import gain_windows
@@ -44,19 +44,20 @@ def _pyplot():
 
 
 def _point(study: Study, cells: list[CellRecord], role: str, metric: str):
-    """(mean %, 95 % half-width %, incomplete) of a metric over the cells' runs (as the
-    tables: `experiments.reports.runs`), or None."""
+    """(mean %, error below %, error above %, incomplete) of a rate over the cells' runs, its
+    95 % interval on the logit scale as in the tables (`experiments.reports.runs.bounded`), or
+    None."""
     runs, missing = run_frames(study, cells, (role,))
-    return _as_point(across_runs([clustered_mean(f[0], metric, study.weighting)
-                                  for f in runs.values()]), missing)
+    return _as_point(bounded(across_runs([clustered_mean(f[0], metric, study.weighting)
+                                          for f in runs.values()]), 0.0, 1.0), missing)
 
 
 def _as_point(est, missing: bool):
     # No bar where the interval is degenerate (the tables say why).
     if est is None:
         return None
-    half = (est.ci95[1] - est.ci95[0]) / 2 if est.ci95 is not None else 0.0
-    return 100 * est.mean, 100 * half, bool(missing)
+    low, high = est.ci95 if est.ci95 is not None else (est.mean, est.mean)
+    return 100 * est.mean, 100 * (est.mean - low), 100 * (high - est.mean), bool(missing)
 
 
 def _draw_series(ax, xs, points, label: str, **style) -> None:
@@ -64,14 +65,31 @@ def _draw_series(ax, xs, points, label: str, **style) -> None:
     if not keep:
         return
     x = np.array([k[0] for k in keep], float)
-    y, err = np.array([k[1][0] for k in keep]), np.array([k[1][1] for k in keep])
-    hollow = [k[1][2] for k in keep]
+    y = np.array([k[1][0] for k in keep])
+    err = np.array([[k[1][1] for k in keep], [k[1][2] for k in keep]])
+    hollow = [k[1][3] for k in keep]
     if any(hollow):
         label += " (incomplete)"
     bars = ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=label, **style)
     for xi, yi, h in zip(x, y, hollow, strict=True):
         if h:
             ax.plot([xi], [yi], "o", mfc="white", mec=bars[0].get_color(), zorder=3)
+
+
+def _mark_flat(ax, floor: float | None = 0.0) -> None:
+    """A panel whose values and intervals are all one number is drawn as such: two points
+    around it on the axis and a note, not matplotlib's autoscale of a zero range (an all-zero
+    panel on a 1e-17 axis). `floor`: the least value the quantity can take (None: unbounded)."""
+    ys = [float(v) for line in ax.get_lines() for v in np.atleast_1d(line.get_ydata())
+          if math.isfinite(float(v))]
+    ys += [float(v) for coll in ax.collections for path in coll.get_paths()
+           for v in path.vertices[:, 1] if math.isfinite(float(v))]
+    if not ys or max(ys) - min(ys) > 1e-9:
+        return
+    low = ys[0] - 1.0 if floor is None else max(ys[0] - 1.0, floor)
+    ax.set_ylim(low, low + 2.0)
+    ax.text(0.5, 0.5, f"no variation: every value {ys[0]:.1f}", transform=ax.transAxes,
+            ha="center", va="center", fontsize=8, color="0.4")
 
 
 def _log_axis(ax, values: list[float]) -> None:
@@ -108,9 +126,10 @@ def human_data_figure(study: Study):
                          f"λ={kl:g}")
         base = _point(study, baseline, role, metric) if baseline else None
         if base is not None:
-            label = "λ=0 (no anchor)" + (" (incomplete)" if base[2] else "")
+            label = "λ=0 (no anchor)" + (" (incomplete)" if base[3] else "")
             ax.axhline(base[0], color="black", linestyle="--", label=label)
-            ax.axhspan(base[0] - base[1], base[0] + base[1], color="black", alpha=0.1)
+            ax.axhspan(base[0] - base[1], base[0] + base[2], color="black", alpha=0.1)
+        _mark_flat(ax)
         _log_axis(ax, [float(c.params["anchor_minutes"]) for c in anchored])
         ax.set_xlabel("human data (minutes)")
         ax.set_ylabel(title)
@@ -125,8 +144,9 @@ MAP_PANELS = ((SP, "collision", "self-play collision (%)"),
 
 def _gap_point(study: Study, cells: list[CellRecord]):
     runs, missing = run_frames(study, cells, (SP, HR))
-    return _as_point(across_runs([paired_gap(sp, hr, "at_fault_collision", study.weighting)
-                                  for sp, hr in runs.values()]), missing)
+    return _as_point(bounded(across_runs([paired_gap(sp, hr, "at_fault_collision",
+                                                     study.weighting)
+                                          for sp, hr in runs.values()]), -1.0, 1.0), missing)
 
 
 def map_scaling_figure(study: Study):
@@ -149,7 +169,8 @@ def map_scaling_figure(study: Study):
     titles = [t for _, _, t in MAP_PANELS] + ["human-replay − self-play at-fault (pp)"]
     scenes = [float(c.params["train_scenarios"]) for c in cells
               if c.params.get("train_scenarios") is not None]
-    for ax, title in zip(axes, titles, strict=True):
+    for ax, title, floor in zip(axes, titles, (0.0, 0.0, None), strict=True):
+        _mark_flat(ax, floor)
         _log_axis(ax, scenes)
         ax.set_xlabel("training scenes")
         ax.set_ylabel(title)

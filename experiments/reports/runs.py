@@ -89,8 +89,9 @@ def across_runs(estimates: Sequence[Estimate | None]) -> Estimate | None:
     if len(runs) == 1:
         return within_run(runs[0])
     values = np.array([e.mean for e in runs], np.float64)
-    return _over_runs(values, n=sum(e.n for e in runs),
-                      n_scenarios=max(e.n_scenarios for e in runs))
+    est = _over_runs(values, n=sum(e.n for e in runs),
+                     n_scenarios=max(e.n_scenarios for e in runs))
+    return replace(est, run_counts=tuple(e.n for e in runs))
 
 
 def _over_runs(values: np.ndarray, n: int, n_scenarios: int) -> Estimate:
@@ -98,11 +99,61 @@ def _over_runs(values: np.ndarray, n: int, n_scenarios: int) -> Estimate:
     mean = float(values.mean())
     sd = float(values.std(ddof=1))
     iqm = interquartile_mean(values) if k >= IQM_MIN_RUNS else None
+    kept = tuple(float(v) for v in values)
     if sd == 0.0:
-        return Estimate(mean, None, n, n_scenarios, None, k, "runs", "all equal", iqm)
+        return Estimate(mean, None, n, n_scenarios, None, k, "runs", "all equal", iqm, kept)
     se = sd / math.sqrt(k)
     half = t_quantile(k - 1) * se
-    return Estimate(mean, se, n, n_scenarios, (mean - half, mean + half), k, "runs", None, iqm)
+    return Estimate(mean, se, n, n_scenarios, (mean - half, mean + half), k, "runs", None, iqm,
+                    kept)
+
+
+def _logit(u: np.ndarray) -> np.ndarray:
+    return np.log(u) - np.log1p(-u)
+
+
+def _expit(z: float) -> float:
+    return float(1.0 / (1.0 + math.exp(-z))) if z > -700 else 0.0
+
+
+def _shrunk(share: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """The empirical-logit share (share n + 1/2) / (n + 1) of each value: strictly inside
+    (0, 1), so that runs at exactly 0 % or 100 % keep a finite logit (Haldane-Anscombe)."""
+    return (share * counts + 0.5) / (counts + 1.0)
+
+
+def bounded(est: Estimate | None, low: float, high: float) -> Estimate | None:
+    """A quantity bounded to [low, high] (rates in [0, 1], differences of rates in [-1, 1])
+    with its 95 % interval computed on the logit scale of (x - low) / (high - low) and mapped
+    back, so that it never leaves the bounds (a t-interval's symmetric bars reach -10 % for a
+    15 % rate over 3 runs):
+
+      across runs   each run's value x_i (n_i samples) as the empirical logit
+                    z_i = logit((u_i n_i + 1/2) / (n_i + 1)), u_i = (x_i - low) / (high - low);
+                    the t-interval over the z_i, mapped back;
+      one run       the delta method on that scale: z = logit(u~), se_z = se / ((high - low)
+                    u~ (1 - u~)), z +- t(0.975, S - 1) se_z, mapped back.
+
+    The row's value stays the plain mean of the runs (the paper's estimand); where the logit
+    interval (centred on the runs' logit mean) would leave it outside, the interval is
+    widened to include it. Degenerate estimates and plain numbers come back unchanged."""
+    if est is None or est.ci95 is None or not (math.isfinite(low) and math.isfinite(high)):
+        return est
+    width = high - low
+    if est.interval == "runs" and len(est.run_values) >= 2:
+        counts = np.asarray(est.run_counts or [0] * len(est.run_values), np.float64)
+        u = np.clip((np.asarray(est.run_values, np.float64) - low) / width, 0.0, 1.0)
+        z = _logit(_shrunk(u, counts))
+        centre = float(z.mean())
+        half = t_quantile(z.size - 1) * float(z.std(ddof=1)) / math.sqrt(z.size)
+    elif est.interval == "scenes" and est.se is not None:
+        u = float(_shrunk(np.clip((est.mean - low) / width, 0.0, 1.0), np.float64(est.n)))
+        centre = float(_logit(np.float64(u)))
+        half = t_quantile(est.n_scenarios - 1) * est.se / (width * u * (1.0 - u))
+    else:
+        return est
+    lo, hi = (low + width * _expit(centre - half), low + width * _expit(centre + half))
+    return replace(est, ci95=(min(lo, est.mean), max(hi, est.mean)), scale="logit")
 
 
 def across_values(values: Sequence[float | None]) -> Estimate | None:

@@ -38,7 +38,10 @@ class Estimate:
     over; `interval` says what `ci95` measures ("runs": a t-interval across the runs' means,
     "scenes": one run's clustered interval). `degenerate` names why an interval is not given
     (e.g. `1 scene`) where its data cannot support one; `iqm` is the interquartile mean of the
-    runs' values (rows with at least 5 runs).
+    runs' values (rows with at least 5 runs). `run_values` and `run_counts` keep each run's
+    mean and sample count behind an across-runs estimate, so that `runs.bounded` can give a
+    bounded quantity's interval on the logit scale; `scale` says on which scale the interval
+    was computed ("logit" once bounded).
     """
 
     mean: float
@@ -50,6 +53,9 @@ class Estimate:
     interval: str | None = None
     degenerate: str | None = None
     iqm: float | None = None
+    run_values: tuple[float, ...] = ()
+    run_counts: tuple[int, ...] = ()
+    scale: str = "linear"
 
 
 def scenario_means(frame: pd.DataFrame, column: str) -> pd.Series:

@@ -17,7 +17,7 @@ import pandas as pd
 
 from experiments.reports.paper_numbers import PaperValue
 from experiments.reports.records import CellRecord, StageRecord, Study
-from experiments.reports.runs import across_runs
+from experiments.reports.runs import across_runs, bounded
 from experiments.reports.stats import Estimate
 
 Unit = Literal["percent", "m", "mps", "count", "number", "steps"]
@@ -127,8 +127,10 @@ def format_paper(value: PaperValue | None, unit: Unit) -> str:
 
 
 def clipped(table: Table) -> Table:
-    """The table with every interval cut to its column's range (a t-interval knows no bounds;
-    the true value lies within them, so the cut interval covers it as often)."""
+    """The table with every interval within its column's range: a column bounded on both sides
+    (rates, differences of rates) gets its interval on the logit scale (`runs.bounded`); one
+    bounded below only (distances, counts) has its t-interval cut there (the true value lies
+    within the range, so the cut interval covers it as often)."""
     rows = []
     for row in table.rows:
         values = dict(row.values)
@@ -136,10 +138,18 @@ def clipped(table: Table) -> Table:
             value, limits = values.get(col.key), col.limits()
             est = value.estimate if value else None
             if est is not None and est.ci95 is not None and limits is not None:
-                low, high = max(est.ci95[0], limits[0]), min(est.ci95[1], limits[1])
-                values[col.key] = replace(value, estimate=replace(est, ci95=(low, high)))
+                values[col.key] = replace(value, estimate=within_limits(est, limits))
         rows.append(replace(row, values=values))
     return replace(table, rows=tuple(rows))
+
+
+def within_limits(est: Estimate, limits: tuple[float, float]) -> Estimate:
+    """An estimate's interval within (low, high): on the logit scale where both are finite,
+    cut where one is not."""
+    low, high = limits
+    if math.isfinite(low) and math.isfinite(high):
+        return bounded(est, low, high)
+    return replace(est, ci95=(max(est.ci95[0], low), min(est.ci95[1], high)))
 
 
 ONE_RUN = "‡"
@@ -176,12 +186,15 @@ def interval_notes(table: Table, values_line: bool = True) -> list[str]:
         return []
     lines = ["Values: the mean over runs (seeds) of each run's estimate, with its 95 % "
              "interval [low, high]: a t-interval across the runs' values (it includes the "
-             "variance between training runs; conditional on the test scenes), cut to the "
-             "range the quantity can take (rates 0-100 %, distances and counts >= 0)."
+             "variance between training runs; conditional on the test scenes). Rates and "
+             "their differences get it on the logit scale of their range (each run's rate as "
+             "an empirical logit, (rate n + 1/2) / (n + 1)), mapped back, so it stays within "
+             "0-100 % (+-100 pp); distances and counts have it cut at 0."
              ] if values_line else []
     if any(single_run(row) for row in table.rows):
         lines.append(f"{ONE_RUN} 1 run: the interval is that run's own t-interval over its "
-                     "scenes (clustered by scene), without the variance between runs.")
+                     "scenes (clustered by scene; for rates by the delta method on the logit "
+                     "scale), without the variance between runs.")
     reasons = sorted({e.degenerate for e in estimates if e.degenerate})
     if reasons:
         kinds = dict.fromkeys("scene" if "scene" in r else r for r in reasons)

@@ -10,11 +10,13 @@ import pandas as pd
 import pytest
 
 from experiments.reports.comparisons import comparison_tables
+from experiments.reports.figures import human_data_figure
 from experiments.reports.layouts import collision_severity, human_data
 from experiments.reports.render import markdown_table
 from experiments.reports.report import build_report, render_report
 from experiments.reports.runs import (
     across_runs,
+    bounded,
     interquartile_mean,
     interval_width,
     probability_of_improvement,
@@ -180,3 +182,64 @@ def test_degenerate_intervals_are_marked_not_printed_as_zero(tmp_path):
     assert "6.00 [n/a: 1 scene]" in md and "± 0.0" not in md and "[6.00, 6.00]" not in md
     assert "n/a: no interval (1 scene" in md
     assert "6.00 [n/a: 1 scene]" in render_report(report, "md")
+
+
+def test_a_rate_interval_on_the_logit_scale_stays_within_0_and_100_percent_by_hand():
+    """Three runs at 5 %, 30 % and 10 % of 300 agent episodes each. The t-interval over the
+    values is [-17.9 %, 47.9 %], below zero.
+    On the logit scale: u_i = (x_i 300 + 1/2) / 301 = 0.051495, 0.300664, 0.101329;
+    z_i = logit(u_i) = -2.91340, -0.84414, -2.18255; mean -1.98003, s = 1.04939,
+    se = s / sqrt(3) = 0.60587, half = t(0.975, 2) 0.60587 = 4.30265 * 0.60587 = 2.60684;
+    expit(-1.98003 -+ 2.60684) = 0.010082, 0.651766: [1.0 %, 65.2 %], the mean 15 % inside."""
+    runs = [Estimate(x, 0.01, 300, 100) for x in (0.05, 0.30, 0.10)]
+    plain = across_runs(runs)
+    assert plain.ci95[0] < 0
+    est = bounded(plain, 0.0, 1.0)
+    assert est.ci95 == pytest.approx((0.010082, 0.651766), abs=2e-6)
+    assert est.mean == pytest.approx(0.15) and est.scale == "logit"
+
+
+def test_one_runs_rate_interval_uses_the_delta_method_on_the_logit_scale_by_hand():
+    """One run at 2 % of 200 episodes over 100 scenes, se 0.015 (t-interval [-1.0 %, 5.0 %]).
+    u = (0.02 200 + 1/2) / 201 = 0.0223881, z = logit(u) = -3.776585,
+    se_z = 0.015 / (u (1 - u)) = 0.685344, t(0.975, 99) = 1.984217,
+    expit(-3.776585 -+ 1.984217 * 0.685344) = 0.005844, 0.081907."""
+    one = within_run(Estimate(0.02, 0.015, 200, 100))
+    assert one.ci95[0] < 0
+    assert bounded(one, 0.0, 1.0).ci95 == pytest.approx((0.005844, 0.081907), abs=2e-6)
+
+
+def test_a_difference_of_rates_stays_within_plus_minus_100_points_and_keeps_its_mean():
+    """Differences live in [-1, 1]: mapped to [0, 1] by (x + 1) / 2 before the logit. Runs
+    that disagree strongly still give an interval inside the bounds holding the plain mean."""
+    diffs = [Estimate(x, 0.05, 50, 20) for x in (-0.9, 0.8, 0.95)]
+    est = bounded(across_runs(diffs), -1.0, 1.0)
+    low, high = est.ci95
+    assert -1.0 <= low <= est.mean <= high <= 1.0
+    assert bounded(across_runs([Estimate(0.2, 0.0, 10, 5)] * 2), 0, 1).degenerate == "all equal"
+
+
+def _bar_ends(ax) -> list[float]:
+    """The y ends of every error bar drawn on a panel."""
+    return [float(y) for c in ax.containers for seg in c.lines[2][0].get_segments()
+            for y in seg[:, 1]]
+
+
+def test_figure_bars_of_a_rate_stay_within_0_and_100_percent(tmp_path):
+    """Three seeds at 0 %, 0 % and 25 % collision: the t-interval's bar would reach below
+    zero (mean 8.3 %, half-width 4.30 * 14.4 / sqrt(3) = 35.9 points); the logit bar does not
+    and still spans the mean."""
+    flags = {0: [0, 0, 0, 0], 1: [0, 0, 0, 0], 2: [1, 0, 0, 0]}
+    study = _sweep(tmp_path / "sweep", {(30, s): f for s, f in flags.items()})
+    hr_collision = human_data_figure(study).axes[3]
+    ends = _bar_ends(hr_collision)
+    assert ends and min(ends) >= 0.0 and max(ends) <= 100.0
+    assert min(ends) < 100 / 12 < max(ends)
+
+
+def test_a_panel_without_variation_is_drawn_as_such(tmp_path):
+    """Every run at 0 % collision: the panel shows 0-2 % with a note, not a 1e-17 axis."""
+    study = _sweep(tmp_path / "sweep", {(30, 0): [0, 0, 0], (30, 1): [0, 0, 0]})
+    hr_collision = human_data_figure(study).axes[3]
+    assert hr_collision.get_ylim() == pytest.approx((0.0, 2.0))
+    assert any("no variation" in t.get_text() for t in hr_collision.texts)

@@ -157,7 +157,8 @@ def comparison_table(study: Study, grid: str, table_key: str, metrics: Sequence[
              "per seed both rows ran, the difference of the two runs' estimates over the test "
              "scenes both evaluated (same scenes, same evaluation seed), then the mean over "
              "seeds with its t-interval; an interval that excludes 0 is an effect at the 95 % "
-             "level (intervals cut to -100-100 pp). P(better): the probability that a run of "
+             "level (on the logit scale of -100-100 pp, so it stays within them). P(better): the "
+             "probability that a run of "
              "the second row beats a run of the first on this metric (rliable's probability "
              "of improvement, over all pairs of runs, ties counting one half); the runs column "
              "counts the seeds paired."]

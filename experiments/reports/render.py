@@ -23,6 +23,11 @@ from experiments.reports.tables import (
 )
 
 FORMATS = ("md", "latex", "csv")
+FINDINGS_NOTE = ("Each of the paper's claims, from paired differences across seeds (second row "
+                 "minus first over the same test scenes, 95 % interval across seeds on the "
+                 "logit scale of ±100 pp): established where the interval excludes 0 on the "
+                 "claimed side, contradicted where it excludes 0 on the other, otherwise not "
+                 "established (also below 2 paired seeds).")
 DAGGER_NOTE = "† incomplete, from the finished stages only; missing or failed:"
 
 
@@ -37,6 +42,7 @@ class Report:
     absent: tuple[str, ...]
     unfinished: tuple[str, ...]
     stages_done: tuple[int, int] = (0, 0)  # (done, all) of the distinct stages the cells use
+    findings: tuple[str, ...] = ()  # the paper's claims' verdict lines (reports.verdicts)
 
 
 def partial_line(report: Report) -> str:
@@ -108,6 +114,8 @@ def markdown(report: Report) -> str:
         out += [f"Finished stages ran at git revision {shown}.", ""]
     if report.absent:
         out += [f"Not in these sweeps: {', '.join(report.absent)}.", ""]
+    if report.findings:
+        out += ["## Findings", "", FINDINGS_NOTE, "", *report.findings, ""]
     out += ["## Completeness", ""]
     out += ([f"- {line}" for line in report.unfinished] if report.unfinished
             else ["Every planned stage finished."])

@@ -16,6 +16,7 @@ from experiments.reports.paper_rows import scale_note
 from experiments.reports.records import Study
 from experiments.reports.render import FORMATS, RENDERERS, SUFFIX, Report
 from experiments.reports.tables import Table, clipped, interval_notes, stage_lines
+from experiments.reports.verdicts import claim_verdicts, findings_lines
 from sim.errors import SpicedError
 from sim.files import atomic_path
 
@@ -58,14 +59,16 @@ def build_report(study: Study, weighting: str = "agents") -> Report:
     pooled over agent episodes; scenes: mean of scene means); the others are named as absent."""
     from experiments.evaluation.eval_stats import check_weighting
 
-    tables = build_tables(replace(study, weighting=check_weighting(weighting)))
+    study = replace(study, weighting=check_weighting(weighting))
+    tables = build_tables(study)
     shown = tuple(t for t in tables if t.rows)
     absent = tuple(f"{t.key} ({ABSENT_BECAUSE.get(t.key, 'no rows')})"
                    for t in tables if not t.rows)
     stages = {stage.key: stage.done for cell in study.cells for stage in cell.stages.values()}
     return Report(study.sources, tuple(study.scales), study.revisions(), shown, absent,
                   tuple(stage_lines(study.unfinished())),
-                  (sum(stages.values()), len(stages)))
+                  (sum(stages.values()), len(stages)),
+                  tuple(findings_lines(claim_verdicts(study))))
 
 
 def check_format(fmt: str) -> None:

@@ -171,6 +171,9 @@ class VecEnv:
         self._world_settings = self.settings.resolved_world()
         self._road_cache: dict = {}
         self._counts = [len(controlled_candidates(s, self._world_settings)) for s in self.pool]
+        # Probabilities of the pool's scenarios at the next draw (a training curriculum sets
+        # them); None: shuffled cycles through the pool.
+        self.scene_weights: np.ndarray | None = None
         self.world: World | None = None
         self.times = StepTimes()
 
@@ -197,10 +200,13 @@ class VecEnv:
     def _build(self, rng: np.random.Generator) -> None:
         s = self.settings
         if s.target_agents is None:
-            scenarios, takes = self.pool, None
+            chosen, takes = list(range(len(self.pool))), None
         else:
-            chosen, takes = choose_scenarios(self._counts, s.target_agents, rng)
-            scenarios = [self.pool[k] for k in chosen]
+            chosen, takes = choose_scenarios(self._counts, s.target_agents, rng,
+                                             self.scene_weights)
+        scenarios = [self.pool[k] for k in chosen]
+        # Pool index of each world's scenario.
+        self.world_scenes = np.asarray(chosen, np.int64)
         self.world = w = build_world(scenarios, self._world_settings, takes, self._road_cache)
         self._trim_road_cache()
         t_max = w.num_steps

@@ -157,18 +157,23 @@ def controlled_candidates(s: Scenario, settings: WorldSettings) -> np.ndarray:
     return order[: settings.max_controlled_per_world].astype(np.int64)
 
 
-def choose_scenarios(counts: Sequence[int], target: int, rng: np.random.Generator
-                     ) -> tuple[list[int], list[int]]:
+def choose_scenarios(counts: Sequence[int], target: int, rng: np.random.Generator,
+                     weights: np.ndarray | None = None) -> tuple[list[int], list[int]]:
     """Pool indices drawn (shuffled, cycling if needed) until `target` controlled agents.
 
     counts[k] is the controlled-agent count of pool scenario k. Returns the chosen indices and
     how many agents each contributes (the last one capped so the total is exactly `target`).
+    With `weights` [len(counts)] (a training curriculum's scene probabilities) the indices are
+    drawn independently, scenario k with probability proportional to weights[k] among the
+    scenarios that have an agent, instead of by shuffled cycles.
     """
     counts = np.asarray(counts, np.int64)
     if target < 1:
         raise SpicedError("target number of controlled agents must be >= 1")
     if counts.sum() == 0:
         raise SpicedError("no scenario in the pool has an agent to control")
+    if weights is not None:
+        return _weighted_choice(counts, target, rng, weights)
     chosen, takes, total = [], [], 0
     while total < target:
         for k in rng.permutation(len(counts)):
@@ -180,6 +185,28 @@ def choose_scenarios(counts: Sequence[int], target: int, rng: np.random.Generato
             total += take
             if total == target:
                 break
+    return chosen, takes
+
+
+def _weighted_choice(counts: np.ndarray, target: int, rng: np.random.Generator,
+                     weights: np.ndarray) -> tuple[list[int], list[int]]:
+    weights = np.asarray(weights, np.float64)
+    if weights.shape != counts.shape or not np.isfinite(weights).all() or (weights < 0).any():
+        raise SpicedError(f"scene weights must be {len(counts)} finite numbers >= 0, got "
+                          f"shape {weights.shape}")
+    p = np.where(counts > 0, weights, 0.0)
+    if p.sum() <= 0:
+        raise SpicedError("scene weights give no scenario with an agent a chance")
+    # Every scenario drawn has at least one agent, so `target` draws always reach the target.
+    picks = rng.choice(len(counts), size=target, p=p / p.sum())
+    chosen, takes, total = [], [], 0
+    for k in picks:
+        take = int(min(counts[k], target - total))
+        chosen.append(int(k))
+        takes.append(take)
+        total += take
+        if total == target:
+            break
     return chosen, takes
 
 

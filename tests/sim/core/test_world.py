@@ -65,6 +65,22 @@ def test_choose_scenarios_hits_the_target_exactly_and_deterministically():
         choose_scenarios([0, 0], 4, np.random.default_rng(0))
 
 
+def test_weighted_choice_draws_in_proportion_and_never_an_empty_or_weightless_scene():
+    counts = [1, 1, 1, 0]
+    weights = np.array([0.7, 0.3, 0.0, 5.0])  # scene 3 has no agent: its weight is ignored
+    chosen, takes = choose_scenarios(counts, 4000, np.random.default_rng(0), weights)
+    assert sum(takes) == 4000 and set(chosen) <= {0, 1}
+    assert abs(np.mean(np.asarray(chosen) == 0) - 0.7) < 0.03
+    assert (chosen, takes) == choose_scenarios(counts, 4000, np.random.default_rng(0), weights)
+    # A scene of several agents gives up to all of them per draw; the last draw is capped.
+    chosen, takes = choose_scenarios([5, 2], 11, np.random.default_rng(2), np.array([1.0, 1.0]))
+    assert sum(takes) == 11 and all(t <= [5, 2][c] for c, t in zip(chosen, takes, strict=True))
+    with pytest.raises(SpicedError, match="no scenario with an agent"):
+        choose_scenarios([1, 0], 4, np.random.default_rng(0), np.array([0.0, 1.0]))
+    with pytest.raises(SpicedError, match="scene weights must be 2"):
+        choose_scenarios([1, 1], 4, np.random.default_rng(0), np.array([1.0, -1.0]))
+
+
 def test_takes_cap_the_controlled_agents_per_world():
     world = build_world(_scenes(), WorldSettings(), takes=[4, 5, 1])
     per_world = np.bincount(world.world_of[world.controlled], minlength=3)

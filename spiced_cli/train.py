@@ -12,7 +12,7 @@ import typer
 from experiments.pipeline import limits
 from experiments.pipeline.directories import RUN_CHECKPOINT, RUN_TRACKING
 from experiments.pipeline.tracking import resolve_tracking_uri
-from experiments.pipeline.vocabulary import CoPlayers, EventBehaviour
+from experiments.pipeline.vocabulary import CoPlayers, EventBehaviour, SceneSampler
 from sim.data.store_places import refuse_overlapping_output
 from sim.errors import SpicedError
 from spiced_cli.options import (
@@ -44,7 +44,9 @@ RL_FLAGS = {"kl_coef": "--kl-coef", "kl_sample_fraction": "--kl-sample", "seed":
             "total_steps": "--steps", "num_agents": "--agents", "torch_threads": "--threads",
             "episode_steps": "--episode-steps", "episode_phases": "--episode-phases",
             "world_restarts": "--world-restarts", "collision_behaviour": "--collision",
-            "offroad_behaviour": "--offroad", "checkpoint_every": "--checkpoint-every"}
+            "offroad_behaviour": "--offroad", "checkpoint_every": "--checkpoint-every",
+            "scene_sampler": "--scene-sampler", "sampler_floor": "--sampler-floor",
+            "sampler_smoothing": "--sampler-smoothing"}
 
 
 @train_app.command("bc")
@@ -150,6 +152,16 @@ def train_rl(
     offroad: Annotated[EventBehaviour | None, typer.Option(
         "--offroad", help="After going off-road, as for --collision (default remove).")]
     = None,
+    scene_sampler: Annotated[SceneSampler | None, typer.Option(
+        "--scene-sampler", help="How worlds draw training scenes: uniform (default) or failure "
+                                "(a curriculum toward the scenes the policy fails on).")] = None,
+    sampler_floor: Annotated[float | None, typer.Option(
+        "--sampler-floor", min=0.0, max=1.0,
+        help="failure sampler: share of the draw kept uniform (default 0.3).")] = None,
+    sampler_smoothing: Annotated[float | None, typer.Option(
+        "--sampler-smoothing", min=0.0, max=1.0,
+        help="failure sampler: weight (> 0) of each rollout in a scene's moving failure "
+             "rate (default 0.25).")] = None,
     checkpoint_every: Annotated[int | None, count_option(
         "--checkpoint-every", "Updates between checkpoints (default 50); one is also written "
                               "at the end and on Ctrl-C.")] = None,
@@ -175,7 +187,9 @@ def train_rl(
              "total_steps": steps, "num_agents": agents, "torch_threads": threads,
              "episode_steps": episode_steps, "episode_phases": episode_phases,
              "world_restarts": world_restarts, "collision_behaviour": collision,
-             "offroad_behaviour": offroad, "checkpoint_every": checkpoint_every}
+             "offroad_behaviour": offroad, "checkpoint_every": checkpoint_every,
+             "scene_sampler": scene_sampler, "sampler_floor": sampler_floor,
+             "sampler_smoothing": sampler_smoothing}
     given = {k: v for k, v in given.items() if v is not None}
     # The spinner covers the start-up from the first import on (torch, MLflow, the store,
     # the environments, the first update's kernel compilation: 15-30 s on a small CPU).

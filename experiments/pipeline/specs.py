@@ -43,6 +43,7 @@ from experiments.pipeline.vocabulary import (
     PedestrianCyclistDriver,
     RealismConfig,
     RealismProtocol,
+    SceneSampler,
     Split,
     Weighting,
 )
@@ -184,6 +185,20 @@ class PPOSpec(FrozenSpec):
     train_scenarios: int | None = Field(None, ge=1, le=COUNT_MAX,
                                         description="Use only the first N training scenarios "
                                                     "(map-scaling); None = all.")
+    scene_sampler: SceneSampler = Field(
+        "uniform", json_schema_extra=KEY_NEUTRAL,
+        description="How worlds draw their training scenes: uniform (shuffled cycles through "
+                    "the pool) or failure (a curriculum: each scene in proportion to the "
+                    "policy's smoothed failure rate on it, with a floor; "
+                    "experiments.training.curriculum).")
+    sampler_smoothing: float = Field(
+        0.25, gt=0, le=1, json_schema_extra=KEY_NEUTRAL,
+        description="failure sampler: weight of each rollout's failure rate in a scene's "
+                    "moving average (1: the last rollout alone).")
+    sampler_floor: float = Field(
+        0.3, ge=0, le=1, json_schema_extra=KEY_NEUTRAL,
+        description="failure sampler: share of the draw kept uniform, so every scene keeps "
+                    "at least floor / N of it (1: the uniform draw, 0: failure alone).")
     checkpoint_every: int = Field(50, ge=1, le=COUNT_MAX,
                                   description="Updates between checkpoints.")
     seed: int = Field(0, ge=0, le=SEED_MAX,

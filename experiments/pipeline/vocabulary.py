@@ -21,6 +21,9 @@ Device = Literal["auto", "cpu", "cuda"]  # auto: CUDA when present, else CPU
 ResolvedDevice = Literal["cpu", "cuda"]
 NetworkPreset = Literal["cpu", "paper"]
 CoPlayers = Literal["self-play", "human-replay"]
+# How PPO draws its training scenes: uniform shuffled cycles through the pool, or a curriculum
+# toward the scenes it fails on (experiments.training.curriculum).
+SceneSampler = Literal["uniform", "failure"]
 DemoAgents = Literal["sdc", "vehicles"]
 # What happens to a policy agent at its first collision or off-road event.
 EventBehaviour = Literal["continue", "stop", "remove"]
@@ -48,5 +51,6 @@ PedestrianCyclistDriver = Literal["policy", "constant-velocity"]
 REALISM_PROTOCOLS: tuple[str, ...] = get_args(RealismProtocol)
 PEDESTRIAN_CYCLIST_DRIVERS: tuple[str, ...] = get_args(PedestrianCyclistDriver)
 
-# The paper's grids (sweeps.paper builds their plans).
-GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef"]
+# The paper's grids (sweeps.paper builds their plans) and those beyond it (sweeps.beyond).
+GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef",
+                   "curriculum"]

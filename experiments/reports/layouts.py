@@ -59,6 +59,8 @@ def cell_label(cell: CellRecord) -> str:
     if cell.grid == "single-vs-multi":
         parts.append("single-agent (vs logs)" if p.get("co_players") == "human-replay"
                      else "multi-agent (self-play)")
+    if p.get("scene_sampler") is not None:
+        parts.append(f"{p['scene_sampler']} sampler")
     parts.append(anchor_label(p))
     return " · ".join(parts)
 
@@ -66,7 +68,8 @@ def cell_label(cell: CellRecord) -> str:
 def cell_order(cell: CellRecord) -> tuple:
     p = cell.params
     minutes = p.get("anchor_minutes")
-    return (p.get("train_scenarios") or 0, str(p.get("co_players")), minutes is not None,
+    return (p.get("train_scenarios") or 0, str(p.get("co_players")),
+            str(p.get("scene_sampler")), minutes is not None,
             minutes or 0.0, p.get("kl_coef") or 0.0, p.get("seed") or 0)
 
 

@@ -5,6 +5,12 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+from experiments.reports.beyond import (
+    BEYOND_ABSENT,
+    BEYOND_FIGURES,
+    BEYOND_PAPER_ABSENT,
+    BEYOND_TABLES,
+)
 from experiments.reports.comparisons import comparison_tables
 from experiments.reports.layouts import (
     ALL_TABLES,
@@ -30,7 +36,8 @@ ABSENT_BECAUSE = {"human-data": "no human-data-scaling cells",
                   "human-data-comparisons": "no human-data-scaling rows to compare",
                   "map-scaling-comparisons": "no map-scaling rows to compare",
                   "kl-coef-comparisons": "no kl-coef rows to compare",
-                  "training": "no PPO stages"}
+                  "training": "no PPO stages", **BEYOND_ABSENT}
+PAPER_ABSENT_ALL = {**PAPER_ABSENT, **BEYOND_PAPER_ABSENT}
 
 
 def build_tables(study: Study) -> list[Table]:
@@ -38,7 +45,7 @@ def build_tables(study: Study) -> list[Table]:
     intervals and the scales of ours and the paper's numbers."""
     comparisons = comparison_tables(study)
     tables = []
-    for build in ALL_TABLES:
+    for build in (*ALL_TABLES, *BEYOND_TABLES):
         tables.append(build(study))
         if tables[-1].key in comparisons:
             tables.append(comparisons[tables[-1].key])
@@ -48,7 +55,7 @@ def build_tables(study: Study) -> list[Table]:
         head = (note,) if note else ()
         intervals = [] if table.key in OWN_INTERVAL_NOTES else interval_notes(
             table, table.key not in {t.key for t in comparisons.values()})
-        tail = (*intervals, scale_note(study, table, PAPER_ABSENT.get(table.key, "")))
+        tail = (*intervals, scale_note(study, table, PAPER_ABSENT_ALL.get(table.key, "")))
         out.append(clipped(replace(table, notes=(*head, *table.notes, *tail))))
     return out
 
@@ -95,7 +102,7 @@ def write_text_atomic(path: Path, text: str) -> None:
 def figure_paths(out_dir: Path) -> list[Path]:
     from experiments.reports.figures import FIGURES
 
-    return [Path(out_dir) / f"{name}.png" for name in FIGURES]
+    return [Path(out_dir) / f"{name}.png" for name in {**FIGURES, **BEYOND_FIGURES}]
 
 
 def write_figures(study: Study, out_dir: Path, dpi: int = 110) -> tuple[list[Path], list[str]]:
@@ -110,7 +117,7 @@ def write_figures(study: Study, out_dir: Path, dpi: int = 110) -> tuple[list[Pat
     except OSError as exc:
         raise SpicedError(f"cannot write into {out_dir}: {exc.strerror or exc}") from None
     written, skipped = [], []
-    for name, build in FIGURES.items():
+    for name, build in {**FIGURES, **BEYOND_FIGURES}.items():
         fig = build(study)
         if fig is None:
             skipped.append(name)

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from experiments.pipeline.specs import PPOSpec, SpecError
 from sim.errors import SpicedError
 
 FAILURE_PRIOR = 1.0
@@ -112,3 +113,16 @@ class SceneCurriculum:
         self.failure = failure
         self.episodes = np.asarray(state["episodes"], np.float64)
         self.failures = np.asarray(state["failures"], np.float64)
+
+
+def scene_curriculum(env, spec: PPOSpec) -> SceneCurriculum | None:
+    """The curriculum of a failure-sampler run, its first probabilities (uniform: every scene
+    at the prior) set on `env` before its first reset; None for the uniform sampler."""
+    if spec.scene_sampler == "uniform":
+        return None
+    if not hasattr(env, "set_scene_weights"):
+        raise SpecError(f"scene_sampler {spec.scene_sampler!r} needs an environment that draws "
+                        "scenes from a pool (experiments.training.envs.TrainingEnv)")
+    curriculum = SceneCurriculum(env.num_scenes, spec.sampler_smoothing, spec.sampler_floor)
+    env.set_scene_weights(curriculum.probabilities())
+    return curriculum

@@ -34,9 +34,15 @@ either way (a truncation bootstraps, a termination does not). `info["next_active
 slots that act next; `world_agents` caps each world's controlled agents (1: one per world
 among logged co-players, and no slot ever waits: `sim.core.slots`).
 
+A training curriculum (`experiments.training.curriculum`) sets the scene probabilities with
+`set_scene_weights(p)`: each group draws its next pool with them (until then, and without one,
+by shuffled cycles through the pool), and from then on `info["scene"]` is, per slot, the pool
+index of the scene its agent drove at this step (-1 for a free slot), so the outcome of an
+episode that ends at this step is credited to its scene.
+
 `state_dict()` / `load_state_dict()` save and restore everything an exact continuation needs as
-plain arrays and JSON (generator state, each group's episode seed, cut and simulator state): no
-pickle, so a checkpoint loads with `weights_only`.
+plain arrays and JSON (generator state, each group's episode seed, cut, simulator state and the
+scene weights its pool was drawn with): no pickle, so a checkpoint loads with `weights_only`.
 """
 
 from __future__ import annotations
@@ -91,6 +97,7 @@ class TrainingEnv:
         self.episodes = 0
         self.seeds = np.zeros(phases, np.int64)
         self.cut = np.zeros(phases, np.int64)
+        self.scene_weights: np.ndarray | None = None
         dim = self.groups[0].obs_dim
         self._obs = np.zeros((num_agents, dim), np.float32)
         self._final = np.zeros((num_agents, dim), np.float32)
@@ -104,11 +111,36 @@ class TrainingEnv:
     def obs_dim(self) -> int:
         return self.groups[0].obs_dim
 
+    @property
+    def num_scenes(self) -> int:
+        """Scenarios in the pool the groups draw from."""
+        return len(self.groups[0].pool)
+
+    def set_scene_weights(self, weights: np.ndarray) -> None:
+        """Scene probabilities [num_scenes] for each group's next draw of its pool."""
+        weights = np.asarray(weights, np.float64)
+        if weights.shape != (self.num_scenes,):
+            raise SpicedError(f"scene weights must have one value per scene of the pool "
+                              f"({self.num_scenes}), got shape {weights.shape}")
+        self.scene_weights = weights.copy()
+
+    def slot_scenes(self) -> np.ndarray:
+        """[N] int64: the pool index of the scene each slot's agent drives (-1: free slot)."""
+        out = np.full(self.num_agents, -1, np.int64)
+        for g, group in enumerate(self.groups):
+            scenes = group.world_scenes[group.world.world_of[group.policy_agents]]
+            if self.restart_worlds:
+                rows = group.agent_of
+                scenes = np.where(rows >= 0, scenes[np.maximum(rows, 0)], -1)
+            out[self._slots(g)] = scenes
+        return out
+
     def _slots(self, g: int) -> slice:
         return slice(int(self.bounds[g]), int(self.bounds[g + 1]))
 
     def _new_episode(self, g: int) -> None:
         seed = int(self.rng.integers(2**31))
+        self.groups[g].scene_weights = self.scene_weights
         obs = self.groups[g].reset(seed)
         slots = self._slots(g)
         if obs.shape[0] != slots.stop - slots.start:
@@ -160,6 +192,9 @@ class TrainingEnv:
         out = {"active": active, "episode_start": np.zeros(n, bool), "final_obs": self._final,
                "unscored": ~self.scored}
         events = {name: np.zeros(n, bool) for name in EVENT_NAMES}
+        if self.scene_weights is not None:
+            # Before the step: a slot freed at it may already hold the next world's agent.
+            out["scene"] = self.slot_scenes()
         for g, group in enumerate(self.groups):
             if self.restart_worlds:
                 self._step_slots(g, actions, active, reward, terminated, truncated, out | events)
@@ -219,8 +254,12 @@ class TrainingEnv:
                 "seeds": self.seeds.tolist(), "cut": self.cut.tolist(),
                 "phases": self.phases, "num_agents": self.num_agents}
         arrays = {"done": self.done.copy(), "scored": self.scored.copy()}
+        if self.scene_weights is not None:
+            arrays["scene_weights"] = self.scene_weights.copy()
         for g, group in enumerate(self.groups):
             arrays |= {f"group{g}.{k}": v for k, v in group.episode_state().items()}
+            if group.scene_weights is not None:
+                arrays[f"weights{g}"] = group.scene_weights.copy()
         return {"meta": meta, "arrays": arrays}
 
     def load_state_dict(self, state: dict) -> None:
@@ -231,6 +270,8 @@ class TrainingEnv:
                               f"{self.phases}")
         for g, group in enumerate(self.groups):
             prefix = f"group{g}."
+            # The pool is redrawn from its seed with the weights it was first drawn with.
+            group.scene_weights = _array_or_none(arrays, f"weights{g}")
             group.reset(int(meta["seeds"][g]))
             group.load_episode_state({k[len(prefix):]: np.asarray(v) for k, v in arrays.items()
                                       if k.startswith(prefix)})
@@ -241,3 +282,8 @@ class TrainingEnv:
         self.cut[:] = meta["cut"]
         self.done[:] = np.asarray(arrays["done"])
         self.scored[:] = np.asarray(arrays["scored"]) if "scored" in arrays else True
+        self.scene_weights = _array_or_none(arrays, "scene_weights")
+
+
+def _array_or_none(arrays: dict, name: str) -> np.ndarray | None:
+    return np.asarray(arrays[name], np.float64).copy() if name in arrays else None

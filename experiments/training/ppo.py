@@ -6,7 +6,9 @@ Read top to bottom like CleanRL, in short named pieces:
                        by the time limit bootstrap from the value of their last observation)
     update_policy      minibatches of whole agent sequences, clipped PPO + value + entropy
                        + lambda * KL(anchor || policy) on the visited states, grad clipping
-    train_ppo          the loop: anneal lr, rollout, update, log, checkpoint; resumable
+    train_ppo          the loop: anneal lr, rollout, update, log, checkpoint (and, with the
+                       failure sampler, fold the rollout's finished episodes into the scene
+                       curriculum and draw the next pools by it); resumable
                        (experiments/training/ppo_state.py), stops at `total_steps` (the last rollout
                        is cut short at the step that reaches it) or, on Ctrl-C, after the
                        update in progress, with a checkpoint
@@ -39,6 +41,7 @@ import torch
 from experiments.pipeline.directories import RUN_CHECKPOINT
 from experiments.pipeline.specs import PPOSpec, SpecError, resolve_device
 from experiments.pipeline.tracking import Logger, NoOpLogger
+from experiments.training.curriculum import SceneCurriculum, scene_curriculum
 from experiments.training.losses import (
     clip_fraction,
     clipped_surrogate,
@@ -142,7 +145,10 @@ class EpisodeTally:
         self.finished = {"episodes": 0.0, "goal": 0.0, "collision": 0.0, "offroad": 0.0,
                          "score": 0.0}
 
-    def record(self, info: dict, ended: np.ndarray, active: np.ndarray) -> None:
+    def record(self, info: dict, ended: np.ndarray, active: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Count the episodes ending at this step; -> ([N] the slots whose episode ended,
+        [N] whether it succeeded: goal reached with no collision and no off-road)."""
         self.goal |= info["goal_reached"] & active
         self.collision |= info["collision"] & active
         self.offroad |= info["offroad"] & active
@@ -158,8 +164,10 @@ class EpisodeTally:
             f["collision"] += self.collision[scored].sum()
             f["offroad"] += self.offroad[scored].sum()
             f["score"] += (self.goal & ~self.collision & ~self.offroad)[scored].sum()
+        success = self.goal & ~self.collision & ~self.offroad
         if ended.any():
             self.goal[ended] = self.collision[ended] = self.offroad[ended] = False
+        return ended, success
 
     def rates(self) -> dict[str, float]:
         recent = {k: sum(t[k] for t in self.earlier) + v for k, v in self.finished.items()}
@@ -197,6 +205,8 @@ class TrainerState:
     update: int = 0
     global_step: int = 0
     tally: EpisodeTally | None = None
+    # The failure sampler's state (spec.scene_sampler "failure"), else None.
+    curriculum: SceneCurriculum | None = None
     # bool [N]: the slots that act at the next step (None: all); the rollout runs the policy
     # on these rows only.
     next_live: np.ndarray | None = None
@@ -257,7 +267,9 @@ def collect_rollout(env: RolloutEnv, state: TrainerState, buf: RolloutBuffer,
         as_float_tensor(ended, buf.dones[t])
         as_float_tensor(active, buf.active[t])
         if state.tally is not None:
-            state.tally.record(info, ended, active)
+            finished, success = state.tally.record(info, ended, active)
+            if state.curriculum is not None:
+                state.curriculum.record(info["scene"][finished], ~success[finished])
         timer.lap("rollout_other_s", start)
         if last:
             break
@@ -524,12 +536,13 @@ def _initial_state(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bin
     policy = RecurrentActorCritic(slices, action_bins, spec.network).to(device)
     optimiser = torch.optim.Adam(policy.parameters(), lr=spec.learning_rate,
                                  betas=spec.adam_betas, eps=spec.adam_eps)
+    curriculum = scene_curriculum(env, spec)
     # A copy: the env reuses its output buffer, and the rollout writes into `next_obs`.
     obs = torch.tensor(np.asarray(env.reset(spec.seed)), dtype=torch.float32, device=device)
     return TrainerState(policy=policy, optimiser=optimiser, next_obs=obs,
                         next_start=torch.ones(env.num_agents, device=device),
                         lstm_state=policy.initial_state(env.num_agents, device),
-                        tally=EpisodeTally(env.num_agents))
+                        tally=EpisodeTally(env.num_agents), curriculum=curriculum)
 
 
 def _one_update(env, state: TrainerState, anchor, buf: RolloutBuffer, spec: PPOSpec,
@@ -556,4 +569,7 @@ def _one_update(env, state: TrainerState, anchor, buf: RolloutBuffer, spec: PPOS
     if state.tally is not None:
         row.update(state.tally.rates())
         state.tally.reset_totals()
+    if state.curriculum is not None:
+        env.set_scene_weights(state.curriculum.end_rollout())
+        row.update(state.curriculum.summary())
     return row

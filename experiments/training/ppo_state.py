@@ -1,9 +1,9 @@
 """PPO checkpoints: the trainer's state as plain tensors and JSON, and the checks of a resume.
 
 A PPO checkpoint (`latest.pt`) holds the policy's weights, the optimiser, the counters, every RNG
-state, the carried LSTM state and next observation, the episode tally and the environment's
-`state_dict()`: tensors, numbers, strings and dicts only, so `torch.load(weights_only=True)`
-reads it and nothing in it is unpickled into objects. A checkpoint that carries a pickle payload
+state, the carried LSTM state and next observation, the episode tally, the scene curriculum (a
+failure-sampler run) and the environment's `state_dict()`: tensors, numbers, strings and dicts
+only, so `torch.load(weights_only=True)` reads it and nothing in it is unpickled into objects. A checkpoint that carries a pickle payload
 (such as an environment pickled into a byte tensor) is refused, never executed.
 
 A resume continues the same mathematics: the stored spec must equal the new one in every field
@@ -24,7 +24,8 @@ from experiments.pipeline.specs import PPOSpec
 
 MAY_CHANGE_ON_RESUME = ("total_steps", "checkpoint_every", "torch_threads")
 # Fields added after runs were stored, with the value those runs trained with.
-LEGACY_VALUES = {"world_restarts": False}
+LEGACY_VALUES = {"world_restarts": False, "scene_sampler": "uniform", "sampler_smoothing": 0.25,
+                 "sampler_floor": 0.3}
 COMPACTED = "compacted"  # the `extra` flag of a checkpoint holding the policy's weights only
 
 
@@ -92,6 +93,8 @@ def save(path: Path, env, state, generator: torch.Generator, spec: PPOSpec, obs_
         "env_arrays": {k: torch.from_numpy(np.array(v, copy=True))
                        for k, v in env_state["arrays"].items()},
     }
+    if state.curriculum is not None:
+        extra["curriculum"] = json.dumps(state.curriculum.state_dict())
     if state.tally is not None:
         tally = state.tally.state_dict()
         extra["tally_flags"] = torch.from_numpy(tally.pop("flags"))
@@ -119,6 +122,8 @@ def restore(path: Path, env, state, generator: torch.Generator, spec: PPOSpec, o
     state.next_live = extra["next_live"].numpy().copy() if "next_live" in extra else None
     env.load_state_dict({"meta": json.loads(extra["env_meta"]),
                          "arrays": {k: v.numpy() for k, v in extra["env_arrays"].items()}})
+    if state.curriculum is not None:
+        state.curriculum.load_state_dict(json.loads(extra["curriculum"]))
     if state.tally is not None and "tally" in extra:
         state.tally.load_state_dict({"flags": extra["tally_flags"].numpy(),
                                      **json.loads(extra["tally"])})

@@ -3,8 +3,9 @@
 A PPO checkpoint (`latest.pt`) holds the policy's weights, the optimiser, the counters, every RNG
 state, the carried LSTM state and next observation, the episode tally, the scene curriculum (a
 failure-sampler run) and the environment's `state_dict()`: tensors, numbers, strings and dicts
-only, so `torch.load(weights_only=True)` reads it and nothing in it is unpickled into objects. A checkpoint that carries a pickle payload
-(such as an environment pickled into a byte tensor) is refused, never executed.
+only, so `torch.load(weights_only=True)` reads it and nothing in it is unpickled into objects.
+A checkpoint that carries a pickle payload (such as an environment pickled into a byte tensor)
+is refused, never executed.
 
 A resume continues the same mathematics: the stored spec must equal the new one in every field
 except those in `MAY_CHANGE_ON_RESUME`.

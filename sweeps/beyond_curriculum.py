@@ -5,7 +5,9 @@ fewer steps, and at what held-out human-replay at-fault rate?
 Cells: scene sampler {uniform, failure} x (lambda 0; lambda = kl_coef with the reference
 anchor). The uniform cells are the paper grids' cells of the same lambda (the sampler's default
 is left out of stage keys), so a study that ran those grids has them already. The failure
-sampler runs with PPOSpec's smoothing and floor at every scale.
+sampler runs with PPOSpec's smoothing and floor at every scale. Each cell is evaluated only
+where its report reads (human-replay on the test split; the training table reads the PPO
+history), which keeps a failure cell at two stages.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from sweeps.grids import format_number
 from sweeps.paper import Cells
 
 SAMPLERS: tuple[str, ...] = get_args(SceneSampler)
+EVALUATIONS = ("eval/human-replay",)
 
 
 def curriculum(cells: Cells, seeds: Sequence[int]) -> None:
@@ -28,7 +31,7 @@ def curriculum(cells: Cells, seeds: Sequence[int]) -> None:
             changes = {"scene_sampler": sampler, "seed": seed}
             params = {"scene_sampler": sampler}
             cells.add(f"curriculum/sampler={sampler}/kl=0/seed={seed}", params,
-                      {**changes, "kl_coef": 0.0}, None)
+                      {**changes, "kl_coef": 0.0}, None, EVALUATIONS)
             cells.add(f"curriculum/sampler={sampler}/anchor={format_number(ref)}m"
                       f"/kl={format_number(lam)}/seed={seed}", params,
-                      {**changes, "kl_coef": lam}, ref)
+                      {**changes, "kl_coef": lam}, ref, EVALUATIONS)

@@ -151,6 +151,12 @@ SCALES: dict[str, ScaleSpec] = {
 }
 
 
+# A paper cell's evaluation stages by role (`Cells.trained`), in the order cells list them.
+EVALUATION_ROLES = (*(f"eval/{mode}" for mode in EVAL_MODES), "interactive",
+                    "eval/human-replay/interactive", "eval/idm/interactive",
+                    "eval/expert-discrete", "eval/expert-continuous", "eval/realism")
+
+
 class Cells:
     """Adds the stages of the paper's cells to a builder: anchors, PPO, evaluations."""
 
@@ -168,34 +174,54 @@ class Cells:
         anchor_eval = self.b.stage(self._eval("human-replay", None), policy=bc)
         return {"demos": demos, "bc": bc, "anchor-eval/human-replay": anchor_eval}
 
-    def trained(self, ppo: PPOSpec, anchor: dict[str, str] | None) -> dict[str, str]:
+    def trained(self, ppo: PPOSpec, anchor: dict[str, str] | None,
+                evaluations: Sequence[str] | None = None) -> dict[str, str]:
+        """The PPO stage and its evaluations by role (`evaluations`: only these roles, for a
+        grid whose report reads fewer than the paper's; None: all of them)."""
         stages = dict(anchor or {})
         bc = stages.get("bc")
         stages["ppo"] = self.b.stage(PPOStage(ppo=ppo), anchor=bc)
+        wanted = EVALUATION_ROLES if evaluations is None else tuple(evaluations)
+        unknown = sorted(set(wanted) - set(EVALUATION_ROLES))
+        if unknown:
+            raise SpecError(f"unknown evaluation roles {unknown}; choose from "
+                            f"{', '.join(EVALUATION_ROLES)}")
+        interactive = None
+        if any(role.endswith("interactive") for role in wanted):
+            interactive = self.b.stage(InteractiveStage(top=self.scale.interactive_top))
+        for role, (spec, inputs) in self._evaluations(ppo, stages["ppo"], bc,
+                                                      interactive).items():
+            if evaluations is None or role in evaluations:
+                stages[role] = self.b.stage(spec, **inputs)
+        return stages
+
+    def _evaluations(self, ppo: PPOSpec, policy: str, bc: str | None,
+                     interactive: str | None) -> dict[str, tuple]:
+        """Every evaluation of a paper cell by role: (stage spec, inputs by role); the
+        interactive subset's evaluations read `interactive`'s store."""
+        out: dict[str, tuple] = {}
         for mode in EVAL_MODES:
             steps = ppo.episode_steps if mode == "self-play" else None
-            stages[f"eval/{mode}"] = self.b.stage(self._eval(mode, steps), policy=stages["ppo"],
-                                                  anchor=bc)
-        interactive = stages["interactive"] = self.b.stage(
-            InteractiveStage(top=self.scale.interactive_top))
+            out[f"eval/{mode}"] = (self._eval(mode, steps), {"policy": policy, "anchor": bc})
+        out["interactive"] = (InteractiveStage(top=self.scale.interactive_top), {})
         for mode in ("human-replay", "idm"):
-            stages[f"eval/{mode}/interactive"] = self.b.stage(
-                self._eval(mode, None), policy=stages["ppo"], anchor=bc, store=interactive)
+            out[f"eval/{mode}/interactive"] = (self._eval(mode, None), {
+                "policy": policy, "anchor": bc, "store": interactive})
         # Inferred-expert replay needs no policy: one stage per store and action kind, shared
         # by every cell (same key), so the demonstration-quality table fills.
         for mode in ("expert-discrete", "expert-continuous"):
-            stages[f"eval/{mode}"] = self.b.stage(EvalStage(mode=mode,
-                                                            limit=self.scale.eval_limit))
-        stages["eval/realism"] = self.b.stage(
-            RealismStage(limit=self.scale.realism_limit, rollouts=self.scale.realism_rollouts),
-            policy=stages["ppo"])
-        return stages
+            out[f"eval/{mode}"] = (EvalStage(mode=mode, limit=self.scale.eval_limit), {})
+        out["eval/realism"] = (RealismStage(limit=self.scale.realism_limit,
+                                            rollouts=self.scale.realism_rollouts),
+                               {"policy": policy})
+        return out
 
     def _eval(self, mode: str, episode_steps: int | None) -> EvalStage:
         return EvalStage(mode=mode, limit=self.scale.eval_limit,
                          rollouts=self.scale.eval_rollouts, episode_steps=episode_steps)
 
-    def add(self, name: str, params: dict, ppo_changes: dict, minutes: float | None) -> None:
+    def add(self, name: str, params: dict, ppo_changes: dict, minutes: float | None,
+            evaluations: Sequence[str] | None = None) -> None:
         # Validated (model_copy(update=...) would not be): a grid value out of range is a
         # SpecError naming it, before any stage of the plan exists.
         ppo = build_spec(PPOSpec, {**self.scale.ppo.model_dump(), **ppo_changes})
@@ -207,7 +233,7 @@ class Cells:
         anchor = self.anchor(minutes, ppo.seed) if minutes is not None else None
         full = {"anchor_minutes": minutes, "kl_coef": ppo.kl_coef, "seed": ppo.seed,
                 "train_scenarios": ppo.train_scenarios, "co_players": ppo.co_players, **params}
-        self.b.cell(name, full, self.trained(ppo, anchor))
+        self.b.cell(name, full, self.trained(ppo, anchor, evaluations))
 
 
 def human_data_scaling(cells: Cells, seeds: Sequence[int]) -> None:

@@ -44,7 +44,11 @@ def test_plan_names_samplers_and_shares_the_uniform_cells_with_the_paper_grids()
         failure = cells[f"curriculum/sampler=failure/anchor=4m/kl=0.075/seed={seed}"]
         # Same work, same stages: the uniform sampler's default is not keyed.
         assert uniform0.stages["ppo"] == kl[f"kl/kl=0/anchor=none/seed={seed}"].stages["ppo"]
-        assert uniform.stages == kl[f"kl/kl=0.075/anchor=4m/seed={seed}"].stages
+        # Its stages are the paper cell's (the evaluations it reads: human-replay).
+        paper_cell = kl[f"kl/kl=0.075/anchor=4m/seed={seed}"].stages
+        assert set(uniform.stages) == {"demos", "bc", "anchor-eval/human-replay", "ppo",
+                                       "eval/human-replay"}
+        assert all(paper_cell[role] == key for role, key in uniform.stages.items())
         # The failure cell trains on the same anchor with the failure sampler.
         assert failure.stages["bc"] == uniform.stages["bc"]
         assert failure.stages["ppo"] != uniform.stages["ppo"]

@@ -190,3 +190,25 @@ def test_key_neutral_fields_leave_the_key_at_their_default_only():
     assert key_values(_Outer(mode="b")) == {"inner": {"width": 8}, "mode": "b"}
     assert key_values(_Outer(inner=_Inner(later=3))) == {"inner": {"width": 8, "later": 3}}
     assert spec_hash(_Outer()) != spec_hash(_Outer(mode="b"))
+
+
+def test_a_cell_evaluated_in_some_roles_shares_those_stages_and_refuses_unknown_roles():
+    """A grid whose report reads fewer evaluations gets only those stages, each the paper
+    cell's own (same key); the interactive subset comes only with its evaluations."""
+    from sweeps.grids import PlanBuilder
+    from sweeps.paper import Cells
+
+    def stages(evaluations):
+        builder = PlanBuilder("kl-coef", "smoke", "/data/store", "digest-0")
+        Cells(builder, SCALES["smoke"]).add("c", {}, {"kl_coef": 0.0}, None, evaluations)
+        return builder.plan.cells[0].stages, builder.plan.stages
+
+    full, _ = stages(None)
+    some, planned = stages(("eval/human-replay",))
+    assert set(some) == {"ppo", "eval/human-replay"}
+    assert set(planned) == set(some.values())
+    assert all(full[role] == key for role, key in some.items())
+    with_subset, _ = stages(("eval/idm/interactive",))
+    assert with_subset["interactive"] == full["interactive"]
+    with pytest.raises(SpecError, match="unknown evaluation roles"):
+        stages(("eval/everything",))

@@ -191,7 +191,9 @@ class Cells:
             interactive = self.b.stage(InteractiveStage(top=self.scale.interactive_top))
         for role, (spec, inputs) in self._evaluations(ppo, stages["ppo"], bc,
                                                       interactive).items():
-            if evaluations is None or role in evaluations:
+            # The interactive store comes with its evaluations (a cell lists every stage it
+            # needs).
+            if role in wanted or (role == "interactive" and interactive is not None):
                 stages[role] = self.b.stage(spec, **inputs)
         return stages
 

@@ -19,7 +19,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from experiments.pipeline.limits import (
     AGENTS_MAX,
@@ -181,6 +181,15 @@ class PPOSpec(FrozenSpec):
     co_players: CoPlayers = Field("self-play",
                                   description="self-play: the policy drives every controllable "
                                               "agent; human-replay: the SDC only, others logged.")
+    anchor_co_player_share: float = Field(
+        0.0, ge=0, lt=1, json_schema_extra=KEY_NEUTRAL,
+        description="Share of each self-play world's other controlled agents (all but one: "
+                    "the SDC, or the world's first agent without one) driven by the frozen BC "
+                    "anchor, sampling its action distribution, instead of the learner; their "
+                    "transitions are not trained on nor in the training score (reported apart "
+                    "as anchor_*). Drawn per world at each pool draw from the group's seed "
+                    "(experiments.training.co_players). Needs an anchor, also at kl_coef 0; "
+                    "0 = every agent is the learner's.")
     train_scenarios: int | None = Field(None, ge=1, le=COUNT_MAX,
                                         description="Use only the first N training scenarios "
                                                     "(map-scaling); None = all.")
@@ -194,6 +203,13 @@ class PPOSpec(FrozenSpec):
         description="CPU threads for torch (None: torch's default, one per core). "
                     "On a CPU shared with other jobs 1 can beat 2: idle threads "
                     "of a busy core stall every matmul.")
+
+    @model_validator(mode="after")
+    def _co_players_need_self_play(self) -> PPOSpec:
+        if self.anchor_co_player_share > 0 and self.co_players != "self-play":
+            raise ValueError("anchor_co_player_share > 0 needs co_players self-play (in "
+                             "human-replay the learner drives the SDC alone)")
+        return self
 
     @property
     def batch_size(self) -> int:

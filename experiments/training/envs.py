@@ -34,6 +34,12 @@ either way (a truncation bootstraps, a termination does not). `info["next_active
 slots that act next; `world_agents` caps each world's controlled agents (1: one per world
 among logged co-players, and no slot ever waits: `sim.core.slots`).
 
+With a `co_player_share` above 0, `anchor_driven` ([N] bool, for the observation last
+returned) names the slots whose agent the frozen anchor drives rather than the learner: a role
+per controlled agent of each group's pool, drawn at the group's every reset from the seed
+that reset it (`experiments.training.co_players`); the trainer acts for them with the anchor
+and leaves their transitions out of training.
+
 `state_dict()` / `load_state_dict()` save and restore everything an exact continuation needs as
 plain arrays and JSON (generator state, each group's episode seed, cut and simulator state): no
 pickle, so a checkpoint loads with `weights_only`.
@@ -46,6 +52,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from experiments.training.co_players import CO_PLAYER_STREAM, co_player_rows
 from sim.core.env import SimSettings, VecEnv
 from sim.core.events import EVENT_NAMES
 from sim.core.slots import SlotEnv
@@ -66,7 +73,7 @@ class TrainingEnv:
 
     def __init__(self, scenarios: Sequence[Scenario], settings: SimSettings, num_agents: int,
                  phases: int = 1, restart_worlds: bool = True, fresh_obs: bool = False,
-                 world_agents: int | None = None):
+                 world_agents: int | None = None, co_player_share: float = 0.0):
         sizes = group_sizes(num_agents, phases)
         # With fresh_obs every reset and step writes its observations into a new array, which
         # the caller may keep (the Gymnasium adapter's copy=True), at no cost of a second copy.
@@ -94,6 +101,9 @@ class TrainingEnv:
         dim = self.groups[0].obs_dim
         self._obs = np.zeros((num_agents, dim), np.float32)
         self._final = np.zeros((num_agents, dim), np.float32)
+        self.co_player_share = co_player_share
+        # Per group, bool over its pool's policy rows: those the anchor drives.
+        self._anchor_rows = [np.zeros(0, bool) for _ in sizes]
 
     @property
     def env(self) -> VecEnv:
@@ -115,12 +125,36 @@ class TrainingEnv:
             raise SpicedError(f"the simulator gave {obs.shape[0]} policy agents, expected "
                               f"{slots.stop - slots.start}")
         self.seeds[g] = seed
+        self._draw_co_players(g)
         self.done[slots] = False
         if self.restart_worlds:
             self.done[slots] = ~self.groups[g].live_slots
             self._score_started(g, self.groups[g].slot_info())
         self._obs[slots] = obs
         self.episodes += 1
+
+    def _draw_co_players(self, g: int) -> None:
+        group = self.groups[g]
+        agents = group.policy_agents
+        rng = np.random.default_rng([int(self.seeds[g]), CO_PLAYER_STREAM])
+        self._anchor_rows[g] = co_player_rows(group.world.world_of[agents],
+                                              group.world.is_sdc[agents],
+                                              self.co_player_share, rng)
+
+    @property
+    def anchor_driven(self) -> np.ndarray:
+        """[N] bool: the slots whose current agent the anchor drives (see the docstring)."""
+        out = np.zeros(self.num_agents, bool)
+        if self.co_player_share <= 0:
+            return out
+        for g, group in enumerate(self.groups):
+            roles, slots = self._anchor_rows[g], out[self._slots(g)]
+            if self.restart_worlds:
+                mapped = group.agent_of >= 0
+                slots[mapped] = roles[group.agent_of[mapped]]
+            else:
+                slots[:] = roles
+        return out
 
     def _period_end(self, g: int) -> int:
         group = self.groups[g]
@@ -238,6 +272,8 @@ class TrainingEnv:
         self.rng.bit_generator.state = meta["rng"]
         self.episodes = int(meta["episodes"])
         self.seeds[:] = meta["seeds"]
+        for g in range(self.phases):
+            self._draw_co_players(g)
         self.cut[:] = meta["cut"]
         self.done[:] = np.asarray(arrays["done"])
         self.scored[:] = np.asarray(arrays["scored"]) if "scored" in arrays else True

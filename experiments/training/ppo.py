@@ -13,7 +13,10 @@ Read top to bottom like CleanRL, in short named pieces:
 
 The environment is any `RolloutEnv`: N agent slots, autoreset. A slot is *active* at a step when
 it acts (its agent is controlled and not done); only active transitions enter the loss, so agents
-that reached their goal (and were removed) are masked out.
+that reached their goal (and were removed) are masked out. With `anchor_co_player_share` > 0 the
+env's `anchor_driven` slots act by sampling the frozen anchor's action distribution; they count
+as not active (no loss, no steps of `total_steps`, not in the score) and are tallied apart
+(`anchor_*` rates, `anchor_driven_fraction` of the slot-steps).
 
 Every update's row carries its time split: `env_s` (the simulator), `rollout_forward_s` (policy
 forward and action sampling), `rollout_other_s` (buffer copies, episode bookkeeping) and
@@ -22,14 +25,13 @@ forward and action sampling), `rollout_other_s` (buffer copies, episode bookkeep
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import math
 import signal
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
@@ -51,7 +53,11 @@ from experiments.training.losses import (
 )
 from experiments.training.policy import BCNetwork, ObsSlices, RecurrentActorCritic
 from experiments.training.ppo_state import restore, save
+from experiments.training.tally import EpisodeTally
 from sim.bench.harness import Stopwatch
+
+CO_PLAYERS_NEED_ANCHOR = ("anchor_co_player_share > 0 needs an anchor checkpoint (--anchor): the "
+                          "anchor drives the co-players, also at kl_coef 0")
 
 
 class RolloutEnv(Protocol):
@@ -112,80 +118,6 @@ class RolloutBuffer:
 
 
 @dataclass
-class EpisodeTally:
-    """Per-slot outcome flags of the running episodes, and finished-episode totals.
-
-    Totals cover the episodes that ended in the current update, and (the `_recent` rates) in
-    the last `window` updates: episodes of all slots end together at the episode length, so
-    one update's rates swing between a handful of early finishers and everyone.
-    """
-
-    n: int
-    window: int = 8
-    goal: np.ndarray = field(init=False)
-    collision: np.ndarray = field(init=False)
-    offroad: np.ndarray = field(init=False)
-    finished: dict[str, float] = field(default_factory=dict)
-    earlier: collections.deque = field(init=False)
-
-    def __post_init__(self) -> None:
-        self.goal = np.zeros(self.n, bool)
-        self.collision = np.zeros(self.n, bool)
-        self.offroad = np.zeros(self.n, bool)
-        self.earlier = collections.deque(maxlen=self.window - 1)
-        self.reset_totals()
-
-    def reset_totals(self) -> None:
-        """Close the current update's totals (kept for the recent window) and start anew."""
-        if self.finished and self.window > 1:
-            self.earlier.append(self.finished)
-        self.finished = {"episodes": 0.0, "goal": 0.0, "collision": 0.0, "offroad": 0.0,
-                         "score": 0.0}
-
-    def record(self, info: dict, ended: np.ndarray, active: np.ndarray) -> None:
-        self.goal |= info["goal_reached"] & active
-        self.collision |= info["collision"] & active
-        self.offroad |= info["offroad"] & active
-        ended = ended & (active | self.goal | self.collision | self.offroad)
-        # Episodes the env flags `unscored` are trained on but not counted (see
-        # experiments/training/envs.py: the score must not lean toward short episodes).
-        unscored = info.get("unscored")
-        scored = ended if unscored is None else ended & ~np.asarray(unscored, bool)
-        if scored.any():
-            f = self.finished
-            f["episodes"] += scored.sum()
-            f["goal"] += self.goal[scored].sum()
-            f["collision"] += self.collision[scored].sum()
-            f["offroad"] += self.offroad[scored].sum()
-            f["score"] += (self.goal & ~self.collision & ~self.offroad)[scored].sum()
-        if ended.any():
-            self.goal[ended] = self.collision[ended] = self.offroad[ended] = False
-
-    def rates(self) -> dict[str, float]:
-        recent = {k: sum(t[k] for t in self.earlier) + v for k, v in self.finished.items()}
-        return _rates(self.finished, "") | _rates(recent, "_recent")
-
-    def state_dict(self) -> dict:
-        return {"flags": np.stack([self.goal, self.collision, self.offroad]),
-                "finished": dict(self.finished), "earlier": list(self.earlier)}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.goal[:], self.collision[:], self.offroad[:] = np.asarray(state["flags"])
-        self.finished = {k: float(v) for k, v in state["finished"].items()}
-        self.earlier.clear()
-        self.earlier.extend({k: float(v) for k, v in t.items()} for t in state["earlier"])
-
-
-def _rates(totals: dict[str, float], suffix: str) -> dict[str, float]:
-    """Totals -> score, goal/collision/off-road rates and the episode count (none if 0)."""
-    n = totals["episodes"]
-    if n == 0:
-        return {}
-    return {(f"{k}_rate" if k != "score" else "score") + suffix: v / n
-            for k, v in totals.items() if k != "episodes"} | {f"episodes{suffix}": n}
-
-
-@dataclass
 class TrainerState:
     """Everything that changes across updates (what a checkpoint must restore)."""
 
@@ -200,6 +132,9 @@ class TrainerState:
     # bool [N]: the slots that act at the next step (None: all); the rollout runs the policy
     # on these rows only.
     next_live: np.ndarray | None = None
+    # The anchor-driven co-players' outcomes, and their slot-steps in the current update.
+    co_tally: EpisodeTally | None = None
+    co_player_steps: int = 0
 
 
 def sample_actions(logits: Sequence[torch.Tensor], generator: torch.Generator) -> torch.Tensor:
@@ -216,10 +151,23 @@ def as_float_tensor(array: np.ndarray, out: torch.Tensor) -> None:
     out.copy_(torch.from_numpy(np.asarray(array)))
 
 
+def anchor_actions(anchor: BCNetwork, obs: torch.Tensor, rows: np.ndarray, actions: np.ndarray,
+                   generator: torch.Generator) -> np.ndarray:
+    """`actions` [N, H] with the rows `rows` ([N] bool) replaced by samples of the anchor's
+    action distribution at their observations `obs` [N, D]; a copy (`actions` may be a view
+    of the rollout buffer, whose rows of these slots stay zeros)."""
+    if not rows.any():
+        return actions
+    index = torch.from_numpy(np.flatnonzero(rows)).to(obs.device)
+    out = actions.copy()
+    out[rows] = sample_actions(anchor(obs.index_select(0, index)), generator).cpu().numpy()
+    return out
+
+
 @torch.inference_mode()
 def collect_rollout(env: RolloutEnv, state: TrainerState, buf: RolloutBuffer,
                     generator: torch.Generator, timer: Stopwatch,
-                    step_budget: int | None = None) -> int:
+                    step_budget: int | None = None, co_player: BCNetwork | None = None) -> int:
     """Fill `buf` with `horizon` steps, or fewer: it stops after the env step that brings the
     agent transitions collected to `step_budget`. Carry LSTM state and the next observation in
     `state`; return the steps collected.
@@ -228,7 +176,8 @@ def collect_rollout(env: RolloutEnv, state: TrainerState, buf: RolloutBuffer,
     next observation is copied straight into the following row, so each observation is copied
     once (the env reuses its own output buffers, so a copy is needed). The policy runs on the
     live rows only (`policy_step_live`); the other rows' actions, values and log-probabilities
-    are zeros (masked out of the loss) and their LSTM state is left as it was.
+    are zeros (masked out of the loss) and their LSTM state is left as it was. With a
+    `co_player` (the anchor) the env's `anchor_driven` live slots are its (module docstring).
     """
     horizon = buf.obs.shape[0]
     target = None if step_budget is None else state.global_step + step_budget
@@ -238,8 +187,12 @@ def collect_rollout(env: RolloutEnv, state: TrainerState, buf: RolloutBuffer,
     live = np.ones(env.num_agents, bool) if state.next_live is None else state.next_live
     for t in range(horizon):
         start = time.perf_counter()
-        policy_step_live(state.policy, buf, t, (h, c), live, generator)
+        anchored = None if co_player is None else np.asarray(env.anchor_driven) & live
+        policy_step_live(state.policy, buf, t, (h, c), live if anchored is None
+                         else live & ~anchored, generator)
         actions_np = buf.actions[t].cpu().numpy()
+        if anchored is not None:
+            actions_np = anchor_actions(co_player, buf.obs[t], anchored, actions_np, generator)
         start = timer.lap("rollout_forward_s", start)
         obs, reward, terminated, truncated, info = env.step(actions_np)
         start = timer.lap("env_s", start)
@@ -247,6 +200,9 @@ def collect_rollout(env: RolloutEnv, state: TrainerState, buf: RolloutBuffer,
         truncated = np.asarray(truncated, bool)
         terminated = np.asarray(terminated, bool)
         ended = terminated | truncated
+        if anchored is not None:
+            active = _tally_co_players(state, info, ended, active, anchored)
+            truncated = truncated & ~anchored
         buf.final_values[t] = final_values(state.policy, info, truncated, (h, c))
         state.global_step += int(active.sum())
         live = next_active(info, active, terminated)
@@ -265,6 +221,16 @@ def collect_rollout(env: RolloutEnv, state: TrainerState, buf: RolloutBuffer,
     state.lstm_state[1].copy_(c)
     state.next_live = live
     return t + 1
+
+
+def _tally_co_players(state: TrainerState, info: dict, ended: np.ndarray, active: np.ndarray,
+                      anchored: np.ndarray) -> np.ndarray:
+    """Count the anchor-driven slots' step and outcomes apart; -> the learner's active slots."""
+    driven = active & anchored
+    state.co_player_steps += int(driven.sum())
+    if state.co_tally is not None:
+        state.co_tally.record(info, ended, driven)
+    return active & ~anchored
 
 
 def next_active(info: dict, active: np.ndarray, terminated: np.ndarray) -> np.ndarray:
@@ -485,6 +451,8 @@ def train_ppo(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bins: Se
     generator = torch.Generator(device=device).manual_seed(spec.seed)
     if spec.kl_coef > 0 and anchor is None:
         raise SpecError("kl_coef > 0 needs an anchor checkpoint (--anchor)")
+    if spec.anchor_co_player_share > 0 and anchor is None:
+        raise SpecError(CO_PLAYERS_NEED_ANCHOR)
     if anchor is not None:
         anchor = anchor.to(device).eval()
         anchor.requires_grad_(False)
@@ -526,10 +494,11 @@ def _initial_state(env: RolloutEnv, spec: PPOSpec, slices: ObsSlices, action_bin
                                  betas=spec.adam_betas, eps=spec.adam_eps)
     # A copy: the env reuses its output buffer, and the rollout writes into `next_obs`.
     obs = torch.tensor(np.asarray(env.reset(spec.seed)), dtype=torch.float32, device=device)
+    co_tally = EpisodeTally(env.num_agents) if spec.anchor_co_player_share > 0 else None
     return TrainerState(policy=policy, optimiser=optimiser, next_obs=obs,
                         next_start=torch.ones(env.num_agents, device=device),
                         lstm_state=policy.initial_state(env.num_agents, device),
-                        tally=EpisodeTally(env.num_agents))
+                        tally=EpisodeTally(env.num_agents), co_tally=co_tally)
 
 
 def _one_update(env, state: TrainerState, anchor, buf: RolloutBuffer, spec: PPOSpec,
@@ -540,8 +509,10 @@ def _one_update(env, state: TrainerState, anchor, buf: RolloutBuffer, spec: PPOS
         group["lr"] = lr
     initial_state = (state.lstm_state[0].clone(), state.lstm_state[1].clone())
     steps_before = state.global_step
+    co_player = anchor if spec.anchor_co_player_share > 0 else None
     steps = collect_rollout(env, state, buf, generator, timer,
-                            step_budget=spec.total_steps - state.global_step)
+                            step_budget=spec.total_steps - state.global_step,
+                            co_player=co_player)
     start = time.perf_counter()
     metrics = update_policy(state, anchor, buf if steps == spec.horizon else buf.head(steps),
                             initial_state, spec, generator)
@@ -556,4 +527,9 @@ def _one_update(env, state: TrainerState, anchor, buf: RolloutBuffer, spec: PPOS
     if state.tally is not None:
         row.update(state.tally.rates())
         state.tally.reset_totals()
+    if state.co_tally is not None:
+        row["anchor_driven_fraction"] = state.co_player_steps / (steps * env.num_agents)
+        row.update({f"anchor_{k}": v for k, v in state.co_tally.rates().items()})
+        state.co_tally.reset_totals()
+        state.co_player_steps = 0
     return row

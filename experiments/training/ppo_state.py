@@ -24,7 +24,7 @@ from experiments.pipeline.specs import PPOSpec
 
 MAY_CHANGE_ON_RESUME = ("total_steps", "checkpoint_every", "torch_threads")
 # Fields added after runs were stored, with the value those runs trained with.
-LEGACY_VALUES = {"world_restarts": False}
+LEGACY_VALUES = {"world_restarts": False, "anchor_co_player_share": 0.0}
 COMPACTED = "compacted"  # the `extra` flag of a checkpoint holding the policy's weights only
 
 
@@ -92,10 +92,11 @@ def save(path: Path, env, state, generator: torch.Generator, spec: PPOSpec, obs_
         "env_arrays": {k: torch.from_numpy(np.array(v, copy=True))
                        for k, v in env_state["arrays"].items()},
     }
-    if state.tally is not None:
-        tally = state.tally.state_dict()
-        extra["tally_flags"] = torch.from_numpy(tally.pop("flags"))
-        extra["tally"] = json.dumps(tally)
+    for name, tally in (("tally", state.tally), ("co_tally", state.co_tally)):
+        if tally is not None:
+            values = tally.state_dict()
+            extra[f"{name}_flags"] = torch.from_numpy(values.pop("flags"))
+            extra[name] = json.dumps(values)
     save_checkpoint(path, kind="ppo", state_dict=state.policy.state_dict(),
                     spec=spec.model_dump(mode="json"), obs_layout=obs_layout or {},
                     action_grid=action_grid or {}, extra=extra)
@@ -119,6 +120,7 @@ def restore(path: Path, env, state, generator: torch.Generator, spec: PPOSpec, o
     state.next_live = extra["next_live"].numpy().copy() if "next_live" in extra else None
     env.load_state_dict({"meta": json.loads(extra["env_meta"]),
                          "arrays": {k: v.numpy() for k, v in extra["env_arrays"].items()}})
-    if state.tally is not None and "tally" in extra:
-        state.tally.load_state_dict({"flags": extra["tally_flags"].numpy(),
-                                     **json.loads(extra["tally"])})
+    for name, tally in (("tally", state.tally), ("co_tally", state.co_tally)):
+        if tally is not None and name in extra:
+            tally.load_state_dict({"flags": extra[f"{name}_flags"].numpy(),
+                                   **json.loads(extra[name])})

@@ -35,7 +35,7 @@ from experiments.pipeline.tracking import Logger, NoOpLogger
 from experiments.training.bc import grid_dict, load_anchor
 from experiments.training.envs import TrainingEnv
 from experiments.training.policy import ObsSlices
-from experiments.training.ppo import RunControl, train_ppo
+from experiments.training.ppo import CO_PLAYERS_NEED_ANCHOR, RunControl, train_ppo
 from experiments.training.ppo_state import (
     COMPACTED,
     LEGACY_VALUES,
@@ -73,7 +73,8 @@ def make_training_env(scenarios, spec: PPOSpec) -> TrainingEnv:
     # At most one group per slot: a tiny run asks for fewer agents than phases.
     return TrainingEnv(scenarios, settings, spec.num_agents,
                        min(spec.episode_phases, spec.num_agents),
-                       restart_worlds=spec.world_restarts)
+                       restart_worlds=spec.world_restarts,
+                       co_player_share=spec.anchor_co_player_share)
 
 
 def write_json(path: Path, payload: dict) -> None:
@@ -225,6 +226,8 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
         raise SpecError(f"{run_dir} already holds a run (use --resume to continue it)")
     if spec.kl_coef > 0 and anchor_path is None:
         raise SpecError("--kl-coef > 0 needs an anchor checkpoint (--anchor)")
+    if spec.anchor_co_player_share > 0 and anchor_path is None:
+        raise SpecError(CO_PLAYERS_NEED_ANCHOR)
     anchor = None
     if anchor_path is not None:
         phase("loading the anchor")

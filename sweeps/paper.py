@@ -42,6 +42,7 @@ from pydantic import Field
 
 from experiments.pipeline import limits
 from experiments.pipeline.specs import (
+    CO_PLAYERS_NEED_ANCHOR,
     BCSpec,
     FrozenSpec,
     PPOSpec,
@@ -86,6 +87,7 @@ PPO_STEPS_SMALL = 10_000_000
 PositiveMinutes = Annotated[float, Field(gt=0, le=limits.MINUTES_MAX)]
 ScenarioCount = Annotated[int, Field(ge=1, le=limits.COUNT_MAX)]
 KlCoef = Annotated[float, Field(ge=0, le=limits.LOSS_WEIGHT_MAX)]
+CoPlayerShare = Annotated[float, Field(ge=0, lt=1)]
 
 
 class ScaleSpec(FrozenSpec):
@@ -104,6 +106,10 @@ class ScaleSpec(FrozenSpec):
                            description="lambda of the regularised cells.")
     kl_coefs: tuple[KlCoef, ...] = Field((0.0, 0.01, 0.025, 0.075, 0.2), min_length=1,
                                          description="lambda values of the kl-coef grid.")
+    co_player_shares: tuple[CoPlayerShare, ...] = Field(
+        (0.0, 0.25, 0.5), min_length=1,
+        description="Shares of each world's other agents the anchor drives in the "
+                    "anchor-coplayers grid (sweeps.beyond_coplayers).")
     demo_agents: Literal["sdc", "vehicles"] = Field(
         "sdc", description="Who gives demonstrations (vehicles where SDC logs are too few).")
     bc: BCSpec = Field(description="BC trainer spec of every anchor.")
@@ -204,6 +210,8 @@ class Cells:
             # largest count and the other grids' cells (the cell keeps its count).
             params = {"train_scenarios": ppo.train_scenarios, **params}
             ppo = ppo.model_copy(update={"train_scenarios": None})
+        if ppo.anchor_co_player_share > 0 and minutes is None:
+            raise SpecError(f"cell {name}: {CO_PLAYERS_NEED_ANCHOR}")
         anchor = self.anchor(minutes, ppo.seed) if minutes is not None else None
         full = {"anchor_minutes": minutes, "kl_coef": ppo.kl_coef, "seed": ppo.seed,
                 "train_scenarios": ppo.train_scenarios, "co_players": ppo.co_players, **params}

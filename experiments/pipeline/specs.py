@@ -118,6 +118,11 @@ class BCSpec(FrozenSpec):
     device: Device = Field("auto", description="auto = CUDA when present, else CPU.")
 
 
+# The refusal of co-players without an anchor (the trainer, `run_rl` and a sweep's cells).
+CO_PLAYERS_NEED_ANCHOR = ("anchor_co_player_share > 0 needs an anchor checkpoint (--anchor): the "
+                          "anchor drives the co-players, also at kl_coef 0")
+
+
 class PPOSpec(FrozenSpec):
     """Self-play PPO with a KL penalty toward a frozen BC anchor (DESIGN section 6)."""
 

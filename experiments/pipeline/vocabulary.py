@@ -49,4 +49,5 @@ REALISM_PROTOCOLS: tuple[str, ...] = get_args(RealismProtocol)
 PEDESTRIAN_CYCLIST_DRIVERS: tuple[str, ...] = get_args(PedestrianCyclistDriver)
 
 # The paper's grids (sweeps.paper builds their plans).
-GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef"]
+GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef",
+                   "anchor-coplayers"]

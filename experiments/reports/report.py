@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+from experiments.reports import beyond_coplayers
 from experiments.reports.comparisons import comparison_tables
 from experiments.reports.layouts import (
     ALL_TABLES,
@@ -30,7 +31,10 @@ ABSENT_BECAUSE = {"human-data": "no human-data-scaling cells",
                   "human-data-comparisons": "no human-data-scaling rows to compare",
                   "map-scaling-comparisons": "no map-scaling rows to compare",
                   "kl-coef-comparisons": "no kl-coef rows to compare",
-                  "training": "no PPO stages"}
+                  "training": "no PPO stages", **beyond_coplayers.ABSENT_BECAUSE}
+# The paper's tables, then those of the grids beyond it.
+TABLES = (*ALL_TABLES, *beyond_coplayers.TABLES)
+PAPER_ABSENCE = {**PAPER_ABSENT, **beyond_coplayers.PAPER_ABSENT}
 
 
 def build_tables(study: Study) -> list[Table]:
@@ -38,7 +42,7 @@ def build_tables(study: Study) -> list[Table]:
     intervals and the scales of ours and the paper's numbers."""
     comparisons = comparison_tables(study)
     tables = []
-    for build in ALL_TABLES:
+    for build in TABLES:
         tables.append(build(study))
         if tables[-1].key in comparisons:
             tables.append(comparisons[tables[-1].key])
@@ -48,7 +52,7 @@ def build_tables(study: Study) -> list[Table]:
         head = (note,) if note else ()
         intervals = [] if table.key in OWN_INTERVAL_NOTES else interval_notes(
             table, table.key not in {t.key for t in comparisons.values()})
-        tail = (*intervals, scale_note(study, table, PAPER_ABSENT.get(table.key, "")))
+        tail = (*intervals, scale_note(study, table, PAPER_ABSENCE.get(table.key, "")))
         out.append(clipped(replace(table, notes=(*head, *table.notes, *tail))))
     return out
 
@@ -92,17 +96,20 @@ def write_text_atomic(path: Path, text: str) -> None:
         raise SpicedError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
-def figure_paths(out_dir: Path) -> list[Path]:
+def all_figures() -> dict:
+    """The paper's figure builders by name, then those of the grids beyond it."""
     from experiments.reports.figures import FIGURES
 
-    return [Path(out_dir) / f"{name}.png" for name in FIGURES]
+    return {**FIGURES, **beyond_coplayers.FIGURES}
+
+
+def figure_paths(out_dir: Path) -> list[Path]:
+    return [Path(out_dir) / f"{name}.png" for name in all_figures()]
 
 
 def write_figures(study: Study, out_dir: Path, dpi: int = 110) -> tuple[list[Path], list[str]]:
     """Every figure the study has data for, as PNG; -> (written paths, names with no data)."""
     import matplotlib.pyplot as plt
-
-    from experiments.reports.figures import FIGURES
 
     out_dir = Path(out_dir)
     try:
@@ -110,7 +117,7 @@ def write_figures(study: Study, out_dir: Path, dpi: int = 110) -> tuple[list[Pat
     except OSError as exc:
         raise SpicedError(f"cannot write into {out_dir}: {exc.strerror or exc}") from None
     written, skipped = [], []
-    for name, build in FIGURES.items():
+    for name, build in all_figures().items():
         fig = build(study)
         if fig is None:
             skipped.append(name)

@@ -39,7 +39,12 @@ import numpy as np
 import torch
 
 from experiments.pipeline.directories import RUN_CHECKPOINT
-from experiments.pipeline.specs import PPOSpec, SpecError, resolve_device
+from experiments.pipeline.specs import (
+    CO_PLAYERS_NEED_ANCHOR,
+    PPOSpec,
+    SpecError,
+    resolve_device,
+)
 from experiments.pipeline.tracking import Logger, NoOpLogger
 from experiments.training.losses import (
     clip_fraction,
@@ -55,9 +60,6 @@ from experiments.training.policy import BCNetwork, ObsSlices, RecurrentActorCrit
 from experiments.training.ppo_state import restore, save
 from experiments.training.tally import EpisodeTally
 from sim.bench.harness import Stopwatch
-
-CO_PLAYERS_NEED_ANCHOR = ("anchor_co_player_share > 0 needs an anchor checkpoint (--anchor): the "
-                          "anchor drives the co-players, also at kl_coef 0")
 
 
 class RolloutEnv(Protocol):

@@ -30,12 +30,19 @@ from experiments.pipeline.directories import (
     RUN_TRACKING,
     SUMMARY,
 )
-from experiments.pipeline.specs import PPO_PRESETS, PPOSpec, SpecError, build_spec, resolved_values
+from experiments.pipeline.specs import (
+    CO_PLAYERS_NEED_ANCHOR,
+    PPO_PRESETS,
+    PPOSpec,
+    SpecError,
+    build_spec,
+    resolved_values,
+)
 from experiments.pipeline.tracking import Logger, NoOpLogger
 from experiments.training.bc import grid_dict, load_anchor
 from experiments.training.envs import TrainingEnv
 from experiments.training.policy import ObsSlices
-from experiments.training.ppo import CO_PLAYERS_NEED_ANCHOR, RunControl, train_ppo
+from experiments.training.ppo import RunControl, train_ppo
 from experiments.training.ppo_state import (
     COMPACTED,
     LEGACY_VALUES,

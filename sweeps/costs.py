@@ -179,9 +179,11 @@ def _bc_seconds(plan: Plan, node: StageNode) -> float:
 
 
 def ppo_kind(node: StageNode) -> PpoKind:
-    """"anchored" for a PPO stage with a KL term, else "lambda 0" (the two run at very
-    different rates on CPU)."""
-    return "anchored" if node.spec.ppo.kl_coef > 0 else "lambda 0"
+    """"anchored" for a PPO stage that runs the anchor (a KL term, or anchor-driven
+    co-players, whose forward passes and uncounted slot-steps slow its rate of trained
+    steps), else "lambda 0" (the two run at very different rates on CPU)."""
+    ppo = node.spec.ppo
+    return "anchored" if ppo.kl_coef > 0 or ppo.anchor_co_player_share > 0 else "lambda 0"
 
 
 def train_rates(plan: Plan, ledger: Ledger) -> dict[PpoKind, tuple[float, bool]]:

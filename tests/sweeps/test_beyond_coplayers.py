@@ -3,12 +3,18 @@ paper grids' cells (the same stages, so a study runs them once)."""
 
 from __future__ import annotations
 
+import json
+import shutil
+from pathlib import Path
+
 import pytest
 
 from experiments.pipeline.specs import SpecError
 from sweeps.grids import PlanBuilder
+from sweeps.ledger import Ledger
 from sweeps.paper import SCALES, Cells
 from sweeps.plans import build_plan
+from tests.cli_helpers import spiced
 
 SHARES, KL = (0, 0.25, 0.5), (0, 0.075)
 
@@ -64,3 +70,47 @@ def test_a_co_player_cell_without_an_anchor_is_refused():
                   SCALES["smoke"])
     with pytest.raises(SpecError, match="cell x: anchor_co_player_share > 0 needs an anchor"):
         cells.add("x", {}, {"anchor_co_player_share": 0.25}, None)
+
+
+# ------------------------------------------------------------------ a tiny sweep on real Ray
+
+
+def _history(sweep: Path, key: str) -> list[dict]:
+    path = sweep / "stages" / key / "out" / "run" / "history.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_the_grid_runs_beside_the_human_data_sweep_and_reports(finished_sweep, sweep_inputs,
+                                                               tmp_path):
+    """Added to a copy of the tiny human-data sweep (its scale: p in {0, 0.5}): the p = 0 cells
+    are that sweep's cells and stay done; only the p = 0.5 cells' stages run."""
+    store, scale = sweep_inputs
+    sweep = tmp_path / "sweep"
+    shutil.copytree(finished_sweep[0], sweep)
+    before = set(Ledger(sweep).load_plan().stages)
+    proc = spiced("sweep", "anchor-coplayers", store, "--scale", scale, "--out", sweep, "--add",
+                  "--num-cpus", "2", "--json", timeout_s=1200)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    plan = Ledger(sweep).load_plan()
+    mine = [c for c in plan.cells if c.grid == "anchor-coplayers"]
+    assert len(mine) == 4
+    new = {k for c in mine for k in c.stages.values()} - before
+    assert new and all(c.params["anchor_co_player_share"] == 0.5 for c in mine
+                       if set(c.stages.values()) & new)
+    summary = json.loads(proc.stdout)
+    assert summary["ran"] == len(new) and summary["failed"] == 0
+    for cell in mine:
+        rows = _history(sweep, cell.stages["ppo"])
+        driven = [r.get("anchor_driven_fraction", 0.0) for r in rows]
+        # The anchor drove some slot-steps of the p = 0.5 runs and none of the others.
+        assert (max(driven) > 0) == (cell.params["anchor_co_player_share"] > 0)
+    report = tmp_path / "report"
+    tables = spiced("report", "tables", sweep, "--out", report, timeout_s=600)
+    assert tables.returncode == 0, tables.stderr
+    text = (report / "tables.md").read_text()
+    for label in ("p=0 · λ=0 (no anchor)", "p=0.5 · λ=0 (0.6 min anchor)",
+                  "p=0.5 · λ=0.075 (0.6 min anchor)"):
+        assert label in text
+    figures = spiced("report", "figures", sweep, "--out", report, "--json", timeout_s=600)
+    assert figures.returncode == 0, figures.stderr
+    assert str(report / "anchor_coplayers.png") in json.loads(figures.stdout)["written"]

@@ -37,6 +37,7 @@ eval_rollouts = 1
 interactive_top = 6
 realism_limit = 1
 realism_rollouts = 2
+co_player_shares = [0.0, 0.5]
 [bc]
 max_epochs = 1
 patience = 1

@@ -15,9 +15,9 @@ def test_cost_estimate_rates_per_ppo_kind_count_only_the_last_attempt_of_a_resum
     from types import SimpleNamespace
 
 
-    def ppo(kl_coef):
+    def ppo(kl_coef, share=0.0):
         return SimpleNamespace(kind="ppo", spec=SimpleNamespace(
-            ppo=SimpleNamespace(kl_coef=kl_coef, network="cpu")))
+            ppo=SimpleNamespace(kl_coef=kl_coef, anchor_co_player_share=share, network="cpu")))
 
     def done(steps, updates, resumed, seconds):
         return {"duration_s": seconds, "metrics": {"global_step": steps, "updates": updates,
@@ -33,6 +33,9 @@ def test_cost_estimate_rates_per_ppo_kind_count_only_the_last_attempt_of_a_resum
     rates = train_rates(plan, ledger)
     assert rates["lambda 0"] == (pytest.approx(300.0), True)   # median of 100 and 500
     assert rates["anchored"] == (ASSUMED_TRAIN_RATE["cpu"]["anchored"], False)
+    # Anchor-driven co-players run the anchor at lambda 0 too: an anchored stage.
+    stages["e"], records["e"] = ppo(0.0, share=0.5), done(1000, 10, None, 5.0)
+    assert train_rates(plan, ledger)["anchored"] == (pytest.approx(200.0), True)
 
 
 def test_cost_estimate_of_a_bc_stage_from_its_demonstrations_budget():

@@ -44,7 +44,8 @@ RL_FLAGS = {"kl_coef": "--kl-coef", "kl_sample_fraction": "--kl-sample", "seed":
             "total_steps": "--steps", "num_agents": "--agents", "torch_threads": "--threads",
             "episode_steps": "--episode-steps", "episode_phases": "--episode-phases",
             "world_restarts": "--world-restarts", "collision_behaviour": "--collision",
-            "offroad_behaviour": "--offroad", "checkpoint_every": "--checkpoint-every"}
+            "offroad_behaviour": "--offroad", "checkpoint_every": "--checkpoint-every",
+            "anchor_co_player_share": "--anchor-co-players"}
 
 
 @train_app.command("bc")
@@ -124,6 +125,11 @@ def train_rl(
     agents: Annotated[int | None, count_option(
         "--agents", "Controlled agents per step (default: the preset's).",
         high=limits.AGENTS_MAX)] = None,
+    anchor_co_players: Annotated[float | None, typer.Option(
+        "--anchor-co-players", min=0.0, max=1.0,
+        help="Share (below 1) of each world's other agents driven by the --anchor, sampling "
+             "its actions, instead of the learner (default 0; needs --anchor at any "
+             "--kl-coef).")] = None,
     co_players: Annotated[CoPlayers | None, typer.Option(
         "--co-players", help="self-play: the policy drives all agents (default); "
                              "human-replay: the SDC only, others follow their logs.")] = None,
@@ -175,7 +181,8 @@ def train_rl(
              "total_steps": steps, "num_agents": agents, "torch_threads": threads,
              "episode_steps": episode_steps, "episode_phases": episode_phases,
              "world_restarts": world_restarts, "collision_behaviour": collision,
-             "offroad_behaviour": offroad, "checkpoint_every": checkpoint_every}
+             "offroad_behaviour": offroad, "checkpoint_every": checkpoint_every,
+             "anchor_co_player_share": anchor_co_players}
     given = {k: v for k, v in given.items() if v is not None}
     # The spinner covers the start-up from the first import on (torch, MLflow, the store,
     # the environments, the first update's kernel compilation: 15-30 s on a small CPU).

@@ -325,7 +325,10 @@ def build_spec(cls: type[SpecT], values: dict, flags: Mapping[str, str] | None =
         field = str(first["loc"][0]) if first["loc"] else ""
         if flags and field in flags:
             raise SpecError(f"{flags[field]} {values.get(field)}: {first['msg']}") from exc
-        where = ".".join(str(p) for p in first["loc"]) or cls.__name__
+        if not first["loc"]:  # a rule across fields (a model validator) names them itself
+            raise SpecError(f"{cls.__name__}: {first['msg'].removeprefix('Value error, ')}"
+                            ) from exc
+        where = ".".join(str(p) for p in first["loc"])
         raise SpecError(f"{cls.__name__}: {where}: {first['msg']}") from exc
 
 

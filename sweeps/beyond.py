@@ -6,9 +6,11 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
+from sweeps.beyond_coplayers import anchor_coplayers
 from sweeps.beyond_curriculum import curriculum
 from sweeps.paper import Cells
 
 GRIDS: dict[str, Callable[[Cells, Sequence[int]], None]] = {
     "curriculum": curriculum,
+    "anchor-coplayers": anchor_coplayers,
 }

@@ -19,7 +19,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from experiments.pipeline.limits import (
     AGENTS_MAX,
@@ -119,6 +119,11 @@ class BCSpec(FrozenSpec):
     device: Device = Field("auto", description="auto = CUDA when present, else CPU.")
 
 
+# The refusal of co-players without an anchor (the trainer, `run_rl` and a sweep's cells).
+CO_PLAYERS_NEED_ANCHOR = ("anchor_co_player_share > 0 needs an anchor checkpoint (--anchor): the "
+                          "anchor drives the co-players, also at kl_coef 0")
+
+
 class PPOSpec(FrozenSpec):
     """Self-play PPO with a KL penalty toward a frozen BC anchor (DESIGN section 6)."""
 
@@ -182,6 +187,15 @@ class PPOSpec(FrozenSpec):
     co_players: CoPlayers = Field("self-play",
                                   description="self-play: the policy drives every controllable "
                                               "agent; human-replay: the SDC only, others logged.")
+    anchor_co_player_share: float = Field(
+        0.0, ge=0, lt=1, json_schema_extra=KEY_NEUTRAL,
+        description="Share of each self-play world's other controlled agents (all but one: "
+                    "the SDC, or the world's first agent without one) driven by the frozen BC "
+                    "anchor, sampling its action distribution, instead of the learner; their "
+                    "transitions are not trained on nor in the training score (reported apart "
+                    "as anchor_*). Drawn per world at each pool draw from the group's seed "
+                    "(experiments.training.co_players). Needs an anchor, also at kl_coef 0; "
+                    "0 = every agent is the learner's.")
     train_scenarios: int | None = Field(None, ge=1, le=COUNT_MAX,
                                         description="Use only the first N training scenarios "
                                                     "(map-scaling); None = all.")
@@ -209,6 +223,13 @@ class PPOSpec(FrozenSpec):
         description="CPU threads for torch (None: torch's default, one per core). "
                     "On a CPU shared with other jobs 1 can beat 2: idle threads "
                     "of a busy core stall every matmul.")
+
+    @model_validator(mode="after")
+    def _co_players_need_self_play(self) -> PPOSpec:
+        if self.anchor_co_player_share > 0 and self.co_players != "self-play":
+            raise ValueError("anchor_co_player_share > 0 needs co_players self-play (in "
+                             "human-replay the learner drives the SDC alone)")
+        return self
 
     @property
     def batch_size(self) -> int:
@@ -319,7 +340,10 @@ def build_spec(cls: type[SpecT], values: dict, flags: Mapping[str, str] | None =
         field = str(first["loc"][0]) if first["loc"] else ""
         if flags and field in flags:
             raise SpecError(f"{flags[field]} {values.get(field)}: {first['msg']}") from exc
-        where = ".".join(str(p) for p in first["loc"]) or cls.__name__
+        if not first["loc"]:  # a rule across fields (a model validator) names them itself
+            raise SpecError(f"{cls.__name__}: {first['msg'].removeprefix('Value error, ')}"
+                            ) from exc
+        where = ".".join(str(p) for p in first["loc"])
         raise SpecError(f"{cls.__name__}: {where}: {first['msg']}") from exc
 
 

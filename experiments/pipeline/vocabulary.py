@@ -53,4 +53,4 @@ PEDESTRIAN_CYCLIST_DRIVERS: tuple[str, ...] = get_args(PedestrianCyclistDriver)
 
 # The paper's grids (sweeps.paper builds their plans) and those beyond it (sweeps.beyond).
 GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef",
-                   "curriculum"]
+                   "curriculum", "anchor-coplayers"]

@@ -102,17 +102,20 @@ def write_text_atomic(path: Path, text: str) -> None:
         raise SpicedError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
-def figure_paths(out_dir: Path) -> list[Path]:
+def all_figures() -> dict:
+    """The paper's figure builders by name, then those of the grids beyond it."""
     from experiments.reports.figures import FIGURES
 
-    return [Path(out_dir) / f"{name}.png" for name in {**FIGURES, **BEYOND_FIGURES}]
+    return {**FIGURES, **BEYOND_FIGURES}
+
+
+def figure_paths(out_dir: Path) -> list[Path]:
+    return [Path(out_dir) / f"{name}.png" for name in all_figures()]
 
 
 def write_figures(study: Study, out_dir: Path, dpi: int = 110) -> tuple[list[Path], list[str]]:
     """Every figure the study has data for, as PNG; -> (written paths, names with no data)."""
     import matplotlib.pyplot as plt
-
-    from experiments.reports.figures import FIGURES
 
     out_dir = Path(out_dir)
     try:
@@ -120,7 +123,7 @@ def write_figures(study: Study, out_dir: Path, dpi: int = 110) -> tuple[list[Pat
     except OSError as exc:
         raise SpicedError(f"cannot write into {out_dir}: {exc.strerror or exc}") from None
     written, skipped = [], []
-    for name, build in {**FIGURES, **BEYOND_FIGURES}.items():
+    for name, build in all_figures().items():
         fig = build(study)
         if fig is None:
             skipped.append(name)

@@ -30,7 +30,14 @@ from experiments.pipeline.directories import (
     RUN_TRACKING,
     SUMMARY,
 )
-from experiments.pipeline.specs import PPO_PRESETS, PPOSpec, SpecError, build_spec, resolved_values
+from experiments.pipeline.specs import (
+    CO_PLAYERS_NEED_ANCHOR,
+    PPO_PRESETS,
+    PPOSpec,
+    SpecError,
+    build_spec,
+    resolved_values,
+)
 from experiments.pipeline.tracking import Logger, NoOpLogger
 from experiments.training.bc import grid_dict, load_anchor
 from experiments.training.envs import TrainingEnv
@@ -73,7 +80,8 @@ def make_training_env(scenarios, spec: PPOSpec) -> TrainingEnv:
     # At most one group per slot: a tiny run asks for fewer agents than phases.
     return TrainingEnv(scenarios, settings, spec.num_agents,
                        min(spec.episode_phases, spec.num_agents),
-                       restart_worlds=spec.world_restarts)
+                       restart_worlds=spec.world_restarts,
+                       co_player_share=spec.anchor_co_player_share)
 
 
 def write_json(path: Path, payload: dict) -> None:
@@ -225,6 +233,8 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
         raise SpecError(f"{run_dir} already holds a run (use --resume to continue it)")
     if spec.kl_coef > 0 and anchor_path is None:
         raise SpecError("--kl-coef > 0 needs an anchor checkpoint (--anchor)")
+    if spec.anchor_co_player_share > 0 and anchor_path is None:
+        raise SpecError(CO_PLAYERS_NEED_ANCHOR)
     anchor = None
     if anchor_path is not None:
         phase("loading the anchor")

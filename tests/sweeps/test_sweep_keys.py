@@ -20,9 +20,9 @@ from experiments.stages import parse_stage, stage_key
 from sim.data.store import write_store
 from spiced_cli.sweep import StageKind as CliStageKind
 from sweeps.driver import SweepRequest, plan_sweep
-from sweeps.grids import Plan
+from sweeps.grids import Plan, PlanBuilder
 from sweeps.ledger import Ledger
-from sweeps.paper import SCALES
+from sweeps.paper import SCALES, Cells
 from sweeps.plans import build_plan
 from sweeps.rerun import RERUN_FILE, covered, finish_reruns, open_requests, start_reruns
 from tests.cli_helpers import spiced
@@ -195,9 +195,6 @@ def test_key_neutral_fields_leave_the_key_at_their_default_only():
 def test_a_cell_evaluated_in_some_roles_shares_those_stages_and_refuses_unknown_roles():
     """A grid whose report reads fewer evaluations gets only those stages, each the paper
     cell's own (same key); the interactive subset comes only with its evaluations."""
-    from sweeps.grids import PlanBuilder
-    from sweeps.paper import Cells
-
     def stages(evaluations):
         builder = PlanBuilder("kl-coef", "smoke", "/data/store", "digest-0")
         Cells(builder, SCALES["smoke"]).add("c", {}, {"kl_coef": 0.0}, None, evaluations)

@@ -20,6 +20,10 @@ the scenario (`GeneratedScene.lane_speed_limit_mps`, by lane road id).
 
 `traffic_side="left"` mirrors every scene (y -> -y), which turns right-hand traffic into
 left-hand traffic with all geometry and rules intact.
+
+Opt-in families (`OPT_IN_FAMILIES`) are drawn only when named, never by a version's default
+mix: `either_way` (`sim.generator.either_way`), an unmarked road on which no driving side is
+forced.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from sim.data.scenario import Scenario
 from sim.data.store import write_store
 from sim.errors import SpicedError
 from sim.generator import scene
+from sim.generator.either_way import build_either_way
 from sim.generator.scene import GeneratedScene, build_scene
 
 FAMILIES: tuple[str, ...] = ("straight", "four_way", "t_junction", "curved", "on_ramp",
@@ -49,6 +54,9 @@ DEFAULT_FAMILIES: dict[int, tuple[str, ...]] = {
 # The generator version that introduced each family.
 FAMILY_SINCE: dict[str, int] = {"straight": 1, "four_way": 1, "t_junction": 1, "curved": 2,
                                 "on_ramp": 2, "skewed": 2, "roundabout": 2}
+# Families for experiments of their own, outside every default mix (so stores of the default
+# mix stay as they are); any generator version draws them when named.
+OPT_IN_FAMILIES: tuple[str, ...] = ("either_way",)
 MAX_ATTEMPTS = 8
 
 
@@ -72,11 +80,11 @@ def check_settings(n: int, seed: int, families: Sequence[str] | None,
     if isinstance(families, str):
         families = [families]
     chosen = tuple(families) if families else DEFAULT_FAMILIES[version]
-    unknown = [f for f in chosen if f not in FAMILIES]
+    unknown = [f for f in chosen if f not in FAMILIES + OPT_IN_FAMILIES]
     if unknown:
         raise GeneratorError(f"unknown scene family {unknown[0]!r}; choose from "
-                             f"{', '.join(FAMILIES)}")
-    newer = [f for f in chosen if FAMILY_SINCE[f] > version]
+                             f"{', '.join(FAMILIES + OPT_IN_FAMILIES)}")
+    newer = [f for f in chosen if FAMILY_SINCE.get(f, 1) > version]
     if newer:
         raise GeneratorError(f"scene family {newer[0]!r} needs generator version "
                              f">= {FAMILY_SINCE[newer[0]]}, not {version}")
@@ -96,6 +104,8 @@ def generate_scene(index: int, seed: int = 0, families: Sequence[str] | None = N
     chosen = check_settings(0, seed, families, traffic_side, version)
     family = chosen[int(np.random.default_rng([seed, index]).integers(len(chosen)))]
     sid = scenario_id(family, seed, index, traffic_side)
+    if family == "either_way":
+        return build_either_way(seed, index, 0, traffic_side, sid)
     for attempt in range(MAX_ATTEMPTS):
         built = build_scene(family, seed, index, attempt, traffic_side, sid)
         if built is not None:

@@ -29,6 +29,7 @@ from pydantic import Field, TypeAdapter
 from experiments.pipeline import directories as dirs
 from experiments.pipeline import limits
 from experiments.pipeline.specs import (
+    KEY_NEUTRAL,
     BCSpec,
     EvalSpec,
     ExpertEvalSpec,
@@ -46,6 +47,7 @@ from experiments.pipeline.vocabulary import (
     RealismConfig,
     RealismProtocol,
     ResolvedDevice,
+    SceneSource,
     Split,
 )
 from sim.files import JsonLines
@@ -131,6 +133,11 @@ class EvalStage(FrozenSpec):
                               "at-fault collision episode), stopped, or driving on.")
     offroad: EventBehaviour = Field(
         "remove", description="A policy agent at its first off-road event, as above.")
+    scenes: SceneSource = Field(
+        "store", json_schema_extra=KEY_NEUTRAL,
+        description="store: the store's split (or the store input's); either-way: `limit` "
+                    "scenes of the either-way family made from the split's seed, adding the "
+                    "driving-side measure (experiments.evaluation.driving_sides).")
 
     def eval_spec(self) -> EvalSpec:
         """The evaluation this stage runs (a policy mode): scenes without an SDC valid at the
@@ -138,7 +145,7 @@ class EvalStage(FrozenSpec):
         return EvalSpec(mode=self.mode, split=self.split, limit=self.limit,
                         rollouts=self.rollouts, seed=self.seed, deterministic=self.deterministic,
                         episode_steps=self.episode_steps, collision=self.collision,
-                        offroad=self.offroad, sdc_scenes_only=True)
+                        offroad=self.offroad, sdc_scenes_only=True, scenes=self.scenes)
 
     def expert_spec(self) -> ExpertEvalSpec:
         """The evaluation this stage runs (an expert mode)."""
@@ -343,7 +350,9 @@ def _run_eval(spec: EvalStage, ctx: StageContext) -> dict:
 
 def _eval_metrics(result: dict) -> dict:
     keep = ("metrics", "severity", "agents", "scenarios", "skipped_without_sdc", "weighting",
-            "stand_in_sdc_scenes", "collision_behaviour", "offroad_behaviour")
+            "stand_in_sdc_scenes", "collision_behaviour", "offroad_behaviour", "driving_side")
+    if "driving_side" not in result:  # only evaluations on either-way scenes measure it
+        keep = keep[:-1]
     return _plain({k: result.get(k) for k in keep})
 
 

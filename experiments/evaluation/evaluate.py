@@ -25,6 +25,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
+from experiments.evaluation.driving_sides import DrivingSides
 from experiments.evaluation.eval_records import REPORTED as REPORTED
 from experiments.evaluation.eval_records import (
     EpisodeRecords,
@@ -35,6 +36,7 @@ from experiments.evaluation.eval_records import (
 )
 from experiments.evaluation.eval_stats import check_weighting
 from experiments.pipeline.checkpoints import load_checkpoint
+from experiments.pipeline.scene_sources import either_way_scenes
 from experiments.pipeline.specs import EvalSpec, ExpertEvalSpec
 from experiments.pipeline.vocabulary import (
     RANDOM_POLICY,
@@ -241,12 +243,15 @@ def check_evaluable(scenarios, mode: EvalMode, rollouts: int) -> None:
 
 def collect_episodes(actor: Actor, scenarios, spec: EvalSpec = DEFAULT_EVAL,
                      anchor: torch.nn.Module | None = None,
-                     on_progress: Progress | None = None) -> EpisodeRecords:
+                     on_progress: Progress | None = None,
+                     on_batch: Callable[[BatchRollout, list, int], None] | None = None,
+                     ) -> EpisodeRecords:
     """Roll every scenario out `spec.rollouts` times in `spec.mode` under its event rules; one
     record per policy-driven agent episode. Batch b of rollout k runs with seed `spec.seed +
     1000 k + first scenario index of b`. `on_progress(done, total)` follows the scenario
-    rollouts after each batch. (`spec.split`, `limit` and `sdc_scenes_only` choose scenes, which
-    the caller has done.)"""
+    rollouts after each batch; `on_batch(out, batch's scenarios, k)` sees each batch's
+    rollout. (`spec.split`, `limit` and `sdc_scenes_only` choose scenes, which the caller has
+    done.)"""
     check_evaluable(scenarios, spec.mode, spec.rollouts)
     if anchor is not None and not hasattr(actor, "net"):
         raise SpicedError("KL to the anchor needs a policy network, not a fixed baseline")
@@ -254,8 +259,10 @@ def collect_episodes(actor: Actor, scenarios, spec: EvalSpec = DEFAULT_EVAL,
     for k in range(spec.rollouts):
         for lo in range(0, len(scenarios), BATCH_SCENARIOS):
             batch_seed = spec.seed + 1000 * k + lo
-            out = rollout_batch(actor, scenarios[lo : lo + BATCH_SCENARIOS], spec, batch_seed,
-                                anchor)
+            batch = scenarios[lo : lo + BATCH_SCENARIOS]
+            out = rollout_batch(actor, batch, spec, batch_seed, anchor)
+            if on_batch:
+                on_batch(out, batch, k)
             chosen = out.policy & out.rollout.present[0]
             parts.append(batch_records(out.rollout, chosen, out.kl_to_anchor, spec.mode,
                                        batch_seed, k))
@@ -322,9 +329,13 @@ def evaluate_checkpoint(checkpoint, store_path, spec: EvalSpec = DEFAULT_EVAL, o
             raise SpicedError(f"{checkpoint} is not a PPO policy; the KL to the anchor is "
                               "measured on a (recurrent) self-play policy's states")
     scenarios, read = _evaluated_scenes(store_path, spec)
-    records = collect_episodes(actor, scenarios, spec, kl_anchor, on_progress)
+    sides = DrivingSides() if spec.scenes == "either-way" else None
+    records = collect_episodes(actor, scenarios, spec, kl_anchor, on_progress,
+                               on_batch=sides.add if sides else None)
     result = _result(records, spec.mode, scenarios, spec.rollouts, spec.episode_steps,
                      anchor is not None, spec.weighting, (spec.collision, spec.offroad))
+    if sides is not None:
+        result.update({"scenes": spec.scenes, "driving_side": sides.summary()})
     result.update({"skipped_without_sdc": read - len(scenarios),
                    "split": spec.split, "checkpoint": str(checkpoint),
                    "store": str(store_path), "deterministic": spec.deterministic,
@@ -337,7 +348,11 @@ def evaluate_checkpoint(checkpoint, store_path, spec: EvalSpec = DEFAULT_EVAL, o
 
 def _evaluated_scenes(store_path, spec: EvalSpec) -> tuple[list, int]:
     """The first `spec.limit` scenes of the split, without those lacking an SDC valid at the
-    start when `spec.sdc_scenes_only` and the mode drives the SDC; -> (scenes, scenes read)."""
+    start when `spec.sdc_scenes_only` and the mode drives the SDC; -> (scenes, scenes read).
+    Either-way scenes are made, not read (`spec.scenes`)."""
+    if spec.scenes == "either-way":
+        scenarios = either_way_scenes(spec.split, spec.limit)
+        return scenarios, len(scenarios)
     scenarios = ScenarioStore(store_path).read_split(spec.split, spec.limit)
     if not scenarios:
         raise SpicedError(f"split {spec.split!r} of {store_path} is empty")

@@ -43,6 +43,7 @@ from experiments.pipeline.vocabulary import (
     PedestrianCyclistDriver,
     RealismConfig,
     RealismProtocol,
+    SceneSource,
     Split,
     Weighting,
 )
@@ -184,6 +185,11 @@ class PPOSpec(FrozenSpec):
     train_scenarios: int | None = Field(None, ge=1, le=COUNT_MAX,
                                         description="Use only the first N training scenarios "
                                                     "(map-scaling); None = all.")
+    training_scenes: SceneSource = Field(
+        "store", json_schema_extra=KEY_NEUTRAL,
+        description="store: the store's training split; either-way: train_scenarios scenes of "
+                    "the generator's either-way family (no side forced), made from the "
+                    "training seed (experiments.pipeline.scene_sources), the store unread.")
     checkpoint_every: int = Field(50, ge=1, le=COUNT_MAX,
                                   description="Updates between checkpoints.")
     seed: int = Field(0, ge=0, le=SEED_MAX,
@@ -248,6 +254,10 @@ class EvalSpec(FrozenSpec):
     sdc_scenes_only: bool = Field(False, description="In the modes that drive the SDC, evaluate "
                                   "only the scenarios whose SDC is valid at the start, counting "
                                   "the others in skipped_without_sdc, instead of refusing.")
+    scenes: SceneSource = Field("store", json_schema_extra=KEY_NEUTRAL,
+                                description="store: the store's split; either-way: `limit` "
+                                            "scenes of the either-way family made from the "
+                                            "split's seed, with the driving-side measure.")
 
 
 class ExpertEvalSpec(FrozenSpec):

@@ -22,6 +22,10 @@ ResolvedDevice = Literal["cpu", "cuda"]
 NetworkPreset = Literal["cpu", "paper"]
 CoPlayers = Literal["self-play", "human-replay"]
 DemoAgents = Literal["sdc", "vehicles"]
+# Where PPO's training scenes and an evaluation's scenes come from: the sweep's store, or scenes
+# of the generator's either-way family made from the split's own seed
+# (experiments.pipeline.scene_sources).
+SceneSource = Literal["store", "either-way"]
 # What happens to a policy agent at its first collision or off-road event.
 EventBehaviour = Literal["continue", "stop", "remove"]
 
@@ -49,4 +53,5 @@ REALISM_PROTOCOLS: tuple[str, ...] = get_args(RealismProtocol)
 PEDESTRIAN_CYCLIST_DRIVERS: tuple[str, ...] = get_args(PedestrianCyclistDriver)
 
 # The paper's grids (sweeps.paper builds their plans).
-GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef"]
+GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef",
+                   "convention-switch"]

@@ -24,7 +24,7 @@ from experiments.pipeline.specs import PPOSpec
 
 MAY_CHANGE_ON_RESUME = ("total_steps", "checkpoint_every", "torch_threads")
 # Fields added after runs were stored, with the value those runs trained with.
-LEGACY_VALUES = {"world_restarts": False}
+LEGACY_VALUES = {"world_restarts": False, "training_scenes": "store"}
 COMPACTED = "compacted"  # the `extra` flag of a checkpoint holding the policy's weights only
 
 

@@ -30,6 +30,7 @@ from experiments.pipeline.directories import (
     RUN_TRACKING,
     SUMMARY,
 )
+from experiments.pipeline.scene_sources import either_way_scenes
 from experiments.pipeline.specs import PPO_PRESETS, PPOSpec, SpecError, build_spec, resolved_values
 from experiments.pipeline.tracking import Logger, NoOpLogger
 from experiments.training.bc import grid_dict, load_anchor
@@ -63,6 +64,14 @@ def training_scenarios(store_path, limit: int | None):
     if not scenarios:
         raise SpecError(f"store {store_path} has no training scenarios")
     return scenarios
+
+
+def training_scenes(store_path, spec: PPOSpec):
+    """The scenes a run trains on: the store's first `train_scenarios` training scenarios, or
+    as many either-way scenes made from the training seed (`spec.training_scenes`)."""
+    if spec.training_scenes == "either-way":
+        return either_way_scenes("train", spec.train_scenarios)
+    return training_scenarios(store_path, spec.train_scenarios)
 
 
 def make_training_env(scenarios, spec: PPOSpec) -> TrainingEnv:
@@ -230,7 +239,7 @@ def run_rl(store_path, run_dir, spec: PPOSpec, anchor_path=None, resume: bool = 
         phase("loading the anchor")
         anchor = load_anchor(anchor_path)
     phase("reading the store")
-    scenarios = training_scenarios(store_path, spec.train_scenarios)
+    scenarios = training_scenes(store_path, spec)
     phase(f"building {spec.num_agents:,} agents' environments from {len(scenarios):,} scenarios")
     env = make_training_env(scenarios, spec)
     layout, grid = LAYOUT.describe(), grid_dict(env.env.grid)

@@ -6,6 +6,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
+from sweeps.beyond_convention import convention_switch
 from sweeps.paper import Cells
 
-GRIDS: dict[str, Callable[[Cells, Sequence[int]], None]] = {}
+GRIDS: dict[str, Callable[[Cells, Sequence[int]], None]] = {
+    "convention-switch": convention_switch,
+}

@@ -206,7 +206,8 @@ def check_budgets(plan: Plan, facts: StoreFacts, allow_short: bool) -> list[str]
                 notes.append(f"the {_budget(spec)} anchor needs {need} training scenarios with "
                              f"{'an SDC' if spec.agents == 'sdc' else 'vehicles'}; the store "
                              f"holds {have}{held}")
-        if node.kind == "ppo" and (spec.ppo.train_scenarios or 0) > facts.train:
+        if (node.kind == "ppo" and spec.ppo.training_scenes == "store"
+                and (spec.ppo.train_scenarios or 0) > facts.train):
             notes.append(f"{spec.ppo.train_scenarios} training scenarios asked; the store's "
                          f"training split holds {facts.train}")
         if node.kind == "eval" and facts.test == 0:

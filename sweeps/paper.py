@@ -122,6 +122,12 @@ class ScaleSpec(FrozenSpec):
                                   description="Rollouts per realism scene (WOSAC: 32).")
     num_cpus_per_ppo: int = Field(1, ge=1, le=limits.THREAD_POOL_MAX,
                                   description="CPUs the scheduler gives a PPO stage.")
+    convention_train_scenes: int = Field(
+        200, ge=1, le=limits.COUNT_MAX,
+        description="Either-way scenes the convention-switch grid's PPO trains on.")
+    convention_eval_scenes: int = Field(
+        100, ge=1, le=limits.COUNT_MAX,
+        description="Held-out either-way scenes its driving-side evaluation rolls out.")
 
 
 SCALES: dict[str, ScaleSpec] = {
@@ -132,7 +138,7 @@ SCALES: dict[str, ScaleSpec] = {
         ppo=ppo_preset("cpu", total_steps=8192, num_agents=128, minibatch_size=2048,
                        checkpoint_every=1, kl_sample_fraction=KL_SAMPLE_FRACTION),
         eval_limit=8, eval_rollouts=1, interactive_top=40, realism_limit=2,
-        realism_rollouts=4),
+        realism_rollouts=4, convention_train_scenes=16, convention_eval_scenes=4),
     "small": ScaleSpec(
         name="small", anchor_minutes=(10, 30, 180), reference_minutes=30,
         map_train_scenarios=(10, 100, 1000),
@@ -147,7 +153,7 @@ SCALES: dict[str, ScaleSpec] = {
         bc=BCSpec(), ppo=ppo_preset("paper", episode_steps=150, checkpoint_every=200,
                                     kl_sample_fraction=KL_SAMPLE_FRACTION),
         eval_limit=10000, eval_rollouts=10, interactive_top=20000, realism_limit=1000,
-        num_cpus_per_ppo=4),
+        num_cpus_per_ppo=4, convention_train_scenes=2000, convention_eval_scenes=1000),
 }
 
 

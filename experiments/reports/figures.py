@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from experiments.reports.beyond_convention import convention_figure
 from experiments.reports.layouts import (
     HEAD_NAMES,
     HR,
@@ -296,4 +297,5 @@ def _training_panel(ax, label: str, runs: list[tuple[object, list[dict]]], color
 
 FIGURES = {"human_data_scaling": human_data_figure, "map_scaling": map_scaling_figure,
            "delta_v": delta_v_figure, "anchor_curves": anchor_curves_figure,
-           "training_curves": training_curves_figure}
+           "training_curves": training_curves_figure,
+           "convention_switch": convention_figure}

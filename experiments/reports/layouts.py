@@ -10,6 +10,7 @@ from functools import partial
 
 from experiments.evaluation.eval_stats import WEIGHTING_TEXT
 from experiments.reports import paper_numbers as paper
+from experiments.reports.beyond_convention import convention_table
 from experiments.reports.paper_rows import with_paper
 from experiments.reports.records import CellRecord, Study
 from experiments.reports.runs import across_runs, across_values
@@ -490,7 +491,8 @@ def _plain(value: float | None, runs: int) -> Estimate | None:
 
 
 ALL_TABLES = (human_data, collision_severity, displacement, map_scaling, interactive, anchors,
-              realism, single_vs_multi, kl_coef, idm_mode, expert_replay, training)
+              realism, single_vs_multi, kl_coef, idm_mode, expert_replay, training,
+              convention_table)
 
 
 # Tables whose values are not per-agent estimates from episode records.
@@ -498,9 +500,11 @@ WEIGHTING_NOTES = {
     "realism": "Weighting: scene-weighted (the WOSAC metric scores scenes).",
     "training": "Weighting: each update's training score weighs by the episodes that ended in "
                 "it.",
+    "convention-switch": "Weighting: the right-side share weighs each episode once (distance "
+                         "within it); the at-fault rate pools agent episodes.",
 }
 # Tables whose notes say what their values and intervals are (not the generic lines).
-OWN_INTERVAL_NOTES = {"training"}
+OWN_INTERVAL_NOTES = {"training", "convention-switch"}
 
 
 def weighting_note(key: str, weighting: str) -> str | None:

@@ -30,7 +30,8 @@ ABSENT_BECAUSE = {"human-data": "no human-data-scaling cells",
                   "human-data-comparisons": "no human-data-scaling rows to compare",
                   "map-scaling-comparisons": "no map-scaling rows to compare",
                   "kl-coef-comparisons": "no kl-coef rows to compare",
-                  "training": "no PPO stages"}
+                  "training": "no PPO stages",
+                  "convention-switch": "no convention-switch cells"}
 
 
 def build_tables(study: Study) -> list[Table]:

@@ -577,10 +577,13 @@ def spec_summary(spec: FrozenSpec) -> str:
     if kind == "ppo":
         p = spec.ppo
         maps = f", {p.train_scenarios} maps" if p.train_scenarios else ""
+        if p.training_scenes != "store":
+            maps = f", {p.train_scenarios} {p.training_scenes} scenes"
         return (f"PPO {p.network} {p.total_steps:,} steps, kl {p.kl_coef:g}, "
                 f"{p.co_players}, seed {p.seed}{maps}")
     if kind == "interactive":
         return f"interactive subset, top {spec.top} scenes"
     if kind == "realism":
         return f"realism, {spec.limit or 'all'} scenes x {spec.rollouts}"
-    return f"eval {spec.mode}, {spec.limit or 'all'} scenes x {spec.rollouts}"
+    made = "" if getattr(spec, "scenes", "store") == "store" else f" {spec.scenes}"
+    return f"eval {spec.mode}, {spec.limit or 'all'}{made} scenes x {spec.rollouts}"

@@ -25,7 +25,7 @@ KEY = "convention-switch"
 COLUMNS = (Column("right_share", "right-side share (%)", "percent"),
            Column("seed_sd", "across-seed sd (pp)", "percent"),
            Column("right_seeds", "seeds mostly right", "count"),
-           Column("hr_at_fault", "HR at-fault (%)", "percent", "low"))
+           Column("hr_at_fault", "HR at-fault (%)", "percent"))
 NOTES = (
     "Right-side share: of the distance the policy's agents drove off the centre line while "
     "passing oncoming traffic on held-out either-way scenes (an unmarked road where nothing "
@@ -37,6 +37,8 @@ NOTES = (
     "Across-seed rows: the mean of the seeds' values with a t-interval across seeds; the "
     "seeds' standard deviation of the share (near 50 points if each seed settles on a side "
     "at random, near 0 if all settle on one); the seeds whose share is above 50 %.",
+    "‡ a row of one run (the seed rows). n/a: no interval, with the reason (e.g. every scene "
+    "gave the same value).",
 )
 
 
@@ -68,6 +70,13 @@ def seed_at_fault(study: Study, cell: CellRecord) -> Estimate | None:
     if stage is None or not stage.done:
         return None
     return clustered_mean(study.reader.episodes(stage), "at_fault_collision", study.weighting)
+
+
+def _across_seeds(shares: list[float]) -> Estimate | None:
+    """The seeds' mean share with a t-interval across them (one seed: its share, plain)."""
+    if len(shares) == 1:
+        return Estimate(shares[0], None, 1, 1)
+    return across_runs([Estimate(s, None, 1, 1) for s in shares])
 
 
 def _seed_spread(shares: list[float]) -> Estimate | None:
@@ -103,8 +112,7 @@ def convention_table(study: Study) -> Table:
                 shares.append(share.mean)
             faults.append(fault)
         incomplete = len(shares) < len(group)
-        values = {"right_share": Value(across_runs(
-                      [Estimate(s, None, 1, 1) for s in shares]), incomplete),
+        values = {"right_share": Value(_across_seeds(shares), incomplete),
                   "seed_sd": Value(_seed_spread(shares), incomplete),
                   "right_seeds": Value(_right_seeds(shares), incomplete),
                   "hr_at_fault": Value(across_runs(faults), None in faults)}

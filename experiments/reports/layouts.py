@@ -519,4 +519,6 @@ PAPER_ABSENT = {
            "interactive table",
     "kl-coef": "the paper ran lambda 0 and 0.075 only (Table 1)",
     "training": "the paper gives its training curves as figures, not numbers",
+    "convention-switch": "the paper argues that self-play finds arbitrary conventions but "
+                         "does not measure them",
 }

@@ -49,6 +49,7 @@ class Family(StrEnum):
     on_ramp = "on_ramp"
     skewed = "skewed"
     roundabout = "roundabout"
+    either_way = "either_way"  # opt-in: no default mix draws it (sim.generator.either_way)
 
 
 @data_app.command("generate")

@@ -6,8 +6,10 @@ store's, or the store's mirror: in every store scene the lanes, the starts and t
 each agent on one side (right-hand scenes on the right, their mirror on the left), so a policy
 trained there drives on the side the scene gives it and no convention is left to choose. On an
 either-way road nothing does: no lanes, every start and goal on the centre line, opposing
-traffic meeting halfway, logs that keep right in half the scenes and left in the other half.
-Which side a policy passes on there is its own convention. A scene transform of the store's
+traffic meeting halfway, logs that keep right in half the scenes and left in the other half,
+road edges drawn in both directions (a segment's direction is observed). The family is its own
+mirror image across the centre line, so a side that a policy settles on there is its own
+convention: lambda 0 has no reason in the scenes to prefer one. A scene transform of the store's
 scenes would still carry their lanes. So PPO trains on either-way scenes made from the
 training seed (`PPOSpec.training_scenes`), while the anchor is the reference anchor fitted on
 the store's (right-hand) demonstrations, the same stages as the paper grids' reference anchor.

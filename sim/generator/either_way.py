@@ -1,7 +1,8 @@
 """Either-way roads: an unmarked straight two-way road on which no driving side is forced.
 
 What makes the family: every vehicle starts and ends near the road's centre line, the road has
-no lanes (so no lane direction), only two road edges and a broken yellow centre line, and
+no lanes (so no lane direction), only two road edges (each drawn in both directions) and a
+broken yellow centre line, so its road graph is its own mirror across the centre line, and
 opposing vehicles meet halfway along their drives, so each opposing pair must pick a side to
 pass on. A policy trained by self-play on these scenes may settle on either side; one that
 keeps right (or left) here does so by its own convention, not because a lane or a goal put it
@@ -107,15 +108,19 @@ def _meeting_starts(rng: np.random.Generator, counts: np.ndarray,
 
 
 def _road_polylines(lane_w: float) -> list[tuple[np.ndarray, int, int]]:
-    """(points [P, 2], road type, subtype) in the layout frame: two edges (the road on each
-    edge's left), then the centre line."""
+    """(points [P, 2], road type, subtype) in the layout frame: each edge in both directions,
+    then the centre line. Observations see a segment's direction, and edges drawn one way
+    (the road on each edge's left, as in the other families) would tell a driver which edge
+    runs along its own heading: the right one under right-hand traffic, so a side cue. In both
+    directions the road graph is the same as its mirror across the centre line."""
     half = HALF_LENGTH_M
-    north = g.line_piece(np.array([half, lane_w]), np.array([-half, lane_w]), 2.0)[:, :2]
-    south = g.line_piece(np.array([-half, -lane_w]), np.array([half, -lane_w]), 2.0)[:, :2]
+    edges = []
+    for y in (lane_w, -lane_w):
+        east = g.line_piece(np.array([-half, y]), np.array([half, y]), 2.0)[:, :2]
+        edges += [(east, RoadType.ROAD_EDGE, RoadEdgeSubtype.BOUNDARY),
+                  (east[::-1].copy(), RoadType.ROAD_EDGE, RoadEdgeSubtype.BOUNDARY)]
     centre = g.line_piece(np.array([-half, 0.0]), np.array([half, 0.0]), 2.0)[:, :2]
-    return [(north, RoadType.ROAD_EDGE, RoadEdgeSubtype.BOUNDARY),
-            (south, RoadType.ROAD_EDGE, RoadEdgeSubtype.BOUNDARY),
-            (centre, RoadType.ROAD_LINE, CENTRE_LINE_SUBTYPE)]
+    return [*edges, (centre, RoadType.ROAD_LINE, CENTRE_LINE_SUBTYPE)]
 
 
 def _to_world(x, y, theta: float, offset: np.ndarray, mirror: bool):

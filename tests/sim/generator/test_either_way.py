@@ -63,6 +63,17 @@ def test_nothing_in_the_scene_forces_a_side(scenes):
         assert (forward > 0.9).any() and (forward < -0.9).any()
 
 
+def test_the_road_graph_is_its_own_mirror(scenes):
+    """Every road edge is there in both directions (observations see a segment's direction),
+    and nothing but edges and one centre line."""
+    for g in scenes:
+        s = g.scenario
+        edges = [p[:, :2] for p in s.roads_of_type(RoadType.ROAD_EDGE)]
+        assert len(edges) == 4 and len(s.roads_of_type(RoadType.ROAD_LINE)) == 1
+        for e in edges:
+            assert any(len(f) == len(e) and np.allclose(f[::-1], e) for f in edges)
+
+
 def test_logs_keep_either_side_and_the_mirror_swaps_it():
     right = [log_right_share(generate_scene(i, seed=7, families=["either_way"]).scenario)
              for i in range(SCENES)]

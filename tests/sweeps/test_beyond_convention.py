@@ -52,7 +52,8 @@ def test_small_scale_plans_with_a_cost(sweep_inputs, tmp_path):
     proc = spiced("sweep", "convention-switch", store, "--scale", "small", "--seeds", "2",
                   "--out", tmp_path / "plan", "--plan", "--allow-short")
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "convention/kl=0.075/anchor=30m/seed=1" in proc.stdout
+    assert "convention/kl=0.075/anchor=30m/seed=1" in proc.stdout and "to run:" in proc.stdout
+    assert "either-way scenes" in proc.stdout
 
 
 def _tiny_scale(base: str) -> str:

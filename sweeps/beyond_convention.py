@@ -20,6 +20,11 @@ Cells: lambda in {0, kl_coef with the reference anchor} x seeds, each a PPO stag
   adds the driving-side measure: the right-side share of each episode (`sim.core.driving_side`,
   distance driven right of the centre line while passing oncoming traffic);
 - in human-replay on the store's right-hand test scenes: the at-fault rate beside it.
+
+Scale values (`ScaleSpec.convention_*`): smoke 16 training / 4 held-out scenes (plumbing);
+small 200 / 100: either-way scenes hold 2-4 vehicles, so 200 scenes fill the cpu preset's 512
+agents about once over, and 100 held-out scenes x 2 rollouts give 200 episodes, a per-seed
+interval of about +-7 points where episode shares are 0 or 1 at even odds; paper 2000 / 1000.
 """
 
 from __future__ import annotations

@@ -21,6 +21,7 @@ from experiments.pipeline.vocabulary import (
     PedestrianCyclistDriver,
     RealismConfig,
     RealismProtocol,
+    SceneSource,
     Split,
     Weighting,
 )
@@ -92,6 +93,10 @@ def eval_policy(
         "--collision", help=EVENT_HELP.format(event="collision"))] = "remove",
     offroad: Annotated[EventBehaviour, typer.Option(
         "--offroad", help=EVENT_HELP.format(event="off-road event"))] = "remove",
+    scenes: Annotated[SceneSource, typer.Option(
+        "--scenes", help="store: the store's split; either-way: --limit scenes of the "
+                         "generator's either-way family made from the split's seed, adding "
+                         "the driving-side measure.")] = "store",
     threads: InferenceThreads = 1,
     tracking_uri: TrackingUri = None,
     overwrite: Overwrite = False,
@@ -114,7 +119,7 @@ def eval_policy(
     spec = build_spec(EvalSpec, {
         "mode": mode, "split": split, "rollouts": rollouts, "limit": limit, "seed": seed,
         "deterministic": deterministic, "episode_steps": episode_steps, "weighting": weighting,
-        "collision": collision, "offroad": offroad})
+        "collision": collision, "offroad": offroad, "scenes": scenes})
     params = {"checkpoint": _absolute(checkpoint), "store": _absolute(store),
               "anchor": _absolute(anchor), "out": _absolute(out), **spec.model_dump(),
               "threads": threads, "device": "cpu"}
@@ -197,6 +202,12 @@ def _print_metrics(result: dict) -> None:
     if result.get("stand_in_sdc_scenes"):
         console.print(f"{result['stand_in_sdc_scenes']} of {result['scenarios']} scenes drive a "
                       "stand-in ego (no SDC flagged by the source; sim.data.stand_in)")
+    if result.get("driving_side"):
+        d = result["driving_side"]
+        console.print(f"right-side share while passing oncoming traffic: {_fmt(d['share_mean'])}"
+                      f" [{_fmt(d['share_lo'])}, {_fmt(d['share_hi'])}] over {d['episodes']} "
+                      f"episodes ({d['undefined_episodes']} without a pass off the centre "
+                      f"line); pooled {_fmt(d['pooled_share'])}")
     if result.get("out_dir"):
         console.print(f"wrote {result['out_dir']}/{EPISODES} and {SUMMARY}")
 

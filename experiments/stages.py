@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, TypeAdapter
+from pydantic import Field, TypeAdapter, model_validator
 
 from experiments.pipeline import directories as dirs
 from experiments.pipeline import limits
@@ -38,6 +38,7 @@ from experiments.pipeline.specs import (
     RealismSpec,
     SpecError,
     key_values,
+    made_scenes_need_a_count,
 )
 from experiments.pipeline.vocabulary import (
     AnyEvalMode,
@@ -138,6 +139,11 @@ class EvalStage(FrozenSpec):
         description="store: the store's split (or the store input's); either-way: `limit` "
                     "scenes of the either-way family made from the split's seed, adding the "
                     "driving-side measure (experiments.evaluation.driving_sides).")
+
+    @model_validator(mode="after")
+    def _counted_scenes(self) -> EvalStage:
+        made_scenes_need_a_count(self.scenes, self.limit, "limit")
+        return self
 
     def eval_spec(self) -> EvalSpec:
         """The evaluation this stage runs (a policy mode): scenes without an SDC valid at the

@@ -19,7 +19,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from experiments.pipeline.limits import (
     AGENTS_MAX,
@@ -81,6 +81,12 @@ class FrozenSpec(BaseModel):
 # stage's key and a spec's hash (`key_values`), so the stages that seeded studies already hold
 # keep their keys and stay done when a later feature adds a field; any other value is keyed.
 KEY_NEUTRAL = {"key_neutral_default": True}
+
+
+def made_scenes_need_a_count(source: str, count: int | None, field: str) -> None:
+    """Made scenes (`SceneSource` other than the store) need a count: the family has no end."""
+    if source != "store" and count is None:
+        raise ValueError(f"{source} scenes need {field} (how many to make)")
 
 
 def key_values(spec: FrozenSpec) -> dict:
@@ -201,6 +207,11 @@ class PPOSpec(FrozenSpec):
                     "On a CPU shared with other jobs 1 can beat 2: idle threads "
                     "of a busy core stall every matmul.")
 
+    @model_validator(mode="after")
+    def _counted_scenes(self) -> PPOSpec:
+        made_scenes_need_a_count(self.training_scenes, self.train_scenarios, "train_scenarios")
+        return self
+
     @property
     def batch_size(self) -> int:
         """Transitions per update: agents x horizon."""
@@ -259,6 +270,11 @@ class EvalSpec(FrozenSpec):
                                             "scenes of the either-way family made from the "
                                             "split's seed, with the driving-side measure.")
 
+    @model_validator(mode="after")
+    def _counted_scenes(self) -> EvalSpec:
+        made_scenes_need_a_count(self.scenes, self.limit, "limit")
+        return self
+
 
 class ExpertEvalSpec(FrozenSpec):
     """What an evaluation of the inferred expert computes (the demonstration-quality table):
@@ -314,7 +330,10 @@ def build_spec(cls: type[SpecT], values: dict, flags: Mapping[str, str] | None =
         field = str(first["loc"][0]) if first["loc"] else ""
         if flags and field in flags:
             raise SpecError(f"{flags[field]} {values.get(field)}: {first['msg']}") from exc
-        where = ".".join(str(p) for p in first["loc"]) or cls.__name__
+        if not first["loc"]:  # a rule across fields (a model validator)
+            raise SpecError(f"{cls.__name__}: {first['msg'].removeprefix('Value error, ')}"
+                            ) from exc
+        where = ".".join(str(p) for p in first["loc"])
         raise SpecError(f"{cls.__name__}: {where}: {first['msg']}") from exc
 
 

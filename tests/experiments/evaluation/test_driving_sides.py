@@ -14,7 +14,8 @@ import pytest
 from experiments.evaluation.driving_sides import DrivingSides, summarise_shares
 from experiments.evaluation.evaluate import evaluate_checkpoint
 from experiments.pipeline.scene_sources import either_way_scenes
-from experiments.pipeline.specs import EvalSpec, ppo_preset
+from experiments.pipeline.specs import EvalSpec, PPOSpec, SpecError, build_spec, ppo_preset
+from experiments.stages import EvalStage
 from experiments.training.rl_run import run_rl, training_scenes
 from sim.core.env import SimSettings, VecEnv
 from sim.errors import SpicedError
@@ -73,3 +74,12 @@ def test_train_and_evaluate_on_either_way_scenes(tmp_path):
     side = result["driving_side"]
     assert result["scenes"] == "either-way" and len(side["shares"]) == 6
     assert side["episodes"] + side["undefined_episodes"] == 6
+
+
+def test_made_scenes_need_a_count():
+    with pytest.raises(SpecError, match="either-way scenes need train_scenarios"):
+        build_spec(PPOSpec, {"training_scenes": "either-way"})
+    with pytest.raises(SpecError, match="either-way scenes need limit"):
+        build_spec(EvalSpec, {"scenes": "either-way"})
+    with pytest.raises(ValueError, match="either-way scenes need limit"):
+        EvalStage(mode="self-play", scenes="either-way")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
+from sweeps.beyond_convention import convention_switch
 from sweeps.beyond_coplayers import anchor_coplayers
 from sweeps.beyond_curriculum import curriculum
 from sweeps.paper import Cells
@@ -13,4 +14,5 @@ from sweeps.paper import Cells
 GRIDS: dict[str, Callable[[Cells, Sequence[int]], None]] = {
     "curriculum": curriculum,
     "anchor-coplayers": anchor_coplayers,
+    "convention-switch": convention_switch,
 }

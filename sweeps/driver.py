@@ -206,7 +206,8 @@ def check_budgets(plan: Plan, facts: StoreFacts, allow_short: bool) -> list[str]
                 notes.append(f"the {_budget(spec)} anchor needs {need} training scenarios with "
                              f"{'an SDC' if spec.agents == 'sdc' else 'vehicles'}; the store "
                              f"holds {have}{held}")
-        if node.kind == "ppo" and (spec.ppo.train_scenarios or 0) > facts.train:
+        if (node.kind == "ppo" and spec.ppo.training_scenes == "store"
+                and (spec.ppo.train_scenarios or 0) > facts.train):
             notes.append(f"{spec.ppo.train_scenarios} training scenarios asked; the store's "
                          f"training split holds {facts.train}")
         if node.kind == "eval" and facts.test == 0:
@@ -576,10 +577,13 @@ def spec_summary(spec: FrozenSpec) -> str:
     if kind == "ppo":
         p = spec.ppo
         maps = f", {p.train_scenarios} maps" if p.train_scenarios else ""
+        if p.training_scenes != "store":
+            maps = f", {p.train_scenarios} {p.training_scenes} scenes"
         return (f"PPO {p.network} {p.total_steps:,} steps, kl {p.kl_coef:g}, "
                 f"{p.co_players}, seed {p.seed}{maps}")
     if kind == "interactive":
         return f"interactive subset, top {spec.top} scenes"
     if kind == "realism":
         return f"realism, {spec.limit or 'all'} scenes x {spec.rollouts}"
-    return f"eval {spec.mode}, {spec.limit or 'all'} scenes x {spec.rollouts}"
+    made = "" if getattr(spec, "scenes", "store") == "store" else f" {spec.scenes}"
+    return f"eval {spec.mode}, {spec.limit or 'all'}{made} scenes x {spec.rollouts}"

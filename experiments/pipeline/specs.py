@@ -44,6 +44,7 @@ from experiments.pipeline.vocabulary import (
     RealismConfig,
     RealismProtocol,
     SceneSampler,
+    SceneSource,
     Split,
     Weighting,
 )
@@ -81,6 +82,12 @@ class FrozenSpec(BaseModel):
 # stage's key and a spec's hash (`key_values`), so the stages that seeded studies already hold
 # keep their keys and stay done when a later feature adds a field; any other value is keyed.
 KEY_NEUTRAL = {"key_neutral_default": True}
+
+
+def made_scenes_need_a_count(source: str, count: int | None, field: str) -> None:
+    """Made scenes (`SceneSource` other than the store) need a count: the family has no end."""
+    if source != "store" and count is None:
+        raise ValueError(f"{source} scenes need {field} (how many to make)")
 
 
 def key_values(spec: FrozenSpec) -> dict:
@@ -213,6 +220,11 @@ class PPOSpec(FrozenSpec):
         0.3, ge=0, le=1, json_schema_extra=KEY_NEUTRAL,
         description="failure sampler: share of the draw kept uniform, so every scene keeps "
                     "at least floor / N of it (1: the uniform draw, 0: failure alone).")
+    training_scenes: SceneSource = Field(
+        "store", json_schema_extra=KEY_NEUTRAL,
+        description="store: the store's training split; either-way: train_scenarios scenes of "
+                    "the generator's either-way family (no side forced), made from the "
+                    "training seed (experiments.pipeline.scene_sources), the store unread.")
     checkpoint_every: int = Field(50, ge=1, le=COUNT_MAX,
                                   description="Updates between checkpoints.")
     seed: int = Field(0, ge=0, le=SEED_MAX,
@@ -229,6 +241,11 @@ class PPOSpec(FrozenSpec):
         if self.anchor_co_player_share > 0 and self.co_players != "self-play":
             raise ValueError("anchor_co_player_share > 0 needs co_players self-play (in "
                              "human-replay the learner drives the SDC alone)")
+        return self
+
+    @model_validator(mode="after")
+    def _counted_scenes(self) -> PPOSpec:
+        made_scenes_need_a_count(self.training_scenes, self.train_scenarios, "train_scenarios")
         return self
 
     @property
@@ -284,6 +301,15 @@ class EvalSpec(FrozenSpec):
     sdc_scenes_only: bool = Field(False, description="In the modes that drive the SDC, evaluate "
                                   "only the scenarios whose SDC is valid at the start, counting "
                                   "the others in skipped_without_sdc, instead of refusing.")
+    scenes: SceneSource = Field("store", json_schema_extra=KEY_NEUTRAL,
+                                description="store: the store's split; either-way: `limit` "
+                                            "scenes of the either-way family made from the "
+                                            "split's seed, with the driving-side measure.")
+
+    @model_validator(mode="after")
+    def _counted_scenes(self) -> EvalSpec:
+        made_scenes_need_a_count(self.scenes, self.limit, "limit")
+        return self
 
 
 class ExpertEvalSpec(FrozenSpec):

@@ -25,6 +25,10 @@ CoPlayers = Literal["self-play", "human-replay"]
 # toward the scenes it fails on (experiments.training.curriculum).
 SceneSampler = Literal["uniform", "failure"]
 DemoAgents = Literal["sdc", "vehicles"]
+# Where PPO's training scenes and an evaluation's scenes come from: the sweep's store, or scenes
+# of the generator's either-way family made from the split's own seed
+# (experiments.pipeline.scene_sources).
+SceneSource = Literal["store", "either-way"]
 # What happens to a policy agent at its first collision or off-road event.
 EventBehaviour = Literal["continue", "stop", "remove"]
 
@@ -53,4 +57,4 @@ PEDESTRIAN_CYCLIST_DRIVERS: tuple[str, ...] = get_args(PedestrianCyclistDriver)
 
 # The paper's grids (sweeps.paper builds their plans) and those beyond it (sweeps.beyond).
 GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef",
-                   "curriculum", "anchor-coplayers"]
+                   "curriculum", "anchor-coplayers", "convention-switch"]

@@ -501,9 +501,11 @@ WEIGHTING_NOTES = {
     "realism": "Weighting: scene-weighted (the WOSAC metric scores scenes).",
     "training": "Weighting: each update's training score weighs by the episodes that ended in "
                 "it.",
+    "convention-switch": "Weighting: the right-side share weighs each episode once (distance "
+                         "within it); the at-fault rate pools agent episodes.",
 }
 # Tables whose notes say what their values and intervals are (not the generic lines).
-OWN_INTERVAL_NOTES = {"training"}
+OWN_INTERVAL_NOTES = {"training", "convention-switch"}
 
 
 def weighting_note(key: str, weighting: str) -> str | None:
@@ -518,4 +520,6 @@ PAPER_ABSENT = {
            "interactive table",
     "kl-coef": "the paper ran lambda 0 and 0.075 only (Table 1)",
     "training": "the paper gives its training curves as figures, not numbers",
+    "convention-switch": "the paper argues that self-play finds arbitrary conventions but "
+                         "does not measure them",
 }

@@ -26,7 +26,7 @@ from experiments.pipeline.specs import PPOSpec
 MAY_CHANGE_ON_RESUME = ("total_steps", "checkpoint_every", "torch_threads")
 # Fields added after runs were stored, with the value those runs trained with.
 LEGACY_VALUES = {"world_restarts": False, "scene_sampler": "uniform", "sampler_smoothing": 0.25,
-                 "sampler_floor": 0.3, "anchor_co_player_share": 0.0}
+                 "sampler_floor": 0.3, "anchor_co_player_share": 0.0, "training_scenes": "store"}
 COMPACTED = "compacted"  # the `extra` flag of a checkpoint holding the policy's weights only
 
 

@@ -62,6 +62,10 @@ def generate(
         = None,
     traffic_side: Annotated[Literal["right", "left"], typer.Option(
         "--traffic-side", help="Driving convention of the generated traffic.")] = "right",
+    geometry_spread: Annotated[float | None, typer.Option(
+        "--geometry-spread", min=0.0, max=1.0,
+        help="How widely road geometry varies (0 narrow .. 1 wide; default 1), recorded in "
+             "the manifest.")] = None,
     overwrite: Overwrite = False,
     json_output: JsonFlag = False,
 ) -> None:
@@ -75,7 +79,7 @@ def generate(
         families = [f.value for f in family] if family else None
         manifest = generate_store(out, n=n, seed=seed, families=families,
                                   traffic_side=traffic_side, overwrite=overwrite,
-                                  on_progress=on_progress)
+                                  on_progress=on_progress, geometry_spread=geometry_spread)
     c = manifest["counts"]
     splits = {name: len(split["ids"]) for name, split in manifest["splits"].items()}
     if json_output:
@@ -83,6 +87,8 @@ def generate(
                     "splits": splits, "seed": seed,
                     "families": manifest["metadata"]["generator"]["families"],
                     "traffic_side": traffic_side,
+                    "version": manifest["metadata"]["generator"]["version"],
+                    "geometry_spread": manifest["metadata"]["generator"]["geometry_spread"],
                     "seconds": time.perf_counter() - started})
         return
     print(f"wrote {plural(c['scenarios'], 'scenario')} ({plural(c['agents'], 'agent')}) to "

@@ -5,8 +5,11 @@ a lane drop that forces merges, a 4-way junction (two-way stop, all-way stop or 
 a T-junction (stop sign on the stem), a curved road (clothoid bends and S-bends, 1-3 lanes each
 way), an on-ramp whose acceleration lane ends (its drivers merge into gaps) and a skewed
 junction (side road at 60-120 degrees, kinked main road, 3-4 arms with their own lane counts)
-and a one-lane roundabout (3-5 arms, yield on entry).
+and a roundabout (3-5 arms, yield on entry; one ring lane, or two from version 3 on).
 Which families a plain call draws from depends on the generator version (`DEFAULT_FAMILIES`).
+Versions 1 and 2 draw each layout from a few discrete values per parameter; version 3 draws
+every family's geometry from continuous ranges as wide as `geometry_spread` (0..1) asks
+(`sim.generator.spread`).
 Roads carry lanes, road lines and road edges (curbs with rounded corners); junctions also
 crosswalks, and stop signs or light states per lane.
 Traffic comes from a rule-based "human" driver population (see `sim.generator.driving`):
@@ -34,18 +37,24 @@ from sim.data.store import write_store
 from sim.errors import SpicedError
 from sim.generator import scene
 from sim.generator.scene import GeneratedScene, build_scene
+from sim.generator.spread import DEFAULT_SPREAD
 
 FAMILIES: tuple[str, ...] = ("straight", "four_way", "t_junction", "curved", "on_ramp",
                              "skewed", "roundabout")
 TRAFFIC_SIDES: tuple[str, ...] = ("right", "left")
-# The version a store's manifest records. Each version fixes the default family mix; a
-# family's scenes are the same under every version, so scene i of a seed changes between
-# versions only through the family drawn for it (version-1 stores regenerate with version=1).
-GENERATOR_VERSION = 2
+# The version a store's manifest records. Each version fixes the default family mix and how
+# layouts are drawn: under versions 1 and 2 a family's scenes are the same, so scene i of a seed
+# changes between them only through the family drawn for it; version 3 draws every layout from
+# continuous ranges (its scenes differ from version 2's in every family). Older stores
+# regenerate with version=1 or version=2.
+GENERATOR_VERSION = 3
 DEFAULT_FAMILIES: dict[int, tuple[str, ...]] = {
     1: ("straight", "four_way", "t_junction"),
     2: ("straight", "four_way", "t_junction", "curved", "on_ramp", "skewed", "roundabout"),
+    3: ("straight", "four_way", "t_junction", "curved", "on_ramp", "skewed", "roundabout"),
 }
+# The first version whose layouts take a geometry spread.
+SPREAD_SINCE = 3
 # The generator version that introduced each family.
 FAMILY_SINCE: dict[str, int] = {"straight": 1, "four_way": 1, "t_junction": 1, "curved": 2,
                                 "on_ramp": 2, "skewed": 2, "roundabout": 2}
@@ -53,15 +62,32 @@ MAX_ATTEMPTS = 8
 
 
 class GeneratorError(SpicedError):
-    """Bad generator settings (unknown family or traffic side, negative seed or count)."""
+    """Bad generator settings (unknown family or traffic side, negative seed or count, a
+    geometry spread out of range or for a version without one)."""
 
 
-def check_settings(n: int, seed: int, families: Sequence[str] | None,
-                   traffic_side: str, version: int = GENERATOR_VERSION) -> tuple[str, ...]:
-    """Validate settings; returns the families to draw from (by default the version's mix)."""
+def layout_spread(version: int, geometry_spread: float | None) -> float | None:
+    """The geometry spread a version's layouts are drawn with: None for versions 1 and 2 (which
+    have none; asking for one is an error), else the given one (default `DEFAULT_SPREAD`)."""
     if version not in DEFAULT_FAMILIES:
         raise GeneratorError(f"unknown generator version {version}; choose one of "
                              f"{', '.join(map(str, DEFAULT_FAMILIES))}")
+    if version < SPREAD_SINCE:
+        if geometry_spread is not None:
+            raise GeneratorError(f"geometry spread needs generator version >= {SPREAD_SINCE}, "
+                                 f"not {version}")
+        return None
+    x = DEFAULT_SPREAD if geometry_spread is None else float(geometry_spread)
+    if not 0.0 <= x <= 1.0:
+        raise GeneratorError(f"geometry spread must be in [0, 1], got {geometry_spread}")
+    return x
+
+
+def check_settings(n: int, seed: int, families: Sequence[str] | None,
+                   traffic_side: str, version: int = GENERATOR_VERSION,
+                   geometry_spread: float | None = None) -> tuple[str, ...]:
+    """Validate settings; returns the families to draw from (by default the version's mix)."""
+    layout_spread(version, geometry_spread)
     if n < 0:
         raise GeneratorError(f"number of scenarios must be >= 0, got {n}")
     if seed < 0:
@@ -89,37 +115,42 @@ def scenario_id(family: str, seed: int, index: int, traffic_side: str) -> str:
 
 
 def generate_scene(index: int, seed: int = 0, families: Sequence[str] | None = None,
-                   traffic_side: str = "right",
-                   version: int = GENERATOR_VERSION) -> GeneratedScene:
+                   traffic_side: str = "right", version: int = GENERATOR_VERSION,
+                   geometry_spread: float | None = None) -> GeneratedScene:
     """Scene `index` of `seed` with its lane speed limits (what `Scenario` cannot hold);
-    `version` picks the default family mix."""
-    chosen = check_settings(0, seed, families, traffic_side, version)
+    `version` picks the default family mix and how layouts are drawn, `geometry_spread`
+    (version 3 on; default `DEFAULT_SPREAD`) how widely."""
+    chosen = check_settings(0, seed, families, traffic_side, version, geometry_spread)
+    x = layout_spread(version, geometry_spread)
     family = chosen[int(np.random.default_rng([seed, index]).integers(len(chosen)))]
     sid = scenario_id(family, seed, index, traffic_side)
     for attempt in range(MAX_ATTEMPTS):
-        built = build_scene(family, seed, index, attempt, traffic_side, sid)
+        built = build_scene(family, seed, index, attempt, traffic_side, sid, x)
         if built is not None:
             return built
     raise GeneratorError(f"could not generate scenario {sid} in {MAX_ATTEMPTS} attempts")
 
 
 def generate_scenarios(n: int, seed: int = 0, families: Sequence[str] | None = None,
-                       traffic_side: str = "right",
-                       version: int = GENERATOR_VERSION) -> Iterator[Scenario]:
+                       traffic_side: str = "right", version: int = GENERATOR_VERSION,
+                       geometry_spread: float | None = None) -> Iterator[Scenario]:
     """Scenes 0..n-1 of `seed`, lazily; deterministic, and scene i does not depend on n."""
-    chosen = check_settings(n, seed, families, traffic_side, version)
+    chosen = check_settings(n, seed, families, traffic_side, version, geometry_spread)
     for i in range(n):
-        yield generate_scene(i, seed, chosen, traffic_side).scenario
+        yield generate_scene(i, seed, chosen, traffic_side, version, geometry_spread).scenario
 
 
 def generate_store(out, n: int, seed: int = 0, families=None, traffic_side: str = "right",
                    overwrite: bool = False,
                    on_progress: Callable[[int, int], None] | None = None,
-                   version: int = GENERATOR_VERSION) -> dict:
+                   version: int = GENERATOR_VERSION,
+                   geometry_spread: float | None = None) -> dict:
     """Generate n scenes into a new store at `out`; returns its manifest. The manifest's
-    metadata records the generator settings, its version included (version=1 rewrites a
-    version-1 store scene for scene). `on_progress(done, n)` is called after each scene."""
-    chosen = check_settings(n, seed, families, traffic_side, version)
+    metadata records the generator settings, its version (and from version 3 the geometry
+    spread) included (version=1 or 2 rewrites such a store scene for scene).
+    `on_progress(done, n)` is called after each scene."""
+    chosen = check_settings(n, seed, families, traffic_side, version, geometry_spread)
+    x = layout_spread(version, geometry_spread)
     metadata = {"generator": {
         "version": version, "n": n, "seed": seed, "families": list(chosen),
         "traffic_side": traffic_side,
@@ -131,7 +162,9 @@ def generate_store(out, n: int, seed: int = 0, families=None, traffic_side: str 
     if version >= 2:
         metadata["generator"]["speed_limits_mph"]["curved_and_on_ramp"] = list(
             scene.STRAIGHT_LIMITS_MPH)
-    scenes = _counted(generate_scenarios(n, seed, chosen, traffic_side, version), n,
+    if x is not None:
+        metadata["generator"]["geometry_spread"] = x
+    scenes = _counted(generate_scenarios(n, seed, chosen, traffic_side, version, x), n,
                       on_progress)
     return write_store(scenes, Path(out), overwrite=overwrite, metadata=metadata)
 

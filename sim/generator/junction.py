@@ -42,6 +42,8 @@ class JunctionSpec:
     main: whether an arm belongs to the main road (priority); others stop.
     all_stop: every approach stops (all-way stop) regardless of `main`.
     signal: traffic lights instead of stop signs (main arms and side arms take turns).
+    arm_lengths_m: each arm's own length (None: every arm `arm_length_m` long).
+    clearance_stride: the curb check's sample stride (`check_layout_clearance`).
     """
 
     family: str
@@ -55,6 +57,8 @@ class JunctionSpec:
     arm_length_m: float = 95.0
     extra_setback_m: float = 0.0
     signal: bool = False
+    arm_lengths_m: tuple[float, ...] | None = None
+    clearance_stride: int = 1
 
 
 @lru_cache(maxsize=256)
@@ -75,7 +79,7 @@ def _junction_layout(spec: JunctionSpec, extra_setback: float) -> Layout:
     n = np.stack([-pm.sin(phi), pm.cos(phi)], 1)
     w_in = np.array(spec.lanes_in) * w
     w_out = np.array(spec.lanes_out) * w
-    far = spec.arm_length_m
+    far = np.array(spec.arm_lengths_m or (spec.arm_length_m,) * m, float)
     b = _Builder()
     tangent_u = np.zeros(m)
     corners = []
@@ -95,13 +99,14 @@ def _junction_layout(spec: JunctionSpec, extra_setback: float) -> Layout:
         for k in range(spec.lanes_in[a]):
             v = (k + 0.5) * w
             approach[a, k] = b.segment(Segment(SEG_APPROACH, g.line_piece(
-                at(a, far, v), at(a, u_stop[a], v)), cls, arm=a, lane=k))
+                at(a, far[a], v), at(a, u_stop[a], v)), cls, arm=a, lane=k))
         for k in range(spec.lanes_out[a]):
             v = -(k + 0.5) * w
             exits[a, k] = b.segment(Segment(SEG_EXIT, g.line_piece(
-                at(a, u_stop[a], v), at(a, far, v)), cls, arm=a, lane=k))
-        _arm_markings(b, spec, a, at, u_stop[a], far, w)
-        _close_mouth(b, at(a, far + MOUTH_M, -w_out[a]), at(a, far + MOUTH_M, w_in[a]), d[a])
+                at(a, u_stop[a], v), at(a, far[a], v)), cls, arm=a, lane=k))
+        _arm_markings(b, spec, a, at, u_stop[a], far[a], w)
+        _close_mouth(b, at(a, far[a] + MOUTH_M, -w_out[a]), at(a, far[a] + MOUTH_M, w_in[a]),
+                     d[a])
     path_meta = []
     for a in range(m):
         for c in range(m):
@@ -138,7 +143,7 @@ def _junction_layout(spec: JunctionSpec, extra_setback: float) -> Layout:
             layout.road_subtype = np.append(layout.road_subtype, np.int8(0))
             layout.road_classes = np.vstack([layout.road_classes, [-1, -1]])
     _junction_conflicts(layout)
-    check_layout_clearance(layout)
+    check_layout_clearance(layout, stride=spec.clearance_stride)
     return layout
 
 
@@ -155,14 +160,14 @@ def _movements(turn: float, n_in: int, n_out: int) -> list[tuple[int, int]]:
 
 
 def _corner(b: _Builder, d, n, w_in, w_out, a: int, c: int, alpha: float, rc: float,
-            far: float, tangent_u: np.ndarray):
+            far: np.ndarray, tangent_u: np.ndarray):
     """Curb between arm a and the next arm c (counter-clockwise); adds the block and the road
     edge; returns (arc centre or None, radius) for the sidewalks."""
-    big = 4 * far
-    end = far + MOUTH_M
+    big = 4 * float(far.max())
+    end_a, end_c = far[a] + MOUTH_M, far[c] + MOUTH_M
     if alpha >= 179.0:
         # Straight curb: the block is the half-plane beyond arm a's left edge.
-        p_start, p_end = end * d[a] + w_in[a] * n[a], end * d[c] - w_out[c] * n[c]
+        p_start, p_end = end_a * d[a] + w_in[a] * n[a], end_c * d[c] - w_out[c] * n[c]
         b.feature(g.line_piece(p_start, p_end, spacing=2.0)[:, :2], RoadType.ROAD_EDGE,
                   RoadEdgeSubtype.BOUNDARY, coarse=False)
         base = w_in[a] * n[a]
@@ -178,9 +183,9 @@ def _corner(b: _Builder, d, n, w_in, w_out, a: int, c: int, alpha: float, rc: fl
     start = float(pm.arctan2(-n[a][1], -n[a][0]))
     sweep = -np.deg2rad(180.0 - alpha)
     edge = np.concatenate([
-        g.line_piece(end * d[a] + w_in[a] * n[a], ta, spacing=2.0)[:-1, :2],
+        g.line_piece(end_a * d[a] + w_in[a] * n[a], ta, spacing=2.0)[:-1, :2],
         g.arc_piece(centre, rc, start, sweep, spacing=0.5)[:, :2],
-        g.line_piece(tc, end * d[c] - w_out[c] * n[c], spacing=2.0)[1:, :2],
+        g.line_piece(tc, end_c * d[c] - w_out[c] * n[c], spacing=2.0)[1:, :2],
     ])
     b.feature(edge, RoadType.ROAD_EDGE, RoadEdgeSubtype.BOUNDARY, coarse=False)
     poly = np.array([centre, centre + big * d[a], centre + big * (d[a] + d[c]),
@@ -214,8 +219,8 @@ def _sidewalks(b: _Builder, corners, spec: JunctionSpec, d, n, w_in, w_out, far)
         c = (a + 1) % m
         info = corners[a]
         for depth, reverse in ((1.3, False), (2.8, True)):
-            start_pt = (far - 3.0) * d[a] + (w_in[a] + depth) * n[a]
-            end_pt = (far - 3.0) * d[c] - (w_out[c] + depth) * n[c]
+            start_pt = (far[a] - 3.0) * d[a] + (w_in[a] + depth) * n[a]
+            end_pt = (far[c] - 3.0) * d[c] - (w_out[c] + depth) * n[c]
             if info is None:
                 pieces = [g.line_piece(start_pt, end_pt)]
             else:

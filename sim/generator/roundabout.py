@@ -1,11 +1,16 @@
-"""Roundabout layouts: 3-5 two-way arms around a one-lane ring circulating counter-clockwise
-(right-hand traffic), an island in the middle, yield lines at the entries.
+"""Roundabout layouts: 3-5 two-way arms around a one- or two-lane ring circulating
+counter-clockwise (right-hand traffic), an island in the middle, yield lines at the entries.
 
 Each movement is one junction path (`sim.generator.layout`): the arm's approach lane up to its
 yield line, a connector (the entry curve, the ring arc, the exit curve) and the exit arm's
 lane. The junction rules of `sim.generator.driving` then give yield on entry: a driver enters
 only while no driver holding the ring keeps a conflicting part of it (connector sweeps that
 overlap), so circulating traffic goes first; entries do not stop when the ring is free.
+
+On two-lane rings each arm has two lanes each way: the kerb lane takes the ring's outer lane to
+the exits up to about straight on, the lane next to the centre line its inner lane to the exits
+from about straight on round to the last (the usual lane-use rule); each keeps to its lane
+number on the exit arm.
 """
 
 from __future__ import annotations
@@ -45,13 +50,19 @@ CORNER_FAR_M = 20.0       # how far beyond the curb the corner blocks reach
 SIDEWALK_DEPTHS_M = (1.3, 2.8)
 # Where the entry curve meets the ring (deg past the arm, counter-clockwise), tried in turn.
 ENTRY_DEG = (40.0, 35.0, 45.0, 30.0, 50.0)
+# Two-lane rings: the outer lane serves exits up to this far round (deg, counter-clockwise),
+# the inner lane exits from `INNER_FROM_DEG` on.
+OUTER_UP_TO_DEG = 200.0
+INNER_FROM_DEG = 120.0
 
 
 @dataclass(frozen=True)
 class RoundaboutSpec:
     """arm_deg: outward directions of the arms, counter-clockwise, at most 180 degrees apart.
     ring_radius_m: radius of the ring lane's centre line; the ring is 1.5 m wider than a lane.
-    main: whether an arm belongs to the main road (its speed-limit class)."""
+    main: whether an arm belongs to the main road (its speed-limit class).
+    lanes: ring lanes, and lanes each way on every arm (1 or 2).
+    clearance_stride: the curb check's sample stride (`check_layout_clearance`)."""
 
     family: str
     arm_deg: tuple[float, ...]
@@ -60,6 +71,8 @@ class RoundaboutSpec:
     ring_radius_m: float
     fillet_m: float = 10.0
     arm_length_m: float = 80.0
+    lanes: int = 1
+    clearance_stride: int = 1
 
 
 @lru_cache(maxsize=128)
@@ -83,10 +96,11 @@ def _roundabout_layout(spec: RoundaboutSpec, entry_deg: float,
     phi = np.deg2rad(np.array(spec.arm_deg))
     d = np.stack([pm.cos(phi), pm.sin(phi)], 1)
     n = np.stack([-pm.sin(phi), pm.cos(phi)], 1)
-    ring_w = w + 1.5
+    lanes, hw = spec.lanes, spec.lanes * w
+    ring_w = hw + 1.5
     outer, island = spec.ring_radius_m + ring_w / 2, spec.ring_radius_m - ring_w / 2
     rf = spec.fillet_m
-    u_fillet = float(np.sqrt((outer + rf) ** 2 - (w + rf) ** 2))
+    u_fillet = float(np.sqrt((outer + rf) ** 2 - (hw + rf) ** 2))
     u_stop = u_fillet + 1.0
     b = _Builder()
     cls = [CLASS_MAIN if main else CLASS_SIDE for main in spec.main]
@@ -94,29 +108,36 @@ def _roundabout_layout(spec: RoundaboutSpec, entry_deg: float,
     def at(a: int, u: float, v: float) -> np.ndarray:
         return u * d[a] + v * n[a]
 
-    approach, exits = [], []
+    approach, exits = {}, {}
     for a in range(m):
-        approach.append(b.segment(Segment(SEG_APPROACH, g.line_piece(
-            at(a, far, 0.5 * w), at(a, u_stop, 0.5 * w)), (cls[a], cls[a]), arm=a, lane=0)))
-        exits.append(b.segment(Segment(SEG_EXIT, g.line_piece(
-            at(a, u_stop, -0.5 * w), at(a, far, -0.5 * w)), (cls[a], cls[a]), arm=a, lane=0)))
-        _arm_markings(b, at, a, u_stop, far, w)
-        _close_mouth(b, at(a, far + MOUTH_M, -w), at(a, far + MOUTH_M, w), d[a])
+        for k in range(lanes):
+            v = (k + 0.5) * w
+            approach[a, k] = b.segment(Segment(SEG_APPROACH, g.line_piece(
+                at(a, far, v), at(a, u_stop, v)), (cls[a], cls[a]), arm=a, lane=k))
+            exits[a, k] = b.segment(Segment(SEG_EXIT, g.line_piece(
+                at(a, u_stop, -v), at(a, far, -v)), (cls[a], cls[a]), arm=a, lane=k))
+        _arm_markings(b, at, a, u_stop, far, w, lanes)
+        _close_mouth(b, at(a, far + MOUTH_M, -hw), at(a, far + MOUTH_M, hw), d[a])
     corners = [_corner(b, spec, d, n, a, (a + 1) % m, outer, u_fillet) for a in range(m)]
     island_poly = _circle(island)
     b.feature(np.vstack([island_poly, island_poly[:1]]), RoadType.ROAD_EDGE,
               RoadEdgeSubtype.BOUNDARY, coarse=False)
     b.blocks.append((_ccw(island_poly), 0.0))
+    if lanes == 2:
+        divider = _circle(spec.ring_radius_m)
+        b.feature(np.vstack([divider, divider[:1]]), RoadType.ROAD_LINE,
+                  RoadLineSubtype.BROKEN_SINGLE_WHITE, coarse=False)
     delta = np.deg2rad(entry_deg)
     arms = []
     for a in range(m):
         for c in range(m):
             if a == c:
                 continue
-            conn = _connector(spec, phi, d, n, a, c, u_stop, delta)
-            seg = b.segment(Segment(SEG_CONNECTOR, conn, (cls[a], cls[c])))
-            b.path([approach[a], seg, exits[c]])
-            arms.append(a)
+            for k, radius in _ring_lanes(spec, float((phi[c] - phi[a]) % (2 * np.pi))):
+                conn = _connector(spec, phi, d, n, (a, c, k), u_stop, delta, radius)
+                seg = b.segment(Segment(SEG_CONNECTOR, conn, (cls[a], cls[c])))
+                b.path([approach[a, k], seg, exits[c, k]])
+                arms.append(a)
     for curb in corners:
         _sidewalks(b, curb)
     layout = b.pack(spec.family, (spec, entry_deg))
@@ -124,7 +145,7 @@ def _roundabout_layout(spec: RoundaboutSpec, entry_deg: float,
     layout.conn_start[road] = layout.path_seg_start[road, 1]
     layout.conn_end[road] = layout.path_seg_start[road, 2]
     layout.path_arm[road] = arms
-    check_layout_clearance(layout)
+    check_layout_clearance(layout, stride=spec.clearance_stride)
     if conflicts_if_rejected or not layout.rejected_paths:
         _junction_conflicts(layout)
     return layout
@@ -141,13 +162,29 @@ def _ring_point(radius: float, angle: float) -> tuple[np.ndarray, np.ndarray]:
     return radius * g.unit(angle), g.unit(angle + np.pi / 2)
 
 
-def _connector(spec: RoundaboutSpec, phi, d, n, a: int, c: int, u_stop: float,
-               delta: float) -> np.ndarray:
-    """Entry curve from arm a's yield line onto the ring, counter-clockwise around it, exit curve
-    onto arm c's exit lane: samples [k, 4]."""
-    w, r = spec.lane_width_m, spec.ring_radius_m
-    p0 = u_stop * d[a] + 0.5 * w * n[a]
-    p1 = u_stop * d[c] - 0.5 * w * n[c]
+def _ring_lanes(spec: RoundaboutSpec, turn: float) -> list[tuple[int, float]]:
+    """(arm lane, radius of the ring lane it circulates on) of each movement that turns `turn`
+    rad counter-clockwise round the ring."""
+    if spec.lanes == 1:
+        return [(0, spec.ring_radius_m)]
+    half = spec.lane_width_m / 2
+    out = []
+    if turn >= np.deg2rad(INNER_FROM_DEG):
+        out.append((0, spec.ring_radius_m - half))
+    if turn <= np.deg2rad(OUTER_UP_TO_DEG):
+        out.append((1, spec.ring_radius_m + half))
+    return out
+
+
+def _connector(spec: RoundaboutSpec, phi, d, n, movement: tuple[int, int, int], u_stop: float,
+               delta: float, r: float) -> np.ndarray:
+    """Entry curve from lane k of arm a's yield line onto the ring lane of radius r,
+    counter-clockwise around it, exit curve onto lane k of arm c's exit (movement = (a, c, k)):
+    samples [k, 4]."""
+    a, c, k = movement
+    w = spec.lane_width_m
+    p0 = u_stop * d[a] + (k + 0.5) * w * n[a]
+    p1 = u_stop * d[c] - (k + 0.5) * w * n[c]
     start, end = float(phi[a]) + delta, float(phi[c]) - delta
     sweep = (end - start) % (2 * np.pi)
     e, te = _ring_point(r, start)
@@ -159,12 +196,19 @@ def _connector(spec: RoundaboutSpec, phi, d, n, a: int, c: int, u_stop: float,
     return samples
 
 
-def _arm_markings(b: _Builder, at, a: int, u_stop: float, far: float, w: float) -> None:
-    """Centre line (a splitter's double yellow) and a crosswalk just before the yield line."""
+def _arm_markings(b: _Builder, at, a: int, u_stop: float, far: float, w: float,
+                  lanes: int) -> None:
+    """Centre line (a splitter's double yellow), lane dividers and a crosswalk just before the
+    yield line."""
     b.feature(g.line_piece(at(a, u_stop, 0.0), at(a, far, 0.0), 2.0)[:, :2],
               RoadType.ROAD_LINE, RoadLineSubtype.SOLID_DOUBLE_YELLOW, coarse=False)
+    for k in range(1, lanes):
+        for v in (k * w, -k * w):
+            b.feature(g.line_piece(at(a, u_stop, v), at(a, far, v), 2.0)[:, :2],
+                      RoadType.ROAD_LINE, RoadLineSubtype.BROKEN_SINGLE_WHITE, coarse=False)
+    hw = lanes * w
     c0, c1 = u_stop + 1.0, u_stop + 1.0 + CROSSWALK_WIDTH_M
-    poly = np.array([at(a, c0, -w), at(a, c1, -w), at(a, c1, w), at(a, c0, w)])
+    poly = np.array([at(a, c0, -hw), at(a, c1, -hw), at(a, c1, hw), at(a, c0, hw)])
     b.feature(np.vstack([poly, poly[:1]]), RoadType.CROSSWALK, 0, coarse=False)
 
 
@@ -172,7 +216,7 @@ def _curb(spec: RoundaboutSpec, d, n, a: int, c: int, outer: float, u_fillet: fl
           u_end: float) -> np.ndarray:
     """The curb from arm a's left edge (u_end out) in to the ring, counter-clockwise along the
     ring's outer edge, and out along arm c's right edge; points [k, 2]."""
-    w, rf = spec.lane_width_m, spec.fillet_m
+    w, rf = spec.lanes * spec.lane_width_m, spec.fillet_m
     ca = u_fillet * d[a] + (w + rf) * n[a]
     cc = u_fillet * d[c] - (w + rf) * n[c]
     ta, tc = u_fillet * d[a] + w * n[a], u_fillet * d[c] - w * n[c]

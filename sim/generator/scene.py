@@ -32,19 +32,21 @@ from sim.generator.layout import (
     Layout,
     path_samples,
 )
+from sim.generator import spread
 from sim.generator.roundabout import RoundaboutSpec, roundabout_layout
+from sim.generator.spread import (
+    MAIN_LIMITS_MPH,
+    MPH,
+    SIDE_LIMITS_MPH,
+    STRAIGHT_LIMITS_MPH,
+    WALK_LIMIT_MPS,
+)
 from sim.generator.straight import StraightSpec, straight_layout
 from sim.geometry import wrap_angle
 
 BURN_IN_STEPS = 20
 MAX_AGENTS = 40
 MIN_AGENTS = 10
-MPH = 0.44704
-# Speed limits drawn per scene (mph); lanes of the main road share one, side roads another.
-STRAIGHT_LIMITS_MPH = (30, 35, 40)
-MAIN_LIMITS_MPH = (25, 30, 35)
-SIDE_LIMITS_MPH = (20, 25)
-WALK_LIMIT_MPS = 2.0
 YELLOW_S = 4.0
 ALL_RED_S = 1.5
 WORLD_OFFSET_M = 1000.0
@@ -378,10 +380,15 @@ def _cap_agents(pop: _Population) -> None:
 
 
 def build_scene(family: str, seed: int, index: int, attempt: int, traffic_side: str,
-                scenario_id: str) -> GeneratedScene | None:
-    """Generate one scene; None when no vehicle stays in view for the whole log (caller retries)."""
+                scenario_id: str, geometry_spread: float | None = None) -> GeneratedScene | None:
+    """Generate one scene; None when no vehicle stays in view for the whole log (caller retries).
+    Layouts come from versions 1 and 2's discrete draws (`choose_layout`) when
+    `geometry_spread` is None, else from version 3's at that spread."""
     rng = np.random.default_rng([seed, index, attempt])
-    layout, limits = choose_layout(family, rng)
+    if geometry_spread is None:
+        layout, limits = choose_layout(family, rng)
+    else:
+        layout, limits = spread.choose_layout(family, rng, geometry_spread)
     pop = _Population(rng)
     populate(family, layout, limits, pop)
     _cap_agents(pop)

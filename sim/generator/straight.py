@@ -32,6 +32,7 @@ class StraightSpec:
     """A straight two-way road along x (eastbound lanes at y < 0 for right-hand traffic).
 
     lane_drop: the outermost eastbound lane ends at `drop_x_m` and its drivers must merge.
+    clearance_stride: the curb check's sample stride (`check_layout_clearance`).
     """
 
     family: str
@@ -41,6 +42,7 @@ class StraightSpec:
     half_length_m: float = 150.0
     drop_x_m: float = 30.0
     taper_m: float = 50.0
+    clearance_stride: int = 1
 
 
 @lru_cache(maxsize=64)
@@ -87,7 +89,7 @@ def straight_layout(spec: StraightSpec) -> Layout:
     if drop is not None:
         layout.lane_drop_path = lanes[drop]
         layout.lane_drop_stop_s = spec.drop_x_m - LANE_CHANGE_LENGTH_M + half
-    check_layout_clearance(layout)
+    check_layout_clearance(layout, stride=spec.clearance_stride)
     return layout
 
 

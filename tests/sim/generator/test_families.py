@@ -12,7 +12,7 @@ import shapely
 from sim.core.env import SimSettings, VecEnv
 from sim.core.metrics import episode_metrics
 from sim.data.scenario import AgentType, RoadType
-from sim.generator import FAMILY_SINCE, generate_scene, scene
+from sim.generator import FAMILY_SINCE, generate_scene, scene, spread
 from tests import generator_oracle as oracle
 
 NEW_FAMILIES = tuple(f for f, since in FAMILY_SINCE.items() if since >= 2)
@@ -107,18 +107,21 @@ def test_curved_roads_bend():
     assert min(spans) > 10.0 and max(spans) > 40.0, spans
 
 
-def test_on_ramp_vehicles_merge():
-    """Some vehicle starts far to the side of the road's lanes (on the ramp) and ends within a
-    lane's width of a through lane's centre line."""
+@pytest.mark.parametrize("version", [2, 3])
+def test_on_ramp_vehicles_merge(version):
+    """Some vehicle starts off every through lane (on the ramp or its acceleration lane, more
+    than 2.5 m from their centre lines: beyond a lane's half width) and ends within 1 m of a
+    through lane's centre line."""
     merged = 0
     for i in range(6):
-        s = generate_scene(i, seed=2, families=["on_ramp"]).scenario
+        s = generate_scene(i, seed=2, families=["on_ramp"], version=version).scenario
         lanes = shapely.MultiLineString([p[:, :2].astype(float)
                                          for p in s.roads_of_type(RoadType.LANE)[:-1]])
-        for a in np.flatnonzero(s.valid[:, 0] & s.valid[:, -1]):
+        for a in np.flatnonzero(s.valid[:, 0] & s.valid[:, -1]
+                                & (s.agent_type == AgentType.VEHICLE)):
             start = shapely.Point(float(s.x[a, 0]), float(s.y[a, 0]))
             end = shapely.Point(float(s.x[a, -1]), float(s.y[a, -1]))
-            merged += lanes.distance(start) > 5.0 and lanes.distance(end) < 1.0
+            merged += lanes.distance(start) > 2.5 and lanes.distance(end) < 1.0
     assert merged > 0
 
 
@@ -156,3 +159,67 @@ def test_roundabout_traffic_circulates_counter_clockwise_around_an_island():
         turning.append(angular[near & (np.hypot(s.vx[car], s.vy[car]) > 1.0)])
     turning = np.concatenate(turning)
     assert turning.size > 50 and (turning > 0).all()
+
+
+def _two_lane_rings(count: int) -> list:
+    """Roundabout scenes of seed 23 whose ring has two lanes (a closed lane divider)."""
+    found = []
+    for i in range(count):
+        g = generate_scene(i, seed=23, families=["roundabout"])
+        lines = g.scenario.roads_of_type(RoadType.ROAD_LINE)
+        if any(len(p) > 3 and np.allclose(p[0, :2], p[-1, :2]) for p in lines):
+            found.append(g)
+    return found
+
+
+def test_two_lane_roundabouts_keep_the_contract():
+    """Version 3 builds two-lane rings: their scenes pass the oracle and replay without a
+    collision or an off-road event, and some vehicle circulates on each ring lane."""
+    scenes = _two_lane_rings(24)
+    assert len(scenes) >= 2
+    for g in scenes:
+        problems = oracle.violations(g.scenario, g.lane_speed_limit_mps)
+        assert not problems, (g.scenario.scenario_id, problems[:3])
+    env = VecEnv([g.scenario for g in scenes], SimSettings(mode="log-replay", record=True))
+    env.reset(0)
+    while not env.step(None)[-1]["episode_done"]:
+        pass
+    metrics = episode_metrics(env.rollout())
+    for name in ("collision", "offroad"):
+        value, defined = metrics[name]
+        assert (value[defined] == 0).all(), name
+
+
+def test_two_lane_ring_lane_use():
+    """On a two-lane ring the kerb lane serves the first exits and the inner lane the last
+    ones; both serve about straight on; every path clears the curbs."""
+    from sim.generator.roundabout import RoundaboutSpec, roundabout_layout
+
+    spec = RoundaboutSpec("roundabout", (0.0, 90.0, 180.0, 270.0), (True, False, True, False),
+                          3.6, 20.0, lanes=2)
+    layout = roundabout_layout(spec)
+    assert not layout.rejected_paths and layout.setback_violations == 0
+    by_lane = {}
+    for p in np.flatnonzero(layout.path_arm >= 0):
+        lane = layout.segments[layout.path_segments[p, 0]].lane
+        exit_arm = layout.segments[layout.path_segments[p, 2]].arm
+        turn = (exit_arm - layout.path_arm[p]) % 4  # 1 right, 2 straight on, 3 left
+        by_lane.setdefault(int(lane), set()).add(int(turn))
+    assert by_lane == {0: {2, 3}, 1: {1, 2}}
+
+
+def test_geometry_spread_zero_draws_few_layouts_one_many():
+    """The dial: at spread 0 a family's layouts come in a few specs (lane counts, bend side), at
+    1 nearly every
+    draw is its own."""
+    for family in ("four_way", "roundabout", "curved"):
+        draw = {"four_way": spread._four_way, "roundabout": spread._roundabout,
+                "curved": spread._curved}[family]
+        counts = {}
+        for x in (0.0, 1.0):
+            specs = set()
+            for i in range(40):
+                rng = np.random.default_rng([5, i])
+                specs.add(draw(rng, spread.draw(rng, *spread.LANE_WIDTH_M, x), x))
+            counts[x] = len(specs)
+        assert counts[0.0] <= 16 and counts[1.0] >= 38, (family, counts)

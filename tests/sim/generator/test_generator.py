@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import itertools
+import json
 
 import numpy as np
 import pytest
@@ -221,6 +222,8 @@ def test_left_hand_ids_differ():
     ({"families": ["hovercraft_lane"]}, "straight, four_way, t_junction"),
     ({"families": ["curved"], "version": 1}, "version >= 2"),
     ({"version": 7}, "version 7"),
+    ({"geometry_spread": 1.5}, "geometry spread must be in"),
+    ({"geometry_spread": 0.5, "version": 2}, "geometry spread needs generator version >= 3"),
     ({"traffic_side": "middle"}, "right, left"),
     ({"seed": -1}, "seed"),
 ])
@@ -251,6 +254,18 @@ def test_cli_generate_and_bad_family(tmp_path):
     bad = spiced("data", "generate", tmp_path / "bad", "--n", "3", "--family",
                  "hovercraft_lane")
     assert_clean_error(bad, "hovercraft_lane", "four_way")
+    assert not (tmp_path / "bad").exists()
+
+
+def test_cli_generate_geometry_spread(tmp_path):
+    proc = spiced("data", "generate", tmp_path / "narrow", "--n", "2", "--geometry-spread", "0",
+                  "--family", "four_way", "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["geometry_spread"] == 0.0
+    manifest = ScenarioStore(tmp_path / "narrow").manifest["metadata"]["generator"]
+    assert manifest["geometry_spread"] == 0.0 and manifest["version"] == 3
+    bad = spiced("data", "generate", tmp_path / "bad", "--n", "2", "--geometry-spread", "1.5")
+    assert_clean_error(bad, "--geometry-spread")
     assert not (tmp_path / "bad").exists()
 
 
@@ -425,10 +440,27 @@ def test_version_1_stores_regenerate_scene_for_scene(tmp_path):
     v1 = generate_store(tmp_path / "v1", n=8, seed=4, version=1)
     assert v1["metadata"]["generator"]["version"] == 1
     assert v1["metadata"]["generator"]["families"] == list(DEFAULT_FAMILIES[1])
-    pinned = generate_store(tmp_path / "pinned", n=8, seed=4, families=DEFAULT_FAMILIES[1])
-    assert pinned["metadata"]["generator"]["version"] == GENERATOR_VERSION == 2
+    pinned = generate_store(tmp_path / "pinned", n=8, seed=4, families=DEFAULT_FAMILIES[1],
+                            version=2)
+    assert pinned["metadata"]["generator"]["version"] == 2
+    assert "geometry_spread" not in pinned["metadata"]["generator"]
     a, b = ScenarioStore(tmp_path / "v1"), ScenarioStore(tmp_path / "pinned")
     assert a.content_digest() == b.content_digest()
-    fresh = generate_store(tmp_path / "v2", n=8, seed=4)
+    fresh = generate_store(tmp_path / "v2", n=8, seed=4, version=2)
     assert fresh["metadata"]["generator"]["families"] == list(DEFAULT_FAMILIES[2])
     assert ScenarioStore(tmp_path / "v2").content_digest() != a.content_digest()
+
+
+def test_version_3_is_the_default_and_records_its_geometry_spread(tmp_path):
+    """Version 3 draws its own layouts (the old families' scenes change), the manifest records
+    the version and the spread, and the spread is the dial it says."""
+    assert GENERATOR_VERSION == 3
+    v3 = generate_store(tmp_path / "v3", n=4, seed=4, families=DEFAULT_FAMILIES[1])
+    assert v3["metadata"]["generator"]["version"] == 3
+    assert v3["metadata"]["generator"]["geometry_spread"] == 1.0
+    narrow = generate_store(tmp_path / "narrow", n=4, seed=4, families=DEFAULT_FAMILIES[1],
+                            geometry_spread=0.0)
+    assert narrow["metadata"]["generator"]["geometry_spread"] == 0.0
+    v1 = generate_store(tmp_path / "v1", n=4, seed=4, version=1)
+    digests = {ScenarioStore(tmp_path / name).content_digest() for name in ("v3", "narrow", "v1")}
+    assert len(digests) == 3

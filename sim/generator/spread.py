@@ -75,10 +75,16 @@ def choose_layout(family: str, rng: np.random.Generator, x: float) -> tuple[Layo
                         "t_junction": (_t_junction, junction_layout),
                         "skewed": (_skewed, junction_layout),
                         "roundabout": (_roundabout, roundabout_layout)}[family]
+    layout = None
     for _ in range(LAYOUT_DRAWS):
-        layout = build(draw_spec(rng, w, x))
+        try:
+            layout = build(draw_spec(rng, w, x))
+        except ValueError:
+            continue  # a movement whose entry or exit curve cannot be joined: draw again
         if not layout.rejected_paths and layout.setback_violations == 0:
             break
+    if layout is None:  # the narrow spread's geometry always joins
+        layout = build(draw_spec(rng, draw(rng, *LANE_WIDTH_M, 0.0), 0.0))
     return layout, np.array([main, side, WALK_LIMIT_MPS])
 
 

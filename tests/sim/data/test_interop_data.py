@@ -29,9 +29,10 @@ SCENES = 8
 @pytest.fixture(scope="module")
 def generated(tmp_path_factory):
     path = tmp_path_factory.mktemp("interop") / "generated"
-    # Junctions with lights, and the curved and roundabout families through the round trip.
+    # Junctions with lights, and the curved and roundabout families through the round trip
+    # (version 2's scenes of this seed hold a signalised junction).
     generate_store(path, n=SCENES, seed=0, families=("four_way", "skewed", "roundabout",
-                                                      "curved"))
+                                                      "curved"), version=2)
     return path
 
 

@@ -13,6 +13,7 @@ from sim.core.env import SimSettings, VecEnv
 from sim.core.metrics import episode_metrics
 from sim.data.scenario import AgentType, RoadType
 from sim.generator import FAMILY_SINCE, generate_scene, scene, spread
+from sim.generator.roundabout import RoundaboutSpec, roundabout_layout
 from tests import generator_oracle as oracle
 
 NEW_FAMILIES = tuple(f for f, since in FAMILY_SINCE.items() if since >= 2)
@@ -193,8 +194,6 @@ def test_two_lane_roundabouts_keep_the_contract():
 def test_two_lane_ring_lane_use():
     """On a two-lane ring the kerb lane serves the first exits and the inner lane the last
     ones; both serve about straight on; every path clears the curbs."""
-    from sim.generator.roundabout import RoundaboutSpec, roundabout_layout
-
     spec = RoundaboutSpec("roundabout", (0.0, 90.0, 180.0, 270.0), (True, False, True, False),
                           3.6, 20.0, lanes=2)
     layout = roundabout_layout(spec)

@@ -22,6 +22,7 @@ from sim.data.scenario import (
     last_valid_positions,
 )
 from sim.generator import plausibility as check
+from sim.generator import spread
 from sim.generator.corridor import CorridorSpec, corridor_layout
 from sim.generator.driving import DT_S, Drivers, simulate, speed_envelope
 from sim.generator.junction import JunctionSpec, junction_layout
@@ -32,7 +33,6 @@ from sim.generator.layout import (
     Layout,
     path_samples,
 )
-from sim.generator import spread
 from sim.generator.roundabout import RoundaboutSpec, roundabout_layout
 from sim.generator.spread import (
     MAIN_LIMITS_MPH,

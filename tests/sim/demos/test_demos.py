@@ -129,11 +129,12 @@ def test_budget_sizes():
 
 def test_vehicle_budget_in_minutes_counts_driving_not_scenes(tmp_path):
     """A vehicle scene holds many trajectories: a minute budget counts their driving time, in
-    whole scenes of the budget order, so the 1-minute set is a prefix of the 3-minute set."""
+    whole scenes of the budget order, so the 1-minute set is a prefix of the 8-minute set (a
+    generated scene holds up to about 5 minutes of vehicle driving: 8 minutes needs several)."""
     store = generate_store(tmp_path / "store", n=24, seed=3) and tmp_path / "store"
     small = extract_from_store(store, tmp_path / "d1", minutes=1.0, agents="vehicles")
-    large = extract_from_store(store, tmp_path / "d3", minutes=3.0, agents="vehicles")
-    for manifest, minutes in ((small, 1.0), (large, 3.0)):
+    large = extract_from_store(store, tmp_path / "d8", minutes=8.0, agents="vehicles")
+    for manifest, minutes in ((small, 1.0), (large, 8.0)):
         assert manifest["budget_met"]
         assert manifest["minutes_covered"] >= minutes
         # Whole scenes: dropping the last chosen scene would leave the budget unmet.

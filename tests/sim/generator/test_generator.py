@@ -461,6 +461,6 @@ def test_version_3_is_the_default_and_records_its_geometry_spread(tmp_path):
     narrow = generate_store(tmp_path / "narrow", n=4, seed=4, families=DEFAULT_FAMILIES[1],
                             geometry_spread=0.0)
     assert narrow["metadata"]["generator"]["geometry_spread"] == 0.0
-    v1 = generate_store(tmp_path / "v1", n=4, seed=4, version=1)
+    generate_store(tmp_path / "v1", n=4, seed=4, version=1)
     digests = {ScenarioStore(tmp_path / name).content_digest() for name in ("v3", "narrow", "v1")}
     assert len(digests) == 3

@@ -4,7 +4,8 @@ p over the scale's `co_player_shares` x lambda in {0, kl_coef}, with the referen
 
 The question: does meeting human-like co-players in training close the gap between self-play
 and human-replay (at-fault collisions with logged co-players) more cheaply than the KL term?
-Each cell is evaluated as the paper's cells are (self-play, human-replay, idm, realism).
+Each cell is evaluated where its report reads: self-play and human-replay on the test split,
+and realism of its own rollouts (each the paper cell's stage where the cell is one).
 
 The p = 0 cells are the paper grids' cells: lambda 0 trains without an anchor (the
 human-data grid's `anchor=none/kl=0` cell) and lambda = kl_coef with the reference anchor (its
@@ -20,6 +21,8 @@ from collections.abc import Sequence
 from sweeps.grids import format_number
 from sweeps.paper import Cells
 
+EVALUATIONS = ("eval/self-play", "eval/human-replay", "eval/realism")
+
 
 def cell_name(share: float, kl: float, seed: int) -> str:
     return f"coplayers/share={format_number(share)}/kl={format_number(kl)}/seed={seed}"
@@ -34,4 +37,4 @@ def anchor_coplayers(cells: Cells, seeds: Sequence[int]) -> None:
                 anchor = ref if share > 0 or kl > 0 else None
                 cells.add(cell_name(share, kl, seed), {"anchor_co_player_share": share},
                           {"kl_coef": kl, "seed": seed, "anchor_co_player_share": share},
-                          anchor)
+                          anchor, EVALUATIONS)

@@ -56,7 +56,11 @@ def test_the_p0_cells_are_the_human_data_grids_cells(scale):
                          (0.075, f"human-data/anchor={ref:g}m/kl=0.075/seed={seed}")):
             mine = next(c for c in plan.cells if c.name == f"coplayers/share=0/kl={kl:g}"
                         f"/seed={seed}")
-            assert dict(mine.stages) == dict(by_name[twin].stages)
+            # The evaluations its report reads, each the paper cell's own stage.
+            assert set(mine.stages) - set(by_name[twin].stages) == set()
+            assert {"ppo", "eval/self-play", "eval/human-replay", "eval/realism"} <= set(
+                mine.stages)
+            assert all(by_name[twin].stages[role] == key for role, key in mine.stages.items())
     # The p > 0 cells are new work, with the same anchor as the p = 0 cell of their seed.
     shared = {k for c in paper.cells for k in c.stages.values()}
     for cell in plan.cells:

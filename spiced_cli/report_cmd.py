@@ -192,3 +192,37 @@ def figures(
     if unfinished:
         print(f"{len(unfinished)} stages unfinished (named in `spiced report tables`); "
               "their cells are drawn from finished stages only and marked incomplete")
+
+
+@report_app.command("kinematics")
+def kinematics(
+    stores: Annotated[list[Path], typer.Argument(
+        help="Scenario stores (generated, real or both).")],
+    out: Annotated[Path, typer.Option("--out", help="PNG to write.")],
+    limit: Annotated[int | None, typer.Option(
+        "--limit", min=1, help="At most this many scenes a store (default: all).")] = None,
+    overwrite: Overwrite = False,
+    json_output: JsonFlag = False,
+) -> None:
+    """Logged vehicle speed, acceleration and time headway per generator family beside real
+    scenes: a figure of their distributions and a summary (median, 5th and 95th percentiles)."""
+    from experiments.reports.kinematics import kinematics_figure, store_samples, summary
+    from experiments.reports.report import write_figure_atomic
+
+    if out.exists() and not overwrite:
+        raise SpicedError(f"{out} exists (give --overwrite to replace it)")
+    with status("reading the stores", quiet=json_output):
+        samples = store_samples(stores, limit)
+    if not samples:
+        raise SpicedError("the stores hold no scenes")
+    names = ", ".join(p.name for p in stores)
+    write_figure_atomic(kinematics_figure(samples, f"Logged vehicle kinematics ({names})"), out)
+    table = summary(samples)
+    if json_output:
+        print_json({"out": str(out), "groups": table})
+        return
+    for group, quantities in table.items():
+        parts = [f"{k} {q['median']:.2f} [{q['p5']:.2f}, {q['p95']:.2f}]"
+                 for k, q in quantities.items() if q.get("n")]
+        print(f"{group}: " + "; ".join(parts))
+    print(f"wrote {out}")

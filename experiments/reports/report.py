@@ -113,10 +113,21 @@ def figure_paths(out_dir: Path) -> list[Path]:
     return [Path(out_dir) / f"{name}.png" for name in all_figures()]
 
 
-def write_figures(study: Study, out_dir: Path, dpi: int = 110) -> tuple[list[Path], list[str]]:
-    """Every figure the study has data for, as PNG; -> (written paths, names with no data)."""
+def write_figure_atomic(fig, path: Path, dpi: int = 110) -> None:
+    """Save a matplotlib figure as PNG under a temporary name, then rename; close it."""
     import matplotlib.pyplot as plt
 
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=dpi)
+    except OSError as exc:
+        raise SpicedError(f"cannot write {path}: {exc.strerror or exc}") from None
+    finally:
+        plt.close(fig)
+
+
+def write_figures(study: Study, out_dir: Path, dpi: int = 110) -> tuple[list[Path], list[str]]:
+    """Every figure the study has data for, as PNG; -> (written paths, names with no data)."""
     out_dir = Path(out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -129,10 +140,6 @@ def write_figures(study: Study, out_dir: Path, dpi: int = 110) -> tuple[list[Pat
             skipped.append(name)
             continue
         path = out_dir / f"{name}.png"
-        try:
-            with atomic_path(path) as tmp:
-                fig.savefig(tmp, format="png", dpi=dpi)
-        finally:
-            plt.close(fig)
+        write_figure_atomic(fig, path, dpi)
         written.append(path)
     return written, skipped

@@ -7,6 +7,7 @@ from typing import Annotated, Literal
 
 import typer
 
+from experiments.pipeline import limits
 from experiments.pipeline.tracking import check_reachable, resolve_tracking_uri
 from sim.errors import SpicedError
 from spiced_cli.options import (
@@ -200,7 +201,8 @@ def kinematics(
         help="Scenario stores (generated, real or both).")],
     out: Annotated[Path, typer.Option("--out", help="PNG to write.")],
     limit: Annotated[int | None, typer.Option(
-        "--limit", min=1, help="At most this many scenes a store (default: all).")] = None,
+        "--limit", min=1, max=limits.COUNT_MAX,
+        help="At most this many scenes a store (default: all).")] = None,
     overwrite: Overwrite = False,
     json_output: JsonFlag = False,
 ) -> None:

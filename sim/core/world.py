@@ -174,18 +174,27 @@ def choose_scenarios(counts: Sequence[int], target: int, rng: np.random.Generato
         raise SpicedError("no scenario in the pool has an agent to control")
     if weights is not None:
         return _weighted_choice(counts, target, rng, weights)
-    chosen, takes, total = [], [], 0
-    while total < target:
-        for k in rng.permutation(len(counts)):
-            if counts[k] == 0:
-                continue
-            take = int(min(counts[k], target - total))
-            chosen.append(int(k))
-            takes.append(take)
-            total += take
-            if total == target:
-                break
+    chosen: list[int] = []
+    takes: list[int] = []
+    while sum(takes) < target:
+        _take_in_order(rng.permutation(len(counts)), counts, target, chosen, takes)
     return chosen, takes
+
+
+def _take_in_order(order, counts: np.ndarray, target: int, chosen: list[int],
+                   takes: list[int]) -> None:
+    """Append scenarios of `order` that have agents, and the agents each gives, until `takes`
+    sums to `target` (the last one capped) or the order ends."""
+    total = sum(takes)
+    for k in order:
+        if counts[k] == 0:
+            continue
+        take = int(min(counts[k], target - total))
+        chosen.append(int(k))
+        takes.append(take)
+        total += take
+        if total == target:
+            break
 
 
 def _weighted_choice(counts: np.ndarray, target: int, rng: np.random.Generator,
@@ -199,14 +208,9 @@ def _weighted_choice(counts: np.ndarray, target: int, rng: np.random.Generator,
         raise SpicedError("scene weights give no scenario with an agent a chance")
     # Every scenario drawn has at least one agent, so `target` draws always reach the target.
     picks = rng.choice(len(counts), size=target, p=p / p.sum())
-    chosen, takes, total = [], [], 0
-    for k in picks:
-        take = int(min(counts[k], target - total))
-        chosen.append(int(k))
-        takes.append(take)
-        total += take
-        if total == target:
-            break
+    chosen: list[int] = []
+    takes: list[int] = []
+    _take_in_order(picks, counts, target, chosen, takes)
     return chosen, takes
 
 

@@ -67,6 +67,14 @@ def generate(
         "--geometry-spread", min=0.0, max=1.0,
         help="How widely road geometry varies (0 narrow .. 1 wide; default 1), recorded in "
              "the manifest.")] = None,
+    density: Annotated[float | None, typer.Option(
+        "--density", min=limits.GENERATOR_DENSITY_MIN, max=limits.GENERATOR_DENSITY_MAX,
+        help="Traffic density: a multiplier on the agents placed per scene (default 1), "
+             "recorded in the manifest.")] = None,
+    agent_mix: Annotated[Literal["mixed", "vehicles", "vru_heavy"] | None, typer.Option(
+        "--agent-mix",
+        help="Agent mix: mixed (default), vehicles (no pedestrians or cyclists) or vru_heavy "
+             "(3 x the cyclists, 2.5 x the pedestrians), recorded in the manifest.")] = None,
     overwrite: Overwrite = False,
     json_output: JsonFlag = False,
 ) -> None:
@@ -80,17 +88,17 @@ def generate(
         families = [f.value for f in family] if family else None
         manifest = generate_store(out, n=n, seed=seed, families=families,
                                   traffic_side=traffic_side, overwrite=overwrite,
-                                  on_progress=on_progress, geometry_spread=geometry_spread)
+                                  on_progress=on_progress, geometry_spread=geometry_spread,
+                                  density=density, agent_mix=agent_mix)
     c = manifest["counts"]
+    g = manifest["metadata"]["generator"]
     splits = {name: len(split["ids"]) for name, split in manifest["splits"].items()}
     if json_output:
         print_json({"out": str(out), "scenarios": c["scenarios"], "agents": c["agents"],
-                    "splits": splits, "seed": seed,
-                    "families": manifest["metadata"]["generator"]["families"],
-                    "traffic_side": traffic_side,
-                    "version": manifest["metadata"]["generator"]["version"],
-                    "geometry_spread": manifest["metadata"]["generator"]["geometry_spread"],
-                    "seconds": time.perf_counter() - started})
+                    "splits": splits, "seed": seed, "families": g["families"],
+                    "traffic_side": traffic_side, "version": g["version"],
+                    "geometry_spread": g["geometry_spread"], "density": g["density"],
+                    "agent_mix": g["agent_mix"], "seconds": time.perf_counter() - started})
         return
     print(f"wrote {plural(c['scenarios'], 'scenario')} ({plural(c['agents'], 'agent')}) to "
           f"{out} in {time.perf_counter() - started:.1f} s")
@@ -180,8 +188,10 @@ def _made_by(metadata: dict) -> str:
     """One line on how the store was made, from its manifest's metadata."""
     if "generator" in metadata:
         g = metadata["generator"]
+        dials = (f", density {g['density']:g}, agent mix {g['agent_mix']}"
+                 if "density" in g else "")
         return (f"generator v{g.get('version')}, seed {g.get('seed')}, traffic "
-                f"{g.get('traffic_side')}, families {', '.join(g.get('families', []))}")
+                f"{g.get('traffic_side')}, families {', '.join(g.get('families', []))}{dials}")
     if "importer" in metadata:
         i = metadata["importer"]
         return (f"import ({i.get('format')}, min steps {i.get('min_steps')}) of "

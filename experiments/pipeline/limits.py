@@ -54,3 +54,9 @@ SWEEP_SEEDS_MAX = 1000
 BOX_SCALE_MAX = 10.0
 # Seconds of a crossing window: longer than any log (WOMD: 9.1 s) means any two crossings.
 WINDOW_S_MAX = 60.0
+# Traffic density of generated scenes (a multiplier on the traffic placed): the generator's
+# own range (sim.generator.DENSITY_MIN and DENSITY_MAX, which a test keeps equal to these).
+# Sparser scenes too often hold no vehicle to be the SDC; denser ones could outgrow the WOMD
+# shape of 128 agents a scene.
+GENERATOR_DENSITY_MIN = 0.25
+GENERATOR_DENSITY_MAX = 3.2

@@ -9,7 +9,9 @@ and a roundabout (3-5 arms, yield on entry; one ring lane, or two from version 3
 Which families a plain call draws from depends on the generator version (`DEFAULT_FAMILIES`).
 Versions 1 and 2 draw each layout from a few discrete values per parameter; version 3 draws
 every family's geometry from continuous ranges as wide as `geometry_spread` (0..1) asks
-(`sim.generator.spread`).
+(`sim.generator.spread`), and its traffic as dense (`density`) and with as many pedestrians and
+cyclists (`agent_mix`) as the traffic dials ask (`sim.generator.dials`; the defaults give the
+scenes generated without them, bit for bit).
 Roads carry lanes, road lines and road edges (curbs with rounded corners); junctions also
 crosswalks, and stop signs or light states per lane.
 Traffic comes from a rule-based "human" driver population (see `sim.generator.driving`):
@@ -40,6 +42,14 @@ from sim.data.scenario import Scenario
 from sim.data.store import write_store
 from sim.errors import SpicedError
 from sim.generator import scene
+from sim.generator.dials import (
+    AGENT_MIX_NAMES,
+    DEFAULT_DENSITY,
+    DEFAULT_MIX,
+    DENSITY_MIN,
+    WOMD_MAX_AGENTS,
+    TrafficDials,
+)
 from sim.generator.either_way import build_either_way
 from sim.generator.scene import GeneratedScene, build_scene
 from sim.generator.spread import DEFAULT_SPREAD
@@ -58,8 +68,11 @@ DEFAULT_FAMILIES: dict[int, tuple[str, ...]] = {
     2: ("straight", "four_way", "t_junction", "curved", "on_ramp", "skewed", "roundabout"),
     3: ("straight", "four_way", "t_junction", "curved", "on_ramp", "skewed", "roundabout"),
 }
-# The first version whose layouts take a geometry spread.
+# The first version whose layouts take a geometry spread, and whose traffic takes dials.
 SPREAD_SINCE = 3
+DIALS_SINCE = 3
+# The densest traffic whose agent cap stays within the WOMD shape.
+DENSITY_MAX = WOMD_MAX_AGENTS / scene.MAX_AGENTS
 # The generator version that introduced each family.
 FAMILY_SINCE: dict[str, int] = {"straight": 1, "four_way": 1, "t_junction": 1, "curved": 2,
                                 "on_ramp": 2, "skewed": 2, "roundabout": 2}
@@ -71,7 +84,7 @@ MAX_ATTEMPTS = 8
 
 class GeneratorError(SpicedError):
     """Bad generator settings (unknown family or traffic side, negative seed or count, a
-    geometry spread out of range or for a version without one)."""
+    geometry spread or traffic dial out of range or for a version without one)."""
 
 
 def layout_spread(version: int, geometry_spread: float | None) -> float | None:
@@ -91,11 +104,33 @@ def layout_spread(version: int, geometry_spread: float | None) -> float | None:
     return x
 
 
+def traffic_dials(version: int, density: float | None = None,
+                  agent_mix: str | None = None) -> TrafficDials:
+    """The traffic dials a version's scenes are populated with: the defaults (None) at every
+    version, other values from `DIALS_SINCE` on, density within [`DENSITY_MIN`,
+    `DENSITY_MAX`] (denser traffic could not keep the WOMD shape)."""
+    dials = TrafficDials(DEFAULT_DENSITY if density is None else float(density),
+                         DEFAULT_MIX if agent_mix is None else agent_mix)
+    if agent_mix is not None and agent_mix not in AGENT_MIX_NAMES:
+        raise GeneratorError(f"unknown agent mix {agent_mix!r}; choose one of "
+                             f"{', '.join(AGENT_MIX_NAMES)}")
+    if density is not None and not DENSITY_MIN <= float(density) <= DENSITY_MAX:
+        raise GeneratorError(f"density must be in [{DENSITY_MIN:g}, {DENSITY_MAX:g}] (denser "
+                             f"scenes would hold more than the {WOMD_MAX_AGENTS} agents of the "
+                             f"WOMD shape), got {density}")
+    if version < DIALS_SINCE and not dials.is_default():
+        raise GeneratorError(f"density and agent mix need generator version >= {DIALS_SINCE}, "
+                             f"not {version}")
+    return dials
+
+
 def check_settings(n: int, seed: int, families: Sequence[str] | None,
                    traffic_side: str, version: int = GENERATOR_VERSION,
-                   geometry_spread: float | None = None) -> tuple[str, ...]:
+                   geometry_spread: float | None = None, density: float | None = None,
+                   agent_mix: str | None = None) -> tuple[str, ...]:
     """Validate settings; returns the families to draw from (by default the version's mix)."""
     layout_spread(version, geometry_spread)
+    dials = traffic_dials(version, density, agent_mix)
     if n < 0:
         raise GeneratorError(f"number of scenarios must be >= 0, got {n}")
     if seed < 0:
@@ -114,6 +149,9 @@ def check_settings(n: int, seed: int, families: Sequence[str] | None,
     if newer:
         raise GeneratorError(f"scene family {newer[0]!r} needs generator version "
                              f">= {FAMILY_SINCE[newer[0]]}, not {version}")
+    if "either_way" in chosen and not dials.is_default():
+        raise GeneratorError("either_way scenes have a fixed reference drive: density and "
+                             "agent mix do not apply to them")
     return tuple(dict.fromkeys(chosen))
 
 
@@ -124,18 +162,22 @@ def scenario_id(family: str, seed: int, index: int, traffic_side: str) -> str:
 
 def generate_scene(index: int, seed: int = 0, families: Sequence[str] | None = None,
                    traffic_side: str = "right", version: int = GENERATOR_VERSION,
-                   geometry_spread: float | None = None) -> GeneratedScene:
+                   geometry_spread: float | None = None, density: float | None = None,
+                   agent_mix: str | None = None) -> GeneratedScene:
     """Scene `index` of `seed` with its lane speed limits (what `Scenario` cannot hold);
     `version` picks the default family mix and how layouts are drawn, `geometry_spread`
-    (version 3 on; default `DEFAULT_SPREAD`) how widely."""
-    chosen = check_settings(0, seed, families, traffic_side, version, geometry_spread)
+    (version 3 on; default `DEFAULT_SPREAD`) how widely, `density` and `agent_mix` (version 3
+    on; defaults 1 and mixed) the traffic placed (`sim.generator.dials`)."""
+    chosen = check_settings(0, seed, families, traffic_side, version, geometry_spread, density,
+                            agent_mix)
     x = layout_spread(version, geometry_spread)
+    dials = traffic_dials(version, density, agent_mix)
     family = chosen[int(np.random.default_rng([seed, index]).integers(len(chosen)))]
     sid = scenario_id(family, seed, index, traffic_side)
     if family == "either_way":
         return build_either_way(seed, index, 0, traffic_side, sid)
     for attempt in range(MAX_ATTEMPTS):
-        built = build_scene(family, seed, index, attempt, traffic_side, sid, x)
+        built = build_scene(family, seed, index, attempt, traffic_side, sid, x, dials)
         if built is not None:
             return built
     raise GeneratorError(f"could not generate scenario {sid} in {MAX_ATTEMPTS} attempts")
@@ -143,24 +185,30 @@ def generate_scene(index: int, seed: int = 0, families: Sequence[str] | None = N
 
 def generate_scenarios(n: int, seed: int = 0, families: Sequence[str] | None = None,
                        traffic_side: str = "right", version: int = GENERATOR_VERSION,
-                       geometry_spread: float | None = None) -> Iterator[Scenario]:
+                       geometry_spread: float | None = None, density: float | None = None,
+                       agent_mix: str | None = None) -> Iterator[Scenario]:
     """Scenes 0..n-1 of `seed`, lazily; deterministic, and scene i does not depend on n."""
-    chosen = check_settings(n, seed, families, traffic_side, version, geometry_spread)
+    chosen = check_settings(n, seed, families, traffic_side, version, geometry_spread, density,
+                            agent_mix)
     for i in range(n):
-        yield generate_scene(i, seed, chosen, traffic_side, version, geometry_spread).scenario
+        yield generate_scene(i, seed, chosen, traffic_side, version, geometry_spread, density,
+                             agent_mix).scenario
 
 
 def generate_store(out, n: int, seed: int = 0, families=None, traffic_side: str = "right",
                    overwrite: bool = False,
                    on_progress: Callable[[int, int], None] | None = None,
                    version: int = GENERATOR_VERSION,
-                   geometry_spread: float | None = None) -> dict:
+                   geometry_spread: float | None = None, density: float | None = None,
+                   agent_mix: str | None = None) -> dict:
     """Generate n scenes into a new store at `out`; returns its manifest. The manifest's
     metadata records the generator settings, its version (and from version 3 the geometry
-    spread) included (version=1 or 2 rewrites such a store scene for scene).
-    `on_progress(done, n)` is called after each scene."""
-    chosen = check_settings(n, seed, families, traffic_side, version, geometry_spread)
+    spread and the traffic dials) included (version=1 or 2 rewrites such a store scene for
+    scene). `on_progress(done, n)` is called after each scene."""
+    chosen = check_settings(n, seed, families, traffic_side, version, geometry_spread, density,
+                            agent_mix)
     x = layout_spread(version, geometry_spread)
+    dials = traffic_dials(version, density, agent_mix)
     metadata = {"generator": {
         "version": version, "n": n, "seed": seed, "families": list(chosen),
         "traffic_side": traffic_side,
@@ -174,8 +222,10 @@ def generate_store(out, n: int, seed: int = 0, families=None, traffic_side: str 
             scene.STRAIGHT_LIMITS_MPH)
     if x is not None:
         metadata["generator"]["geometry_spread"] = x
-    scenes = _counted(generate_scenarios(n, seed, chosen, traffic_side, version, x), n,
-                      on_progress)
+    if version >= DIALS_SINCE:
+        metadata["generator"].update(density=dials.density, agent_mix=dials.agent_mix)
+    scenes = _counted(generate_scenarios(n, seed, chosen, traffic_side, version, x, density,
+                                         agent_mix), n, on_progress)
     return write_store(scenes, Path(out), overwrite=overwrite, metadata=metadata)
 
 

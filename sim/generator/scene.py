@@ -24,6 +24,7 @@ from sim.data.scenario import (
 from sim.generator import plausibility as check
 from sim.generator import spread
 from sim.generator.corridor import CorridorSpec, corridor_layout
+from sim.generator.dials import DEFAULT_DIALS, TrafficDials
 from sim.generator.driving import DT_S, Drivers, simulate, speed_envelope
 from sim.generator.junction import JunctionSpec, junction_layout
 from sim.generator.layout import (
@@ -197,10 +198,12 @@ def _ramp_spec(rng: np.random.Generator, w: float) -> CorridorSpec:
 
 
 class _Population:
-    """Accumulates agents (type, size, path, s, v, driver parameters)."""
+    """Accumulates agents (type, size, path, s, v, driver parameters); `dials` scale how many
+    of each kind are placed."""
 
-    def __init__(self, rng: np.random.Generator):
+    def __init__(self, rng: np.random.Generator, dials: TrafficDials = DEFAULT_DIALS):
         self.rng = rng
+        self.dials = dials
         self.rows: list[dict] = []
 
     def add(self, agent_type: int, path: int, s: float, v: float, length: float, width: float,
@@ -251,7 +254,7 @@ def populate_junction(layout: Layout, limits: np.ndarray, pop: _Population) -> N
             _fill_approach(layout, sid, env, busy, pop)
         elif seg.kind == SEG_EXIT:
             _fill_exit(layout, sid, env, busy, pop)
-    _add_pedestrians(layout, pop, int(r.integers(3, 10)))
+    _add_pedestrians(layout, pop, pop.dials.pedestrians(int(r.integers(3, 10))))
 
 
 def _fill_approach(layout: Layout, sid: int, env: np.ndarray, busy: float, pop: _Population):
@@ -263,12 +266,12 @@ def _fill_approach(layout: Layout, sid: int, env: np.ndarray, busy: float, pop: 
     rightmost = layout.segments[sid].lane == max(
         s.lane for s in layout.segments if s.kind == SEG_APPROACH and s.arm ==
         layout.segments[sid].arm)
-    count = int(r.binomial(5, 0.3 + 0.45 * busy))
+    count = pop.dials.count(r, 5, 0.3 + 0.45 * busy)
     front_gap = r.uniform(0.5, 25.0)
     seg_len = layout.conn_start[paths[0]]
     v_prev = np.inf
     for _ in range(count):
-        cyclist = rightmost and r.random() < 0.12
+        cyclist = rightmost and r.random() < 0.12 * pop.dials.cyclist_scale
         length, width = pop.cyclist_size() if cyclist else pop.vehicle_size()
         s = seg_len - front_gap - length / 2
         if s - length / 2 < 3.0:
@@ -290,7 +293,7 @@ def _fill_exit(layout: Layout, sid: int, env: np.ndarray, busy: float, pop: _Pop
     if paths.size == 0:
         return
     u = r.uniform(3.0, 30.0)
-    for _ in range(int(r.binomial(3, 0.2 + 0.4 * busy))):
+    for _ in range(pop.dials.count(r, 3, 0.2 + 0.4 * busy)):
         p = int(r.choice(paths))
         length, width = pop.vehicle_size()
         s = layout.conn_end[p] + u + length / 2
@@ -328,7 +331,7 @@ def populate_straight(layout: Layout, limits: np.ndarray, pop: _Population) -> N
         seg = layout.segments[layout.path_segments[p, 0]]
         if p != layout.lane_drop_path:
             outer[seg.direction] = max(outer.get(seg.direction, -1), seg.lane)
-    spacing = r.uniform(25.0, 60.0)
+    spacing = pop.dials.spacing(r.uniform(25.0, 60.0))
     for p in sorted(set(lane_paths)):
         seg = layout.segments[layout.path_segments[p, 0]]
         end = layout.path_length[p] - 5.0
@@ -337,7 +340,8 @@ def populate_straight(layout: Layout, limits: np.ndarray, pop: _Population) -> N
         targets = sorted({t for _, _, t in layout.lane_changes.get(p, [])})
         s = r.uniform(3.0, spacing)
         while True:
-            cyclist = seg.lane == outer.get(seg.direction) and r.random() < 0.06
+            cyclist = (seg.lane == outer.get(seg.direction)
+                       and r.random() < 0.06 * pop.dials.cyclist_scale)
             length, width = pop.cyclist_size() if cyclist else pop.vehicle_size()
             s += length / 2
             if s + length / 2 > end:
@@ -352,7 +356,7 @@ def populate_straight(layout: Layout, limits: np.ndarray, pop: _Population) -> N
             pop.add(AgentType.CYCLIST if cyclist else AgentType.VEHICLE, p, s, v, length, width,
                     target)
             s += length / 2 + r.uniform(0.5, 1.5) * spacing
-    _add_pedestrians(layout, pop, int(r.integers(1, 6)))
+    _add_pedestrians(layout, pop, pop.dials.pedestrians(int(r.integers(1, 6))))
 
 
 def populate(family: str, layout: Layout, limits: np.ndarray, pop: _Population) -> None:
@@ -368,11 +372,14 @@ def _is_lane_path(layout: Layout, p: int) -> bool:
 
 
 def _cap_agents(pop: _Population) -> None:
-    """Keep at most MAX_AGENTS, dropping pedestrians and then random vehicles."""
+    """Keep at most MAX_AGENTS (more in denser traffic: `TrafficDials.agent_cap`), dropping
+    pedestrians and then random vehicles; random agents from the start where the agent mix
+    asks for more pedestrians (dropping them first would undo the mix)."""
     r = pop.rng
-    while len(pop.rows) > MAX_AGENTS:
+    peds_first = pop.dials.pedestrian_scale <= 1.0
+    while len(pop.rows) > pop.dials.agent_cap(MAX_AGENTS):
         peds = [i for i, row in enumerate(pop.rows) if row["agent_type"] == AgentType.PEDESTRIAN]
-        victim = peds[-1] if len(peds) > 2 else int(r.integers(len(pop.rows)))
+        victim = peds[-1] if peds_first and len(peds) > 2 else int(r.integers(len(pop.rows)))
         pop.rows.pop(victim)
 
 
@@ -380,16 +387,18 @@ def _cap_agents(pop: _Population) -> None:
 
 
 def build_scene(family: str, seed: int, index: int, attempt: int, traffic_side: str,
-                scenario_id: str, geometry_spread: float | None = None) -> GeneratedScene | None:
+                scenario_id: str, geometry_spread: float | None = None,
+                dials: TrafficDials = DEFAULT_DIALS) -> GeneratedScene | None:
     """Generate one scene; None when no vehicle stays in view for the whole log (caller retries).
     Layouts come from versions 1 and 2's discrete draws (`choose_layout`) when
-    `geometry_spread` is None, else from version 3's at that spread."""
+    `geometry_spread` is None, else from version 3's at that spread; `dials` scale the
+    traffic placed on them."""
     rng = np.random.default_rng([seed, index, attempt])
     if geometry_spread is None:
         layout, limits = choose_layout(family, rng)
     else:
         layout, limits = spread.choose_layout(family, rng, geometry_spread)
-    pop = _Population(rng)
+    pop = _Population(rng, dials)
     populate(family, layout, limits, pop)
     _cap_agents(pop)
     drivers, col = pop.drivers()

@@ -14,6 +14,7 @@ from sim.core.metrics import episode_metrics
 from sim.data.scenario import AgentType, RoadType
 from sim.generator import FAMILY_SINCE, generate_scene, scene, spread
 from sim.generator.roundabout import RoundaboutSpec, roundabout_layout
+from tests import generator_contract as contract
 from tests import generator_oracle as oracle
 
 NEW_FAMILIES = tuple(f for f, since in FAMILY_SINCE.items() if since >= 2)
@@ -28,9 +29,7 @@ def family_scenes(request):
 
 def test_oracle_finds_nothing(family_scenes):
     family, scenes = family_scenes
-    found = {g.scenario.scenario_id: p[:3] for g in scenes
-             if (p := oracle.violations(g.scenario, g.lane_speed_limit_mps))}
-    assert not found, found
+    contract.assert_oracle_finds_nothing(scenes)
     assert all(g.scenario.scenario_id.startswith(f"gen-{family}-s21-") for g in scenes)
 
 
@@ -46,11 +45,7 @@ def test_many_scenes_of_each_family_pass_the_oracle(family, side):
 
 def test_contract_shape_and_sdc(family_scenes):
     _, scenes = family_scenes
-    for g in scenes:
-        s = g.scenario.validate()
-        assert s.num_steps == 91 and s.current_time_index == 10
-        assert s.agent_type[s.sdc_index] == AgentType.VEHICLE and s.valid[s.sdc_index].all()
-        assert s.tracks_to_predict[0] == s.sdc_index
+    contract.assert_shape_sdc_and_goals(scenes)
     counts = np.array([g.scenario.num_agents for g in scenes])
     assert counts.max() <= 40 and np.mean(counts >= 10) >= 0.8, counts
 
@@ -58,38 +53,11 @@ def test_contract_shape_and_sdc(family_scenes):
 def test_road_edges_enclose_every_on_road_track(family_scenes):
     """The edges polygonise into the drivable area (holes, such as a roundabout's island,
     are its interior rings): every vehicle and cyclist centre lies inside, no pedestrian."""
-    _, scenes = family_scenes
-    for g in scenes:
-        s = g.scenario
-        edges = [shapely.LineString(p[:, :2].astype(float))
-                 for p in s.roads_of_type(RoadType.ROAD_EDGE)]
-        areas = sorted(shapely.polygonize(edges).geoms, key=lambda a: -a.area)
-        outer = areas[0]
-        hull = shapely.Polygon(outer.exterior)
-        holes = [a for a in areas[1:] if hull.contains(a.representative_point())]
-        assert len(areas) == 1 + len(holes), (s.scenario_id, len(areas))
-        drivable = shapely.Polygon(outer.exterior, [h.exterior for h in holes])
-        on_road = s.agent_type != AgentType.PEDESTRIAN
-        for who, expected in ((on_road, True), (~on_road, False)):
-            a, t = np.nonzero(s.valid & who[:, None])
-            inside = shapely.contains_xy(drivable, s.x[a, t].astype(float),
-                                         s.y[a, t].astype(float))
-            assert (inside == expected).all(), s.scenario_id
+    contract.assert_edges_enclose_on_road_tracks(family_scenes[1])
 
 
 def test_log_replay_has_no_collision_or_off_road(family_scenes):
-    _, scenes = family_scenes
-    env = VecEnv([g.scenario for g in scenes], SimSettings(mode="log-replay", record=True))
-    env.reset(0)
-    while not env.step(None)[-1]["episode_done"]:
-        pass
-    r = env.rollout()
-    metrics = episode_metrics(r)
-    on_road = r.agent_type != AgentType.PEDESTRIAN
-    for name in ("collision", "offroad"):
-        value, defined = metrics[name]
-        assert defined[on_road].any()
-        assert (value[defined & on_road] == 0).all(), name
+    contract.assert_log_replay_is_clean(family_scenes[1])
 
 
 def _lane_heading_span(s) -> float:

@@ -50,6 +50,7 @@ class Family(StrEnum):
     skewed = "skewed"
     roundabout = "roundabout"
     either_way = "either_way"  # opt-in: no default mix draws it (sim.generator.either_way)
+    junction_grid = "junction_grid"  # opt-in (sim.generator.grid)
 
 
 @data_app.command("generate")

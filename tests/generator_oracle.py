@@ -215,6 +215,8 @@ class _Sim:
         self.stop_count = np.zeros(self.A, np.int64)
         self.arrival = np.full(self.A, np.iinfo(np.int64).max)
         self.not_self = ~np.eye(self.A, dtype=bool)
+        self.route = np.full((self.A, 1), -1) if d.route is None else d.route
+        self.hop = np.zeros(self.A, np.int64)
         self.lc_options = [self._lc_options(a) for a in range(self.A)]
 
     def _lc_options(self, a: int) -> list[tuple[float, int]]:
@@ -237,6 +239,7 @@ class _Sim:
     def step(self, t: int) -> None:
         L, d = self.L, self.d
         if self.junction:
+            self._hand_off()
             gap_lead, v_lead, pos = self._leaders_on_segments()
             gap_stop = self._junction_control(t, pos)
         else:
@@ -263,6 +266,21 @@ class _Sim:
         length = L.path_length[self.path]
         self.active &= self.s < length - 0.05
         self.s = np.minimum(self.s, length)
+
+    def _hand_off(self) -> None:
+        """Junction grids: a driver that has left its junction takes the next path of its
+        route, which starts on the lane it is on, and approaches the next junction afresh."""
+        L = self.L
+        for i in range(self.A):
+            k = self.hop[i]
+            if self.passed[i] and k < self.route.shape[1] and self.route[i, k] >= 0:
+                q = self.route[i, k]
+                self.s[i] -= L.seg_offset[self.path[i], L.path_segments[q, 0]]
+                self.path[i] = q
+                self.hop[i] += 1
+                self.passed[i] = False
+                self.stop_count[i] = 0
+                self.arrival[i] = np.iinfo(np.int64).max
 
     # ------------------------------------------------------------------ leaders
 

@@ -7,7 +7,9 @@ mirroring a map. It is a vector of small integers, each a binned measure of the 
 
   lanes, edges   lane / road-edge polyline counts, on a log scale (two bins per doubling)
   junctions      places where lanes branch or merge: lane-polyline endpoints where three or
-                 more lane ends meet, chained together when within `JUNCTION_LINK_M` (capped)
+                 more lane ends meet, chained together when within `JUNCTION_LINK_M` (capped);
+                 a generated junction grid (`sim.generator.grid`) counts each of its 2-4
+                 junctions, every other generated family at most one
   lane_length    total lane length, on a log scale (a bin per factor `LENGTH_STEP`)
   curvature      share of the lane length on gently / sharply curving lanes, in quarters
   orientation_k  how much the lanes' directions repeat every 360/k degrees, k = 2, 4, 6: the

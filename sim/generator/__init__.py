@@ -28,7 +28,8 @@ left-hand traffic with all geometry and rules intact.
 
 Opt-in families (`OPT_IN_FAMILIES`) are drawn only when named, never by a version's default
 mix: `either_way` (`sim.generator.either_way`), an unmarked road on which no driving side is
-forced.
+forced, and `junction_grid` (`sim.generator.grid`, version 3 on), 2-4 junctions along one main
+road with lights at some and stop signs at others, whose drivers go on through several.
 """
 
 from __future__ import annotations
@@ -75,10 +76,10 @@ DIALS_SINCE = 3
 DENSITY_MAX = WOMD_MAX_AGENTS / scene.MAX_AGENTS
 # The generator version that introduced each family.
 FAMILY_SINCE: dict[str, int] = {"straight": 1, "four_way": 1, "t_junction": 1, "curved": 2,
-                                "on_ramp": 2, "skewed": 2, "roundabout": 2}
+                                "on_ramp": 2, "skewed": 2, "roundabout": 2, "junction_grid": 3}
 # Families for experiments of their own, outside every default mix (so stores of the default
 # mix stay as they are); any generator version draws them when named.
-OPT_IN_FAMILIES: tuple[str, ...] = ("either_way",)
+OPT_IN_FAMILIES: tuple[str, ...] = ("either_way", "junction_grid")
 MAX_ATTEMPTS = 8
 
 

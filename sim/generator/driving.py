@@ -53,6 +53,8 @@ class Drivers:
     stop_steps: np.ndarray    # int, steps standing at a stop line before asking to go
     gap_time_s: np.ndarray    # accepted time gap to priority traffic
     lc_target: np.ndarray     # int lane path to change to, -1 for none
+    # int [A, H] paths taken at the next junctions (junction grids), -1 for none; None: none
+    route: np.ndarray | None = None
 
 
 def speed_envelope(layout: Layout, limits_mps: np.ndarray) -> np.ndarray:
@@ -112,7 +114,9 @@ def simulate(layout: Layout, drivers: Drivers, limits_mps: np.ndarray, steps: in
         np.full(A, kernels.NO_ARRIVAL, np.int64), np.zeros(A, np.int64))
     work = kernels.TrafficWork(f8(), f8(), f8(), f8(), np.zeros((A, A)), f8(), b1(), f8(), b1(),
                                b1(), np.zeros(A, np.int64))
-    kernels.run_traffic(rules, paths, drivers, state, work, s_hist, p_hist)
+    route = np.full((A, 1), -1, np.int64) if d.route is None else d.route.astype(np.int64)
+    routes = kernels.Routes(route, np.zeros(A, np.int64))
+    kernels.run_traffic(rules, paths, drivers, state, work, s_hist, p_hist, routes)
     return s_hist, p_hist
 
 

@@ -94,6 +94,14 @@ class TrafficState(NamedTuple):
     lc_next: np.ndarray
 
 
+class Routes(NamedTuple):
+    """Routes through several junctions (junction grids): per driver the paths [A, H] it moves
+    on to at the next junctions (-1: none), and how many of them it has taken [A]."""
+
+    next_path: np.ndarray
+    hop: np.ndarray
+
+
 class TrafficWork(NamedTuple):
     """Per-driver work arrays [A] (pos [A, A]), overwritten by the run."""
 
@@ -286,6 +294,24 @@ def _junction_control(t, rules, paths, drivers, state, work):
 
 
 @njit(cache=True)
+def _hand_off(routes, path, s, passed, stop_count, arrival, path_segments, seg_offset):
+    """A driver whose rear has left its junction moves on to the next path of its route, which
+    starts on the lane it is on: its arc length becomes the new path's (that lane's offset in
+    the old path taken off), and it approaches the next junction afresh."""
+    next_path, hop = routes
+    for i in range(path.shape[0]):
+        k = hop[i]
+        if passed[i] and k < next_path.shape[1] and next_path[i, k] >= 0:
+            q = next_path[i, k]
+            s[i] -= seg_offset[path[i], path_segments[q, 0]]
+            path[i] = q
+            hop[i] = k + 1
+            passed[i] = False
+            stop_count[i] = 0
+            arrival[i] = NO_ARRIVAL
+
+
+@njit(cache=True)
 def _idm_one(a, v, v_lead, gap, s0, headway, a_max, b_comf):
     s_star = s0[a] + max(0.0, v[a] * headway[a] + v[a] * (v[a] - v_lead) /
                          (2 * np.sqrt(a_max[a] * b_comf[a])))
@@ -324,10 +350,10 @@ def _safe_change(a, target_y, path, xs, ys, v, hl, width, active, direction, cle
 
 
 @njit(cache=True)
-def run_traffic(rules, paths, drivers, state, work, s_hist, p_hist):
+def run_traffic(rules, paths, drivers, state, work, s_hist, p_hist, routes):
     """Run `rules.steps` steps of the traffic; s_hist, p_hist [A, steps] get each driver's arc
     length and path. rules `TrafficRules`, paths `PathTable`, drivers `DriverParams`, state
-    `TrafficState` and work `TrafficWork` (updated)."""
+    `TrafficState`, work `TrafficWork` and routes `Routes` (updated)."""
     (steps, dt, max_brake, clearance, safe_brake, commit_horizon_s, stop_speed, yellow_brake,
      junction, signal, lane_drop_path, lane_drop_last_s) = rules
     (path_signal, path_segments, path_seg_start, seg_offset, first, spacing, last, length,
@@ -340,6 +366,7 @@ def run_traffic(rules, paths, drivers, state, work, s_hist, p_hist):
     A = s.shape[0]
     for t in range(steps):
         if junction:
+            _hand_off(routes, path, s, passed, stop_count, arrival, path_segments, seg_offset)
             _leaders_on_segments(path, s, v, hl, active, path_segments, path_seg_start,
                                  seg_offset, shadow, conn_start, gap_lead, v_lead, pos)
             _junction_control(t, rules, paths, drivers, state, work)

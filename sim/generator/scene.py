@@ -21,8 +21,8 @@ from sim.data.scenario import (
     SignalState,
     last_valid_positions,
 )
+from sim.generator import grid, spread
 from sim.generator import plausibility as check
-from sim.generator import spread
 from sim.generator.corridor import CorridorSpec, corridor_layout
 from sim.generator.dials import DEFAULT_DIALS, TrafficDials
 from sim.generator.driving import DT_S, Drivers, simulate, speed_envelope
@@ -234,7 +234,7 @@ class _Population:
 
     def drivers(self) -> tuple[Drivers, dict[str, np.ndarray]]:
         col = {k: np.array([row[k] for row in self.rows]) for k in self.rows[0]}
-        d = Drivers(**{k: col[k] for k in Drivers.__dataclass_fields__})
+        d = Drivers(**{k: col[k] for k in Drivers.__dataclass_fields__ if k in col})
         return d, col
 
 
@@ -365,6 +365,10 @@ def populate(family: str, layout: Layout, limits: np.ndarray, pop: _Population) 
         populate_straight(layout, limits, pop)
     else:
         populate_junction(layout, limits, pop)
+    if family == grid.FAMILY:  # drivers go on through the next junctions
+        hops = grid.route_hops(layout)
+        for row in pop.rows:
+            row["route"] = grid.draw_route(layout, row["path"], pop.rng, hops)
 
 
 def _is_lane_path(layout: Layout, p: int) -> bool:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from sim.generator.corridor import CorridorSpec, corridor_layout
+from sim.generator.grid import GridSpec, grid_layout
 from sim.generator.junction import JunctionSpec, junction_layout
 from sim.generator.layout import Layout
 from sim.generator.roundabout import RoundaboutSpec, roundabout_layout
@@ -74,7 +75,8 @@ def choose_layout(family: str, rng: np.random.Generator, x: float) -> tuple[Layo
     draw_spec, build = {"four_way": (_four_way, junction_layout),
                         "t_junction": (_t_junction, junction_layout),
                         "skewed": (_skewed, junction_layout),
-                        "roundabout": (_roundabout, roundabout_layout)}[family]
+                        "roundabout": (_roundabout, roundabout_layout),
+                        "junction_grid": (_junction_grid, grid_layout)}[family]
     layout = None
     for _ in range(LAYOUT_DRAWS):
         try:
@@ -240,6 +242,30 @@ def _skewed(rng, w: float, x: float) -> JunctionSpec:
                                          lanes),
                         all_stop=all_stop, lane_width_m=w, corner_radius_m=_corner(rng, x),
                         signal=signal, clearance_stride=CLEARANCE_STRIDE)
+
+
+def _junction_grid(rng, w: float, x: float) -> GridSpec:
+    """2-4 junctions 120-180 m apart (so that the diversity signature, which chains lane
+    branch points within 60 m, counts each apart) along a main road of 1-2 lanes each way:
+    lights at one (or more), stop signs at another (or more; two-way or all-way); a junction
+    with lights has side roads both ways, one with stop signs both ways or (a T) one."""
+    count = int(pick(rng, (2,), (2, 3, 4), x, p=[0.45, 0.35, 0.2]))
+    lit, stopped = rng.choice(count, 2, replace=False)
+    signal = [k == lit or (k != stopped and rng.random() < 0.3) for k in range(count)]
+    side = [rng.choice(["both", "north", "south"], p=[0.6, 0.2, 0.2]) for _ in range(count)]
+    side = ["both" if lit_k else s for lit_k, s in zip(signal, side, strict=True)]
+    return GridSpec("junction_grid",
+                    spacing_m=tuple(draw(rng, (140.0, 140.0), (120.0, 180.0), x)
+                                    for _ in range(count - 1)),
+                    north=tuple(s != "south" for s in side),
+                    south=tuple(s != "north" for s in side),
+                    signal=tuple(bool(v) for v in signal),
+                    all_stop=tuple(bool(not v and rng.random() < 0.35) for v in signal),
+                    main_lanes=int(pick(rng, (1,), (1, 2), x, p=[0.5, 0.5])), lane_width_m=w,
+                    corner_radius_m=_corner(rng, x),
+                    main_arm_m=draw(rng, (70.0, 70.0), (55.0, 110.0), x),
+                    side_arm_m=draw(rng, (65.0, 65.0), (50.0, 100.0), x),
+                    clearance_stride=CLEARANCE_STRIDE)
 
 
 def _roundabout(rng, w: float, x: float) -> RoundaboutSpec:

@@ -29,6 +29,7 @@ import shapely
 
 from sim.data.scenario import LaneSubtype, RoadEdgeSubtype, RoadType
 from sim.generator import geometry as g
+from sim.generator import layout_kernels
 from sim.geometry import box_corners
 
 # Largest boxes the sweep checks must clear (vehicles drawn up to 5.2 x 2.1 m, margin added).
@@ -42,6 +43,9 @@ PATH_GAP_M = 400.0
 CROSSWALK_WIDTH_M = 3.0
 # Road edges close each road's open end this far beyond the end of its lanes.
 MOUTH_M = 4.0
+# Box-to-curb distances this close to the clearance threshold are left to shapely (GEOS
+# computes distances its own way; the kernel's differ from its in the last bits).
+NEAR_TOLERANCE_M = 1e-9
 
 SEG_APPROACH, SEG_CONNECTOR, SEG_EXIT, SEG_LANE, SEG_SIDEWALK = range(5)
 KIND_ROAD, KIND_SIDEWALK = 0, 1
@@ -312,19 +316,24 @@ def _junction_conflicts(layout: Layout) -> None:
     waiting = [_Sweep(_sweep_boxes(layout, p, layout.conn_start[p] - 20.0,
                                    layout.conn_start[p] - hl - 0.3, L, W)) for p in roads]
     first_seg = layout.path_segments[:, 0]
-    for i, p in enumerate(roads):
-        for j in range(i + 1, len(roads)):
-            q = roads[j]
-            if first_seg[p] == first_seg[q]:
-                # Same approach lane: drivers queue in order and follow each other through the
-                # shared start of their connectors instead of reserving against each other.
-                layout.shadow[p, q] = _shadow(layout, q, sweeps[i], L, W)
-                layout.shadow[q, p] = _shadow(layout, p, sweeps[j], L, W)
-            elif _any_overlap(sweeps[i], sweeps[j]):
-                layout.conflict[p, q] = layout.conflict[q, p] = True
-    layout.setback_violations = sum(
-        first_seg[p] != first_seg[q] and _any_overlap(sweeps[i], waiting[j])
-        for i, p in enumerate(roads) for j, q in enumerate(roads))
+    n = len(roads)
+    i, j = np.triu_indices(n, 1)
+    apart = first_seg[roads[i]] != first_seg[roads[j]]
+    # Connector sweeps k < n, waiting sweeps n + k: each pair of other approach lanes is tested
+    # for a conflict once and for setbacks both ways.
+    wi, wj = np.nonzero(first_seg[roads][:, None] != first_seg[roads][None, :])
+    hits = _sweep_pairs(sweeps + waiting, np.concatenate([i[apart], wi]),
+                        np.concatenate([j[apart], n + wj]))
+    conflict = hits[:int(apart.sum())]
+    layout.conflict[roads[i[apart][conflict]], roads[j[apart][conflict]]] = True
+    layout.conflict[roads[j[apart][conflict]], roads[i[apart][conflict]]] = True
+    layout.setback_violations = int(hits[int(apart.sum()):].sum())
+    for a, b in zip(i[~apart], j[~apart]):
+        # Same approach lane: drivers queue in order and follow each other through the shared
+        # start of their connectors instead of reserving against each other.
+        p, q = roads[a], roads[b]
+        layout.shadow[p, q] = _shadow(layout, q, sweeps[a], L, W)
+        layout.shadow[q, p] = _shadow(layout, p, sweeps[b], L, W)
 
 
 def _shadow(layout: Layout, q: int, sweep_p: _Sweep, length: float, width: float) -> float:
@@ -355,28 +364,33 @@ def _norm(v: np.ndarray) -> np.ndarray:
     return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1])
 
 
+def _sweep_pairs(sweeps: list[_Sweep], first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """Whether some box of sweeps[first[m]] overlaps some box of sweeps[second[m]], per m."""
+    out = np.zeros(len(first), np.bool_)
+    if not len(first):
+        return out
+    start = np.concatenate([[0], np.cumsum([len(w.boxes) for w in sweeps])]).astype(np.int64)
+    layout_kernels.sweep_pairs_overlap(
+        np.concatenate([w.boxes for w in sweeps]), np.concatenate([w.centres for w in sweeps]),
+        start, np.array([w.inner for w in sweeps]), np.array([w.outer for w in sweeps]),
+        np.array([w.lo for w in sweeps]), np.array([w.hi for w in sweeps]),
+        first.astype(np.int64), second.astype(np.int64), out)
+    return out
+
+
 def _any_overlap(a: _Sweep, b: _Sweep) -> bool:
     """Whether some box of a overlaps some box of b."""
-    outer = a.outer + b.outer
-    if (np.maximum(a.lo - b.hi, b.lo - a.hi) > outer).any():
-        return False  # every pair of centres is farther apart than the boxes reach
-    d = _norm(a.centres[:, None] - b.centres[None])
-    if (d < a.inner + b.inner).any():
-        return True  # inscribed circles overlap
-    ia, ib = np.nonzero(d <= outer)
-    return bool(ia.size) and bool(g.convex_overlap(a.boxes[ia], b.boxes[ib]).any())
+    return bool(_sweep_pairs([a, b], np.array([0]), np.array([1]))[0])
 
 
 def _overlap_each(a: np.ndarray, b: _Sweep) -> np.ndarray:
     """Per box of a [n, 4, 2]: whether it overlaps some box of b (`_any_overlap` of each box
-    alone, in one pass: a call per box was most of a junction layout's cost)."""
+    alone, in one pass)."""
     ca = a.mean(1)
     inner = _norm(a[:, 1] - a[:, 2]) / 2 + b.inner
     outer = _norm(a - ca[:, None]).max(1) + b.outer
-    d = _norm(ca[:, None] - b.centres[None])
-    hit = (d < inner[:, None]).any(1)  # inscribed circles overlap
-    ia, ib = np.nonzero((d <= outer[:, None]) & ~hit[:, None])
-    hit[ia[g.convex_overlap(a[ia], b.boxes[ib])]] = True
+    hit = np.zeros(len(a), np.bool_)
+    layout_kernels.boxes_overlap_sweep(a, ca, inner, outer, b.boxes, b.centres, hit)
     return hit
 
 
@@ -409,8 +423,10 @@ def check_layout_clearance(layout: Layout, stride: int = 1) -> None:
 def _touching_a_block(paths: list[tuple[int, np.ndarray]], blocks) -> set[int]:
     """Paths some of whose boxes [n, 4, 2] come within a block's rounding radius + 1e-6 of its
     polygon (a block is polygon (+) disk(radius)). A box is that near when it is that near one
-    edge of the polygon or lies inside it (then so does its first corner): a tree of the boxes
-    gives each edge the few boxes around it, instead of every box every polygon."""
+    edge of the polygon or lies inside it (then so does its first corner). The distances of
+    boxes to the edges (cut short, so that each edge's bounds hold few boxes) come from a
+    kernel; shapely settles the few boxes whose distance the kernel finds too close to the
+    threshold to tell (a tree of shapely boxes for all of them was most of a layout's cost)."""
     if not paths:
         return set()
     corners = np.concatenate([b for _, b in paths])
@@ -422,10 +438,16 @@ def _touching_a_block(paths: list[tuple[int, np.ndarray]], blocks) -> set[int]:
         pieces = _short_edges(shapely.get_coordinates(block.exterior))
         edges.append(pieces)
         reach.append(np.full(len(pieces), radius + 1e-6))
-    tree = shapely.STRtree(shapely.polygons(corners))
-    _, hit = tree.query(shapely.linestrings(np.concatenate(edges)), predicate="dwithin",
-                        distance=np.concatenate(reach))
-    near[hit] = True
+    edges, reach = np.concatenate(edges), np.concatenate(reach)
+    unsure = np.zeros(len(corners), bool)
+    lo, hi = corners.min(1), corners.max(1)
+    layout_kernels.boxes_near_edges(corners, lo, hi, np.argsort(lo[:, 0], kind="stable"), edges,
+                                   reach, NEAR_TOLERANCE_M, near, unsure)
+    ask = np.flatnonzero(unsure & ~near)
+    if ask.size:
+        tree = shapely.STRtree(shapely.polygons(corners[ask]))
+        _, hit = tree.query(shapely.linestrings(edges), predicate="dwithin", distance=reach)
+        near[ask[hit]] = True
     return {paths[i][0] for i in np.unique(owner[near])}
 
 
@@ -460,7 +482,12 @@ def _outside_every_block(paths: list[tuple[int, np.ndarray]], blocks) -> set[int
 
 def _inside_block(corners: np.ndarray, block, radius: float) -> bool:
     """Whether every point [N, 2] lies inside the (prepared) polygon (+) disk(radius), by at
-    least 1e-6: the signed distance (negative inside) is <= radius - 1e-6."""
+    least 1e-6: the signed distance (negative inside) is <= radius - 1e-6. A kernel decides
+    unless some point lies too close to its threshold to tell; shapely decides those."""
+    verdict = layout_kernels.points_in_block(corners, shapely.get_coordinates(block.exterior),
+                                             radius, NEAR_TOLERANCE_M)
+    if verdict >= 0:
+        return bool(verdict)
     points = shapely.points(corners)
     inside = shapely.intersects(block, points)
     if radius < 1e-6 and inside.any() and \

@@ -9,11 +9,13 @@ import pytest
 import shapely
 
 from sim.generator import layout as lay
+from sim.generator import layout_kernels
 from sim.generator.corridor import CorridorSpec, corridor_layout
 from sim.generator.junction import JunctionSpec, junction_layout
 from sim.generator.layout import path_samples
 from sim.generator.roundabout import RoundaboutSpec, roundabout_layout
 from sim.geometry import box_corners
+from tests import layout_twins as twins
 
 
 def _reference_rejected(layout, stride: int = 1) -> list[int]:
@@ -93,3 +95,89 @@ def test_sweep_overlaps_agree_with_shapely():
         each = shapely.intersects(shapely.polygons(a), union_b)
         assert lay._overlap_each(a, lay._Sweep(b)).tolist() == each.tolist()
         assert lay._any_overlap(lay._Sweep(a), lay._Sweep(b)) == bool(each.any())
+
+
+# ----------------------------------------------------------------------------- numba twins
+
+
+def _random_boxes(rng, n: int, spread: float = 10.0) -> np.ndarray:
+    return box_corners(*rng.uniform(-spread, spread, (2, n)), rng.uniform(-3, 3, n),
+                       rng.uniform(0.5, 6.0, n), rng.uniform(0.5, 2.5, n))
+
+
+def test_layout_kernels_match_numpy_twins():
+    rng = np.random.default_rng(7)
+    seen = set()
+    for _ in range(200):
+        a = _random_boxes(rng, int(rng.integers(1, 12)))
+        b = _random_boxes(rng, int(rng.integers(1, 12)))
+        expect = twins.sweeps_overlap_numpy(a, b)
+        seen.add(expect)
+        assert lay._any_overlap(lay._Sweep(a), lay._Sweep(b)) == expect
+        assert lay._overlap_each(a, lay._Sweep(b)).tolist() == \
+            twins.overlap_each_numpy(a, b).tolist()
+    assert seen == {True, False}
+
+
+def test_box_segment_distances_match_the_twin_and_shapely():
+    rng = np.random.default_rng(8)
+    boxes = _random_boxes(rng, 300)
+    for _ in range(20):
+        seg = rng.uniform(-12, 12, (2, 2))
+        kernel = np.array([layout_kernels.box_segment_distance(b, *seg[0], *seg[1])
+                           for b in boxes])
+        exact = shapely.distance(shapely.polygons(boxes), shapely.LineString(seg))
+        assert np.allclose(kernel, twins.box_segment_distance_numpy(boxes, seg), atol=1e-12)
+        assert np.allclose(kernel, exact, atol=1e-12)
+        assert (kernel == 0).any() and (kernel > 0).any()
+
+
+def test_boxes_near_edges_leaves_the_close_calls_to_the_caller():
+    """Boxes clearly inside the reach are near, clearly outside are not, and those within the
+    tolerance of it are marked unsure (here a box whose corner lies exactly at the reach)."""
+    rng = np.random.default_rng(9)
+    boxes = _random_boxes(rng, 400)
+    edges = rng.uniform(-12, 12, (30, 2, 2))
+    reach = rng.uniform(0.0, 2.0, 30)
+    square = box_corners(0.0, 50.0, 0.0, 2.0, 2.0)  # corners at x = +-1, y = 49, 51
+    boxes = np.concatenate([boxes, square[None]])
+    edges = np.concatenate([edges, [[[1.5, 40.0], [1.5, 60.0]]]])
+    reach = np.append(reach, 0.5)
+    near, unsure = np.zeros(len(boxes), bool), np.zeros(len(boxes), bool)
+    lo, hi = boxes.min(1), boxes.max(1)
+    layout_kernels.boxes_near_edges(boxes, lo, hi, np.argsort(lo[:, 0], kind="stable"), edges,
+                                   reach, 1e-9, near, unsure)
+    dist = np.stack([twins.box_segment_distance_numpy(boxes, e) for e in edges], 1)
+    assert near.tolist() == (dist < reach - 1e-9).any(1).tolist()
+    assert unsure[-1] and not near[-1]
+    assert (near | unsure).tolist() == (dist <= reach + 1e-9).any(1).tolist()
+    assert 0 < near.sum() < len(boxes)
+
+
+def _star(rng, k: int) -> np.ndarray:
+    """A closed non-convex ring of k points round the origin."""
+    angle = np.sort(rng.uniform(0, 2 * np.pi, k))
+    r = rng.uniform(3.0, 10.0, k)
+    ring = np.column_stack([r * np.cos(angle), r * np.sin(angle)])
+    return np.vstack([ring, ring[:1]])
+
+
+def test_points_in_block_matches_the_twin_and_shapely():
+    rng = np.random.default_rng(10)
+    verdicts = set()
+    for case in range(120):
+        ring = _star(rng, int(rng.integers(3, 30)))
+        radius = (0.0, 0.5, 2.0)[case % 3]
+        points = rng.uniform(-4, 4, (int(rng.integers(1, 8)), 2))
+        if case % 10 == 0:
+            # A point right at its threshold (1e-6 inside, or radius - 1e-6 outside, a square's
+            # side): too close to tell.
+            ring = 5.0 * np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0],
+                                   [-1.0, -1.0]])
+            points[0] = [5.0 + radius - 1e-6, 0.3]
+        kernel = layout_kernels.points_in_block(points, ring, radius, 1e-9)
+        assert kernel == twins.points_in_block_numpy(points, ring, radius, 1e-9)
+        verdicts.add(kernel)
+        if kernel >= 0:
+            assert kernel == _corners_inside(points[None], ring[:-1], radius)
+    assert verdicts == {-1, 0, 1}

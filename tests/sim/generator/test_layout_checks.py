@@ -181,3 +181,22 @@ def test_points_in_block_matches_the_twin_and_shapely():
         if kernel >= 0:
             assert kernel == _corners_inside(points[None], ring[:-1], radius)
     assert verdicts == {-1, 0, 1}
+
+
+def test_close_calls_are_settled_by_shapely():
+    """A box exactly at a block's reach, and corners exactly at a block's inner margin: the
+    kernels cannot tell, and the checks decide what shapely decides."""
+    square = np.array([[1.5, -5.0], [10.0, -5.0], [10.0, 5.0], [1.5, 5.0]])
+    box = box_corners(0.0, 0.0, 0.0, 2.0, 2.0)  # right side at x = 1: 0.5 m from the square
+    for radius in (0.5 - 1e-6, 0.5 - 2e-6, 0.5):
+        block = shapely.Polygon(square)
+        shapely.prepare(block)
+        expect = shapely.dwithin(shapely.Polygon(box), block, radius + 1e-6)
+        assert lay._touching_a_block([(3, box[None])], [(block, radius)]) == (
+            {3} if expect else set())
+    corners = np.array([[1.5 + 1e-6, 0.0], [5.0, 0.0]])  # 1e-6 inside the square's side
+    block = shapely.Polygon(square)
+    shapely.prepare(block)
+    assert layout_kernels.points_in_block(corners, shapely.get_coordinates(block.exterior), 0.0,
+                                          lay.NEAR_TOLERANCE_M) == -1
+    assert lay._inside_block(corners, block, 0.0) == _corners_inside(corners[None], square, 0.0)

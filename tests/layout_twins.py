@@ -81,3 +81,21 @@ def points_in_block_numpy(points: np.ndarray, ring: np.ndarray, radius: float,
     ok = np.where(d <= tol, np.where(ok_in == ok_out, ok_in, -1),
                   np.where(inside, ok_in, ok_out))
     return 0 if (ok == 0).any() else (-1 if (ok < 0).any() else 1)
+
+
+def points_along_numpy(line: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """`points_along` point by point: the first segment whose end lies beyond the distance."""
+    d = np.diff(line, axis=0)
+    seg = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+    start = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+    out = []
+    for x in dist:
+        hit = np.flatnonzero(start + seg > x)
+        if x <= 0 or not hit.size:
+            out.append(line[0] if x <= 0 else line[-1])
+            continue
+        i = hit[0]
+        frac = (x - start[i]) / seg[i]
+        out.append(line[i] if frac <= 0 else line[i + 1] if frac >= 1 else
+                   (line[i + 1] - line[i]) * frac + line[i])
+    return np.array(out)

@@ -233,3 +233,36 @@ def points_in_block(points, ring, radius, tol):
         if ok < 0:
             verdict = -1
     return verdict
+
+
+@njit(cache=True)
+def points_along(line, dist, out):
+    """out[k] [n, 2]: the point dist[k] m (ascending, >= 0) along the polyline [m, 2], as GEOS
+    interpolates (`shapely.line_interpolate_point`): segment lengths summed from the start, the
+    point `frac` into its segment at (p1 - p0) * frac + p0, the end point past the end. One pass
+    for all points (GEOS walks from the start for each)."""
+    i, total = 0, 0.0
+    last = line.shape[0] - 1
+    for k in range(dist.shape[0]):
+        d = dist[k]
+        if d <= 0.0:
+            out[k, 0], out[k, 1] = line[0, 0], line[0, 1]
+            continue
+        while i < last:
+            dx, dy = line[i + 1, 0] - line[i, 0], line[i + 1, 1] - line[i, 1]
+            seg = np.sqrt(dx * dx + dy * dy)
+            if total + seg > d:
+                break
+            total += seg
+            i += 1
+        if i == last:
+            out[k, 0], out[k, 1] = line[last, 0], line[last, 1]
+            continue
+        frac = (d - total) / seg
+        if frac <= 0.0:
+            out[k, 0], out[k, 1] = line[i, 0], line[i, 1]
+        elif frac >= 1.0:
+            out[k, 0], out[k, 1] = line[i + 1, 0], line[i + 1, 1]
+        else:
+            out[k, 0] = (line[i + 1, 0] - line[i, 0]) * frac + line[i, 0]
+            out[k, 1] = (line[i + 1, 1] - line[i, 1]) * frac + line[i, 1]

@@ -24,6 +24,7 @@ import shapely
 from sim import portable_math as pm
 from sim.data.scenario import RoadEdgeSubtype, RoadLineSubtype, RoadType
 from sim.generator import geometry as g
+from sim.generator import layout_kernels
 from sim.generator.corridor import _samples
 from sim.generator.layout import (
     CLASS_MAIN,
@@ -258,7 +259,18 @@ def _sidewalks(b: _Builder, curb: np.ndarray) -> None:
     for depth, reverse in zip(SIDEWALK_DEPTHS_M, (False, True), strict=True):
         walk = shapely.offset_curve(line, -depth, quad_segs=16)
         length = walk.length
-        pts = shapely.get_coordinates(shapely.line_interpolate_point(
-            walk, np.linspace(0.0, length, max(2, int(np.ceil(length / 0.25)) + 1))))
+        pts = _points_along(walk, np.linspace(0.0, length,
+                                              max(2, int(np.ceil(length / 0.25)) + 1)))
         samples = _samples(pts[::-1] if reverse else pts)
         b.path([b.segment(Segment(SEG_SIDEWALK, samples, (CLASS_WALK, CLASS_WALK)))])
+
+
+def _points_along(walk, along: np.ndarray) -> np.ndarray:
+    """Points [n, 2] at arc lengths `along` (ascending) on the line `walk`: those
+    `shapely.line_interpolate_point` gives, by a kernel's single pass where the line is one
+    piece."""
+    if shapely.get_type_id(walk) != shapely.GeometryType.LINESTRING:
+        return shapely.get_coordinates(shapely.line_interpolate_point(walk, along))
+    pts = np.zeros((len(along), 2))
+    layout_kernels.points_along(shapely.get_coordinates(walk), along, pts)
+    return pts

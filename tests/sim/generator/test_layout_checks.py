@@ -200,3 +200,28 @@ def test_close_calls_are_settled_by_shapely():
     assert layout_kernels.points_in_block(corners, shapely.get_coordinates(block.exterior), 0.0,
                                           lay.NEAR_TOLERANCE_M) == -1
     assert lay._inside_block(corners, block, 0.0) == _corners_inside(corners[None], square, 0.0)
+
+
+def test_points_along_match_the_twin_and_shapely_bit_for_bit():
+    """Roundabout sidewalks are sampled by the kernel: the very points shapely interpolates."""
+    rng = np.random.default_rng(11)
+    for case in range(40):
+        m = int(rng.integers(2, 120))
+        if case % 2:
+            t = np.sort(rng.uniform(0, 2 * np.pi, m))
+            line = rng.uniform(5, 40) * np.column_stack([np.cos(t), np.sin(t)])
+        else:
+            line = np.cumsum(rng.uniform(-3, 3, (m, 2)), 0)
+        walk = shapely.offset_curve(shapely.LineString(line), -rng.uniform(0.5, 3),
+                                    quad_segs=16)
+        if shapely.get_type_id(walk) != shapely.GeometryType.LINESTRING:
+            continue
+        dist = np.linspace(0.0, walk.length, max(2, int(np.ceil(walk.length / 0.25)) + 1))
+        dist = np.concatenate([[-1.0], dist, [walk.length + 5.0]])
+        pts = shapely.get_coordinates(walk)
+        out = np.zeros((len(dist), 2))
+        layout_kernels.points_along(pts, dist, out)
+        exact = shapely.get_coordinates(shapely.line_interpolate_point(walk, np.maximum(dist,
+                                                                                         0.0)))
+        assert np.array_equal(out, exact)
+        assert np.array_equal(out, twins.points_along_numpy(pts, dist))

@@ -31,19 +31,24 @@ def bench_generate(
     n: Annotated[int, count_option(
         "--n", "Scenarios to generate per repeat.")] = 200,
     repeats: Annotated[int, count_option("--repeats", "Timed repeats.")] = 5,
+    workers: Annotated[int, count_option(
+        "--workers", "Worker processes generating scenes (1: this process).",
+        high=limits.THREADS_MAX)] = 1,
     json_output: JsonFlag = False,
 ) -> None:
-    """Procedural generator throughput (scenarios/s on one core), median over repeats."""
+    """Procedural generator throughput (scenarios/s, wall clock, with one process or
+    --workers), median over repeats."""
     from sim.bench.generator import bench_generator
 
     with progress_bar("warm-up, then repeats", quiet=json_output,
                       total=repeats + 1) as on_progress:
-        result = bench_generator(n=n, repeats=repeats, on_progress=on_progress)
+        result = bench_generator(n=n, repeats=repeats, on_progress=on_progress,
+                                 workers=workers)
     if json_output:
         print_json(result)
     else:
-        print(f"generator: {result['scenarios_per_s_median']:.1f} scenarios/s "
-              f"(median of {repeats} x {n})")
+        print(f"generator: {result['scenarios_per_s_median']:.1f} scenarios/s with "
+              f"{workers} worker(s) (median of {repeats} x {n})")
 
 
 @bench_app.command("digest")

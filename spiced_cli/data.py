@@ -67,6 +67,9 @@ def generate(
         "--geometry-spread", min=0.0, max=1.0,
         help="How widely road geometry varies (0 narrow .. 1 wide; default 1), recorded in "
              "the manifest.")] = None,
+    workers: Annotated[int, count_option(
+        "--workers", "Worker processes generating scenes (the store is the same for any "
+        "number).", high=limits.THREADS_MAX)] = 1,
     overwrite: Overwrite = False,
     json_output: JsonFlag = False,
 ) -> None:
@@ -80,7 +83,8 @@ def generate(
         families = [f.value for f in family] if family else None
         manifest = generate_store(out, n=n, seed=seed, families=families,
                                   traffic_side=traffic_side, overwrite=overwrite,
-                                  on_progress=on_progress, geometry_spread=geometry_spread)
+                                  on_progress=on_progress, geometry_spread=geometry_spread,
+                                  workers=workers)
     c = manifest["counts"]
     splits = {name: len(split["ids"]) for name, split in manifest["splits"].items()}
     if json_output:
@@ -90,7 +94,7 @@ def generate(
                     "traffic_side": traffic_side,
                     "version": manifest["metadata"]["generator"]["version"],
                     "geometry_spread": manifest["metadata"]["generator"]["geometry_spread"],
-                    "seconds": time.perf_counter() - started})
+                    "workers": workers, "seconds": time.perf_counter() - started})
         return
     print(f"wrote {plural(c['scenarios'], 'scenario')} ({plural(c['agents'], 'agent')}) to "
           f"{out} in {time.perf_counter() - started:.1f} s")

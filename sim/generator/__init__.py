@@ -32,6 +32,8 @@ forced.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Executor
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +41,7 @@ import numpy as np
 from sim.data.scenario import Scenario
 from sim.data.store import write_store
 from sim.errors import SpicedError
-from sim.generator import scene
+from sim.generator import parallel, scene
 from sim.generator.either_way import build_either_way
 from sim.generator.scene import GeneratedScene, build_scene
 from sim.generator.spread import DEFAULT_SPREAD
@@ -143,22 +145,44 @@ def generate_scene(index: int, seed: int = 0, families: Sequence[str] | None = N
 
 def generate_scenarios(n: int, seed: int = 0, families: Sequence[str] | None = None,
                        traffic_side: str = "right", version: int = GENERATOR_VERSION,
-                       geometry_spread: float | None = None) -> Iterator[Scenario]:
-    """Scenes 0..n-1 of `seed`, lazily; deterministic, and scene i does not depend on n."""
+                       geometry_spread: float | None = None, workers: int = 1,
+                       pool: Executor | None = None) -> Iterator[Scenario]:
+    """Scenes 0..n-1 of `seed`, lazily; deterministic, and scene i does not depend on n.
+    `workers` > 1 builds them in as many spawned processes (in `pool`, of that size, where
+    given; `sim.generator.parallel`), the same scenes in the same order."""
     chosen = check_settings(n, seed, families, traffic_side, version, geometry_spread)
-    for i in range(n):
-        yield generate_scene(i, seed, chosen, traffic_side, version, geometry_spread).scenario
+    if workers < 1:
+        raise GeneratorError(f"workers must be >= 1, got {workers}")
+    settings = dict(seed=seed, families=chosen, traffic_side=traffic_side, version=version,
+                    geometry_spread=geometry_spread)
+    if workers == 1 and pool is None:
+        for i in range(n):
+            yield generate_scene(i, **settings).scenario
+        return
+    own = parallel.scene_pool(workers) if pool is None else None
+    try:
+        yield from parallel.ordered_map(partial(_scene_chunk, settings), parallel.chunks(n),
+                                        pool or own, in_flight=2 * workers)
+    finally:
+        if own is not None:
+            own.shutdown(wait=True, cancel_futures=True)
+
+
+def _scene_chunk(settings: dict, indices: range) -> list[Scenario]:
+    """The scenarios of scenes `indices` (a worker's task: a top-level function, picklable)."""
+    return [generate_scene(i, **settings).scenario for i in indices]
 
 
 def generate_store(out, n: int, seed: int = 0, families=None, traffic_side: str = "right",
                    overwrite: bool = False,
                    on_progress: Callable[[int, int], None] | None = None,
                    version: int = GENERATOR_VERSION,
-                   geometry_spread: float | None = None) -> dict:
+                   geometry_spread: float | None = None, workers: int = 1) -> dict:
     """Generate n scenes into a new store at `out`; returns its manifest. The manifest's
     metadata records the generator settings, its version (and from version 3 the geometry
     spread) included (version=1 or 2 rewrites such a store scene for scene).
-    `on_progress(done, n)` is called after each scene."""
+    `on_progress(done, n)` is called after each scene; `workers` processes build them (the
+    store is the same for any number)."""
     chosen = check_settings(n, seed, families, traffic_side, version, geometry_spread)
     x = layout_spread(version, geometry_spread)
     metadata = {"generator": {
@@ -174,8 +198,8 @@ def generate_store(out, n: int, seed: int = 0, families=None, traffic_side: str 
             scene.STRAIGHT_LIMITS_MPH)
     if x is not None:
         metadata["generator"]["geometry_spread"] = x
-    scenes = _counted(generate_scenarios(n, seed, chosen, traffic_side, version, x), n,
-                      on_progress)
+    scenes = _counted(generate_scenarios(n, seed, chosen, traffic_side, version, x, workers),
+                      n, on_progress)
     return write_store(scenes, Path(out), overwrite=overwrite, metadata=metadata)
 
 

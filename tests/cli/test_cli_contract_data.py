@@ -133,6 +133,8 @@ CASES = [
     # other benchmarks
     ("bench-generate-n-0", ["bench", "generate", "--n", "0"], ["--n"]),
     ("bench-generate-repeats-0", ["bench", "generate", "--repeats", "0"], ["--repeats"]),
+    ("bench-generate-workers-0", ["bench", "generate", "--workers", "0"], ["--workers"]),
+    ("generate-workers-0", ["data", "generate", "{w}/new", "--workers", "0"], ["--workers"]),
     ("bench-import-min-steps-0", ["bench", "import", "{w}/a.tfrecord", "--min-steps", "0"],
      ["--min-steps"]),
     ("bench-import-format", ["bench", "import", "{w}/a.tfrecord", "--format", "csv"],
@@ -195,6 +197,24 @@ def test_generate_json_and_plural(generated, tmp_path):
     proc = spiced("data", "generate", tmp_path / "one", "--n", 1)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("wrote 1 scenario (") and "scenarios" not in proc.stdout
+
+
+def test_generate_with_two_workers_writes_the_same_store(generated, tmp_path):
+    store, payload = generated
+    proc = spiced("data", "generate", tmp_path / "two", "--n", 4, "--seed", 0, "--workers", 2,
+                  "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert payload["workers"] == 1 and json.loads(proc.stdout)["workers"] == 2
+    assert ScenarioStore(tmp_path / "two").content_digest() == \
+        ScenarioStore(store).content_digest()
+
+
+def test_bench_generate_json_reports_workers():
+    proc = spiced("bench", "generate", "--n", 2, "--repeats", 1, "--workers", 2, "--json")
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    assert result["workers"] == 2 and result["scenarios_per_repeat"] == 2
+    assert result["scenarios_per_s_median"] > 0
 
 
 def test_render_json(generated, tmp_path):

@@ -83,19 +83,32 @@ def points_in_block_numpy(points: np.ndarray, ring: np.ndarray, radius: float,
     return 0 if (ok == 0).any() else (-1 if (ok < 0).any() else 1)
 
 
-def points_along_numpy(line: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """`points_along` point by point: the first segment whose end lies beyond the distance."""
-    d = np.diff(line, axis=0)
-    seg = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
-    start = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+def points_along_numpy(line: np.ndarray, parts: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """`points_along` point by point: walk the parts' segments (and each part's end) from the
+    start until the distance falls in a segment or ends exactly at a part's end."""
+    steps = []  # (vertex, its segment's length or None at a part's end, length before it)
+    total = 0.0
+    for c in range(len(parts) - 1):
+        for i in range(parts[c], parts[c + 1] - 1):
+            d = line[i + 1] - line[i]
+            seg = float(np.sqrt(d[0] * d[0] + d[1] * d[1]))
+            steps.append((i, seg, total))
+            total += seg
+        steps.append((parts[c + 1] - 1, None, total))
     out = []
     for x in dist:
-        hit = np.flatnonzero(start + seg > x)
-        if x <= 0 or not hit.size:
-            out.append(line[0] if x <= 0 else line[-1])
-            continue
-        i = hit[0]
-        frac = (x - start[i]) / seg[i]
-        out.append(line[i] if frac <= 0 else line[i + 1] if frac >= 1 else
-                   (line[i + 1] - line[i]) * frac + line[i])
+        point = line[parts[-1] - 1]
+        for i, seg, before in steps:
+            if x <= 0:
+                point = line[parts[0]]
+            elif seg is None and before == x:
+                point = line[i]
+            elif seg is not None and before + seg > x:
+                frac = (x - before) / seg
+                point = line[i] if frac <= 0 else line[i + 1] if frac >= 1 else \
+                    (line[i + 1] - line[i]) * frac + line[i]
+            else:
+                continue
+            break
+        out.append(point)
     return np.array(out)

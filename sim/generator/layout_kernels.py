@@ -236,33 +236,47 @@ def points_in_block(points, ring, radius, tol):
 
 
 @njit(cache=True)
-def points_along(line, dist, out):
-    """out[k] [n, 2]: the point dist[k] m (ascending, >= 0) along the polyline [m, 2], as GEOS
-    interpolates (`shapely.line_interpolate_point`): segment lengths summed from the start, the
-    point `frac` into its segment at (p1 - p0) * frac + p0, the end point past the end. One pass
-    for all points (GEOS walks from the start for each)."""
-    i, total = 0, 0.0
-    last = line.shape[0] - 1
+def points_along(line, parts, dist, out):
+    """out[k] [n, 2]: the point dist[k] m (ascending, >= 0) along the polyline of parts
+    `line[parts[c]:parts[c + 1]]` [m, 2], as GEOS interpolates (`shapely.line_interpolate_point`
+    on a LineString or MultiLineString): segment lengths summed from the start part by part (the
+    gaps between parts count nothing), the point `frac` into its segment at
+    (p1 - p0) * frac + p0, a part's end where the distance ends exactly there, the last point
+    past the end. One pass for all points (GEOS walks from the start for each)."""
+    c, i, total = 0, parts[0], 0.0
+    last = parts[parts.shape[0] - 1] - 1
     for k in range(dist.shape[0]):
         d = dist[k]
         if d <= 0.0:
-            out[k, 0], out[k, 1] = line[0, 0], line[0, 1]
+            out[k, 0], out[k, 1] = line[parts[0], 0], line[parts[0], 1]
             continue
-        while i < last:
+        at = -1  # the vertex the point is, or -1: on segment i at `frac`
+        frac = 0.0
+        while True:
+            if c == parts.shape[0] - 1:
+                at = last
+                break
+            if i >= parts[c + 1] - 1:  # the end of part c
+                if total == d:
+                    at = i
+                    break
+                c += 1
+                if c < parts.shape[0] - 1:
+                    i = parts[c]
+                continue
             dx, dy = line[i + 1, 0] - line[i, 0], line[i + 1, 1] - line[i, 1]
             seg = np.sqrt(dx * dx + dy * dy)
             if total + seg > d:
+                frac = (d - total) / seg
                 break
             total += seg
             i += 1
-        if i == last:
-            out[k, 0], out[k, 1] = line[last, 0], line[last, 1]
-            continue
-        frac = (d - total) / seg
-        if frac <= 0.0:
-            out[k, 0], out[k, 1] = line[i, 0], line[i, 1]
-        elif frac >= 1.0:
-            out[k, 0], out[k, 1] = line[i + 1, 0], line[i + 1, 1]
+        if at < 0 and frac <= 0.0:
+            at = i
+        elif at < 0 and frac >= 1.0:
+            at = i + 1
+        if at >= 0:
+            out[k, 0], out[k, 1] = line[at, 0], line[at, 1]
         else:
             out[k, 0] = (line[i + 1, 0] - line[i, 0]) * frac + line[i, 0]
             out[k, 1] = (line[i + 1, 1] - line[i, 1]) * frac + line[i, 1]

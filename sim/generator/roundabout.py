@@ -266,11 +266,13 @@ def _sidewalks(b: _Builder, curb: np.ndarray) -> None:
 
 
 def _points_along(walk, along: np.ndarray) -> np.ndarray:
-    """Points [n, 2] at arc lengths `along` (ascending) on the line `walk`: those
-    `shapely.line_interpolate_point` gives, by a kernel's single pass where the line is one
-    piece."""
-    if shapely.get_type_id(walk) != shapely.GeometryType.LINESTRING:
-        return shapely.get_coordinates(shapely.line_interpolate_point(walk, along))
+    """Points [n, 2] at arc lengths `along` (ascending) on the line `walk` (a LineString, or a
+    MultiLineString where the offset curve breaks): those `shapely.line_interpolate_point`
+    gives, by a kernel's single pass."""
+    parts = shapely.get_parts(walk)
+    sizes = shapely.get_num_coordinates(parts)
     pts = np.zeros((len(along), 2))
-    layout_kernels.points_along(shapely.get_coordinates(walk), along, pts)
+    layout_kernels.points_along(shapely.get_coordinates(parts),
+                                np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+                                along, pts)
     return pts

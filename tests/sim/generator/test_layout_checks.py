@@ -9,6 +9,7 @@ import pytest
 import shapely
 
 from sim.generator import layout as lay
+from sim.generator import roundabout as rb
 from sim.generator import layout_kernels
 from sim.generator.corridor import CorridorSpec, corridor_layout
 from sim.generator.junction import JunctionSpec, junction_layout
@@ -203,25 +204,30 @@ def test_close_calls_are_settled_by_shapely():
 
 
 def test_points_along_match_the_twin_and_shapely_bit_for_bit():
-    """Roundabout sidewalks are sampled by the kernel: the very points shapely interpolates."""
+    """Roundabout sidewalks are sampled by the kernel: the very points shapely interpolates,
+    on offset curves of one piece or several (and at a part's end exactly)."""
     rng = np.random.default_rng(11)
-    for case in range(40):
+    lines = [shapely.MultiLineString([[(0.0, 0.0), (1.0, 0.0)], [(5.0, 5.0), (5.0, 6.0)]])]
+    for case in range(60):
         m = int(rng.integers(2, 120))
         if case % 2:
             t = np.sort(rng.uniform(0, 2 * np.pi, m))
             line = rng.uniform(5, 40) * np.column_stack([np.cos(t), np.sin(t)])
         else:
             line = np.cumsum(rng.uniform(-3, 3, (m, 2)), 0)
-        walk = shapely.offset_curve(shapely.LineString(line), -rng.uniform(0.5, 3),
-                                    quad_segs=16)
-        if shapely.get_type_id(walk) != shapely.GeometryType.LINESTRING:
-            continue
+        lines.append(shapely.offset_curve(shapely.LineString(line), -rng.uniform(0.5, 3),
+                                          quad_segs=16))
+    kinds = set()
+    for walk in lines:
+        kinds.add(shapely.get_type_id(walk))
         dist = np.linspace(0.0, walk.length, max(2, int(np.ceil(walk.length / 0.25)) + 1))
         dist = np.concatenate([[-1.0], dist, [walk.length + 5.0]])
-        pts = shapely.get_coordinates(walk)
-        out = np.zeros((len(dist), 2))
-        layout_kernels.points_along(pts, dist, out)
+        out = rb._points_along(walk, dist)
         exact = shapely.get_coordinates(shapely.line_interpolate_point(walk, np.maximum(dist,
                                                                                          0.0)))
         assert np.array_equal(out, exact)
-        assert np.array_equal(out, twins.points_along_numpy(pts, dist))
+        parts = shapely.get_parts(walk)
+        offsets = np.concatenate([[0], np.cumsum(shapely.get_num_coordinates(parts))])
+        assert np.array_equal(out, twins.points_along_numpy(shapely.get_coordinates(parts),
+                                                            offsets, dist))
+    assert kinds == {shapely.GeometryType.LINESTRING, shapely.GeometryType.MULTILINESTRING}

@@ -440,7 +440,8 @@ def _touching_a_block(paths: list[tuple[int, np.ndarray]], blocks) -> set[int]:
         reach.append(np.full(len(pieces), radius + 1e-6))
     edges, reach = np.concatenate(edges), np.concatenate(reach)
     unsure = np.zeros(len(corners), bool)
-    lo, hi = corners.min(1), corners.max(1)
+    lo, hi = np.empty((len(corners), 2)), np.empty((len(corners), 2))
+    layout_kernels.box_bounds(corners, lo, hi)
     layout_kernels.boxes_near_edges(corners, lo, hi, np.argsort(lo[:, 0], kind="stable"), edges,
                                    reach, NEAR_TOLERANCE_M, near, unsure)
     ask = np.flatnonzero(unsure & ~near)

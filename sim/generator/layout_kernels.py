@@ -136,6 +136,17 @@ def box_segment_distance(box, ax, ay, bx, by):
 
 
 @njit(cache=True)
+def box_bounds(boxes, lo, hi):
+    """lo, hi [n, 2]: the smallest and largest corner coordinates of each box [n, 4, 2]."""
+    for i in range(boxes.shape[0]):
+        for d in range(2):
+            lo[i, d] = min(min(boxes[i, 0, d], boxes[i, 1, d]), min(boxes[i, 2, d],
+                                                                   boxes[i, 3, d]))
+            hi[i, d] = max(max(boxes[i, 0, d], boxes[i, 1, d]), max(boxes[i, 2, d],
+                                                                   boxes[i, 3, d]))
+
+
+@njit(cache=True)
 def boxes_near_edges(boxes, box_lo, box_hi, by_x, edges, reach, tol, near, unsure):
     """Boxes [n, 4, 2] (corner bounds box_lo, box_hi [n, 2]; by_x: their order by box_lo x)
     within reach[e] of edge e [k, 2, 2] get near[i] = True where the distance is below

@@ -145,7 +145,9 @@ def test_boxes_near_edges_leaves_the_close_calls_to_the_caller():
     edges = np.concatenate([edges, [[[1.5, 40.0], [1.5, 60.0]]]])
     reach = np.append(reach, 0.5)
     near, unsure = np.zeros(len(boxes), bool), np.zeros(len(boxes), bool)
-    lo, hi = boxes.min(1), boxes.max(1)
+    lo, hi = np.empty((len(boxes), 2)), np.empty((len(boxes), 2))
+    layout_kernels.box_bounds(boxes, lo, hi)
+    assert np.array_equal(lo, boxes.min(1)) and np.array_equal(hi, boxes.max(1))
     layout_kernels.boxes_near_edges(boxes, lo, hi, np.argsort(lo[:, 0], kind="stable"), edges,
                                    reach, 1e-9, near, unsure)
     dist = np.stack([twins.box_segment_distance_numpy(boxes, e) for e in edges], 1)

@@ -96,7 +96,7 @@ class _Frame:
 def _samples(points: np.ndarray) -> np.ndarray:
     """Path samples [n, 4] (x, y, heading, curvature) of a dense polyline [n, 2]."""
     d = np.diff(points, axis=0)
-    seg_h = np.unwrap(pm.arctan2(d[:, 1], d[:, 0]))
+    seg_h = g.unwrap(pm.arctan2(d[:, 1], d[:, 0]))
     heading = np.concatenate([[seg_h[0]], 0.5 * (seg_h[1:] + seg_h[:-1]), [seg_h[-1]]])
     ds = np.hypot(d[:, 0], d[:, 1])
     s = np.concatenate([[0.0], np.cumsum(ds)])

@@ -93,11 +93,23 @@ def turn_pieces(p0: np.ndarray, h0: np.ndarray, p1: np.ndarray, h1: np.ndarray,
     return pieces
 
 
+def unwrap(angles: np.ndarray) -> np.ndarray:
+    """`np.unwrap` of a 1-d array (rad), its values bit for bit; most paths never turn by pi
+    between samples, and then the corrections are all zero, which `np.unwrap` takes a dozen
+    array passes to find (the sum with those zeros stays: it turns -0.0 into 0.0)."""
+    angles = np.asarray(angles)
+    if angles.dtype == np.float64 and angles.size and (np.abs(np.diff(angles)) < np.pi).all():
+        out = angles.copy()
+        out[1:] = angles[1:] + 0.0
+        return out
+    return np.unwrap(angles)
+
+
 def join_pieces(pieces: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Concatenate pieces (dropping repeated joints); returns samples [n, 4] and arc length [n]."""
     parts = [pieces[0]] + [p[1:] for p in pieces[1:]]
     samples = np.concatenate(parts)
-    samples[:, 2] = np.unwrap(samples[:, 2])
+    samples[:, 2] = unwrap(samples[:, 2])
     s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(samples[:, :2], axis=0).T))])
     return samples, s
 
@@ -110,7 +122,7 @@ def coarsen(points: np.ndarray, max_spacing: float = 2.0) -> np.ndarray:
     keep = np.zeros(len(points), bool)
     keep[[0, -1]] = True
     keep[np.unique(np.searchsorted(s, np.arange(0.0, s[-1], max_spacing)))] = True
-    heading = np.unwrap(pm.arctan2(*np.diff(points, axis=0).T[::-1]))
+    heading = unwrap(pm.arctan2(*np.diff(points, axis=0).T[::-1]))
     turn = np.concatenate([[0.0], np.abs(np.diff(heading)), [0.0]])
     # Keep about one point per 5 degrees of turning.
     step = np.floor(np.cumsum(turn) / np.deg2rad(5.0))

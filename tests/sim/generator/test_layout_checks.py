@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import shapely
 
+from sim.generator import geometry as g
 from sim.generator import layout as lay
 from sim.generator import roundabout as rb
 from sim.generator import layout_kernels
@@ -233,3 +234,15 @@ def test_points_along_match_the_twin_and_shapely_bit_for_bit():
         assert np.array_equal(out, twins.points_along_numpy(shapely.get_coordinates(parts),
                                                             offsets, dist))
     assert kinds == {shapely.GeometryType.LINESTRING, shapely.GeometryType.MULTILINESTRING}
+
+
+def test_unwrap_is_numpys_bit_for_bit():
+    rng = np.random.default_rng(12)
+    cases = [np.array([-0.0, -0.0, 0.5]), np.array([3.0, -3.0, 3.1]), np.array([1.0]),
+             np.zeros(0), np.array([0.0, np.pi, 0.0]), np.array([0.0, np.nan, 1.0])]
+    cases += [np.cumsum(rng.uniform(-1, 1, 50) * scale) for scale in (0.1, 1.0, 4.0)]
+    for angles in cases:
+        ours, theirs = g.unwrap(angles), np.unwrap(angles)
+        assert ours.dtype == theirs.dtype
+        assert ours.tobytes() == theirs.tobytes()
+        assert np.shares_memory(ours, angles) is False

@@ -255,14 +255,26 @@ def _corner(b: _Builder, spec: RoundaboutSpec, d, n, a: int, c: int, outer: floa
 def _sidewalks(b: _Builder, curb: np.ndarray) -> None:
     """Two walking paths behind a curb, one each way, at two depths (the block is to the right
     of the curb as it runs)."""
-    line = shapely.LineString(curb)
+    for samples in _sidewalk_samples(curb.tobytes(), curb.shape):
+        b.path([b.segment(Segment(SEG_SIDEWALK, samples, (CLASS_WALK, CLASS_WALK)))])
+
+
+@lru_cache(maxsize=32)
+def _sidewalk_samples(curb_bytes: bytes, shape: tuple[int, ...]) -> tuple[np.ndarray, ...]:
+    """The sidewalks' samples behind the curb (its float64 points as bytes, and their shape):
+    a layout tried at several entry angles has the same curbs at each, so they are built once
+    (read-only arrays, shared by those layouts)."""
+    line = shapely.LineString(np.frombuffer(curb_bytes).reshape(shape))
+    out = []
     for depth, reverse in zip(SIDEWALK_DEPTHS_M, (False, True), strict=True):
         walk = shapely.offset_curve(line, -depth, quad_segs=16)
         length = walk.length
         pts = _points_along(walk, np.linspace(0.0, length,
                                               max(2, int(np.ceil(length / 0.25)) + 1)))
         samples = _samples(pts[::-1] if reverse else pts)
-        b.path([b.segment(Segment(SEG_SIDEWALK, samples, (CLASS_WALK, CLASS_WALK)))])
+        samples.setflags(write=False)
+        out.append(samples)
+    return tuple(out)
 
 
 def _points_along(walk, along: np.ndarray) -> np.ndarray:

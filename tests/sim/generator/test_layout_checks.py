@@ -246,3 +246,17 @@ def test_unwrap_is_numpys_bit_for_bit():
         assert ours.dtype == theirs.dtype
         assert ours.tobytes() == theirs.tobytes()
         assert np.shares_memory(ours, angles) is False
+
+
+def test_sidewalks_behind_one_curb_are_built_once_and_kept_read_only():
+    """A roundabout tried at several entry angles has the same curbs at each: their sidewalks
+    come from the cache, unchangeable, and are those a fresh build gives."""
+    curb = np.column_stack([np.linspace(0.0, 30.0, 61), np.sin(np.linspace(0.0, 3.0, 61))])
+    rb._sidewalk_samples.cache_clear()
+    first = rb._sidewalk_samples(curb.tobytes(), curb.shape)
+    again = rb._sidewalk_samples(curb.copy().tobytes(), curb.shape)
+    assert again is first and rb._sidewalk_samples.cache_info().hits == 1
+    assert not any(samples.flags.writeable for samples in first)
+    rb._sidewalk_samples.cache_clear()
+    fresh = rb._sidewalk_samples(curb.tobytes(), curb.shape)
+    assert all(np.array_equal(a, b) for a, b in zip(first, fresh, strict=True))

@@ -76,6 +76,9 @@ def generate(
         "--agent-mix",
         help="Agent mix: mixed (default), vehicles (no pedestrians or cyclists) or vru_heavy "
              "(3 x the cyclists, 2.5 x the pedestrians), recorded in the manifest.")] = None,
+    workers: Annotated[int, count_option(
+        "--workers", "Worker processes generating scenes (the store is the same for any "
+        "number).", high=limits.THREADS_MAX)] = 1,
     overwrite: Overwrite = False,
     json_output: JsonFlag = False,
 ) -> None:
@@ -90,7 +93,7 @@ def generate(
         manifest = generate_store(out, n=n, seed=seed, families=families,
                                   traffic_side=traffic_side, overwrite=overwrite,
                                   on_progress=on_progress, geometry_spread=geometry_spread,
-                                  density=density, agent_mix=agent_mix)
+                                  density=density, agent_mix=agent_mix, workers=workers)
     c = manifest["counts"]
     g = manifest["metadata"]["generator"]
     splits = {name: len(split["ids"]) for name, split in manifest["splits"].items()}
@@ -99,7 +102,8 @@ def generate(
                     "splits": splits, "seed": seed, "families": g["families"],
                     "traffic_side": traffic_side, "version": g["version"],
                     "geometry_spread": g["geometry_spread"], "density": g["density"],
-                    "agent_mix": g["agent_mix"], "seconds": time.perf_counter() - started})
+                    "agent_mix": g["agent_mix"], "workers": workers,
+                    "seconds": time.perf_counter() - started})
         return
     print(f"wrote {plural(c['scenarios'], 'scenario')} ({plural(c['agents'], 'agent')}) to "
           f"{out} in {time.perf_counter() - started:.1f} s")

@@ -43,3 +43,19 @@ def finished_sweep(sweep_inputs, tmp_path_factory):
     proc = _sweep(store, scale, out, "--tracking-uri", db, timeout_s=1200)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out, db, json.loads(proc.stdout)
+
+
+# `make test` runs the suite on both cores with pytest-xdist (`-n 2 --dist loadgroup`). Each test
+# module stays on one worker, so its module fixtures are built once; the tests that start from the
+# session's finished tiny sweep form one group, so that sweep is built once, and that group goes
+# first: it is the longest, and a worker that takes it last would finish long after the other.
+SWEEP_GROUP = "finished-sweep"
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            uses_sweep = "finished_sweep" in getattr(item, "fixturenames", ())
+            group = SWEEP_GROUP if uses_sweep else item.module.__name__
+            item.add_marker(pytest.mark.xdist_group(group))
+    items.sort(key=lambda item: item.get_closest_marker("xdist_group").args[0] != SWEEP_GROUP)

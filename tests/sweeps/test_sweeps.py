@@ -300,21 +300,28 @@ def _close(a, b, rel: float = 1e-6) -> bool:
     return a == b
 
 
-def test_two_node_cluster_runs_a_sweep_through_address(sweep_inputs, tmp_path):
+def test_two_node_cluster_runs_a_sweep_through_address(finished_sweep, sweep_inputs, tmp_path):
+    """A sweep through --address runs its stages on both nodes of a real two-node cluster. The
+    evaluations of a copy of the finished sweep are taken back (their done records removed), so
+    the cluster runs those independent stages, one CPU each, and needs both nodes to hold two."""
     from ray.cluster_utils import Cluster
 
     store, scale = sweep_inputs
+    out = _copy_sweep(finished_sweep[0], tmp_path / "sweep")
+    plan = Ledger(out).load_plan()
+    evals = sorted(k for k, n in plan.stages.items() if n.kind == "eval")
+    for key in evals:
+        (out / "stages" / key / "done.json").unlink()
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
     try:
         cluster.add_node(num_cpus=1)
         cluster.wait_for_nodes()
-        out = tmp_path / "sweep"
         proc = spiced("sweep", "human-data-scaling", store, "--scale", scale, "--out", out,
                       "--address", cluster.address, "--json", timeout_s=400)
         assert proc.returncode == 0, proc.stderr[-2000:]
-        # 16 stages + IDM on the interactive subset (2 cells) + 2 expert replays
-        assert json.loads(proc.stdout)["ran"] == 20
-        nodes = {json.loads(p.read_text())["ray_node"] for p in out.glob("stages/*/done.json")}
+        assert json.loads(proc.stdout)["ran"] == len(evals) >= 8
+        nodes = {json.loads((out / "stages" / k / "done.json").read_text())["ray_node"]
+                 for k in evals}
         assert len(nodes) == 2  # both nodes ran stages
     finally:
         cluster.shutdown()

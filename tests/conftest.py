@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
+from pathlib import Path
 
 import pytest
 
@@ -45,17 +47,28 @@ def finished_sweep(sweep_inputs, tmp_path_factory):
     return out, db, json.loads(proc.stdout)
 
 
-# `make test` runs the suite on both cores with pytest-xdist (`-n 2 --dist loadgroup`). Each test
-# module stays on one worker, so its module fixtures are built once; the tests that start from the
-# session's finished tiny sweep form one group, so that sweep is built once, and that group goes
-# first: it is the longest, and a worker that takes it last would finish long after the other.
+# `make test` runs the suite on both cores with pytest-xdist (`-n 2`). Each test module stays on one
+# worker, so its module fixtures are built once; the modules that use the session's finished tiny
+# sweep form one unit, so that sweep is built once, and that unit goes first: it is the longest,
+# and a worker that took it last would finish long after the other.
 SWEEP_GROUP = "finished-sweep"
 
 
+@functools.cache
+def _uses_finished_sweep(module: Path) -> bool:
+    return module.name != "conftest.py" and "finished_sweep" in module.read_text()
+
+
+def pytest_xdist_make_scheduler(config, log):
+    from xdist.scheduler import LoadScopeScheduling
+
+    class ModuleScheduling(LoadScopeScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            module = nodeid.split("::", 1)[0]
+            return SWEEP_GROUP if _uses_finished_sweep(config.rootpath / module) else module
+
+    return ModuleScheduling(config, log)
+
+
 def pytest_collection_modifyitems(config, items):
-    for item in items:
-        if item.get_closest_marker("xdist_group") is None:
-            uses_sweep = "finished_sweep" in getattr(item, "fixturenames", ())
-            group = SWEEP_GROUP if uses_sweep else item.module.__name__
-            item.add_marker(pytest.mark.xdist_group(group))
-    items.sort(key=lambda item: item.get_closest_marker("xdist_group").args[0] != SWEEP_GROUP)
+    items.sort(key=lambda item: not _uses_finished_sweep(Path(item.path)))

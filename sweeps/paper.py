@@ -29,7 +29,8 @@ self-play, human-replay and idm on the test split, human-replay and idm on the t
 interactive subset (the severity and interactive tables), and WOSAC realism of its own rollouts;
 every anchor is also evaluated closed-loop in human-replay (the anchors table); the store's test
 split is replayed once on the SDC's inferred discrete and continuous actions (the inferred-expert
-table).
+table). A grid beyond the paper may also ask for a self-play evaluation on the cell's own
+training scenes (`TRAIN_SCENES_ROLE`); no paper cell has one.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ from experiments.pipeline.specs import (
     load_spec,
     ppo_preset,
 )
-from experiments.pipeline.vocabulary import EVAL_MODES, GridName
+from experiments.pipeline.vocabulary import EVAL_MODES, TRAIN_SCENES_ROLE, GridName
 from experiments.stages import (
     BCStage,
     DemosStage,
@@ -167,6 +168,10 @@ SCALES: dict[str, ScaleSpec] = {
 EVALUATION_ROLES = (*(f"eval/{mode}" for mode in EVAL_MODES), "interactive",
                     "eval/human-replay/interactive", "eval/idm/interactive",
                     "eval/expert-discrete", "eval/expert-continuous", "eval/realism")
+# Roles a grid may ask for beyond the paper's (`Cells.trained(evaluations=...)`); a cell asking
+# for none (the paper's grids) gets EVALUATION_ROLES only, so their plans hold none of these.
+EXTRA_EVALUATION_ROLES = (TRAIN_SCENES_ROLE,)
+KNOWN_EVALUATION_ROLES = (*EVALUATION_ROLES, *EXTRA_EVALUATION_ROLES)
 
 
 class Cells:
@@ -189,15 +194,16 @@ class Cells:
     def trained(self, ppo: PPOSpec, anchor: dict[str, str] | None,
                 evaluations: Sequence[str] | None = None) -> dict[str, str]:
         """The PPO stage and its evaluations by role (`evaluations`: only these roles, for a
-        grid whose report reads fewer than the paper's; None: all of them)."""
+        grid whose report reads fewer than the paper's or one of EXTRA_EVALUATION_ROLES;
+        None: the paper's, EVALUATION_ROLES)."""
         stages = dict(anchor or {})
         bc = stages.get("bc")
         stages["ppo"] = self.b.stage(PPOStage(ppo=ppo), anchor=bc)
         wanted = EVALUATION_ROLES if evaluations is None else tuple(evaluations)
-        unknown = sorted(set(wanted) - set(EVALUATION_ROLES))
+        unknown = sorted(set(wanted) - set(KNOWN_EVALUATION_ROLES))
         if unknown:
             raise SpecError(f"unknown evaluation roles {unknown}; choose from "
-                            f"{', '.join(EVALUATION_ROLES)}")
+                            f"{', '.join(KNOWN_EVALUATION_ROLES)}")
         interactive = None
         if any(role.endswith("interactive") for role in wanted):
             interactive = self.b.stage(InteractiveStage(top=self.scale.interactive_top))
@@ -228,7 +234,19 @@ class Cells:
         out["eval/realism"] = (RealismStage(limit=self.scale.realism_limit,
                                             rollouts=self.scale.realism_rollouts),
                                {"policy": policy})
+        out[TRAIN_SCENES_ROLE] = (self._train_scenes_eval(ppo), {"policy": policy, "anchor": bc})
         return out
+
+    def _train_scenes_eval(self, ppo: PPOSpec) -> EvalStage:
+        """Self-play on scenes the policy trained on: the trainer reads the first
+        `train_scenarios` scenes of the training split (all when None; made either-way scenes
+        likewise, experiments.training.rl_run.training_scenes), and this evaluation the first
+        min(train_scenarios, eval_limit) of the same, so every scene it rolls out was trained
+        on and it costs no more than the held-out evaluation."""
+        counts = [c for c in (ppo.train_scenarios, self.scale.eval_limit) if c is not None]
+        return EvalStage(mode="self-play", split="train", limit=min(counts) if counts else None,
+                         rollouts=self.scale.eval_rollouts, episode_steps=ppo.episode_steps,
+                         scenes=ppo.training_scenes)
 
     def _eval(self, mode: str, episode_steps: int | None) -> EvalStage:
         return EvalStage(mode=mode, limit=self.scale.eval_limit,
@@ -265,13 +283,22 @@ def human_data_scaling(cells: Cells, seeds: Sequence[int]) -> None:
 
 def map_scaling(cells: Cells, seeds: Sequence[int]) -> None:
     """Training-scenario counts x (lambda 0, lambda = kl_coef with the reference anchor)."""
+    map_cells(cells, seeds, "map")
+
+
+def map_cells(cells: Cells, seeds: Sequence[int], prefix: str,
+              evaluations: Sequence[str] | None = None) -> None:
+    """The map grid's cells named `prefix/...`, evaluated in `evaluations` (None: the paper's):
+    a grid built on them has the map grid's PPO stages (and those evaluations it shares)."""
     lam, ref = cells.scale.kl_coef, cells.scale.reference_minutes
     for seed in seeds:
         for n in cells.scale.map_train_scenarios:
             base = {"train_scenarios": n, "seed": seed}
-            cells.add(f"map/scenarios={n}/kl=0/seed={seed}", {}, {**base, "kl_coef": 0.0}, None)
-            cells.add(f"map/scenarios={n}/anchor={format_number(ref)}m/kl={format_number(lam)}"
-                      f"/seed={seed}", {}, {**base, "kl_coef": lam}, ref)
+            cells.add(f"{prefix}/scenarios={n}/kl=0/seed={seed}", {},
+                      {**base, "kl_coef": 0.0}, None, evaluations)
+            cells.add(f"{prefix}/scenarios={n}/anchor={format_number(ref)}m"
+                      f"/kl={format_number(lam)}/seed={seed}", {}, {**base, "kl_coef": lam}, ref,
+                      evaluations)
 
 
 def single_vs_multi(cells: Cells, seeds: Sequence[int]) -> None:

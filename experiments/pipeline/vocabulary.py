@@ -57,4 +57,7 @@ PEDESTRIAN_CYCLIST_DRIVERS: tuple[str, ...] = get_args(PedestrianCyclistDriver)
 
 # The paper's grids (sweeps.paper builds their plans) and those beyond it (sweeps.beyond).
 GridName = Literal["human-data-scaling", "map-scaling", "single-vs-multi", "kl-coef",
-                   "curriculum", "anchor-coplayers", "convention-switch"]
+                   "curriculum", "anchor-coplayers", "convention-switch", "map-pilot"]
+# The evaluation role of a policy on scenes it trained on: self-play on the first scenes of its
+# own training set (sweeps.paper `Cells`), beside the held-out `eval/self-play`.
+TRAIN_SCENES_ROLE = "eval/self-play/train"

@@ -1,4 +1,5 @@
-"""`spiced report tables|figures SWEEP_DIR...`: the paper's tables and figures from sweeps."""
+"""`spiced report tables|figures|map-pilot SWEEP_DIR...`: the paper's tables and figures, and
+the map-scaling pilot's page, from sweeps."""
 
 from __future__ import annotations
 
@@ -193,6 +194,40 @@ def figures(
     if unfinished:
         print(f"{len(unfinished)} stages unfinished (named in `spiced report tables`); "
               "their cells are drawn from finished stages only and marked incomplete")
+
+
+@report_app.command("map-pilot")
+def map_pilot(
+    sweep_dirs: SweepDirs = None,
+    out: Annotated[Path, typer.Option(
+        "--out", help="Directory to write index.md into (e.g. docs/results/map-pilot).")
+    ] = Path("docs/results/map-pilot"),
+    overwrite: Overwrite = False,
+    storage: StorageUris = None,
+    json_output: JsonFlag = False,
+) -> None:
+    """The map-scaling pilot's page: the map-pilot table of each sweep (one sweep per
+    generator's store, each labelled by its store's generator version) and their verdicts."""
+    import shlex
+    import sys
+
+    from experiments.pipeline.checkpoints import git_revision
+    from experiments.reports.map_pilot_report import pilot_page
+    from experiments.reports.report import write_text_atomic
+    from sweeps.results import store_label
+
+    sweep_dirs, names = _sources(sweep_dirs, storage)
+    path = out / "index.md"
+    _check_outputs([path], overwrite, sweep_dirs)
+    with status("reading the sweeps' records", quiet=json_output):
+        studies = [(store_label(d), _study([d], [name]))
+                   for d, name in zip(sweep_dirs, names, strict=True)]
+        text = pilot_page(studies, shlex.join(["spiced", *sys.argv[1:]]), git_revision())
+    write_text_atomic(path, text)
+    if json_output:
+        print_json({"out": str(path), "sweeps": [label for label, _ in studies]})
+    else:
+        print(f"wrote {path} ({', '.join(label for label, _ in studies)})")
 
 
 @report_app.command("kinematics")

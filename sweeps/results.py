@@ -15,6 +15,8 @@ import pandas as pd
 
 from experiments.pipeline import directories as dirs
 from experiments.reports.records import AnchorRecord, CellRecord, StageRecord, Study
+from sim.data.store import ScenarioStore
+from sim.errors import SpicedError
 from sim.files import JsonLines
 from sweeps.ledger import Ledger, SweepError
 from sweeps.storage import Storage
@@ -219,3 +221,17 @@ def _evaluates_anchor(plan: dict, stage: dict, bc_key: str) -> bool:
 def finished_evaluations(study: Study) -> int:
     """How many eval stages of the study are done (a report needs at least one)."""
     return sum(s.done for c in study.cells for s in c.stages.values() if s.kind == "eval")
+
+
+def store_label(sweep_dir: Path) -> str:
+    """What a sweep ran on, for a page that sets sweeps side by side: `generator v3 (STORE)`
+    where the plan's store is a folder here whose manifest records the generator's version,
+    else the store's name (a URI, or a folder not here)."""
+    store = str(read_plan(Path(sweep_dir)).get("store") or Path(sweep_dir).name)
+    name = store.rstrip("/").rsplit("/", 1)[-1] or store
+    try:
+        metadata = ScenarioStore(store).manifest.get("metadata") or {}
+    except (SpicedError, OSError):
+        return name
+    version = (metadata.get("generator") or {}).get("version")
+    return name if version is None else f"generator v{version} ({name})"

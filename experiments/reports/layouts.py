@@ -34,6 +34,7 @@ INTERACTIVE = "eval/human-replay/interactive"
 IDM_INTERACTIVE = "eval/idm/interactive"
 REALISM = "eval/realism"
 HEAD_NAMES = ("dx", "dy", "dpsi")
+MAP_GRIDS = ("map-scaling", "map-pilot")  # grids whose cells differ by training scenes
 
 
 def minutes_label(minutes: float) -> str:
@@ -54,7 +55,7 @@ def cell_label(cell: CellRecord) -> str:
     """The cell's parameters other than the seed, as the tables print them."""
     p = cell.params
     parts = []
-    if p.get("train_scenarios") is not None and cell.grid == "map-scaling":
+    if p.get("train_scenarios") is not None and cell.grid in MAP_GRIDS:
         parts.append(f"{p['train_scenarios']} scenes")
     if cell.grid == "single-vs-multi":
         parts.append("single-agent (vs logs)" if p.get("co_players") == "human-replay"

@@ -71,6 +71,7 @@ def single_vs_multi(params: dict) -> dict[str, PaperValue]:
 LOOKUPS: dict[str, PaperLookup] = {
     "human-data": human_data, "kl-coef": human_data, "severity": _keyed(paper.SEVERITY),
     "displacement": displacement, "map-scaling": _by_maps(paper.MAP_SCALING),
+    "map-pilot": _by_maps(paper.MAP_SCALING),
     "interactive": _by_maps(paper.INTERACTIVE), "realism": _keyed(paper.REALISM),
     "single-vs-multi": single_vs_multi,
 }

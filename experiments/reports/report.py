@@ -50,15 +50,19 @@ def build_tables(study: Study) -> list[Table]:
         tables.append(build(study))
         if tables[-1].key in comparisons:
             tables.append(comparisons[tables[-1].key])
-    out = []
-    for table in tables:
-        note = weighting_note(table.key, study.weighting)
-        head = (note,) if note else ()
-        intervals = [] if table.key in OWN_INTERVAL_NOTES else interval_notes(
-            table, table.key not in {t.key for t in comparisons.values()})
-        tail = (*intervals, scale_note(study, table, PAPER_ABSENT_ALL.get(table.key, "")))
-        out.append(clipped(replace(table, notes=(*head, *table.notes, *tail))))
-    return out
+    compared = frozenset(t.key for t in comparisons.values())
+    return [finished_table(study, table, table.key not in compared) for table in tables]
+
+
+def finished_table(study: Study, table: Table, values_line: bool = True) -> Table:
+    """A table as the report shows it: led by its weighting, followed by what its intervals are
+    (`values_line`: the generic line on values) and the scales of ours and the paper's
+    numbers, every interval within its column's range."""
+    note = weighting_note(table.key, study.weighting)
+    head = (note,) if note else ()
+    intervals = [] if table.key in OWN_INTERVAL_NOTES else interval_notes(table, values_line)
+    tail = (*intervals, scale_note(study, table, PAPER_ABSENT_ALL.get(table.key, "")))
+    return clipped(replace(table, notes=(*head, *table.notes, *tail)))
 
 
 def build_report(study: Study, weighting: str = "agents") -> Report:

@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 import typer
 
 from experiments.pipeline import limits
+from experiments.pipeline.checkpoints import git_revision
 from experiments.pipeline.tracking import check_reachable, resolve_tracking_uri
 from sim.errors import SpicedError
 from spiced_cli.options import (
@@ -211,7 +212,6 @@ def map_pilot(
     import shlex
     import sys
 
-    from experiments.pipeline.checkpoints import git_revision
     from experiments.reports.map_pilot_report import pilot_page
     from experiments.reports.report import write_text_atomic
     from sweeps.results import store_label

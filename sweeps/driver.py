@@ -586,4 +586,5 @@ def spec_summary(spec: FrozenSpec) -> str:
     if kind == "realism":
         return f"realism, {spec.limit or 'all'} scenes x {spec.rollouts}"
     made = "" if getattr(spec, "scenes", "store") == "store" else f" {spec.scenes}"
-    return f"eval {spec.mode}, {spec.limit or 'all'}{made} scenes x {spec.rollouts}"
+    split = "" if spec.split == "test" else f" {spec.split}"
+    return f"eval {spec.mode}, {spec.limit or 'all'}{made}{split} scenes x {spec.rollouts}"

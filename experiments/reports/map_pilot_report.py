@@ -6,7 +6,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import replace
 
-from experiments.reports.beyond_map_pilot import VERDICT_NOTE, pilot_table, verdict_lines
+from experiments.reports.beyond_map_pilot import GRID, VERDICT_NOTE, pilot_table, verdict_lines
+from experiments.reports.layouts import training
 from experiments.reports.records import Study
 from experiments.reports.render import markdown_table
 from experiments.reports.report import finished_table
@@ -19,7 +20,9 @@ PAPER_LINE = ("Paper (map scaling, 10 to 50k training scenarios, anchors fixed, 
 
 
 def pilot_page(studies: Sequence[tuple[str, Study]], command: str, revision: str) -> str:
-    """Markdown: per (label, study) its verdict lines, then its pilot table."""
+    """Markdown: per (label, study) its verdict lines, then its pilot table and the training
+    table of its pilot cells (whether each run took off within its steps: a run still at the
+    random policy's score has no gap to close)."""
     out = ["# Map-scaling pilot", "",
            f"Written by `{command}` at git revision {revision}.", "",
            "Does the generalization gap (self-play score on the policy's own training scenes "
@@ -30,7 +33,10 @@ def pilot_page(studies: Sequence[tuple[str, Study]], command: str, revision: str
         table = finished_table(study, pilot_table(study, with_verdicts=False))
         table = replace(table, title=f"{label}: {table.title}")
         revisions = ", ".join(f"{rev} ({n} stages)" for rev, n in study.revisions().items())
+        pilot = replace(study, cells=tuple(study.grid(GRID)))
+        runs = finished_table(pilot, training(pilot))
         out += [f"## {label}", "", f"Sweep: {', '.join(study.sources)}; scale "
                 f"{', '.join(study.scales) or '?'}; finished stages ran at git revision "
-                f"{revisions or 'none yet'}.", "", markdown_table(table)]
+                f"{revisions or 'none yet'}.", "", markdown_table(table),
+                markdown_table(replace(runs, title=f"{label}: {runs.title}"))]
     return "\n".join(out)

@@ -19,8 +19,10 @@ from experiments.reports.map_pilot_report import pilot_page
 from experiments.reports.render import markdown_table
 from experiments.reports.report import build_tables
 from experiments.reports.stats import Estimate
+from sim.data.store import write_store
 from sweeps.results import load_study, store_label
-from tests.sweep_factory import SweepWriter, column_rows, episodes
+from tests.scenario_factory import random_scenarios
+from tests.sweep_factory import SweepWriter, column_rows, episodes, ppo_history
 
 # Per (training scenes, seed), over four scenes with one agent each: the self-play score on
 # the training scenes, on the held-out scenes, and the held-out human-replay at-fault flags.
@@ -44,7 +46,7 @@ def _add_cell(w: SweepWriter, n: int, seed: int, anchored: bool, values) -> None
     train, heldout, faults = values
     kl = 0.075 if anchored else 0.0
     ppo = w.stage("ppo", {"train_scenarios": n, "seed": seed, "kl_coef": kl})
-    w.done(ppo)
+    w.history_done(ppo, "run/history.jsonl", ppo_history(updates=4, score0=0.1 * seed))
     stages = {"ppo": ppo}
     for role, spec, mode, rows in (
             (TRAIN, {"split": "train", "limit": min(n, 4)}, "self-play",
@@ -145,9 +147,6 @@ def test_verdict_words():
 
 
 def test_the_report_shows_the_pilot_table_and_the_page_sets_sweeps_side_by_side(tmp_path):
-    from sim.data.store import write_store
-    from tests.scenario_factory import random_scenarios
-
     store = tmp_path / "store"
     write_store(random_scenarios(3), store,
                 metadata={"generator": {"version": 3}})
@@ -166,3 +165,8 @@ def test_the_report_shows_the_pilot_table_and_the_page_sets_sweeps_side_by_side(
         "## generator v1")
     assert page.count("**not visible**") == 4  # two lambda-0 lines per generator
     assert "25.2 %" in page and "0.7 %" in page
+    # Each generator's training table: one row per pilot configuration, final scores by hand
+    # (the last 10 % of 4 updates is the last update: 0.1 s + 0.4 for seed s).
+    assert page.count("PPO training: final score") == 2
+    (runs,) = [t for t in build_tables(v3) if t.key == "training"]
+    assert runs.rows[0].values["final"].estimate.mean == pytest.approx(0.45)

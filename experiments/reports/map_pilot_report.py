@@ -25,7 +25,7 @@ def pilot_page(studies: Sequence[tuple[str, Study]], command: str, revision: str
     random policy's score has no gap to close)."""
     out = ["# Map-scaling pilot", "",
            f"Written by `{command}` at git revision {revision}.", "",
-           "Does the generalization gap (self-play score on the policy's own training scenes "
+           "Do the generalization gap (self-play score on the policy's own training scenes "
            "minus on held-out test scenes) and the held-out human-replay at-fault rate fall as "
            "a policy trains on more scenes of a generator?", "", PAPER_LINE, "",
            "## Verdicts", "", VERDICT_NOTE, "", *verdict_lines(studies), ""]

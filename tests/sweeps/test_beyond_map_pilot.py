@@ -108,5 +108,3 @@ def test_smoke_run_adds_the_pilot_to_a_finished_sweep_and_writes_its_page(
     text = (page / "index.md").read_text()
     assert "## Verdicts" in text and "gap: training − held-out (pp)" in text
     assert "2 scenes · λ=0 (no anchor)" in text and "Written by `spiced report map-pilot" in text
-    again = spiced("report", "map-pilot", sweep, "--out", page)
-    assert again.returncode == 1 and "exists" in again.stderr

@@ -76,6 +76,11 @@ def generate(
         "--agent-mix",
         help="Agent mix: mixed (default), vehicles (no pedestrians or cyclists) or vru_heavy "
              "(3 x the cyclists, 2.5 x the pedestrians), recorded in the manifest.")] = None,
+    generator_version: Annotated[int, typer.Option(
+        "--generator-version", min=1, max=limits.GENERATOR_VERSION_MAX,
+        help="Generator version (default the newest); an older one rewrites the stores it "
+             "made scene for scene (version 1: three straight-road families).")]
+        = limits.GENERATOR_VERSION_MAX,
     workers: Annotated[int, count_option(
         "--workers", "Worker processes generating scenes (the store is the same for any "
         "number).", high=limits.THREADS_MAX)] = 1,
@@ -93,7 +98,8 @@ def generate(
         manifest = generate_store(out, n=n, seed=seed, families=families,
                                   traffic_side=traffic_side, overwrite=overwrite,
                                   on_progress=on_progress, geometry_spread=geometry_spread,
-                                  density=density, agent_mix=agent_mix, workers=workers)
+                                  density=density, agent_mix=agent_mix, workers=workers,
+                                  version=generator_version)
     c = manifest["counts"]
     g = manifest["metadata"]["generator"]
     splits = {name: len(split["ids"]) for name, split in manifest["splits"].items()}
@@ -101,8 +107,8 @@ def generate(
         print_json({"out": str(out), "scenarios": c["scenarios"], "agents": c["agents"],
                     "splits": splits, "seed": seed, "families": g["families"],
                     "traffic_side": traffic_side, "version": g["version"],
-                    "geometry_spread": g["geometry_spread"], "density": g["density"],
-                    "agent_mix": g["agent_mix"], "workers": workers,
+                    "geometry_spread": g.get("geometry_spread"), "density": g.get("density"),
+                    "agent_mix": g.get("agent_mix"), "workers": workers,
                     "seconds": time.perf_counter() - started})
         return
     print(f"wrote {plural(c['scenarios'], 'scenario')} ({plural(c['agents'], 'agent')}) to "

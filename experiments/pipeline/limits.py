@@ -60,3 +60,6 @@ WINDOW_S_MAX = 60.0
 # shape of 128 agents a scene.
 GENERATOR_DENSITY_MIN = 0.25
 GENERATOR_DENSITY_MAX = 3.2
+# The newest generator version (sim.generator.GENERATOR_VERSION, which a test keeps equal to
+# this): `data generate --generator-version` makes any version from 1 to it, scene for scene.
+GENERATOR_VERSION_MAX = 3

@@ -15,6 +15,7 @@ from sim.data.store import ScenarioStore
 from sim.generator import (
     DENSITY_MAX,
     DENSITY_MIN,
+    GENERATOR_VERSION,
     GeneratorError,
     generate_scene,
     generate_store,
@@ -122,6 +123,7 @@ def test_the_manifest_records_the_dials(tmp_path):
 def test_cli_generate_with_dials(tmp_path):
     assert (limits.GENERATOR_DENSITY_MIN, limits.GENERATOR_DENSITY_MAX) == (DENSITY_MIN,
                                                                             DENSITY_MAX)
+    assert limits.GENERATOR_VERSION_MAX == GENERATOR_VERSION
     proc = spiced("data", "generate", tmp_path / "dense", "--n", "2", "--density", "2",
                   "--agent-mix", "vehicles", "--family", "four_way", "--json")
     assert proc.returncode == 0, proc.stderr
@@ -134,3 +136,19 @@ def test_cli_generate_with_dials(tmp_path):
         bad = spiced("data", "generate", tmp_path / "bad", "--n", "2", flag, value)
         assert_clean_error(bad, flag)
         assert not (tmp_path / "bad").exists()
+
+
+def test_cli_generates_an_older_version_scene_for_scene(tmp_path):
+    """`--generator-version 1` makes the store the version-1 generator makes (the families of
+    version 1, the same content digest as the API's), and says so in its JSON."""
+    proc = spiced("data", "generate", tmp_path / "v1", "--n", "4", "--seed", "2",
+                  "--generator-version", "1", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["version"] == 1 and out["families"] == ["straight", "four_way", "t_junction"]
+    assert out["density"] is None and out["geometry_spread"] is None
+    generate_store(tmp_path / "api", n=4, seed=2, version=1)
+    digests = {ScenarioStore(tmp_path / name).content_digest() for name in ("v1", "api")}
+    assert len(digests) == 1
+    assert_clean_error(spiced("data", "generate", tmp_path / "v9", "--generator-version", "9"),
+                       "--generator-version")

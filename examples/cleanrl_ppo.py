@@ -20,6 +20,14 @@ the distance to the goal (`--shaping-coef` per metre; potential shaping leaves t
 unchanged). Everything printed is the environment's own reward, not the shaped one: the curve
 gives, per iteration, the mean return and the goal rate of the episodes that ended in it, and
 the run starts with a random policy's numbers on the same env for comparison.
+
+What makes it learn within minutes (final goal rates of 150k-step runs on one store, each
+change on top of the previous): a heading grid of 0.05 rad bins (`GRID`: 0.01 -> 0.05), and
+10 epochs of 8 minibatches per update instead of 3 x 4 (-> 0.18: with 8192-step batches a few
+hundred thousand steps are only a few dozen updates, and each must count). Observations are
+scaled by running statistics (`ObsNorm`; sim/core/observe.py scales them by fixed constants,
+not to unit variance), as CleanRL's ppo.py does through its wrapper; on its own it gave no
+measurable gain at 150k steps.
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ import time
 import numpy as np
 import torch
 import torch.nn as nn
+from gymnasium.wrappers.utils import RunningMeanStd
 from torch.distributions import Categorical
 
 from experiments.interop.gym_vector import SpicedVectorEnv
@@ -42,21 +51,27 @@ from sim.data.store import ScenarioStore
 
 GOAL_DX, GOAL_DY = EGO_FIELDS.index("goal_dx"), EGO_FIELDS.index("goal_dy")
 GOAL_OBS_PER_M = 0.005  # sim/core/observe.py: goal offsets are scaled by 0.005 per metre
+# A coarser grid than the paper's 51 x 51 x 127 bins, fewer choices to search on a CPU: forward
+# displacement -0.5..2.5 m per step (-5..25 m/s, the generated scenes' speeds) in 0.25 m bins,
+# and heading changes up to 0.2 rad per step in 0.05 rad bins (a junction turn needs about 0.05
+# and lane keeping less: with 0.125 rad bins the smallest turn overshoots and the car weaves
+# off the road).
+GRID = ActionGrid(low=(-0.5, -0.1, -0.2), high=(2.5, 0.1, 0.2), bins=(13, 3, 9))
 
 
 def parse_args() -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("store", help="scenario store (its train split is used)")
     p.add_argument("--scenes", type=int, default=None, help="first N train scenes (default all)")
-    p.add_argument("--total-timesteps", type=int, default=1_000_000)
+    p.add_argument("--total-timesteps", type=int, default=450_000)
     p.add_argument("--num-envs", type=int, default=256, help="agent slots")
     p.add_argument("--num-steps", type=int, default=32, help="rollout length per update")
     p.add_argument("--episode-steps", type=int, default=90)
     p.add_argument("--learning-rate", type=float, default=3e-4)
     p.add_argument("--gamma", type=float, default=0.99)
     p.add_argument("--gae-lambda", type=float, default=0.95)
-    p.add_argument("--num-minibatches", type=int, default=4)
-    p.add_argument("--update-epochs", type=int, default=3)
+    p.add_argument("--num-minibatches", type=int, default=8)
+    p.add_argument("--update-epochs", type=int, default=10)
     p.add_argument("--clip-coef", type=float, default=0.2)
     p.add_argument("--ent-coef", type=float, default=0.005)
     p.add_argument("--vf-coef", type=float, default=0.5)
@@ -71,12 +86,10 @@ def parse_args() -> argparse.Namespace:
 
 def make_env(args) -> SpicedVectorEnv:
     scenes = ScenarioStore(args.store).read_split("train", args.scenes)
-    # A coarser grid than the paper's 51 x 51 x 127 bins: fewer choices to search on a CPU.
-    grid = ActionGrid(low=(-3.5, -0.1, -0.5), high=(3.5, 0.1, 0.5), bins=(15, 3, 9))
     # The project's event default: an agent that collides or leaves the road is removed, and
     # its episode ends there.
     events = EventSettings(collision_behaviour="remove", offroad_behaviour="remove")
-    settings = SimSettings(mode="self-play", episode_steps=args.episode_steps, grid=grid,
+    settings = SimSettings(mode="self-play", episode_steps=args.episode_steps, grid=GRID,
                            events=events)
     return SpicedVectorEnv(scenes, args.num_envs, settings, phases=4)
 
@@ -108,6 +121,23 @@ class Agent(nn.Module):
         logprob = sum(d.log_prob(action[..., k]) for k, d in enumerate(heads))
         entropy = sum(d.entropy() for d in heads)
         return action, logprob, entropy, self.critic(h).squeeze(-1)
+
+
+class ObsNorm:
+    """Observations scaled by their running mean and variance (Gymnasium's RunningMeanStd),
+    clipped to +-10 as Gymnasium's NormalizeObservation does. That wrapper itself refuses a
+    SAME_STEP autoreset env (it would leave `infos["final_obs"]` unscaled), so the script
+    scales the returned rows and the final observations with one running estimate."""
+
+    def __init__(self, dim: int):
+        self.rms = RunningMeanStd(shape=(dim,))
+
+    def update(self, obs: np.ndarray) -> None:
+        self.rms.update(obs)
+
+    def __call__(self, obs: np.ndarray) -> torch.Tensor:
+        x = (obs - self.rms.mean) / np.sqrt(self.rms.var + 1e-8)
+        return torch.as_tensor(np.clip(x, -10.0, 10.0), dtype=torch.float32)
 
 
 def goal_distance_m(obs: np.ndarray) -> np.ndarray:
@@ -168,6 +198,7 @@ def main() -> None:
           f"({rand_n} episodes)", flush=True)
 
     agent = Agent(obs_dim, nvec)
+    norm = ObsNorm(obs_dim)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     obs_buf = torch.zeros((t_len, n, obs_dim))
     act_buf = torch.zeros((t_len, n, len(nvec)), dtype=torch.long)
@@ -181,7 +212,8 @@ def main() -> None:
         frac = 1.0 - (iteration - 1.0) / iterations
         optimizer.param_groups[0]["lr"] = frac * args.learning_rate
         for step in range(t_len):
-            obs_t = torch.as_tensor(next_obs)
+            norm.update(next_obs[next_live])
+            obs_t = norm(next_obs)
             obs_buf[step], live_buf[step] = obs_t, torch.as_tensor(next_live, dtype=torch.float32)
             with torch.no_grad():
                 action, logprob, _, value = agent.get_action_and_value(obs_t)
@@ -196,7 +228,7 @@ def main() -> None:
             progress = dist_before - goal_distance_m(next_obs)
             shaped += args.shaping_coef * np.where(going_on, progress, 0.0)
             if "final_obs" in infos and trunc.any():
-                final = torch.as_tensor(infos["final_obs"][trunc])
+                final = norm(infos["final_obs"][trunc])
                 with torch.no_grad():
                     shaped[trunc] += args.gamma * agent.get_value(final).numpy()
             rew_buf[step] = torch.as_tensor(shaped, dtype=torch.float32)
@@ -204,7 +236,7 @@ def main() -> None:
             next_live = infos["live"]
 
         with torch.no_grad():
-            next_value = agent.get_value(torch.as_tensor(next_obs))
+            next_value = agent.get_value(norm(next_obs))
             advantages = torch.zeros_like(rew_buf)
             last = torch.zeros(n)
             for t in reversed(range(t_len)):

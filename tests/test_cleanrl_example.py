@@ -1,6 +1,6 @@
 """examples/cleanrl_ppo.py learns. Its smoke run is in the default suite through the
-README's block (tests/test_readme_interop.py); this is the full run on every store seed of the
-README's measurement, a few minutes each."""
+README's block (tests/test_readme_interop.py); this is the full run on every store seed x
+training seed of the README's measurement, a few minutes each."""
 
 from __future__ import annotations
 
@@ -14,17 +14,19 @@ import pytest
 from sim.generator import generate_store
 
 ROOT = Path(__file__).resolve().parents[1]
-# Final goal rate over the random policy's, every store seed (README: measured 3 x 2 runs).
-MARGIN = 0.05
+# Final goal rate over the random policy's. The README's 6 runs (default settings) end 0.22 or
+# more above it (0.26-0.37 against 0.016-0.031), twice this margin.
+MARGIN = 0.1
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("train_seed", [0, 1])
 @pytest.mark.parametrize("store_seed", [0, 3, 7])
-def test_ppo_example_beats_a_random_policy(tmp_path, store_seed):
+def test_ppo_example_beats_a_random_policy(tmp_path, store_seed, train_seed):
     store = tmp_path / "scenes"
     generate_store(store, n=40, seed=store_seed)
     proc = subprocess.run([sys.executable, str(ROOT / "examples" / "cleanrl_ppo.py"), str(store),
-                           "--total-timesteps", "300000"], capture_output=True, text=True,
+                           "--seed", str(train_seed)], capture_output=True, text=True,
                           timeout=3000)
     assert proc.returncode == 0, proc.stderr[-2000:]
     print(proc.stdout)  # the curve, with -s

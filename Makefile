@@ -21,11 +21,11 @@ $(STAMP): pyproject.toml constraints.txt
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/pytest -q -n 2 --durations=15
+	$(BIN)/pytest -q -n 2 --no-loadscope-reorder --durations=15
 
 # The tests marked slow (minutes each: long trainings, kills and resumes, multi-node clusters).
 test-slow: $(STAMP)
-	$(BIN)/pytest -q -m slow -n 2 --durations=15
+	$(BIN)/pytest -q -m slow -n 2 --no-loadscope-reorder --durations=15
 
 demo: $(STAMP)
 	rm -rf $(DEMO_DIR)

@@ -47,16 +47,21 @@ def finished_sweep(sweep_inputs, tmp_path_factory):
     return out, db, json.loads(proc.stdout)
 
 
-# `make test` runs the suite on both cores with pytest-xdist (`-n 2`). Each test module stays on one
+# `make test` runs the suite on both cores with pytest-xdist (`-n 2 --no-loadscope-reorder`, so
+# the units go out in the order below, not by their test counts). Each test module stays on one
 # worker, so its module fixtures are built once; the modules that use the session's finished tiny
-# sweep form one unit, so that sweep is built once, and that unit goes first: it is the longest,
-# and a worker that took it last would finish long after the other.
+# sweep form one unit, so that sweep is built once, and that unit goes first (then the modules
+# that run sweeps of their own): the longest go first, or a worker that took one last would
+# finish long after the other.
 SWEEP_GROUP = "finished-sweep"
 
 
 @functools.cache
-def _uses_finished_sweep(module: Path) -> bool:
-    return module.name != "conftest.py" and "finished_sweep" in module.read_text()
+def _fixture_use(module: Path) -> int:
+    """0: the module uses the finished tiny sweep; 1: it runs sweeps of its own on the sweep
+    inputs (long, so early too, or it would be the other worker's tail); 2: neither."""
+    text = "" if module.name == "conftest.py" else module.read_text()
+    return 0 if "finished_sweep" in text else 1 if "sweep_inputs" in text else 2
 
 
 def pytest_xdist_make_scheduler(config, log):
@@ -65,10 +70,10 @@ def pytest_xdist_make_scheduler(config, log):
     class ModuleScheduling(LoadScopeScheduling):
         def _split_scope(self, nodeid: str) -> str:
             module = nodeid.split("::", 1)[0]
-            return SWEEP_GROUP if _uses_finished_sweep(config.rootpath / module) else module
+            return SWEEP_GROUP if _fixture_use(config.rootpath / module) == 0 else module
 
     return ModuleScheduling(config, log)
 
 
 def pytest_collection_modifyitems(config, items):
-    items.sort(key=lambda item: not _uses_finished_sweep(Path(item.path)))
+    items.sort(key=lambda item: _fixture_use(Path(item.path)))
